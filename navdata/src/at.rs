@@ -169,6 +169,7 @@ impl Sequencer {
     }
 
     /// Returns the current number and advances (wrapping past `u32::MAX` to 0).
+    // The brief API is `next() -> u32`; a Sequencer is not an Iterator (it never ends).
     #[allow(clippy::should_implement_trait)]
     pub fn next(&mut self) -> u32 {
         let n = self.next;
@@ -736,7 +737,7 @@ impl<'a> AtCommand<'a> {
         Ok(())
     }
 
-    fn write_to(&self, sink: &mut impl Sink) {
+    fn write_to(&self, sink: &mut impl Sink, terminator: bool) {
         sink.put(b"AT*");
         sink.put(self.command.name().as_bytes());
         sink.put(b"=");
@@ -755,7 +756,9 @@ impl<'a> AtCommand<'a> {
                 }
             }
         }
-        sink.put(b"\r");
+        if terminator {
+            sink.put(b"\r");
+        }
     }
 
     /// Bytes [`AtCommand::encode`] writes, terminator included.
@@ -763,7 +766,7 @@ impl<'a> AtCommand<'a> {
     /// Counted whether or not the strings are valid.
     pub fn encoded_len(&self) -> usize {
         let mut c = Counter(0);
-        self.write_to(&mut c);
+        self.write_to(&mut c, true);
         c.0
     }
 
@@ -789,7 +792,7 @@ impl<'a> AtCommand<'a> {
             pos: 0,
             overflow: false,
         };
-        self.write_to(&mut sink);
+        self.write_to(&mut sink, true);
         if sink.overflow {
             return Err(AtError::BufferTooSmall { needed, got });
         }
@@ -806,35 +809,17 @@ impl fmt::Display for AtCommand<'_> {
         }
         impl Sink for FmtSink<'_, '_> {
             fn put(&mut self, bytes: &[u8]) {
-                if self.res.is_ok() && bytes != b"\r" {
-                    for &b in bytes {
-                        self.res = fmt::Write::write_char(self.f, char::from(b));
-                        if self.res.is_err() {
-                            break;
-                        }
+                // Every piece is ASCII or a whole `&str`, so this is valid UTF-8.
+                if self.res.is_ok() {
+                    if let Ok(text) = core::str::from_utf8(bytes) {
+                        self.res = self.f.write_str(text);
                     }
                 }
             }
         }
-        // Strings are written byte by byte above only for ASCII; write them
-        // whole to keep UTF-8 intact.
-        let mut s = FmtSink { f, res: Ok(()) };
-        s.put(b"AT*");
-        s.put(self.command.name().as_bytes());
-        s.put(b"=");
-        put_u32(&mut s, self.seq);
-        for arg in self.command.args().iter() {
-            s.put(b",");
-            match *arg {
-                Arg::Int(v) => put_i32(&mut s, v),
-                Arg::Bits(v) => put_u32(&mut s, v),
-                Arg::Float(x) => put_i32(&mut s, x.to_bits() as i32),
-                Arg::Str(text) => {
-                    s.res = s.res.and_then(|()| write!(s.f, "\"{text}\""));
-                }
-            }
-        }
-        s.res
+        let mut sink = FmtSink { f, res: Ok(()) };
+        self.write_to(&mut sink, false);
+        sink.res
     }
 }
 

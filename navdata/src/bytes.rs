@@ -122,5 +122,7 @@ impl<T: Wire + Copy + Default, const N: usize> Wire for [T; N] {
 /// 32-bit wrapping sum of bytes: the navdata checksum.
 #[inline]
 pub(crate) fn checksum(bytes: &[u8]) -> u32 {
-    bytes.iter().fold(0u32, |a, &b| a.wrapping_add(u32::from(b)))
+    bytes
+        .iter()
+        .fold(0u32, |a, &b| a.wrapping_add(u32::from(b)))
 }

@@ -72,10 +72,18 @@ impl<'a> Iterator for Records<'a> {
         let t_us: u64 = r.get();
         let len: u32 = r.get();
         let Ok(n) = usize::try_from(len) else {
-            return Some(Err(Error::BadCaptureRecord { offset, len, max: MAX_PACKET_LEN }));
+            return Some(Err(Error::BadCaptureRecord {
+                offset,
+                len,
+                max: MAX_PACKET_LEN,
+            }));
         };
         if n > MAX_PACKET_LEN {
-            return Some(Err(Error::BadCaptureRecord { offset, len, max: MAX_PACKET_LEN }));
+            return Some(Err(Error::BadCaptureRecord {
+                offset,
+                len,
+                max: MAX_PACKET_LEN,
+            }));
         }
         let Some(packet) = rest.get(RECORD_HEADER_LEN..RECORD_HEADER_LEN + n) else {
             return Some(Err(Error::Truncated {
@@ -91,7 +99,9 @@ impl<'a> Iterator for Records<'a> {
 /// Writes one record into `out`; returns the bytes written.
 pub fn encode_record(t_us: u64, packet: &[u8], out: &mut [u8]) -> Result<usize, Error> {
     let needed = RECORD_HEADER_LEN + packet.len();
-    let len = u32::try_from(packet.len()).ok().filter(|_| packet.len() <= MAX_PACKET_LEN);
+    let len = u32::try_from(packet.len())
+        .ok()
+        .filter(|_| packet.len() <= MAX_PACKET_LEN);
     let Some(len) = len else {
         return Err(Error::BadCaptureRecord {
             offset: 0,
@@ -100,7 +110,10 @@ pub fn encode_record(t_us: u64, packet: &[u8], out: &mut [u8]) -> Result<usize, 
         });
     };
     if out.len() < needed {
-        return Err(Error::BufferTooSmall { needed, got: out.len() });
+        return Err(Error::BufferTooSmall {
+            needed,
+            got: out.len(),
+        });
     }
     let mut w = Writer::new(out);
     w.put(&t_us);
@@ -122,12 +135,30 @@ mod tests {
         let n2 = encode_record(9, b"de", &mut file[8 + n1..]).unwrap();
         let end = 8 + n1 + n2;
         let recs: heapless::Vec<_, 4> = records(&file[..end]).unwrap().collect();
-        assert_eq!(recs[0], Ok(Record { t_us: 7, packet: b"abc" }));
-        assert_eq!(recs[1], Ok(Record { t_us: 9, packet: b"de" }));
+        assert_eq!(
+            recs[0],
+            Ok(Record {
+                t_us: 7,
+                packet: b"abc"
+            })
+        );
+        assert_eq!(
+            recs[1],
+            Ok(Record {
+                t_us: 9,
+                packet: b"de"
+            })
+        );
         assert_eq!(recs.len(), 2);
         let recs: heapless::Vec<_, 4> = records(&file[..end - 1]).unwrap().collect();
         assert_eq!(recs.len(), 2);
-        assert_eq!(recs[1], Err(Error::Truncated { needed: end, got: end - 1 }));
+        assert_eq!(
+            recs[1],
+            Err(Error::Truncated {
+                needed: end,
+                got: end - 1
+            })
+        );
         assert_eq!(records(b"ADISNAV0").unwrap_err(), Error::BadCaptureMagic);
     }
 
@@ -137,6 +168,13 @@ mod tests {
         file[..8].copy_from_slice(&MAGIC);
         file[16..20].copy_from_slice(&5000u32.to_le_bytes());
         let first = records(&file).unwrap().next().unwrap();
-        assert_eq!(first, Err(Error::BadCaptureRecord { offset: 8, len: 5000, max: MAX_PACKET_LEN }));
+        assert_eq!(
+            first,
+            Err(Error::BadCaptureRecord {
+                offset: 8,
+                len: 5000,
+                max: MAX_PACKET_LEN
+            })
+        );
     }
 }

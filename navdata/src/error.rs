@@ -32,7 +32,9 @@ pub enum Error {
     #[error("no checksum option (tag 0xffff) in the packet")]
     MissingChecksum,
     /// An option header declares a size below 4 (the SDK stops parsing on size 0).
-    #[error("option tag {tag} at offset {offset} declares size {size}, below its own 4-byte header")]
+    #[error(
+        "option tag {tag} at offset {offset} declares size {size}, below its own 4-byte header"
+    )]
     BadOptionSize {
         /// Byte offset of the option header in the packet.
         offset: usize,

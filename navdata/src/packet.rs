@@ -267,14 +267,17 @@ impl<'a> Navdata<'a> {
         w.put(&self.vision_defined);
         for o in &self.options {
             let len = o.encoded_len();
-            let size = u16::try_from(len).map_err(|_| Error::OptionTooLong { tag: o.tag(), len })?;
+            let size =
+                u16::try_from(len).map_err(|_| Error::OptionTooLong { tag: o.tag(), len })?;
             w.put(&o.tag());
             w.put(&size);
             o.write_payload(&mut w);
         }
         let (body_len, overrun) = (w.pos, w.overrun);
         let got = out.len();
-        let (body, rest) = out.split_at_mut_checked(body_len).ok_or(Error::BufferTooSmall { needed, got })?;
+        let (body, rest) = out
+            .split_at_mut_checked(body_len)
+            .ok_or(Error::BufferTooSmall { needed, got })?;
         let sum = checksum(body);
         let mut w = Writer::new(rest);
         w.put(&CHECKSUM_TAG);
@@ -311,7 +314,10 @@ mod tests {
     fn errors_carry_facts() {
         assert_eq!(
             NavdataView::new_checked(&BOOT[..10]).unwrap_err(),
-            Error::Truncated { needed: 24, got: 10 }
+            Error::Truncated {
+                needed: 24,
+                got: 10
+            }
         );
         let mut bad = BOOT.to_vec();
         bad[0] = 0;
@@ -327,7 +333,10 @@ mod tests {
         bad[8] = 2; // sequence 2: checksum now off by one
         assert_eq!(
             NavdataView::new_checked(&bad).unwrap_err(),
-            Error::BadChecksum { expected: 678, computed: 679 }
+            Error::BadChecksum {
+                expected: 678,
+                computed: 679
+            }
         );
         let mut long = BOOT.to_vec();
         long.push(0);
@@ -344,7 +353,11 @@ mod tests {
         p.extend_from_slice(&BOOT[16..]);
         assert_eq!(
             NavdataView::new_checked(&p).unwrap_err(),
-            Error::BadOptionSize { offset: 16, tag: 0, size: 0 }
+            Error::BadOptionSize {
+                offset: 16,
+                tag: 0,
+                size: 0
+            }
         );
     }
 
@@ -354,7 +367,10 @@ mod tests {
         let mut out = [0u8; 23];
         assert_eq!(
             nav.emit(&mut out).unwrap_err(),
-            Error::BufferTooSmall { needed: 24, got: 23 }
+            Error::BufferTooSmall {
+                needed: 24,
+                got: 23
+            }
         );
     }
 }

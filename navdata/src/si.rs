@@ -143,13 +143,13 @@ mod tests {
     #[test]
     fn demo_signs_and_scales() {
         let d = Demo {
-            phi_mdeg: 10_000.0,    // right side down 10 deg
-            theta_mdeg: 20_000.0,  // nose up 20 deg
-            psi_mdeg: 30_000.0,    // 30 deg clockwise
+            phi_mdeg: 10_000.0,   // right side down 10 deg
+            theta_mdeg: 20_000.0, // nose up 20 deg
+            psi_mdeg: 30_000.0,   // 30 deg clockwise
             altitude_mm: 1500,
-            vx_mm_s: 100.0,        // forward
-            vy_mm_s: 200.0,        // to the right
-            vz_mm_s: 300.0,        // downwards
+            vx_mm_s: 100.0, // forward
+            vy_mm_s: 200.0, // to the right
+            vz_mm_s: 300.0, // downwards
             battery_percent: 50,
             ..Demo::default()
         };
@@ -163,8 +163,18 @@ mod tests {
         assert!(close(s.velocity_body_flu_m_s[2], -0.3));
         assert!(close(s.battery_percent, 50.0));
         // Negative inputs flip the other way.
-        let n = demo(&Demo { phi_mdeg: -1000.0, theta_mdeg: -1000.0, psi_mdeg: -1000.0, vy_mm_s: -5.0, vz_mm_s: -5.0, altitude_mm: -7, ..Demo::default() });
-        assert!(n.attitude.roll_rad < 0.0 && n.attitude.pitch_rad > 0.0 && n.attitude.yaw_rad > 0.0);
+        let n = demo(&Demo {
+            phi_mdeg: -1000.0,
+            theta_mdeg: -1000.0,
+            psi_mdeg: -1000.0,
+            vy_mm_s: -5.0,
+            vz_mm_s: -5.0,
+            altitude_mm: -7,
+            ..Demo::default()
+        });
+        assert!(
+            n.attitude.roll_rad < 0.0 && n.attitude.pitch_rad > 0.0 && n.attitude.yaw_rad > 0.0
+        );
         assert!(n.velocity_body_flu_m_s[1] > 0.0 && n.velocity_body_flu_m_s[2] > 0.0);
         assert!(close(n.altitude_m, -0.007));
     }
@@ -173,7 +183,10 @@ mod tests {
     fn yaw_wraps() {
         use core::f32::consts::PI;
         // psi = -190 deg (counter-clockwise 190) -> yaw +190 deg -> wraps to -170 deg.
-        let s = demo(&Demo { psi_mdeg: -190_000.0, ..Demo::default() });
+        let s = demo(&Demo {
+            psi_mdeg: -190_000.0,
+            ..Demo::default()
+        });
         assert!(close(s.attitude.yaw_rad, -170.0 * RAD_PER_DEG));
         assert!(close(wrap_pi(PI), PI));
         assert!(close(wrap_pi(-PI), PI));
@@ -183,15 +196,32 @@ mod tests {
 
     #[test]
     fn raw_phys_and_altitude() {
-        let r = RawMeasures { vbat_raw_mv: 11_686, alt_temp_raw_mm: 243, ..RawMeasures::default() };
+        let r = RawMeasures {
+            vbat_raw_mv: 11_686,
+            alt_temp_raw_mm: 243,
+            ..RawMeasures::default()
+        };
         assert!(close(battery_v(&r), 11.686));
         assert!(close(ultrasound_altitude_m(&r), 0.243));
-        let p = PhysMeasures { phys_accs_mg: [1000.0, 1000.0, -1000.0], phys_gyros_deg_s: [90.0, 90.0, 90.0], ..PhysMeasures::default() };
+        let p = PhysMeasures {
+            phys_accs_mg: [1000.0, 1000.0, -1000.0],
+            phys_gyros_deg_s: [90.0, 90.0, 90.0],
+            ..PhysMeasures::default()
+        };
         let a = accel_body_flu_m_s2(&p);
         assert!(close(a[0], 9.806_65) && close(a[1], -9.806_65) && close(a[2], 9.806_65));
         let g = gyro_body_flu_rad_s(&p);
-        assert!(close(g[0], core::f32::consts::FRAC_PI_2) && close(g[1], -core::f32::consts::FRAC_PI_2) && close(g[2], -core::f32::consts::FRAC_PI_2));
-        let alt = Altitude { altitude_vision_mm: 1000, altitude_vz_mm_s: 250.0, altitude_raw_mm: 990, ..Altitude::default() };
+        assert!(
+            close(g[0], core::f32::consts::FRAC_PI_2)
+                && close(g[1], -core::f32::consts::FRAC_PI_2)
+                && close(g[2], -core::f32::consts::FRAC_PI_2)
+        );
+        let alt = Altitude {
+            altitude_vision_mm: 1000,
+            altitude_vz_mm_s: 250.0,
+            altitude_raw_mm: 990,
+            ..Altitude::default()
+        };
         let (v, vz, raw) = altitude(&alt);
         assert!(close(v, 1.0) && close(vz, -0.25) && close(raw, 0.99));
     }

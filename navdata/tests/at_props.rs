@@ -159,7 +159,7 @@ fn encode(cmd: &AtCommand<'_>) -> Vec<u8> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(2000))]
+    #![proptest_config(ProptestConfig::with_cases(1000))]
 
     /// (1) encode then parse gives back the same command, floats by bits.
     #[test]

@@ -122,8 +122,16 @@ fn unknown_tags_and_other_tag27_sizes_stay_raw() {
     let d28 = [1u8; 10];
     let d27 = [2u8; 476];
     let mut nav = Navdata::new(DroneState(0), 5);
-    nav.push(NavOption::Raw(navdata::options::RawOption { tag: 28, data: &d28 })).unwrap();
-    nav.push(NavOption::Raw(navdata::options::RawOption { tag: 27, data: &d27 })).unwrap();
+    nav.push(NavOption::Raw(navdata::options::RawOption {
+        tag: 28,
+        data: &d28,
+    }))
+    .unwrap();
+    nav.push(NavOption::Raw(navdata::options::RawOption {
+        tag: 27,
+        data: &d27,
+    }))
+    .unwrap();
     let mut out = vec![0u8; nav.buffer_len()];
     nav.emit(&mut out).unwrap();
     let back = Navdata::parse(&out).unwrap();
