@@ -55,7 +55,7 @@ enum NavdataCmd {
         #[arg(long)]
         count: Option<u64>,
         /// Give up after this many seconds without navdata.
-        #[arg(long, default_value_t = 5.0)]
+        #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
         timeout: f64,
     },
 }

@@ -1,1 +1,166 @@
-fn main() {}
+//! Criterion benchmarks of the navdata and AT codecs (issue 2).
+//!
+//! Run with `bash bench/run.sh`, which also runs npm ar-drone's `parseNavdata` on the same
+//! packets and prints both side by side. Figures: `target/criterion/<group>/<name>/new/`.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use navdata::at::{self, AtCommand, Batch, Command, CtrlMode, Pcmd, RefFlags, Sequencer};
+use navdata::options::{Demo, VisionDetect};
+use navdata::packet::NavdataView;
+use navdata::{NavOption, Navdata};
+
+/// A full navdata packet from a firmware 2.x drone: every option, tags 0..=27.
+const FULL: &[u8] = include_bytes!("../tests/fixtures/navdata-full-fw2.bin");
+
+/// The demo-mode packet (`general:navdata_demo = TRUE` with the default
+/// `general:navdata_options`: Demo and VisionDetect), cut from the full capture.
+///
+/// `examples/make_demo_packet.rs` writes the same bytes for the ar-drone comparison.
+fn demo_packet() -> Vec<u8> {
+    let mut nav = Navdata::parse(FULL).expect("full capture parses");
+    nav.options.retain(|o| {
+        matches!(o, NavOption::Demo(_) | NavOption::VisionDetect(_))
+            && (o.tag() == <Demo as navdata::options::OptionLayout>::TAG
+                || o.tag() == <VisionDetect as navdata::options::OptionLayout>::TAG)
+    });
+    assert_eq!(nav.options.len(), 2, "demo and vision_detect kept");
+    let mut out = vec![0u8; nav.buffer_len()];
+    let n = nav.emit(&mut out).expect("demo packet emits");
+    out.truncate(n);
+    out
+}
+
+/// One 30 Hz control tick: keep flying, move, feed the watchdog.
+fn tick_commands() -> [Command<'static>; 3] {
+    [
+        Command::Ref(RefFlags::TAKEOFF),
+        Command::Pcmd(Pcmd::progressive(0.1, -0.25, 0.05, 0.3)),
+        Command::Comwdg,
+    ]
+}
+
+/// Twenty mixed commands: a session start (config, ids, ctrl), movement, LEDs, animations.
+fn mixed_commands() -> [Command<'static>; 20] {
+    [
+        Command::ConfigIds {
+            session: "d2e081a3",
+            user: "be27e2e4",
+            application: "d87f7e0c",
+        },
+        Command::Config {
+            key: "general:navdata_demo",
+            value: "FALSE",
+        },
+        Command::Ctrl {
+            mode: CtrlMode::ACK,
+            arg: 0,
+        },
+        Command::Config {
+            key: "general:navdata_options",
+            value: "65537",
+        },
+        Command::Ftrim,
+        Command::Ref(RefFlags::LAND),
+        Command::Ref(RefFlags::TAKEOFF),
+        Command::Pcmd(Pcmd::hover()),
+        Command::Pcmd(Pcmd::progressive(0.1, -0.25, 0.05, 0.3)),
+        Command::Comwdg,
+        Command::Pcmd(Pcmd::progressive(-0.5, 0.5, -0.125, -1.0)),
+        Command::Led {
+            animation: 3,
+            frequency: 2.0,
+            duration: 5,
+        },
+        Command::Calib { device: 0 },
+        Command::Anim {
+            animation: 16,
+            duration: 5000,
+        },
+        Command::Config {
+            key: "control:altitude_max",
+            value: "3000",
+        },
+        Command::Pcmd(Pcmd::progressive(0.0, 0.0, 0.75, 0.0)),
+        Command::Ref(RefFlags::EMERGENCY),
+        Command::Ctrl {
+            mode: CtrlMode::CFG_GET,
+            arg: 0,
+        },
+        Command::Comwdg,
+        Command::Ref(RefFlags::LAND),
+    ]
+}
+
+fn encode(batch: &mut Batch, commands: &[Command<'_>]) -> usize {
+    batch.clear();
+    let mut seq = Sequencer::new();
+    for c in commands {
+        batch.push_next(&mut seq, *c).expect("fits in a datagram");
+    }
+    batch.len()
+}
+
+fn bench_decode(c: &mut Criterion) {
+    let demo = demo_packet();
+    let mut g = c.benchmark_group("decode");
+
+    g.throughput(Throughput::Bytes(FULL.len() as u64));
+    g.bench_function("full_1916", |b| {
+        b.iter(|| Navdata::parse(black_box(FULL)).expect("parses"))
+    });
+    g.bench_function("full_view_only", |b| {
+        b.iter(|| NavdataView::new_checked(black_box(FULL)).expect("valid"))
+    });
+
+    g.throughput(Throughput::Bytes(demo.len() as u64));
+    g.bench_function("demo_packet", |b| {
+        b.iter(|| Navdata::parse(black_box(&demo)).expect("parses"))
+    });
+
+    let mut batch = Batch::new();
+    encode(&mut batch, &mixed_commands());
+    let bytes = batch.as_bytes().to_vec();
+    g.throughput(Throughput::Bytes(bytes.len() as u64));
+    g.bench_function("at_batch_20", |b| {
+        b.iter(|| {
+            let mut n = 0usize;
+            for cmd in at::parse(black_box(&bytes)) {
+                let cmd: AtCommand<'_> = cmd.expect("parses");
+                n += black_box(cmd).seq as usize;
+            }
+            n
+        })
+    });
+    g.finish();
+}
+
+fn bench_encode(c: &mut Criterion) {
+    let mut g = c.benchmark_group("encode");
+    let mut batch = Batch::new();
+    let tick = tick_commands();
+    let mixed = mixed_commands();
+    g.bench_function("at_batch", |b| {
+        b.iter(|| encode(&mut batch, black_box(&tick)))
+    });
+    g.bench_function("at_batch_20", |b| {
+        b.iter(|| encode(&mut batch, black_box(&mixed)))
+    });
+    g.finish();
+}
+
+fn bench_emit(c: &mut Criterion) {
+    let nav = Navdata::parse(FULL).expect("parses");
+    let mut out = vec![0u8; nav.buffer_len()];
+    let mut g = c.benchmark_group("emit");
+    g.throughput(Throughput::Bytes(FULL.len() as u64));
+    g.bench_function("full_1916", |b| {
+        b.iter(|| black_box(&nav).emit(black_box(&mut out)).expect("emits"))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench_decode, bench_encode, bench_emit);
+criterion_main!(benches);
