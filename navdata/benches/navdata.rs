@@ -8,29 +8,35 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use navdata::at::{self, AtCommand, Batch, Command, CtrlMode, Pcmd, RefFlags, Sequencer};
-use navdata::options::{Demo, VisionDetect};
 use navdata::packet::NavdataView;
 use navdata::{NavOption, Navdata};
 
 /// A full navdata packet from a firmware 2.x drone: every option, tags 0..=27.
 const FULL: &[u8] = include_bytes!("../tests/fixtures/navdata-full-fw2.bin");
 
-/// The demo-mode packet (`general:navdata_demo = TRUE` with the default
-/// `general:navdata_options`: Demo and VisionDetect), cut from the full capture.
+/// The full capture with only the options `keep` accepts, re-emitted with its checksum.
 ///
 /// `examples/make_demo_packet.rs` writes the same bytes for the ar-drone comparison.
-fn demo_packet() -> Vec<u8> {
+fn packet_with(keep: impl Fn(&NavOption<'_>) -> bool) -> Vec<u8> {
     let mut nav = Navdata::parse(FULL).expect("full capture parses");
-    nav.options.retain(|o| {
-        matches!(o, NavOption::Demo(_) | NavOption::VisionDetect(_))
-            && (o.tag() == <Demo as navdata::options::OptionLayout>::TAG
-                || o.tag() == <VisionDetect as navdata::options::OptionLayout>::TAG)
-    });
-    assert_eq!(nav.options.len(), 2, "demo and vision_detect kept");
+    nav.options.retain(|o| keep(o));
     let mut out = vec![0u8; nav.buffer_len()];
-    let n = nav.emit(&mut out).expect("demo packet emits");
+    let n = nav.emit(&mut out).expect("packet emits");
     out.truncate(n);
     out
+}
+
+/// The demo-mode packet (`general:navdata_demo = TRUE` with the default
+/// `general:navdata_options`: Demo and VisionDetect, tags 0 and 16): 500 bytes.
+fn demo_packet() -> Vec<u8> {
+    packet_with(|o| matches!(o, NavOption::Demo(_) | NavOption::VisionDetect(_)))
+}
+
+/// The full capture without tag 27 (1904 bytes): npm ar-drone 0.3.3 reads tag 27 as its
+/// 216-byte GPS layout and throws on the capture's 12-byte ZIMMU_3000 option, so this is the
+/// largest packet of the capture it parses to the end.
+fn full_no27_packet() -> Vec<u8> {
+    packet_with(|o| o.tag() != 27)
 }
 
 /// One 30 Hz control tick: keep flying, move, feed the watchdog.
@@ -105,6 +111,7 @@ fn encode(batch: &mut Batch, commands: &[Command<'_>]) -> usize {
 
 fn bench_decode(c: &mut Criterion) {
     let demo = demo_packet();
+    let full_no27 = full_no27_packet();
     let mut g = c.benchmark_group("decode");
 
     g.throughput(Throughput::Bytes(FULL.len() as u64));
@@ -113,6 +120,11 @@ fn bench_decode(c: &mut Criterion) {
     });
     g.bench_function("full_view_only", |b| {
         b.iter(|| NavdataView::new_checked(black_box(FULL)).expect("valid"))
+    });
+
+    g.throughput(Throughput::Bytes(full_no27.len() as u64));
+    g.bench_function("full_no27", |b| {
+        b.iter(|| Navdata::parse(black_box(&full_no27)).expect("parses"))
     });
 
     g.throughput(Throughput::Bytes(demo.len() as u64));

@@ -1,0 +1,208 @@
+//! The codecs never touch the heap: a counting `#[global_allocator]` wraps `System`, and the
+//! calls below must leave its counter unchanged.
+//!
+//! Measured: `Navdata::parse` of the full 1916-byte capture, `Navdata::emit` of it,
+//! `NavdataView::new_checked`, encoding 20 mixed AT commands into a `Batch`, and `at::parse` of
+//! that batch. Only the calls themselves are measured (libtest allocates around them), in one
+//! test function so no other test runs concurrently, and every round is repeated.
+//!
+//! ## Why the allocator is behind `cfg(adis_count_alloc)`
+//! `impl GlobalAlloc` needs `unsafe impl`, and the workspace lints set `unsafe_code = "forbid"`,
+//! which no `#![allow(unsafe_code)]` can relax (E0453). Until `navdata/Cargo.toml` lowers the
+//! lint for this target, the counting allocator is compiled only with `--cfg adis_count_alloc`,
+//! and without it the test is reported as ignored rather than passing without measuring:
+//!
+//! ```text
+//! cargo rustc -p navdata --profile test --test no_alloc -- --cfg adis_count_alloc --cap-lints warn
+//! target/debug/deps/no_alloc-*  --include-ignored   # the binary cargo just built
+//! ```
+//!
+//! Once `unsafe_code` is `deny` (not `forbid`) for navdata's tests, delete the `cfg_attr`s and
+//! `cfg`s naming `adis_count_alloc` and the test runs on every `cargo test`.
+#![allow(unexpected_cfgs)]
+#![cfg_attr(adis_count_alloc, allow(unsafe_code))]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+use std::hint::black_box;
+
+use navdata::at::{self, Batch, Command, CtrlMode, Pcmd, RefFlags, Sequencer};
+use navdata::packet::{NavdataView, MAX_PACKET_LEN};
+use navdata::Navdata;
+
+const FULL: &[u8] = include_bytes!("fixtures/navdata-full-fw2.bin");
+
+#[cfg(adis_count_alloc)]
+mod counting {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// `System`, counting every allocation (alloc, alloc_zeroed, realloc).
+    pub struct Counting;
+
+    pub static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+    // SAFETY: every call is forwarded unchanged to `System`; the counter is an atomic.
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+            // SAFETY: the caller upholds `GlobalAlloc::alloc`'s contract, passed on as is.
+            unsafe { System.alloc(layout) }
+        }
+
+        unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+            // SAFETY: as `alloc`.
+            unsafe { System.alloc_zeroed(layout) }
+        }
+
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+            // SAFETY: `ptr` and `layout` come from this allocator, i.e. from `System`.
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            // SAFETY: `ptr` and `layout` come from this allocator, i.e. from `System`.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+
+    pub fn allocations() -> usize {
+        ALLOCATIONS.load(Ordering::SeqCst)
+    }
+}
+
+#[cfg(adis_count_alloc)]
+use counting::allocations;
+
+/// Without the counting allocator nothing can be measured (the test is ignored then).
+#[cfg(not(adis_count_alloc))]
+fn allocations() -> usize {
+    0
+}
+
+/// Runs `f` and returns its result with the number of allocations it made.
+fn measure<R>(f: impl FnOnce() -> R) -> (R, usize) {
+    let before = allocations();
+    let r = black_box(f());
+    let after = allocations();
+    (r, after - before)
+}
+
+/// Twenty mixed commands, session start to emergency, as a client sends them.
+fn mixed_commands() -> [Command<'static>; 20] {
+    [
+        Command::ConfigIds {
+            session: "d2e081a3",
+            user: "be27e2e4",
+            application: "d87f7e0c",
+        },
+        Command::Config {
+            key: "general:navdata_demo",
+            value: "FALSE",
+        },
+        Command::Ctrl {
+            mode: CtrlMode::ACK,
+            arg: 0,
+        },
+        Command::Config {
+            key: "general:navdata_options",
+            value: "65537",
+        },
+        Command::Ftrim,
+        Command::Ref(RefFlags::LAND),
+        Command::Ref(RefFlags::TAKEOFF),
+        Command::Pcmd(Pcmd::hover()),
+        Command::Pcmd(Pcmd::progressive(0.1, -0.25, 0.05, 0.3)),
+        Command::Comwdg,
+        Command::Pcmd(Pcmd::progressive(-0.5, 0.5, -0.125, -1.0)),
+        Command::Led {
+            animation: 3,
+            frequency: 2.0,
+            duration: 5,
+        },
+        Command::Calib { device: 0 },
+        Command::Anim {
+            animation: 16,
+            duration: 5000,
+        },
+        Command::Config {
+            key: "control:altitude_max",
+            value: "3000",
+        },
+        Command::Pcmd(Pcmd::progressive(0.0, 0.0, 0.75, 0.0)),
+        Command::Ref(RefFlags::EMERGENCY),
+        Command::Ctrl {
+            mode: CtrlMode::CFG_GET,
+            arg: 0,
+        },
+        Command::Comwdg,
+        Command::Ref(RefFlags::LAND),
+    ]
+}
+
+#[test]
+#[cfg_attr(
+    not(adis_count_alloc),
+    ignore = "needs the counting allocator: build with --cfg adis_count_alloc (see the file's doc)"
+)]
+fn codecs_do_not_allocate() {
+    if !cfg!(adis_count_alloc) {
+        panic!("built without the counting allocator: this run would measure nothing");
+    }
+    // The counter works: a Vec allocates.
+    let (v, n) = measure(|| vec![1u8; 64]);
+    assert!(n >= 1, "the counting allocator sees allocations");
+    drop(v);
+
+    let commands = mixed_commands();
+    let mut out = [0u8; MAX_PACKET_LEN];
+    let mut batch = Batch::new();
+
+    for round in 0..10 {
+        let (view, n) = measure(|| NavdataView::new_checked(black_box(FULL)));
+        assert_eq!(
+            n, 0,
+            "round {round}: NavdataView::new_checked allocated {n} times"
+        );
+        assert_eq!(view.unwrap().as_bytes().len(), FULL.len());
+
+        let (nav, n) = measure(|| Navdata::parse(black_box(FULL)));
+        assert_eq!(n, 0, "round {round}: Navdata::parse allocated {n} times");
+        let nav = nav.unwrap();
+        assert_eq!(nav.options.len(), 28);
+
+        let (written, n) = measure(|| nav.emit(black_box(&mut out)));
+        assert_eq!(n, 0, "round {round}: Navdata::emit allocated {n} times");
+        assert_eq!(&out[..written.unwrap()], FULL);
+
+        let (pushed, n) = measure(|| {
+            batch.clear();
+            let mut seq = Sequencer::new();
+            commands
+                .iter()
+                .try_for_each(|c| batch.push_next(&mut seq, *c).map(drop))
+        });
+        assert_eq!(n, 0, "round {round}: AT batch encode allocated {n} times");
+        pushed.unwrap();
+        assert_eq!(batch.count(), 20);
+
+        let ((parsed, ok, seq_sum), n) = measure(|| {
+            let (mut parsed, mut ok, mut seq_sum) = (0usize, true, 0u64);
+            for cmd in at::parse(black_box(batch.as_bytes())) {
+                parsed += 1;
+                match cmd {
+                    Ok(c) => seq_sum += u64::from(black_box(c).seq),
+                    Err(_) => ok = false,
+                }
+            }
+            (parsed, ok, seq_sum)
+        });
+        assert_eq!(n, 0, "round {round}: at::parse allocated {n} times");
+        assert!(ok, "round {round}: the batch parses back");
+        assert_eq!((parsed, seq_sum), (20, (1..=20).sum::<u64>()));
+    }
+}

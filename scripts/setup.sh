@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Installs what the ADIS build, demo and test suite need on a fresh Debian 12 machine with
+# rustup. Idempotent: installs only what is missing. Run as root (or with sudo available).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SUDO=""
+if [[ $(id -u) -ne 0 ]]; then SUDO="sudo"; fi
+
+need_apt=()
+have_pkg() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok installed"; }
+# Debian's Rust 1.96 with its std source: the no_std (bare-metal) build of navdata and, later,
+# the ARM firmware build (see shared toolchain notes in docs/decisions.md).
+for p in rustc-web cargo-web rust-web-src; do have_pkg "$p" || need_apt+=("$p"); done
+# Node.js runs the npm ar-drone client that cross-checks our decoder and serves as benchmark
+# baseline.
+command -v node >/dev/null 2>&1 || need_apt+=(nodejs)
+command -v npm >/dev/null 2>&1 || need_apt+=(npm)
+if ((${#need_apt[@]})); then
+  echo "setup: apt-get install ${need_apt[*]}"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
+fi
+
+# rustup components used by the suite.
+if command -v rustup >/dev/null 2>&1; then
+  for c in rustfmt clippy; do
+    rustup component list --installed 2>/dev/null | grep -q "^$c" || rustup component add "$c"
+  done
+fi
+
+# npm baselines and oracles, pinned by bench/package-lock.json.
+if [[ ! -d bench/node_modules/ar-drone ]]; then
+  echo "setup: npm ci (bench/)"
+  if [[ -f bench/package-lock.json ]]; then
+    npm ci --prefix bench --no-audit --no-fund --loglevel=error
+  else
+    npm install --prefix bench --no-audit --no-fund --loglevel=error
+  fi
+fi

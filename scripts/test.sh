@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The whole ADIS test suite: the command the README gives and .ci/run calls.
+# Sets up what it needs (scripts/setup.sh), then runs, in order: rustfmt, clippy with
+# -D warnings, every unit/property/integration test of the workspace, the no_std builds of
+# navdata. Ends with one summary line of the tests run.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export ADIS_REQUIRE_EXTERNAL=1   # tests that need node/npm fail instead of skipping
+export CARGO_TERM_COLOR=never
+
+step() { printf '\n=== %s\n' "$*"; }
+
+step "setup"
+bash scripts/setup.sh
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+
+step "cargo clippy -D warnings"
+cargo clippy --workspace --all-targets --locked -- -D warnings
+
+step "cargo test"
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
+set +e
+cargo test --workspace --locked 2>&1 | tee "$log"
+rc=${PIPESTATUS[0]}
+set -e
+passed=$(grep -Eo 'test result: [a-zA-Z]+\. [0-9]+ passed' "$log" | grep -Eo '[0-9]+ passed' | awk '{s+=$1} END {print s+0}')
+failed=$(grep -Eo '[0-9]+ failed;' "$log" | awk '{s+=$1} END {print s+0}')
+if [[ $rc -ne 0 ]]; then
+  echo "tests: $passed passed, $failed failed"
+  exit "$rc"
+fi
+
+step "navdata without std (host), and for a bare-metal target with core only"
+cargo build -p navdata --no-default-features --locked
+# Debian's rustc 1.96 + rust-web-src build `core` for thumbv7em-none-eabihf: proof that navdata
+# and its dependencies need nothing but core.
+PATH=/usr/bin:$PATH RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=target/nostd \
+  /usr/bin/cargo build -p navdata --no-default-features --target thumbv7em-none-eabihf \
+  -Zbuild-std=core --quiet
+
+step "summary"
+echo "tests: $passed passed, $failed failed"
