@@ -6,3 +6,4 @@
 #![forbid(unsafe_code)]
 
 pub mod navdata_tool;
+pub mod sim;

@@ -11,8 +11,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-const FULL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../navdata/tests/fixtures/navdata-full-fw2.bin");
-const BOOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../navdata/tests/fixtures/navdata-bootstrap.bin");
+const FULL: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../navdata/tests/fixtures/navdata-full-fw2.bin"
+);
+const BOOT: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../navdata/tests/fixtures/navdata-bootstrap.bin"
+);
 
 fn adis() -> Proc {
     Proc::new(env!("CARGO_BIN_EXE_adis"))
@@ -26,8 +32,15 @@ fn tmp(name: &str) -> std::path::PathBuf {
 
 #[test]
 fn decode_json_gives_known_values() {
-    let out = adis().args(["navdata", "decode", "--json", FULL, BOOT]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = adis()
+        .args(["navdata", "decode", "--json", FULL, BOOT])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let lines: Vec<Value> = String::from_utf8(out.stdout)
         .unwrap()
         .lines()
@@ -45,12 +58,23 @@ fn decode_json_gives_known_values() {
     assert_eq!(demo["vx_mm_s"].as_f64().unwrap(), 0.058_530_773_967_504_5);
     assert_eq!(demo["vy_mm_s"].as_f64().unwrap(), -0.881_797_909_736_633_3);
     let t = &full["options"]["time"];
-    assert_eq!((t["seconds"].as_u64(), t["microseconds"].as_u64()), (Some(362), Some(979_125)));
+    assert_eq!(
+        (t["seconds"].as_u64(), t["microseconds"].as_u64()),
+        (Some(362), Some(979_125))
+    );
     assert_eq!(full["options"]["raw_measures"]["vbat_raw_mv"], 11_686);
-    assert_eq!(full["options"]["raw_measures"]["raw_gyros"], serde_json::json!([-23, 15, 0]));
+    assert_eq!(
+        full["options"]["raw_measures"]["raw_gyros"],
+        serde_json::json!([-23, 15, 0])
+    );
     // Every option of the capture is present, in packet order, and every leaf is a number
     // (or a name/bool we added).
-    let names: Vec<&str> = full["options"].as_object().unwrap().keys().map(String::as_str).collect();
+    let names: Vec<&str> = full["options"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
     assert_eq!(names.len(), 28);
     assert_eq!(names[0], "demo");
     assert_eq!(names[27], "zimmu_3000");
@@ -58,12 +82,17 @@ fn decode_json_gives_known_values() {
         match v {
             Value::Number(_) => true,
             Value::Array(a) => a.iter().all(leaves_numeric),
-            Value::Object(m) => m.iter().all(|(k, x)| k == "ctrl_state_name" || leaves_numeric(x)),
+            Value::Object(m) => m
+                .iter()
+                .all(|(k, x)| k == "ctrl_state_name" || leaves_numeric(x)),
             _ => false,
         }
     }
     for (name, opt) in full["options"].as_object().unwrap() {
-        assert!(leaves_numeric(opt), "option {name} has a non-numeric field: {opt}");
+        assert!(
+            leaves_numeric(opt),
+            "option {name} has a non-numeric field: {opt}"
+        );
     }
     assert_eq!(lines[1]["state_bits"]["navdata_bootstrap"], true);
 }
@@ -73,7 +102,14 @@ fn decode_table_prints_every_field() {
     let out = adis().args(["navdata", "decode", FULL]).output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
-    for needle in ["demo.battery_percent", "pwm.motor", "gps", "kalman_pressure.flag_multisinus_debut", "wifi.link_quality", "sequence 300711"] {
+    for needle in [
+        "demo.battery_percent",
+        "pwm.motor",
+        "gps",
+        "kalman_pressure.flag_multisinus_debut",
+        "wifi.link_quality",
+        "sequence 300711",
+    ] {
         if needle == "gps" {
             assert!(!text.contains("gps."), "fw 2.0 tag 27 is not GPS");
             continue;
@@ -88,31 +124,70 @@ fn decode_rejects_bad_checksum_and_truncation() {
     bytes[100] ^= 0xff;
     let bad = tmp("bad-checksum.bin");
     std::fs::write(&bad, &bytes).unwrap();
-    let out = adis().args(["navdata", "decode"]).arg(&bad).output().unwrap();
+    let out = adis()
+        .args(["navdata", "decode"])
+        .arg(&bad)
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("bad checksum") && err.contains("36358"), "{err}");
+    assert!(
+        err.contains("bad checksum") && err.contains("36358"),
+        "{err}"
+    );
 
     let short = tmp("short.bin");
     std::fs::write(&short, &std::fs::read(FULL).unwrap()[..1000]).unwrap();
-    let out = adis().args(["navdata", "decode", "--json"]).arg(&short).output().unwrap();
+    let out = adis()
+        .args(["navdata", "decode", "--json"])
+        .arg(&short)
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("declares") && err.contains("remain") || err.contains("truncated"), "{err}");
+    assert!(
+        err.contains("declares") && err.contains("remain") || err.contains("truncated"),
+        "{err}"
+    );
 
-    let out = adis().args(["navdata", "decode", "/nonexistent/file.bin"]).output().unwrap();
+    let out = adis()
+        .args(["navdata", "decode", "/nonexistent/file.bin"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/file.bin"));
 }
 
 #[test]
 fn bad_command_lines_are_clear_errors() {
-    let out = adis().args(["navdata", "capture", "--drone", "127.0.0.1", "--out", "/tmp/x", "--timeout", "-1"]).output().unwrap();
+    let out = adis()
+        .args([
+            "navdata",
+            "capture",
+            "--drone",
+            "127.0.0.1",
+            "--out",
+            "/tmp/x",
+            "--timeout",
+            "-1",
+        ])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--timeout"));
     let out = adis().args(["navdata", "decode"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
-    let out = adis().args(["navdata", "capture", "--drone", "no such host!", "--out", "/tmp/x"]).output().unwrap();
+    let out = adis()
+        .args([
+            "navdata",
+            "capture",
+            "--drone",
+            "no such host!",
+            "--out",
+            "/tmp/x",
+        ])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot resolve"));
 }
@@ -123,7 +198,10 @@ fn bad_command_lines_are_clear_errors() {
 fn fake_drone(stop: Arc<AtomicBool>) -> (u16, u16, std::thread::JoinHandle<Vec<String>>) {
     let nav = UdpSocket::bind("127.0.0.1:0").unwrap();
     let atsock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let (np, ap) = (nav.local_addr().unwrap().port(), atsock.local_addr().unwrap().port());
+    let (np, ap) = (
+        nav.local_addr().unwrap().port(),
+        atsock.local_addr().unwrap().port(),
+    );
     nav.set_nonblocking(true).unwrap();
     atsock.set_nonblocking(true).unwrap();
     let h = std::thread::spawn(move || {
@@ -141,12 +219,18 @@ fn fake_drone(stop: Arc<AtomicBool>) -> (u16, u16, std::thread::JoinHandle<Vec<S
                 for c in at::parse(&buf[..n]).flatten() {
                     seen.push(c.command.name().to_string());
                     match c.command {
-                        Command::Config { key: "general:navdata_demo", value } => {
+                        Command::Config {
+                            key: "general:navdata_demo",
+                            value,
+                        } => {
                             demo = value == "TRUE";
                             configured = true;
                             ack = true;
                         }
-                        Command::Ctrl { mode: CtrlMode::ACK, .. } => ack = false,
+                        Command::Ctrl {
+                            mode: CtrlMode::ACK,
+                            ..
+                        } => ack = false,
                         _ => {}
                     }
                 }
@@ -158,7 +242,12 @@ fn fake_drone(stop: Arc<AtomicBool>) -> (u16, u16, std::thread::JoinHandle<Vec<S
                     .with(DroneState::COMMAND, ack);
                 let mut p = Navdata::new(st, seq);
                 if configured {
-                    p.push(Demo { ctrl_state: ControlState::Landed.to_ctrl_state(0), battery_percent: 87, ..Demo::default() }).unwrap();
+                    p.push(Demo {
+                        ctrl_state: ControlState::Landed.to_ctrl_state(0),
+                        battery_percent: 87,
+                        ..Demo::default()
+                    })
+                    .unwrap();
                 }
                 let mut out = [0u8; 256];
                 let n = p.emit(&mut out).unwrap();
@@ -178,7 +267,17 @@ fn capture_performs_the_handshake_and_records() {
     let (np, ap, h) = fake_drone(stop.clone());
     let path = tmp("cap.adisnav");
     let out = adis()
-        .args(["navdata", "capture", "--drone", &format!("127.0.0.1:{np}"), "--at-port", &ap.to_string(), "--count", "60", "--out"])
+        .args([
+            "navdata",
+            "capture",
+            "--drone",
+            &format!("127.0.0.1:{np}"),
+            "--at-port",
+            &ap.to_string(),
+            "--count",
+            "60",
+            "--out",
+        ])
         .arg(&path)
         .output()
         .unwrap();
@@ -187,11 +286,26 @@ fn capture_performs_the_handshake_and_records() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains("navdata configured"), "{stderr}");
-    assert!(seen.iter().any(|c| c == "CONFIG") && seen.iter().any(|c| c == "CTRL"), "{seen:?}");
+    assert!(
+        seen.iter().any(|c| c == "CONFIG") && seen.iter().any(|c| c == "CTRL"),
+        "{seen:?}"
+    );
 
-    let dec = adis().args(["navdata", "decode", "--json"]).arg(&path).output().unwrap();
-    assert!(dec.status.success(), "{}", String::from_utf8_lossy(&dec.stderr));
-    let pkts: Vec<Value> = String::from_utf8(dec.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let dec = adis()
+        .args(["navdata", "decode", "--json"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        dec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&dec.stderr)
+    );
+    let pkts: Vec<Value> = String::from_utf8(dec.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(pkts.len(), 60);
     // Bootstrap first, demo packets with the battery at the end; sequence and time increase.
     assert_eq!(pkts[0]["state_bits"]["navdata_bootstrap"], true);
@@ -210,11 +324,23 @@ fn capture_reports_a_silent_drone() {
     let port = silent.local_addr().unwrap().port();
     let t = Instant::now();
     let out = adis()
-        .args(["navdata", "capture", "--drone", &format!("127.0.0.1:{port}"), "--timeout", "0.5", "--out"])
+        .args([
+            "navdata",
+            "capture",
+            "--drone",
+            &format!("127.0.0.1:{port}"),
+            "--timeout",
+            "0.5",
+            "--out",
+        ])
         .arg(tmp("silent.adisnav"))
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("no navdata"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no navdata"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(t.elapsed() < Duration::from_secs(5));
 }

@@ -24,7 +24,10 @@ fn bench_dir() -> PathBuf {
 
 fn node_available() -> bool {
     let ok = bench_dir().join("node_modules/ar-drone").is_dir()
-        && Command::new("node").arg("--version").output().is_ok_and(|o| o.status.success());
+        && Command::new("node")
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success());
     if !ok {
         assert!(
             std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
@@ -104,7 +107,10 @@ fn compare(ours: &Value, node: &Value, what: &str) -> usize {
     let mut check = |a: &Value, b: &Value, field: &str| {
         assert!(same(a, b), "{what}: {field}: ours {a}, ar-drone {b}");
         // The real capture holds no NaN: a null there means a misnamed field, not a value.
-        assert!(!what.starts_with("capture") || !(a.is_null() || b.is_null()), "{what}: {field} missing");
+        assert!(
+            !what.starts_with("capture") || !(a.is_null() || b.is_null()),
+            "{what}: {field} missing"
+        );
         checked += 1;
     };
     check(&ours["sequence"], &node["sequenceNumber"], "sequence");
@@ -121,18 +127,34 @@ fn compare(ours: &Value, node: &Value, what: &str) -> usize {
     // Options whose node output renames, aliases or rescales: field by field.
     let d = &o["demo"];
     let nd = &node["demo"];
-    check(&d["battery_percent"], &nd["batteryPercentage"], "demo.battery");
-    for (ours_f, node_f) in [("theta_mdeg", "theta"), ("phi_mdeg", "phi"), ("psi_mdeg", "psi")] {
+    check(
+        &d["battery_percent"],
+        &nd["batteryPercentage"],
+        "demo.battery",
+    );
+    for (ours_f, node_f) in [
+        ("theta_mdeg", "theta"),
+        ("phi_mdeg", "phi"),
+        ("psi_mdeg", "psi"),
+    ] {
         if let (Some(x), Some(y)) = (d[ours_f].as_f64(), nd["rotation"][node_f].as_f64()) {
             check(&Value::from(x / 1000.0), &Value::from(y), ours_f);
         }
     }
-    check(&Value::from(d["altitude_mm"].as_f64().unwrap() / 1000.0), &nd["altitude"], "demo.altitude");
+    check(
+        &Value::from(d["altitude_mm"].as_f64().unwrap() / 1000.0),
+        &nd["altitude"],
+        "demo.altitude",
+    );
     check(&d["vx_mm_s"], &nd["velocity"]["x"], "demo.vx");
     check(&d["vy_mm_s"], &nd["velocity"]["y"], "demo.vy");
     check(&d["vz_mm_s"], &nd["velocity"]["z"], "demo.vz");
     check(&d["num_frames"], &nd["frameIndex"], "demo.num_frames");
-    check(&d["detection_camera_type"], &nd["detection"]["camera"]["type"], "demo.camera_type");
+    check(
+        &d["detection_camera_type"],
+        &nd["detection"]["camera"]["type"],
+        "demo.camera_type",
+    );
     if let Some(cs) = nd["controlState"].as_str() {
         let ours_cs = Value::from(format!("CTRL_{}", d["ctrl_state_name"].as_str().unwrap()));
         check(&ours_cs, &Value::from(cs), "control state");
@@ -164,17 +186,38 @@ fn compare(ours: &Value, node: &Value, what: &str) -> usize {
         check(&r[a], &nr[b], a);
     }
     let wd = o["watchdog"]["watchdog"].as_i64().unwrap();
-    check(&Value::from(wd as u32), &node["watchdog"], "watchdog (node reads u32)");
+    check(
+        &Value::from(wd as u32),
+        &node["watchdog"],
+        "watchdog (node reads u32)",
+    );
     let v = &o["vision"];
     let nv = &node["vision"];
-    for (a, b) in [("vision_state", &nv["state"]), ("vision_misc", &nv["misc"]), ("gold_x", &nv["gold"]["x"]), ("delta_psi", &nv["delta"]["psi"])] {
+    for (a, b) in [
+        ("vision_state", &nv["state"]),
+        ("vision_misc", &nv["misc"]),
+        ("gold_x", &nv["gold"]["x"]),
+        ("delta_psi", &nv["delta"]["psi"]),
+    ] {
         check(&v[a], b, a);
     }
     let h = &o["hdvideo_stream"];
     let nh = &node["hdvideoStream"];
-    check(&h["frame_number"], &nh["frameNumber"], "hdvideo.frame_number");
-    check(&h["usbkey_remaining_time_s"], &nh["usbkey"]["remainingTime"], "hdvideo.remaining");
-    check(&h["usbkey_size_kb"], &nh["usbkey"]["size"], "hdvideo.usbkey_size");
+    check(
+        &h["frame_number"],
+        &nh["frameNumber"],
+        "hdvideo.frame_number",
+    );
+    check(
+        &h["usbkey_remaining_time_s"],
+        &nh["usbkey"]["remainingTime"],
+        "hdvideo.remaining",
+    );
+    check(
+        &h["usbkey_size_kb"],
+        &nh["usbkey"]["size"],
+        "hdvideo.usbkey_size",
+    );
     // Kalman pressure: node-ar-drone reads the 4-byte bool_t as 1 byte, so only the fields
     // before the first bool agree.
     let (mut a, mut b) = (Vec::new(), Vec::new());
@@ -185,14 +228,37 @@ fn compare(ours: &Value, node: &Value, what: &str) -> usize {
     }
     if let Some(g) = o.get("gps") {
         let ng = &node["gps"];
-        for (a, b) in [("latitude_deg", "latitude"), ("longitude_deg", "longitude"), ("elevation_m", "elevation"), ("hdop", "hdop"), ("gps_state", "gpsState"), ("vdop", "vdop"), ("nbsat", "nbSatellites"), ("is_gps_plugged", "gpsPlugged"), ("firmware_status", "firmwareStatus"), ("vy_traj", "vyTraj")] {
+        for (a, b) in [
+            ("latitude_deg", "latitude"),
+            ("longitude_deg", "longitude"),
+            ("elevation_m", "elevation"),
+            ("hdop", "hdop"),
+            ("gps_state", "gpsState"),
+            ("vdop", "vdop"),
+            ("nbsat", "nbSatellites"),
+            ("is_gps_plugged", "gpsPlugged"),
+            ("firmware_status", "firmwareStatus"),
+            ("vy_traj", "vyTraj"),
+        ] {
             let x = &g[a];
-            let x = if a == "is_gps_plugged" { Value::from(x.as_u64().unwrap() as u32 as i32) } else { x.clone() };
+            let x = if a == "is_gps_plugged" {
+                Value::from(x.as_u64().unwrap() as u32 as i32)
+            } else {
+                x.clone()
+            };
             check(&x, &ng[b], a);
         }
         for i in 0..12 {
-            check(&g["channels"][i][0], &ng["channels"][i]["sat"], "gps.channels.sat");
-            check(&g["channels"][i][1], &ng["channels"][i]["cn0"], "gps.channels.cn0");
+            check(
+                &g["channels"][i][0],
+                &ng["channels"][i]["sat"],
+                "gps.channels.sat",
+            );
+            check(
+                &g["channels"][i][1],
+                &ng["channels"][i]["cn0"],
+                "gps.channels.cn0",
+            );
         }
     }
     checked
@@ -222,7 +288,10 @@ fn npm_ar_drone_reports_the_same_values() {
     // 3. Packets with every option filled with pseudo-random bytes.
     let payloads: Vec<Vec<Vec<u8>>> = (0..25)
         .map(|_| {
-            let mut p: Vec<Vec<u8>> = SDK_SIZES[..27].iter().map(|s| bytes(&mut seed, s - 4)).collect();
+            let mut p: Vec<Vec<u8>> = SDK_SIZES[..27]
+                .iter()
+                .map(|s| bytes(&mut seed, s - 4))
+                .collect();
             p.push(bytes(&mut seed, 212));
             p
         })
@@ -242,22 +311,44 @@ fn npm_ar_drone_reports_the_same_values() {
         std::fs::write(&f, b).unwrap();
         files.push(f);
     }
-    let out = Command::new("node").arg(bench_dir().join("crosscheck.js")).args(&files).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let node: Vec<Value> = String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let out = Command::new("node")
+        .arg(bench_dir().join("crosscheck.js"))
+        .args(&files)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let node: Vec<Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(node.len(), packets.len());
     let mut total = 0;
     for ((name, b), n) in packets.iter().zip(&node) {
         let ours = packet_json(b).unwrap();
         total += compare(&ours, n, name);
     }
-    eprintln!("{} packets, {total} field values equal to npm ar-drone's", packets.len());
+    eprintln!(
+        "{} packets, {total} field values equal to npm ar-drone's",
+        packets.len()
+    );
     assert!(total > 27 * 400, "too few comparisons: {total}");
 
     // The capture as is: ar-drone fails where ADIS decodes.
     let f = dir.join("capture.bin");
     std::fs::write(&f, FULL).unwrap();
-    let out = Command::new("node").arg(bench_dir().join("crosscheck.js")).arg(&f).output().unwrap();
+    let out = Command::new("node")
+        .arg(bench_dir().join("crosscheck.js"))
+        .arg(&f)
+        .output()
+        .unwrap();
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert!(v.get("error").is_some(), "ar-drone 0.3.3 is known to throw on the SDK 2.0 tag 27: {v}");
+    assert!(
+        v.get("error").is_some(),
+        "ar-drone 0.3.3 is known to throw on the SDK 2.0 tag 27: {v}"
+    );
 }

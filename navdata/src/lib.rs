@@ -48,6 +48,7 @@ extern crate std;
 pub mod at;
 mod bytes;
 pub mod capture;
+pub mod config;
 mod error;
 pub mod options;
 pub mod packet;

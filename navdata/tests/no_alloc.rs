@@ -6,21 +6,8 @@
 //! that batch. Only the calls themselves are measured (libtest allocates around them), in one
 //! test function so no other test runs concurrently, and every round is repeated.
 //!
-//! ## Why the allocator is behind `cfg(adis_count_alloc)`
-//! `impl GlobalAlloc` needs `unsafe impl`, and the workspace lints set `unsafe_code = "forbid"`,
-//! which no `#![allow(unsafe_code)]` can relax (E0453). Until `navdata/Cargo.toml` lowers the
-//! lint for this target, the counting allocator is compiled only with `--cfg adis_count_alloc`,
-//! and without it the test is reported as ignored rather than passing without measuring:
-//!
-//! ```text
-//! cargo rustc -p navdata --profile test --test no_alloc -- --cfg adis_count_alloc --cap-lints warn
-//! target/debug/deps/no_alloc-*  --include-ignored   # the binary cargo just built
-//! ```
-//!
-//! Once `unsafe_code` is `deny` (not `forbid`) for navdata's tests, delete the `cfg_attr`s and
-//! `cfg`s naming `adis_count_alloc` and the test runs on every `cargo test`.
-#![allow(unexpected_cfgs)]
-#![cfg_attr(adis_count_alloc, allow(unsafe_code))]
+//! `impl GlobalAlloc` needs `unsafe impl`: the workspace denies `unsafe_code` (the library
+//! itself forbids it at its root), and this file allows it for the allocator module alone.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 use std::hint::black_box;
@@ -31,7 +18,7 @@ use navdata::Navdata;
 
 const FULL: &[u8] = include_bytes!("fixtures/navdata-full-fw2.bin");
 
-#[cfg(adis_count_alloc)]
+#[allow(unsafe_code)]
 mod counting {
     use std::alloc::{GlobalAlloc, Layout, System};
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -75,14 +62,7 @@ mod counting {
     }
 }
 
-#[cfg(adis_count_alloc)]
 use counting::allocations;
-
-/// Without the counting allocator nothing can be measured (the test is ignored then).
-#[cfg(not(adis_count_alloc))]
-fn allocations() -> usize {
-    0
-}
 
 /// Runs `f` and returns its result with the number of allocations it made.
 fn measure<R>(f: impl FnOnce() -> R) -> (R, usize) {
@@ -145,14 +125,7 @@ fn mixed_commands() -> [Command<'static>; 20] {
 }
 
 #[test]
-#[cfg_attr(
-    not(adis_count_alloc),
-    ignore = "needs the counting allocator: build with --cfg adis_count_alloc (see the file's doc)"
-)]
 fn codecs_do_not_allocate() {
-    if !cfg!(adis_count_alloc) {
-        panic!("built without the counting allocator: this run would measure nothing");
-    }
     // The counter works: a Vec allocates.
     let (v, n) = measure(|| vec![1u8; 64]);
     assert!(n >= 1, "the counting allocator sees allocations");
