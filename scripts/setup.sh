@@ -16,6 +16,9 @@ for p in rustc-web cargo-web rust-web-src; do have_pkg "$p" || need_apt+=("$p");
 # baseline.
 command -v node >/dev/null 2>&1 || need_apt+=(nodejs)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
+# Python with venv runs the PyPI ardrone-sdk client against the simulator.
+command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
+python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need_apt+=(python3-venv)
 if ((${#need_apt[@]})); then
   echo "setup: apt-get install ${need_apt[*]}"
   $SUDO apt-get update -qq
@@ -37,4 +40,11 @@ if [[ ! -d bench/node_modules/ar-drone ]]; then
   else
     npm install --prefix bench --no-audit --no-fund --loglevel=error
   fi
+fi
+
+# PyPI clients the simulator is validated against, in a venv of their own.
+if [[ ! -x target/pyclients/bin/python ]] || ! target/pyclients/bin/python -c "import ardrone" 2>/dev/null; then
+  echo "setup: python venv target/pyclients (ardrone-sdk)"
+  python3 -m venv target/pyclients
+  target/pyclients/bin/pip install -q --disable-pip-version-check -r tests/clients/requirements.txt
 fi

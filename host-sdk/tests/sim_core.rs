@@ -34,13 +34,22 @@ struct Client {
 
 impl Client {
     fn new(params: SimParams) -> Self {
-        Client { sim: SimDrone::new(params), t_us: 0, seq: Sequencer::new(), packets: Vec::new() }
+        Client {
+            sim: SimDrone::new(params),
+            t_us: 0,
+            seq: Sequencer::new(),
+            packets: Vec::new(),
+        }
     }
 
     fn send(&mut self, cmds: &[Command<'_>]) {
         let mut b = Batch::new();
         for c in cmds {
-            b.push(&AtCommand { seq: self.seq.next(), command: *c }).unwrap();
+            b.push(&AtCommand {
+                seq: self.seq.next(),
+                command: *c,
+            })
+            .unwrap();
         }
         self.sim.on_at_datagram(self.t_us, b.as_bytes());
     }
@@ -80,16 +89,28 @@ impl Client {
         self.sim.on_navdata_wakeup(self.t_us);
         self.run_to(self.t_us + 100_000);
         assert!(self.last().state.navdata_bootstrap());
-        self.send(&[Command::Config { key: "general:navdata_demo", value: if demo { "TRUE" } else { "FALSE" } }]);
+        self.send(&[Command::Config {
+            key: "general:navdata_demo",
+            value: if demo { "TRUE" } else { "FALSE" },
+        }]);
         self.run_to(self.t_us + 100_000);
         assert!(self.last().state.command_ack());
-        self.send(&[Command::Ctrl { mode: CtrlMode::ACK, arg: 0 }]);
+        self.send(&[Command::Ctrl {
+            mode: CtrlMode::ACK,
+            arg: 0,
+        }]);
         self.run_to(self.t_us + 100_000);
         assert!(!self.last().state.command_ack());
     }
 }
 
-const HOVER: Command<'static> = Command::Pcmd(Pcmd { flags: PcmdFlags::HOVER, roll: 0.0, pitch: 0.0, gaz: 0.0, yaw: 0.0 });
+const HOVER: Command<'static> = Command::Pcmd(Pcmd {
+    flags: PcmdFlags::HOVER,
+    roll: 0.0,
+    pitch: 0.0,
+    gaz: 0.0,
+    yaw: 0.0,
+});
 
 fn takeoff(c: &mut Client) {
     c.fly(6.0, &[Command::Ref(RefFlags::TAKEOFF), HOVER]);
@@ -120,9 +141,16 @@ fn demo_mode_is_15_hz_with_navdata_options_and_full_mode_is_200_hz_with_everythi
     let p = c.last();
     assert!(p.state.navdata_demo());
     let tags = p.tags.clone();
-    assert_eq!(tags, [0, 16], "default navdata_options = DEMO + VISION_DETECT");
+    assert_eq!(
+        tags,
+        [0, 16],
+        "default navdata_options = DEMO + VISION_DETECT"
+    );
     // navdata_options selects the options.
-    c.send(&[Command::Config { key: "general:navdata_options", value: &((1u32 << 0) | (1 << 2) | (1 << 10)).to_string() }]);
+    c.send(&[Command::Config {
+        key: "general:navdata_options",
+        value: &((1u32 << 0) | (1 << 2) | (1 << 10)).to_string(),
+    }]);
     c.fly(0.5, &[Command::Comwdg]);
     let tags = c.last().tags;
     assert_eq!(tags, [0, 2, 10]);
@@ -137,10 +165,17 @@ fn demo_mode_is_15_hz_with_navdata_options_and_full_mode_is_200_hz_with_everythi
     assert!(!p.state.navdata_demo());
     let tags = p.tags.clone();
     assert_eq!(tags, (0..=27).collect::<Vec<u16>>());
-    assert_eq!(c.packets.last().unwrap().len(), 1916, "the size of a real full packet");
+    assert_eq!(
+        c.packets.last().unwrap().len(),
+        1916,
+        "the size of a real full packet"
+    );
     // Sequence numbers increase by one, checksums verify (parse succeeded for every packet).
     for w in c.packets.windows(2) {
-        let (a, b) = (Navdata::parse(&w[0]).unwrap(), Navdata::parse(&w[1]).unwrap());
+        let (a, b) = (
+            Navdata::parse(&w[0]).unwrap(),
+            Navdata::parse(&w[1]).unwrap(),
+        );
         assert_eq!(b.sequence, a.sequence + 1);
     }
 }
@@ -159,7 +194,14 @@ fn takeoff_climbs_to_about_a_metre_and_hovers_then_lands() {
             states.push(d.control_state());
         }
     }
-    assert_eq!(states, [ControlState::Landed, ControlState::TransTakeoff, ControlState::Hovering]);
+    assert_eq!(
+        states,
+        [
+            ControlState::Landed,
+            ControlState::TransTakeoff,
+            ControlState::Hovering
+        ]
+    );
     let p = c.last();
     assert!(p.state.flying());
     let alt = p.demo().unwrap().altitude_mm;
@@ -167,11 +209,27 @@ fn takeoff_climbs_to_about_a_metre_and_hovers_then_lands() {
     let z = c.sim.truth().position_world_m[2];
     assert!((z - 1.0).abs() < 0.08, "{z}");
     // Progressive PCMD: FLYING; hover: HOVERING.
-    c.fly(1.0, &[Command::Ref(RefFlags::TAKEOFF), Command::Pcmd(Pcmd::progressive(0.0, -0.2, 0.0, 0.0))]);
-    assert_eq!(c.last().demo().unwrap().control_state(), ControlState::Flying);
-    assert!(c.sim.truth().position_world_m[0] > 0.1, "pitch -0.2 flies forward: {:?}", c.sim.truth());
+    c.fly(
+        1.0,
+        &[
+            Command::Ref(RefFlags::TAKEOFF),
+            Command::Pcmd(Pcmd::progressive(0.0, -0.2, 0.0, 0.0)),
+        ],
+    );
+    assert_eq!(
+        c.last().demo().unwrap().control_state(),
+        ControlState::Flying
+    );
+    assert!(
+        c.sim.truth().position_world_m[0] > 0.1,
+        "pitch -0.2 flies forward: {:?}",
+        c.sim.truth()
+    );
     c.fly(3.0, &[Command::Ref(RefFlags::TAKEOFF), HOVER]);
-    assert_eq!(c.last().demo().unwrap().control_state(), ControlState::Hovering);
+    assert_eq!(
+        c.last().demo().unwrap().control_state(),
+        ControlState::Hovering
+    );
     let v = c.sim.truth().velocity_world_m_s;
     assert!(v[0].abs() < 0.15, "hover damps the velocity: {v:?}");
     // Land.
@@ -193,11 +251,19 @@ fn takeoff_climbs_to_about_a_metre_and_hovers_then_lands() {
 fn pcmd_axes_follow_the_sdk_conventions() {
     // Each (roll, pitch, gaz, yaw) command moves the drone the documented way.
     let cases: [(Pcmd, fn(&host_sdk::sim::Truth) -> bool); 5] = [
-        (Pcmd::progressive(0.3, 0.0, 0.0, 0.0), |t| t.position_world_m[1] < -0.3), // right
-        (Pcmd::progressive(0.0, 0.3, 0.0, 0.0), |t| t.position_world_m[0] < -0.3), // backwards
-        (Pcmd::progressive(0.0, 0.0, 0.5, 0.0), |t| t.position_world_m[2] > 1.25), // up
-        (Pcmd::progressive(0.0, 0.0, -0.5, 0.0), |t| t.position_world_m[2] < 0.6), // down
-        (Pcmd::progressive(0.0, 0.0, 0.0, 0.5), |t| t.yaw_rad < -0.5),             // spin right
+        (Pcmd::progressive(0.3, 0.0, 0.0, 0.0), |t| {
+            t.position_world_m[1] < -0.3
+        }), // right
+        (Pcmd::progressive(0.0, 0.3, 0.0, 0.0), |t| {
+            t.position_world_m[0] < -0.3
+        }), // backwards
+        (Pcmd::progressive(0.0, 0.0, 0.5, 0.0), |t| {
+            t.position_world_m[2] > 1.25
+        }), // up
+        (Pcmd::progressive(0.0, 0.0, -0.5, 0.0), |t| {
+            t.position_world_m[2] < 0.6
+        }), // down
+        (Pcmd::progressive(0.0, 0.0, 0.0, 0.5), |t| t.yaw_rad < -0.5), // spin right
     ];
     for (p, ok) in cases {
         let mut c = Client::new(SimParams::default());
@@ -221,14 +287,22 @@ fn at_sequence_rules() {
     let before = c.sim.counters();
     // Lower than the last: ignored (a take-off that must not happen).
     let mut b = Batch::new();
-    b.push(&AtCommand { seq: 50, command: Command::Ref(RefFlags::TAKEOFF) }).unwrap();
+    b.push(&AtCommand {
+        seq: 50,
+        command: Command::Ref(RefFlags::TAKEOFF),
+    })
+    .unwrap();
     c.sim.on_at_datagram(c.t_us, b.as_bytes());
     c.run_to(c.t_us + 500_000);
     assert_eq!(c.sim.counters().stale, before.stale + 1);
     assert_eq!(c.sim.phase(), Phase::Landed);
     // Sequence 1 resets the counter: accepted.
     let mut b = Batch::new();
-    b.push(&AtCommand { seq: 1, command: Command::Ref(RefFlags::TAKEOFF) }).unwrap();
+    b.push(&AtCommand {
+        seq: 1,
+        command: Command::Ref(RefFlags::TAKEOFF),
+    })
+    .unwrap();
     c.sim.on_at_datagram(c.t_us, b.as_bytes());
     c.run_to(c.t_us + 100_000);
     assert_eq!(c.sim.phase(), Phase::TakingOff);
@@ -245,7 +319,11 @@ fn com_watchdog_bit_after_50_ms_and_landing_after_2_s() {
     assert!(!c.sim.truth().control_state.is_empty());
     let st = |c: &Client| c.last().state;
     // Within 50 ms of the last command, the bit is clear.
-    assert!(!st(&c).com_watchdog(), "bit set too early: {:?}", c.sim.counters());
+    assert!(
+        !st(&c).com_watchdog(),
+        "bit set too early: {:?}",
+        c.sim.counters()
+    );
     c.run_to(t0 + 120_000);
     assert!(st(&c).com_watchdog(), "bit not set after 120 ms of silence");
     // Still flying at 1.9 s, landing after 2 s.
@@ -271,7 +349,10 @@ fn emergency_toggles_on_the_rising_edge() {
     let p = c.last();
     assert!(p.state.emergency());
     assert!(!p.state.flying());
-    assert!(c.sim.truth().position_world_m[2] < 1e-6, "fell to the floor");
+    assert!(
+        c.sim.truth().position_world_m[2] < 1e-6,
+        "fell to the floor"
+    );
     // Take-off is refused in emergency.
     c.fly(1.0, &[Command::Ref(RefFlags::TAKEOFF)]);
     assert_eq!(c.sim.phase(), Phase::Emergency);
@@ -297,18 +378,29 @@ fn calib_yaws_360_degrees_in_flight_and_ftrim_on_the_ground() {
         c.fly(0.03, &[Command::Ref(RefFlags::TAKEOFF), HOVER]);
         let y = c.sim.truth().yaw_rad;
         let mut d = y - last;
-        if d > std::f64::consts::PI { d -= 2.0 * std::f64::consts::PI; }
-        if d < -std::f64::consts::PI { d += 2.0 * std::f64::consts::PI; }
+        if d > std::f64::consts::PI {
+            d -= 2.0 * std::f64::consts::PI;
+        }
+        if d < -std::f64::consts::PI {
+            d += 2.0 * std::f64::consts::PI;
+        }
         yaw_total += d;
         last = y;
     }
-    assert!((yaw_total.abs() - 2.0 * std::f64::consts::PI).abs() < 0.3, "yawed {yaw_total} rad");
+    assert!(
+        (yaw_total.abs() - 2.0 * std::f64::consts::PI).abs() < 0.3,
+        "yawed {yaw_total} rad"
+    );
     assert!(!c.last().state.magneto_needs_calib());
 }
 
 #[test]
 fn battery_drains_and_vbat_low_lands() {
-    let mut c = Client::new(SimParams { battery_percent: 25.0, battery_life_s: 120.0, ..SimParams::default() });
+    let mut c = Client::new(SimParams {
+        battery_percent: 25.0,
+        battery_life_s: 120.0,
+        ..SimParams::default()
+    });
     c.handshake(false);
     let v0 = c.last().raw_measures().unwrap().vbat_raw_mv;
     takeoff(&mut c);
@@ -335,9 +427,18 @@ fn ultrasound_reads_243_mm_on_the_ground_and_altitude_max_holds() {
     let p = c.last();
     assert_eq!(p.demo().unwrap().altitude_mm, 0);
     assert_eq!(p.raw_measures().unwrap().alt_temp_raw_mm, 243);
-    c.send(&[Command::Config { key: "control:altitude_max", value: "1500" }]);
+    c.send(&[Command::Config {
+        key: "control:altitude_max",
+        value: "1500",
+    }]);
     takeoff(&mut c);
-    c.fly(6.0, &[Command::Ref(RefFlags::TAKEOFF), Command::Pcmd(Pcmd::progressive(0.0, 0.0, 1.0, 0.0))]);
+    c.fly(
+        6.0,
+        &[
+            Command::Ref(RefFlags::TAKEOFF),
+            Command::Pcmd(Pcmd::progressive(0.0, 0.0, 1.0, 0.0)),
+        ],
+    );
     let z = c.sim.truth().position_world_m[2];
     assert!((1.4..=1.56).contains(&z), "altitude_max 1500 mm, z {z}");
 }
@@ -345,9 +446,15 @@ fn ultrasound_reads_243_mm_on_the_ground_and_altitude_max_holds() {
 #[test]
 fn config_dump_after_ctrl_4() {
     let mut c = Client::new(SimParams::default());
-    c.send(&[Command::Config { key: "control:euler_angle_max", value: "0.25" }]);
+    c.send(&[Command::Config {
+        key: "control:euler_angle_max",
+        value: "0.25",
+    }]);
     assert!(c.sim.take_config_dump().is_none());
-    c.send(&[Command::Ctrl { mode: CtrlMode::CFG_GET, arg: 0 }]);
+    c.send(&[Command::Ctrl {
+        mode: CtrlMode::CFG_GET,
+        arg: 0,
+    }]);
     let dump = c.sim.take_config_dump().unwrap();
     assert_eq!(dump.last(), Some(&0));
     let text = std::str::from_utf8(&dump[..dump.len() - 1]).unwrap();
@@ -359,7 +466,8 @@ fn config_dump_after_ctrl_4() {
 #[test]
 fn malformed_commands_are_counted_not_fatal() {
     let mut c = Client::new(SimParams::default());
-    c.sim.on_at_datagram(0, b"AT*REF=1\rgarbage\rAT*PCMD=2,1,x,0,0,0\rAT*COMWDG=3\r");
+    c.sim
+        .on_at_datagram(0, b"AT*REF=1\rgarbage\rAT*PCMD=2,1,x,0,0,0\rAT*COMWDG=3\r");
     let k = c.sim.counters();
     assert_eq!(k.malformed, 3);
     assert_eq!(k.at_commands, 1);
@@ -370,10 +478,24 @@ fn malformed_commands_are_counted_not_fatal() {
 #[test]
 fn same_seed_same_inputs_give_byte_identical_navdata() {
     let run = |seed: u64| {
-        let mut c = Client::new(SimParams { seed, wind: Some(host_sdk::sim::Wind { mean_world_m_s: [0.3, 0.0, 0.0], gust_sigma_m_s: 0.5, gust_tau_s: 2.0 }), ..SimParams::default() });
+        let mut c = Client::new(SimParams {
+            seed,
+            wind: Some(host_sdk::sim::Wind {
+                mean_world_m_s: [0.3, 0.0, 0.0],
+                gust_sigma_m_s: 0.5,
+                gust_tau_s: 2.0,
+            }),
+            ..SimParams::default()
+        });
         c.handshake(false);
         takeoff(&mut c);
-        c.fly(3.0, &[Command::Ref(RefFlags::TAKEOFF), Command::Pcmd(Pcmd::progressive(0.1, -0.1, 0.1, 0.2))]);
+        c.fly(
+            3.0,
+            &[
+                Command::Ref(RefFlags::TAKEOFF),
+                Command::Pcmd(Pcmd::progressive(0.1, -0.1, 0.1, 0.2)),
+            ],
+        );
         c.packets
     };
     let a = run(42);
