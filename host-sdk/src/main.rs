@@ -329,7 +329,7 @@ fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
             t.await.context("simulator task")??;
         }
         for (k, mut t) in truths.into_iter().enumerate() {
-            if let Some((truth, c)) = t.borrow_and_update().clone() {
+            if let Some((truth, c)) = *t.borrow_and_update() {
                 eprintln!(
                     "drone {k}: {} at ({:.2}, {:.2}, {:.2}) m, battery {:.0} %; {} AT commands, {} stale, {} malformed, {} navdata packets",
                     truth.control_state, truth.position_world_m[0], truth.position_world_m[1], truth.position_world_m[2],

@@ -250,7 +250,8 @@ fn takeoff_climbs_to_about_a_metre_and_hovers_then_lands() {
 #[test]
 fn pcmd_axes_follow_the_sdk_conventions() {
     // Each (roll, pitch, gaz, yaw) command moves the drone the documented way.
-    let cases: [(Pcmd, fn(&host_sdk::sim::Truth) -> bool); 5] = [
+    type Check = fn(&host_sdk::sim::Truth) -> bool;
+    let cases: [(Pcmd, Check); 5] = [
         (Pcmd::progressive(0.3, 0.0, 0.0, 0.0), |t| {
             t.position_world_m[1] < -0.3
         }), // right

@@ -606,7 +606,7 @@ impl SimDrone {
     fn state_word(&self) -> DroneState {
         let silent = self
             .last_at_us
-            .map_or(true, |t| self.t_us.saturating_sub(t) > COM_WATCHDOG_BIT_US);
+            .is_none_or(|t| self.t_us.saturating_sub(t) > COM_WATCHDOG_BIT_US);
         let base = DroneState::ALTITUDE
             | DroneState::PIC_VERSION
             | DroneState::ATCODEC_THREAD_ON
