@@ -505,3 +505,24 @@ fn same_seed_same_inputs_give_byte_identical_navdata() {
     assert_eq!(a, b);
     assert_ne!(a, run(43));
 }
+
+/// Regression: a caller polling every 33 ms used to get one full packet per poll (30 Hz
+/// instead of 200 Hz) because the simulator resynchronised instead of catching up.
+#[test]
+fn coarse_polling_gets_every_packet() {
+    let mut sim = SimDrone::new(SimParams::default());
+    sim.on_navdata_wakeup(0);
+    sim.on_at_datagram(0, b"AT*CONFIG=1,\"general:navdata_demo\",\"FALSE\"\r");
+    let mut out = vec![0u8; 4096];
+    let mut seqs = Vec::new();
+    for k in 1..=30u64 {
+        let t = k * 33_333; // up to 0.99999 s
+        sim.on_at_datagram(t, format!("AT*COMWDG={}\r", k + 1).as_bytes());
+        while let Some(n) = sim.poll_navdata(t, &mut out) {
+            seqs.push(Navdata::parse(&out[..n]).unwrap().sequence);
+        }
+    }
+    // One packet every 5 ms from t = 0: 200 in [0, 1 s).
+    assert_eq!(seqs.len(), 200, "{} packets in 1 s", seqs.len());
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1));
+}

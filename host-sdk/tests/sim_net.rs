@@ -31,7 +31,12 @@ impl Sim {
         let _ = self.0.kill();
         let _ = self.0.wait();
         let mut log = String::new();
-        self.0.stderr.take().unwrap().read_to_string(&mut log).unwrap();
+        self.0
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut log)
+            .unwrap();
         log
     }
 }
@@ -39,7 +44,11 @@ impl Sim {
 fn send(at: &UdpSocket, to: &str, seq: &mut Sequencer, cmds: &[Command<'_>]) {
     let mut b = Batch::new();
     for c in cmds {
-        b.push(&AtCommand { seq: seq.next(), command: *c }).unwrap();
+        b.push(&AtCommand {
+            seq: seq.next(),
+            command: *c,
+        })
+        .unwrap();
     }
     at.send_to(b.as_bytes(), to).unwrap();
 }
@@ -57,13 +66,18 @@ fn three_drones_on_aliases_with_ground_truth() {
     for k in 0..3 {
         let s = UdpSocket::bind("127.0.0.1:0").unwrap();
         s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
-        s.send_to(b"truth", format!("127.0.0.{}:5560", 31 + k)).unwrap();
+        s.send_to(b"truth", format!("127.0.0.{}:5560", 31 + k))
+            .unwrap();
         subs.push(s);
     }
     // Each drone reports its own start position.
     for (k, s) in subs.iter().enumerate() {
         let t = truth(s);
-        assert_eq!(t["position_world_m"][0].as_f64().unwrap(), 2.0 * k as f64, "{t}");
+        assert_eq!(
+            t["position_world_m"][0].as_f64().unwrap(),
+            2.0 * k as f64,
+            "{t}"
+        );
         assert_eq!(t["control_state"], "LANDED");
     }
     // Take off drone 1 only; the others stay on the floor.
@@ -71,7 +85,12 @@ fn three_drones_on_aliases_with_ground_truth() {
     let mut seq = Sequencer::new();
     let start = Instant::now();
     while start.elapsed() < Duration::from_secs(5) {
-        send(&at, "127.0.0.32:5556", &mut seq, &[Command::Ref(RefFlags::TAKEOFF)]);
+        send(
+            &at,
+            "127.0.0.32:5556",
+            &mut seq,
+            &[Command::Ref(RefFlags::TAKEOFF)],
+        );
         std::thread::sleep(Duration::from_millis(30));
     }
     // Drop what queued up (a full socket buffer keeps the oldest samples), then read a fresh one.
@@ -82,7 +101,10 @@ fn three_drones_on_aliases_with_ground_truth() {
         s.set_nonblocking(false).unwrap();
         truth(s)
     };
-    let z: Vec<f64> = subs.iter().map(|s| latest(s)["position_world_m"][2].as_f64().unwrap()).collect();
+    let z: Vec<f64> = subs
+        .iter()
+        .map(|s| latest(s)["position_world_m"][2].as_f64().unwrap())
+        .collect();
     assert!(z[0] == 0.0 && z[2] == 0.0, "{z:?}");
     assert!((z[1] - 1.0).abs() < 0.1, "{z:?} {}", sim.stop());
     // Truth comes at 100 Hz of simulated time.
@@ -94,7 +116,10 @@ fn three_drones_on_aliases_with_ground_truth() {
     let b = truth(s)["t_s"].as_f64().unwrap();
     assert!(((b - a) - 0.5).abs() < 0.05, "{a} -> {b}");
     let log = sim.stop();
-    assert!(log.contains("drone 2: navdata udp 127.0.0.33:5554"), "{log}");
+    assert!(
+        log.contains("drone 2: navdata udp 127.0.0.33:5554"),
+        "{log}"
+    );
 }
 
 #[test]
@@ -105,7 +130,21 @@ fn config_dump_over_tcp_5559_and_video_port() {
     let _video = TcpStream::connect("127.0.0.41:5555").unwrap();
     let at = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut seq = Sequencer::new();
-    send(&at, "127.0.0.41:5556", &mut seq, &[Command::Config { key: "control:altitude_max", value: "2500" }, Command::Ctrl { mode: CtrlMode::CFG_GET, arg: 0 }]);
+    send(
+        &at,
+        "127.0.0.41:5556",
+        &mut seq,
+        &[
+            Command::Config {
+                key: "control:altitude_max",
+                value: "2500",
+            },
+            Command::Ctrl {
+                mode: CtrlMode::CFG_GET,
+                arg: 0,
+            },
+        ],
+    );
     let mut dump = Vec::new();
     let mut buf = [0u8; 4096];
     while !dump.ends_with(&[0]) {
@@ -114,9 +153,16 @@ fn config_dump_over_tcp_5559_and_video_port() {
         dump.extend_from_slice(&buf[..n]);
     }
     let text = String::from_utf8(dump[..dump.len() - 1].to_vec()).unwrap();
-    let settings: Vec<_> = navdata::config::parse_dump(&text).map(Result::unwrap).collect();
+    let settings: Vec<_> = navdata::config::parse_dump(&text)
+        .map(Result::unwrap)
+        .collect();
     assert!(settings.len() > 85);
-    let get = |s: &str, n: &str| settings.iter().find(|x| x.section == s && x.name == n).map(|x| x.value);
+    let get = |s: &str, n: &str| {
+        settings
+            .iter()
+            .find(|x| x.section == s && x.name == n)
+            .map(|x| x.value)
+    };
     assert_eq!(get("control", "altitude_max"), Some("2500"));
     assert_eq!(get("control", "euler_angle_max"), Some("2.0943952e-01"));
     assert_eq!(get("general", "com_watchdog"), Some("2"));
@@ -129,7 +175,13 @@ fn config_dump_over_tcp_5559_and_video_port() {
 fn malformed_datagrams_are_counted_logged_and_survived() {
     let sim = Sim::start(&["--ip", "127.0.0.51"]);
     let at = UdpSocket::bind("127.0.0.1:0").unwrap();
-    for junk in [&b"AT*REF=1\r"[..], b"hello", &[0xffu8; 1500], b"AT*PCMD=2,1,0,0,0\r", b"\r\r\r"] {
+    for junk in [
+        &b"AT*REF=1\r"[..],
+        b"hello",
+        &[0xffu8; 1500],
+        b"AT*PCMD=2,1,0,0,0\r",
+        b"\r\r\r",
+    ] {
         at.send_to(junk, "127.0.0.51:5556").unwrap();
     }
     let nav = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -142,6 +194,9 @@ fn malformed_datagrams_are_counted_logged_and_survived() {
     let p = navdata::Navdata::parse(&buf[..n]).unwrap();
     assert!(p.state.navdata_bootstrap());
     let log = sim.stop();
-    let malformed = log.lines().filter(|l| l.contains("malformed AT command")).count();
+    let malformed = log
+        .lines()
+        .filter(|l| l.contains("malformed AT command"))
+        .count();
     assert_eq!(malformed, 4, "{log}");
 }

@@ -625,24 +625,26 @@ impl SimDrone {
             .with(DroneState::EMERGENCY, self.phase == Phase::Emergency)
     }
 
-    /// If a navdata packet is due at `now_us`, writes it into `out` and returns its length.
-    /// `out` must hold [`navdata::packet::MAX_PACKET_LEN`] bytes.
+    /// If a navdata packet is due at `now_us`, writes it into `out` and returns its length;
+    /// call again until it returns `None` (a caller polling coarsely gets every packet that fell
+    /// due, each built at its scheduled time). `out` must hold
+    /// [`navdata::packet::MAX_PACKET_LEN`] bytes.
     pub fn poll_navdata(&mut self, now_us: u64, out: &mut [u8]) -> Option<usize> {
-        self.advance(now_us);
         if !self.streaming || now_us < self.next_nav_us {
+            self.advance(now_us);
             return None;
         }
+        // A host stalled for over a second drops the backlog instead of bursting it.
+        if now_us - self.next_nav_us > 1_000_000 {
+            self.next_nav_us = now_us;
+        }
+        self.advance(self.next_nav_us);
         let period = if self.bootstrap || self.demo {
             DEMO_PERIOD_US
         } else {
             FULL_PERIOD_US
         };
-        // Keep the cadence; if far behind (a stalled host), resynchronise instead of bursting.
-        self.next_nav_us = if now_us - self.next_nav_us > 4 * period {
-            now_us + period
-        } else {
-            self.next_nav_us + period
-        };
+        self.next_nav_us += period;
         self.nav_seq = self.nav_seq.wrapping_add(1);
         let n = self.build_navdata(out)?;
         self.counters.navdata_sent += 1;
