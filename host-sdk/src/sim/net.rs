@@ -174,11 +174,11 @@ pub async fn run(
             }
             r = nav.recv_from(&mut rx_nav) => {
                 if let Ok((_, from)) = r {
+                    drone.on_navdata_wakeup(clock.now_us());
                     if nav_client != Some(from) {
-                        log(format!("[{tag} {:8.3} s] navdata to {from}", clock.now_us() as f64 * 1e-6));
+                        log(format!("[{tag} {:8.3} s] navdata to {from}", drone.now_us() as f64 * 1e-6));
                     }
                     nav_client = Some(from);
-                    drone.on_navdata_wakeup(clock.now_us());
                 }
             }
             r = at.recv_from(&mut rx_at) => {
