@@ -1,8 +1,36 @@
-//! ADIS onboard firmware.
+//! # drone-fw: the ADIS onboard firmware
 //!
-//! The flight core, the `Controller` trait and the `adis-fw` binary arrive with
-//! issue 4; this crate exists now so the workspace has its final shape.
-#![no_std]
+//! The flight core ([`core::FlightCore`]), the [`controller::Controller`] SDK, the height
+//! correction of paper eq. 8 ([`height`]) and the compiled-in controllers ([`registry`],
+//! [`examples`]); the `adis-fw` binary wires them to sockets, a clock and the telnet console.
+//! The same core runs on the drone, in `adis fly` on a host, and in the simulator tests.
+//!
+//! ## Writing a controller
+//! ```no_run
+//! use drone_fw::controller::*;
+//!
+//! struct Still;
+//! impl Controller for Still {
+//!     fn name(&self) -> &'static str { "still" }
+//!     fn update(&mut self, _t: Tick, _s: &State, _sp: &Setpoint, _p: &Params, d: &mut Debug) -> Command {
+//!         d.publish("answer", 42.0);
+//!         Command::Hover
+//!     }
+//! }
+//! ```
+//! then add one line to `examples/controllers.rs`'s `register_all`. Axes and units: see
+//! [`controller`].
 #![forbid(unsafe_code)]
+
+pub mod console;
+pub mod controller;
+pub mod core;
+pub mod height;
+pub mod registry;
+pub mod stats;
+
+/// The example controllers of `examples/` (compiled in: `start hover`, `start pid`, ...).
+#[path = "../../examples/controllers.rs"]
+pub mod examples;
 
 pub use navdata;

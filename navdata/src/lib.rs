@@ -50,6 +50,7 @@ mod bytes;
 pub mod capture;
 pub mod config;
 mod error;
+pub mod link;
 pub mod options;
 pub mod packet;
 pub mod si;

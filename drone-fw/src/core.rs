@@ -1,0 +1,698 @@
+//! The flight core: every decision of the firmware, sans-IO.
+//!
+//! The `adis-fw` binary (and `adis fly` on a host, and the simulator tests) feed it navdata
+//! packets, verified position fixes, host commands and the time, and send what [`FlightCore::poll`]
+//! returns: AT commands for `program.elf`, a wake-up datagram for its navdata port, telemetry
+//! for the host. It never reads a clock or touches a socket, so a test runs exactly the loop the
+//! drone runs.
+//!
+//! ```text
+//! navdata (5554) --on_navdata-->  +------------+ --poll--> AT batch (5556), wake-up (5554)
+//! fixes (link)   --on_fix------>  | FlightCore | --poll--> telemetry (link)
+//! commands       --on_action--->  +------------+ <-- 30 Hz deadlines (no drift)
+//! ```
+//!
+//! Failsafes (each reported in telemetry): while a controller runs, a fix older than 500 ms
+//! means hover in place and older than 2 s means land; navdata silent 500 ms means re-request
+//! it (wake-up and configuration again), 2 s means land; battery below the threshold means
+//! land; a NaN, infinite or out-of-range controller command means hover for that tick. An
+//! emergency request goes out in the very next poll, whatever else is happening.
+
+use crate::controller::{
+    to_pcmd, Command as CtlCommand, Controller, Debug, Limits, Params, Phase, Setpoint, State, Tick,
+};
+use crate::height;
+use crate::registry::Registry;
+use crate::stats::LoopStats;
+use navdata::at::{AtCommand, Batch, Command, CtrlMode, Pcmd, PcmdFlags, RefFlags, Sequencer};
+use navdata::link::{AckResult, Action, Failsafe, FlightPhase, MarkerFix, RejectReason, Telemetry};
+use navdata::options::ControlState;
+use navdata::si::{self, AttitudeFlu};
+use navdata::{DroneState, Navdata};
+
+/// Microseconds on the caller's monotonic clock.
+pub type Micros = u64;
+
+/// The core's configuration (from the firmware's config file).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoreConfig {
+    /// This drone's id in telemetry.
+    pub drone_id: u16,
+    /// Marker ids this drone carries; fixes for other ids are ignored.
+    pub marker_ids: heapless::Vec<u16, 8>,
+    /// Height of the marker above the altimeter's zero, m.
+    pub marker_height_m: f32,
+    /// Added to the drone's yaw to get the world yaw, rad.
+    pub yaw_offset_rad: f32,
+    /// Command limits (the drone's euler_angle_max, control_vz_max, control_yaw).
+    pub limits: Limits,
+    /// Ask for full 200 Hz navdata (else 15 Hz demo).
+    pub full_navdata: bool,
+    /// Loop period, us (33 333: 30 Hz).
+    pub tick_us: Micros,
+    /// Fix age beyond which a running controller is replaced by hover, us.
+    pub fix_hover_after_us: Micros,
+    /// Fix age beyond which the drone lands, us.
+    pub fix_land_after_us: Micros,
+    /// Navdata silence after which it is re-requested, us.
+    pub navdata_rerequest_after_us: Micros,
+    /// Navdata silence after which the drone lands, us.
+    pub navdata_land_after_us: Micros,
+    /// Battery charge below which the drone lands, percent.
+    pub battery_land_percent: f32,
+    /// Telemetry every this many ticks (3: 10 Hz).
+    pub telemetry_every: u32,
+}
+
+impl Default for CoreConfig {
+    fn default() -> Self {
+        CoreConfig {
+            drone_id: 1,
+            marker_ids: heapless::Vec::from_slice(&[1]).unwrap_or_default(),
+            marker_height_m: 0.0,
+            yaw_offset_rad: 0.0,
+            limits: Limits::default(),
+            full_navdata: true,
+            tick_us: 33_333,
+            fix_hover_after_us: 500_000,
+            fix_land_after_us: 2_000_000,
+            navdata_rerequest_after_us: 500_000,
+            navdata_land_after_us: 2_000_000,
+            battery_land_percent: 10.0,
+            telemetry_every: 3,
+        }
+    }
+}
+
+/// The navdata handshake with `program.elf`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkState {
+    /// No navdata yet: send wake-ups.
+    Waiting,
+    /// Navdata arrives in bootstrap mode (or was lost): send the navdata_demo configuration.
+    Configuring,
+    /// The drone acknowledged: send AT*CTRL=5 until the ack bit clears.
+    Acking,
+    /// Configured navdata flows.
+    Streaming,
+}
+
+/// What one poll asks the binary to send.
+#[derive(Debug, Clone, Default)]
+pub struct Output {
+    /// AT commands for the drone's port 5556 (empty: send nothing).
+    pub at: Batch,
+    /// Send a wake-up datagram (`01 00 00 00`) to the drone's port 5554.
+    pub wakeup: bool,
+    /// Telemetry for the host.
+    pub telemetry: Option<Telemetry>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Fix {
+    position_world_m: [f32; 3],
+    velocity_world_m_s: [f32; 3],
+    t_us: Micros,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct NavSnapshot {
+    state: DroneState,
+    control: ControlState,
+    altitude_m: f32,
+    attitude: AttitudeFlu,
+    velocity_body_m_s: [f32; 3],
+    battery_percent: f32,
+}
+
+/// Counters of what the core saw.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CoreCounters {
+    /// Navdata packets taken in.
+    pub navdata: u64,
+    /// Fixes used.
+    pub fixes: u64,
+    /// Fixes for another drone's markers.
+    pub fixes_foreign: u64,
+    /// Fixes that could not be height-corrected.
+    pub fixes_rejected: u64,
+    /// Controller commands refused (NaN, infinite, out of range).
+    pub controller_faults: u64,
+    /// Navdata re-requests.
+    pub rerequests: u64,
+}
+
+/// The flight core.
+pub struct FlightCore {
+    cfg: CoreConfig,
+    registry: Registry,
+    seq: Sequencer,
+    link: LinkState,
+    last_nav_us: Option<Micros>,
+    link_since_us: Micros,
+    nav: Option<NavSnapshot>,
+    fix: Option<Fix>,
+    want_fly: bool,
+    emergency_since: Option<(Micros, bool)>,
+    trim: bool,
+    controller: Option<Box<dyn Controller>>,
+    controller_ticks: u64,
+    setpoint: Setpoint,
+    params: Params,
+    debug: Debug,
+    failsafe: Failsafe,
+    next_tick_us: Micros,
+    ticks: u64,
+    stats: LoopStats,
+    counters: CoreCounters,
+}
+
+impl core::fmt::Debug for FlightCore {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("FlightCore")
+            .field("link", &self.link)
+            .field("phase", &self.phase())
+            .field("controller", &self.controller_name())
+            .field("failsafe", &self.failsafe)
+            .finish_non_exhaustive()
+    }
+}
+
+fn flight_phase(p: Phase) -> FlightPhase {
+    match p {
+        Phase::Landed => FlightPhase::Landed,
+        Phase::TakingOff => FlightPhase::TakingOff,
+        Phase::Flying => FlightPhase::Flying,
+        Phase::Landing => FlightPhase::Landing,
+        Phase::Emergency => FlightPhase::Emergency,
+    }
+}
+
+impl FlightCore {
+    /// A core whose first tick is at `now`.
+    pub fn new(cfg: CoreConfig, registry: Registry, now: Micros) -> Self {
+        FlightCore {
+            cfg,
+            registry,
+            seq: Sequencer::new(),
+            link: LinkState::Waiting,
+            last_nav_us: None,
+            link_since_us: now,
+            nav: None,
+            fix: None,
+            want_fly: false,
+            emergency_since: None,
+            trim: false,
+            controller: None,
+            controller_ticks: 0,
+            setpoint: Setpoint {
+                position_world_m: [0.0, 0.0, 1.0],
+                yaw_rad: 0.0,
+            },
+            params: Params::default(),
+            debug: Debug::default(),
+            failsafe: Failsafe::None,
+            next_tick_us: now,
+            ticks: 0,
+            stats: LoopStats::default(),
+            counters: CoreCounters::default(),
+        }
+    }
+
+    /// The navdata handshake state.
+    pub fn link_state(&self) -> LinkState {
+        self.link
+    }
+
+    /// The active failsafe.
+    pub fn failsafe(&self) -> Failsafe {
+        self.failsafe
+    }
+
+    /// The running controller's name.
+    pub fn controller_name(&self) -> Option<&'static str> {
+        self.controller.as_ref().map(|c| c.name())
+    }
+
+    /// The compiled-in controllers.
+    pub fn registry(&self) -> &Registry {
+        &self.registry
+    }
+
+    /// Loop timing statistics.
+    pub fn stats(&self) -> &LoopStats {
+        &self.stats
+    }
+
+    /// Counters.
+    pub fn counters(&self) -> CoreCounters {
+        self.counters
+    }
+
+    /// The parameters set from the host.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// The current set-point.
+    pub fn setpoint(&self) -> Setpoint {
+        self.setpoint
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CoreConfig {
+        &self.cfg
+    }
+
+    /// The flight phase from the drone's control state (landed before any navdata).
+    pub fn phase(&self) -> Phase {
+        let Some(n) = self.nav else {
+            return Phase::Landed;
+        };
+        if n.state.emergency() {
+            return Phase::Emergency;
+        }
+        match n.control {
+            ControlState::TransTakeoff => Phase::TakingOff,
+            ControlState::Flying
+            | ControlState::Hovering
+            | ControlState::TransGotofix
+            | ControlState::TransLooping => Phase::Flying,
+            ControlState::TransLanding => Phase::Landing,
+            _ if n.state.flying() => Phase::Flying,
+            _ => Phase::Landed,
+        }
+    }
+
+    /// When the next tick is due.
+    pub fn next_deadline(&self) -> Micros {
+        match self.emergency_since {
+            Some((t, _)) if t >= self.next_tick_us.saturating_sub(self.cfg.tick_us) => {
+                self.next_tick_us
+            }
+            _ => self.next_tick_us,
+        }
+    }
+
+    /// A navdata packet from `program.elf`.
+    pub fn on_navdata(&mut self, now: Micros, nav: &Navdata<'_>) {
+        self.counters.navdata += 1;
+        self.last_nav_us = Some(now);
+        let st = nav.state;
+        let prev = self.nav;
+        let mut snap = prev.unwrap_or(NavSnapshot {
+            state: st,
+            control: ControlState::Landed,
+            altitude_m: 0.0,
+            attitude: AttitudeFlu::default(),
+            velocity_body_m_s: [0.0; 3],
+            battery_percent: 100.0,
+        });
+        snap.state = st;
+        if let Some(d) = nav.demo() {
+            let s = si::demo(d);
+            snap.control = d.control_state();
+            snap.altitude_m = s.altitude_m;
+            snap.attitude = s.attitude;
+            snap.velocity_body_m_s = s.velocity_body_flu_m_s;
+            snap.battery_percent = s.battery_percent;
+        }
+        self.nav = Some(snap);
+        // The handshake.
+        self.link = match self.link {
+            _ if st.navdata_bootstrap() => LinkState::Configuring,
+            LinkState::Waiting => {
+                if self.demo_mode_matches(st) {
+                    LinkState::Streaming
+                } else {
+                    LinkState::Configuring
+                }
+            }
+            LinkState::Configuring if st.command_ack() => LinkState::Acking,
+            LinkState::Acking if !st.command_ack() => LinkState::Streaming,
+            l => l,
+        };
+        if let Some((_, was)) = self.emergency_since {
+            if st.emergency() != was {
+                self.emergency_since = None; // the toggle took effect
+            }
+        }
+        if matches!(self.failsafe, Failsafe::NavdataStaleRerequest) {
+            self.failsafe = Failsafe::None;
+        }
+    }
+
+    fn demo_mode_matches(&self, st: DroneState) -> bool {
+        st.navdata_demo() != self.cfg.full_navdata
+    }
+
+    /// A verified position fix for one marker (from the localization server).
+    pub fn on_fix(&mut self, now: Micros, fix: &MarkerFix) {
+        if !self.cfg.marker_ids.contains(&fix.marker_id) {
+            self.counters.fixes_foreign += 1;
+            return;
+        }
+        let altitude = self.nav.map_or(0.0, |n| n.altitude_m);
+        let h = altitude + self.cfg.marker_height_m;
+        let p1 = [fix.position_world_m[0], fix.position_world_m[1]];
+        match height::correct(p1, h, fix.camera_height_m, fix.camera_floor_point_m) {
+            Ok([x, y]) => {
+                self.counters.fixes += 1;
+                self.fix = Some(Fix {
+                    position_world_m: [x, y, altitude],
+                    velocity_world_m_s: fix.velocity_world_m_s,
+                    t_us: now,
+                });
+                if matches!(self.failsafe, Failsafe::FixStaleHover) {
+                    self.failsafe = Failsafe::None;
+                }
+            }
+            Err(_) => self.counters.fixes_rejected += 1,
+        }
+    }
+
+    /// A command from the host or the console; the answer goes back to its sender.
+    pub fn on_action(&mut self, now: Micros, action: &Action) -> AckResult {
+        let phase = self.phase();
+        match action {
+            Action::Emergency => {
+                let was = self.nav.is_some_and(|n| n.state.emergency());
+                self.emergency_since = Some((now, was));
+                self.want_fly = false;
+                self.next_tick_us = self.next_tick_us.min(now);
+                AckResult::Ok
+            }
+            Action::Takeoff => {
+                if phase != Phase::Landed {
+                    return AckResult::Rejected(RejectReason::NotLanded);
+                }
+                if self.link != LinkState::Streaming {
+                    return AckResult::Rejected(RejectReason::Busy);
+                }
+                self.want_fly = true;
+                if matches!(
+                    self.failsafe,
+                    Failsafe::BatteryLowLanding
+                        | Failsafe::FixLostLanding
+                        | Failsafe::NavdataLostLanding
+                ) {
+                    self.failsafe = Failsafe::None;
+                }
+                AckResult::Ok
+            }
+            Action::Land => {
+                self.want_fly = false;
+                AckResult::Ok
+            }
+            Action::StartController { name } => match self.registry.create(name) {
+                Some(mut c) => {
+                    c.reset(&self.state(now));
+                    self.controller = Some(c);
+                    self.controller_ticks = 0;
+                    AckResult::Ok
+                }
+                None => AckResult::Rejected(RejectReason::UnknownController),
+            },
+            Action::StopController => {
+                self.controller = None;
+                self.debug.clear();
+                AckResult::Ok
+            }
+            Action::SetSetpoint {
+                position_world_m,
+                yaw_rad,
+            } => {
+                if !(position_world_m.iter().all(|v| v.is_finite()) && yaw_rad.is_finite()) {
+                    return AckResult::Rejected(RejectReason::BadValue);
+                }
+                self.setpoint = Setpoint {
+                    position_world_m: *position_world_m,
+                    yaw_rad: *yaw_rad,
+                };
+                AckResult::Ok
+            }
+            Action::SetParam { name, value } => {
+                if !value.is_finite() {
+                    return AckResult::Rejected(RejectReason::BadValue);
+                }
+                if self.params.set(name, *value) {
+                    AckResult::Ok
+                } else {
+                    AckResult::Rejected(RejectReason::UnknownParam)
+                }
+            }
+            Action::Trim => {
+                if phase != Phase::Landed {
+                    return AckResult::Rejected(RejectReason::NotLanded);
+                }
+                self.trim = true;
+                AckResult::Ok
+            }
+        }
+    }
+
+    /// What a controller would see now.
+    pub fn state(&self, now: Micros) -> State {
+        let n = self.nav;
+        let mut attitude = n.map_or(AttitudeFlu::default(), |n| n.attitude);
+        attitude.yaw_rad = si::wrap_pi(attitude.yaw_rad + self.cfg.yaw_offset_rad);
+        let vb = n.map_or([0.0; 3], |n| n.velocity_body_m_s);
+        let (sy, cy) = (libm::sinf(attitude.yaw_rad), libm::cosf(attitude.yaw_rad));
+        let v_rot = [cy * vb[0] - sy * vb[1], sy * vb[0] + cy * vb[1], vb[2]];
+        let fresh = self
+            .fix
+            .filter(|f| now.saturating_sub(f.t_us) <= self.cfg.fix_hover_after_us);
+        State {
+            position_world_m: self.fix.map(|f| f.position_world_m),
+            fix_age_s: self
+                .fix
+                .map_or(f32::INFINITY, |f| now.saturating_sub(f.t_us) as f32 * 1e-6),
+            velocity_world_m_s: match fresh {
+                Some(f) if f.velocity_world_m_s.iter().all(|v| v.is_finite()) => {
+                    [f.velocity_world_m_s[0], f.velocity_world_m_s[1], vb[2]]
+                }
+                _ => v_rot,
+            },
+            velocity_body_m_s: vb,
+            attitude,
+            altitude_m: n.map_or(0.0, |n| n.altitude_m),
+            battery_percent: n.map_or(0.0, |n| n.battery_percent),
+            phase: self.phase(),
+            limits: self.cfg.limits,
+        }
+    }
+
+    fn push(&mut self, out: &mut Output, command: Command<'_>) {
+        let _ = out.at.push(&AtCommand {
+            seq: self.seq.next(),
+            command,
+        });
+    }
+
+    /// Runs the tick due at `now` (if any) and returns what to send. Call it at
+    /// [`FlightCore::next_deadline`], and right after [`FlightCore::on_action`] (an emergency
+    /// goes out at once).
+    pub fn poll(&mut self, now: Micros) -> Output {
+        let mut out = Output::default();
+        let emergency_now = self
+            .emergency_since
+            .is_some_and(|(t, _)| t + self.cfg.tick_us > now);
+        if now < self.next_tick_us && !emergency_now {
+            return out;
+        }
+        // Deadline scheduling on a fixed grid: late ticks do not shift later ones.
+        let deadline = self.next_tick_us;
+        if now >= deadline {
+            self.stats.record(now, deadline);
+            let behind = (now - deadline) / self.cfg.tick_us;
+            if behind > 0 {
+                self.stats.overruns += behind;
+            }
+            self.next_tick_us = deadline + (behind + 1) * self.cfg.tick_us;
+            self.ticks += 1;
+        }
+        let phase = self.phase();
+        let silent = now.saturating_sub(self.last_nav_us.unwrap_or(self.link_since_us));
+
+        // Navdata handshake and watchdog.
+        match self.link {
+            LinkState::Waiting => {
+                out.wakeup = self.ticks % 6 == 1 || self.ticks == 1;
+            }
+            LinkState::Configuring => {
+                if self.ticks % 3 == 0 {
+                    let value = if self.cfg.full_navdata {
+                        "FALSE"
+                    } else {
+                        "TRUE"
+                    };
+                    self.push(
+                        &mut out,
+                        Command::Config {
+                            key: "general:navdata_demo",
+                            value,
+                        },
+                    );
+                }
+            }
+            LinkState::Acking => self.push(
+                &mut out,
+                Command::Ctrl {
+                    mode: CtrlMode::ACK,
+                    arg: 0,
+                },
+            ),
+            LinkState::Streaming => {}
+        }
+        if self.last_nav_us.is_some() && silent > self.cfg.navdata_rerequest_after_us {
+            if self.ticks % 6 == 0 {
+                out.wakeup = true;
+                self.counters.rerequests += 1;
+            }
+            if self.failsafe == Failsafe::None {
+                self.failsafe = Failsafe::NavdataStaleRerequest;
+            }
+            if silent > self.cfg.navdata_land_after_us && self.want_fly {
+                self.want_fly = false;
+                self.failsafe = Failsafe::NavdataLostLanding;
+            }
+        }
+
+        // Battery.
+        let airborne = matches!(phase, Phase::TakingOff | Phase::Flying);
+        if airborne
+            && self
+                .nav
+                .is_some_and(|n| n.battery_percent < self.cfg.battery_land_percent)
+        {
+            self.want_fly = false;
+            self.failsafe = Failsafe::BatteryLowLanding;
+        }
+
+        // The control law.
+        let mut pcmd = Pcmd::hover();
+        if phase == Phase::Flying && self.want_fly {
+            if let Some(mut ctl) = self.controller.take() {
+                let state = self.state(now);
+                let age = self.fix.map_or(Micros::MAX, |f| now.saturating_sub(f.t_us));
+                if age > self.cfg.fix_land_after_us {
+                    self.want_fly = false;
+                    self.failsafe = Failsafe::FixLostLanding;
+                } else if age > self.cfg.fix_hover_after_us {
+                    self.failsafe = Failsafe::FixStaleHover;
+                } else {
+                    self.debug.clear();
+                    let tick = Tick {
+                        n: self.controller_ticks,
+                        dt_s: self.cfg.tick_us as f32 * 1e-6,
+                    };
+                    self.controller_ticks += 1;
+                    match ctl.update(tick, &state, &self.setpoint, &self.params, &mut self.debug) {
+                        CtlCommand::Hover => {}
+                        CtlCommand::Land => self.want_fly = false,
+                        CtlCommand::Move {
+                            roll_rad,
+                            pitch_rad,
+                            vz_m_s,
+                            yaw_rate_rad_s,
+                        } => {
+                            match to_pcmd(
+                                &self.cfg.limits,
+                                roll_rad,
+                                pitch_rad,
+                                vz_m_s,
+                                yaw_rate_rad_s,
+                            ) {
+                                Ok([roll, pitch, gaz, yaw]) => {
+                                    pcmd = Pcmd {
+                                        flags: PcmdFlags::PROGRESSIVE,
+                                        roll,
+                                        pitch,
+                                        gaz,
+                                        yaw,
+                                    };
+                                    if self.failsafe == Failsafe::ControllerFault {
+                                        self.failsafe = Failsafe::None;
+                                    }
+                                }
+                                Err(_) => {
+                                    self.counters.controller_faults += 1;
+                                    self.failsafe = Failsafe::ControllerFault;
+                                }
+                            }
+                        }
+                    }
+                }
+                self.controller = Some(ctl);
+            }
+        }
+
+        // AT commands: REF first (emergency and take-off/land), then PCMD, keep-alive, trim.
+        let mut r = if self.want_fly {
+            RefFlags::TAKEOFF
+        } else {
+            RefFlags::LAND
+        };
+        if let Some((since, _)) = self.emergency_since {
+            if now.saturating_sub(since) < 1_000_000 {
+                r = RefFlags(r.0 | RefFlags::EMERGENCY_BIT);
+            } else {
+                self.emergency_since = None;
+            }
+        }
+        self.push(&mut out, Command::Ref(r));
+        if self.link != LinkState::Waiting || self.want_fly {
+            self.push(&mut out, Command::Pcmd(pcmd));
+        }
+        if self.nav.is_some_and(|n| n.state.com_watchdog()) {
+            self.push(&mut out, Command::Comwdg);
+        }
+        if std::mem::take(&mut self.trim) {
+            self.push(&mut out, Command::Ftrim);
+        }
+        if self.cfg.telemetry_every > 0 && self.ticks % u64::from(self.cfg.telemetry_every) == 0 {
+            out.telemetry = Some(self.telemetry(now));
+        }
+        out
+    }
+
+    /// The telemetry message of this instant.
+    pub fn telemetry(&self, now: Micros) -> Telemetry {
+        let s = self.state(now);
+        let mut controller = heapless::String::new();
+        if let Some(n) = self.controller_name() {
+            let _ = controller.push_str(n);
+        }
+        let mut debug = heapless::Vec::new();
+        for v in self.debug.values() {
+            let _ = debug.push(v.clone());
+        }
+        Telemetry {
+            drone_id: self.cfg.drone_id,
+            time_us: now,
+            phase: flight_phase(s.phase),
+            failsafe: self.failsafe,
+            controller,
+            position_world_m: s.position_world_m.unwrap_or([f32::NAN; 3]),
+            velocity_world_m_s: s.velocity_world_m_s,
+            attitude_rad: [
+                s.attitude.roll_rad,
+                s.attitude.pitch_rad,
+                s.attitude.yaw_rad,
+            ],
+            altitude_m: s.altitude_m,
+            battery_percent: s.battery_percent,
+            fix_age_ms: if s.fix_age_s.is_finite() {
+                (s.fix_age_s * 1000.0) as u32
+            } else {
+                u32::MAX
+            },
+            setpoint_world_m: self.setpoint.position_world_m,
+            setpoint_yaw_rad: self.setpoint.yaw_rad,
+            loop_period_us_p50: self.stats.period_percentile_us(0.5),
+            loop_period_us_p99: self.stats.period_percentile_us(0.99),
+            loop_overruns: u32::try_from(self.stats.overruns).unwrap_or(u32::MAX),
+            debug,
+        }
+    }
+}

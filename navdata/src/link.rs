@@ -1,0 +1,1733 @@
+//! The ADIS link: authenticated datagrams between the localization server, the drones and the
+//! host tools (docs/protocol/link.md describes every byte).
+//!
+//! Every datagram is a fixed 12-byte header, a [postcard]-encoded [`Message`] and a 16-byte
+//! MAC (BLAKE3 keyed hash with the 32-byte lab key, truncated):
+//!
+//! ```text
+//! offset size field
+//! 0      4    magic "ADIS"
+//! 4      1    version (1)
+//! 5      1    message kind (1 PositionFix, 2 Telemetry, 3 Command, 4 CommandAck)
+//! 6      2    sender id (u16 LE)
+//! 8      4    sequence number (u32 LE), per sender, increasing
+//! 12     n    postcard payload: the Message, its variant index (kind - 1) first
+//! 12+n   16   MAC: BLAKE3 keyed hash over bytes 0..12+n, first 16 bytes
+//! ```
+//!
+//! * [`seal`] (or [`Sender::seal`]) builds a datagram into a caller buffer; a buffer of
+//!   [`MAX_DATAGRAM`] bytes holds every message (all capacities are bounded).
+//! * [`open`] checks length, magic, version and the MAC (in constant time, before anything of
+//!   the payload is looked at), then decodes strictly: the header's kind must match the
+//!   payload's variant, no byte may follow the message, and the encoding must be the canonical
+//!   one [`seal`] produces, so `seal(open(d)) == d` for every accepted datagram `d`.
+//! * [`ReplayGuard`] then accepts each (sender, sequence number) at most once, with an
+//!   IPsec-style 64-entry window for reordering. [`Receiver`] does both and counts outcomes.
+//!
+//! Nothing is encrypted: positions and commands are authenticated, not secret.
+//! Everything here is `no_std`, allocation-free and never panics.
+
+use core::fmt;
+
+use serde::{Deserialize, Serialize};
+
+/// The 4 bytes every ADIS link datagram starts with.
+pub const MAGIC: [u8; 4] = *b"ADIS";
+/// The protocol version this module speaks (byte 4).
+pub const VERSION: u8 = 1;
+/// Length of the fixed header (magic, version, kind, sender, sequence number).
+pub const HEADER_LEN: usize = 12;
+/// Length of the truncated MAC that ends every datagram.
+pub const MAC_LEN: usize = 16;
+/// Largest datagram, in bytes: fits an Ethernet MTU with IPv4/IPv6 and UDP headers to spare.
+pub const MAX_DATAGRAM: usize = 1400;
+/// Largest postcard payload a datagram can carry.
+pub const MAX_PAYLOAD: usize = MAX_DATAGRAM - HEADER_LEN - MAC_LEN;
+/// Smallest datagram any message seals to (an empty [`PositionFix`]: a 2-byte payload).
+pub const MIN_DATAGRAM: usize = HEADER_LEN + 2 + MAC_LEN;
+/// Width of the replay window: sequence numbers up to this many below a sender's newest
+/// may still arrive (once each).
+pub const REPLAY_WINDOW: u32 = 64;
+
+/// Default UDP port of [`PositionFix`] datagrams (localization server to drones and controllers).
+pub const POSITION_PORT: u16 = 5570;
+/// Default UDP port of [`Telemetry`] datagrams (drone to host).
+pub const TELEMETRY_PORT: u16 = 5571;
+/// Default UDP port of [`Command`] datagrams (host to drone); [`CommandAck`]s go back to the
+/// command's source address and port.
+pub const COMMAND_PORT: u16 = 5572;
+
+/// Most markers one [`PositionFix`] carries.
+pub const MAX_MARKERS: usize = 24;
+/// Most debug values one [`Telemetry`] carries.
+pub const MAX_DEBUG_VALUES: usize = 16;
+/// Longest controller name, in bytes of UTF-8.
+pub const MAX_CONTROLLER_NAME: usize = 24;
+/// Longest parameter or debug value name, in bytes of UTF-8.
+pub const MAX_PARAM_NAME: usize = 16;
+
+// ---------------------------------------------------------------------------
+// Errors
+// ---------------------------------------------------------------------------
+
+/// Why a link datagram was not built, or not accepted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum LinkError {
+    /// The datagram is shorter than the smallest one any message seals to.
+    #[error("truncated link datagram: needed at least {needed} bytes, got {got}")]
+    Truncated {
+        /// Bytes the smallest datagram has ([`MIN_DATAGRAM`]).
+        needed: usize,
+        /// Bytes received.
+        got: usize,
+    },
+    /// The datagram (or the one being built) is longer than [`MAX_DATAGRAM`].
+    #[error("link datagram of {len} bytes is longer than the {max}-byte limit")]
+    TooLong {
+        /// Its length.
+        len: usize,
+        /// The limit ([`MAX_DATAGRAM`]).
+        max: usize,
+    },
+    /// The first 4 bytes are not `ADIS`.
+    #[error("bad magic {found:02x?}: not an ADIS link datagram")]
+    BadMagic {
+        /// The 4 bytes found at offset 0.
+        found: [u8; 4],
+    },
+    /// The version byte is not [`VERSION`].
+    #[error("link protocol version {found}, this build speaks version 1")]
+    BadVersion {
+        /// The version byte found at offset 4.
+        found: u8,
+    },
+    /// The MAC does not match: wrong key, or bytes changed on the way.
+    #[error("bad MAC on a datagram claiming sender {sender}: wrong key or damaged datagram")]
+    BadMac {
+        /// The sender id the (unauthenticated, so untrusted) header claims.
+        sender: u16,
+    },
+    /// The authenticated kind byte is none of 1 to 4.
+    #[error("unknown message kind {kind}")]
+    UnknownKind {
+        /// The kind byte found at offset 5.
+        kind: u8,
+    },
+    /// The authenticated payload is not a valid postcard-encoded message.
+    #[error("malformed {kind:?} payload: {fault}")]
+    Malformed {
+        /// The kind the header announced.
+        kind: Kind,
+        /// What the decoder found wrong.
+        fault: DecodeFault,
+    },
+    /// The header's kind byte and the payload's message variant disagree.
+    #[error("header says message kind {header}, payload holds kind {payload}")]
+    KindMismatch {
+        /// The kind byte of the header.
+        header: u8,
+        /// The kind of the decoded message.
+        payload: u8,
+    },
+    /// Bytes follow the message in the payload.
+    #[error("{count} bytes after the message in the payload")]
+    TrailingBytes {
+        /// How many bytes follow.
+        count: usize,
+    },
+    /// The payload decodes, but not from its canonical encoding (e.g. an over-long varint).
+    #[error("payload is not canonically encoded (over-long varint)")]
+    NonCanonical,
+    /// The output buffer is too small for the datagram being built.
+    #[error("output buffer too small: needed {needed} bytes, got {got}")]
+    BufferTooSmall {
+        /// Bytes the datagram needs.
+        needed: usize,
+        /// Bytes available.
+        got: usize,
+    },
+    /// The sender has used sequence number `u32::MAX`: it must not send again with this key.
+    #[error("sender {sender} has used its last sequence number")]
+    SequenceExhausted {
+        /// The sender id.
+        sender: u16,
+    },
+    /// This (sender, sequence number) was accepted before.
+    #[error("replayed datagram: sender {sender}, sequence number {seq} already seen")]
+    Replay {
+        /// The sender id.
+        sender: u16,
+        /// The repeated sequence number.
+        seq: u32,
+    },
+    /// The sequence number is older than the replay window allows.
+    #[error("stale datagram: sender {sender}, sequence number {seq}, newest seen {newest}")]
+    Stale {
+        /// The sender id.
+        sender: u16,
+        /// The sequence number received.
+        seq: u32,
+        /// The newest sequence number accepted from this sender.
+        newest: u32,
+    },
+    /// The replay guard already tracks as many senders as it can hold.
+    #[error("sender {sender} is new, but the replay guard already tracks {max} senders")]
+    TooManySenders {
+        /// The new sender id.
+        sender: u16,
+        /// The guard's capacity.
+        max: usize,
+    },
+    /// A key file does not hold 64 hex digits once whitespace is trimmed.
+    #[error("link key must be 64 hex digits, found {len} characters")]
+    BadKeyLength {
+        /// Bytes left after trimming surrounding whitespace.
+        len: usize,
+    },
+    /// A key file has a character that is not a hex digit.
+    #[error("link key has a non-hex character at byte {offset}")]
+    BadKeyDigit {
+        /// Byte offset of the character in the text given to [`LinkKey::from_hex`].
+        offset: usize,
+    },
+}
+
+/// What the postcard decoder found wrong in an authenticated payload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum DecodeFault {
+    /// The payload ended inside the message.
+    UnexpectedEnd,
+    /// A varint is longer than its type allows or overflows it.
+    BadVarint,
+    /// A string is not valid UTF-8.
+    BadUtf8,
+    /// A value the message type rejects: an enum variant index out of range, or a list or
+    /// string longer than its capacity.
+    Invalid,
+    /// Any other decoder error.
+    Other,
+}
+
+impl fmt::Display for DecodeFault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::UnexpectedEnd => "payload ends inside the message",
+            Self::BadVarint => "bad varint",
+            Self::BadUtf8 => "string is not UTF-8",
+            Self::Invalid => "enum variant out of range, or list or string over capacity",
+            Self::Other => "undecodable",
+        })
+    }
+}
+
+impl DecodeFault {
+    fn from_postcard(e: &postcard::Error) -> Self {
+        match e {
+            postcard::Error::DeserializeUnexpectedEnd => Self::UnexpectedEnd,
+            postcard::Error::DeserializeBadVarint => Self::BadVarint,
+            postcard::Error::DeserializeBadUtf8 => Self::BadUtf8,
+            postcard::Error::SerdeDeCustom | postcard::Error::DeserializeBadEnum => Self::Invalid,
+            _ => Self::Other,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Messages
+// ---------------------------------------------------------------------------
+
+/// One marker located by one ceiling camera.
+///
+/// The position is where the camera's ray through the marker meets the floor plane; the
+/// receiver corrects it for the marker's height with eq. 8 of the ADIS paper, using
+/// `camera_height_m` (H) and `camera_floor_point_m` (x3, y3).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct MarkerFix {
+    /// Id of the marker (a drone knows the ids it carries).
+    pub marker_id: u16,
+    /// When the camera frame was taken, host clock, microseconds.
+    pub timestamp_us: u64,
+    /// Position in the world frame, metres (on the floor plane, before height correction).
+    pub position_world_m: [f32; 3],
+    /// Velocity in the world frame, m/s.
+    pub velocity_world_m_s: [f32; 3],
+    /// Confidence of the detection, 0 (none) to 1.
+    pub quality: f32,
+    /// Id of the camera that saw the marker.
+    pub camera_id: u16,
+    /// Height of the camera above the floor, metres (H of the paper's eq. 8).
+    pub camera_height_m: f32,
+    /// The floor point under the camera, world frame, metres ((x3, y3) of eq. 8).
+    pub camera_floor_point_m: [f32; 2],
+}
+
+/// Kind 1: the localization server's fixes of one camera cycle (several markers).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PositionFix {
+    /// The markers seen, at most [`MAX_MARKERS`].
+    pub markers: heapless::Vec<MarkerFix, MAX_MARKERS>,
+}
+
+/// Flight phase of a drone, as its onboard core sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub enum FlightPhase {
+    /// On the ground, motors off.
+    #[default]
+    Landed,
+    /// Taking off.
+    TakingOff,
+    /// Flying (hovering or under a controller).
+    Flying,
+    /// Landing.
+    Landing,
+    /// Motors cut by an emergency.
+    Emergency,
+}
+
+/// The failsafe in force on a drone, if any.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub enum Failsafe {
+    /// No failsafe: normal operation.
+    #[default]
+    None,
+    /// Position fixes are stale: hovering in place.
+    FixStaleHover,
+    /// Position fixes are lost: landing.
+    FixLostLanding,
+    /// Navdata is stale: asking the drone for it again.
+    NavdataStaleRerequest,
+    /// Navdata is lost: landing.
+    NavdataLostLanding,
+    /// Battery low: landing.
+    BatteryLowLanding,
+    /// The running controller failed (bad output, overrun): hovering without it.
+    ControllerFault,
+}
+
+/// A named value a controller publishes for the host.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DebugValue {
+    /// Its name, at most [`MAX_PARAM_NAME`] bytes.
+    pub name: heapless::String<MAX_PARAM_NAME>,
+    /// Its value.
+    pub value: f32,
+}
+
+/// Kind 2: the state of a drone, sent by its onboard firmware to the host.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Telemetry {
+    /// Id of the drone.
+    pub drone_id: u16,
+    /// Drone clock, microseconds.
+    pub time_us: u64,
+    /// Flight phase.
+    pub phase: FlightPhase,
+    /// Failsafe in force.
+    pub failsafe: Failsafe,
+    /// Name of the running controller, empty if none.
+    pub controller: heapless::String<MAX_CONTROLLER_NAME>,
+    /// Height-corrected position, world frame, metres (NaN when unknown).
+    pub position_world_m: [f32; 3],
+    /// Velocity, world frame, m/s.
+    pub velocity_world_m_s: [f32; 3],
+    /// Attitude (roll, pitch, yaw), radians.
+    pub attitude_rad: [f32; 3],
+    /// Altitude above the floor, metres.
+    pub altitude_m: f32,
+    /// Battery charge, percent.
+    pub battery_percent: f32,
+    /// Age of the newest position fix, milliseconds (`u32::MAX` if none).
+    pub fix_age_ms: u32,
+    /// Position setpoint, world frame, metres.
+    pub setpoint_world_m: [f32; 3],
+    /// Yaw setpoint, radians.
+    pub setpoint_yaw_rad: f32,
+    /// Median control loop period, microseconds.
+    pub loop_period_us_p50: u32,
+    /// 99th percentile control loop period, microseconds.
+    pub loop_period_us_p99: u32,
+    /// Control loop iterations that overran their period, since start.
+    pub loop_overruns: u32,
+    /// Values the controller publishes, at most [`MAX_DEBUG_VALUES`].
+    pub debug: heapless::Vec<DebugValue, MAX_DEBUG_VALUES>,
+}
+
+/// What a [`Command`] asks the onboard controller to do.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Action {
+    /// Take off.
+    Takeoff,
+    /// Land.
+    Land,
+    /// Cut the motors now.
+    Emergency,
+    /// Start the compiled-in controller of this name.
+    StartController {
+        /// Its name, at most [`MAX_CONTROLLER_NAME`] bytes.
+        name: heapless::String<MAX_CONTROLLER_NAME>,
+    },
+    /// Stop the running controller (the drone hovers).
+    StopController,
+    /// Move the setpoint.
+    SetSetpoint {
+        /// Position, world frame, metres.
+        position_world_m: [f32; 3],
+        /// Yaw, radians.
+        yaw_rad: f32,
+    },
+    /// Set a parameter of the running controller.
+    SetParam {
+        /// Its name, at most [`MAX_PARAM_NAME`] bytes.
+        name: heapless::String<MAX_PARAM_NAME>,
+        /// Its new value.
+        value: f32,
+    },
+    /// Calibrate the horizontal plane (flat trim; only when landed).
+    Trim,
+}
+
+/// Kind 3: a command from the host or the dashboard to a drone's onboard controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// Id chosen by the sender; the [`CommandAck`] repeats it.
+    pub id: u32,
+    /// What to do.
+    pub action: Action,
+}
+
+/// Why a command was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum RejectReason {
+    /// No compiled-in controller has that name.
+    UnknownController,
+    /// The running controller has no parameter of that name.
+    UnknownParam,
+    /// A value is out of range or not finite.
+    BadValue,
+    /// The action needs the drone on the ground.
+    NotLanded,
+    /// The action needs the drone in the air.
+    NotFlying,
+    /// Another action is still in progress.
+    Busy,
+}
+
+/// The outcome of a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum AckResult {
+    /// Done, or under way.
+    Ok,
+    /// Refused, for this reason.
+    Rejected(RejectReason),
+}
+
+/// Kind 4: a drone's answer to a [`Command`], sent back to the command's source.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct CommandAck {
+    /// The id of the command answered.
+    pub id: u32,
+    /// Its outcome.
+    pub result: AckResult,
+}
+
+/// The kind byte of a datagram (offset 5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Kind {
+    /// [`PositionFix`].
+    PositionFix = 1,
+    /// [`Telemetry`].
+    Telemetry = 2,
+    /// [`Command`].
+    Command = 3,
+    /// [`CommandAck`].
+    CommandAck = 4,
+}
+
+impl Kind {
+    /// The kind of this byte, if it is one.
+    pub const fn from_byte(byte: u8) -> Option<Self> {
+        match byte {
+            1 => Some(Self::PositionFix),
+            2 => Some(Self::Telemetry),
+            3 => Some(Self::Command),
+            4 => Some(Self::CommandAck),
+            _ => None,
+        }
+    }
+
+    /// Its byte.
+    pub const fn byte(self) -> u8 {
+        self as u8
+    }
+}
+
+/// Any message of the link. Its postcard encoding starts with the variant index, `kind - 1`.
+// A datagram's worth of markers lives inline: there is no allocator to box it.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    /// Kind 1.
+    PositionFix(PositionFix),
+    /// Kind 2.
+    Telemetry(Telemetry),
+    /// Kind 3.
+    Command(Command),
+    /// Kind 4.
+    CommandAck(CommandAck),
+}
+
+impl Message {
+    /// The kind byte this message travels with.
+    pub const fn kind(&self) -> Kind {
+        match self {
+            Self::PositionFix(_) => Kind::PositionFix,
+            Self::Telemetry(_) => Kind::Telemetry,
+            Self::Command(_) => Kind::Command,
+            Self::CommandAck(_) => Kind::CommandAck,
+        }
+    }
+
+    /// Length of the whole sealed datagram (header, payload and MAC), in bytes.
+    pub fn sealed_len(&self) -> usize {
+        let size = postcard::ser_flavors::Size::default();
+        let payload = postcard::serialize_with_flavor(self, size).unwrap_or(usize::MAX);
+        payload.saturating_add(HEADER_LEN + MAC_LEN)
+    }
+}
+
+impl From<PositionFix> for Message {
+    fn from(m: PositionFix) -> Self {
+        Self::PositionFix(m)
+    }
+}
+
+impl From<Telemetry> for Message {
+    fn from(m: Telemetry) -> Self {
+        Self::Telemetry(m)
+    }
+}
+
+impl From<Command> for Message {
+    fn from(m: Command) -> Self {
+        Self::Command(m)
+    }
+}
+
+impl From<CommandAck> for Message {
+    fn from(m: CommandAck) -> Self {
+        Self::CommandAck(m)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Key and MAC
+// ---------------------------------------------------------------------------
+
+/// The 32-byte pre-shared lab key.
+///
+/// Its `Debug` shows a 32-bit fingerprint ([`LinkKey::fingerprint`]), never the key.
+#[derive(Clone)]
+pub struct LinkKey([u8; 32]);
+
+impl LinkKey {
+    /// A key from its 32 bytes.
+    pub const fn from_bytes(bytes: [u8; 32]) -> Self {
+        Self(bytes)
+    }
+
+    /// A key from the lab key file format: 64 hex digits (either case), surrounding whitespace
+    /// (a trailing newline) allowed.
+    pub fn from_hex(text: &str) -> Result<Self, LinkError> {
+        let digits = text.trim();
+        let lead = text.len().saturating_sub(text.trim_start().len());
+        if digits.len() != 64 {
+            return Err(LinkError::BadKeyLength { len: digits.len() });
+        }
+        let mut key = [0u8; 32];
+        for (i, (byte, pair)) in key
+            .iter_mut()
+            .zip(digits.as_bytes().chunks_exact(2))
+            .enumerate()
+        {
+            let at = lead + 2 * i;
+            let (hi, lo) = match pair {
+                [hi, lo] => (*hi, *lo),
+                _ => return Err(LinkError::BadKeyLength { len: digits.len() }),
+            };
+            let hi = hex_value(hi).ok_or(LinkError::BadKeyDigit { offset: at })?;
+            let lo = hex_value(lo).ok_or(LinkError::BadKeyDigit { offset: at + 1 })?;
+            *byte = (hi << 4) | lo;
+        }
+        Ok(Self(key))
+    }
+
+    /// A 32-bit fingerprint of the key (BLAKE3 `derive_key` with context
+    /// `"ADIS link v1 key fingerprint"`, first 4 bytes, big-endian): tells two keys apart in
+    /// logs without revealing them.
+    pub fn fingerprint(&self) -> u32 {
+        let d = blake3::derive_key("ADIS link v1 key fingerprint", &self.0);
+        let (first, _) = d.split_first_chunk::<4>().unwrap_or((&[0; 4], &[]));
+        u32::from_be_bytes(*first)
+    }
+}
+
+impl fmt::Debug for LinkKey {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "LinkKey(fingerprint {:08x})", self.fingerprint())
+    }
+}
+
+fn hex_value(c: u8) -> Option<u8> {
+    match c {
+        b'0'..=b'9' => Some(c - b'0'),
+        b'a'..=b'f' => Some(c - b'a' + 10),
+        b'A'..=b'F' => Some(c - b'A' + 10),
+        _ => None,
+    }
+}
+
+/// The MAC of `authenticated` (bytes `0..12+n` of a datagram): the BLAKE3 keyed hash with
+/// `key`, truncated to its first [`MAC_LEN`] bytes.
+pub fn mac(key: &LinkKey, authenticated: &[u8]) -> [u8; MAC_LEN] {
+    mac_parts(key, &[], authenticated)
+}
+
+fn mac_parts(key: &LinkKey, header: &[u8], payload: &[u8]) -> [u8; MAC_LEN] {
+    let mut hasher = blake3::Hasher::new_keyed(&key.0);
+    hasher.update(header);
+    hasher.update(payload);
+    let mut out = [0u8; MAC_LEN];
+    hasher.finalize_xof().fill(&mut out);
+    out
+}
+
+/// Compares all 16 bytes, without an early exit.
+fn macs_equal(a: &[u8; MAC_LEN], b: &[u8; MAC_LEN]) -> bool {
+    let diff = core::hint::black_box(a)
+        .iter()
+        .zip(core::hint::black_box(b).iter())
+        .fold(0u8, |acc, (x, y)| acc | (x ^ y));
+    core::hint::black_box(diff) == 0
+}
+
+// ---------------------------------------------------------------------------
+// Sealing and opening
+// ---------------------------------------------------------------------------
+
+/// The header of an accepted datagram.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Header {
+    /// Protocol version ([`VERSION`]).
+    pub version: u8,
+    /// Message kind.
+    pub kind: Kind,
+    /// Sender id.
+    pub sender: u16,
+    /// Sequence number of the datagram, per sender.
+    pub seq: u32,
+}
+
+impl Header {
+    /// Its 12 bytes on the wire.
+    pub fn to_bytes(&self) -> [u8; HEADER_LEN] {
+        let [m0, m1, m2, m3] = MAGIC;
+        let [s0, s1] = self.sender.to_le_bytes();
+        let [q0, q1, q2, q3] = self.seq.to_le_bytes();
+        [
+            m0,
+            m1,
+            m2,
+            m3,
+            self.version,
+            self.kind.byte(),
+            s0,
+            s1,
+            q0,
+            q1,
+            q2,
+            q3,
+        ]
+    }
+}
+
+/// Builds the datagram of `msg` from `sender` with sequence number `seq` into `out`, and
+/// returns its length. A buffer of [`MAX_DATAGRAM`] bytes is always large enough.
+pub fn seal(
+    key: &LinkKey,
+    sender: u16,
+    seq: u32,
+    msg: &Message,
+    out: &mut [u8],
+) -> Result<usize, LinkError> {
+    let got = out.len();
+    let too_small = || {
+        let needed = msg.sealed_len();
+        if needed > MAX_DATAGRAM {
+            LinkError::TooLong {
+                len: needed,
+                max: MAX_DATAGRAM,
+            }
+        } else {
+            LinkError::BufferTooSmall { needed, got }
+        }
+    };
+    let (head, rest) = out
+        .split_first_chunk_mut::<HEADER_LEN>()
+        .ok_or_else(too_small)?;
+    let room = rest.len().saturating_sub(MAC_LEN);
+    let (payload_room, _) = rest.split_at_mut_checked(room).ok_or_else(too_small)?;
+    let n = match postcard::to_slice(msg, payload_room) {
+        Ok(p) => p.len(),
+        Err(_) => return Err(too_small()),
+    };
+    let len = HEADER_LEN + n + MAC_LEN;
+    if len > MAX_DATAGRAM {
+        return Err(LinkError::TooLong {
+            len,
+            max: MAX_DATAGRAM,
+        });
+    }
+    *head = Header {
+        version: VERSION,
+        kind: msg.kind(),
+        sender,
+        seq,
+    }
+    .to_bytes();
+    let (payload, tail) = rest.split_at_mut_checked(n).ok_or_else(too_small)?;
+    let (mac_out, _) = tail
+        .split_first_chunk_mut::<MAC_LEN>()
+        .ok_or_else(too_small)?;
+    *mac_out = mac_parts(key, head, payload);
+    Ok(len)
+}
+
+/// Checks and decodes one datagram.
+///
+/// In order: length ([`MIN_DATAGRAM`]..=[`MAX_DATAGRAM`]), magic, version, MAC (constant
+/// time; nothing of the payload is decoded before it passes), kind byte, then a strict decode:
+/// the payload must hold exactly one message, of the header's kind, canonically encoded.
+///
+/// This does not check for replays: pass the header to [`ReplayGuard::check`] (or use
+/// [`Receiver`]).
+pub fn open(key: &LinkKey, datagram: &[u8]) -> Result<(Header, Message), LinkError> {
+    let got = datagram.len();
+    if got < MIN_DATAGRAM {
+        return Err(LinkError::Truncated {
+            needed: MIN_DATAGRAM,
+            got,
+        });
+    }
+    if got > MAX_DATAGRAM {
+        return Err(LinkError::TooLong {
+            len: got,
+            max: MAX_DATAGRAM,
+        });
+    }
+    let truncated = LinkError::Truncated {
+        needed: MIN_DATAGRAM,
+        got,
+    };
+    let (head, rest) = datagram
+        .split_first_chunk::<HEADER_LEN>()
+        .ok_or(truncated)?;
+    let (payload, tag) = rest.split_last_chunk::<MAC_LEN>().ok_or(truncated)?;
+    let [m0, m1, m2, m3, version, kind, s0, s1, q0, q1, q2, q3] = *head;
+    if [m0, m1, m2, m3] != MAGIC {
+        return Err(LinkError::BadMagic {
+            found: [m0, m1, m2, m3],
+        });
+    }
+    if version != VERSION {
+        return Err(LinkError::BadVersion { found: version });
+    }
+    let sender = u16::from_le_bytes([s0, s1]);
+    let seq = u32::from_le_bytes([q0, q1, q2, q3]);
+    if !macs_equal(&mac_parts(key, head, payload), tag) {
+        return Err(LinkError::BadMac { sender });
+    }
+    let kind = Kind::from_byte(kind).ok_or(LinkError::UnknownKind { kind })?;
+    let (msg, rest) =
+        postcard::take_from_bytes::<Message>(payload).map_err(|e| LinkError::Malformed {
+            kind,
+            fault: DecodeFault::from_postcard(&e),
+        })?;
+    if msg.kind() != kind {
+        return Err(LinkError::KindMismatch {
+            header: kind.byte(),
+            payload: msg.kind().byte(),
+        });
+    }
+    if !rest.is_empty() {
+        return Err(LinkError::TrailingBytes { count: rest.len() });
+    }
+    let mut canonical = [0u8; MAX_PAYLOAD];
+    match postcard::to_slice(&msg, &mut canonical) {
+        Ok(bytes) if *bytes == *payload => {}
+        _ => return Err(LinkError::NonCanonical),
+    }
+    Ok((
+        Header {
+            version,
+            kind,
+            sender,
+            seq,
+        },
+        msg,
+    ))
+}
+
+/// A sender id with its next sequence number.
+///
+/// One sender id, one `Sender`: every datagram from an id (of any kind) takes the next number
+/// of the same counter, since receivers keep one replay window per id.
+///
+/// Receivers accept each sequence number once, and nothing more than [`REPLAY_WINDOW`] below
+/// the newest: a sender that restarts must start above every number it used before with the
+/// same key (persist the last one, or derive the first from a clock), or receivers reject it
+/// as [`LinkError::Stale`] until they forget it ([`ReplayGuard::forget`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Sender {
+    id: u16,
+    next: Option<u32>,
+}
+
+impl Sender {
+    /// Sender `id`, whose first datagram gets sequence number `first_seq`.
+    pub const fn new(id: u16, first_seq: u32) -> Self {
+        Self {
+            id,
+            next: Some(first_seq),
+        }
+    }
+
+    /// The sender id.
+    pub const fn id(&self) -> u16 {
+        self.id
+    }
+
+    /// The sequence number the next datagram gets (`None` once `u32::MAX` was used).
+    pub const fn next_seq(&self) -> Option<u32> {
+        self.next
+    }
+
+    /// Seals `msg` with the next sequence number into `out` (see [`seal`]); the number is used
+    /// up only if sealing succeeds.
+    pub fn seal(
+        &mut self,
+        key: &LinkKey,
+        msg: &Message,
+        out: &mut [u8],
+    ) -> Result<usize, LinkError> {
+        let seq = self
+            .next
+            .ok_or(LinkError::SequenceExhausted { sender: self.id })?;
+        let n = seal(key, self.id, seq, msg, out)?;
+        self.next = seq.checked_add(1);
+        Ok(n)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Replay protection
+// ---------------------------------------------------------------------------
+
+/// One sender's newest sequence number and which of the 63 before it were seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Window {
+    sender: u16,
+    newest: u32,
+    /// Bit `i` set: `newest - i` was accepted.
+    seen: u64,
+}
+
+impl Window {
+    fn check(&mut self, seq: u32) -> Result<(), LinkError> {
+        if seq > self.newest {
+            let ahead = seq - self.newest;
+            self.seen = self.seen.checked_shl(ahead).unwrap_or(0) | 1;
+            self.newest = seq;
+            return Ok(());
+        }
+        let age = self.newest - seq;
+        let bit = match 1u64.checked_shl(age) {
+            Some(bit) if age < REPLAY_WINDOW => bit,
+            _ => {
+                return Err(LinkError::Stale {
+                    sender: self.sender,
+                    seq,
+                    newest: self.newest,
+                })
+            }
+        };
+        if self.seen & bit != 0 {
+            return Err(LinkError::Replay {
+                sender: self.sender,
+                seq,
+            });
+        }
+        self.seen |= bit;
+        Ok(())
+    }
+}
+
+/// Accepts each (sender, sequence number) at most once, for up to `N` senders.
+///
+/// Per sender it keeps the newest sequence number and a 64-entry sliding window (as IPsec
+/// does, RFC 4303 section 3.4.3): a number above the newest is accepted and becomes the newest;
+/// one of the 63 below it is accepted once ([`LinkError::Replay`] after); anything older is
+/// [`LinkError::Stale`]. The first datagram of a sender is accepted whatever its number.
+///
+/// Only call [`ReplayGuard::check`] for datagrams whose MAC was verified ([`open`] succeeded):
+/// otherwise anyone could advance a sender's window and have its real datagrams rejected.
+// Not Clone: two copies of one guard would each accept the same datagram once.
+#[derive(Debug, Default)]
+pub struct ReplayGuard<const N: usize> {
+    windows: heapless::Vec<Window, N>,
+}
+
+impl<const N: usize> ReplayGuard<N> {
+    /// A guard that has seen nothing.
+    pub const fn new() -> Self {
+        Self {
+            windows: heapless::Vec::new(),
+        }
+    }
+
+    /// Accepts `(sender, seq)` and records it, or says why not.
+    pub fn check(&mut self, sender: u16, seq: u32) -> Result<(), LinkError> {
+        if let Some(w) = self.windows.iter_mut().find(|w| w.sender == sender) {
+            return w.check(seq);
+        }
+        self.windows
+            .push(Window {
+                sender,
+                newest: seq,
+                seen: 1,
+            })
+            .map_err(|_| LinkError::TooManySenders { sender, max: N })
+    }
+
+    /// The newest sequence number accepted from `sender`, if any.
+    pub fn newest(&self, sender: u16) -> Option<u32> {
+        self.windows
+            .iter()
+            .find(|w| w.sender == sender)
+            .map(|w| w.newest)
+    }
+
+    /// Forgets `sender` (after it restarted with lower numbers, on an operator's say-so);
+    /// its next datagram is accepted as a first one. Returns whether it was tracked.
+    pub fn forget(&mut self, sender: u16) -> bool {
+        match self.windows.iter().position(|w| w.sender == sender) {
+            Some(i) => {
+                self.windows.swap_remove(i);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// How many senders are tracked.
+    pub fn len(&self) -> usize {
+        self.windows.len()
+    }
+
+    /// Whether no sender is tracked.
+    pub fn is_empty(&self) -> bool {
+        self.windows.is_empty()
+    }
+}
+
+/// Counts of datagram outcomes, for a receiver's statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct Counters {
+    /// Datagrams accepted.
+    pub accepted: u64,
+    /// Rejected for a bad MAC (wrong key or damage).
+    pub bad_mac: u64,
+    /// Rejected as replays.
+    pub replayed: u64,
+    /// Rejected as older than the replay window.
+    pub stale: u64,
+    /// Rejected because the replay guard was full.
+    pub too_many_senders: u64,
+    /// Rejected for anything else: length, magic, version, kind, payload.
+    pub malformed: u64,
+}
+
+impl Counters {
+    /// Counts one outcome.
+    pub fn record<T>(&mut self, outcome: &Result<T, LinkError>) {
+        let c = match outcome {
+            Ok(_) => &mut self.accepted,
+            Err(LinkError::BadMac { .. }) => &mut self.bad_mac,
+            Err(LinkError::Replay { .. }) => &mut self.replayed,
+            Err(LinkError::Stale { .. }) => &mut self.stale,
+            Err(LinkError::TooManySenders { .. }) => &mut self.too_many_senders,
+            Err(_) => &mut self.malformed,
+        };
+        *c = c.saturating_add(1);
+    }
+
+    /// All datagrams counted.
+    pub fn total(&self) -> u64 {
+        self.accepted
+            .saturating_add(self.bad_mac)
+            .saturating_add(self.replayed)
+            .saturating_add(self.stale)
+            .saturating_add(self.too_many_senders)
+            .saturating_add(self.malformed)
+    }
+}
+
+/// [`open`], then [`ReplayGuard::check`], counting every outcome.
+#[derive(Debug)]
+pub struct Receiver<const N: usize> {
+    key: LinkKey,
+    guard: ReplayGuard<N>,
+    counters: Counters,
+}
+
+impl<const N: usize> Receiver<N> {
+    /// A receiver with `key` that has seen nothing.
+    pub const fn new(key: LinkKey) -> Self {
+        Self {
+            key,
+            guard: ReplayGuard::new(),
+            counters: Counters {
+                accepted: 0,
+                bad_mac: 0,
+                replayed: 0,
+                stale: 0,
+                too_many_senders: 0,
+                malformed: 0,
+            },
+        }
+    }
+
+    /// Checks, decodes and de-duplicates one datagram.
+    pub fn receive(&mut self, datagram: &[u8]) -> Result<(Header, Message), LinkError> {
+        let outcome = open(&self.key, datagram).and_then(|(header, msg)| {
+            self.guard.check(header.sender, header.seq)?;
+            Ok((header, msg))
+        });
+        self.counters.record(&outcome);
+        outcome
+    }
+
+    /// The outcomes so far.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The replay guard (to [`ReplayGuard::forget`] a sender).
+    pub fn guard_mut(&mut self) -> &mut ReplayGuard<N> {
+        &mut self.guard
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use std::format;
+    use std::string::String;
+    use std::vec::Vec;
+
+    fn key() -> LinkKey {
+        let mut k = [0u8; 32];
+        for (i, b) in k.iter_mut().enumerate() {
+            *b = i as u8;
+        }
+        LinkKey::from_bytes(k)
+    }
+
+    fn hs<const N: usize>(s: &str) -> heapless::String<N> {
+        heapless::String::try_from(s).unwrap()
+    }
+
+    /// The documented test vector's message (docs/protocol/link.md).
+    fn vector_fix() -> Message {
+        let mut markers = heapless::Vec::new();
+        markers
+            .push(MarkerFix {
+                marker_id: 7,
+                timestamp_us: 1_000_000,
+                position_world_m: [1.5, -2.25, 0.0],
+                velocity_world_m_s: [0.5, 0.0, -0.125],
+                quality: 0.875,
+                camera_id: 2,
+                camera_height_m: 3.0,
+                camera_floor_point_m: [1.0, 2.0],
+            })
+            .unwrap();
+        Message::PositionFix(PositionFix { markers })
+    }
+
+    const VECTOR_HEX: &str = "41444953010101002a000000000107c0843d0000c03f000010c0000000000000003f00000000000000be0000603f02000040400000803f000000409f3f9cac2620b77b2d6f7f7da492558e";
+
+    fn full_fix() -> Message {
+        let mut markers = heapless::Vec::new();
+        for i in 0..MAX_MARKERS as u16 {
+            markers
+                .push(MarkerFix {
+                    marker_id: u16::MAX - i,
+                    timestamp_us: u64::MAX - u64::from(i),
+                    position_world_m: [f32::MAX, f32::MIN, f32::NAN],
+                    velocity_world_m_s: [-0.0, f32::INFINITY, 1e-40],
+                    quality: 1.0,
+                    camera_id: u16::MAX,
+                    camera_height_m: 3.1,
+                    camera_floor_point_m: [-1.0, 1.0],
+                })
+                .unwrap();
+        }
+        Message::PositionFix(PositionFix { markers })
+    }
+
+    fn full_telemetry() -> Message {
+        let mut debug = heapless::Vec::new();
+        for i in 0..MAX_DEBUG_VALUES {
+            debug
+                .push(DebugValue {
+                    name: hs(&format!("debug_value_{i:04}")),
+                    value: i as f32,
+                })
+                .unwrap();
+        }
+        Message::Telemetry(Telemetry {
+            drone_id: u16::MAX,
+            time_us: u64::MAX,
+            phase: FlightPhase::Emergency,
+            failsafe: Failsafe::ControllerFault,
+            controller: hs("abcdefghijklmnopqrstuvwx"),
+            position_world_m: [1.0, 2.0, 3.0],
+            velocity_world_m_s: [0.1, 0.2, 0.3],
+            attitude_rad: [0.01, -0.02, 3.0],
+            altitude_m: 1.2,
+            battery_percent: 87.5,
+            fix_age_ms: u32::MAX,
+            setpoint_world_m: [0.0, 0.0, 1.0],
+            setpoint_yaw_rad: -1.5,
+            loop_period_us_p50: u32::MAX,
+            loop_period_us_p99: u32::MAX,
+            loop_overruns: u32::MAX,
+            debug,
+        })
+    }
+
+    fn all_actions() -> Vec<Action> {
+        std::vec![
+            Action::Takeoff,
+            Action::Land,
+            Action::Emergency,
+            Action::StartController {
+                name: hs("abcdefghijklmnopqrstuvwx"),
+            },
+            Action::StopController,
+            Action::SetSetpoint {
+                position_world_m: [1.0, -1.0, 1.5],
+                yaw_rad: 0.5,
+            },
+            Action::SetParam {
+                name: hs("kp_xy_0123456789"),
+                value: 0.25,
+            },
+            Action::Trim,
+        ]
+    }
+
+    fn samples() -> Vec<Message> {
+        let mut v = std::vec![
+            Message::PositionFix(PositionFix::default()),
+            vector_fix(),
+            full_fix(),
+            Message::Telemetry(Telemetry::default()),
+            full_telemetry(),
+        ];
+        for (i, action) in all_actions().into_iter().enumerate() {
+            v.push(Message::Command(Command {
+                id: u32::MAX - i as u32,
+                action,
+            }));
+        }
+        let reasons = [
+            RejectReason::UnknownController,
+            RejectReason::UnknownParam,
+            RejectReason::BadValue,
+            RejectReason::NotLanded,
+            RejectReason::NotFlying,
+            RejectReason::Busy,
+        ];
+        v.push(Message::CommandAck(CommandAck {
+            id: 0,
+            result: AckResult::Ok,
+        }));
+        for (i, r) in reasons.into_iter().enumerate() {
+            v.push(Message::CommandAck(CommandAck {
+                id: 1000 + i as u32,
+                result: AckResult::Rejected(r),
+            }));
+        }
+        v
+    }
+
+    fn sealed(msg: &Message) -> Vec<u8> {
+        let mut out = [0u8; MAX_DATAGRAM];
+        let n = seal(&key(), 0x0102, 0x0304_0506, msg, &mut out).unwrap();
+        out[..n].to_vec()
+    }
+
+    /// Rewrites the MAC of a (modified) datagram so that only the decoder can reject it.
+    fn remac(d: &mut [u8]) {
+        let n = d.len() - MAC_LEN;
+        let m = mac(&key(), &d[..n]);
+        d[n..].copy_from_slice(&m);
+    }
+
+    /// A datagram with `payload` and a valid MAC.
+    fn forge(kind: u8, payload: &[u8]) -> Vec<u8> {
+        let mut d = std::vec![b'A', b'D', b'I', b'S', VERSION, kind, 9, 0, 1, 0, 0, 0];
+        d.extend_from_slice(payload);
+        d.extend_from_slice(&[0; MAC_LEN]);
+        remac(&mut d);
+        d
+    }
+
+    fn bits_eq(a: &Message, b: &Message) -> bool {
+        // The encoding is canonical and keeps every float bit: equal bytes, equal messages.
+        let mut x = [0u8; MAX_PAYLOAD];
+        let mut y = [0u8; MAX_PAYLOAD];
+        postcard::to_slice(a, &mut x).unwrap() == postcard::to_slice(b, &mut y).unwrap()
+    }
+
+    #[test]
+    fn header_bytes_are_exact() {
+        let d = sealed(&Message::CommandAck(CommandAck {
+            id: 5,
+            result: AckResult::Ok,
+        }));
+        assert_eq!(
+            d[..HEADER_LEN],
+            [b'A', b'D', b'I', b'S', 1, 4, 0x02, 0x01, 0x06, 0x05, 0x04, 0x03]
+        );
+        // Payload: variant index 3 (kind - 1), id 5, AckResult::Ok.
+        assert_eq!(d[HEADER_LEN..d.len() - MAC_LEN], [3, 5, 0]);
+        assert_eq!(d.len(), HEADER_LEN + 3 + MAC_LEN);
+        for (msg, kind) in [
+            (Message::PositionFix(PositionFix::default()), 1u8),
+            (Message::Telemetry(Telemetry::default()), 2),
+            (
+                Message::Command(Command {
+                    id: 1,
+                    action: Action::Land,
+                }),
+                3,
+            ),
+        ] {
+            let d = sealed(&msg);
+            assert_eq!(d[5], kind);
+            assert_eq!(
+                d[HEADER_LEN],
+                kind - 1,
+                "payload starts with the variant index"
+            );
+            assert_eq!(msg.kind().byte(), kind);
+        }
+    }
+
+    #[test]
+    fn every_kind_round_trips() {
+        for msg in samples() {
+            let d = sealed(&msg);
+            assert_eq!(d.len(), msg.sealed_len());
+            let (h, back) = open(&key(), &d).unwrap();
+            assert_eq!(
+                h,
+                Header {
+                    version: VERSION,
+                    kind: msg.kind(),
+                    sender: 0x0102,
+                    seq: 0x0304_0506
+                }
+            );
+            assert!(bits_eq(&msg, &back), "{msg:?} came back as {back:?}");
+            if !matches!(msg, Message::PositionFix(ref p) if !p.markers.is_empty() && p.markers[0].marker_id == u16::MAX)
+            {
+                assert_eq!(back, msg);
+            }
+            assert_eq!(sealed(&back), d, "seal(open(d)) == d");
+        }
+    }
+
+    #[test]
+    fn largest_messages_fit_and_smallest_is_min_datagram() {
+        let fix = full_fix();
+        let tel = full_telemetry();
+        assert!(fix.sealed_len() <= MAX_DATAGRAM, "{}", fix.sealed_len());
+        assert!(tel.sealed_len() <= MAX_DATAGRAM, "{}", tel.sealed_len());
+        // Every marker at its longest: 3 + 10 + 12 + 12 + 4 + 3 + 4 + 8 = 56 bytes.
+        assert_eq!(fix.sealed_len(), HEADER_LEN + 1 + 1 + 24 * 56 + MAC_LEN);
+        // The largest of the other kinds (docs/protocol/link.md).
+        assert_eq!(tel.sealed_len(), HEADER_LEN + 458 + MAC_LEN);
+        let longest = |action| {
+            Message::Command(Command {
+                id: u32::MAX,
+                action,
+            })
+            .sealed_len()
+        };
+        let cmd = all_actions().into_iter().map(longest).max().unwrap();
+        assert_eq!(cmd, HEADER_LEN + 32 + MAC_LEN);
+        let ack = Message::CommandAck(CommandAck {
+            id: u32::MAX,
+            result: AckResult::Rejected(RejectReason::Busy),
+        });
+        assert_eq!(ack.sealed_len(), HEADER_LEN + 8 + MAC_LEN);
+        for msg in samples() {
+            assert!(msg.sealed_len() >= MIN_DATAGRAM);
+        }
+        assert_eq!(
+            Message::PositionFix(PositionFix::default()).sealed_len(),
+            MIN_DATAGRAM
+        );
+    }
+
+    #[test]
+    fn documented_command_payload() {
+        let d = sealed(&Message::Command(Command {
+            id: 300,
+            action: Action::SetParam {
+                name: hs("kp"),
+                value: 0.5,
+            },
+        }));
+        assert_eq!(
+            d[HEADER_LEN..d.len() - MAC_LEN],
+            [0x02, 0xac, 0x02, 0x06, 0x02, 0x6b, 0x70, 0x00, 0x00, 0x00, 0x3f]
+        );
+    }
+
+    #[test]
+    fn every_flipped_bit_is_rejected() {
+        for msg in [vector_fix(), full_telemetry()] {
+            let d = sealed(&msg);
+            for i in 0..d.len() {
+                for bit in 0..8 {
+                    let mut m = d.clone();
+                    m[i] ^= 1 << bit;
+                    let e = open(&key(), &m).unwrap_err();
+                    match i {
+                        0..=3 => assert!(matches!(e, LinkError::BadMagic { .. }), "{i}: {e}"),
+                        4 => assert_eq!(
+                            e,
+                            LinkError::BadVersion {
+                                found: 1 ^ (1 << bit)
+                            }
+                        ),
+                        _ => assert!(matches!(e, LinkError::BadMac { .. }), "{i}: {e}"),
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn wrong_key_is_bad_mac() {
+        let d = sealed(&vector_fix());
+        let mut other = [0u8; 32];
+        other[31] = 1;
+        assert_eq!(
+            open(&LinkKey::from_bytes(other), &d),
+            Err(LinkError::BadMac { sender: 0x0102 })
+        );
+    }
+
+    #[test]
+    fn short_and_long_datagrams() {
+        let d = sealed(&vector_fix());
+        for n in 0..MIN_DATAGRAM {
+            assert_eq!(
+                open(&key(), &d[..n]),
+                Err(LinkError::Truncated {
+                    needed: MIN_DATAGRAM,
+                    got: n
+                })
+            );
+        }
+        // Longer truncations lose the end of the MAC: indistinguishable from damage.
+        for n in MIN_DATAGRAM..d.len() {
+            assert!(matches!(
+                open(&key(), &d[..n]),
+                Err(LinkError::BadMac { .. })
+            ));
+        }
+        let mut long = d.clone();
+        long.resize(MAX_DATAGRAM + 1, 0);
+        assert_eq!(
+            open(&key(), &long),
+            Err(LinkError::TooLong {
+                len: MAX_DATAGRAM + 1,
+                max: MAX_DATAGRAM
+            })
+        );
+    }
+
+    #[test]
+    fn kind_byte_must_match_payload() {
+        let mut d = sealed(&vector_fix());
+        d[5] = Kind::Telemetry.byte();
+        remac(&mut d);
+        assert_eq!(
+            open(&key(), &d),
+            Err(LinkError::KindMismatch {
+                header: 2,
+                payload: 1
+            })
+        );
+        // An ack's payload would decode as a command if read by the header's kind alone.
+        let mut d = sealed(&Message::CommandAck(CommandAck {
+            id: 9,
+            result: AckResult::Ok,
+        }));
+        d[5] = Kind::Command.byte();
+        remac(&mut d);
+        assert_eq!(
+            open(&key(), &d),
+            Err(LinkError::KindMismatch {
+                header: 3,
+                payload: 4
+            })
+        );
+        for kind in [0u8, 5, 255] {
+            let mut d = sealed(&vector_fix());
+            d[5] = kind;
+            remac(&mut d);
+            assert_eq!(open(&key(), &d), Err(LinkError::UnknownKind { kind }));
+        }
+    }
+
+    #[test]
+    fn strict_payload_decoding() {
+        // Trailing byte after an ack.
+        assert_eq!(
+            open(&key(), &forge(4, &[3, 5, 0, 0])),
+            Err(LinkError::TrailingBytes { count: 1 })
+        );
+        // Over-long varint for id 5.
+        assert_eq!(
+            open(&key(), &forge(4, &[3, 0x85, 0x00, 0])),
+            Err(LinkError::NonCanonical)
+        );
+        let malformed = |kind: u8, payload: &[u8]| match open(&key(), &forge(kind, payload)) {
+            Err(LinkError::Malformed { fault, .. }) => fault,
+            other => panic!("{payload:?}: {other:?}"),
+        };
+        // Message variant 4 does not exist; AckResult variant 2 neither; RejectReason 6 neither.
+        assert_eq!(malformed(4, &[4, 0]), DecodeFault::Invalid);
+        assert_eq!(malformed(4, &[3, 5, 2]), DecodeFault::Invalid);
+        assert_eq!(malformed(4, &[3, 5, 1, 6]), DecodeFault::Invalid);
+        // Payload ends inside the message.
+        assert_eq!(malformed(4, &[3, 5]), DecodeFault::UnexpectedEnd);
+        assert_eq!(malformed(1, &[0, 1]), DecodeFault::UnexpectedEnd);
+        // 25 markers, over the capacity of 24.
+        let mut many = std::vec![0u8, 25];
+        many.extend(core::iter::repeat_n(0u8, 25 * 43));
+        assert_eq!(malformed(1, &many), DecodeFault::Invalid);
+        // A marker id (u16) varint over 65535 (0xff 0xff 0x04), and a 6-byte u32 varint.
+        assert_eq!(
+            malformed(1, &[0, 1, 0xff, 0xff, 0x04]),
+            DecodeFault::BadVarint
+        );
+        assert_eq!(
+            malformed(4, &[3, 0x80, 0x80, 0x80, 0x80, 0x80, 0x00, 0]),
+            DecodeFault::BadVarint
+        );
+        // StartController with a name that is not UTF-8, and one over 24 bytes.
+        assert_eq!(malformed(3, &[2, 1, 3, 1, 0xff]), DecodeFault::BadUtf8);
+        let mut long = std::vec![2u8, 1, 3, 25];
+        long.extend_from_slice(&[b'a'; 25]);
+        assert_eq!(malformed(3, &long), DecodeFault::Invalid);
+        // And the canonical forms of the above open.
+        assert!(open(&key(), &forge(4, &[3, 5, 1, 5])).is_ok());
+        assert!(open(&key(), &forge(3, &[2, 0xff, 0xff, 0x03, 1])).is_ok());
+    }
+
+    #[test]
+    fn seal_into_small_buffers() {
+        let msg = vector_fix();
+        let need = msg.sealed_len();
+        let mut buf = std::vec![0u8; need];
+        assert_eq!(seal(&key(), 1, 42, &msg, &mut buf), Ok(need));
+        for n in 0..need {
+            let mut small = std::vec![0u8; n];
+            assert_eq!(
+                seal(&key(), 1, 42, &msg, &mut small),
+                Err(LinkError::BufferTooSmall {
+                    needed: need,
+                    got: n
+                })
+            );
+        }
+    }
+
+    #[test]
+    fn mac_known_answer() {
+        let d = sealed(&full_telemetry());
+        let n = d.len() - MAC_LEN;
+        let mut keyed = blake3::Hasher::new_keyed(&core::array::from_fn(|i| i as u8));
+        keyed.update(&d[..n]);
+        let full = keyed.finalize();
+        assert_eq!(d[n..], full.as_bytes()[..MAC_LEN]);
+        assert_eq!(mac(&key(), &d[..n]), d[n..]);
+    }
+
+    #[test]
+    fn documented_test_vector() {
+        let mut out = [0u8; MAX_DATAGRAM];
+        let n = seal(&key(), 1, 42, &vector_fix(), &mut out).unwrap();
+        let hex: String = out[..n].iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(hex, VECTOR_HEX);
+    }
+
+    #[test]
+    fn replay_guard_rules() {
+        let mut g = ReplayGuard::<2>::new();
+        assert!(g.is_empty());
+        assert_eq!(g.check(7, 100), Ok(()));
+        assert_eq!(
+            g.check(7, 100),
+            Err(LinkError::Replay {
+                sender: 7,
+                seq: 100
+            })
+        );
+        assert_eq!(g.check(7, 101), Ok(()));
+        // Reordering within the window: 38..=99 arrive late, once each.
+        for seq in (38..100).rev() {
+            assert_eq!(g.check(7, seq), Ok(()), "{seq}");
+            assert_eq!(g.check(7, seq), Err(LinkError::Replay { sender: 7, seq }));
+        }
+        assert_eq!(
+            g.check(7, 37),
+            Err(LinkError::Stale {
+                sender: 7,
+                seq: 37,
+                newest: 101
+            })
+        );
+        assert_eq!(g.newest(7), Some(101));
+        // A jump beyond the window forgets everything below it.
+        assert_eq!(g.check(7, 1000), Ok(()));
+        assert_eq!(g.check(7, 937), Ok(()));
+        assert!(matches!(g.check(7, 936), Err(LinkError::Stale { .. })));
+        assert!(matches!(g.check(7, 101), Err(LinkError::Stale { .. })));
+        // A jump of exactly 63 keeps the old newest in the window.
+        assert_eq!(g.check(7, 1063), Ok(()));
+        assert_eq!(
+            g.check(7, 1000),
+            Err(LinkError::Replay {
+                sender: 7,
+                seq: 1000
+            })
+        );
+        assert_eq!(
+            g.check(7, 999),
+            Err(LinkError::Stale {
+                sender: 7,
+                seq: 999,
+                newest: 1063
+            })
+        );
+        // Senders are independent; the third one does not fit.
+        assert_eq!(g.check(8, 100), Ok(()));
+        assert!(matches!(
+            g.check(8, 1),
+            Err(LinkError::Stale { sender: 8, .. })
+        ));
+        assert_eq!(g.newest(7), Some(1063));
+        assert_eq!(
+            g.check(9, 0),
+            Err(LinkError::TooManySenders { sender: 9, max: 2 })
+        );
+        assert_eq!(g.len(), 2);
+        assert!(g.forget(8));
+        assert!(!g.forget(8));
+        assert_eq!(g.check(9, 0), Ok(()));
+        assert_eq!(g.check(9, 0), Err(LinkError::Replay { sender: 9, seq: 0 }));
+        // The ends of the number range.
+        assert_eq!(g.check(9, u32::MAX), Ok(()));
+        assert_eq!(
+            g.check(9, u32::MAX),
+            Err(LinkError::Replay {
+                sender: 9,
+                seq: u32::MAX
+            })
+        );
+        assert_eq!(g.check(9, u32::MAX - 63), Ok(()));
+        assert!(matches!(
+            g.check(9, u32::MAX - 64),
+            Err(LinkError::Stale { .. })
+        ));
+        assert!(matches!(g.check(9, 0), Err(LinkError::Stale { .. })));
+        let mut none = ReplayGuard::<0>::new();
+        assert_eq!(
+            none.check(1, 1),
+            Err(LinkError::TooManySenders { sender: 1, max: 0 })
+        );
+    }
+
+    #[test]
+    fn link_key_from_hex() {
+        let hex = "000102030405060708090a0b0c0d0e0f101112131415161718191A1B1C1D1E1F";
+        let k = LinkKey::from_hex(&format!("  {hex}\n")).unwrap();
+        assert_eq!(k.0, key().0);
+        assert!(matches!(
+            LinkKey::from_hex(" \n"),
+            Err(LinkError::BadKeyLength { len: 0 })
+        ));
+        assert!(matches!(
+            LinkKey::from_hex(&hex[..62]),
+            Err(LinkError::BadKeyLength { len: 62 })
+        ));
+        assert!(matches!(
+            LinkKey::from_hex(&format!("{hex}00")),
+            Err(LinkError::BadKeyLength { len: 66 })
+        ));
+        let mut bad = String::from(hex);
+        bad.replace_range(10..11, "g");
+        assert!(matches!(
+            LinkKey::from_hex(&format!("\t{bad}")),
+            Err(LinkError::BadKeyDigit { offset: 11 })
+        ));
+        let inner = format!("{} {}", &hex[..31], &hex[32..]);
+        assert!(matches!(
+            LinkKey::from_hex(&inner),
+            Err(LinkError::BadKeyDigit { offset: 31 })
+        ));
+        let multibyte = format!("é{}", &hex[2..]);
+        assert!(matches!(
+            LinkKey::from_hex(&multibyte),
+            Err(LinkError::BadKeyDigit { offset: 0 })
+        ));
+    }
+
+    #[test]
+    fn link_key_debug_hides_the_key() {
+        let k = key();
+        let shown = format!("{k:?}");
+        assert_eq!(
+            shown,
+            format!("LinkKey(fingerprint {:08x})", k.fingerprint())
+        );
+        let hex: String = k.0.iter().map(|b| format!("{b:02x}")).collect();
+        for w in 0..=(64 - 8) {
+            assert!(!shown.contains(&hex[w..w + 8]), "{shown}");
+        }
+        assert_ne!(LinkKey::from_bytes([0; 32]).fingerprint(), k.fingerprint());
+    }
+
+    #[test]
+    fn sender_counts_up_and_stops() {
+        let mut s = Sender::new(3, u32::MAX - 1);
+        let mut out = [0u8; MAX_DATAGRAM];
+        let msg = vector_fix();
+        let n = s.seal(&key(), &msg, &mut out).unwrap();
+        assert_eq!(open(&key(), &out[..n]).unwrap().0.seq, u32::MAX - 1);
+        assert_eq!(
+            s.seal(&key(), &msg, &mut [0u8; 8]).map(|_| ()),
+            Err(LinkError::BufferTooSmall {
+                needed: msg.sealed_len(),
+                got: 8
+            })
+        );
+        assert_eq!(s.next_seq(), Some(u32::MAX));
+        let n = s.seal(&key(), &msg, &mut out).unwrap();
+        assert_eq!(
+            open(&key(), &out[..n]).unwrap().0,
+            Header {
+                version: 1,
+                kind: Kind::PositionFix,
+                sender: 3,
+                seq: u32::MAX
+            }
+        );
+        assert_eq!(s.next_seq(), None);
+        assert_eq!(
+            s.seal(&key(), &msg, &mut out),
+            Err(LinkError::SequenceExhausted { sender: 3 })
+        );
+        assert_eq!(s.id(), 3);
+    }
+
+    #[test]
+    fn receiver_counts_every_outcome() {
+        let mut rx = Receiver::<1>::new(key());
+        let mut tx = Sender::new(5, 10);
+        let mut out = [0u8; MAX_DATAGRAM];
+        let n = tx.seal(&key(), &vector_fix(), &mut out).unwrap();
+        let first = out[..n].to_vec();
+        assert!(rx.receive(&first).is_ok());
+        assert_eq!(
+            rx.receive(&first),
+            Err(LinkError::Replay { sender: 5, seq: 10 })
+        );
+        let mut damaged = first.clone();
+        damaged[20] ^= 1;
+        assert!(matches!(
+            rx.receive(&damaged),
+            Err(LinkError::BadMac { .. })
+        ));
+        assert!(matches!(
+            rx.receive(&first[..4]),
+            Err(LinkError::Truncated { .. })
+        ));
+        for _ in 0..70 {
+            tx.seal(&key(), &vector_fix(), &mut out).unwrap();
+            rx.receive(&out[..n]).unwrap();
+        }
+        assert!(matches!(rx.receive(&first), Err(LinkError::Stale { .. })));
+        let n = Sender::new(6, 0)
+            .seal(&key(), &vector_fix(), &mut out)
+            .unwrap();
+        assert!(matches!(
+            rx.receive(&out[..n]),
+            Err(LinkError::TooManySenders { .. })
+        ));
+        assert_eq!(
+            *rx.counters(),
+            Counters {
+                accepted: 71,
+                bad_mac: 1,
+                replayed: 1,
+                stale: 1,
+                too_many_senders: 1,
+                malformed: 1
+            }
+        );
+        assert_eq!(rx.counters().total(), 76);
+        assert!(rx.guard_mut().forget(5));
+        assert!(rx.receive(&first).is_ok());
+    }
+
+    #[test]
+    fn errors_display() {
+        let e = LinkError::Malformed {
+            kind: Kind::Command,
+            fault: DecodeFault::BadUtf8,
+        };
+        assert_eq!(
+            format!("{e}"),
+            "malformed Command payload: string is not UTF-8"
+        );
+        let e = LinkError::BadMagic { found: *b"ADIZ" };
+        assert_eq!(
+            format!("{e}"),
+            "bad magic [41, 44, 49, 5a]: not an ADIS link datagram"
+        );
+    }
+}
