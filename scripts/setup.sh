@@ -15,6 +15,8 @@ for p in rustc-web cargo-web rust-web-src; do have_pkg "$p" || need_apt+=("$p");
 # Node.js runs the npm ar-drone client that cross-checks our decoder and serves as benchmark
 # baseline.
 command -v node >/dev/null 2>&1 || need_apt+=(nodejs)
+# A real telnet client drives the onboard console in the tests.
+command -v telnet >/dev/null 2>&1 || need_apt+=(telnet)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)

@@ -267,7 +267,11 @@ mod tests {
             (p[3] + 0.5 / 1.745_329_3).abs() < 1e-6,
             "counter-clockwise is PCMD yaw -"
         );
-        assert_eq!(to_pcmd(&l, 0.2096, 0.0, 0.0, 0.0).unwrap()[0], 1.0, "0.1 % beyond: clamped");
+        assert_eq!(
+            to_pcmd(&l, 0.2096, 0.0, 0.0, 0.0).unwrap()[0],
+            1.0,
+            "0.1 % beyond: clamped"
+        );
         assert_eq!(
             to_pcmd(&l, f32::NAN, 0.0, 0.0, 0.0),
             Err(CommandFault::NotFinite)

@@ -326,7 +326,13 @@ fn console_command(core: &mut FlightCore, t: Micros, line: &str) -> (String, boo
     (text, false)
 }
 
-fn console_client(mut conn: TcpStream, tx: Sender<Event>) {
+fn console_client(conn: TcpStream, tx: Sender<Event>) {
+    console_session(&conn, tx);
+    let _ = conn.shutdown(std::net::Shutdown::Both);
+}
+
+fn console_session(conn: &TcpStream, tx: Sender<Event>) {
+    let mut conn = conn;
     let _ = conn.set_nodelay(true);
     let mut w = match conn.try_clone() {
         Ok(w) => w,
@@ -356,6 +362,8 @@ fn console_client(mut conn: TcpStream, tx: Sender<Event>) {
             match console::parse(&line) {
                 Ok(ConsoleCommand::Quit) => {
                     let _ = w.write_all(b"bye\r\n");
+                    // The log feed holds a clone of the stream: close it for everyone.
+                    let _ = conn.shutdown(std::net::Shutdown::Both);
                     return;
                 }
                 Ok(ConsoleCommand::Log) => {
