@@ -310,7 +310,7 @@ impl FlightCore {
         });
         snap.state = st;
         if let Some(d) = nav.demo() {
-            let s = si::demo(d);
+            let s = si::demo(&d);
             snap.control = d.control_state();
             snap.altitude_m = s.altitude_m;
             snap.attitude = s.attitude;

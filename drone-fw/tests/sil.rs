@@ -77,6 +77,7 @@ impl Lab {
         let fw = Proc::new(env!("CARGO_BIN_EXE_adis-fw"))
             .arg("--config")
             .arg(dir.join("adis-fw.toml"))
+            .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
@@ -266,6 +267,26 @@ impl Lab {
         panic!("not {state} after {secs} s: {}", self.latest());
     }
 
+    fn wait_for_failsafe(&self, f: link::Failsafe, secs: f64) {
+        let t = Instant::now();
+        while t.elapsed().as_secs_f64() < secs {
+            if self
+                .telemetry
+                .lock()
+                .unwrap()
+                .last()
+                .is_some_and(|t| t.failsafe == f)
+            {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        panic!(
+            "telemetry never reported {f:?}: last {:?}",
+            self.telemetry.lock().unwrap().last().map(|t| t.failsafe)
+        );
+    }
+
     fn takeoff(&mut self, controller: &str, setpoint: [f32; 3]) {
         self.act_ok(Action::SetSetpoint {
             position_world_m: setpoint,
@@ -295,14 +316,27 @@ impl Lab {
     }
 
     fn stop(mut self) -> String {
+        self.shutdown();
+        let mut log = String::new();
+        if let Some(mut e) = self.fw.stderr.take() {
+            let _ = e.read_to_string(&mut log);
+        }
+        log
+    }
+
+    fn shutdown(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         let _ = self.sim_stop.send(true);
         let _ = self.fw.kill();
         let _ = self.fw.wait();
-        let mut log = String::new();
-        let _ = self.fw.stderr.take().unwrap().read_to_string(&mut log);
         let _ = std::fs::remove_dir_all(&self.dir);
-        log
+    }
+}
+
+/// A failing test must not leave its firmware running (it would hold the test's output open).
+impl Drop for Lab {
+    fn drop(&mut self) {
+        self.shutdown();
     }
 }
 
@@ -436,15 +470,11 @@ fn failsafes_and_emergency_with_the_binary() {
     std::thread::sleep(Duration::from_secs(2));
     // Fixes stop: hover after 500 ms, land after 2 s.
     lab.fixes_on.store(false, Ordering::Relaxed);
-    std::thread::sleep(Duration::from_millis(1200));
-    let fs = lab.telemetry.lock().unwrap().last().unwrap().failsafe;
-    assert_eq!(fs, link::Failsafe::FixStaleHover);
+    lab.wait_for_failsafe(link::Failsafe::FixStaleHover, 1.5);
     assert_eq!(lab.latest()["control_state"], "HOVERING");
     lab.wait_for_state("TRANS_LANDING", 3.0);
-    assert_eq!(
-        lab.telemetry.lock().unwrap().last().unwrap().failsafe,
-        link::Failsafe::FixLostLanding
-    );
+    // Telemetry comes at 10 Hz: it may trail the drone's state by up to 100 ms.
+    lab.wait_for_failsafe(link::Failsafe::FixLostLanding, 0.5);
     lab.wait_for_state("LANDED", 6.0);
     // Fixes back, take off again, then an emergency: motors cut within a tick.
     lab.fixes_on.store(true, Ordering::Relaxed);

@@ -3,7 +3,7 @@
 
 use navdata::at::{self, Command, CtrlMode};
 use navdata::options::{ControlState, Demo};
-use navdata::{DroneState, Navdata};
+use navdata::{DroneState, NavdataBuilder};
 use serde_json::Value;
 use std::net::UdpSocket;
 use std::process::Command as Proc;
@@ -240,7 +240,7 @@ fn fake_drone(stop: Arc<AtomicBool>) -> (u16, u16, std::thread::JoinHandle<Vec<S
                     .with(DroneState::NAVDATA_BOOTSTRAP, !configured)
                     .with(DroneState::NAVDATA_DEMO, demo)
                     .with(DroneState::COMMAND, ack);
-                let mut p = Navdata::new(st, seq);
+                let mut p = NavdataBuilder::new(st, seq);
                 if configured {
                     p.push(Demo {
                         ctrl_state: ControlState::Landed.to_ctrl_state(0),

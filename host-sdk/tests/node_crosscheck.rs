@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 use host_sdk::navdata_tool::decode::packet_json;
-use navdata::{options::RawOption, DroneState, NavOption, Navdata};
+use navdata::{options::RawOption, DroneState, NavOption, Navdata, NavdataBuilder};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -50,7 +50,7 @@ fn bytes(seed: &mut u64, n: usize) -> Vec<u8> {
         .collect()
 }
 
-fn emit(nav: &Navdata<'_>) -> Vec<u8> {
+fn emit(nav: &NavdataBuilder<'_>) -> Vec<u8> {
     let mut out = vec![0u8; nav.buffer_len()];
     nav.emit(&mut out).unwrap();
     out
@@ -276,7 +276,7 @@ fn npm_ar_drone_reports_the_same_values() {
 
     // 1. The real capture. ar-drone 0.3.3 decodes tag 27 as the fw 2.4 GPS layout and throws on
     //    the capture's 12-byte SDK 2.0 tag 27, so it gets the capture without that option...
-    let mut no27 = full.clone();
+    let mut no27 = full.to_builder();
     no27.options.retain(|o| o.tag() != 27);
     packets.push(("capture-without-tag27".into(), emit(&no27)));
     // 2. ...and with a fw 2.4.8 GPS option in its place.
@@ -297,11 +297,14 @@ fn npm_ar_drone_reports_the_same_values() {
         })
         .collect();
     for (k, p) in payloads.iter().enumerate() {
-        let mut nav = Navdata::new(DroneState(k as u32 * 7919), 1000 + k as u32);
+        let mut nav = NavdataBuilder::new(DroneState(k as u32 * 7919), 1000 + k as u32);
         for (tag, data) in p.iter().enumerate() {
             nav.push(NavOption::decode(tag as u16, data)).unwrap();
         }
-        assert_eq!(nav.raw_options().collect::<Vec<&RawOption>>().len(), 0);
+        assert!(nav
+            .options
+            .iter()
+            .all(|o| !matches!(o, NavOption::Raw(RawOption { .. }))));
         packets.push((format!("random-{k}"), emit(&nav)));
     }
 

@@ -79,9 +79,9 @@ impl Client {
         let n = Navdata::parse(self.packets.last().unwrap()).unwrap();
         Snapshot {
             state: n.state,
-            demo: n.demo().copied(),
-            raw: n.raw_measures().copied(),
-            tags: n.options.iter().map(|o| o.tag()).collect(),
+            demo: n.demo(),
+            raw: n.raw_measures(),
+            tags: n.options().map(|o| o.tag()).collect(),
         }
     }
 

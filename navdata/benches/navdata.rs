@@ -14,11 +14,24 @@ use navdata::{NavOption, Navdata};
 /// A full navdata packet from a firmware 2.x drone: every option, tags 0..=27.
 const FULL: &[u8] = include_bytes!("../tests/fixtures/navdata-full-fw2.bin");
 
+/// What ar-drone's `parseNavdata` does, in ADIS: validate the packet (header, sizes, checksum)
+/// and decode every option into its typed struct, every field read.
+fn decode_all(bytes: &[u8]) -> usize {
+    let nav = Navdata::parse(bytes).expect("parses");
+    let mut n = 0;
+    for o in nav.options() {
+        black_box(&o);
+        n += 1;
+    }
+    n
+}
+
 /// The full capture with only the options `keep` accepts, re-emitted with its checksum.
 ///
 /// `examples/make_demo_packet.rs` writes the same bytes for the ar-drone comparison.
 fn packet_with(keep: impl Fn(&NavOption<'_>) -> bool) -> Vec<u8> {
-    let mut nav = Navdata::parse(FULL).expect("full capture parses");
+    let nav = Navdata::parse(FULL).expect("full capture parses");
+    let mut nav = nav.to_builder();
     nav.options.retain(|o| keep(o));
     let mut out = vec![0u8; nav.buffer_len()];
     let n = nav.emit(&mut out).expect("packet emits");
@@ -115,22 +128,18 @@ fn bench_decode(c: &mut Criterion) {
     let mut g = c.benchmark_group("decode");
 
     g.throughput(Throughput::Bytes(FULL.len() as u64));
-    g.bench_function("full_1916", |b| {
-        b.iter(|| Navdata::parse(black_box(FULL)).expect("parses"))
-    });
+    g.bench_function("full_1916", |b| b.iter(|| decode_all(black_box(FULL))));
     g.bench_function("full_view_only", |b| {
         b.iter(|| NavdataView::new_checked(black_box(FULL)).expect("valid"))
     });
 
     g.throughput(Throughput::Bytes(full_no27.len() as u64));
     g.bench_function("full_no27", |b| {
-        b.iter(|| Navdata::parse(black_box(&full_no27)).expect("parses"))
+        b.iter(|| decode_all(black_box(&full_no27)))
     });
 
     g.throughput(Throughput::Bytes(demo.len() as u64));
-    g.bench_function("demo_packet", |b| {
-        b.iter(|| Navdata::parse(black_box(&demo)).expect("parses"))
-    });
+    g.bench_function("demo_packet", |b| b.iter(|| decode_all(black_box(&demo))));
 
     let mut batch = Batch::new();
     encode(&mut batch, &mixed_commands());

@@ -18,7 +18,8 @@ use navdata::{NavOption, Navdata};
 const FULL: &[u8] = include_bytes!("../tests/fixtures/navdata-full-fw2.bin");
 
 fn packet_with(keep: impl Fn(&NavOption<'_>) -> bool) -> Result<Vec<u8>, navdata::Error> {
-    let mut nav = Navdata::parse(FULL)?;
+    let nav = Navdata::parse(FULL)?;
+    let mut nav = nav.to_builder();
     nav.options.retain(|o| keep(o));
     let mut out = vec![0u8; nav.buffer_len()];
     let n = nav.emit(&mut out)?;

@@ -46,7 +46,7 @@
 extern crate std;
 
 pub mod at;
-mod bytes;
+pub(crate) mod bytes;
 pub mod capture;
 pub mod config;
 mod error;
@@ -58,7 +58,7 @@ pub mod state;
 
 pub use error::Error;
 pub use options::NavOption;
-pub use packet::{Navdata, NavdataView};
+pub use packet::{Navdata, NavdataBuilder, NavdataView};
 pub use state::DroneState;
 
 /// UDP port on which the drone sends navdata.

@@ -941,12 +941,9 @@ macro_rules! option_table {
 
         impl<'a> crate::packet::Navdata<'a> {
             $(
-                #[doc = concat!("The first [`", stringify!($ty), "`] option, if the packet has one.")]
-                pub fn $getter(&self) -> Option<&$ty> {
-                    self.options.iter().find_map(|o| match o {
-                        NavOption::$variant(v) => Some(v),
-                        _ => None,
-                    })
+                #[doc = concat!("The first [`", stringify!($ty), "`] option, decoded, if the packet has one.")]
+                pub fn $getter(&self) -> Option<$ty> {
+                    self.get::<$ty>()
                 }
             )*
         }

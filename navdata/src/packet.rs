@@ -173,15 +173,17 @@ impl<'a> Iterator for OptionIter<'a> {
     }
 }
 
-/// A decoded navdata packet: header fields and the options in packet order.
+/// A decoded navdata packet: the header fields and the options in packet order.
 ///
-/// Options borrow nothing but the payloads of [`NavOption::Raw`] options, which stay slices of
-/// the input. `emit` writes the options in the stored order and a freshly computed checksum, so
-/// `emit(parse(bytes)) == bytes` for every accepted packet.
+/// Parsing validates the packet and indexes its options; each option is decoded to its typed
+/// struct when asked for ([`Navdata::options`], or an accessor such as [`Navdata::demo`]), from
+/// the packet's bytes. So a `Navdata` is small (about 1.2 KB) and cheap to return, and a reader
+/// pays only for the options it reads. It borrows the packet. `emit` writes the options' bytes
+/// back in order with a fresh checksum: `emit(parse(bytes)) == bytes` for every accepted packet.
+/// To build or change a packet, use [`NavdataBuilder`].
 #[derive(Debug, Clone, PartialEq)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 pub struct Navdata<'a> {
-    /// The header word ([`NAVDATA_HEADER`] when building packets).
+    /// The header word (0x55667788, or 0x55667789).
     pub header: u32,
     /// The drone state bits.
     pub state: DroneState,
@@ -189,40 +191,191 @@ pub struct Navdata<'a> {
     pub sequence: u32,
     /// The vision_defined flag.
     pub vision_defined: u32,
-    /// The options before the checksum, in packet order.
-    pub options: heapless::Vec<NavOption<'a>, MAX_OPTIONS>,
+    entries: heapless::Vec<RawOption<'a>, MAX_OPTIONS>,
 }
 
 impl<'a> Navdata<'a> {
-    /// An empty packet (a bootstrap packet when emitted as is).
-    pub fn new(state: DroneState, sequence: u32) -> Self {
-        Navdata {
-            header: NAVDATA_HEADER,
-            state,
-            sequence,
-            vision_defined: 0,
-            options: heapless::Vec::new(),
-        }
-    }
-
-    /// Validates and decodes a packet.
+    /// Validates and indexes a packet.
     pub fn parse(buf: &'a [u8]) -> Result<Self, Error> {
         Self::from_view(&NavdataView::new_checked(buf)?)
     }
 
-    /// Decodes a checked view.
+    /// Indexes a checked view.
     pub fn from_view(view: &NavdataView<'a>) -> Result<Self, Error> {
         let mut nav = Navdata {
             header: view.header(),
             state: view.state(),
             sequence: view.sequence(),
             vision_defined: view.vision_defined(),
-            options: heapless::Vec::new(),
+            entries: heapless::Vec::new(),
         };
         for raw in view.options() {
-            nav.push(NavOption::decode(raw.tag, raw.data))?;
+            nav.entries
+                .push(raw)
+                .map_err(|_| Error::TooManyOptions { max: MAX_OPTIONS })?;
         }
         Ok(nav)
+    }
+
+    /// Every option before the checksum, decoded, in packet order.
+    pub fn options(&self) -> impl ExactSizeIterator<Item = NavOption<'a>> + '_ {
+        self.entries
+            .iter()
+            .map(|r| NavOption::decode(r.tag, r.data))
+    }
+
+    /// Every option as its tag and payload bytes, in packet order.
+    pub fn raw(&self) -> &[RawOption<'a>] {
+        &self.entries
+    }
+
+    /// Number of options (the checksum option not counted).
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    /// Whether the packet has no option but the checksum (a bootstrap packet).
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// Options this crate has no typed layout for: unknown tags, or known tags of an unexpected
+    /// size.
+    pub fn raw_options(&self) -> impl Iterator<Item = RawOption<'a>> + '_ {
+        self.options().filter_map(|o| match o {
+            NavOption::Raw(r) => Some(r),
+            _ => None,
+        })
+    }
+
+    /// The first option of layout `T`, decoded.
+    pub(crate) fn get<T: crate::options::OptionLayout + crate::bytes::Wire>(&self) -> Option<T> {
+        self.entries
+            .iter()
+            .find(|r| {
+                r.tag == T::TAG
+                    && r.data.len() + OPTION_HEADER_LEN == <T as crate::options::OptionLayout>::SIZE
+            })
+            .map(|r| crate::bytes::Reader::new(r.data).get())
+    }
+
+    /// The number of bytes [`Navdata::emit`] writes (the parsed packet's length).
+    pub fn buffer_len(&self) -> usize {
+        HEADER_LEN
+            + self
+                .entries
+                .iter()
+                .map(|r| r.data.len() + OPTION_HEADER_LEN)
+                .sum::<usize>()
+            + CHECKSUM_LEN
+    }
+
+    /// Writes the packet, with its checksum, into `out`; returns the bytes written.
+    pub fn emit(&self, out: &mut [u8]) -> Result<usize, Error> {
+        emit_packet(
+            [
+                self.header,
+                self.state.0,
+                self.sequence,
+                self.vision_defined,
+            ],
+            self.entries.iter().map(|r| {
+                (
+                    r.tag,
+                    r.data.len() + OPTION_HEADER_LEN,
+                    Payload::Bytes(r.data),
+                )
+            }),
+            self.buffer_len(),
+            out,
+        )
+    }
+
+    /// A builder holding this packet's options, typed, to change and re-emit.
+    pub fn to_builder(&self) -> NavdataBuilder<'a> {
+        let mut b = NavdataBuilder {
+            header: self.header,
+            state: self.state,
+            sequence: self.sequence,
+            vision_defined: self.vision_defined,
+            options: heapless::Vec::new(),
+        };
+        for o in self.options() {
+            // Both hold at most MAX_OPTIONS.
+            let _ = b.options.push(o);
+        }
+        b
+    }
+}
+
+enum Payload<'x, 'a> {
+    Bytes(&'x [u8]),
+    Typed(&'x NavOption<'a>),
+}
+
+fn emit_packet<'x, 'a: 'x>(
+    words: [u32; 4],
+    options: impl Iterator<Item = (u16, usize, Payload<'x, 'a>)>,
+    needed: usize,
+    out: &mut [u8],
+) -> Result<usize, Error> {
+    let got = out.len();
+    if got < needed {
+        return Err(Error::BufferTooSmall { needed, got });
+    }
+    let mut w = Writer::new(out);
+    for word in words {
+        w.put(&word);
+    }
+    for (tag, len, payload) in options {
+        let size = u16::try_from(len).map_err(|_| Error::OptionTooLong { tag, len })?;
+        w.put(&tag);
+        w.put(&size);
+        match payload {
+            Payload::Bytes(b) => w.bytes(b),
+            Payload::Typed(o) => o.write_payload(&mut w),
+        }
+    }
+    let (body_len, overrun) = (w.pos, w.overrun);
+    let (body, rest) = out
+        .split_at_mut_checked(body_len)
+        .ok_or(Error::BufferTooSmall { needed, got })?;
+    let sum = checksum(body);
+    let mut w = Writer::new(rest);
+    w.put(&CHECKSUM_TAG);
+    w.put(&(CHECKSUM_LEN as u16));
+    w.put(&sum);
+    if overrun || w.overrun || body_len + w.pos != needed {
+        return Err(Error::BufferTooSmall { needed, got });
+    }
+    Ok(needed)
+}
+
+/// A navdata packet being built from typed options (the simulator's packets, test packets).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NavdataBuilder<'a> {
+    /// The header word ([`NAVDATA_HEADER`]).
+    pub header: u32,
+    /// The drone state bits.
+    pub state: DroneState,
+    /// The sequence number.
+    pub sequence: u32,
+    /// The vision_defined flag.
+    pub vision_defined: u32,
+    /// The options before the checksum, in order.
+    pub options: heapless::Vec<NavOption<'a>, MAX_OPTIONS>,
+}
+
+impl<'a> NavdataBuilder<'a> {
+    /// An empty packet (a bootstrap packet when emitted as is).
+    pub fn new(state: DroneState, sequence: u32) -> Self {
+        NavdataBuilder {
+            header: NAVDATA_HEADER,
+            state,
+            sequence,
+            vision_defined: 0,
+            options: heapless::Vec::new(),
+        }
     }
 
     /// Appends an option.
@@ -232,15 +385,7 @@ impl<'a> Navdata<'a> {
             .map_err(|_| Error::TooManyOptions { max: MAX_OPTIONS })
     }
 
-    /// Options kept raw: unknown tags, or known tags of an unexpected size.
-    pub fn raw_options(&self) -> impl Iterator<Item = &RawOption<'a>> {
-        self.options.iter().filter_map(|o| match o {
-            NavOption::Raw(r) => Some(r),
-            _ => None,
-        })
-    }
-
-    /// The number of bytes [`Navdata::emit`] writes.
+    /// The number of bytes [`NavdataBuilder::emit`] writes.
     pub fn buffer_len(&self) -> usize {
         HEADER_LEN
             + self
@@ -253,40 +398,19 @@ impl<'a> Navdata<'a> {
 
     /// Writes the packet, with its checksum, into `out`; returns the bytes written.
     pub fn emit(&self, out: &mut [u8]) -> Result<usize, Error> {
-        let needed = self.buffer_len();
-        if out.len() < needed {
-            return Err(Error::BufferTooSmall {
-                needed,
-                got: out.len(),
-            });
-        }
-        let mut w = Writer::new(out);
-        w.put(&self.header);
-        w.put(&self.state.0);
-        w.put(&self.sequence);
-        w.put(&self.vision_defined);
-        for o in &self.options {
-            let len = o.encoded_len();
-            let size =
-                u16::try_from(len).map_err(|_| Error::OptionTooLong { tag: o.tag(), len })?;
-            w.put(&o.tag());
-            w.put(&size);
-            o.write_payload(&mut w);
-        }
-        let (body_len, overrun) = (w.pos, w.overrun);
-        let got = out.len();
-        let (body, rest) = out
-            .split_at_mut_checked(body_len)
-            .ok_or(Error::BufferTooSmall { needed, got })?;
-        let sum = checksum(body);
-        let mut w = Writer::new(rest);
-        w.put(&CHECKSUM_TAG);
-        w.put(&(CHECKSUM_LEN as u16));
-        w.put(&sum);
-        if overrun || w.overrun || body_len + w.pos != needed {
-            return Err(Error::BufferTooSmall { needed, got });
-        }
-        Ok(needed)
+        emit_packet(
+            [
+                self.header,
+                self.state.0,
+                self.sequence,
+                self.vision_defined,
+            ],
+            self.options
+                .iter()
+                .map(|o| (o.tag(), o.encoded_len(), Payload::Typed(o))),
+            self.buffer_len(),
+            out,
+        )
     }
 }
 
@@ -303,7 +427,7 @@ mod tests {
         assert_eq!(nav.state, DroneState(0x4f80_0c10));
         assert_eq!(nav.sequence, 1);
         assert_eq!(nav.vision_defined, 0);
-        assert!(nav.options.is_empty());
+        assert!(nav.is_empty());
         assert_eq!(NavdataView::new_checked(BOOT).unwrap().checksum(), 678);
         let mut out = [0u8; 64];
         let n = nav.emit(&mut out).unwrap();

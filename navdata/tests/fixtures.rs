@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::indexing_slicing, clippy::float_cmp)]
 
 use navdata::options::{ControlState, OptionLayout};
-use navdata::{packet::NavdataView, DroneState, Error, NavOption, Navdata};
+use navdata::{packet::NavdataView, DroneState, Error, NavOption, Navdata, NavdataBuilder};
 
 const FULL: &[u8] = include_bytes!("fixtures/navdata-full-fw2.bin");
 const BOOT: &[u8] = include_bytes!("fixtures/navdata-bootstrap.bin");
@@ -40,14 +40,14 @@ fn full_capture_other_options() {
     assert_eq!(raw.raw_gyros, [-23, 15, 0]);
     assert_eq!(raw.vbat_raw_mv, 11_686);
     // Tags 0..=27 in order, each typed (tag 27 as the SDK 2.0 ZIMMU_3000 layout), none raw.
-    let tags: Vec<u16> = nav.options.iter().map(NavOption::tag).collect();
+    let tags: Vec<u16> = nav.options().map(|o| o.tag()).collect();
     assert_eq!(tags, (0..=27).collect::<Vec<u16>>());
     assert_eq!(nav.raw_options().count(), 0);
     assert!(nav.zimmu_3000().is_some());
     assert!(nav.gps().is_none());
     // Every option size matches the SDK struct size.
     let view = NavdataView::new_checked(FULL).unwrap();
-    for (raw, typed) in view.options().zip(nav.options.iter()) {
+    for (raw, typed) in view.options().zip(nav.options()) {
         assert_eq!(raw.data.len() + 4, typed.encoded_len(), "tag {}", raw.tag);
     }
 }
@@ -112,7 +112,7 @@ fn bootstrap_capture() {
     assert!(nav.state.navdata_bootstrap());
     assert_eq!(nav.sequence, 1);
     assert_eq!(nav.vision_defined, 0);
-    assert!(nav.options.is_empty());
+    assert!(nav.is_empty());
     assert_eq!(NavdataView::new_checked(BOOT).unwrap().checksum(), 678);
 }
 
@@ -121,7 +121,7 @@ fn unknown_tags_and_other_tag27_sizes_stay_raw() {
     // Build a packet with fw 2.4 tags 28/29 and a 480-byte tag 27 (fw 2.4.7 GPS).
     let d28 = [1u8; 10];
     let d27 = [2u8; 476];
-    let mut nav = Navdata::new(DroneState(0), 5);
+    let mut nav = NavdataBuilder::new(DroneState(0), 5);
     nav.push(NavOption::Raw(navdata::options::RawOption {
         tag: 28,
         data: &d28,
@@ -135,7 +135,7 @@ fn unknown_tags_and_other_tag27_sizes_stay_raw() {
     let mut out = vec![0u8; nav.buffer_len()];
     nav.emit(&mut out).unwrap();
     let back = Navdata::parse(&out).unwrap();
-    assert_eq!(back, nav);
+    assert_eq!(back.to_builder(), nav);
     assert_eq!(back.raw_options().count(), 2);
     assert!(back.gps().is_none() && back.zimmu_3000().is_none());
 }
@@ -146,8 +146,11 @@ fn gps_216_decodes() {
     payload[..8].copy_from_slice(&48.8566f64.to_le_bytes());
     payload[8..16].copy_from_slice(&2.3522f64.to_le_bytes());
     let payload = payload;
-    let mut nav = Navdata::new(DroneState(0), 1);
-    nav.push(NavOption::decode(27, &payload)).unwrap();
+    let mut b = NavdataBuilder::new(DroneState(0), 1);
+    b.push(NavOption::decode(27, &payload)).unwrap();
+    let mut out = vec![0u8; b.buffer_len()];
+    b.emit(&mut out).unwrap();
+    let nav = Navdata::parse(&out).unwrap();
     let g = nav.gps().unwrap();
     assert_eq!(g.latitude_deg, 48.8566);
     assert_eq!(g.longitude_deg, 2.3522);

@@ -78,8 +78,8 @@ proptest! {
         let nav = Navdata::parse(&bytes).unwrap();
         prop_assert_eq!(nav.state.0, state);
         prop_assert_eq!(nav.sequence, seq);
-        prop_assert_eq!(nav.options.len(), opts.len());
-        for (o, (tag, data)) in nav.options.iter().zip(&opts) {
+        prop_assert_eq!(nav.len(), opts.len());
+        for (o, (tag, data)) in nav.options().zip(&opts) {
             prop_assert_eq!(o.tag(), *tag);
             prop_assert_eq!(o.encoded_len(), data.len() + 4);
             let typed = usize::from(*tag) < 28 && data.len() + 4 == SDK_SIZES[usize::from(*tag)]
@@ -92,7 +92,12 @@ proptest! {
         prop_assert_eq!(&out, &bytes);
         // parse(emit(nav)) == nav (floats compared through their bytes above)
         let again = Navdata::parse(&out).unwrap();
-        prop_assert_eq!(again.options.len(), nav.options.len());
+        prop_assert_eq!(again.len(), nav.len());
+        // Typed options survive a trip through the builder byte for byte.
+        let b = nav.to_builder();
+        let mut out2 = vec![0u8; b.buffer_len()];
+        b.emit(&mut out2).unwrap();
+        prop_assert_eq!(&out2, &bytes);
     }
 
     #[test]

@@ -146,7 +146,17 @@ fn codecs_do_not_allocate() {
         let (nav, n) = measure(|| Navdata::parse(black_box(FULL)));
         assert_eq!(n, 0, "round {round}: Navdata::parse allocated {n} times");
         let nav = nav.unwrap();
-        assert_eq!(nav.options.len(), 28);
+        assert_eq!(nav.len(), 28);
+        let (typed, n) = measure(|| {
+            nav.options()
+                .filter(|o| !matches!(o, navdata::NavOption::Raw(_)))
+                .count()
+        });
+        assert_eq!(
+            n, 0,
+            "round {round}: decoding every option allocated {n} times"
+        );
+        assert_eq!(typed, 28);
 
         let (written, n) = measure(|| nav.emit(black_box(&mut out)));
         assert_eq!(n, 0, "round {round}: Navdata::emit allocated {n} times");

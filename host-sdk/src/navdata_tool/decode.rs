@@ -73,7 +73,7 @@ pub fn packet_json(bytes: &[u8]) -> Result<Value, navdata::Error> {
     }
     let mut options = Map::new();
     let mut raw = Vec::new();
-    for opt in &nav.options {
+    for opt in nav.options() {
         let (name, value) = match opt {
             NavOption::Raw(r) => {
                 raw.push(json!({
@@ -84,24 +84,24 @@ pub fn packet_json(bytes: &[u8]) -> Result<Value, navdata::Error> {
                 continue;
             }
             NavOption::Demo(d) => {
-                let mut v = to_value(d);
+                let mut v = to_value(&d);
                 if let Value::Object(m) = &mut v {
                     m.insert("ctrl_state_major".into(), json!(d.control_state().major()));
                     m.insert("ctrl_state_minor".into(), json!(d.control_minor()));
                     m.insert("ctrl_state_name".into(), json!(d.control_state().name()));
-                    m.insert("si".into(), to_value(&si::demo(d)));
+                    m.insert("si".into(), to_value(&si::demo(&d)));
                 }
                 ("demo", v)
             }
             NavOption::Time(t) => {
-                let mut v = to_value(t);
+                let mut v = to_value(&t);
                 if let Value::Object(m) = &mut v {
                     m.insert("seconds".into(), json!(t.seconds()));
                     m.insert("microseconds".into(), json!(t.microseconds()));
                 }
                 ("time", v)
             }
-            other => (other.name(), to_value(&OptionFields(other))),
+            other => (other.name(), to_value(&OptionFields(&other))),
         };
         let mut key = name.to_string();
         let mut n = 2;

@@ -20,7 +20,7 @@ use navdata::options::{
     Magneto, PhysMeasures, Pwm, RawMeasures, References, Time, Trims, VisionDetect, Wifi,
     Zimmu3000,
 };
-use navdata::{DroneState, NavOption, Navdata};
+use navdata::{DroneState, NavOption, NavdataBuilder};
 use std::collections::VecDeque;
 
 /// Physics step, microseconds (200 Hz).
@@ -652,7 +652,7 @@ impl SimDrone {
     }
 
     fn build_navdata(&mut self, out: &mut [u8]) -> Option<usize> {
-        let mut nav = Navdata::new(self.state_word(), self.nav_seq);
+        let mut nav = NavdataBuilder::new(self.state_word(), self.nav_seq);
         if self.bootstrap {
             return nav.emit(out).ok();
         }

@@ -21,7 +21,8 @@ fuzz_target!(|data: &[u8]| {
             let len = nav.emit(&mut out).expect("emit of a parsed packet");
             assert_eq!(&out[..len], input, "emit(parse(x)) != x");
             let again = navdata::Navdata::parse(&out[..len]).expect("re-parse");
-            assert_eq!(again.options.len(), nav.options.len());
+            assert_eq!(again.len(), nav.len());
+            assert!(again.options().eq(nav.options()), "typed options differ after a round trip");
             assert_eq!(again.sequence, nav.sequence);
         }
     }
