@@ -23,7 +23,8 @@ step "cargo test"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 set +e
-cargo test --workspace --locked 2>&1 | tee "$log"
+# The software-in-the-loop tests fly in real time and mostly wait: let them overlap.
+cargo test --workspace --locked -- --test-threads 8 2>&1 | tee "$log"
 rc=${PIPESTATUS[0]}
 set -e
 passed=$(grep -Eo 'test result: [a-zA-Z]+\. [0-9]+ passed' "$log" | grep -Eo '[0-9]+ passed' | awk '{s+=$1} END {print s+0}')
@@ -40,6 +41,9 @@ cargo build -p navdata --no-default-features --locked
 PATH=/usr/bin:$PATH RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=target/nostd \
   /usr/bin/cargo build -p navdata --no-default-features --target thumbv7em-none-eabihf \
   -Zbuild-std=core --quiet
+
+step "fuzz targets compile (they run with cargo +nightly fuzz, see docs/fuzzing.md)"
+cargo check --quiet --manifest-path navdata/fuzz/Cargo.toml --bins
 
 step "summary"
 echo "tests: $passed passed, $failed failed"

@@ -9,8 +9,11 @@ fuzz_target!(|data: &[u8]| {
         }
     }
     if let Ok(nav) = navdata::Navdata::parse(data) {
+        for o in nav.options() {
+            let _ = o;
+        }
         if let Some(d) = nav.demo() {
-            let _ = navdata::si::demo(d);
+            let _ = navdata::si::demo(&d);
         }
     }
     if let Ok(recs) = navdata::capture::records(data) {
