@@ -1,0 +1,355 @@
+//! A simulated lab for the software-in-the-loop tests and the soak benchmark: the simulator
+//! (`host_sdk::sim`, in this process, on its own loopback address with a real drone's ports),
+//! the real `adis-fw` binary, and a ceiling camera that turns the simulator's ground truth into
+//! position fixes the way a real one sees them (eq. 8 in reverse, 1 cm noise, 33 ms latency,
+//! 10 % loss), sealed on the ADIS link.
+#![allow(
+    dead_code,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing
+)]
+
+use host_sdk::sim::{net, rng::Rng, SimDrone, SimParams};
+use navdata::link::{self, AckResult, Action, LinkKey, MarkerFix, Message, PositionFix};
+use serde_json::Value;
+use std::collections::VecDeque;
+use std::io::Read;
+use std::net::{IpAddr, UdpSocket};
+use std::process::{Child, Command as Proc, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+pub const KEY_HEX: &str = "000102030405060708090a0b0c0d0e0f101112131415161718191a1b1c1d1e1f";
+const CAM_H: f32 = 3.0;
+const CAM_XY: [f32; 2] = [0.5, -0.5];
+
+pub struct Lab {
+    pub fw: Child,
+    pub fw_ip: String,
+    stop: Arc<AtomicBool>,
+    pub fixes_on: Arc<AtomicBool>,
+    pub truth: Arc<Mutex<Vec<Value>>>,
+    sim_stop: tokio::sync::watch::Sender<bool>,
+    key: LinkKey,
+    cmd: UdpSocket,
+    sender: link::Sender,
+    next_id: u32,
+    pub telemetry: Arc<Mutex<Vec<link::Telemetry>>>,
+    dir: std::path::PathBuf,
+}
+
+impl Lab {
+    /// A simulator on 127.0.0.`n`, adis-fw on 127.0.1.`n`, a camera feeding fixes.
+    pub fn start(n: u8, sim_params: SimParams, extra_config: &str) -> Lab {
+        let sim_ip: IpAddr = format!("127.0.0.{n}").parse().unwrap();
+        let fw_ip = format!("127.0.1.{n}");
+        // The simulator, in this process.
+        let (sim_stop, stop_rx) = tokio::sync::watch::channel(false);
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .unwrap();
+            rt.block_on(async move {
+                let bound = net::bind(net::Endpoint::standard(sim_ip, 0)).await.unwrap();
+                ready_tx.send(()).unwrap();
+                let log: Arc<dyn Fn(String) + Send + Sync> = Arc::new(|_| {});
+                let _ = net::run(
+                    SimDrone::new(sim_params),
+                    bound,
+                    net::Clock::new(1.0),
+                    stop_rx,
+                    log,
+                )
+                .await;
+            });
+        });
+        ready_rx.recv_timeout(Duration::from_secs(5)).unwrap();
+
+        // The firmware.
+        let dir = std::env::temp_dir().join(format!("adis-sil-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("lab.key"), format!("{KEY_HEX}\n")).unwrap();
+        let tele = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let tele_port = tele.local_addr().unwrap().port();
+        let cfg = format!(
+            "drone_id = 7\nmarker_ids = [3]\n{extra_config}\n[drone]\naddress = \"{sim_ip}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw_ip}:5570\"\ncommands_listen = \"{fw_ip}:5572\"\ntelemetry_to = [\"127.0.0.1:{tele_port}\"]\n[console]\nlisten = \"{fw_ip}:2323\"\n"
+        );
+        std::fs::write(dir.join("adis-fw.toml"), cfg).unwrap();
+        let fw = Proc::new(env!("CARGO_BIN_EXE_adis-fw"))
+            .arg("--config")
+            .arg(dir.join("adis-fw.toml"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let key = LinkKey::from_hex(KEY_HEX).unwrap();
+
+        // Telemetry.
+        let telemetry = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        {
+            let (telemetry, stop, key) = (telemetry.clone(), stop.clone(), key.clone());
+            tele.set_read_timeout(Some(Duration::from_millis(200)))
+                .unwrap();
+            std::thread::spawn(move || {
+                let mut rx = link::Receiver::<4>::new(key);
+                let mut buf = [0u8; 2048];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok(n) = tele.recv(&mut buf) {
+                        if let Ok((_, Message::Telemetry(t))) = rx.receive(&buf[..n]) {
+                            telemetry.lock().unwrap().push(t);
+                        }
+                    }
+                }
+            });
+        }
+
+        // The camera: truth -> apparent floor position -> noise -> 33 ms -> 10 % loss -> link.
+        let truth = Arc::new(Mutex::new(Vec::new()));
+        let fixes_on = Arc::new(AtomicBool::new(true));
+        {
+            let (truth, stop, fixes_on, key) =
+                (truth.clone(), stop.clone(), fixes_on.clone(), key.clone());
+            let fw_fixes = format!("{fw_ip}:5570");
+            std::thread::spawn(move || {
+                let sub = UdpSocket::bind("127.0.0.1:0").unwrap();
+                sub.set_read_timeout(Some(Duration::from_millis(100)))
+                    .unwrap();
+                sub.send_to(b"truth", (sim_ip, 5560)).unwrap();
+                let out = UdpSocket::bind("127.0.0.1:0").unwrap();
+                let mut sender = link::Sender::new(1, 1);
+                let mut rng = Rng::new(u64::from(n));
+                let mut queue: VecDeque<(Instant, Vec<u8>)> = VecDeque::new();
+                let mut last_frame = Instant::now();
+                let mut latest: Option<Value> = None;
+                let mut buf = [0u8; 2048];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok(k) = sub.recv(&mut buf) {
+                        let v: Value = serde_json::from_slice(&buf[..k]).unwrap();
+                        truth.lock().unwrap().push(v.clone());
+                        latest = Some(v);
+                    }
+                    if last_frame.elapsed() >= Duration::from_millis(33) {
+                        last_frame = Instant::now();
+                        if let Some(v) = &latest {
+                            if fixes_on.load(Ordering::Relaxed) && rng.uniform() >= 0.10 {
+                                let p = &v["position_world_m"];
+                                let (x, y, z) = (
+                                    p[0].as_f64().unwrap() as f32,
+                                    p[1].as_f64().unwrap() as f32,
+                                    p[2].as_f64().unwrap() as f32,
+                                );
+                                let k = CAM_H / (CAM_H - z);
+                                let vel = &v["velocity_world_m_s"];
+                                let mut markers = heapless::Vec::new();
+                                let _ = markers.push(MarkerFix {
+                                    marker_id: 3,
+                                    timestamp_us: 0,
+                                    position_world_m: [
+                                        CAM_XY[0] + (x - CAM_XY[0]) * k + rng.gauss(0.01) as f32,
+                                        CAM_XY[1] + (y - CAM_XY[1]) * k + rng.gauss(0.01) as f32,
+                                        0.0,
+                                    ],
+                                    velocity_world_m_s: [
+                                        vel[0].as_f64().unwrap() as f32 + rng.gauss(0.02) as f32,
+                                        vel[1].as_f64().unwrap() as f32 + rng.gauss(0.02) as f32,
+                                        f32::NAN,
+                                    ],
+                                    quality: 1.0,
+                                    camera_id: 0,
+                                    camera_height_m: CAM_H,
+                                    camera_floor_point_m: CAM_XY,
+                                });
+                                let mut d = vec![0u8; link::MAX_DATAGRAM];
+                                let len = sender
+                                    .seal(
+                                        &key,
+                                        &Message::PositionFix(PositionFix { markers }),
+                                        &mut d,
+                                    )
+                                    .unwrap();
+                                d.truncate(len);
+                                queue.push_back((Instant::now() + Duration::from_millis(33), d));
+                            }
+                        }
+                    }
+                    while queue.front().is_some_and(|(due, _)| *due <= Instant::now()) {
+                        let (_, d) = queue.pop_front().unwrap();
+                        let _ = out.send_to(&d, &fw_fixes);
+                    }
+                }
+            });
+        }
+        let cmd = UdpSocket::bind("127.0.0.1:0").unwrap();
+        cmd.set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        let lab = Lab {
+            fw,
+            fw_ip,
+            stop,
+            fixes_on,
+            truth,
+            sim_stop,
+            key,
+            cmd,
+            sender: link::Sender::new(0x8000, 1),
+            next_id: 1,
+            telemetry,
+            dir,
+        };
+        std::thread::sleep(Duration::from_millis(300));
+        lab
+    }
+
+    /// Sends a command over the link until it is acknowledged; returns the result.
+    pub fn act(&mut self, action: Action) -> AckResult {
+        let id = self.next_id;
+        self.next_id += 1;
+        let mut d = vec![0u8; link::MAX_DATAGRAM];
+        let mut rx = link::Receiver::<2>::new(self.key.clone());
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            let n = self
+                .sender
+                .seal(
+                    &self.key,
+                    &Message::Command(link::Command {
+                        id,
+                        action: action.clone(),
+                    }),
+                    &mut d,
+                )
+                .unwrap();
+            self.cmd
+                .send_to(&d[..n], format!("{}:5572", self.fw_ip))
+                .unwrap();
+            let mut buf = [0u8; 2048];
+            while let Ok(k) = self.cmd.recv(&mut buf) {
+                if let Ok((_, Message::CommandAck(a))) = rx.receive(&buf[..k]) {
+                    if a.id == id {
+                        return a.result;
+                    }
+                }
+            }
+        }
+        panic!("no ack for {action:?}");
+    }
+
+    /// Retries an action until it is accepted (take-off waits for the navdata handshake).
+    pub fn act_ok(&mut self, action: Action) {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            let r = self.act(action.clone());
+            if r == AckResult::Ok {
+                return;
+            }
+            assert!(Instant::now() < deadline, "{action:?}: {r:?}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    pub fn latest(&self) -> Value {
+        self.truth
+            .lock()
+            .unwrap()
+            .last()
+            .cloned()
+            .unwrap_or(Value::Null)
+    }
+
+    pub fn wait_for_state(&self, state: &str, secs: f64) {
+        let t = Instant::now();
+        while t.elapsed().as_secs_f64() < secs {
+            if self.latest()["control_state"] == state {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        panic!("not {state} after {secs} s: {}", self.latest());
+    }
+
+    pub fn wait_for_failsafe(&self, f: link::Failsafe, secs: f64) {
+        let t = Instant::now();
+        while t.elapsed().as_secs_f64() < secs {
+            if self
+                .telemetry
+                .lock()
+                .unwrap()
+                .last()
+                .is_some_and(|t| t.failsafe == f)
+            {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        panic!(
+            "telemetry never reported {f:?}: last {:?}",
+            self.telemetry.lock().unwrap().last().map(|t| t.failsafe)
+        );
+    }
+
+    pub fn takeoff(&mut self, controller: &str, setpoint: [f32; 3]) {
+        self.act_ok(Action::SetSetpoint {
+            position_world_m: setpoint,
+            yaw_rad: 0.0,
+        });
+        self.act_ok(Action::StartController {
+            name: controller.try_into().unwrap(),
+        });
+        self.act_ok(Action::Takeoff);
+        self.wait_for_state("HOVERING", 8.0);
+    }
+
+    pub fn record(&self, secs: f64) -> Vec<[f64; 3]> {
+        let start = self.truth.lock().unwrap().len();
+        std::thread::sleep(Duration::from_secs_f64(secs));
+        self.truth.lock().unwrap()[start..]
+            .iter()
+            .map(|v| {
+                let p = &v["position_world_m"];
+                [
+                    p[0].as_f64().unwrap(),
+                    p[1].as_f64().unwrap(),
+                    p[2].as_f64().unwrap(),
+                ]
+            })
+            .collect()
+    }
+
+    pub fn stop(mut self) -> String {
+        self.shutdown();
+        let mut log = String::new();
+        if let Some(mut e) = self.fw.stderr.take() {
+            let _ = e.read_to_string(&mut log);
+        }
+        log
+    }
+
+    fn shutdown(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        let _ = self.sim_stop.send(true);
+        let _ = self.fw.kill();
+        let _ = self.fw.wait();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// A failing test must not leave its firmware running (it would hold the test's output open).
+impl Drop for Lab {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+pub fn rms(samples: &[[f64; 3]], sp: [f64; 3]) -> f64 {
+    (samples
+        .iter()
+        .map(|p| (0..3).map(|i| (p[i] - sp[i]).powi(2)).sum::<f64>())
+        .sum::<f64>()
+        / samples.len() as f64)
+        .sqrt()
+}
