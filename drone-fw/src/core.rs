@@ -164,6 +164,8 @@ pub struct FlightCore {
     next_tick_us: Micros,
     ticks: u64,
     stats: LoopStats,
+    /// Period p50/p99 for telemetry, refreshed once a second (a percentile scans the histogram).
+    period_pct_us: (u32, u32),
     counters: CoreCounters,
 }
 
@@ -215,6 +217,7 @@ impl FlightCore {
             next_tick_us: now,
             ticks: 0,
             stats: LoopStats::default(),
+            period_pct_us: (0, 0),
             counters: CoreCounters::default(),
         }
     }
@@ -650,6 +653,12 @@ impl FlightCore {
         if std::mem::take(&mut self.trim) {
             self.push(&mut out, Command::Ftrim);
         }
+        if self.ticks % 30 == 1 {
+            self.period_pct_us = (
+                self.stats.period_percentile_us(0.5),
+                self.stats.period_percentile_us(0.99),
+            );
+        }
         if self.cfg.telemetry_every > 0 && self.ticks % u64::from(self.cfg.telemetry_every) == 0 {
             out.telemetry = Some(self.telemetry(now));
         }
@@ -689,8 +698,8 @@ impl FlightCore {
             },
             setpoint_world_m: self.setpoint.position_world_m,
             setpoint_yaw_rad: self.setpoint.yaw_rad,
-            loop_period_us_p50: self.stats.period_percentile_us(0.5),
-            loop_period_us_p99: self.stats.period_percentile_us(0.99),
+            loop_period_us_p50: self.period_pct_us.0,
+            loop_period_us_p99: self.period_pct_us.1,
             loop_overruns: u32::try_from(self.stats.overruns).unwrap_or(u32::MAX),
             debug,
         }
