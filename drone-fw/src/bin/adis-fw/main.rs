@@ -192,7 +192,12 @@ fn main_loop(
                     }
                 }
                 Event::Console(line, reply) => {
-                    let (text, is_emergency) = console_command(core, now(), &line);
+                    let (f, c) = (fix_rx.counters(), cmd_rx.counters());
+                    let link_stats = format!(
+                        "link fixes: {} accepted, {} bad MAC, {} replayed, {} stale, {} malformed; commands: {} accepted, {} bad MAC, {} replayed, {} stale, {} malformed",
+                        f.accepted, f.bad_mac, f.replayed, f.stale, f.malformed, c.accepted, c.bad_mac, c.replayed, c.stale, c.malformed
+                    );
+                    let (text, is_emergency) = console_command(core, now(), &line, &link_stats);
                     urgent = is_emergency;
                     let _ = reply.send(text);
                 }
@@ -273,7 +278,12 @@ fn ack_text(r: AckResult) -> String {
     }
 }
 
-fn console_command(core: &mut FlightCore, t: Micros, line: &str) -> (String, bool) {
+fn console_command(
+    core: &mut FlightCore,
+    t: Micros,
+    line: &str,
+    link_stats: &str,
+) -> (String, bool) {
     let cmd = match console::parse(line) {
         Ok(c) => c,
         Err(e) => return (format!("error: {e}"), false),
@@ -286,7 +296,7 @@ fn console_command(core: &mut FlightCore, t: Micros, line: &str) -> (String, boo
             let st = core.stats();
             let c = core.counters();
             format!(
-                "{}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected, controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}\nset-point {:?}, params {:?}",
+                "{}\n{link_stats}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected, controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}\nset-point {:?}, params {:?}",
                 status_line(core, t), core.link_state(), c.navdata, c.fixes, c.fixes_foreign, c.fixes_rejected, c.controller_faults,
                 st.ticks, st.period_percentile_us(0.5), st.period_percentile_us(0.99), st.lateness_percentile_us(0.99), st.max_lateness_us, st.overruns,
                 core.setpoint().position_world_m, core.params().iter().collect::<Vec<_>>()

@@ -1,0 +1,155 @@
+//! The `adis-fw` command line, configuration errors, its ports and the console's handling of
+//! several clients and of hostile input.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+use std::io::{Read, Write};
+use std::net::{TcpStream, UdpSocket};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+const KEY: &str = "000102030405060708090a0b0c0d0e0f101112131415161718191a1b1c1d1e1f";
+
+fn dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("adis-fwcli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("lab.key"), KEY).unwrap();
+    d
+}
+
+fn check(cfg: &str, d: &Path) -> (bool, String) {
+    std::fs::write(d.join("c.toml"), cfg).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_adis-fw"))
+        .arg("--check-config")
+        .arg(d.join("c.toml"))
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout),
+    )
+}
+
+const GOOD: &str = "drone_id = 1\nmarker_ids = [1]\n[link]\nkey_file = \"lab.key\"\n";
+
+#[test]
+fn bad_configurations_get_clear_errors() {
+    let d = dir("cfg");
+    let (ok, msg) = check(GOOD, &d);
+    assert!(ok, "{msg}");
+    let cases: &[(&str, &str)] = &[
+        ("drone_id = 1\nmarker_ids = [1]\n", "missing field `link`"),
+        ("drone_id = 1\nmarker_ids = [1]\ncolour = 3\n[link]\nkey_file = \"lab.key\"\n", "unknown field `colour`"),
+        ("drone_id = 1\nmarker_ids = []\n[link]\nkey_file = \"lab.key\"\n", "marker_ids must list 1 to 8"),
+        ("drone_id = 70000\nmarker_ids = [1]\n[link]\nkey_file = \"lab.key\"\n", "drone_id"),
+        ("drone_id = 1\nmarker_ids = [1]\n[link]\nkey_file = \"nope.key\"\n", "cannot read the lab key"),
+        ("drone_id = 1\nmarker_ids = [1]\n[link]\nkey_file = \"lab.key\"\n[failsafe]\nfix_hover_ms = 3000\n", "fix_hover_ms < fix_land_ms"),
+        ("drone_id = 1\nmarker_ids = [1]\n[link]\nkey_file = \"lab.key\"\n[limits]\nvz_max_m_s = -1\n", "limits.vz_max_m_s must be a positive number"),
+        ("drone_id = 1\nmarker_ids = [1]\n[link]\nkey_file = \"lab.key\"\ncommands_listen = \"nowhere\"\n", "link.commands_listen"),
+        ("this is = not [toml", "TOML parse error"),
+    ];
+    for (cfg, want) in cases {
+        let (ok, msg) = check(cfg, &d);
+        assert!(!ok, "accepted: {cfg}");
+        assert!(
+            msg.contains(want),
+            "for {cfg:?} expected {want:?} in: {msg}"
+        );
+        assert!(!msg.contains("panicked"), "{msg}");
+    }
+    std::fs::write(d.join("lab.key"), "abc").unwrap();
+    let (ok, msg) = check(GOOD, &d);
+    assert!(!ok && msg.contains("lab key"), "{msg}");
+    let out = Command::new(env!("CARGO_BIN_EXE_adis-fw"))
+        .arg("--frobnicate")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("usage"));
+    let out = Command::new(env!("CARGO_BIN_EXE_adis-fw"))
+        .args(["--config", "/nonexistent.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read /nonexistent.toml"));
+}
+
+#[test]
+fn never_binds_5554_or_5556_and_serves_several_consoles() {
+    // program.elf owns 5554 and 5556 on the drone: hold them here, adis-fw must start anyway.
+    let _nav = UdpSocket::bind("127.0.2.1:5554").unwrap();
+    let _at = UdpSocket::bind("127.0.2.1:5556").unwrap();
+    let d = dir("ports");
+    let cfg = "drone_id = 1\nmarker_ids = [1]\n[drone]\naddress = \"127.0.2.1\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"127.0.2.2:5570\"\ncommands_listen = \"127.0.2.2:5572\"\n[console]\nlisten = \"127.0.2.2:2323\"\n";
+    std::fs::write(d.join("c.toml"), cfg).unwrap();
+    let mut fw = Command::new(env!("CARGO_BIN_EXE_adis-fw"))
+        .arg("--config")
+        .arg(d.join("c.toml"))
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(400));
+    assert!(fw.try_wait().unwrap().is_none(), "adis-fw exited");
+    // Its wake-up datagrams reach "program.elf" from an ephemeral port.
+    _nav.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let mut b = [0u8; 16];
+    let (n, from) = _nav.recv_from(&mut b).unwrap();
+    assert_eq!(&b[..n], &[1, 0, 0, 0]);
+    assert!(from.port() != 5554 && from.port() != 5556);
+    // Unauthenticated, replayed and malformed datagrams are counted and dropped.
+    use navdata::link::{self, LinkKey, Message, PositionFix};
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut d = vec![0u8; link::MAX_DATAGRAM];
+    let wrong = LinkKey::from_hex(&"ab".repeat(32)).unwrap();
+    let n = link::seal(
+        &wrong,
+        1,
+        1,
+        &Message::PositionFix(PositionFix::default()),
+        &mut d,
+    )
+    .unwrap();
+    tx.send_to(&d[..n], "127.0.2.2:5570").unwrap();
+    let right = LinkKey::from_hex(KEY).unwrap();
+    let n = link::seal(
+        &right,
+        1,
+        5,
+        &Message::PositionFix(PositionFix::default()),
+        &mut d,
+    )
+    .unwrap();
+    tx.send_to(&d[..n], "127.0.2.2:5570").unwrap();
+    tx.send_to(&d[..n], "127.0.2.2:5570").unwrap();
+    tx.send_to(b"hello", "127.0.2.2:5570").unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    // Three consoles at once, one sending garbage and an overlong line.
+    let session = |lines: &'static [u8]| {
+        std::thread::spawn(move || {
+            let mut s = TcpStream::connect("127.0.2.2:2323").unwrap();
+            s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+            s.write_all(lines).unwrap();
+            let mut out = Vec::new();
+            let _ = s.read_to_end(&mut out);
+            String::from_utf8_lossy(&out).into_owned()
+        })
+    };
+    let a = session(b"status\r\nquit\r\n");
+    let b2 = session(b"controllers\r\nquit\r\n");
+    let mut junk = vec![0xffu8, 0xfd, 0x18, 0x00, 0x01, 0x02];
+    junk.extend(std::iter::repeat_n(b'x', 5000));
+    junk.extend_from_slice(b"\r\nstatus\r\nquit\r\n");
+    let junk: &'static [u8] = Box::leak(junk.into_boxed_slice());
+    let c = session(junk);
+    let (a, b2, c) = (a.join().unwrap(), b2.join().unwrap(), c.join().unwrap());
+    assert!(a.contains("link Waiting"), "{a}");
+    assert!(
+        a.contains("link fixes: 1 accepted, 1 bad MAC, 1 replayed, 0 stale, 1 malformed"),
+        "{a}"
+    );
+    assert!(b2.contains("figure8"), "{b2}");
+    assert!(c.contains("line too long") && c.contains("bye"), "{c}");
+    assert!(fw.try_wait().unwrap().is_none(), "adis-fw survived");
+    let _ = fw.kill();
+    let _ = fw.wait();
+}
