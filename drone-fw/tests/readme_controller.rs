@@ -3,6 +3,7 @@
 use drone_fw::controller::*;
 
 /// Flies towards the set-point with a proportional law on position.
+#[derive(Debug)]
 pub struct Toward;
 
 impl Controller for Toward {
