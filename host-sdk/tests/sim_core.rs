@@ -526,3 +526,65 @@ fn coarse_polling_gets_every_packet() {
     assert_eq!(seqs.len(), 200, "{} packets in 1 s", seqs.len());
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1));
 }
+
+#[test]
+fn multiconfiguration_needs_the_active_sessions_config_ids() {
+    let mut c = Client::new(SimParams::default());
+    // No session: a CONFIG counts as it is.
+    c.send(&[Command::Config {
+        key: "control:altitude_max",
+        value: "2000",
+    }]);
+    assert_eq!(c.sim.config().get("control:altitude_max"), Some("2000"));
+    // Open a session (the SDK's way: CONFIG_IDS with the new ids, then the id keys).
+    let ids = Command::ConfigIds {
+        session: "ad1efdac",
+        user: "992f7f4f",
+        application: "510acf97",
+    };
+    c.send(&[
+        ids,
+        Command::Config {
+            key: "custom:session_id",
+            value: "ad1efdac",
+        },
+    ]);
+    c.send(&[
+        ids,
+        Command::Config {
+            key: "custom:profile_id",
+            value: "992f7f4f",
+        },
+    ]);
+    c.send(&[
+        ids,
+        Command::Config {
+            key: "custom:application_id",
+            value: "510acf97",
+        },
+    ]);
+    assert_eq!(c.sim.config().get("custom:session_id"), Some("ad1efdac"));
+    // Now a CONFIG without (or with other) ids is ignored...
+    c.send(&[
+        Command::ConfigIds {
+            session: "00000000",
+            user: "992f7f4f",
+            application: "510acf97",
+        },
+        Command::Config {
+            key: "control:altitude_max",
+            value: "1000",
+        },
+    ]);
+    assert_eq!(c.sim.config().get("control:altitude_max"), Some("2000"));
+    assert_eq!(c.sim.counters().config_ignored, 1);
+    // ...and one after the session's ids is applied.
+    c.send(&[
+        ids,
+        Command::Config {
+            key: "control:altitude_max",
+            value: "1000",
+        },
+    ]);
+    assert_eq!(c.sim.config().get("control:altitude_max"), Some("1000"));
+}

@@ -154,6 +154,8 @@ pub enum SimEvent {
     Animation(&'static str, i32),
     /// The configuration dump was requested (AT*CTRL=4).
     ConfigDump,
+    /// An AT*CONFIG was ignored: a session is active and no matching CONFIG_IDS preceded it.
+    ConfigIgnored(String),
 }
 
 impl std::fmt::Display for SimEvent {
@@ -172,6 +174,9 @@ impl std::fmt::Display for SimEvent {
             SimEvent::Calibration => write!(f, "magnetometer calibration: yawing 360 degrees"),
             SimEvent::Animation(k, n) => write!(f, "{k} animation {n}"),
             SimEvent::ConfigDump => write!(f, "configuration dump requested"),
+            SimEvent::ConfigIgnored(k) => {
+                write!(f, "config {k} ignored: no CONFIG_IDS of the active session")
+            }
         }
     }
 }
@@ -189,6 +194,8 @@ pub struct Counters {
     pub navdata_sent: u64,
     /// Wake-up datagrams received.
     pub wakeups: u64,
+    /// AT*CONFIG commands ignored for want of the active session's CONFIG_IDS.
+    pub config_ignored: u64,
 }
 
 /// The drone's true state, for cameras and test assertions.
@@ -237,6 +244,7 @@ pub struct SimDrone {
     calib_remaining_rad: f64,
     magneto_needs_calib: bool,
     dump_requested: bool,
+    config_ids: Option<(String, String, String)>,
     counters: Counters,
     events: VecDeque<SimEvent>,
 }
@@ -282,6 +290,7 @@ impl SimDrone {
             calib_remaining_rad: 0.0,
             magneto_needs_calib: true,
             dump_requested: false,
+            config_ids: None,
             counters: Counters::default(),
             events: VecDeque::new(),
         }
@@ -405,6 +414,29 @@ impl SimDrone {
                 }
             }
             Command::Config { key, value } => {
+                // Multiconfiguration: once a session is active (custom:session_id set to other
+                // than 00000000), a CONFIG counts only after a CONFIG_IDS naming the active
+                // session, profile and application; the id keys themselves take the ids of the
+                // CONFIG_IDS before them (that is how a client opens a session).
+                let active = |k: &str| self.cfg.get(k).unwrap_or("00000000").to_string();
+                let session = active("custom:session_id");
+                let is_id_key = matches!(
+                    key,
+                    "custom:session_id" | "custom:profile_id" | "custom:application_id"
+                );
+                if session != "00000000" && !is_id_key {
+                    let ok = self.config_ids.as_ref().is_some_and(|(s, p, a)| {
+                        *s == session
+                            && *p == active("custom:profile_id")
+                            && *a == active("custom:application_id")
+                    });
+                    if !ok {
+                        self.counters.config_ignored += 1;
+                        self.events
+                            .push_back(SimEvent::ConfigIgnored(key.to_string()));
+                        return;
+                    }
+                }
                 self.cfg.set(key, value);
                 self.ack = true;
                 self.events
@@ -420,7 +452,17 @@ impl SimDrone {
                     }));
                 }
             }
-            Command::ConfigIds { .. } => {}
+            Command::ConfigIds {
+                session,
+                user,
+                application,
+            } => {
+                self.config_ids = Some((
+                    session.to_string(),
+                    user.to_string(),
+                    application.to_string(),
+                ));
+            }
             Command::Ctrl { mode, .. } => match mode {
                 CtrlMode::ACK => self.ack = false,
                 CtrlMode::CFG_GET | CtrlMode::CUSTOM_CFG_GET => {
