@@ -156,3 +156,18 @@ fn gps_216_decodes() {
     assert_eq!(g.longitude_deg, 2.3522);
     assert_eq!(navdata::options::Gps::SIZE, 216);
 }
+
+/// Found by the navdata_roundtrip fuzzer (its input with the checksum repaired, as the target
+/// does): options whose floats are NaN. Typed decoding and
+/// re-encoding must keep their exact bits (the fuzzer's first check compared the floats with
+/// `==`, which NaN fails; the bytes were right).
+#[test]
+fn nan_payloads_survive_a_typed_round_trip() {
+    let bytes = include_bytes!("fixtures/fuzz-nan-options.bin");
+    let nav = Navdata::parse(bytes).unwrap();
+    assert!(nav.options().any(|o| !matches!(o, NavOption::Raw(_))));
+    let b = nav.to_builder();
+    let mut out = vec![0u8; b.buffer_len()];
+    b.emit(&mut out).unwrap();
+    assert_eq!(&out[..], &bytes[..]);
+}

@@ -22,7 +22,12 @@ fuzz_target!(|data: &[u8]| {
             assert_eq!(&out[..len], input, "emit(parse(x)) != x");
             let again = navdata::Navdata::parse(&out[..len]).expect("re-parse");
             assert_eq!(again.len(), nav.len());
-            assert!(again.options().eq(nav.options()), "typed options differ after a round trip");
+            // Typed decoding and re-encoding is lossless (NaN payloads included: compare bytes,
+            // not floats).
+            let b = nav.to_builder();
+            let mut typed = [0u8; 4096];
+            let n = b.emit(&mut typed).expect("emit of the typed options");
+            assert_eq!(&typed[..n], input, "typed round trip changed the bytes");
             assert_eq!(again.sequence, nav.sequence);
         }
     }
