@@ -67,6 +67,25 @@ struct SimArgs {
     /// Print a status line per drone every this many wall-clock seconds (0: never).
     #[arg(long, default_value_t = 5.0)]
     status_every: f64,
+    /// Stand in for the localization system: send 30 Hz position fixes of each drone's marker
+    /// (drone k carries marker k + 1) to this address on the ADIS link (repeatable).
+    #[arg(long = "mocap-to")]
+    mocap_to: Vec<std::net::SocketAddr>,
+    /// The lab key file for --mocap-to (64 hex digits).
+    #[arg(long)]
+    mocap_key: Option<PathBuf>,
+    /// Position noise of the fixes, m (standard deviation).
+    #[arg(long, default_value_t = 0.01)]
+    mocap_noise: f64,
+    /// Latency of the fixes, ms.
+    #[arg(long, default_value_t = 33.0)]
+    mocap_latency_ms: f64,
+    /// Fraction of fix datagrams lost.
+    #[arg(long, default_value_t = 0.1)]
+    mocap_loss: f64,
+    /// Height of the (single, overhead) camera, m.
+    #[arg(long, default_value_t = 3.0)]
+    mocap_camera_height: f32,
 }
 
 fn parse_pair(s: &str) -> std::result::Result<(f64, f64), String> {
@@ -257,6 +276,34 @@ fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
             "--duration must be a positive number of seconds, got {d}"
         );
     }
+    let mocap_key = match (&a.mocap_key, a.mocap_to.is_empty()) {
+        (_, true) => None,
+        (None, false) => anyhow::bail!("--mocap-to needs --mocap-key FILE (the lab key)"),
+        (Some(p), false) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            Some(
+                navdata::link::LinkKey::from_hex(&text)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+            )
+        }
+    };
+    anyhow::ensure!(
+        a.mocap_noise.is_finite() && a.mocap_noise >= 0.0,
+        "--mocap-noise must be >= 0"
+    );
+    anyhow::ensure!(
+        a.mocap_latency_ms.is_finite() && a.mocap_latency_ms >= 0.0,
+        "--mocap-latency-ms must be >= 0"
+    );
+    anyhow::ensure!(
+        (0.0..1.0).contains(&a.mocap_loss),
+        "--mocap-loss must be in [0, 1)"
+    );
+    anyhow::ensure!(
+        a.mocap_camera_height.is_finite() && a.mocap_camera_height > 0.5,
+        "--mocap-camera-height must be above 0.5 m"
+    );
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
@@ -297,8 +344,33 @@ fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
             truths.push(truth_rx);
             let stop = stop_rx.clone();
             let log = log.clone();
+            let drone = SimDrone::new(params);
+            let live = match &mocap_key {
+                Some(key) => {
+                    let (tx, rx) = tokio::sync::watch::channel(drone.truth());
+                    let m = net::Mocap {
+                        to: a.mocap_to.clone(),
+                        key: key.clone(),
+                        marker_id: k + 1,
+                        camera_height_m: a.mocap_camera_height,
+                        camera_floor_point_m: [(a.spacing * f64::from(k)) as f32, 0.0],
+                        noise_m: a.mocap_noise,
+                        latency_s: a.mocap_latency_ms * 1e-3,
+                        loss: a.mocap_loss,
+                        seed: a.seed + 1000 + u64::from(k),
+                        sender_id: 1,
+                    };
+                    eprintln!("drone {k}: marker {} fixes to {:?} (noise {} m, latency {} ms, loss {:.0} %)", k + 1, a.mocap_to, a.mocap_noise, a.mocap_latency_ms, 100.0 * a.mocap_loss);
+                    let stop_m = stop_rx.clone();
+                    tokio::spawn(async move {
+                        let _ = net::mocap(m, clock, rx, stop_m).await;
+                    });
+                    Some(tx)
+                }
+                None => None,
+            };
             tasks.push(tokio::spawn(async move {
-                let r = net::run(SimDrone::new(params), bound, clock, stop, log).await;
+                let r = net::run_with_truth(drone, bound, clock, stop, log, live).await;
                 let _ = truth_tx.send(r.as_ref().ok().map(|d| (d.truth(), d.counters())));
                 r.map(|_| ())
             }));

@@ -136,11 +136,23 @@ pub const TRUTH_PERIOD_US: u64 = 10_000;
 
 /// Runs one drone until `stop` turns true. `log` receives one line per event.
 pub async fn run(
+    drone: SimDrone,
+    sockets: Bound,
+    clock: Clock,
+    stop: watch::Receiver<bool>,
+    log: Arc<dyn Fn(String) + Send + Sync>,
+) -> Result<SimDrone> {
+    run_with_truth(drone, sockets, clock, stop, log, None).await
+}
+
+/// [`run`], also publishing the ground truth after every step into `truth` (for [`mocap`]).
+pub async fn run_with_truth(
     mut drone: SimDrone,
     sockets: Bound,
     clock: Clock,
     mut stop: watch::Receiver<bool>,
     log: Arc<dyn Fn(String) + Send + Sync>,
+    truth_tx: Option<watch::Sender<super::Truth>>,
 ) -> Result<SimDrone> {
     let Bound {
         nav,
@@ -240,6 +252,9 @@ pub async fn run(
             }
             next_truth_us = now - now % TRUTH_PERIOD_US + TRUTH_PERIOD_US;
         }
+        if let Some(tx) = &truth_tx {
+            let _ = tx.send(drone.truth());
+        }
         let t = drone.now_us() as f64 * 1e-6;
         let events: Vec<SimEvent> = drone.drain_events().collect();
         for e in events {
@@ -248,4 +263,104 @@ pub async fn run(
     }
     drop(video_conns);
     Ok(drone)
+}
+
+/// A stand-in for the localization system: position fixes of one drone's marker made from the
+/// ground truth the way a ceiling camera sees them, sealed on the ADIS link.
+#[derive(Debug, Clone)]
+pub struct Mocap {
+    /// Where to send the fixes (the drone's firmware, controllers).
+    pub to: Vec<SocketAddr>,
+    /// The lab key.
+    pub key: navdata::link::LinkKey,
+    /// The marker id the drone carries.
+    pub marker_id: u16,
+    /// Camera height above the floor, m (eq. 8's H).
+    pub camera_height_m: f32,
+    /// The floor point under the camera, m.
+    pub camera_floor_point_m: [f32; 2],
+    /// Position noise (standard deviation), m.
+    pub noise_m: f64,
+    /// Latency from the camera to the datagram, s.
+    pub latency_s: f64,
+    /// Fraction of datagrams lost.
+    pub loss: f64,
+    /// Seed of the noise and the losses.
+    pub seed: u64,
+    /// Link sender id (1: the localization server).
+    pub sender_id: u16,
+}
+
+/// Sends 30 Hz fixes (simulated time) from `truth` until `stop`: the marker is seen where the
+/// floor homography of a camera at `camera_height_m` puts it (eq. 8 in reverse), with noise,
+/// latency and loss, so the firmware's height correction is exercised.
+pub async fn mocap(
+    m: Mocap,
+    clock: Clock,
+    mut truth: watch::Receiver<super::Truth>,
+    mut stop: watch::Receiver<bool>,
+) -> Result<()> {
+    use navdata::link::{self, MarkerFix, Message, PositionFix};
+    let sock = UdpSocket::bind("0.0.0.0:0").await?;
+    let mut rng = super::rng::Rng::new(m.seed);
+    let mut sender = link::Sender::new(m.sender_id, 1);
+    let mut queue: std::collections::VecDeque<(u64, Vec<u8>)> = std::collections::VecDeque::new();
+    let mut next_frame = 0u64;
+    let latency_us = (m.latency_s * 1e6) as u64;
+    loop {
+        let now = clock.now_us();
+        let due = queue
+            .front()
+            .map_or(next_frame, |(d, _)| (*d).min(next_frame));
+        tokio::select! {
+            _ = stop.changed() => if *stop.borrow() { return Ok(()); },
+            _ = tokio::time::sleep_until(clock.instant_of(due.max(now))) => {}
+        }
+        let now = clock.now_us();
+        if now >= next_frame {
+            next_frame += 33_333;
+            let t = *truth.borrow_and_update();
+            if rng.uniform() >= m.loss {
+                let [x, y, z] = t.position_world_m;
+                let h = m.camera_height_m as f64;
+                let k = h / (h - z).max(0.05);
+                let c = m.camera_floor_point_m;
+                let mut markers = heapless::Vec::new();
+                let _ = markers.push(MarkerFix {
+                    marker_id: m.marker_id,
+                    timestamp_us: now,
+                    position_world_m: [
+                        (f64::from(c[0]) + (x - f64::from(c[0])) * k + rng.gauss(m.noise_m)) as f32,
+                        (f64::from(c[1]) + (y - f64::from(c[1])) * k + rng.gauss(m.noise_m)) as f32,
+                        0.0,
+                    ],
+                    velocity_world_m_s: [
+                        t.velocity_world_m_s[0] as f32,
+                        t.velocity_world_m_s[1] as f32,
+                        f32::NAN,
+                    ],
+                    quality: 1.0,
+                    camera_id: 0,
+                    camera_height_m: m.camera_height_m,
+                    camera_floor_point_m: c,
+                });
+                let mut d = vec![0u8; link::MAX_DATAGRAM];
+                if let Ok(n) = sender.seal(
+                    &m.key,
+                    &Message::PositionFix(PositionFix { markers }),
+                    &mut d,
+                ) {
+                    d.truncate(n);
+                    queue.push_back((now + latency_us, d));
+                }
+            }
+        }
+        while queue.front().is_some_and(|(d, _)| *d <= now) {
+            if let Some((_, d)) = queue.pop_front() {
+                for to in &m.to {
+                    let _ = sock.send_to(&d, to).await;
+                }
+            }
+        }
+    }
 }
