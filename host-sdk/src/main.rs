@@ -313,6 +313,8 @@ fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
         let log: Arc<dyn Fn(String) + Send + Sync> = Arc::new(|l| eprintln!("{l}"));
         let mut tasks = Vec::new();
         let mut truths = Vec::new();
+        let mut mocap_truths = Vec::new();
+        let mut mocap_markers = Vec::new();
         for k in 0..a.drones {
             let ip = if a.same_ip {
                 a.ip
@@ -345,35 +347,38 @@ fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
             let stop = stop_rx.clone();
             let log = log.clone();
             let drone = SimDrone::new(params);
-            let live = match &mocap_key {
-                Some(key) => {
-                    let (tx, rx) = tokio::sync::watch::channel(drone.truth());
-                    let m = net::Mocap {
-                        to: a.mocap_to.clone(),
-                        key: key.clone(),
-                        marker_id: k + 1,
-                        camera_height_m: a.mocap_camera_height,
-                        camera_floor_point_m: [(a.spacing * f64::from(k)) as f32, 0.0],
-                        noise_m: a.mocap_noise,
-                        latency_s: a.mocap_latency_ms * 1e-3,
-                        loss: a.mocap_loss,
-                        seed: a.seed + 1000 + u64::from(k),
-                        sender_id: 1,
-                    };
-                    eprintln!("drone {k}: marker {} fixes to {:?} (noise {} m, latency {} ms, loss {:.0} %)", k + 1, a.mocap_to, a.mocap_noise, a.mocap_latency_ms, 100.0 * a.mocap_loss);
-                    let stop_m = stop_rx.clone();
-                    tokio::spawn(async move {
-                        let _ = net::mocap(m, clock, rx, stop_m).await;
-                    });
-                    Some(tx)
-                }
-                None => None,
-            };
+            let live = mocap_key.as_ref().map(|_| {
+                let (tx, rx) = tokio::sync::watch::channel(drone.truth());
+                mocap_truths.push(rx);
+                mocap_markers.push((k + 1, [(a.spacing * f64::from(k)) as f32, 0.0]));
+                tx
+            });
             tasks.push(tokio::spawn(async move {
                 let r = net::run_with_truth(drone, bound, clock, stop, log, live).await;
                 let _ = truth_tx.send(r.as_ref().ok().map(|d| (d.truth(), d.counters())));
                 r.map(|_| ())
             }));
+        }
+        if let Some(key) = mocap_key {
+            let m = net::Mocap {
+                to: a.mocap_to.clone(),
+                key,
+                markers: mocap_markers,
+                camera_height_m: a.mocap_camera_height,
+                noise_m: a.mocap_noise,
+                latency_s: a.mocap_latency_ms * 1e-3,
+                loss: a.mocap_loss,
+                seed: a.seed + 1000,
+                sender_id: 1,
+            };
+            eprintln!(
+                "simulated cameras: markers {:?} (drone k carries marker k + 1), fixes to {:?}, noise {} m, latency {} ms, loss {:.0} %",
+                m.markers.iter().map(|x| x.0).collect::<Vec<_>>(), a.mocap_to, a.mocap_noise, a.mocap_latency_ms, 100.0 * a.mocap_loss
+            );
+            let stop_m = stop_rx.clone();
+            tokio::spawn(async move {
+                let _ = net::mocap(m, clock, mocap_truths, stop_m).await;
+            });
         }
         eprintln!("simulating {} drone(s) at {}x real time; Ctrl-C stops", a.drones, a.speed);
         let status = a.status_every;

@@ -200,3 +200,71 @@ fn malformed_datagrams_are_counted_logged_and_survived() {
         .count();
     assert_eq!(malformed, 4, "{log}");
 }
+
+#[test]
+fn mocap_sends_authenticated_30_hz_fixes_of_every_drone() {
+    let key_hex = "11".repeat(32);
+    let dir = std::env::temp_dir().join(format!("adis-mocap-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("lab.key"), &key_hex).unwrap();
+    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let to = rx.local_addr().unwrap().to_string();
+    let key_path = dir.join("lab.key");
+    let sim = Sim::start(&[
+        "--drones",
+        "2",
+        "--ip",
+        "127.0.0.71",
+        "--spacing",
+        "2.0",
+        "--mocap-loss",
+        "0",
+        "--mocap-to",
+        &to,
+        "--mocap-key",
+        key_path.to_str().unwrap(),
+    ]);
+    let key = navdata::link::LinkKey::from_hex(&key_hex).unwrap();
+    let mut r = navdata::link::Receiver::<4>::new(key);
+    let mut buf = [0u8; 2048];
+    // Drop what queued up before the count starts.
+    rx.set_nonblocking(true).unwrap();
+    while rx.recv(&mut buf).is_ok() {}
+    rx.set_nonblocking(false).unwrap();
+    let start = Instant::now();
+    let mut n = 0;
+    let mut last = None;
+    while start.elapsed() < Duration::from_secs(1) {
+        let k = rx.recv(&mut buf).unwrap();
+        match r.receive(&buf[..k]).unwrap() {
+            (h, navdata::link::Message::PositionFix(f)) => {
+                assert_eq!(h.sender, 1);
+                n += 1;
+                last = Some(f);
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    let f = last.unwrap();
+    assert!((27..=33).contains(&n), "{n} fixes in 1 s");
+    assert_eq!(
+        f.markers.iter().map(|m| m.marker_id).collect::<Vec<_>>(),
+        [1, 2]
+    );
+    // On the floor the camera sees each marker where it is, within the 1 cm noise.
+    assert!(
+        f.markers[0].position_world_m[0].abs() < 0.05
+            && (f.markers[1].position_world_m[0] - 2.0).abs() < 0.05,
+        "{f:?}"
+    );
+    assert_eq!(f.markers[0].camera_height_m, 3.0);
+    sim.stop();
+    // Without a key, --mocap-to is refused with a clear error.
+    let out = Proc::new(env!("CARGO_BIN_EXE_adis"))
+        .args(["sim", "--mocap-to", "127.0.0.1:5570", "--duration", "1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--mocap-key"));
+}

@@ -265,20 +265,19 @@ pub async fn run_with_truth(
     Ok(drone)
 }
 
-/// A stand-in for the localization system: position fixes of one drone's marker made from the
-/// ground truth the way a ceiling camera sees them, sealed on the ADIS link.
+/// A stand-in for the localization system: position fixes of the drones' markers made from the
+/// ground truth the way ceiling cameras see them, one `PositionFix` datagram per 30 Hz frame
+/// for all the drones (as a localization server sends them), sealed on the ADIS link.
 #[derive(Debug, Clone)]
 pub struct Mocap {
-    /// Where to send the fixes (the drone's firmware, controllers).
+    /// Where to send the fixes (the drones' firmware, controllers).
     pub to: Vec<SocketAddr>,
     /// The lab key.
     pub key: navdata::link::LinkKey,
-    /// The marker id the drone carries.
-    pub marker_id: u16,
+    /// Per drone: its marker id and the floor point under the camera that sees it, m.
+    pub markers: Vec<(u16, [f32; 2])>,
     /// Camera height above the floor, m (eq. 8's H).
     pub camera_height_m: f32,
-    /// The floor point under the camera, m.
-    pub camera_floor_point_m: [f32; 2],
     /// Position noise (standard deviation), m.
     pub noise_m: f64,
     /// Latency from the camera to the datagram, s.
@@ -291,19 +290,29 @@ pub struct Mocap {
     pub sender_id: u16,
 }
 
-/// Sends 30 Hz fixes (simulated time) from `truth` until `stop`: the marker is seen where the
-/// floor homography of a camera at `camera_height_m` puts it (eq. 8 in reverse), with noise,
-/// latency and loss, so the firmware's height correction is exercised.
+/// Sends 30 Hz fixes (simulated time) from the drones' `truths` (in the order of
+/// [`Mocap::markers`]) until `stop`: each marker is seen where the floor homography of a camera
+/// at `camera_height_m` puts it (eq. 8 in reverse), with noise, latency and loss, so the
+/// firmware's height correction is exercised.
 pub async fn mocap(
     m: Mocap,
     clock: Clock,
-    mut truth: watch::Receiver<super::Truth>,
+    truths: Vec<watch::Receiver<super::Truth>>,
     mut stop: watch::Receiver<bool>,
 ) -> Result<()> {
     use navdata::link::{self, MarkerFix, Message, PositionFix};
     let sock = UdpSocket::bind("0.0.0.0:0").await?;
     let mut rng = super::rng::Rng::new(m.seed);
-    let mut sender = link::Sender::new(m.sender_id, 1);
+    // The sequence starts from the wall clock (32 per second), so a receiver that outlives a
+    // restarted simulator does not take its fixes for replays.
+    let first = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| {
+            (d.as_secs().wrapping_sub(1_700_000_000) as u32)
+                .wrapping_mul(32)
+                .max(1)
+        });
+    let mut sender = link::Sender::new(m.sender_id, first);
     let mut queue: std::collections::VecDeque<(u64, Vec<u8>)> = std::collections::VecDeque::new();
     let mut next_frame = 0u64;
     let latency_us = (m.latency_s * 1e6) as u64;
@@ -319,15 +328,14 @@ pub async fn mocap(
         let now = clock.now_us();
         if now >= next_frame {
             next_frame += 33_333;
-            let t = *truth.borrow_and_update();
-            if rng.uniform() >= m.loss {
+            let mut markers = heapless::Vec::new();
+            for (rx, (id, c)) in truths.iter().zip(&m.markers) {
+                let t = *rx.borrow();
                 let [x, y, z] = t.position_world_m;
-                let h = m.camera_height_m as f64;
+                let h = f64::from(m.camera_height_m);
                 let k = h / (h - z).max(0.05);
-                let c = m.camera_floor_point_m;
-                let mut markers = heapless::Vec::new();
                 let _ = markers.push(MarkerFix {
-                    marker_id: m.marker_id,
+                    marker_id: *id,
                     timestamp_us: now,
                     position_world_m: [
                         (f64::from(c[0]) + (x - f64::from(c[0])) * k + rng.gauss(m.noise_m)) as f32,
@@ -342,8 +350,10 @@ pub async fn mocap(
                     quality: 1.0,
                     camera_id: 0,
                     camera_height_m: m.camera_height_m,
-                    camera_floor_point_m: c,
+                    camera_floor_point_m: *c,
                 });
+            }
+            if rng.uniform() >= m.loss {
                 let mut d = vec![0u8; link::MAX_DATAGRAM];
                 if let Ok(n) = sender.seal(
                     &m.key,
