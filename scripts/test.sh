@@ -13,6 +13,9 @@ step() { printf '\n=== %s\n' "$*"; }
 step "setup"
 bash scripts/setup.sh
 
+step "ARM firmware and USB image (chroot-image/build.sh)"
+bash chroot-image/build.sh
+
 step "cargo fmt --check"
 cargo fmt --all -- --check
 

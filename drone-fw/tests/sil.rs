@@ -241,3 +241,50 @@ fn console_with_a_real_telnet_client() {
         );
     }
 }
+
+/// The end-to-end proof of the cross build: the static ARM binary of the USB image
+/// (`chroot-image/build.sh`) flies the simulator under qemu-arm, with the kernel version the
+/// drone reports (2.6.32), and holds a hover for 20 s within the same 10 cm RMS rule.
+#[test]
+fn arm_binary_hovers_under_qemu() {
+    let bin = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-fw");
+    let qemu = Proc::new("qemu-arm")
+        .arg("-version")
+        .stdout(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !(bin.is_file() && qemu) {
+        assert!(
+            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "qemu-arm or chroot-image/out/adis-fw missing (run chroot-image/build.sh)"
+        );
+        eprintln!("SKIPPED: qemu-arm or chroot-image/out/adis-fw missing");
+        return;
+    }
+    let bin = bin.to_str().unwrap().to_string();
+    let mut lab = Lab::start_with(
+        87,
+        SimParams {
+            start_position_world_m: [0.3, -0.2],
+            ..SimParams::default()
+        },
+        "",
+        &["qemu-arm", "-r", "2.6.32", &bin],
+    );
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(6));
+    let samples = lab.record(20.0);
+    let e = rms(&samples, [0.0, 0.0, 1.0]);
+    eprintln!("ARM adis-fw under qemu-arm: hover RMS {e:.3} m over 20 s");
+    assert!(e < 0.10, "RMS {e}");
+    let last = lab.telemetry.lock().unwrap().last().cloned().unwrap();
+    assert_eq!(last.failsafe, link::Failsafe::None);
+    assert!(
+        (30_000..=37_000).contains(&last.loop_period_us_p50),
+        "{}",
+        last.loop_period_us_p50
+    );
+    lab.act_ok(Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    lab.stop();
+}

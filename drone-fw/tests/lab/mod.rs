@@ -43,6 +43,16 @@ pub struct Lab {
 impl Lab {
     /// A simulator on 127.0.0.`n`, adis-fw on 127.0.1.`n`, a camera feeding fixes.
     pub fn start(n: u8, sim_params: SimParams, extra_config: &str) -> Lab {
+        Self::start_with(
+            n,
+            sim_params,
+            extra_config,
+            &[env!("CARGO_BIN_EXE_adis-fw")],
+        )
+    }
+
+    /// Like [`Lab::start`], running the firmware as `command` (e.g. `qemu-arm -r 2.6.32 adis-fw`).
+    pub fn start_with(n: u8, sim_params: SimParams, extra_config: &str, command: &[&str]) -> Lab {
         let sim_ip: IpAddr = format!("127.0.0.{n}").parse().unwrap();
         let fw_ip = format!("127.0.1.{n}");
         // The simulator, in this process.
@@ -79,7 +89,8 @@ impl Lab {
             "drone_id = 7\nmarker_ids = [3]\n{extra_config}\n[drone]\naddress = \"{sim_ip}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw_ip}:5570\"\ncommands_listen = \"{fw_ip}:5572\"\ntelemetry_to = [\"127.0.0.1:{tele_port}\"]\n[console]\nlisten = \"{fw_ip}:2323\"\n"
         );
         std::fs::write(dir.join("adis-fw.toml"), cfg).unwrap();
-        let fw = Proc::new(env!("CARGO_BIN_EXE_adis-fw"))
+        let fw = Proc::new(command[0])
+            .args(&command[1..])
             .arg("--config")
             .arg(dir.join("adis-fw.toml"))
             .stdout(Stdio::null())

@@ -1,0 +1,130 @@
+//! The USB image that `chroot-image/build.sh` makes: its files, modes and device nodes, and the
+//! binary's kind (static ARM EABI5). Read with e2fsprogs' debugfs, no mount, no root.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+use std::path::Path;
+use std::process::Command;
+
+fn image() -> Option<std::path::PathBuf> {
+    let img = Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-usb.img");
+    let ok = img.is_file() && Command::new("debugfs").arg("-V").output().is_ok();
+    if !ok {
+        assert!(
+            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "no image (run chroot-image/build.sh)"
+        );
+        eprintln!("SKIPPED: chroot-image/out/adis-usb.img or debugfs missing");
+        return None;
+    }
+    Some(img)
+}
+
+fn debugfs(img: &Path, cmd: &str) -> String {
+    let out = Command::new("debugfs")
+        .args(["-R", cmd])
+        .arg(img)
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// (mode, size) of a path in the image, from `debugfs stat`.
+fn stat(img: &Path, path: &str) -> (String, u64) {
+    let s = debugfs(img, &format!("stat {path}"));
+    let mode = s
+        .split("Mode:")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .unwrap_or_else(|| panic!("{path} not in the image"));
+    let size = s
+        .split("Size: ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    (mode.to_string(), size)
+}
+
+#[test]
+fn image_holds_the_chroot_with_the_right_modes() {
+    let Some(img) = image() else { return };
+    let file = Command::new("file").arg(&img).output().unwrap();
+    assert!(
+        String::from_utf8_lossy(&file.stdout).contains("ext2 filesystem"),
+        "{}",
+        String::from_utf8_lossy(&file.stdout)
+    );
+    assert_eq!(stat(&img, "/bin/adis-fw").0, "0755");
+    assert!(stat(&img, "/bin/adis-fw").1 > 100_000);
+    assert_eq!(
+        stat(&img, "/etc/adis/lab.key").0,
+        "0600",
+        "the key is not world-readable"
+    );
+    assert_eq!(stat(&img, "/etc/adis/adis-fw.toml").0, "0644");
+    assert_eq!(stat(&img, "/boot/adis-boot.sh").0, "0755");
+    for d in ["/dev/null", "/dev/zero", "/dev/urandom"] {
+        let s = debugfs(&img, &format!("stat {d}"));
+        assert!(s.contains("Type: character special"), "{d}: {s}");
+        assert!(
+            s.contains("Mode:  0666") || s.contains("Mode: 0666"),
+            "{d}: {s}"
+        );
+    }
+    let dev = debugfs(&img, "stat /dev/urandom");
+    assert!(dev.contains("Device major/minor number: 01:09"), "{dev}");
+    // The configuration inside is valid for the firmware itself.
+    let cfg = Command::new("debugfs")
+        .args(["-R", "cat /etc/adis/adis-fw.toml"])
+        .arg(&img)
+        .output()
+        .unwrap()
+        .stdout;
+    let text = String::from_utf8(cfg).unwrap();
+    assert!(
+        text.contains("drone_id = 1") && text.contains("address = \"127.0.0.1\""),
+        "{text}"
+    );
+    let dir = std::env::temp_dir().join(format!("adis-img-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("adis-fw.toml"),
+        text.replace("/var/adis/adis-fw.seq", "adis-fw.seq"),
+    )
+    .unwrap();
+    let key = Command::new("debugfs")
+        .args(["-R", "cat /etc/adis/lab.key"])
+        .arg(&img)
+        .output()
+        .unwrap()
+        .stdout;
+    std::fs::write(dir.join("lab.key"), key).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_adis-fw"))
+        .arg("--check-config")
+        .arg(dir.join("adis-fw.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn the_firmware_is_a_static_arm_eabi5_executable() {
+    let Some(_) = image() else { return };
+    let bin = Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-fw");
+    let out = String::from_utf8(Command::new("file").arg(&bin).output().unwrap().stdout).unwrap();
+    assert!(
+        out.contains("ELF 32-bit LSB executable, ARM, EABI5"),
+        "{out}"
+    );
+    assert!(out.contains("statically linked"), "{out}");
+    assert!(
+        out.contains("stripped") && !out.contains("not stripped"),
+        "{out}"
+    );
+    let size = std::fs::metadata(&bin).unwrap().len();
+    assert!(size <= 1_000_000, "goal: at most 1 MB stripped, got {size}");
+}
