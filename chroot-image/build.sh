@@ -98,8 +98,10 @@ echo "adis: boot hook"
 mkdir -p $MNT
 i=0
 while [ ! -b $STICK ] && [ $i -lt 20 ]; do sleep 1; i=$((i+1)); done
-mount -t ext2 $STICK $MNT || {{ echo "adis: cannot mount $STICK"; exit 1; }}
-mount -t proc proc $MNT/proc
+if ! grep -q " $MNT " /proc/mounts; then
+  mount -t ext2 $STICK $MNT || {{ echo "adis: cannot mount $STICK"; exit 1; }}
+fi
+grep -q " $MNT/proc " /proc/mounts || mount -t proc proc $MNT/proc
 # Managed mode on the lab network, reserved address, keep-alive (the chip freezes without it).
 ifconfig ath0 down
 iwconfig ath0 mode managed essid "{net['ssid']}"
