@@ -112,7 +112,11 @@ chroot $MNT /bin/adis-fw --config /etc/adis/adis-fw.toml >>/tmp/adis-fw.log 2>&1
 echo "adis: adis-fw started"
 """)
 os.chmod(f"{root}/boot/adis-boot.sh", 0o755)
-print(f"build.sh: lab key fingerprint {key[:8]}... (keep {sys.argv[1]} or the key safe: the host needs the same key)")
+if link.get("key_hex", ""):
+    print(f"build.sh: lab key from {sys.argv[1]} (starts {key[:8]})")
+else:
+    print(f"build.sh: no link.key_hex in {sys.argv[1]}: generated a key (starts {key[:8]}); the host needs the same key:")
+    print(f"          debugfs -R 'cat /etc/adis/lab.key' chroot-image/out/adis-usb.img, or set key_hex and rebuild")
 PY
 cp chroot-image/out/adis-fw "$root/bin/adis-fw"
 chmod 755 "$root/bin/adis-fw"
