@@ -90,7 +90,8 @@ open(f"{root}/etc/hosts", "w").write(f"127.0.0.1 localhost\n{net['host']} adis-h
 # Boot hook, run by the drone's own BusyBox 1.14 sh (not in the chroot: the image has no shell).
 open(f"{root}/boot/adis-boot.sh", "w").write(f"""#!/bin/sh
 # ADIS boot hook: mount the stick, join the lab network, start adis-fw in the chroot.
-# Installed into the drone's start-up by chroot-image/install.sh; logs to /tmp/adis-boot.log.
+# Run at boot once chroot-image/install.sh (issue 5, to come) adds it to the drone's start-up,
+# or by hand; logs to /tmp/adis-boot.log.
 STICK=/dev/sda1
 MNT=/data/video/usb
 exec >>/tmp/adis-boot.log 2>&1
