@@ -92,24 +92,26 @@ open(f"{root}/boot/adis-boot.sh", "w").write(f"""#!/bin/sh
 # ADIS boot hook: mount the stick, join the lab network, start adis-fw in the chroot.
 # Run at boot once chroot-image/install.sh (issue 5, to come) adds it to the drone's start-up,
 # or by hand; logs to /tmp/adis-boot.log.
-STICK=/dev/sda1
-MNT=/data/video/usb
-exec >>/tmp/adis-boot.log 2>&1
+# The ADIS_* variables exist for the tests (a fake drone without root); the drone sets none.
+STICK=${{ADIS_STICK:-/dev/sda1}}
+MNT=${{ADIS_MNT:-/data/video/usb}}
+MOUNTS=${{ADIS_MOUNTS:-/proc/mounts}}
+exec >>${{ADIS_LOG:-/tmp/adis-boot.log}} 2>&1
 echo "adis: boot hook"
 mkdir -p $MNT
 i=0
-while [ ! -b $STICK ] && [ $i -lt 20 ]; do sleep 1; i=$((i+1)); done
-if ! grep -q " $MNT " /proc/mounts; then
+while [ ! -b $STICK ] && [ ! -f $STICK ] && [ $i -lt 20 ]; do sleep 1; i=$((i+1)); done
+if ! grep -q " $MNT " $MOUNTS; then
   mount -t ext2 $STICK $MNT || {{ echo "adis: cannot mount $STICK"; exit 1; }}
 fi
-grep -q " $MNT/proc " /proc/mounts || mount -t proc proc $MNT/proc
+grep -q " $MNT/proc " $MOUNTS || mount -t proc proc $MNT/proc
 # Managed mode on the lab network, reserved address, keep-alive (the chip freezes without it).
 ifconfig ath0 down
 iwconfig ath0 mode managed essid "{net['ssid']}"
 ifconfig ath0 {drone['address']} netmask {net['netmask']} up
 route add default gw {net['gateway']}
 wmiconfig -i ath0 --setkeepalive 1
-chroot $MNT /bin/adis-fw --config /etc/adis/adis-fw.toml >>/tmp/adis-fw.log 2>&1 &
+chroot $MNT /bin/adis-fw --config /etc/adis/adis-fw.toml >>${{ADIS_FW_LOG:-/tmp/adis-fw.log}} 2>&1 &
 echo "adis: adis-fw started"
 """)
 os.chmod(f"{root}/boot/adis-boot.sh", 0o755)

@@ -17,6 +17,8 @@ for p in rustc-web cargo-web rust-web-src; do have_pkg "$p" || need_apt+=("$p");
 command -v node >/dev/null 2>&1 || need_apt+=(nodejs)
 # A real telnet client drives the onboard console in the tests.
 command -v telnet >/dev/null 2>&1 || need_apt+=(telnet)
+# BusyBox runs the boot hook in a fake drone in the tests (the drone runs BusyBox 1.14).
+command -v busybox >/dev/null 2>&1 || need_apt+=(busybox)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)

@@ -128,3 +128,112 @@ fn the_firmware_is_a_static_arm_eabi5_executable() {
     let size = std::fs::metadata(&bin).unwrap().len();
     assert!(size <= 1_000_000, "goal: at most 1 MB stripped, got {size}");
 }
+
+/// The boot hook in a fake drone: BusyBox sh with recording stubs for mount, ifconfig, iwconfig,
+/// route, wmiconfig and chroot (no root, no network change); the commands must come in order
+/// with the lab file's settings, and a second run must not mount again.
+#[test]
+fn boot_hook_issues_the_expected_commands_in_order() {
+    let Some(img) = image() else { return };
+    let Ok(busybox) = which("busybox") else {
+        assert!(
+            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "busybox missing (scripts/setup.sh installs it)"
+        );
+        eprintln!("SKIPPED: busybox missing");
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("adis-boot-{}", std::process::id()));
+    let stubs = dir.join("stubs");
+    std::fs::create_dir_all(&stubs).unwrap();
+    let hook = Command::new("debugfs")
+        .args(["-R", "cat /boot/adis-boot.sh"])
+        .arg(&img)
+        .output()
+        .unwrap()
+        .stdout;
+    std::fs::write(dir.join("adis-boot.sh"), hook).unwrap();
+    for stub in [
+        "mount",
+        "ifconfig",
+        "iwconfig",
+        "route",
+        "wmiconfig",
+        "chroot",
+    ] {
+        let p = stubs.join(stub);
+        std::fs::write(
+            &p,
+            format!("#!{busybox} sh\necho \"{stub} $*\" >> \"$ADIS_CALLS\"\n"),
+        )
+        .unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    for applet in ["mkdir", "grep", "sleep", "cat"] {
+        let _ = std::os::unix::fs::symlink(&busybox, stubs.join(applet));
+    }
+    let run = |mounts: &str| -> Vec<String> {
+        std::fs::write(dir.join("mounts"), mounts).unwrap();
+        std::fs::write(dir.join("sda1"), "").unwrap();
+        let _ = std::fs::remove_file(dir.join("calls"));
+        let out = Command::new(&busybox)
+            .arg("sh")
+            .arg(dir.join("adis-boot.sh"))
+            .env_clear()
+            .env("PATH", &stubs)
+            .env("ADIS_STICK", dir.join("sda1"))
+            .env("ADIS_MNT", dir.join("mnt"))
+            .env("ADIS_MOUNTS", dir.join("mounts"))
+            .env("ADIS_LOG", dir.join("boot.log"))
+            .env("ADIS_FW_LOG", dir.join("fw.log"))
+            .env("ADIS_CALLS", dir.join("calls"))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::thread::sleep(std::time::Duration::from_millis(300)); // chroot runs in the background
+        std::fs::read_to_string(dir.join("calls"))
+            .unwrap_or_default()
+            .lines()
+            .map(str::to_string)
+            .collect()
+    };
+    let mnt = dir.join("mnt").display().to_string();
+    let stick = dir.join("sda1").display().to_string();
+    let calls = run("");
+    let expected = [
+        format!("mount -t ext2 {stick} {mnt}"),
+        format!("mount -t proc proc {mnt}/proc"),
+        "ifconfig ath0 down".to_string(),
+        "iwconfig ath0 mode managed essid adis-lab".to_string(),
+        "ifconfig ath0 192.168.50.101 netmask 255.255.255.0 up".to_string(),
+        "route add default gw 192.168.50.1".to_string(),
+        "wmiconfig -i ath0 --setkeepalive 1".to_string(),
+        format!("chroot {mnt} /bin/adis-fw --config /etc/adis/adis-fw.toml"),
+    ];
+    assert_eq!(calls, expected);
+    let log = std::fs::read_to_string(dir.join("boot.log")).unwrap();
+    assert!(log.contains("adis: adis-fw started"), "{log}");
+    // Already mounted (run by hand from the stick): no second mount.
+    let calls = run(&format!(
+        "/dev/sda1 {mnt} ext2 rw 0 0\nproc {mnt}/proc proc rw 0 0\n"
+    ));
+    assert_eq!(calls, expected[2..].to_vec());
+}
+
+fn which(name: &str) -> Result<String, ()> {
+    let out = Command::new("sh")
+        .args(["-c", &format!("command -v {name}")])
+        .output()
+        .map_err(|_| ())?;
+    let p = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if out.status.success() && !p.is_empty() {
+        Ok(p)
+    } else {
+        Err(())
+    }
+}
