@@ -288,3 +288,43 @@ fn arm_binary_hovers_under_qemu() {
     lab.wait_for_state("LANDED", 8.0);
     lab.stop();
 }
+
+/// The navdata and battery failsafes with the real binary: navdata cut for 0.7 s is
+/// re-requested and the flight goes on; cut for good, the drone lands. Then a short battery
+/// drains below the firmware's threshold and it lands.
+#[test]
+fn navdata_and_battery_failsafes_with_the_binary() {
+    let mut lab = Lab::start(
+        88,
+        SimParams {
+            battery_percent: 80.0,
+            battery_life_s: 90.0,
+            ..SimParams::default()
+        },
+        "[failsafe]\nbattery_land_percent = 55",
+    );
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(1));
+    lab.navdata_on.store(false, Ordering::Relaxed);
+    lab.wait_for_failsafe(link::Failsafe::NavdataStaleRerequest, 1.0);
+    lab.navdata_on.store(true, Ordering::Relaxed);
+    lab.wait_for_failsafe(link::Failsafe::None, 1.0);
+    let state = lab.latest()["control_state"].as_str().unwrap().to_string();
+    assert!(
+        state == "FLYING" || state == "HOVERING",
+        "still in the air under the controller: {state}"
+    );
+    lab.navdata_on.store(false, Ordering::Relaxed);
+    lab.wait_for_state("TRANS_LANDING", 3.5);
+    lab.wait_for_state("LANDED", 6.0);
+    lab.navdata_on.store(true, Ordering::Relaxed);
+    lab.wait_for_failsafe(link::Failsafe::NavdataLostLanding, 1.0);
+    // Battery: 80 % drains at about 1.1 %/s in flight; below 55 % the firmware lands.
+    lab.act_ok(Action::Takeoff);
+    lab.wait_for_state("HOVERING", 8.0);
+    lab.wait_for_failsafe(link::Failsafe::BatteryLowLanding, 30.0);
+    lab.wait_for_state("LANDED", 8.0);
+    let b = lab.latest()["battery_percent"].as_f64().unwrap();
+    assert!((40.0..56.0).contains(&b), "{b}");
+    lab.stop();
+}

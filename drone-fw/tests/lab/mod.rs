@@ -30,6 +30,8 @@ pub struct Lab {
     pub fw_ip: String,
     stop: Arc<AtomicBool>,
     pub fixes_on: Arc<AtomicBool>,
+    /// Clear to cut the navdata on its way from the drone to the firmware (AT commands still go).
+    pub navdata_on: Arc<AtomicBool>,
     pub truth: Arc<Mutex<Vec<Value>>>,
     sim_stop: tokio::sync::watch::Sender<bool>,
     key: LinkKey,
@@ -88,6 +90,15 @@ impl Lab {
         let cfg = format!(
             "drone_id = 7\nmarker_ids = [3]\n{extra_config}\n[drone]\naddress = \"{sim_ip}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw_ip}:5570\"\ncommands_listen = \"{fw_ip}:5572\"\ntelemetry_to = [\"127.0.0.1:{tele_port}\"]\n[console]\nlisten = \"{fw_ip}:2323\"\n"
         );
+        // The firmware talks to the drone through a relay on 127.0.2.n, where a test can cut the
+        // navdata as a failing Wi-Fi link would.
+        let relay_ip = format!("127.0.2.{n}");
+        let cfg = cfg.replace(
+            &format!("address = \"{sim_ip}\""),
+            &format!("address = \"{relay_ip}\""),
+        );
+        let navdata_on = Arc::new(AtomicBool::new(true));
+        relay(&relay_ip, sim_ip, navdata_on.clone());
         std::fs::write(dir.join("adis-fw.toml"), cfg).unwrap();
         let fw = Proc::new(command[0])
             .args(&command[1..])
@@ -203,6 +214,7 @@ impl Lab {
             fw_ip,
             stop,
             fixes_on,
+            navdata_on,
             truth,
             sim_stop,
             key,
@@ -363,4 +375,43 @@ pub fn rms(samples: &[[f64; 3]], sp: [f64; 3]) -> f64 {
         .sum::<f64>()
         / samples.len() as f64)
         .sqrt()
+}
+
+/// Relays program.elf's two UDP ports between the firmware and the simulated drone: navdata
+/// (5554, both ways, cut while `navdata_on` is false) and AT commands (5556).
+fn relay(relay_ip: &str, sim_ip: IpAddr, navdata_on: Arc<AtomicBool>) {
+    let nav = UdpSocket::bind((relay_ip, 5554)).unwrap();
+    let up = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let client: Arc<Mutex<Option<std::net::SocketAddr>>> = Arc::new(Mutex::new(None));
+    {
+        let (nav, up, client) = (
+            nav.try_clone().unwrap(),
+            up.try_clone().unwrap(),
+            client.clone(),
+        );
+        std::thread::spawn(move || {
+            let mut b = [0u8; 4096];
+            while let Ok((n, from)) = nav.recv_from(&mut b) {
+                *client.lock().unwrap() = Some(from);
+                let _ = up.send_to(&b[..n], (sim_ip, 5554));
+            }
+        });
+    }
+    std::thread::spawn(move || {
+        let mut b = [0u8; 4096];
+        while let Ok((n, _)) = up.recv_from(&mut b) {
+            let to = *client.lock().unwrap();
+            if let (Some(to), true) = (to, navdata_on.load(Ordering::Relaxed)) {
+                let _ = nav.send_to(&b[..n], to);
+            }
+        }
+    });
+    let at = UdpSocket::bind((relay_ip, 5556)).unwrap();
+    std::thread::spawn(move || {
+        let out = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut b = [0u8; 4096];
+        while let Ok((n, _)) = at.recv_from(&mut b) {
+            let _ = out.send_to(&b[..n], (sim_ip, 5556));
+        }
+    });
 }
