@@ -1,6 +1,8 @@
 //! `adis navdata decode` and `adis navdata capture`, run as a user runs them.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
+mod common;
+
 use navdata::at::{self, Command, CtrlMode};
 use navdata::options::{ControlState, Demo};
 use navdata::{DroneState, NavdataBuilder};
@@ -41,11 +43,7 @@ fn decode_json_gives_known_values() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let lines: Vec<Value> = String::from_utf8(out.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = common::json_lines(out.stdout);
     assert_eq!(lines.len(), 2);
     let full = &lines[0];
     assert_eq!(full["sequence"], 300_711);
@@ -301,11 +299,7 @@ fn capture_performs_the_handshake_and_records() {
         "{}",
         String::from_utf8_lossy(&dec.stderr)
     );
-    let pkts: Vec<Value> = String::from_utf8(dec.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let pkts = common::json_lines(dec.stdout);
     assert_eq!(pkts.len(), 60);
     // Bootstrap first, demo packets with the battery at the end; sequence and time increase.
     assert_eq!(pkts[0]["state_bits"]["navdata_bootstrap"], true);

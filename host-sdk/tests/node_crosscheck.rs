@@ -6,6 +6,9 @@
 //! where a missing client is a failure.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
+mod common;
+use common::{json_lines, require_external};
+
 use host_sdk::navdata_tool::decode::packet_json;
 use navdata::{options::RawOption, DroneState, NavOption, Navdata, NavdataBuilder};
 use serde_json::Value;
@@ -28,14 +31,7 @@ fn node_available() -> bool {
             .arg("--version")
             .output()
             .is_ok_and(|o| o.status.success());
-    if !ok {
-        assert!(
-            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "node or bench/node_modules/ar-drone missing (run `npm ci --prefix bench`)"
-        );
-        eprintln!("SKIPPED: node or bench/node_modules/ar-drone missing");
-    }
-    ok
+    require_external(ok, "node and bench/node_modules/ar-drone")
 }
 
 /// Deterministic pseudo-random bytes (xorshift), so failures reproduce.
@@ -324,11 +320,7 @@ fn npm_ar_drone_reports_the_same_values() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let node: Vec<Value> = String::from_utf8(out.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let node = json_lines(out.stdout);
     assert_eq!(node.len(), packets.len());
     let mut total = 0;
     for ((name, b), n) in packets.iter().zip(&node) {

@@ -3,43 +3,15 @@
 //! survived.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
+mod common;
+use common::Sim;
+
 use navdata::at::{AtCommand, Batch, Command, CtrlMode, RefFlags, Sequencer};
 use serde_json::Value;
 use std::io::Read;
 use std::net::{TcpStream, UdpSocket};
-use std::process::{Child, Command as Proc, Stdio};
+use std::process::Command as Proc;
 use std::time::{Duration, Instant};
-
-struct Sim(Child);
-
-impl Sim {
-    fn start(args: &[&str]) -> Sim {
-        let child = Proc::new(env!("CARGO_BIN_EXE_adis"))
-            .arg("sim")
-            .args(args)
-            .args(["--status-every", "0", "--duration", "60"])
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        std::thread::sleep(Duration::from_millis(300));
-        Sim(child)
-    }
-
-    fn stop(mut self) -> String {
-        // Let the simulator's loop take in what is still queued on its sockets.
-        std::thread::sleep(Duration::from_millis(300));
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-        let mut log = String::new();
-        self.0
-            .stderr
-            .take()
-            .unwrap()
-            .read_to_string(&mut log)
-            .unwrap();
-        log
-    }
-}
 
 fn send(at: &UdpSocket, to: &str, seq: &mut Sequencer, cmds: &[Command<'_>]) {
     let mut b = Batch::new();

@@ -6,52 +6,16 @@
 //! Without them these tests print SKIPPED and pass, unless ADIS_REQUIRE_EXTERNAL=1.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
+mod common;
+use common::{require_external, Sim};
+
 use serde_json::Value;
-use std::io::Read;
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn require(ok: bool, what: &str) -> bool {
-    if !ok {
-        assert!(
-            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "{what} missing (run scripts/setup.sh)"
-        );
-        eprintln!("SKIPPED: {what} missing (run scripts/setup.sh)");
-    }
-    ok
-}
-
-struct Sim(Child);
-
-impl Sim {
-    fn start(ip: &str) -> Sim {
-        let child = Command::new(env!("CARGO_BIN_EXE_adis"))
-            .args(["sim", "--ip", ip, "--status-every", "0", "--duration", "60"])
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        std::thread::sleep(Duration::from_millis(300));
-        Sim(child)
-    }
-
-    fn stop(mut self) -> String {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-        let mut log = String::new();
-        self.0
-            .stderr
-            .take()
-            .unwrap()
-            .read_to_string(&mut log)
-            .unwrap();
-        log
-    }
 }
 
 fn run_client(cmd: &mut Command) -> Value {
@@ -72,11 +36,11 @@ fn node_ar_drone_flies_the_simulator() {
         .arg("--version")
         .output()
         .is_ok_and(|o| o.status.success());
-    if !require(node && module.is_dir(), "node and the npm ar-drone package") {
+    if !require_external(node && module.is_dir(), "node and the npm ar-drone package") {
         return;
     }
     let ip = "127.0.0.21";
-    let sim = Sim::start(ip);
+    let sim = Sim::start(&["--ip", ip]);
     let seen = run_client(
         Command::new("node")
             .arg(root().join("tests/clients/node-ar-drone-flight.js"))
@@ -137,12 +101,12 @@ fn python_ardrone_sdk_flies_the_simulator() {
             .args(["-c", "import ardrone"])
             .output()
             .is_ok_and(|o| o.status.success());
-    if !require(ok, "the PyPI ardrone-sdk package in target/pyclients") {
+    if !require_external(ok, "the PyPI ardrone-sdk package in target/pyclients") {
         return;
     }
     // ardrone-sdk has its ports hard-coded (5554-5556), so it gets an address of its own.
     let ip = "127.0.0.22";
-    let sim = Sim::start(ip);
+    let sim = Sim::start(&["--ip", ip]);
     let seen = run_client(
         Command::new(&py)
             .arg(root().join("tests/clients/python-ardrone-flight.py"))
