@@ -50,7 +50,9 @@ PATH=/usr/bin:$PATH RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=targ
   -p drone-fw --bin adis-fw
 end=$(date +%s.%N)
 mkdir -p chroot-image/out
-cp "target/arm/$target/fw/adis-fw" chroot-image/out/adis-fw
+${gcc%-gcc}-strip -o chroot-image/out/adis-fw "target/arm/$target/fw/adis-fw"
+# The unstripped binary (same code, with symbols) for gdb and the fault-injection test.
+cp "target/arm/$target/fw/adis-fw" chroot-image/out/adis-fw.debug
 file chroot-image/out/adis-fw | grep -q "ARM, EABI5.*statically linked" || { echo "not a static ARM EABI5 binary"; exit 1; }
 printf 'build.sh: adis-fw %s bytes (%s), built in %.1f s\n' "$(stat -c %s chroot-image/out/adis-fw)" "$target" "$(echo "$end - $start" | bc 2>/dev/null || python3 -c "print($end-$start)")"
 

@@ -289,6 +289,217 @@ fn arm_binary_hovers_under_qemu() {
     lab.stop();
 }
 
+/// The ARM binary as it behaves on the drone's Linux 2.6.32, where clock_gettime64, statx,
+/// getrandom and accept4 do not exist. qemu-user implements them all, so a copy of the binary
+/// is made in which each of those calls is renumbered to one no kernel has
+/// (tests/support/enosys.py): every one fails with ENOSYS, as on the drone, and the fallbacks in
+/// musl and std run. The copy must fly a hover (10 s, same rule), answer on the console (accept4
+/// falls back to accept), and, in qemu's -strace log of the whole run, make none of the four
+/// calls and no call outside the list of those Linux 2.6.32 has (docs/arm-syscalls.md).
+#[test]
+fn arm_binary_flies_with_only_the_drones_2_6_32_system_calls() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let debug = root.join("chroot-image/out/adis-fw.debug");
+    let tools = ["qemu-arm", "python3", "arm-linux-gnueabihf-objdump"]
+        .iter()
+        .all(|t| {
+            Proc::new("sh")
+                .arg("-c")
+                .arg(format!("command -v {t}"))
+                .stdout(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        });
+    if !(debug.is_file() && tools) {
+        assert!(
+            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "qemu-arm, python3, binutils-arm-linux-gnueabihf or chroot-image/out/adis-fw.debug missing (run chroot-image/build.sh)"
+        );
+        eprintln!("SKIPPED: qemu-arm/python3/ARM binutils or adis-fw.debug missing");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("adis-enosys-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let patched = dir.join("adis-fw.2632");
+    let out = Proc::new("python3")
+        .arg(root.join("drone-fw/tests/support/enosys.py"))
+        .arg(&debug)
+        .arg(&patched)
+        .output()
+        .unwrap();
+    let sites = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "enosys.py: {}{sites}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!("renumbered:\n{sites}");
+    let strace = dir.join("strace.log");
+    let (patched_s, strace_s) = (patched.to_str().unwrap(), strace.to_str().unwrap());
+    let mut lab = Lab::start_with(
+        89,
+        SimParams {
+            start_position_world_m: [-0.3, 0.2],
+            ..SimParams::default()
+        },
+        "",
+        &[
+            "qemu-arm", "-r", "2.6.32", "-D", strace_s, "-strace", patched_s,
+        ],
+    );
+    // The console: accept4 -> ENOSYS -> accept + fcntl. (qemu takes a moment to start.)
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let (mut console, mut seen) = loop {
+        let mut seen = String::new();
+        if let Ok(mut c) = std::net::TcpStream::connect((lab.fw_ip.as_str(), 2323)) {
+            c.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            c.write_all(b"status\r\n").unwrap();
+            let mut reader = BufReader::new(c.try_clone().unwrap());
+            // Bytes, not a String: the console starts with telnet negotiation (0xff...).
+            while !seen.contains("loop: ") {
+                let mut line = Vec::new();
+                if reader.read_until(b'\n', &mut line).unwrap_or(0) == 0 {
+                    break;
+                }
+                seen.push_str(&String::from_utf8_lossy(&line));
+            }
+            if seen.contains("loop: ") || Instant::now() > deadline {
+                break (c, seen);
+            }
+        }
+        if Instant::now() > deadline {
+            let ip = lab.fw_ip.clone();
+            panic!("no console on {ip}:2323; adis-fw said:\n{}", lab.stop());
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    if !seen.contains("loop: ") {
+        panic!("console answered:\n{seen}\nadis-fw said:\n{}", lab.stop());
+    }
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(6));
+    let samples = lab.record(10.0);
+    let e = rms(&samples, [0.0, 0.0, 1.0]);
+    eprintln!("ARM adis-fw with 2.6.32's calls only: hover RMS {e:.3} m over 10 s");
+    assert!(e < 0.10, "RMS {e}");
+    lab.act_ok(Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    console.write_all(b"quit\r\n").unwrap();
+    lab.stop();
+
+    let log = std::fs::read_to_string(&strace).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut calls = std::collections::BTreeMap::<String, usize>::new();
+    let mut unknown = 0;
+    for line in log.lines() {
+        let mut words = line.splitn(2, ' ');
+        let (Some(pid), Some(rest)) = (words.next(), words.next()) else {
+            continue;
+        };
+        if pid.parse::<u32>().is_err() {
+            continue;
+        }
+        if rest.starts_with("Unknown syscall 65280") {
+            unknown += 1;
+        } else if let Some((name, _)) = rest.split_once('(') {
+            if name
+                .chars()
+                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+            {
+                *calls.entry(name.to_string()).or_default() += 1;
+            }
+        }
+    }
+    eprintln!("system calls of the flight: {calls:?}, ENOSYS (renumbered) {unknown}");
+    for missing in ["clock_gettime64", "statx", "getrandom", "accept4"] {
+        assert!(
+            !calls.contains_key(missing),
+            "{missing} was called: {calls:?}"
+        );
+    }
+    // Each fallback ran: the renumbered calls failed and their replacements were made.
+    assert!(unknown > 100, "renumbered calls seen by qemu: {unknown}");
+    for fallback in ["clock_gettime", "fstat64", "accept"] {
+        assert!(calls.contains_key(fallback), "no {fallback}: {calls:?}");
+    }
+    assert!(
+        log.contains("open(\"/dev/urandom\""),
+        "getrandom's fallback did not read /dev/urandom"
+    );
+    // Calls in Linux 2.6.32 on ARM (arch/arm/kernel/calls.S of 2.6.32), as far as std, musl and
+    // the firmware can use them.
+    const IN_2_6_32: &[&str] = &[
+        "accept",
+        "bind",
+        "brk",
+        "clock_gettime",
+        "clock_nanosleep",
+        "clone",
+        "close",
+        "connect",
+        "dup",
+        "exit",
+        "exit_group",
+        "fcntl64",
+        "fstat64",
+        "fsync",
+        "futex",
+        "getcwd",
+        "getpeername",
+        "getpid",
+        "getsockname",
+        "getsockopt",
+        "gettid",
+        "ioctl",
+        "listen",
+        "lseek",
+        "_llseek",
+        "lstat64",
+        "madvise",
+        "mmap2",
+        "mprotect",
+        "mremap",
+        "munmap",
+        "nanosleep",
+        "open",
+        "openat",
+        "pipe2",
+        "poll",
+        "prctl",
+        "read",
+        "readlink",
+        "recvfrom",
+        "rename",
+        "rt_sigaction",
+        "rt_sigprocmask",
+        "sched_getaffinity",
+        "sched_yield",
+        "sendto",
+        "set_robust_list",
+        "set_tid_address",
+        "setsockopt",
+        "shutdown",
+        "sigaltstack",
+        "socket",
+        "stat64",
+        "sysinfo",
+        "tgkill",
+        "ugetrlimit",
+        "uname",
+        "unlink",
+        "write",
+        "writev",
+    ];
+    let outside: Vec<_> = calls
+        .keys()
+        .filter(|c| !IN_2_6_32.contains(&c.as_str()))
+        .collect();
+    assert!(
+        outside.is_empty(),
+        "calls not in the 2.6.32 list: {outside:?}"
+    );
+}
+
 /// The navdata and battery failsafes with the real binary: navdata cut for 0.7 s is
 /// re-requested and the flight goes on; cut for good, the drone lands. Then a short battery
 /// drains below the firmware's threshold and it lands.
