@@ -92,8 +92,8 @@ open(f"{root}/etc/hosts", "w").write(f"127.0.0.1 localhost\n{net['host']} adis-h
 # Boot hook, run by the drone's own BusyBox 1.14 sh (not in the chroot: the image has no shell).
 open(f"{root}/boot/adis-boot.sh", "w").write(f"""#!/bin/sh
 # ADIS boot hook: mount the stick, join the lab network, start adis-fw in the chroot.
-# Run at boot once chroot-image/install.sh (issue 5, to come) adds it to the drone's start-up,
-# or by hand; logs to /tmp/adis-boot.log.
+# Run at boot by the hook chroot-image/install.sh puts on the drone (/data/adis/hook.sh), or by
+# hand; logs to /tmp/adis-boot.log.
 # The ADIS_* variables exist for the tests (a fake drone without root); the drone sets none.
 STICK=${{ADIS_STICK:-/dev/sda1}}
 MNT=${{ADIS_MNT:-/data/video/usb}}
@@ -107,6 +107,10 @@ if ! grep -q " $MNT " $MOUNTS; then
   mount -t ext2 $STICK $MNT || {{ echo "adis: cannot mount $STICK"; exit 1; }}
 fi
 grep -q " $MNT/proc " $MOUNTS || mount -t proc proc $MNT/proc
+if pidof adis-fw >/dev/null; then echo "adis: adis-fw already running"; exit 0; fi
+# Let the stock start-up finish (wifi_setup.sh, then program.elf) before taking over the Wi-Fi.
+i=0
+while ! pidof program.elf >/dev/null && [ $i -lt 60 ]; do sleep 1; i=$((i+1)); done
 # Managed mode on the lab network, reserved address, keep-alive (the chip freezes without it).
 ifconfig ath0 down
 iwconfig ath0 mode managed essid "{net['ssid']}"

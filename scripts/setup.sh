@@ -17,8 +17,12 @@ for p in rustc-web cargo-web rust-web-src; do have_pkg "$p" || need_apt+=("$p");
 command -v node >/dev/null 2>&1 || need_apt+=(nodejs)
 # A real telnet client drives the onboard console in the tests.
 command -v telnet >/dev/null 2>&1 || need_apt+=(telnet)
-# BusyBox runs the boot hook in a fake drone in the tests (the drone runs BusyBox 1.14).
-command -v busybox >/dev/null 2>&1 || need_apt+=(busybox)
+# BusyBox runs the boot hook in a fake drone in the tests (the drone runs BusyBox 1.14). Debian's
+# `busybox`, not `busybox-static`: the static one's shell runs its own applets before PATH, so
+# the tests' recording stubs (mount, route...) would not run and real commands would.
+have_pkg busybox || need_apt+=(busybox)
+# Network namespaces for the installer's fake drone.
+command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
@@ -37,6 +41,13 @@ if command -v rustup >/dev/null 2>&1; then
 fi
 
 # npm baselines and oracles, pinned by bench/package-lock.json.
+# busybox-static's telnetd is the fake drone's telnet server in the installer test; unpacked
+# into target/, not installed (it would replace Debian's busybox).
+if [[ ! -x target/busybox-static/bin/busybox ]]; then
+  echo "setup: busybox-static (telnetd) into target/busybox-static"
+  mkdir -p target/busybox-static
+  (cd target && apt-get download -qq busybox-static && dpkg-deb -x busybox-static_*.deb busybox-static && rm -f busybox-static_*.deb)
+fi
 if [[ ! -d bench/node_modules/ar-drone ]]; then
   echo "setup: npm ci (bench/)"
   if [[ -f bench/package-lock.json ]]; then
@@ -47,8 +58,10 @@ if [[ ! -d bench/node_modules/ar-drone ]]; then
 fi
 
 # PyPI clients the simulator is validated against, in a venv of their own.
-if [[ ! -x target/pyclients/bin/python ]] || ! target/pyclients/bin/python -c "import ardrone" 2>/dev/null; then
-  echo "setup: python venv target/pyclients (ardrone-sdk)"
+# (Re)installed whenever tests/clients/requirements.txt changes.
+if [[ ! -x target/pyclients/bin/python ]] || ! cmp -s tests/clients/requirements.txt target/pyclients/requirements.installed; then
+  echo "setup: python venv target/pyclients (tests/clients/requirements.txt)"
   python3 -m venv target/pyclients
   target/pyclients/bin/pip install -q --disable-pip-version-check -r tests/clients/requirements.txt
+  cp tests/clients/requirements.txt target/pyclients/requirements.installed
 fi

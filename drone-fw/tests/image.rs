@@ -170,7 +170,18 @@ fn boot_hook_issues_the_expected_commands_in_order() {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
     }
-    for applet in ["mkdir", "grep", "sleep", "cat"] {
+    // pidof: adis-fw is not running yet, program.elf (the stock flight software) is.
+    let pidof = stubs.join("pidof");
+    std::fs::write(
+        &pidof,
+        format!("#!{busybox} sh\necho \"pidof $*\" >> \"$ADIS_CALLS\"\n[ \"$1\" = program.elf ]\n"),
+    )
+    .unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&pidof, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    for applet in ["mkdir", "grep", "sleep", "cat", "["] {
         let _ = std::os::unix::fs::symlink(&busybox, stubs.join(applet));
     }
     let run = |mounts: &str| -> Vec<String> {
@@ -208,6 +219,8 @@ fn boot_hook_issues_the_expected_commands_in_order() {
     let expected = [
         format!("mount -t ext2 {stick} {mnt}"),
         format!("mount -t proc proc {mnt}/proc"),
+        "pidof adis-fw".to_string(),
+        "pidof program.elf".to_string(),
         "ifconfig ath0 down".to_string(),
         "iwconfig ath0 mode managed essid adis-lab".to_string(),
         "ifconfig ath0 192.168.50.101 netmask 255.255.255.0 up".to_string(),
@@ -223,6 +236,7 @@ fn boot_hook_issues_the_expected_commands_in_order() {
         "/dev/sda1 {mnt} ext2 rw 0 0\nproc {mnt}/proc proc rw 0 0\n"
     ));
     assert_eq!(calls, expected[2..].to_vec());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn which(name: &str) -> Result<String, ()> {
