@@ -349,7 +349,7 @@ fn arm_binary_flies_with_only_the_drones_2_6_32_system_calls() {
     );
     // The console: accept4 -> ENOSYS -> accept + fcntl. (qemu takes a moment to start.)
     let deadline = Instant::now() + Duration::from_secs(15);
-    let (mut console, mut seen) = loop {
+    let (mut console, seen) = loop {
         let mut seen = String::new();
         if let Ok(mut c) = std::net::TcpStream::connect((lab.fw_ip.as_str(), 2323)) {
             c.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
