@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Builds the ADIS USB image for an AR.Drone 2.0:
-#   chroot-image/out/adis-fw       the static ARM firmware (stripped)
+#   chroot-image/out/adis-fw       the static ARM firmware (stripped; adis-fw.debug keeps symbols)
 #   chroot-image/out/adis-usb.img  an ext2 filesystem holding the chroot and the boot scripts
+# With --soft-float (armv7-unknown-linux-musleabi) the same go to chroot-image/out/soft-float/.
 # On a fresh Debian 12 machine it installs what it needs (Debian's Rust 1.96 with its std
 # source, the ARM cross linker and musl, e2fsprogs, qemu-user for the tests). No root needed for
 # the image itself (mke2fs -d, then debugfs for the device nodes); apt needs root.
@@ -11,11 +12,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 lab=chroot-image/lab.example.toml
 target=armv7-unknown-linux-musleabihf
+out=chroot-image/out
 while (($#)); do
   case $1 in
     --lab) lab=$2; shift 2 ;;
-    --soft-float) target=armv7-unknown-linux-musleabi; shift ;;
-    -h|--help) sed -n 2,9p "$0"; exit 0 ;;
+    --soft-float) target=armv7-unknown-linux-musleabi; out=chroot-image/out/soft-float; shift ;;
+    -h|--help) sed -n 2,11p "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)"; exit 2 ;;
   esac
 done
@@ -49,12 +51,12 @@ PATH=/usr/bin:$PATH RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=targ
   /usr/bin/cargo build --locked --profile fw --target "$target" -Zbuild-std=std,panic_abort \
   -p drone-fw --bin adis-fw
 end=$(date +%s.%N)
-mkdir -p chroot-image/out
-${gcc%-gcc}-strip -o chroot-image/out/adis-fw "target/arm/$target/fw/adis-fw"
+mkdir -p "$out"
+${gcc%-gcc}-strip -o "$out/adis-fw" "target/arm/$target/fw/adis-fw"
 # The unstripped binary (same code, with symbols) for gdb and the fault-injection test.
-cp "target/arm/$target/fw/adis-fw" chroot-image/out/adis-fw.debug
-file chroot-image/out/adis-fw | grep -q "ARM, EABI5.*statically linked" || { echo "not a static ARM EABI5 binary"; exit 1; }
-printf 'build.sh: adis-fw %s bytes (%s), built in %.1f s\n' "$(stat -c %s chroot-image/out/adis-fw)" "$target" "$(echo "$end - $start" | bc 2>/dev/null || python3 -c "print($end-$start)")"
+cp "target/arm/$target/fw/adis-fw" "$out/adis-fw.debug"
+file "$out/adis-fw" | grep -q "ARM, EABI5.*statically linked" || { echo "not a static ARM EABI5 binary"; exit 1; }
+printf 'build.sh: adis-fw %s bytes (%s), built in %.1f s\n' "$(stat -c %s "$out/adis-fw")" "$target" "$(echo "$end - $start" | bc 2>/dev/null || python3 -c "print($end-$start)")"
 
 # 3. The chroot and the boot scripts, from the lab file.
 root=$(mktemp -d)
@@ -127,9 +129,9 @@ else:
     print(f"build.sh: no link.key_hex in {sys.argv[1]}: generated a key (starts {key[:8]}); the host needs the same key:")
     print(f"          debugfs -R 'cat /etc/adis/lab.key' chroot-image/out/adis-usb.img, or set key_hex and rebuild")
 PY
-cp chroot-image/out/adis-fw "$root/bin/adis-fw"
+cp "$out/adis-fw" "$root/bin/adis-fw"
 chmod 755 "$root/bin/adis-fw"
-img=chroot-image/out/adis-usb.img
+img=$out/adis-usb.img
 rm -f "$img"
 mke2fs -q -t ext2 -L ADIS -d "$root" "$img" 32M
 # Device nodes without root: debugfs writes them into the image (std reads /dev/urandom when

@@ -13,8 +13,9 @@ step() { printf '\n=== %s\n' "$*"; }
 step "setup"
 bash scripts/setup.sh
 
-step "ARM firmware and USB image (chroot-image/build.sh)"
+step "ARM firmware and USB image (chroot-image/build.sh), hard- and soft-float"
 bash chroot-image/build.sh
+bash chroot-image/build.sh --soft-float
 
 step "cargo fmt --check"
 cargo fmt --all -- --check

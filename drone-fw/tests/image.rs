@@ -114,19 +114,47 @@ fn image_holds_the_chroot_with_the_right_modes() {
 #[test]
 fn the_firmware_is_a_static_arm_eabi5_executable() {
     let Some(_) = image() else { return };
-    let bin = Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-fw");
-    let out = String::from_utf8(Command::new("file").arg(&bin).output().unwrap().stdout).unwrap();
-    assert!(
-        out.contains("ELF 32-bit LSB executable, ARM, EABI5"),
-        "{out}"
-    );
-    assert!(out.contains("statically linked"), "{out}");
-    assert!(
-        out.contains("stripped") && !out.contains("not stripped"),
-        "{out}"
-    );
-    let size = std::fs::metadata(&bin).unwrap().len();
-    assert!(size <= 1_000_000, "goal: at most 1 MB stripped, got {size}");
+    let out_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out");
+    // The default build and the soft-float one (build.sh --soft-float), each with its float ABI.
+    for (bin, abi) in [
+        (out_dir.join("adis-fw"), "hard-float ABI"),
+        (out_dir.join("soft-float/adis-fw"), "soft-float ABI"),
+    ] {
+        if !bin.is_file() && abi == "soft-float ABI" {
+            assert!(
+                std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+                "no soft-float build (chroot-image/build.sh --soft-float)"
+            );
+            continue;
+        }
+        let out =
+            String::from_utf8(Command::new("file").arg(&bin).output().unwrap().stdout).unwrap();
+        assert!(
+            out.contains("ELF 32-bit LSB executable, ARM, EABI5"),
+            "{out}"
+        );
+        assert!(out.contains("statically linked"), "{out}");
+        assert!(
+            out.contains("stripped") && !out.contains("not stripped"),
+            "{out}"
+        );
+        let header = String::from_utf8(
+            Command::new("readelf")
+                .arg("-h")
+                .arg(&bin)
+                .output()
+                .unwrap()
+                .stdout,
+        )
+        .unwrap();
+        assert!(header.contains(abi), "{}: {header}", bin.display());
+        let size = std::fs::metadata(&bin).unwrap().len();
+        assert!(
+            size <= 1_000_000,
+            "{}: goal at most 1 MB stripped, got {size}",
+            bin.display()
+        );
+    }
 }
 
 /// The boot hook in a fake drone: BusyBox sh with recording stubs for mount, ifconfig, iwconfig,

@@ -289,6 +289,46 @@ fn arm_binary_hovers_under_qemu() {
     lab.stop();
 }
 
+/// The soft-float build (`chroot-image/build.sh --soft-float`, armv7-unknown-linux-musleabi:
+/// every float operation of the flight core in libgcc's software routines) flies too.
+#[test]
+fn soft_float_arm_binary_hovers_under_qemu() {
+    let bin = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../chroot-image/out/soft-float/adis-fw");
+    let qemu = Proc::new("qemu-arm")
+        .arg("-version")
+        .stdout(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !(bin.is_file() && qemu) {
+        assert!(
+            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "qemu-arm or chroot-image/out/soft-float/adis-fw missing (run chroot-image/build.sh --soft-float)"
+        );
+        eprintln!("SKIPPED: qemu-arm or the soft-float build missing");
+        return;
+    }
+    let bin = bin.to_str().unwrap().to_string();
+    let mut lab = Lab::start_with(
+        90,
+        SimParams {
+            start_position_world_m: [0.2, 0.3],
+            ..SimParams::default()
+        },
+        "",
+        &["qemu-arm", "-r", "2.6.32", &bin],
+    );
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(6));
+    let samples = lab.record(10.0);
+    let e = rms(&samples, [0.0, 0.0, 1.0]);
+    eprintln!("soft-float ARM adis-fw under qemu-arm: hover RMS {e:.3} m over 10 s");
+    assert!(e < 0.10, "RMS {e}");
+    lab.act_ok(Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    lab.stop();
+}
+
 /// The ARM binary as it behaves on the drone's Linux 2.6.32, where clock_gettime64, statx,
 /// getrandom and accept4 do not exist. qemu-user implements them all, so a copy of the binary
 /// is made in which each of those calls is renumbered to one no kernel has
