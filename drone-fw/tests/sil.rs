@@ -242,12 +242,21 @@ fn console_with_a_real_telnet_client() {
     }
 }
 
-/// The end-to-end proof of the cross build: the static ARM binary of the USB image
+/// The end-to-end proof of the cross build: the static ARM binary taken out of the USB image
 /// (`chroot-image/build.sh`) flies the simulator under qemu-arm, with the kernel version the
 /// drone reports (2.6.32), and holds a hover for 20 s within the same 10 cm RMS rule.
 #[test]
 fn arm_binary_hovers_under_qemu() {
-    let bin = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-fw");
+    let img =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-usb.img");
+    // The binary taken out of the image (debugfs dump), not the copy beside it.
+    let bin = std::env::temp_dir().join(format!("adis-fw-from-image-{}", std::process::id()));
+    let _ = Proc::new("debugfs")
+        .arg("-R")
+        .arg(format!("dump -p /bin/adis-fw {}", bin.display()))
+        .arg(&img)
+        .stderr(Stdio::null())
+        .status();
     let qemu = Proc::new("qemu-arm")
         .arg("-version")
         .stdout(Stdio::null())
@@ -256,11 +265,23 @@ fn arm_binary_hovers_under_qemu() {
     if !(bin.is_file() && qemu) {
         assert!(
             std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "qemu-arm or chroot-image/out/adis-fw missing (run chroot-image/build.sh)"
+            "qemu-arm, debugfs or chroot-image/out/adis-usb.img missing (run chroot-image/build.sh)"
         );
-        eprintln!("SKIPPED: qemu-arm or chroot-image/out/adis-fw missing");
+        eprintln!("SKIPPED: qemu-arm, debugfs or chroot-image/out/adis-usb.img missing");
         return;
     }
+    let from_image = std::fs::read(&bin).unwrap();
+    let _ = std::fs::remove_file(&bin);
+    assert_eq!(
+        from_image,
+        std::fs::read(img.with_file_name("adis-fw")).unwrap(),
+        "the image's /bin/adis-fw is not chroot-image/out/adis-fw"
+    );
+    // qemu runs it from a file: keep the image's copy in the lab's temp dir.
+    let bin = std::env::temp_dir().join(format!("adis-fw-from-image-{}.run", std::process::id()));
+    std::fs::write(&bin, &from_image).unwrap();
+    std::fs::set_permissions(&bin, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let bin_path = bin.clone();
     let bin = bin.to_str().unwrap().to_string();
     let mut lab = Lab::start_with(
         87,
@@ -287,6 +308,7 @@ fn arm_binary_hovers_under_qemu() {
     lab.act_ok(Action::Land);
     lab.wait_for_state("LANDED", 8.0);
     lab.stop();
+    let _ = std::fs::remove_file(bin_path);
 }
 
 /// The soft-float build (`chroot-image/build.sh --soft-float`, armv7-unknown-linux-musleabi:
