@@ -5,5 +5,6 @@
 //! issues and docs/).
 #![forbid(unsafe_code)]
 
+pub mod localize;
 pub mod navdata_tool;
 pub mod sim;
