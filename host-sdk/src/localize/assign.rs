@@ -23,7 +23,11 @@ pub fn assign(cost: &[f64], rows: usize, cols: usize) -> Vec<Option<usize>> {
     };
     // The algorithm wants n <= m: transpose if needed.
     let transposed = rows > cols;
-    let (n, m) = if transposed { (cols, rows) } else { (rows, cols) };
+    let (n, m) = if transposed {
+        (cols, rows)
+    } else {
+        (rows, cols)
+    };
     let a = |i: usize, j: usize| if transposed { at(j, i) } else { at(i, j) };
     // 1-based arrays as in the classic formulation; p[j] = row matched to column j. Every
     // index below is within 0..=n or 0..=m by construction.
@@ -83,7 +87,11 @@ pub fn assign(cost: &[f64], rows: usize, cols: usize) -> Vec<Option<usize>> {
         if i == 0 {
             continue;
         }
-        let (r, c) = if transposed { (j - 1, i - 1) } else { (i - 1, j - 1) };
+        let (r, c) = if transposed {
+            (j - 1, i - 1)
+        } else {
+            (i - 1, j - 1)
+        };
         if at(r, c) < FORBIDDEN {
             if let Some(slot) = result.get_mut(r) {
                 *slot = Some(c);

@@ -123,7 +123,10 @@ pub fn procrustes(from: &[[f64; 2]], to: &[[f64; 2]]) -> Option<Rigid2> {
         return None;
     }
     let mean = |v: &[[f64; 2]]| {
-        let s = v.iter().take(n).fold([0.0, 0.0], |a, p| [a[0] + p[0], a[1] + p[1]]);
+        let s = v
+            .iter()
+            .take(n)
+            .fold([0.0, 0.0], |a, p| [a[0] + p[0], a[1] + p[1]]);
         [s[0] / n as f64, s[1] / n as f64]
     };
     let (cf, ct) = (mean(from), mean(to));
@@ -148,10 +151,9 @@ pub fn procrustes(from: &[[f64; 2]], to: &[[f64; 2]]) -> Option<Rigid2> {
 
 fn mean_shift(from: &[[f64; 2]], to: &[[f64; 2]]) -> [f64; 2] {
     let n = from.len().min(to.len()).max(1) as f64;
-    let s = from
-        .iter()
-        .zip(to)
-        .fold([0.0, 0.0], |s, (f, t)| [s[0] + t[0] - f[0], s[1] + t[1] - f[1]]);
+    let s = from.iter().zip(to).fold([0.0, 0.0], |s, (f, t)| {
+        [s[0] + t[0] - f[0], s[1] + t[1] - f[1]]
+    });
     [s[0] / n, s[1] / n]
 }
 
@@ -196,8 +198,14 @@ pub fn match_shapes(
         if next.is_empty() {
             return Vec::new();
         }
-        let from: Vec<[f64; 2]> = next.iter().filter_map(|&(_, j)| b.get(j).copied()).collect();
-        let to: Vec<[f64; 2]> = next.iter().filter_map(|&(i, _)| a.get(i).copied()).collect();
+        let from: Vec<[f64; 2]> = next
+            .iter()
+            .filter_map(|&(_, j)| b.get(j).copied())
+            .collect();
+        let to: Vec<[f64; 2]> = next
+            .iter()
+            .filter_map(|&(i, _)| a.get(i).copied())
+            .collect();
         if let Some(fit) = procrustes(&from, &to) {
             // Cameras on one floor are not rotated against each other by more than a few
             // degrees after calibration; a larger fitted angle means a wrong pairing: fall
@@ -217,20 +225,31 @@ pub fn match_shapes(
             break;
         }
     }
+    // With two pairs or more the shapes check each other: keep the pairs that fit the
+    // transform. A single pair has no shape: its shift must agree with the zone's last
+    // (learned from shapes; zero at first), or two markers of one car, one seen by each
+    // camera, would merge.
+    let prior = Rigid2 {
+        theta_rad: 0.0,
+        t_m: *offset_m,
+    };
+    let check = if pairs.len() >= 2 { transform } else { prior };
     let kept: Vec<(usize, usize)> = pairs
         .into_iter()
         .filter(|&(i, j)| match (a.get(i), b.get(j)) {
-            (Some(pa), Some(pb)) => dist(*pa, transform.apply(*pb)) <= params.max_residual_m,
+            (Some(pa), Some(pb)) => dist(*pa, check.apply(*pb)) <= params.max_residual_m,
             _ => false,
         })
         .collect();
     if !kept.is_empty() {
         // The shift at the centroid of the pairs, smoothed: the start of the next cycle's fit.
         let n = kept.len() as f64;
-        let s = kept.iter().fold([0.0, 0.0], |s, &(i, j)| match (a.get(i), b.get(j)) {
-            (Some(pa), Some(pb)) => [s[0] + pa[0] - pb[0], s[1] + pa[1] - pb[1]],
-            _ => s,
-        });
+        let s = kept
+            .iter()
+            .fold([0.0, 0.0], |s, &(i, j)| match (a.get(i), b.get(j)) {
+                (Some(pa), Some(pb)) => [s[0] + pa[0] - pb[0], s[1] + pa[1] - pb[1]],
+                _ => s,
+            });
         let shift = [s[0] / n, s[1] / n];
         *offset_m = [
             0.5 * offset_m[0] + 0.5 * shift[0],
@@ -357,12 +376,17 @@ impl Fusion {
             let pos = ds.iter().fold([0.0, 0.0], |s, d| {
                 [s[0] + d.position_m[0] / k, s[1] + d.position_m[1] / k]
             });
-            let views: Vec<&CameraView> =
-                cameras.iter().filter_map(|&c| self.cameras.get(c)).collect();
+            let views: Vec<&CameraView> = cameras
+                .iter()
+                .filter_map(|&c| self.cameras.get(c))
+                .collect();
             let kc = views.len().max(1) as f64;
             let h = views.iter().map(|v| v.height_m).sum::<f64>() / kc;
             let fp = views.iter().fold([0.0, 0.0], |s, v| {
-                [s[0] + v.floor_point_m[0] / kc, s[1] + v.floor_point_m[1] / kc]
+                [
+                    s[0] + v.floor_point_m[0] / kc,
+                    s[1] + v.floor_point_m[1] / kc,
+                ]
             });
             out.push(FusedPoint {
                 position_m: pos,
@@ -437,7 +461,7 @@ mod tests {
         let merged = out.iter().find(|p| p.cameras.len() == 2).unwrap();
         assert!((merged.position_m[0] - 2.815).abs() < 1e-9);
         assert!((merged.camera_floor_point_m[0] - 2.8).abs() < 1e-9); // (1.5 + 4.1) / 2
-        // Different colours never merge.
+                                                                      // Different colours never merge.
         let out = f.fuse(&[
             d(0, 2.8, 0.0),
             Detection {

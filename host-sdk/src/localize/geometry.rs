@@ -136,6 +136,40 @@ impl Polygon {
         Polygon::convex_hull(&out)
     }
 
+    /// The polygon shrunk by `d_m` on every side (grown for negative `d_m`: the edges move
+    /// out and the corners stay sharp). Empty if it shrinks away.
+    pub fn inset(&self, d_m: f64) -> Polygon {
+        if self.is_empty() || !d_m.is_finite() {
+            return Polygon::default();
+        }
+        // Each edge's line moved along its inward normal; the new corners are where
+        // neighbouring lines meet.
+        let n = self.vertices_m.len();
+        let lines: Vec<([f64; 2], [f64; 2])> = self
+            .edges()
+            .map(|(a, b)| {
+                let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+                let len = (dx * dx + dy * dy).sqrt().max(1e-300);
+                let (nx, ny) = (-dy / len * d_m, dx / len * d_m); // inward for CCW
+                ([a[0] + nx, a[1] + ny], [b[0] + nx, b[1] + ny])
+            })
+            .collect();
+        let mut pts = Vec::with_capacity(n);
+        for i in 0..n {
+            let (p1, p2) = lines[(i + n - 1) % n];
+            let (q1, q2) = lines[i];
+            if let Some(x) = line_intersection(p1, p2, q1, q2) {
+                pts.push(x);
+            }
+        }
+        let out = Polygon::convex_hull(&pts);
+        // A shrink past the middle turns the polygon inside out: its area must shrink.
+        if d_m > 0.0 && out.area_m2() >= self.area_m2() {
+            return Polygon::default();
+        }
+        out
+    }
+
     /// Width of the polygon across its narrowest direction, metres (rotating calipers over
     /// the edge normals): how "thin" an overlap zone is.
     pub fn min_width_m(&self) -> f64 {
@@ -208,5 +242,9 @@ mod tests {
         assert!((z.area_m2() - 1.0).abs() < 1e-9, "{z:?}");
         assert!((z.min_width_m() - 0.5).abs() < 1e-9);
         assert!(a.intersect(&rect(4.0, 0.0, 5.0, 1.0)).is_empty());
+        let small = a.inset(0.5);
+        assert!((small.area_m2() - 2.0 * 1.0).abs() < 1e-9, "{small:?}");
+        assert!((a.inset(-0.5).area_m2() - 4.0 * 3.0).abs() < 1e-9);
+        assert!(a.inset(1.5).is_empty());
     }
 }

@@ -152,7 +152,10 @@ mod tests {
             k.update([0.8 * t, -0.3 * t]);
         }
         let v = k.velocity_m_s();
-        assert!((v[0] - 0.8).abs() < 0.02 && (v[1] + 0.3).abs() < 0.02, "{v:?}");
+        assert!(
+            (v[0] - 0.8).abs() < 0.02 && (v[1] + 0.3).abs() < 0.02,
+            "{v:?}"
+        );
         let pos = k.position_m();
         assert!((pos[0] - 2.4).abs() < 0.005, "{pos:?}");
         // The prediction one frame ahead is where the target will be.

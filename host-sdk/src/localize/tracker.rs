@@ -130,8 +130,8 @@ impl Tracker {
                     continue;
                 }
                 let d2 = tr.kf.mahalanobis2(m.position_m);
-                let e = ((m.position_m[0] - p[0]).powi(2) + (m.position_m[1] - p[1]).powi(2))
-                    .sqrt();
+                let e =
+                    ((m.position_m[0] - p[0]).powi(2) + (m.position_m[1] - p[1]).powi(2)).sqrt();
                 if d2 <= self.params.gate_chi2 && e <= self.params.gate_m {
                     // Confirmed tracks first: a tentative track never steals a measurement.
                     let bias = if tr.id.is_some() { 0.0 } else { 1e3 };
@@ -168,7 +168,10 @@ impl Tracker {
         let death = self.params.death_misses;
         let mut keep_measurement = Vec::with_capacity(nt);
         let mut kept = Vec::with_capacity(nt);
-        for (tr, m) in std::mem::take(&mut self.tracks).into_iter().zip(measurement_of) {
+        for (tr, m) in std::mem::take(&mut self.tracks)
+            .into_iter()
+            .zip(measurement_of)
+        {
             let dead = match tr.id {
                 Some(_) => tr.misses >= death,
                 None => tr.misses > 0,
@@ -185,8 +188,7 @@ impl Tracker {
         self.tracks = kept;
         // New tentative tracks from the measurements nobody took.
         for (j, m) in measurements.iter().enumerate() {
-            if !used.get(j).copied().unwrap_or(true) && m.position_m.iter().all(|v| v.is_finite())
-            {
+            if !used.get(j).copied().unwrap_or(true) && m.position_m.iter().all(|v| v.is_finite()) {
                 self.tracks.push(Track {
                     id: None,
                     colour: m.colour,

@@ -65,3 +65,8 @@ impl Drop for Sim {
         let _ = self.0.wait();
     }
 }
+
+/// The repository's root.
+pub fn repo_root() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}

@@ -1,0 +1,161 @@
+//! One localization cycle, sans-IO: the detections of every camera (apparent floor points)
+//! are corrected for the declared height of their colour's markers (eq. 8 inverted, with
+//! each camera's own H and floor point), fused across overlap zones, and tracked. The output
+//! is what the server streams: one [`Fix`] per confirmed marker.
+
+use super::fuse::{CameraView, Detection, Fusion, FusionParams};
+use super::tracker::{DeclaredMarker, Measurement, TrackState, Tracker, TrackerParams};
+
+/// A localized marker of one cycle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fix {
+    /// The track.
+    pub track: TrackState,
+    /// Whether a camera saw it this cycle (false: predicted through a miss).
+    pub seen: bool,
+    /// The cameras that saw it (ids), the first the reference.
+    pub camera_ids: Vec<u16>,
+    /// Height of the (virtual) camera, metres, for eq. 8 onboard.
+    pub camera_height_m: f64,
+    /// Floor point under the (virtual) camera, metres.
+    pub camera_floor_point_m: [f64; 2],
+    /// The height the position was corrected for, metres (0: on the floor plane).
+    pub assumed_height_m: f64,
+}
+
+/// The localization core.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    fusion: Fusion,
+    tracker: Tracker,
+    /// Declared marker height per colour class, metres.
+    colour_height_m: Vec<f64>,
+}
+
+/// Undoes the parallax of a marker `height_m` above the floor seen by a camera `camera_h_m`
+/// high over `camera_floor_m`: eq. 8, x = x3 + (x' - x3)(H - h)/H.
+pub fn correct_height(
+    apparent_m: [f64; 2],
+    camera_floor_m: [f64; 2],
+    camera_h_m: f64,
+    height_m: f64,
+) -> [f64; 2] {
+    if camera_h_m.is_nan() || camera_h_m <= 0.0 || height_m == 0.0 {
+        return apparent_m;
+    }
+    let k = (camera_h_m - height_m) / camera_h_m;
+    [
+        camera_floor_m[0] + (apparent_m[0] - camera_floor_m[0]) * k,
+        camera_floor_m[1] + (apparent_m[1] - camera_floor_m[1]) * k,
+    ]
+}
+
+impl Pipeline {
+    /// A pipeline over these cameras and declared markers.
+    pub fn new(
+        cameras: Vec<CameraView>,
+        fusion: FusionParams,
+        tracker: TrackerParams,
+        declared: Vec<DeclaredMarker>,
+        colour_height_m: Vec<f64>,
+    ) -> Pipeline {
+        Pipeline {
+            fusion: Fusion::new(cameras, fusion),
+            tracker: Tracker::new(tracker, declared),
+            colour_height_m,
+        }
+    }
+
+    /// The fusion (cameras and overlap zones).
+    pub fn fusion(&self) -> &Fusion {
+        &self.fusion
+    }
+
+    /// The tracker.
+    pub fn tracker(&self) -> &Tracker {
+        &self.tracker
+    }
+
+    /// One cycle at `t_us`.
+    pub fn step(&mut self, t_us: u64, detections: &[Detection]) -> Vec<Fix> {
+        let corrected: Vec<Detection> = detections
+            .iter()
+            .filter(|d| d.position_m.iter().all(|v| v.is_finite()))
+            .filter_map(|d| {
+                let cam = self.fusion.cameras().get(d.camera)?;
+                let h = self
+                    .colour_height_m
+                    .get(usize::from(d.colour))
+                    .copied()
+                    .unwrap_or(0.0);
+                Some(Detection {
+                    position_m: correct_height(d.position_m, cam.floor_point_m, cam.height_m, h),
+                    ..*d
+                })
+            })
+            .collect();
+        let fused = self.fusion.fuse(&corrected);
+        let measurements: Vec<Measurement> = fused
+            .iter()
+            .map(|p| Measurement {
+                position_m: p.position_m,
+                colour: p.colour,
+            })
+            .collect();
+        let tracks = self.tracker.step(t_us, &measurements);
+        let cams = self.fusion.cameras();
+        tracks
+            .into_iter()
+            .map(|track| {
+                let point = track.measurement.and_then(|j| fused.get(j));
+                let (ids, h, fp) = match point {
+                    Some(p) => (
+                        p.cameras
+                            .iter()
+                            .filter_map(|&c| cams.get(c).map(|v| v.camera_id))
+                            .collect(),
+                        p.camera_height_m,
+                        p.camera_floor_point_m,
+                    ),
+                    None => {
+                        // Predicted only: the camera whose footprint holds the prediction.
+                        let c = cams.iter().min_by(|a, b| {
+                            a.footprint
+                                .distance_outside_m(track.position_m)
+                                .total_cmp(&b.footprint.distance_outside_m(track.position_m))
+                        });
+                        match c {
+                            Some(c) => (vec![c.camera_id], c.height_m, c.floor_point_m),
+                            None => (Vec::new(), 0.0, [0.0, 0.0]),
+                        }
+                    }
+                };
+                Fix {
+                    seen: point.is_some(),
+                    camera_ids: ids,
+                    camera_height_m: h,
+                    camera_floor_point_m: fp,
+                    assumed_height_m: self
+                        .colour_height_m
+                        .get(usize::from(track.colour))
+                        .copied()
+                        .unwrap_or(0.0),
+                    track,
+                }
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn height_correction_is_eq_8() {
+        // Camera 3 m over (1, 0); a marker 1 m up at (2, 0) appears at 1 + 1 * 3/2 = 2.5.
+        let q = correct_height([2.5, 0.0], [1.0, 0.0], 3.0, 1.0);
+        assert!((q[0] - 2.0).abs() < 1e-12 && q[1] == 0.0);
+        assert_eq!(correct_height([2.5, 0.0], [1.0, 0.0], 0.0, 1.0), [2.5, 0.0]);
+    }
+}
