@@ -8,6 +8,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod cli_localize;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "adis",
@@ -26,6 +28,17 @@ enum Top {
     Navdata(NavdataCmd),
     /// Simulate AR.Drone 2.0 drones on this machine, as real ones behave on the network.
     Sim(SimArgs),
+    /// The localization server: cameras in, tracked markers out to the drones at camera rate.
+    Localize(cli_localize::LocalizeArgs),
+    /// Evaluations of the localization system (paper section 7).
+    #[command(subcommand)]
+    Eval(EvalCmd),
+}
+
+#[derive(Subcommand, Debug)]
+enum EvalCmd {
+    /// Paper section 7.4 in simulation: 3 cameras, thin and wide overlaps, a car with 3 markers.
+    Tracking(cli_localize::TrackingArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -151,6 +164,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Top::Navdata(NavdataCmd::Decode { files, json }) => decode_cmd(&files, json),
         Top::Sim(args) => sim_cmd(args),
+        Top::Localize(a) => cli_localize::localize_cmd(&a),
+        Top::Eval(EvalCmd::Tracking(a)) => cli_localize::tracking_cmd(&a),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,

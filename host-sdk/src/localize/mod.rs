@@ -3,10 +3,12 @@
 //! ([`mot`]). The server (`adis localize`) feeds it camera detections and streams its output.
 
 pub mod assign;
+pub mod config;
 pub mod eval_tracking;
 pub mod fuse;
 pub mod geometry;
 pub mod kalman;
 pub mod mot;
 pub mod pipeline;
+pub mod server;
 pub mod tracker;

@@ -1,0 +1,188 @@
+//! `adis localize` and `adis eval tracking`: the command-line side of [`host_sdk::localize`].
+
+use anyhow::{Context, Result};
+use host_sdk::localize::{config, eval_tracking, server};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// Options of `adis localize`.
+#[derive(clap::Args, Debug)]
+pub struct LocalizeArgs {
+    /// The lab file (see docs/localization.md).
+    #[arg(long)]
+    config: PathBuf,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Seconds between status lines (0: none).
+    #[arg(long, default_value_t = 1.0)]
+    status_every: f64,
+    /// Status lines and the final summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Only check the lab file and print what it describes.
+    #[arg(long)]
+    check: bool,
+}
+
+/// Options of `adis eval tracking`.
+#[derive(clap::Args, Debug)]
+pub struct TrackingArgs {
+    /// Print the figures as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the plot (SVG) and the figures (JSON) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Laps of the track.
+    #[arg(long, default_value_t = 2)]
+    pub laps: u32,
+}
+
+fn status_line(s: &server::ServerStats, json: bool) -> String {
+    if json {
+        serde_json::to_string(s).unwrap_or_default()
+    } else {
+        format!(
+            "localize: {:.1} Hz, {} tracks ({} born, {} lost), detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles",
+            s.rate_hz, s.tracks, s.births, s.deaths, s.detections, s.datagrams, s.latency_us[0], s.latency_us[1], s.late_cycles
+        )
+    }
+}
+
+/// `adis localize`.
+pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
+    let lab = config::load(&a.config)?;
+    anyhow::ensure!(
+        a.status_every.is_finite() && a.status_every >= 0.0,
+        "--status-every must be >= 0 seconds"
+    );
+    if let Some(d) = a.duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration must be a positive number of seconds"
+        );
+    }
+    let pipeline = server::pipeline_for(&lab);
+    eprintln!(
+        "localize: {} cameras, {} overlap zones, {} markers, {} drones, {} subscribers, {} Hz",
+        lab.cameras.len(),
+        pipeline.fusion().zones().len(),
+        lab.markers.len(),
+        lab.drones.len(),
+        lab.subscribers.len(),
+        lab.rate_hz
+    );
+    for z in pipeline.fusion().zones() {
+        let id = |i: usize| {
+            pipeline
+                .fusion()
+                .cameras()
+                .get(i)
+                .map_or(0, |c| c.camera_id)
+        };
+        eprintln!(
+            "  overlap cameras {} and {}: {:.2} m2, {:.2} m at its narrowest",
+            id(z.cameras.0),
+            id(z.cameras.1),
+            z.polygon.area_m2(),
+            z.polygon.min_width_m()
+        );
+    }
+    if a.check {
+        return Ok(ExitCode::SUCCESS);
+    }
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the runtime")?;
+    let json = a.json;
+    let every = (a.status_every > 0.0).then(|| Duration::from_secs_f64(a.status_every));
+    let duration = a.duration;
+    let stats = rt.block_on(async move {
+        let (tx, rx) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            match duration {
+                Some(d) => tokio::time::sleep(Duration::from_secs_f64(d)).await,
+                None => {
+                    let _ = tokio::signal::ctrl_c().await;
+                }
+            }
+            let _ = tx.send(true);
+        });
+        let print = move |s: &server::ServerStats| eprintln!("{}", status_line(s, json));
+        server::run(lab, rx, every, &print).await
+    })?;
+    println!("{}", status_line(&stats, json));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `adis eval tracking`.
+pub fn tracking_cmd(a: &TrackingArgs) -> Result<ExitCode> {
+    anyhow::ensure!((1..=100).contains(&a.laps), "--laps must be 1..100");
+    let sc = eval_tracking::TrackingScenario {
+        seed: a.seed,
+        laps: a.laps,
+        ..eval_tracking::TrackingScenario::default()
+    };
+    eprintln!(
+        "eval tracking: 3 cameras, a car with {} markers, {} laps at {} m/s ({} frames at {} Hz)...",
+        sc.car_markers_m.len(),
+        sc.laps,
+        sc.speed_m_s,
+        (f64::from(sc.laps) * (17.0 + std::f64::consts::PI) / sc.speed_m_s * sc.rate_hz) as u64,
+        sc.rate_hz
+    );
+    let ours = eval_tracking::run(&sc);
+    eprintln!("  ADIS: done; now the paper's handling of the same frames...");
+    let paper = eval_tracking::run(&sc.paper_method());
+    let figures = serde_json::json!({
+        "adis": ours,
+        "paper_method": paper,
+        "threshold_m": eval_tracking::MOT_THRESHOLD_M,
+    });
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let svg = dir.join("tracking.svg");
+        std::fs::write(&svg, eval_tracking::svg(&sc, &ours))
+            .with_context(|| format!("cannot write {}", svg.display()))?;
+        let svg2 = dir.join("tracking-paper-method.svg");
+        std::fs::write(&svg2, eval_tracking::svg(&sc, &paper))
+            .with_context(|| format!("cannot write {}", svg2.display()))?;
+        std::fs::write(
+            dir.join("tracking.json"),
+            serde_json::to_string_pretty(&figures)?,
+        )?;
+        eprintln!(
+            "  wrote {}, {} and tracking.json",
+            svg.display(),
+            svg2.display()
+        );
+    }
+    if a.json {
+        println!("{figures}");
+    } else {
+        for (name, r) in [("ADIS", &ours), ("paper's method", &paper)] {
+            let m = &r.mot;
+            println!(
+                "{name}: {} ID switches, {} lost tracks, {} ids for 3 markers, MOTA {:.4}, MOTP {:.1} mm, max error {:.1} mm, misses {}, false positives {}",
+                m.num_switches, m.num_lost, r.births, m.mota, m.motp_m * 1e3, m.max_error_m * 1e3, m.num_misses, m.num_false_positives
+            );
+        }
+        for z in &ours.true_zones {
+            println!(
+                "overlap cameras {} and {}: {:.2} m at its narrowest",
+                z.0, z.1, z.3
+            );
+        }
+    }
+    Ok(if ours.mot.num_switches == 0 && ours.mot.num_lost == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
