@@ -306,7 +306,7 @@ async fn send_chunks(
     for chunk in markers.chunks(MAX_MARKERS) {
         let mut v = heapless::Vec::new();
         for m in chunk {
-            let _ = v.push(m.clone());
+            let _ = v.push(*m);
         }
         if let Ok(n) = sender.seal(
             &lab.key,
