@@ -1,0 +1,179 @@
+//! The localization server in the loop: `host_sdk::localize::server` (synthetic ceiling
+//! cameras over the simulator's drone, fusion, tracking, PositionFix streaming) feeds the real
+//! `adis-fw`, which flies the simulator, in real time. On the way to the drone 20 % of the
+//! datagrams are lost (a relay drops them): the drone's fix rate falls by that much, the hover
+//! holds, and nothing else notices (the server's own rate, the other subscriber's rate).
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+mod lab;
+
+use host_sdk::localize::config::{Camera, CameraSource, Colour, Drone, Lab as LocalizeLab, Marker};
+use host_sdk::localize::eval_tracking::DownCamera;
+use host_sdk::localize::fuse::FusionParams;
+use host_sdk::localize::server;
+use host_sdk::localize::tracker::TrackerParams;
+use host_sdk::sim::{rng::Rng, SimParams};
+use lab::{rms, Lab};
+use navdata::link::{self, Action, LinkKey};
+use std::net::UdpSocket;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Forwards UDP from `listen` to `to`, dropping `loss` of the datagrams; counts both.
+fn lossy_relay(
+    listen: &str,
+    to: String,
+    loss: f64,
+    stop: Arc<AtomicBool>,
+) -> (Arc<AtomicU64>, Arc<AtomicU64>) {
+    let sock = UdpSocket::bind(listen).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let (seen, passed) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let (s2, p2) = (seen.clone(), passed.clone());
+    std::thread::spawn(move || {
+        let mut rng = Rng::new(20);
+        let mut buf = [0u8; 2048];
+        while !stop.load(Ordering::Relaxed) {
+            if let Ok(n) = sock.recv(&mut buf) {
+                s2.fetch_add(1, Ordering::Relaxed);
+                if rng.uniform() >= loss {
+                    p2.fetch_add(1, Ordering::Relaxed);
+                    let _ = sock.send_to(&buf[..n], &to);
+                }
+            }
+        }
+    });
+    (seen, passed)
+}
+
+#[test]
+fn hover_on_the_servers_fixes_through_20_percent_loss() {
+    let n = 91u8;
+    let mut lab = Lab::start(
+        n,
+        SimParams {
+            start_position_world_m: [0.4, -0.3],
+            ..SimParams::default()
+        },
+        "",
+    );
+    lab.fixes_on.store(false, Ordering::Relaxed); // the lab's own camera off: the server's instead
+    let stop = Arc::new(AtomicBool::new(false));
+    let relay_addr = format!("127.0.3.{n}:5570");
+    let (seen, passed) = lossy_relay(
+        &relay_addr,
+        format!("{}:5570", lab.fw_ip),
+        0.2,
+        stop.clone(),
+    );
+    // A subscriber that gets every fix, untouched by the loss.
+    let sub = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sub.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let sub_addr = sub.local_addr().unwrap();
+    let sub_count = Arc::new(AtomicU64::new(0));
+    {
+        let (count, stop) = (sub_count.clone(), stop.clone());
+        let key = LinkKey::from_hex(lab::KEY_HEX).unwrap();
+        std::thread::spawn(move || {
+            let mut rx = link::Receiver::<4>::new(key);
+            let mut buf = [0u8; 2048];
+            while !stop.load(Ordering::Relaxed) {
+                if let Ok(k) = sub.recv(&mut buf) {
+                    if rx.receive(&buf[..k]).is_ok() {
+                        count.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+        });
+    }
+    let cfg = LocalizeLab {
+        key: LinkKey::from_hex(lab::KEY_HEX).unwrap(),
+        rate_hz: 30.0,
+        sender_id: 1,
+        subscribers: vec![sub_addr],
+        tracker: TrackerParams::default(),
+        fusion: FusionParams::default(),
+        colours: vec![Colour {
+            name: "pink".into(),
+            marker_height_m: 0.0,
+            hue_deg: None,
+        }],
+        cameras: vec![Camera {
+            id: 1,
+            source: CameraSource::Synthetic {
+                pixel_noise_px: 0.3,
+            },
+            model: DownCamera {
+                floor_point_m: [0.5, -0.5],
+                height_m: 3.0,
+                yaw_rad: 0.0,
+                focal_px: 500.0,
+                size_px: [640, 480],
+            },
+        }],
+        markers: vec![Marker {
+            id: 3,
+            colour: 0,
+            start_m: None,
+            truth: Some(format!("127.0.0.{n}:5560").parse().unwrap()),
+        }],
+        drones: vec![Drone {
+            id: 7,
+            fixes_to: relay_addr.parse().unwrap(),
+            markers: vec![3],
+        }],
+    };
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let server = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(server::run(cfg, stop_rx, None, &|_| {}))
+            .unwrap()
+    });
+    std::thread::sleep(Duration::from_secs(1));
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(5));
+    let (seen0, passed0, sub0) = (
+        seen.load(Ordering::Relaxed),
+        passed.load(Ordering::Relaxed),
+        sub_count.load(Ordering::Relaxed),
+    );
+    let t0 = Instant::now();
+    let samples = lab.record(20.0);
+    let secs = t0.elapsed().as_secs_f64();
+    let e = rms(&samples, [0.0, 0.0, 1.0]);
+    let drone_rate = (passed.load(Ordering::Relaxed) - passed0) as f64 / secs;
+    let sent_rate = (seen.load(Ordering::Relaxed) - seen0) as f64 / secs;
+    let sub_rate = (sub_count.load(Ordering::Relaxed) - sub0) as f64 / secs;
+    let tel = lab.telemetry.lock().unwrap().clone();
+    lab.act_ok(Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    let _ = stop_tx.send(true);
+    let stats = server.join().unwrap();
+    stop.store(true, Ordering::Relaxed);
+    lab.stop();
+    eprintln!(
+        "server {:.1} Hz ({} cycles, {} late), latency p50 {} us p99 {} us; to the drone {sent_rate:.1}/s sent, {drone_rate:.1}/s through the 20 % loss; subscriber {sub_rate:.1}/s; hover RMS {e:.3} m over 20 s",
+        stats.rate_hz, stats.cycles, stats.late_cycles, stats.latency_us[0], stats.latency_us[1]
+    );
+    assert!(e < 0.10, "hover RMS {e}");
+    assert!(
+        (28.0..=31.0).contains(&sent_rate),
+        "server to drone {sent_rate}/s"
+    );
+    assert!(
+        (21.0..=27.0).contains(&drone_rate),
+        "through the loss {drone_rate}/s"
+    );
+    assert!((28.0..=31.0).contains(&sub_rate), "subscriber {sub_rate}/s");
+    assert!(stats.births == 1 && stats.deaths == 0, "{stats:?}");
+    assert!(
+        tel.iter().all(|t| t.failsafe == link::Failsafe::None),
+        "a failsafe fired"
+    );
+}
