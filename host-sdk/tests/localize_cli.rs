@@ -1,0 +1,190 @@
+//! `adis localize` from the command line: bad lab files get a clear error and a non-zero exit;
+//! a good one, run against `adis sim`, tracks the simulated drones and streams their fixes.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+mod common;
+
+use navdata::link::{self, LinkKey, Message};
+use std::net::UdpSocket;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+const KEY: &str = "5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e";
+
+fn lab(dir: &std::path::Path, text: &str) -> std::path::PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    std::fs::write(dir.join("lab.key"), format!("{KEY}\n")).unwrap();
+    let p = dir.join("lab.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn good(truth: &str, fixes_to: &str) -> String {
+    format!(
+        r#"[server]
+key_file = "lab.key"
+[[colour]]
+name = "pink"
+[[camera]]
+id = 1
+source = "synthetic"
+floor_point_m = [0.0, 0.0]
+height_m = 3.0
+[[marker]]
+id = 4
+colour = "pink"
+truth = "{truth}"
+[[drone]]
+id = 1
+fixes_to = "{fixes_to}"
+markers = [4]
+"#
+    )
+}
+
+fn localize(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .arg("localize")
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).to_string(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+#[test]
+fn bad_lab_files_get_clear_errors() {
+    let dir = std::env::temp_dir().join(format!("adis-localize-cli-{}", std::process::id()));
+    let base = good("127.0.0.1:5560", "127.0.0.1:5570");
+    let cases: Vec<(String, &str)> = vec![
+        ("[server\n".into(), "lab.toml"),
+        (
+            base.replace("height_m = 3.0", "height_m = 3.0\nzoom = 2"),
+            "unknown field `zoom`",
+        ),
+        (
+            base.replace("height_m = 3.0", "height_m = -1.0"),
+            "camera 1: height_m must be a positive number",
+        ),
+        (
+            base.replace("127.0.0.1:5570", "drone-one"),
+            "drone 1: fixes_to: \"drone-one\" is not an address",
+        ),
+        (
+            base.replace("markers = [4]", "markers = [5]"),
+            "drone 1: marker 5 is not declared",
+        ),
+        (
+            base.replace("colour = \"pink\"\ntruth", "colour = \"blue\"\ntruth"),
+            "marker 4: no colour named \"blue\"",
+        ),
+        (
+            base.replace("source = \"synthetic\"", "source = \"kinect\""),
+            "source \"kinect\"",
+        ),
+        (
+            base.replace("key_file = \"lab.key\"", "key_file = \"nope.key\""),
+            "nope.key",
+        ),
+        (
+            base.replace("truth = \"127.0.0.1:5560\"\n", ""),
+            "marker 4: synthetic cameras need",
+        ),
+        (
+            base.replace("[server]\n", "[server]\nrate_hz = 0\n"),
+            "rate_hz must be a positive number",
+        ),
+    ];
+    for (text, expected) in cases {
+        let p = lab(&dir, &text);
+        let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--check"]);
+        assert!(!ok, "accepted:\n{text}");
+        assert!(err.contains(expected), "{expected:?} not in {err:?}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let (ok, _, err) = localize(&["--config", "/nonexistent/lab.toml"]);
+    assert!(
+        !ok && err.contains("cannot read /nonexistent/lab.toml"),
+        "{err}"
+    );
+    std::fs::write(dir.join("lab.key"), "xyz\n").unwrap();
+    std::fs::write(dir.join("lab.toml"), &base).unwrap();
+    let (ok, _, err) = localize(&["--config", dir.join("lab.toml").to_str().unwrap()]);
+    assert!(!ok && err.contains("link key"), "{err}");
+    let p = lab(&dir, &base);
+    let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--duration=-3"]);
+    assert!(!ok && err.contains("--duration must be"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tracks_a_simulated_drone_and_streams_its_fixes() {
+    let sim = common::Sim::start(&["--ip", "127.0.5.1"]);
+    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let dir = std::env::temp_dir().join(format!("adis-localize-run-{}", std::process::id()));
+    let p = lab(
+        &dir,
+        &good("127.0.5.1:5560", &rx.local_addr().unwrap().to_string()),
+    );
+    let child = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .args([
+            "localize",
+            "--config",
+            p.to_str().unwrap(),
+            "--duration",
+            "3",
+            "--json",
+            "--status-every",
+            "0",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut receiver = link::Receiver::<4>::new(LinkKey::from_hex(KEY).unwrap());
+    let mut fixes = Vec::new();
+    let t0 = Instant::now();
+    let mut buf = [0u8; 2048];
+    while t0.elapsed() < Duration::from_secs(4) {
+        if let Ok(n) = rx.recv(&mut buf) {
+            if let Ok((_, Message::PositionFix(f))) = receiver.receive(&buf[..n]) {
+                fixes.push((Instant::now(), f));
+            }
+        }
+    }
+    let out = child.wait_with_output().unwrap();
+    sim.stop();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(stats["cycles"].as_u64().unwrap() >= 85, "{stats}");
+    assert_eq!(stats["births"].as_u64(), Some(1), "{stats}");
+    // About 30 fixes a second once the track is confirmed, for marker 4, where the drone is
+    // (landed at the origin, under the camera).
+    assert!(fixes.len() >= 80, "{} fixes", fixes.len());
+    for (_, f) in &fixes {
+        assert_eq!(f.markers.len(), 1);
+        let m = &f.markers[0];
+        assert_eq!((m.marker_id, m.camera_id), (4, 1));
+        assert!(
+            m.position_world_m[0].abs() < 0.01 && m.position_world_m[1].abs() < 0.01,
+            "{m:?}"
+        );
+        assert_eq!(
+            (m.camera_height_m, m.camera_floor_point_m),
+            (3.0, [0.0, 0.0])
+        );
+    }
+    let span = fixes.last().unwrap().0 - fixes.first().unwrap().0;
+    let rate = (fixes.len() - 1) as f64 / span.as_secs_f64();
+    assert!((28.0..=31.5).contains(&rate), "{rate} fixes/s");
+    let _ = std::fs::remove_dir_all(&dir);
+}
