@@ -166,14 +166,8 @@ pub async fn run(
     let mut truth: HashMap<SocketAddr, [f64; 3]> = HashMap::new();
     let mut pipeline = pipeline_for(&lab);
     let mut rng = Rng::new(0x10ca_11ce);
-    // Link sequence from the wall clock (32 per second): a restarted server is not a replay.
-    let first = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(1, |d| {
-            (d.as_secs().wrapping_sub(1_700_000_000) as u32)
-                .wrapping_mul(32)
-                .max(1)
-        });
+    // A restarted sender must not look like a replay: start from the wall clock.
+    let first = crate::wall_clock_first_seq();
     let mut sender = link::Sender::new(lab.sender_id, first);
     let period = Duration::from_secs_f64(1.0 / lab.rate_hz);
     let mut tick = tokio::time::interval(period);

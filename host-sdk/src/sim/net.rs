@@ -303,15 +303,8 @@ pub async fn mocap(
     use navdata::link::{self, MarkerFix, Message, PositionFix};
     let sock = UdpSocket::bind("0.0.0.0:0").await?;
     let mut rng = super::rng::Rng::new(m.seed);
-    // The sequence starts from the wall clock (32 per second), so a receiver that outlives a
-    // restarted simulator does not take its fixes for replays.
-    let first = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(1, |d| {
-            (d.as_secs().wrapping_sub(1_700_000_000) as u32)
-                .wrapping_mul(32)
-                .max(1)
-        });
+    // A restarted sender must not look like a replay: start from the wall clock.
+    let first = crate::wall_clock_first_seq();
     let mut sender = link::Sender::new(m.sender_id, first);
     let mut queue: std::collections::VecDeque<(u64, Vec<u8>)> = std::collections::VecDeque::new();
     let mut next_frame = 0u64;
