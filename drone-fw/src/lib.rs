@@ -2,8 +2,9 @@
 //!
 //! The flight core ([`core::FlightCore`]), the [`controller::Controller`] SDK, the height
 //! correction of paper eq. 8 ([`height`]) and the compiled-in controllers ([`registry`],
-//! [`examples`]); the `adis-fw` binary wires them to sockets, a clock and the telnet console.
-//! The same core runs on the drone, in `adis fly` on a host, and in the simulator tests.
+//! [`examples`]); the [`runtime`] wires them to sockets, a clock and the telnet console: the
+//! `adis-fw` binary runs it on the drone and `adis fly` on a host computer, with the very same
+//! core and controllers, which also fly the simulator in the tests.
 //!
 //! ## Writing a controller
 //! ```no_run
@@ -27,6 +28,7 @@ pub mod controller;
 pub mod core;
 pub mod height;
 pub mod registry;
+pub mod runtime;
 pub mod stats;
 
 /// The example controllers of `examples/` (compiled in: `start hover`, `start pid`, ...).

@@ -26,6 +26,60 @@ enum Top {
     Navdata(NavdataCmd),
     /// Simulate AR.Drone 2.0 drones on this machine, as real ones behave on the network.
     Sim(SimArgs),
+    /// Fly drones from this computer: the onboard firmware's flight core, controllers, failsafes
+    /// and console, talking to each drone over the network (docs/host-control.md).
+    Fly(FlyArgs),
+    /// Send one command to a drone's controller over the ADIS link, retried until acknowledged
+    /// (an emergency: several copies at once, never waiting).
+    Command(CommandArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct FlyArgs {
+    /// A drone's address (AT commands to its 5556, navdata from its 5554); repeat for several.
+    #[arg(long = "drone")]
+    drones: Vec<String>,
+    /// Controller started for every drone (it acts once the drone flies).
+    #[arg(long)]
+    controller: Option<String>,
+    /// Configuration: adis-fw's format, optionally with a [[drones]] list.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The lab key file (64 hex digits); overrides link.key_file.
+    #[arg(long)]
+    key: Option<PathBuf>,
+    /// Where position fixes arrive (default 0.0.0.0:5570, shared by all drones).
+    #[arg(long)]
+    fixes_listen: Option<String>,
+    /// Send telemetry there too (repeatable).
+    #[arg(long = "telemetry-to")]
+    telemetry_to: Vec<String>,
+    /// Validate, print the drones and exit.
+    #[arg(long)]
+    check_config: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct CommandArgs {
+    /// The drone's command address: HOST or HOST:PORT (default port 5572).
+    #[arg(long)]
+    drone: String,
+    /// The lab key file (64 hex digits).
+    #[arg(long)]
+    key: PathBuf,
+    /// This tool's link sender id (0x8000 and up are host tools).
+    #[arg(long, default_value_t = 0x8001)]
+    sender_id: u16,
+    /// State file of the link sequence numbers (default $XDG_STATE_HOME/adis or
+    /// ~/.local/state/adis, command-SENDER.seq).
+    #[arg(long)]
+    seq_file: Option<PathBuf>,
+    /// Give up after this many seconds without an acknowledgement.
+    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
+    timeout: f64,
+    /// takeoff | land | emergency | start NAME | stop | setpoint X Y Z [YAW] | param NAME VALUE | trim
+    #[arg(required = true, trailing_var_arg = true, allow_hyphen_values = true)]
+    words: Vec<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -151,6 +205,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Top::Navdata(NavdataCmd::Decode { files, json }) => decode_cmd(&files, json),
         Top::Sim(args) => sim_cmd(args),
+        Top::Fly(args) => fly_cmd(args),
+        Top::Command(args) => command_cmd(args),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,
@@ -195,6 +251,117 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 }
             );
             Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn fly_cmd(a: FlyArgs) -> Result<ExitCode> {
+    use drone_fw::runtime;
+    let opts = host_sdk::fly::FlyOptions {
+        drones: a.drones,
+        controller: a.controller,
+        config: a.config,
+        key: a.key,
+        fixes_listen: a.fixes_listen,
+        telemetry_to: a.telemetry_to,
+    };
+    let cfgs = host_sdk::fly::configs(&opts)?;
+    for c in &cfgs {
+        eprintln!("{}", host_sdk::fly::describe(c));
+    }
+    if a.check_config {
+        println!("configuration OK: {} drone(s)", cfgs.len());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let stop = runtime::Stop::new();
+    {
+        let stop = stop.clone();
+        std::thread::Builder::new()
+            .name("ctrl-c".into())
+            .spawn(move || {
+                let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                else {
+                    return;
+                };
+                rt.block_on(async {
+                    if tokio::signal::ctrl_c().await.is_ok() {
+                        eprintln!("adis fly: landing every drone, then quitting (Ctrl-C again: quit at once)");
+                        stop.request();
+                    }
+                    if tokio::signal::ctrl_c().await.is_ok() {
+                        std::process::exit(130);
+                    }
+                });
+            })?;
+    }
+    runtime::run(cfgs, stop)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn default_seq_file(sender: u16) -> Result<PathBuf> {
+    let dir = match (std::env::var_os("XDG_STATE_HOME"), std::env::var_os("HOME")) {
+        (Some(x), _) if !x.is_empty() => PathBuf::from(x).join("adis"),
+        (_, Some(h)) if !h.is_empty() => PathBuf::from(h).join(".local/state/adis"),
+        _ => anyhow::bail!("neither XDG_STATE_HOME nor HOME is set: give --seq-file FILE"),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    Ok(dir.join(format!("command-{sender:04x}.seq")))
+}
+
+fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
+    use host_sdk::command::{self, Outcome};
+    let action = command::parse_action(&a.words).map_err(|e| anyhow::anyhow!(e))?;
+    anyhow::ensure!(
+        a.timeout.is_finite() && a.timeout > 0.0 && a.timeout <= 3600.0,
+        "--timeout must be a number of seconds in (0, 3600], got {}",
+        a.timeout
+    );
+    let to = capture::resolve(&a.drone, navdata::link::COMMAND_PORT)?;
+    let text = std::fs::read_to_string(&a.key)
+        .with_context(|| format!("cannot read the lab key {}", a.key.display()))?;
+    let key = navdata::link::LinkKey::from_hex(&text)
+        .map_err(|e| anyhow::anyhow!("lab key {}: {e}", a.key.display()))?;
+    let seq_file = match a.seq_file {
+        Some(p) => p,
+        None => default_seq_file(a.sender_id)?,
+    };
+    let first = drone_fw::runtime::reserve_sequence(&seq_file, command::SEQ_BLOCK)?;
+    let timeout_us = (a.timeout * 1e6) as u64;
+    let mut policy = navdata::reliable::RetryPolicy {
+        deadline_us: timeout_us,
+        ..Default::default()
+    };
+    policy.emergency_deadline_us = policy.emergency_deadline_us.min(timeout_us);
+    let what = a.words.join(" ");
+    let copies = policy.emergency_copies;
+    let emergency = matches!(action, navdata::link::Action::Emergency);
+    match command::send(to, &key, a.sender_id, first, action, policy)? {
+        Outcome::Acked(done) => {
+            println!(
+                "{what}: {} (acknowledged after {:.1} ms, {} datagram(s){})",
+                command::result_text(done.result),
+                done.after_us as f64 / 1000.0,
+                done.attempts,
+                if emergency {
+                    format!(", {copies} sent at once")
+                } else {
+                    String::new()
+                }
+            );
+            Ok(if done.result == navdata::link::AckResult::Ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
+        }
+        Outcome::TimedOut { attempts } => {
+            eprintln!(
+                "{what}: no acknowledgement from {to} within {} s after {attempts} datagram(s): it may or may not have been applied",
+                if emergency { policy.emergency_deadline_us as f64 / 1e6 } else { a.timeout }
+            );
+            Ok(ExitCode::from(3))
         }
     }
 }

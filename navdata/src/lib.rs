@@ -5,6 +5,8 @@
 //! - the **navdata** stream the drone's flight software (`program.elf`) sends on UDP 5554
 //!   ([`packet`], [`options`], [`state`]), with an audited conversion to SI units ([`si`]);
 //! - the **AT commands** it accepts on UDP 5556 ([`at`]);
+//! - reliable commands over the ADIS link: retries, deduplication, redundant emergency
+//!   ([`reliable`]);
 //! - the **capture format** the `adis navdata capture` tool records ([`capture`]).
 //!
 //! Bytes in, typed values out: nothing here opens a socket or reads a clock, so the same code
@@ -53,6 +55,7 @@ mod error;
 pub mod link;
 pub mod options;
 pub mod packet;
+pub mod reliable;
 pub mod si;
 pub mod state;
 

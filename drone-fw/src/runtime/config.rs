@@ -1,8 +1,8 @@
-//! `adis-fw --config FILE`: the firmware's TOML configuration.
+//! The runtime's TOML configuration: `adis-fw --config FILE`, and for each drone of `adis fly`.
 
+use crate::controller::Limits;
+use crate::core::CoreConfig;
 use anyhow::{bail, Context, Result};
-use drone_fw::controller::Limits;
-use drone_fw::core::CoreConfig;
 use serde::Deserialize;
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::path::{Path, PathBuf};
@@ -186,7 +186,14 @@ pub struct Config {
     pub controller: Option<String>,
     /// Sequence reservation file.
     pub seq_file: PathBuf,
+    /// Who runs this drone, for the log lines (`adis-fw`, `adis fly`).
+    pub label: String,
+    /// The console's first line.
+    pub console_banner: String,
 }
+
+/// The console's first line onboard.
+pub const ONBOARD_BANNER: &str = "ADIS onboard console: type help";
 
 fn addr(s: &str, what: &str) -> Result<SocketAddr> {
     s.to_socket_addrs()
@@ -210,9 +217,20 @@ pub fn load(path: &Path) -> Result<Config> {
         .with_context(|| format!("in {}", path.display()))
 }
 
-/// Parses and validates a configuration text.
+/// Parses and validates a configuration text; relative paths are relative to `base`.
 pub fn parse(text: &str, base: &Path) -> Result<Config> {
     let f: FileConfig = toml::from_str(text)?;
+    validate(f, base)
+}
+
+/// Validates a configuration given as a TOML table (what `adis fly` builds per drone from its
+/// file and command line); relative paths are relative to `base`.
+pub fn parse_table(table: toml::Table, base: &Path) -> Result<Config> {
+    let f: FileConfig = toml::Value::Table(table).try_into()?;
+    validate(f, base)
+}
+
+fn validate(f: FileConfig, base: &Path) -> Result<Config> {
     if f.marker_ids.is_empty() || f.marker_ids.len() > 8 {
         bail!(
             "marker_ids must list 1 to 8 marker ids, got {}",
@@ -293,5 +311,7 @@ pub fn parse(text: &str, base: &Path) -> Result<Config> {
         } else {
             base.join(&f.link.seq_file)
         },
+        label: "adis-fw".into(),
+        console_banner: ONBOARD_BANNER.into(),
     })
 }

@@ -1,0 +1,616 @@
+//! The firmware's runtime: sockets, threads, the clock and the telnet console wired to the
+//! sans-IO [`FlightCore`]. `adis-fw` runs it on the drone with one drone (`program.elf` on
+//! 127.0.0.1); `adis fly` runs the very same code on a host computer with one or several drones
+//! over Wi-Fi (the paper's external-computer architectures, its figures 1 and 2). Only the
+//! addresses differ: see docs/host-control.md.
+//!
+//! Threads, per drone: one per input socket (navdata, commands) and per console client feed a
+//! channel; the drone's loop thread owns its [`FlightCore`], waits on the channel until the next
+//! deadline and sends what the core asks. Drones that listen for position fixes on the same
+//! address share one socket and one reader, which hands every datagram to each of them (a
+//! `PositionFix` carries the markers of every drone; each core keeps its own).
+//!
+//! Commands from the link are deduplicated by (sender, id) ([`navdata::reliable::Deduplicator`]):
+//! a command retried because its ack was lost is acknowledged again with the first result and
+//! applied once.
+//!
+//! This module is `std` code for the binaries, and, as binaries do, reports errors with
+//! `anyhow` (docs/decisions.md).
+
+pub mod config;
+
+use crate::console::{self, ConsoleCommand, TelnetDecoder};
+use crate::core::{FlightCore, Micros};
+use anyhow::{Context, Result};
+pub use config::Config;
+use navdata::link::{self, AckResult, Action, Message};
+use navdata::reliable::Deduplicator;
+use navdata::Navdata;
+use std::collections::HashMap;
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Commands remembered for deduplication (see [`Deduplicator`]).
+pub const COMMAND_WINDOW: usize = 64;
+
+enum Event {
+    Navdata(Vec<u8>),
+    Fix(Arc<[u8]>),
+    Command(Vec<u8>, SocketAddr),
+    Console(String, Sender<String>),
+    Subscribe(Sender<String>),
+}
+
+/// Asks [`run`] to return. Each drone still in the air is first told to land (as `land` would),
+/// and its loop goes on until the drone reports it has landed or [`LAND_ON_STOP`] has passed;
+/// then every thread ends within about 250 ms and the sockets are closed.
+#[derive(Debug, Clone, Default)]
+pub struct Stop {
+    requested: Arc<AtomicBool>,
+    finished: Arc<AtomicBool>,
+}
+
+/// How long a stopping drone's loop waits for it to land.
+pub const LAND_ON_STOP: Duration = Duration::from_secs(10);
+
+impl Stop {
+    /// A stop that is never requested (the firmware runs until killed).
+    pub fn never() -> Stop {
+        Stop::default()
+    }
+
+    /// A fresh stop handle; clone it to request the stop from another thread.
+    pub fn new() -> Stop {
+        Stop::default()
+    }
+
+    /// Requests the stop.
+    pub fn request(&self) {
+        self.requested.store(true, Ordering::Relaxed);
+    }
+
+    /// Whether the stop was requested.
+    pub fn requested(&self) -> bool {
+        self.requested.load(Ordering::Relaxed)
+    }
+
+    fn finish(&self) {
+        self.finished.store(true, Ordering::Relaxed);
+    }
+
+    fn finished(&self) -> bool {
+        self.finished.load(Ordering::Relaxed)
+    }
+}
+
+/// How long reader threads block before looking at the stop flag.
+const POLL_STOP: Duration = Duration::from_millis(200);
+
+fn spawn_udp_reader(
+    name: String,
+    sock: UdpSocket,
+    stop: Stop,
+    deliver: impl FnMut(&[u8], SocketAddr) -> bool + Send + 'static,
+) -> Result<()> {
+    let mut deliver = deliver;
+    sock.set_read_timeout(Some(POLL_STOP))?;
+    std::thread::Builder::new().name(name).spawn(move || {
+        let mut buf = vec![0u8; 4096];
+        while !stop.finished() {
+            match sock.recv_from(&mut buf) {
+                Ok((n, from)) => {
+                    if !deliver(buf.get(..n).unwrap_or(&[]), from) {
+                        return;
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::Interrupted
+                            | std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(_) => std::thread::sleep(Duration::from_millis(10)),
+            }
+        }
+    })?;
+    Ok(())
+}
+
+/// One drone's sockets, bound before any thread starts so that a taken port is reported at
+/// once.
+struct Bound {
+    cfg: Config,
+    core: FlightCore,
+    nav: UdpSocket,
+    at: UdpSocket,
+    commands: UdpSocket,
+    telemetry: UdpSocket,
+    console: TcpListener,
+}
+
+fn bind(cfg: Config, now: Micros) -> Result<Bound> {
+    let mut registry = crate::registry::Registry::new();
+    crate::examples::register_all(&mut registry);
+    let mut core = FlightCore::new(cfg.core.clone(), registry, now);
+    if let Some(name) = &cfg.controller {
+        let mut n = heapless::String::new();
+        n.push_str(name)
+            .map_err(|_| anyhow::anyhow!("controller name {name:?} too long (24 bytes at most)"))?;
+        if core.on_action(now, &Action::StartController { name: n }) != AckResult::Ok {
+            anyhow::bail!(
+                "controller {name:?} is not compiled in (this build has: {})",
+                names(&core)
+            );
+        }
+    }
+    let id = cfg.core.drone_id;
+    // program.elf: an ephemeral socket of our own, never 5554/5556.
+    let nav = UdpSocket::bind(("0.0.0.0", 0)).context("navdata socket")?;
+    let at = UdpSocket::bind(("0.0.0.0", 0)).context("AT socket")?;
+    let commands = UdpSocket::bind(cfg.commands_listen).with_context(|| {
+        format!(
+            "drone {id}: cannot bind commands on {}",
+            cfg.commands_listen
+        )
+    })?;
+    let telemetry = UdpSocket::bind(("0.0.0.0", 0)).context("telemetry socket")?;
+    let console = TcpListener::bind(cfg.console_listen).with_context(|| {
+        format!(
+            "drone {id}: cannot bind the console on {}",
+            cfg.console_listen
+        )
+    })?;
+    console.set_nonblocking(true)?;
+    Ok(Bound {
+        cfg,
+        core,
+        nav,
+        at,
+        commands,
+        telemetry,
+        console,
+    })
+}
+
+/// Runs the drones of `cfgs` until `stop` is requested (or forever): one flight core per drone,
+/// each with its own navdata, AT, command and console sockets. Returns the first error of any
+/// drone's loop; a bind error comes before anything starts.
+pub fn run(cfgs: Vec<Config>, stop: Stop) -> Result<()> {
+    anyhow::ensure!(!cfgs.is_empty(), "no drone to fly");
+    let start = Instant::now();
+    let now = move || -> Micros { start.elapsed().as_micros() as Micros };
+    let mut bound = Vec::new();
+    for cfg in cfgs {
+        bound.push(bind(cfg, now())?);
+    }
+    let mut fix_sockets: HashMap<SocketAddr, UdpSocket> = HashMap::new();
+    for b in &bound {
+        let a = b.cfg.fixes_listen;
+        if let std::collections::hash_map::Entry::Vacant(e) = fix_sockets.entry(a) {
+            e.insert(UdpSocket::bind(a).with_context(|| format!("cannot bind fixes on {a}"))?);
+        }
+    }
+    let mut fix_routes: HashMap<SocketAddr, Vec<Sender<Event>>> = HashMap::new();
+    let mut loops = Vec::new();
+    for b in bound {
+        let Bound {
+            cfg,
+            mut core,
+            nav,
+            at,
+            commands,
+            telemetry,
+            console: listener,
+        } = b;
+        eprintln!(
+            "{} {}: drone {} markers {:?}; program.elf at {} / {}; fixes on {}, commands on {}, console on {}",
+            cfg.label, env!("CARGO_PKG_VERSION"), cfg.core.drone_id, cfg.core.marker_ids, cfg.navdata_addr, cfg.at_addr,
+            cfg.fixes_listen, cfg.commands_listen, cfg.console_listen
+        );
+        let id = cfg.core.drone_id;
+        let (tx, rx) = mpsc::channel::<Event>();
+        fix_routes
+            .entry(cfg.fixes_listen)
+            .or_default()
+            .push(tx.clone());
+        let t = tx.clone();
+        spawn_udp_reader(
+            format!("navdata-{id}"),
+            nav.try_clone()?,
+            stop.clone(),
+            move |d, _| t.send(Event::Navdata(d.to_vec())).is_ok(),
+        )?;
+        let t = tx.clone();
+        spawn_udp_reader(
+            format!("commands-{id}"),
+            commands.try_clone()?,
+            stop.clone(),
+            move |d, from| t.send(Event::Command(d.to_vec(), from)).is_ok(),
+        )?;
+        let (ctx, st) = (tx.clone(), stop.clone());
+        let banner = cfg.console_banner.clone();
+        std::thread::Builder::new()
+            .name(format!("console-{id}"))
+            .spawn(move || {
+                while !st.finished() {
+                    match listener.accept() {
+                        Ok((conn, _)) => {
+                            let (tx, banner) = (ctx.clone(), banner.clone());
+                            let _ = conn.set_nonblocking(false);
+                            let _ = std::thread::Builder::new()
+                                .name(format!("console-client-{id}"))
+                                .spawn(move || console_client(conn, tx, &banner));
+                        }
+                        Err(_) => std::thread::sleep(Duration::from_millis(50)),
+                    }
+                }
+            })?;
+        drop(tx);
+        let stop = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name(format!("drone-{id}"))
+            .spawn(move || {
+                let sockets = Sockets {
+                    nav,
+                    at,
+                    telemetry,
+                    commands,
+                };
+                main_loop(&mut core, &rx, &now, &cfg, &sockets, &stop)
+            })?;
+        loops.push((id, handle));
+    }
+    for (addr, sock) in fix_sockets {
+        let routes = fix_routes.remove(&addr).unwrap_or_default();
+        spawn_udp_reader(format!("fixes-{addr}"), sock, stop.clone(), move |d, _| {
+            let shared: Arc<[u8]> = Arc::from(d);
+            // A drone whose loop ended drops out; the reader ends with the last one.
+            let mut any = false;
+            for r in &routes {
+                any |= r.send(Event::Fix(shared.clone())).is_ok();
+            }
+            any
+        })?;
+    }
+    let mut result = Ok(());
+    for (id, h) in loops {
+        let r = h
+            .join()
+            .map_err(|_| anyhow::anyhow!("drone {id}: its loop panicked"))
+            .and_then(|r| r.with_context(|| format!("drone {id}")));
+        if result.is_ok() {
+            result = r;
+        }
+        // One drone failing stops the others: a half-running fleet is worse than none.
+        stop.request();
+    }
+    stop.finish();
+    result
+}
+
+fn names(core: &FlightCore) -> String {
+    core.registry()
+        .list()
+        .map(|(n, _)| n)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+struct Sockets {
+    nav: UdpSocket,
+    at: UdpSocket,
+    telemetry: UdpSocket,
+    commands: UdpSocket,
+}
+
+fn main_loop(
+    core: &mut FlightCore,
+    rx: &Receiver<Event>,
+    now: &dyn Fn() -> Micros,
+    cfg: &Config,
+    sockets: &Sockets,
+    stop: &Stop,
+) -> Result<()> {
+    let Sockets {
+        nav,
+        at,
+        telemetry,
+        commands: cmd_sock,
+    } = sockets;
+    let mut fix_rx = link::Receiver::<16>::new(cfg.key.clone());
+    let mut cmd_rx = link::Receiver::<16>::new(cfg.key.clone());
+    let mut dedup = Deduplicator::<COMMAND_WINDOW>::new();
+    let first_seq = reserve_sequence(&cfg.seq_file, SEQ_BLOCK)?;
+    let mut tele_tx = link::Sender::new(cfg.core.drone_id, first_seq);
+    let mut subscribers: Vec<Sender<String>> = Vec::new();
+    let mut last_log = 0u64;
+    let mut buf = vec![0u8; link::MAX_DATAGRAM];
+    let mut land_by: Option<Micros> = None;
+    let mut applied_commands = 0u64;
+    loop {
+        if stop.requested() {
+            let t = now();
+            let by = *land_by.get_or_insert_with(|| {
+                let _ = core.on_action(t, &Action::Land);
+                t + LAND_ON_STOP.as_micros() as Micros
+            });
+            if core.phase() == crate::controller::Phase::Landed || t >= by {
+                return Ok(());
+            }
+        }
+        let deadline = core.next_deadline();
+        let t = now();
+        let wait = Duration::from_micros(deadline.saturating_sub(t));
+        let mut urgent = false;
+        match rx.recv_timeout(wait) {
+            Ok(ev) => match ev {
+                Event::Navdata(b) => {
+                    if let Ok(n) = Navdata::parse(&b) {
+                        core.on_navdata(now(), &n);
+                    }
+                }
+                Event::Fix(b) => {
+                    if let Ok((_, Message::PositionFix(f))) = fix_rx.receive(&b) {
+                        let t = now();
+                        for m in &f.markers {
+                            core.on_fix(t, m);
+                        }
+                    }
+                }
+                Event::Command(b, from) => {
+                    if let Ok((h, Message::Command(c))) = cmd_rx.receive(&b) {
+                        let mut applied = false;
+                        let result = dedup.apply(h.sender, c.id, || {
+                            applied = true;
+                            applied_commands += 1;
+                            core.on_action(now(), &c.action)
+                        });
+                        urgent = applied && matches!(c.action, Action::Emergency);
+                        let ack = Message::CommandAck(link::CommandAck { id: c.id, result });
+                        if let Ok(n) = tele_tx.seal(&cfg.key, &ack, &mut buf) {
+                            let _ = cmd_sock.send_to(buf.get(..n).unwrap_or(&[]), from);
+                        }
+                    }
+                }
+                Event::Console(line, reply) => {
+                    let (f, c) = (fix_rx.counters(), cmd_rx.counters());
+                    let link_stats = format!(
+                        "link fixes: {} accepted, {} bad MAC, {} replayed, {} stale, {} malformed; commands: {} accepted, {applied_commands} applied, {} retries answered from the window, {} bad MAC, {} replayed, {} stale, {} malformed",
+                        f.accepted, f.bad_mac, f.replayed, f.stale, f.malformed, c.accepted, dedup.duplicates(), c.bad_mac, c.replayed, c.stale, c.malformed
+                    );
+                    let (text, is_emergency) = console_command(core, now(), &line, &link_stats);
+                    urgent = is_emergency;
+                    let _ = reply.send(text);
+                }
+                Event::Subscribe(s) => subscribers.push(s),
+            },
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return Ok(()),
+        }
+        let t = now();
+        if t >= core.next_deadline() || urgent {
+            let out = core.poll(t);
+            if out.wakeup {
+                let _ = nav.send_to(&[1, 0, 0, 0], cfg.navdata_addr);
+            }
+            if !out.at.is_empty() {
+                let _ = at.send_to(out.at.as_bytes(), cfg.at_addr);
+            }
+            if let Some(tel) = out.telemetry {
+                if let Ok(n) = tele_tx.seal(&cfg.key, &Message::Telemetry(tel), &mut buf) {
+                    for to in &cfg.telemetry_to {
+                        let _ = telemetry.send_to(buf.get(..n).unwrap_or(&[]), to);
+                    }
+                }
+            }
+            if !subscribers.is_empty() && t.saturating_sub(last_log) >= 500_000 {
+                last_log = t;
+                let line = status_line(core, t);
+                subscribers.retain(|s| s.send(line.clone()).is_ok());
+            }
+        }
+    }
+}
+
+/// Sequence numbers are reserved in blocks persisted in `path`, so that after a restart the
+/// firmware's datagrams are never taken for replays (the drone has no real-time clock).
+pub const SEQ_BLOCK: u32 = 1_000_000;
+
+/// Reserves `block` link sequence numbers in `path` (created if missing) and returns the first:
+/// the numbers above everything reserved there before. `adis command` uses it too.
+pub fn reserve_sequence(path: &std::path::Path, block: u32) -> Result<u32> {
+    let last: u32 = match std::fs::read_to_string(path) {
+        Ok(t) => t
+            .trim()
+            .parse()
+            .with_context(|| format!("{}: not a sequence number", path.display()))?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+        Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+    };
+    let first = last
+        .checked_add(1)
+        .context("link sequence numbers exhausted: rotate the lab key")?;
+    let reserved = first.saturating_add(block);
+    std::fs::write(path, format!("{reserved}\n"))
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    // Starting at the end of the previous reservation is safe whether or not it was used up.
+    Ok(first)
+}
+
+fn status_line(core: &FlightCore, t: Micros) -> String {
+    let s = core.state(t);
+    let p = s.position_world_m.map_or("no fix".to_string(), |p| {
+        format!("({:.2}, {:.2}, {:.2}) m", p[0], p[1], p[2])
+    });
+    format!(
+        "{:?} at {p}, fix age {} ms, altitude {:.2} m, yaw {:.1} deg, battery {:.0} %, controller {}, failsafe {:?}",
+        s.phase,
+        if s.fix_age_s.is_finite() { format!("{:.0}", s.fix_age_s * 1000.0) } else { "-".into() },
+        s.altitude_m,
+        s.attitude.yaw_rad.to_degrees(),
+        s.battery_percent,
+        core.controller_name().unwrap_or("none"),
+        core.failsafe()
+    )
+}
+
+fn ack_text(r: AckResult) -> String {
+    match r {
+        AckResult::Ok => "ok".into(),
+        AckResult::Rejected(why) => format!("refused: {why:?}"),
+    }
+}
+
+fn console_command(
+    core: &mut FlightCore,
+    t: Micros,
+    line: &str,
+    link_stats: &str,
+) -> (String, bool) {
+    let cmd = match console::parse(line) {
+        Ok(c) => c,
+        Err(e) => return (format!("error: {e}"), false),
+    };
+    let act = |core: &mut FlightCore, a: Action| ack_text(core.on_action(t, &a));
+    let text = match cmd {
+        ConsoleCommand::Nothing => String::new(),
+        ConsoleCommand::Help => console::HELP.to_string(),
+        ConsoleCommand::Status => {
+            let st = core.stats();
+            let c = core.counters();
+            format!(
+                "{}\n{link_stats}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected, controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}\nset-point {:?}, params {:?}",
+                status_line(core, t), core.link_state(), c.navdata, c.fixes, c.fixes_foreign, c.fixes_rejected, c.controller_faults,
+                st.ticks, st.period_percentile_us(0.5), st.period_percentile_us(0.99), st.lateness_percentile_us(0.99), st.max_lateness_us, st.overruns,
+                core.setpoint().position_world_m, core.params().iter().collect::<Vec<_>>()
+            )
+        }
+        ConsoleCommand::Controllers => core
+            .registry()
+            .list()
+            .map(|(n, a)| format!("  {n:<12} {a}"))
+            .collect::<Vec<_>>()
+            .join("\n"),
+        ConsoleCommand::Start(name) => match heapless::String::try_from(name.as_str()) {
+            Ok(n) => match core.on_action(t, &Action::StartController { name: n }) {
+                AckResult::Ok => format!("started {name}"),
+                r => format!("{}: try one of {}", ack_text(r), names(core)),
+            },
+            Err(_) => "error: controller names are at most 24 bytes".into(),
+        },
+        ConsoleCommand::Stop => act(core, Action::StopController),
+        ConsoleCommand::Takeoff => act(core, Action::Takeoff),
+        ConsoleCommand::Land => act(core, Action::Land),
+        ConsoleCommand::Emergency => return (act(core, Action::Emergency), true),
+        ConsoleCommand::Set(k, v) => match heapless::String::try_from(k.as_str()) {
+            Ok(name) => act(core, Action::SetParam { name, value: v }),
+            Err(_) => "error: parameter names are at most 16 bytes".into(),
+        },
+        ConsoleCommand::Goto(p, yaw) => act(
+            core,
+            Action::SetSetpoint {
+                position_world_m: p,
+                yaw_rad: yaw,
+            },
+        ),
+        ConsoleCommand::Trim => act(core, Action::Trim),
+        ConsoleCommand::Log | ConsoleCommand::Quit => String::new(),
+    };
+    (text, false)
+}
+
+fn console_client(conn: TcpStream, tx: Sender<Event>, banner: &str) {
+    console_session(&conn, tx, banner);
+    let _ = conn.shutdown(std::net::Shutdown::Both);
+}
+
+fn console_session(conn: &TcpStream, tx: Sender<Event>, banner: &str) {
+    let mut conn = conn;
+    let _ = conn.set_nodelay(true);
+    let mut w = match conn.try_clone() {
+        Ok(w) => w,
+        Err(_) => return,
+    };
+    let _ = w.write_all(&console::GREETING_NEGOTIATION);
+    let _ = w.write_all(format!("{banner}\r\nadis> ").as_bytes());
+    let mut dec = TelnetDecoder::default();
+    let mut buf = [0u8; 1024];
+    let mut log_feed: Option<std::thread::JoinHandle<()>> = None;
+    let (stop_tx, _) = mpsc::channel::<()>();
+    let _ = stop_tx;
+    let logging = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    loop {
+        let n = match conn.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => n,
+        };
+        let out = dec.feed(buf.get(..n).unwrap_or(&[]));
+        if !out.reply.is_empty() {
+            let _ = w.write_all(&out.reply);
+        }
+        if out.overlong {
+            let _ = w.write_all(b"error: line too long (512 bytes at most)\r\n");
+        }
+        for line in out.lines {
+            match console::parse(&line) {
+                Ok(ConsoleCommand::Quit) => {
+                    let _ = w.write_all(b"bye\r\n");
+                    // The log feed holds a clone of the stream: close it for everyone.
+                    let _ = conn.shutdown(std::net::Shutdown::Both);
+                    return;
+                }
+                Ok(ConsoleCommand::Log) => {
+                    let on = !logging.load(std::sync::atomic::Ordering::Relaxed);
+                    logging.store(on, std::sync::atomic::Ordering::Relaxed);
+                    if on && log_feed.is_none() {
+                        let (stx, srx) = mpsc::channel::<String>();
+                        if tx.send(Event::Subscribe(stx)).is_err() {
+                            return;
+                        }
+                        let mut w2 = match w.try_clone() {
+                            Ok(w) => w,
+                            Err(_) => return,
+                        };
+                        let flag = logging.clone();
+                        log_feed = Some(std::thread::spawn(move || {
+                            for l in srx {
+                                if flag.load(std::sync::atomic::Ordering::Relaxed)
+                                    && w2.write_all(format!("[log] {l}\r\n").as_bytes()).is_err()
+                                {
+                                    return;
+                                }
+                            }
+                        }));
+                    }
+                    let _ = w.write_all(if on {
+                        b"log on\r\nadis> " as &[u8]
+                    } else {
+                        b"log off\r\nadis> "
+                    });
+                    continue;
+                }
+                _ => {}
+            }
+            let (rtx, rrx) = mpsc::channel();
+            if tx.send(Event::Console(line, rtx)).is_err() {
+                return;
+            }
+            let reply = rrx
+                .recv_timeout(Duration::from_secs(2))
+                .unwrap_or_else(|_| "error: the flight core did not answer".into());
+            let mut text = reply.replace('\n', "\r\n");
+            if !text.is_empty() {
+                text.push_str("\r\n");
+            }
+            text.push_str("adis> ");
+            if w.write_all(text.as_bytes()).is_err() {
+                return;
+            }
+        }
+    }
+}
