@@ -7,159 +7,39 @@
 
 mod lab;
 
+use host_sdk::command::Outcome;
 use host_sdk::sim::SimParams;
-use lab::{rms, Lab};
-use navdata::link::{self, AckResult, Action};
+use lab::{rms, scenarios, Lab, Wifi};
+use navdata::link::{self, AckResult, Action, LinkKey};
+use navdata::reliable::RetryPolicy;
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Command as Proc, Stdio};
-use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 #[test]
 fn hover_within_10_cm_rms_for_60_s() {
-    let mut lab = Lab::start(
-        81,
-        SimParams {
-            start_position_world_m: [0.4, 0.3],
-            ..SimParams::default()
-        },
-        "",
-    );
-    lab.takeoff("hover", [0.0, 0.0, 1.0]);
-    std::thread::sleep(Duration::from_secs(6));
-    let samples = lab.record(60.0);
-    let e = rms(&samples, [0.0, 0.0, 1.0]);
-    eprintln!(
-        "adis-fw hover: RMS {e:.3} m over {} samples (60 s)",
-        samples.len()
-    );
-    assert!(samples.len() > 5000, "truth at 100 Hz: {}", samples.len());
-    assert!(e < 0.10, "RMS {e}");
-    let tel = lab.telemetry.lock().unwrap().clone();
-    assert!(tel.len() > 500, "telemetry at 10 Hz: {}", tel.len());
-    let last = tel.last().unwrap();
-    assert_eq!(last.drone_id, 7);
-    assert_eq!(last.controller.as_str(), "hover");
-    assert_eq!(last.failsafe, link::Failsafe::None);
-    assert!(
-        last.debug.iter().any(|d| d.name == "err_x"),
-        "controller debug values reach the host"
-    );
-    assert!(
-        (30_000..=37_000).contains(&last.loop_period_us_p50),
-        "{}",
-        last.loop_period_us_p50
-    );
-    lab.act_ok(Action::Land);
-    lab.wait_for_state("LANDED", 8.0);
-    let log = lab.stop();
-    assert!(log.contains("adis-fw"), "{log}");
+    scenarios::hover(&|p, e| Lab::start(81, p, e));
 }
 
 #[test]
 fn pid_position_hold() {
-    let mut lab = Lab::start(
-        82,
-        SimParams {
-            start_position_world_m: [-0.5, 0.5],
-            ..SimParams::default()
-        },
-        "controller = \"pid\"",
-    );
-    lab.act_ok(Action::SetSetpoint {
-        position_world_m: [0.5, -0.2, 1.2],
-        yaw_rad: 0.5,
-    });
-    lab.act_ok(Action::Takeoff);
-    lab.wait_for_state("HOVERING", 8.0);
-    std::thread::sleep(Duration::from_secs(10));
-    let samples = lab.record(20.0);
-    let e = rms(&samples, [0.5, -0.2, 1.2]);
-    eprintln!("adis-fw pid: RMS {e:.3} m");
-    assert!(e < 0.10, "RMS {e}");
-    let yaw = lab.latest()["yaw_rad"].as_f64().unwrap();
-    assert!((yaw - 0.5).abs() < 0.1, "yaw set-point: {yaw}");
-    lab.stop();
+    scenarios::pid(&|p, e| Lab::start(82, p, e));
 }
 
 #[test]
 fn figure8_within_15_cm_for_95_percent() {
-    let mut lab = Lab::start(83, SimParams::default(), "");
-    lab.takeoff("figure8", [0.0, 0.0, 1.0]);
-    std::thread::sleep(Duration::from_secs(3));
-    let samples = lab.record(24.0);
-    let path: Vec<[f32; 2]> = (0..2000)
-        .map(|i| drone_fw::examples::Figure8::reference([0.0, 0.0], 12.0, i as f32 * 0.006).0)
-        .collect();
-    let far = samples
-        .iter()
-        .filter(|p| {
-            path.iter()
-                .map(|q| ((p[0] as f32 - q[0]).powi(2) + (p[1] as f32 - q[1]).powi(2)).sqrt())
-                .fold(f32::INFINITY, f32::min)
-                > 0.15
-        })
-        .count();
-    let frac = far as f64 / samples.len() as f64;
-    eprintln!(
-        "adis-fw figure-8: {:.1} % of {} samples beyond 0.15 m",
-        100.0 * frac,
-        samples.len()
-    );
-    assert!(frac <= 0.05, "{frac}");
-    lab.stop();
+    scenarios::figure8(&|p, e| Lab::start(83, p, e));
 }
 
 #[test]
 fn waypoint_mission_lands_at_the_end() {
-    let mut lab = Lab::start(84, SimParams::default(), "");
-    lab.takeoff("waypoints", [0.0, 0.0, 1.0]);
-    lab.wait_for_state("LANDED", 50.0);
-    let truth = lab.truth.lock().unwrap().clone();
-    for off in &drone_fw::examples::Waypoints::OFFSETS[..4] {
-        let near = truth.iter().any(|v| {
-            let p = &v["position_world_m"];
-            ((p[0].as_f64().unwrap() as f32 - off[0]).powi(2)
-                + (p[1].as_f64().unwrap() as f32 - off[1]).powi(2))
-            .sqrt()
-                < 0.15
-        });
-        assert!(near, "never near {off:?}");
-    }
-    lab.stop();
+    scenarios::waypoints(&|p, e| Lab::start(84, p, e));
 }
 
 #[test]
 fn failsafes_and_emergency_with_the_binary() {
-    let mut lab = Lab::start(85, SimParams::default(), "");
-    lab.takeoff("hover", [0.0, 0.0, 1.0]);
-    std::thread::sleep(Duration::from_secs(2));
-    // Fixes stop: hover after 500 ms, land after 2 s.
-    lab.fixes_on.store(false, Ordering::Relaxed);
-    lab.wait_for_failsafe(link::Failsafe::FixStaleHover, 1.5);
-    // The hover PCMD reaches the drone within a tick; the truth stream then reports it.
-    lab.wait_for_state("HOVERING", 0.5);
-    lab.wait_for_state("TRANS_LANDING", 3.0);
-    // Telemetry comes at 10 Hz: it may trail the drone's state by up to 100 ms.
-    lab.wait_for_failsafe(link::Failsafe::FixLostLanding, 0.5);
-    lab.wait_for_state("LANDED", 6.0);
-    // Fixes back, take off again, then an emergency: motors cut within a tick.
-    lab.fixes_on.store(true, Ordering::Relaxed);
-    lab.act_ok(Action::Takeoff);
-    lab.wait_for_state("HOVERING", 8.0);
-    let t = Instant::now();
-    assert_eq!(lab.act(Action::Emergency), AckResult::Ok);
-    lab.wait_for_state("DEFAULT", 1.0);
-    let dt = t.elapsed();
-    eprintln!(
-        "emergency: command to motors cut in {:.1} ms (truth stream at 100 Hz)",
-        dt.as_secs_f64() * 1000.0
-    );
-    // One tick is 33 ms; the rest is the command's trip and the 100 Hz truth stream. Measured
-    // about 20 ms; the bound leaves room for a loaded CI machine.
-    assert!(dt < Duration::from_millis(150), "{dt:?}");
-    lab.stop();
+    scenarios::failsafes_and_emergency(&|p, e| Lab::start(85, p, e));
 }
 
 /// Drives the console with Debian's telnet client, as a user would.
@@ -294,37 +174,94 @@ fn arm_binary_hovers_under_qemu() {
 /// drains below the firmware's threshold and it lands.
 #[test]
 fn navdata_and_battery_failsafes_with_the_binary() {
-    let mut lab = Lab::start(
-        88,
-        SimParams {
-            battery_percent: 80.0,
-            battery_life_s: 90.0,
-            ..SimParams::default()
-        },
-        "[failsafe]\nbattery_land_percent = 55",
-    );
-    lab.takeoff("hover", [0.0, 0.0, 1.0]);
-    std::thread::sleep(Duration::from_secs(1));
-    lab.navdata_on.store(false, Ordering::Relaxed);
-    lab.wait_for_failsafe(link::Failsafe::NavdataStaleRerequest, 1.0);
-    lab.navdata_on.store(true, Ordering::Relaxed);
-    lab.wait_for_failsafe(link::Failsafe::None, 1.0);
-    let state = lab.latest()["control_state"].as_str().unwrap().to_string();
+    scenarios::navdata_and_battery_failsafes(&|p, e| Lab::start(88, p, e));
+}
+
+/// Reads "N applied, D retries answered" from a console `status`.
+fn applied_and_duplicates(status: &str) -> (u64, u64) {
+    let num_before = |marker: &str| -> u64 {
+        let i = status
+            .find(marker)
+            .unwrap_or_else(|| panic!("{marker:?} not in {status}"));
+        status[..i]
+            .rsplit(' ')
+            .find(|w| !w.is_empty())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    (num_before(" applied"), num_before(" retries answered"))
+}
+
+/// Reliable commands (paper section 6: reliability where it matters): through a relay that
+/// loses 30 % of the datagrams each way, every command sent with `host_sdk::command` (what
+/// `adis command` runs) is acknowledged and applied exactly once, and an emergency reaches the
+/// drone at once. Emergency on the ground toggles the drone's emergency state, so a copy
+/// applied twice would show as the drone toggling back.
+#[test]
+fn commands_survive_30_percent_loss_and_apply_exactly_once() {
+    let lab = Lab::start(89, SimParams::default(), "");
+    let lossy = Wifi {
+        delay_ms: 0.0,
+        jitter_ms: 0.0,
+        loss: 0.3,
+    };
+    let relay = lab::lossy_relay("127.0.3.89:5572", lab.commands_addr(), lossy, 89);
+    let key = LinkKey::from_hex(lab::KEY_HEX).unwrap();
+    std::thread::sleep(Duration::from_millis(1500)); // the navdata handshake
+    let mut seq = 1_000u32;
+    let mut send = |action: Action| {
+        let r = host_sdk::command::send(relay, &key, 0x8002, seq, action, RetryPolicy::default())
+            .unwrap();
+        seq += 1000;
+        match r {
+            Outcome::Acked(a) => {
+                assert_eq!(a.result, AckResult::Ok);
+                a
+            }
+            Outcome::TimedOut { attempts } => panic!("timed out after {attempts} datagrams"),
+        }
+    };
+    let mut retried = 0;
+    let mut last = [0.0f32; 3];
+    for i in 0..20 {
+        last = [0.1 * i as f32, -0.05 * i as f32, 1.0 + 0.01 * i as f32];
+        let a = send(Action::SetSetpoint {
+            position_world_m: last,
+            yaw_rad: 0.0,
+        });
+        retried += usize::from(a.attempts > 1);
+    }
+    let (applied, dups) = applied_and_duplicates(&lab.console("status"));
+    eprintln!("20 set-points over 30 % loss: {retried} needed retries, {dups} retries answered from the window, {applied} applied");
+    assert_eq!(applied, 20, "each command applied exactly once");
     assert!(
-        state == "FLYING" || state == "HOVERING",
-        "still in the air under the controller: {state}"
+        retried > 0 && dups > 0,
+        "the loss exercised retries ({retried}) and the window ({dups})"
     );
-    lab.navdata_on.store(false, Ordering::Relaxed);
-    lab.wait_for_state("TRANS_LANDING", 3.5);
-    lab.wait_for_state("LANDED", 6.0);
-    lab.navdata_on.store(true, Ordering::Relaxed);
-    lab.wait_for_failsafe(link::Failsafe::NavdataLostLanding, 1.0);
-    // Battery: 80 % drains at about 1.1 %/s in flight; below 55 % the firmware lands.
-    lab.act_ok(Action::Takeoff);
-    lab.wait_for_state("HOVERING", 8.0);
-    lab.wait_for_failsafe(link::Failsafe::BatteryLowLanding, 30.0);
-    lab.wait_for_state("LANDED", 8.0);
-    let b = lab.latest()["battery_percent"].as_f64().unwrap();
-    assert!((40.0..56.0).contains(&b), "{b}");
+    std::thread::sleep(Duration::from_millis(300));
+    let tel = lab.telemetry.lock().unwrap().last().cloned().unwrap();
+    assert_eq!(tel.setpoint_world_m, last);
+
+    let mut worst = Duration::ZERO;
+    for k in 0..6 {
+        let want = if k % 2 == 0 { "DEFAULT" } else { "LANDED" };
+        let t = Instant::now();
+        send(Action::Emergency);
+        lab.wait_for_state(want, 1.0);
+        worst = worst.max(t.elapsed());
+        // No late copy toggles it back.
+        std::thread::sleep(Duration::from_millis(300));
+        assert_eq!(lab.latest()["control_state"], want, "emergency {k}");
+    }
+    eprintln!(
+        "emergency over 30 % loss: at the drone within {:.1} ms (worst of 6)",
+        worst.as_secs_f64() * 1e3
+    );
+    // The command trip, one urgent poll, the AT datagram and the 100 Hz truth stream; the same
+    // bound as without loss (a lost burst of 3 copies costs one 20 ms repeat).
+    assert!(worst < Duration::from_millis(150), "{worst:?}");
+    let (applied, _) = applied_and_duplicates(&lab.console("status"));
+    assert_eq!(applied, 26);
     lab.stop();
 }

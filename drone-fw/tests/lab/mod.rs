@@ -2,7 +2,9 @@
 //! (`host_sdk::sim`, in this process, on its own loopback address with a real drone's ports),
 //! the real `adis-fw` binary, and a ceiling camera that turns the simulator's ground truth into
 //! position fixes the way a real one sees them (eq. 8 in reverse, 1 cm noise, 33 ms latency,
-//! 10 % loss), sealed on the ADIS link.
+//! 10 % loss), sealed on the ADIS link. Between the firmware and the drone sits a relay that can
+//! cut the navdata or act as a Wi-Fi link ([`Wifi`]: delay, jitter, loss), for `adis fly` on a
+//! host computer. Shared by path with host-sdk's tests and benchmarks.
 #![allow(
     dead_code,
     clippy::unwrap_used,
@@ -10,12 +12,14 @@
     clippy::indexing_slicing
 )]
 
+pub mod scenarios;
+
 use host_sdk::sim::{net, rng::Rng, SimDrone, SimParams};
 use navdata::link::{self, AckResult, Action, LinkKey, MarkerFix, Message, PositionFix};
 use serde_json::Value;
 use std::collections::VecDeque;
 use std::io::Read;
-use std::net::{IpAddr, UdpSocket};
+use std::net::{IpAddr, SocketAddr, UdpSocket};
 use std::process::{Child, Command as Proc, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -25,7 +29,42 @@ pub const KEY_HEX: &str = "000102030405060708090a0b0c0d0e0f101112131415161718191
 const CAM_H: f32 = 3.0;
 const CAM_XY: [f32; 2] = [0.5, -0.5];
 
+/// A link between the firmware and the drone: every datagram, each way, is lost with
+/// probability `loss`, else delivered `delay_ms` plus a uniform `0..jitter_ms` later, in order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wifi {
+    pub delay_ms: f64,
+    pub jitter_ms: f64,
+    pub loss: f64,
+}
+
+impl Wifi {
+    /// The loopback inside the drone: nothing added.
+    pub const NONE: Wifi = Wifi {
+        delay_ms: 0.0,
+        jitter_ms: 0.0,
+        loss: 0.0,
+    };
+    /// A busy lab Wi-Fi (the paper's section 7 reports dropped UDP datagrams in dense networks):
+    /// 10-20 ms one way, 5 % loss each way.
+    pub const LAB: Wifi = Wifi {
+        delay_ms: 10.0,
+        jitter_ms: 10.0,
+        loss: 0.05,
+    };
+}
+
+/// The `adis-fw` binary when the test belongs to drone-fw (other crates pass a command).
+pub fn adis_fw() -> &'static str {
+    match option_env!("CARGO_BIN_EXE_adis-fw") {
+        Some(p) => p,
+        None => panic!("adis-fw is a binary of drone-fw: pass a command"),
+    }
+}
+
 pub struct Lab {
+    /// What flies the drone (`adis-fw`, `adis fly`, ...), for the reports.
+    pub label: String,
     pub fw: Child,
     pub fw_ip: String,
     stop: Arc<AtomicBool>,
@@ -45,16 +84,23 @@ pub struct Lab {
 impl Lab {
     /// A simulator on 127.0.0.`n`, adis-fw on 127.0.1.`n`, a camera feeding fixes.
     pub fn start(n: u8, sim_params: SimParams, extra_config: &str) -> Lab {
-        Self::start_with(
-            n,
-            sim_params,
-            extra_config,
-            &[env!("CARGO_BIN_EXE_adis-fw")],
-        )
+        Self::start_with(n, sim_params, extra_config, &[adis_fw()])
     }
 
     /// Like [`Lab::start`], running the firmware as `command` (e.g. `qemu-arm -r 2.6.32 adis-fw`).
     pub fn start_with(n: u8, sim_params: SimParams, extra_config: &str, command: &[&str]) -> Lab {
+        Self::start_wifi(n, sim_params, extra_config, command, Wifi::NONE)
+    }
+
+    /// Like [`Lab::start_with`], with `wifi` between the firmware and the drone: `command` is
+    /// then `adis fly` on a host computer (it gets `--config FILE`, an adis-fw configuration).
+    pub fn start_wifi(
+        n: u8,
+        sim_params: SimParams,
+        extra_config: &str,
+        command: &[&str],
+        wifi: Wifi,
+    ) -> Lab {
         let sim_ip: IpAddr = format!("127.0.0.{n}").parse().unwrap();
         let fw_ip = format!("127.0.1.{n}");
         // The simulator, in this process.
@@ -98,7 +144,7 @@ impl Lab {
             &format!("address = \"{relay_ip}\""),
         );
         let navdata_on = Arc::new(AtomicBool::new(true));
-        relay(&relay_ip, sim_ip, navdata_on.clone());
+        relay(&relay_ip, sim_ip, navdata_on.clone(), wifi, u64::from(n));
         std::fs::write(dir.join("adis-fw.toml"), cfg).unwrap();
         let fw = Proc::new(command[0])
             .args(&command[1..])
@@ -209,7 +255,25 @@ impl Lab {
         let cmd = UdpSocket::bind("127.0.0.1:0").unwrap();
         cmd.set_read_timeout(Some(Duration::from_millis(100)))
             .unwrap();
+        let prog = std::path::Path::new(command[0])
+            .file_name()
+            .map_or(String::new(), |f| f.to_string_lossy().into_owned());
+        let label = std::iter::once(prog.as_str())
+            .chain(command[1..].iter().copied().filter(|a| !a.contains('/')))
+            .collect::<Vec<_>>()
+            .join(" ");
+        let label = if wifi == Wifi::NONE {
+            label
+        } else {
+            format!(
+                "{label} over Wi-Fi ({}-{} ms, {:.0} % loss)",
+                wifi.delay_ms,
+                wifi.delay_ms + wifi.jitter_ms,
+                wifi.loss * 100.0
+            )
+        };
         let lab = Lab {
+            label,
             fw,
             fw_ip,
             stop,
@@ -273,6 +337,23 @@ impl Lab {
             assert!(Instant::now() < deadline, "{action:?}: {r:?}");
             std::thread::sleep(Duration::from_millis(200));
         }
+    }
+
+    /// The firmware's command address (link commands, acks back to the source).
+    pub fn commands_addr(&self) -> SocketAddr {
+        format!("{}:5572", self.fw_ip).parse().unwrap()
+    }
+
+    /// Sends `lines` to the console (a plain TCP client) and returns everything it answered.
+    pub fn console(&self, lines: &str) -> String {
+        use std::io::Write;
+        let mut s = std::net::TcpStream::connect(format!("{}:2323", self.fw_ip)).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+        s.write_all(format!("{lines}\r\nquit\r\n").as_bytes())
+            .unwrap();
+        let mut out = Vec::new();
+        let _ = s.read_to_end(&mut out);
+        String::from_utf8_lossy(&out).into_owned()
     }
 
     pub fn latest(&self) -> Value {
@@ -377,41 +458,97 @@ pub fn rms(samples: &[[f64; 3]], sp: [f64; 3]) -> f64 {
         .sqrt()
 }
 
-/// Relays program.elf's two UDP ports between the firmware and the simulated drone: navdata
-/// (5554, both ways, cut while `navdata_on` is false) and AT commands (5556).
-fn relay(relay_ip: &str, sim_ip: IpAddr, navdata_on: Arc<AtomicBool>) {
+/// Relays program.elf's two UDP ports between the firmware and the simulated drone, through
+/// `wifi`: navdata (5554, both ways, cut while `navdata_on` is false) and AT commands (5556).
+fn relay(relay_ip: &str, sim_ip: IpAddr, navdata_on: Arc<AtomicBool>, wifi: Wifi, seed: u64) {
     let nav = UdpSocket::bind((relay_ip, 5554)).unwrap();
-    let up = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let client: Arc<Mutex<Option<std::net::SocketAddr>>> = Arc::new(Mutex::new(None));
+    two_way(nav, (sim_ip, 5554).into(), wifi, seed * 4, Some(navdata_on));
+    let at = UdpSocket::bind((relay_ip, 5556)).unwrap();
+    two_way(at, (sim_ip, 5556).into(), wifi, seed * 4 + 2, None);
+}
+
+/// A relay on `listen` (HOST:PORT) to `target` through `wifi`, both ways (replies go to the
+/// last client); returns its address. Seeded: the same datagrams meet the same fate.
+pub fn lossy_relay(listen: &str, target: SocketAddr, wifi: Wifi, seed: u64) -> SocketAddr {
+    let sock = UdpSocket::bind(listen).unwrap();
+    let addr = sock.local_addr().unwrap();
+    two_way(sock, target, wifi, seed, None);
+    addr
+}
+
+/// Datagrams from `front`'s clients go to `target` from a socket of the relay's own; the
+/// answers go back to the latest client (gated by `down_on`).
+fn two_way(
+    front: UdpSocket,
+    target: SocketAddr,
+    wifi: Wifi,
+    seed: u64,
+    down_on: Option<Arc<AtomicBool>>,
+) {
+    let back = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let client: Arc<Mutex<Option<SocketAddr>>> = Arc::new(Mutex::new(None));
     {
-        let (nav, up, client) = (
-            nav.try_clone().unwrap(),
-            up.try_clone().unwrap(),
+        let (front, back, client) = (
+            front.try_clone().unwrap(),
+            back.try_clone().unwrap(),
             client.clone(),
         );
+        let up = wifi_pipe(back, wifi, seed);
         std::thread::spawn(move || {
             let mut b = [0u8; 4096];
-            while let Ok((n, from)) = nav.recv_from(&mut b) {
+            while let Ok((n, from)) = front.recv_from(&mut b) {
                 *client.lock().unwrap() = Some(from);
-                let _ = up.send_to(&b[..n], (sim_ip, 5554));
+                up(&b[..n], target);
             }
         });
     }
+    let down = wifi_pipe(front, wifi, seed + 1);
     std::thread::spawn(move || {
         let mut b = [0u8; 4096];
-        while let Ok((n, _)) = up.recv_from(&mut b) {
+        while let Ok((n, _)) = back.recv_from(&mut b) {
             let to = *client.lock().unwrap();
-            if let (Some(to), true) = (to, navdata_on.load(Ordering::Relaxed)) {
-                let _ = nav.send_to(&b[..n], to);
+            let on = down_on.as_ref().is_none_or(|f| f.load(Ordering::Relaxed));
+            if let (Some(to), true) = (to, on) {
+                down(&b[..n], to);
             }
         }
     });
-    let at = UdpSocket::bind((relay_ip, 5556)).unwrap();
-    std::thread::spawn(move || {
-        let out = UdpSocket::bind("127.0.0.1:0").unwrap();
-        let mut b = [0u8; 4096];
-        while let Ok((n, _)) = at.recv_from(&mut b) {
-            let _ = out.send_to(&b[..n], (sim_ip, 5556));
+}
+
+/// A sender through `wifi` on `sock`: loss, then delay and jitter, order kept.
+fn wifi_pipe(sock: UdpSocket, wifi: Wifi, seed: u64) -> impl Fn(&[u8], SocketAddr) {
+    let rng = Mutex::new(Rng::new(seed));
+    let (tx, rx) = std::sync::mpsc::channel::<(Instant, Vec<u8>, SocketAddr)>();
+    let delayed = wifi.delay_ms > 0.0 || wifi.jitter_ms > 0.0;
+    let out = sock.try_clone().unwrap();
+    if delayed {
+        std::thread::spawn(move || {
+            for (due, d, to) in rx {
+                let now = Instant::now();
+                if due > now {
+                    std::thread::sleep(due - now);
+                }
+                let _ = out.send_to(&d, to);
+            }
+        });
+    }
+    let last_due = Mutex::new(Instant::now());
+    move |d: &[u8], to: SocketAddr| {
+        let (lost, jitter) = {
+            let mut r = rng.lock().unwrap();
+            (r.uniform() < wifi.loss, r.uniform() * wifi.jitter_ms)
+        };
+        if lost {
+            return;
         }
-    });
+        if !delayed {
+            let _ = sock.send_to(d, to);
+            return;
+        }
+        let mut last = last_due.lock().unwrap();
+        let due =
+            (Instant::now() + Duration::from_secs_f64((wifi.delay_ms + jitter) * 1e-3)).max(*last);
+        *last = due;
+        let _ = tx.send((due, d.to_vec(), to));
+    }
 }
