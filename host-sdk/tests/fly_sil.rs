@@ -1,0 +1,376 @@
+//! `adis fly`: the onboard runtime on a host computer (the paper's figures 1 and 2), in real
+//! time against the simulator. The software-in-the-loop flights of drone-fw/tests/sil.rs, with
+//! the very same pass rules (drone-fw/tests/lab/scenarios.rs), run here with `adis fly` instead
+//! of `adis-fw` and a Wi-Fi-like link between the host and the drone (10-20 ms each way, 5 %
+//! loss each way, `lab::Wifi::LAB`). Then a fleet of two drones from one `adis fly` process,
+//! with fixes from `adis sim --mocap-to` and commands from `adis command`, one of them through
+//! 30 % loss.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+mod common;
+#[path = "../../drone-fw/tests/lab/mod.rs"]
+mod lab;
+
+use common::Sim;
+use host_sdk::sim::SimParams;
+use lab::{scenarios, Lab, Wifi};
+use navdata::link::{self, LinkKey, Message};
+use std::net::UdpSocket;
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+const ADIS: &str = env!("CARGO_BIN_EXE_adis");
+
+fn host(n: u8) -> impl Fn(SimParams, &str) -> Lab {
+    move |p, e| Lab::start_wifi(n, p, e, &[ADIS, "fly"], Wifi::LAB)
+}
+
+#[test]
+fn fly_hover_within_10_cm_rms_for_60_s() {
+    scenarios::hover(&host(91));
+}
+
+#[test]
+fn fly_pid_position_hold() {
+    scenarios::pid(&host(92));
+}
+
+#[test]
+fn fly_figure8_within_15_cm_for_95_percent() {
+    scenarios::figure8(&host(93));
+}
+
+#[test]
+fn fly_waypoint_mission_lands_at_the_end() {
+    scenarios::waypoints(&host(94));
+}
+
+#[test]
+fn fly_failsafes_and_emergency() {
+    scenarios::failsafes_and_emergency(&host(95));
+}
+
+#[test]
+fn fly_navdata_and_battery_failsafes() {
+    scenarios::navdata_and_battery_failsafes(&host(96));
+}
+
+/// The console on the host is the onboard one: the same commands and answers, its own banner.
+#[test]
+fn fly_console_is_the_onboard_console() {
+    let lab = host(97)(SimParams::default(), "");
+    std::thread::sleep(Duration::from_millis(1500));
+    let out =
+        lab.console("help\r\ncontrollers\r\nstart nosuch\r\nstart pid\r\nset kp 1.3\r\nstatus");
+    for needle in [
+        "ADIS console on the host for drone 7 (127.0.2.97)",
+        "goto X Y Z [YAW]",
+        "figure8",
+        "refused: UnknownController",
+        "started pid",
+        "link Streaming",
+        "controller pid",
+        "bye",
+    ] {
+        assert!(out.contains(needle), "{needle:?} not in:\n{out}");
+    }
+    lab.stop();
+}
+
+/// Subscribes to a simulated drone's ground truth (JSON, 100 Hz) and keeps its positions.
+fn truth(sim: &str, stop: Arc<AtomicBool>) -> Arc<Mutex<Vec<(String, [f64; 3])>>> {
+    let out = Arc::new(Mutex::new(Vec::new()));
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    sock.send_to(b"truth", (sim, 5560)).unwrap();
+    let o = out.clone();
+    std::thread::spawn(move || {
+        let mut b = [0u8; 4096];
+        while !stop.load(Ordering::Relaxed) {
+            if let Ok(n) = sock.recv(&mut b) {
+                let v: serde_json::Value = serde_json::from_slice(&b[..n]).unwrap();
+                let p = &v["position_world_m"];
+                let p = [0, 1, 2].map(|i| p[i].as_f64().unwrap());
+                o.lock()
+                    .unwrap()
+                    .push((v["control_state"].as_str().unwrap().to_string(), p));
+            }
+        }
+    });
+    out
+}
+
+fn adis_command(dir: &std::path::Path, to: &str, words: &[&str]) -> (bool, String) {
+    let out = Command::new(ADIS)
+        .args(["command", "--drone", to, "--key"])
+        .arg(dir.join("lab.key"))
+        .arg("--seq-file")
+        .arg(dir.join("command.seq"))
+        .args(words)
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert!(!text.contains("panicked"), "{text}");
+    (out.status.success(), text)
+}
+
+struct Kill(std::process::Child);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The paper's figure 2: one host process flies two drones. `adis sim` simulates them and their
+/// ceiling camera (`--mocap-to`, one fix stream with both markers), `adis fly --drone A --drone
+/// B` runs two flight cores, each with its own console and command port, and `adis command`
+/// steers each, drone 2's commands crossing a relay that loses 30 % of the datagrams.
+#[test]
+fn two_drones_from_one_adis_fly_process() {
+    let dir = std::env::temp_dir().join(format!("adis-fleet-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("lab.key"), format!("{}\n", lab::KEY_HEX)).unwrap();
+    std::fs::write(
+        dir.join("fleet.toml"),
+        "[link]\ncommands_listen = \"127.0.6.100:5572\"\n[console]\nlisten = \"127.0.6.100:2323\"\n",
+    )
+    .unwrap();
+    let key = dir.join("lab.key");
+    let key = key.to_str().unwrap();
+    let sim = Sim::start(&[
+        "--drones",
+        "2",
+        "--ip",
+        "127.0.6.1",
+        "--seed",
+        "5",
+        "--mocap-to",
+        "127.0.6.100:5570",
+        "--mocap-key",
+        key,
+    ]);
+    let tele = UdpSocket::bind("127.0.0.1:0").unwrap();
+    tele.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let tele_to = tele.local_addr().unwrap().to_string();
+    let fly = Kill(
+        Command::new(ADIS)
+            .args([
+                "fly",
+                "--drone",
+                "127.0.6.1",
+                "--drone",
+                "127.0.6.2",
+                "--controller",
+                "hover",
+                "--key",
+                key,
+                "--fixes-listen",
+                "127.0.6.100:5570",
+                "--telemetry-to",
+                &tele_to,
+                "--config",
+            ])
+            .arg(dir.join("fleet.toml"))
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let truths = [
+        truth("127.0.6.1", stop.clone()),
+        truth("127.0.6.2", stop.clone()),
+    ];
+    let lossy = Wifi {
+        delay_ms: 0.0,
+        jitter_ms: 0.0,
+        loss: 0.3,
+    };
+    let relay2 = lab::lossy_relay(
+        "127.0.6.101:5573",
+        "127.0.6.100:5573".parse().unwrap(),
+        lossy,
+        7,
+    )
+    .to_string();
+    std::thread::sleep(Duration::from_millis(1500));
+    let setpoints = [[0.3, 0.2, 1.0], [1.2, -0.2, 1.3]];
+    let to = ["127.0.6.100:5572", relay2.as_str()];
+    for k in 0..2 {
+        let sp = setpoints[k].map(|v: f64| v.to_string());
+        let (ok, text) = adis_command(&dir, to[k], &["setpoint", &sp[0], &sp[1], &sp[2]]);
+        assert!(ok, "{text}");
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            let (ok, text) = adis_command(&dir, to[k], &["takeoff"]);
+            if ok {
+                break;
+            }
+            assert!(text.contains("Busy") && Instant::now() < deadline, "{text}");
+            std::thread::sleep(Duration::from_millis(300));
+        }
+    }
+    std::thread::sleep(Duration::from_secs(12));
+    let start = truths.each_ref().map(|t| t.lock().unwrap().len());
+    std::thread::sleep(Duration::from_secs(10));
+    for k in 0..2 {
+        let s: Vec<[f64; 3]> = truths[k].lock().unwrap()[start[k]..]
+            .iter()
+            .map(|x| x.1)
+            .collect();
+        let e = lab::rms(&s, setpoints[k]);
+        eprintln!(
+            "two drones from one adis fly: drone {} RMS {e:.3} m over {} samples",
+            k + 1,
+            s.len()
+        );
+        assert!(s.len() > 800, "{}", s.len());
+        assert!(e < 0.10, "drone {}: RMS {e}", k + 1);
+    }
+    // Both drones' telemetry, each with its own id, from the one process.
+    let keyv = LinkKey::from_hex(lab::KEY_HEX).unwrap();
+    let mut rx = link::Receiver::<4>::new(keyv);
+    let mut ids = std::collections::BTreeSet::new();
+    let mut b = [0u8; 2048];
+    let t = Instant::now();
+    while ids.len() < 2 && t.elapsed() < Duration::from_secs(3) {
+        if let Ok(n) = tele.recv(&mut b) {
+            if let Ok((h, Message::Telemetry(tm))) = rx.receive(&b[..n]) {
+                assert_eq!(h.sender, tm.drone_id);
+                assert_eq!(tm.controller.as_str(), "hover");
+                ids.insert(tm.drone_id);
+            }
+        }
+    }
+    assert_eq!(ids.into_iter().collect::<Vec<_>>(), [1, 2]);
+    // Each drone has its own console.
+    let console = |port: u16| {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(("127.0.6.100", port)).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+        s.write_all(b"status\r\nquit\r\n").unwrap();
+        let mut out = Vec::new();
+        let _ = s.read_to_end(&mut out);
+        String::from_utf8_lossy(&out).into_owned()
+    };
+    let c2 = console(2324);
+    assert!(
+        c2.contains("for drone 2 (127.0.6.2)") && c2.contains("Flying at ("),
+        "{c2}"
+    );
+    // Emergency on drone 1 only; drone 2 goes on flying; then drone 2 lands.
+    let (ok, text) = adis_command(&dir, to[0], &["emergency"]);
+    assert!(ok && text.contains("3 sent at once"), "{text}");
+    std::thread::sleep(Duration::from_millis(500));
+    let last = |k: usize| truths[k].lock().unwrap().last().unwrap().0.clone();
+    assert_eq!(last(0), "DEFAULT");
+    assert!(
+        matches!(last(1).as_str(), "HOVERING" | "FLYING"),
+        "{}",
+        last(1)
+    );
+    let (ok, text) = adis_command(&dir, to[1], &["land"]);
+    assert!(ok, "{text}");
+    std::thread::sleep(Duration::from_secs(6));
+    assert_eq!(last(1), "LANDED");
+    stop.store(true, Ordering::Relaxed);
+    drop(fly);
+    sim.stop();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Bad input at the command line or in the configuration gets a clear error, never a panic.
+#[test]
+fn fly_and_command_refuse_bad_input_clearly() {
+    let dir = std::env::temp_dir().join(format!("adis-flycli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("lab.key"), lab::KEY_HEX).unwrap();
+    let key = dir.join("lab.key").display().to_string();
+    let run = |args: &[&str]| {
+        let out = Command::new(ADIS)
+            .args(args)
+            .current_dir(&dir)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stderr).into_owned()
+            + &String::from_utf8_lossy(&out.stdout);
+        assert!(!text.contains("panicked"), "{text}");
+        (out.status.code(), text)
+    };
+    let cfg = |name: &str, text: &str| {
+        std::fs::write(dir.join(name), text).unwrap();
+        dir.join(name).display().to_string()
+    };
+    let ok = run(&[
+        "fly",
+        "--drone",
+        "127.0.0.1",
+        "--drone",
+        "127.0.0.2",
+        "--key",
+        &key,
+        "--check-config",
+    ]);
+    assert_eq!(ok.0, Some(0), "{}", ok.1);
+    assert!(
+        ok.1.contains("drone 2 markers [2]") && ok.1.contains("console on 0.0.0.0:2324"),
+        "{}",
+        ok.1
+    );
+    let two = cfg(
+        "two.toml",
+        "controller = \"pid\"\n[link]\nkey_file = \"lab.key\"\n[[drones]]\naddress = \"127.0.0.1\"\n[[drones]]\naddress = \"127.0.0.2\"\nmarker_ids = [5]\nconsole_listen = \"127.0.0.1:2400\"\n",
+    );
+    let ok = run(&["fly", "--config", &two, "--check-config"]);
+    assert_eq!(ok.0, Some(0), "{}", ok.1);
+    assert!(
+        ok.1.contains("drone 2 markers [5]") && ok.1.contains("127.0.0.1:2400"),
+        "{}",
+        ok.1
+    );
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec!["fly".into(), "--check-config".into()], "no drone"),
+        (vec!["fly".into(), "--drone".into(), "127.0.0.1".into(), "--check-config".into()], "lab key is missing"),
+        (vec!["fly".into(), "--drone".into(), "127.0.0.1".into(), "--key".into(), key.clone(), "--controller".into(), "nope".into(), "--check-config".into()], "not compiled in"),
+        (vec!["fly".into(), "--drone".into(), "no such host".into(), "--key".into(), key.clone(), "--check-config".into()], "drone.address"),
+        (vec!["fly".into(), "--drone".into(), "127.0.0.1".into(), "--key".into(), "/nonexistent.key".into(), "--check-config".into()], "cannot read the lab key"),
+        (vec!["fly".into(), "--config".into(), two.clone(), "--drone".into(), "127.0.0.3".into(), "--check-config".into()], "give them in one place"),
+        (vec!["fly".into(), "--config".into(), cfg("dup.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddress = \"127.0.0.1\"\n[[drones]]\naddress = \"127.0.0.2\"\ndrone_id = 1\n"), "--check-config".into()], "two drones have the id 1"),
+        (vec!["fly".into(), "--config".into(), cfg("port.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddress = \"127.0.0.1\"\n[[drones]]\naddress = \"127.0.0.2\"\nconsole_listen = \"0.0.0.0:2323\"\n"), "--check-config".into()], "taken by another drone"),
+        (vec!["fly".into(), "--config".into(), cfg("key.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddres = \"127.0.0.1\"\n"), "--check-config".into()], "unknown key `addres`"),
+        (vec!["fly".into(), "--config".into(), cfg("bad.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddress = \"127.0.0.1\"\ndrone_id = -4\n"), "--check-config".into()], "drone_id"),
+        (vec!["fly".into(), "--config".into(), cfg("fs.toml", "[link]\nkey_file = \"lab.key\"\n[failsafe]\nfix_hover_ms = 5000\n"), "--check-config".into()], "fix_hover_ms < fix_land_ms"),
+        (vec!["fly".into(), "--config".into(), cfg("toml.toml", "this is = not [toml"), "--check-config".into()], "TOML parse error"),
+        (vec!["command".into(), "--drone".into(), "127.0.0.1".into(), "--key".into(), key.clone(), "fly".into()], "unknown command \"fly\""),
+        (vec!["command".into(), "--drone".into(), "127.0.0.1".into(), "--key".into(), key.clone(), "setpoint".into(), "1".into(), "x".into(), "1".into()], "not a finite number"),
+        (vec!["command".into(), "--drone".into(), "127.0.0.1".into(), "--key".into(), key.clone(), "--timeout".into(), "-1".into(), "land".into()], "--timeout"),
+        (vec!["command".into(), "--drone".into(), "127.0.0.1".into(), "--key".into(), "/nonexistent.key".into(), "land".into()], "cannot read the lab key"),
+    ];
+    for (args, want) in cases {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (code, text) = run(&a);
+        assert_eq!(code, Some(1), "{args:?}: {text}");
+        assert!(text.contains(want), "{args:?}: expected {want:?} in {text}");
+    }
+    // No drone there: the command times out (exit 3) and says it may not have been applied.
+    let (code, text) = run(&[
+        "command",
+        "--drone",
+        "127.0.6.250",
+        "--key",
+        &key,
+        "--seq-file",
+        "c.seq",
+        "--timeout",
+        "0.3",
+        "land",
+    ]);
+    assert_eq!(code, Some(3), "{text}");
+    assert!(text.contains("may or may not have been applied"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
