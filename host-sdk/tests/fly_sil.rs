@@ -79,8 +79,11 @@ fn fly_console_is_the_onboard_console() {
     lab.stop();
 }
 
+/// Control states and positions from a simulated drone's ground truth.
+type Track = Arc<Mutex<Vec<(String, [f64; 3])>>>;
+
 /// Subscribes to a simulated drone's ground truth (JSON, 100 Hz) and keeps its positions.
-fn truth(sim: &str, stop: Arc<AtomicBool>) -> Arc<Mutex<Vec<(String, [f64; 3])>>> {
+fn truth(sim: &str, stop: Arc<AtomicBool>) -> Track {
     let out = Arc::new(Mutex::new(Vec::new()));
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     sock.set_read_timeout(Some(Duration::from_millis(100)))

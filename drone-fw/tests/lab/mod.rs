@@ -62,7 +62,25 @@ pub fn adis_fw() -> &'static str {
     }
 }
 
+/// A fix-to-command latency probe: the camera offsets the next `armed` fixes by
+/// [`PROBE_OFFSET_M`] (as if the drone had jumped), noting when the first leaves the
+/// localization side; the relay notes when the first AT*PCMD answering it (a tilt of at least
+/// [`PROBE_TILT`]) reaches the drone.
+#[derive(Debug, Default)]
+pub struct Probe {
+    pub armed: u8,
+    pub sent_at: Option<Instant>,
+    pub answered_at: Option<Instant>,
+}
+
+/// How far a probe fix is off, m (x, world frame): enough to saturate the hover controller's tilt.
+pub const PROBE_OFFSET_M: f32 = 2.0;
+/// The normalised tilt that answers a probe (a hover holds below 0.15).
+pub const PROBE_TILT: f32 = 0.5;
+
 pub struct Lab {
+    /// Fix-to-command latency probe (see [`Lab::probe_latency`]).
+    pub probe: Arc<Mutex<Probe>>,
     /// What flies the drone (`adis-fw`, `adis fly`, ...), for the reports.
     pub label: String,
     pub fw: Child,
@@ -144,7 +162,15 @@ impl Lab {
             &format!("address = \"{relay_ip}\""),
         );
         let navdata_on = Arc::new(AtomicBool::new(true));
-        relay(&relay_ip, sim_ip, navdata_on.clone(), wifi, u64::from(n));
+        let probe = Arc::new(Mutex::new(Probe::default()));
+        relay(
+            &relay_ip,
+            sim_ip,
+            navdata_on.clone(),
+            wifi,
+            u64::from(n),
+            probe.clone(),
+        );
         std::fs::write(dir.join("adis-fw.toml"), cfg).unwrap();
         let fw = Proc::new(command[0])
             .args(&command[1..])
@@ -180,8 +206,13 @@ impl Lab {
         let truth = Arc::new(Mutex::new(Vec::new()));
         let fixes_on = Arc::new(AtomicBool::new(true));
         {
-            let (truth, stop, fixes_on, key) =
-                (truth.clone(), stop.clone(), fixes_on.clone(), key.clone());
+            let (truth, stop, fixes_on, key, probe) = (
+                truth.clone(),
+                stop.clone(),
+                fixes_on.clone(),
+                key.clone(),
+                probe.clone(),
+            );
             let fw_fixes = format!("{fw_ip}:5570");
             std::thread::spawn(move || {
                 let sub = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -191,7 +222,7 @@ impl Lab {
                 let out = UdpSocket::bind("127.0.0.1:0").unwrap();
                 let mut sender = link::Sender::new(1, 1);
                 let mut rng = Rng::new(u64::from(n));
-                let mut queue: VecDeque<(Instant, Vec<u8>)> = VecDeque::new();
+                let mut queue: VecDeque<(Instant, Vec<u8>, bool)> = VecDeque::new();
                 let mut last_frame = Instant::now();
                 let mut latest: Option<Value> = None;
                 let mut buf = [0u8; 2048];
@@ -212,13 +243,26 @@ impl Lab {
                                     p[2].as_f64().unwrap() as f32,
                                 );
                                 let k = CAM_H / (CAM_H - z);
+                                let (offset, first_probe) = {
+                                    let mut p = probe.lock().unwrap();
+                                    let first = p.armed == 2;
+                                    if p.armed > 0 {
+                                        p.armed -= 1;
+                                        (PROBE_OFFSET_M, first)
+                                    } else {
+                                        (0.0, false)
+                                    }
+                                };
                                 let vel = &v["velocity_world_m_s"];
                                 let mut markers = heapless::Vec::new();
                                 let _ = markers.push(MarkerFix {
                                     marker_id: 3,
                                     timestamp_us: 0,
                                     position_world_m: [
-                                        CAM_XY[0] + (x - CAM_XY[0]) * k + rng.gauss(0.01) as f32,
+                                        CAM_XY[0]
+                                            + (x - CAM_XY[0]) * k
+                                            + rng.gauss(0.01) as f32
+                                            + offset,
                                         CAM_XY[1] + (y - CAM_XY[1]) * k + rng.gauss(0.01) as f32,
                                         0.0,
                                     ],
@@ -241,13 +285,23 @@ impl Lab {
                                     )
                                     .unwrap();
                                 d.truncate(len);
-                                queue.push_back((Instant::now() + Duration::from_millis(33), d));
+                                queue.push_back((
+                                    Instant::now() + Duration::from_millis(33),
+                                    d,
+                                    first_probe,
+                                ));
                             }
                         }
                     }
-                    while queue.front().is_some_and(|(due, _)| *due <= Instant::now()) {
-                        let (_, d) = queue.pop_front().unwrap();
+                    while queue
+                        .front()
+                        .is_some_and(|(due, ..)| *due <= Instant::now())
+                    {
+                        let (_, d, first_probe) = queue.pop_front().unwrap();
                         let _ = out.send_to(&d, &fw_fixes);
+                        if first_probe {
+                            probe.lock().unwrap().sent_at = Some(Instant::now());
+                        }
                     }
                 }
             });
@@ -273,6 +327,7 @@ impl Lab {
             )
         };
         let lab = Lab {
+            probe,
             label,
             fw,
             fw_ip,
@@ -337,6 +392,32 @@ impl Lab {
             assert!(Instant::now() < deadline, "{action:?}: {r:?}");
             std::thread::sleep(Duration::from_millis(200));
         }
+    }
+
+    /// One fix-to-command latency probe: from the offset fix leaving the camera to the answering
+    /// AT*PCMD reaching the drone; `None` if no answer came within 0.5 s (a lost fix or command
+    /// is retried by the next probe fix, 33 ms later, which then counts in the latency).
+    pub fn probe_latency(&self) -> Option<Duration> {
+        *self.probe.lock().unwrap() = Probe {
+            armed: 2,
+            ..Probe::default()
+        };
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(1) {
+            {
+                let p = self.probe.lock().unwrap();
+                if let (Some(s), Some(a)) = (p.sent_at, p.answered_at) {
+                    return Some(a.saturating_duration_since(s));
+                }
+                if p.sent_at
+                    .is_some_and(|s| s.elapsed() > Duration::from_millis(500))
+                {
+                    return None;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        None
     }
 
     /// The firmware's command address (link commands, acks back to the source).
@@ -460,19 +541,56 @@ pub fn rms(samples: &[[f64; 3]], sp: [f64; 3]) -> f64 {
 
 /// Relays program.elf's two UDP ports between the firmware and the simulated drone, through
 /// `wifi`: navdata (5554, both ways, cut while `navdata_on` is false) and AT commands (5556).
-fn relay(relay_ip: &str, sim_ip: IpAddr, navdata_on: Arc<AtomicBool>, wifi: Wifi, seed: u64) {
+fn relay(
+    relay_ip: &str,
+    sim_ip: IpAddr,
+    navdata_on: Arc<AtomicBool>,
+    wifi: Wifi,
+    seed: u64,
+    probe: Arc<Mutex<Probe>>,
+) {
     let nav = UdpSocket::bind((relay_ip, 5554)).unwrap();
-    two_way(nav, (sim_ip, 5554).into(), wifi, seed * 4, Some(navdata_on));
+    two_way(
+        nav,
+        (sim_ip, 5554).into(),
+        wifi,
+        seed * 4,
+        Some(navdata_on),
+        None,
+    );
     let at = UdpSocket::bind((relay_ip, 5556)).unwrap();
-    two_way(at, (sim_ip, 5556).into(), wifi, seed * 4 + 2, None);
+    let watch: Watch = Arc::new(move |d: &[u8]| {
+        let mut p = probe.lock().unwrap();
+        if p.sent_at.is_none() || p.answered_at.is_some() {
+            return;
+        }
+        for c in navdata::at::parse(d).flatten() {
+            if let navdata::at::Command::Pcmd(m) = c.command {
+                if m.roll.abs() >= PROBE_TILT || m.pitch.abs() >= PROBE_TILT {
+                    p.answered_at = Some(Instant::now());
+                }
+            }
+        }
+    });
+    two_way(
+        at,
+        (sim_ip, 5556).into(),
+        wifi,
+        seed * 4 + 2,
+        None,
+        Some(watch),
+    );
 }
+
+/// Looks at each datagram as it is delivered.
+type Watch = Arc<dyn Fn(&[u8]) + Send + Sync>;
 
 /// A relay on `listen` (HOST:PORT) to `target` through `wifi`, both ways (replies go to the
 /// last client); returns its address. Seeded: the same datagrams meet the same fate.
 pub fn lossy_relay(listen: &str, target: SocketAddr, wifi: Wifi, seed: u64) -> SocketAddr {
     let sock = UdpSocket::bind(listen).unwrap();
     let addr = sock.local_addr().unwrap();
-    two_way(sock, target, wifi, seed, None);
+    two_way(sock, target, wifi, seed, None, None);
     addr
 }
 
@@ -484,6 +602,7 @@ fn two_way(
     wifi: Wifi,
     seed: u64,
     down_on: Option<Arc<AtomicBool>>,
+    up_watch: Option<Watch>,
 ) {
     let back = UdpSocket::bind("127.0.0.1:0").unwrap();
     let client: Arc<Mutex<Option<SocketAddr>>> = Arc::new(Mutex::new(None));
@@ -493,7 +612,7 @@ fn two_way(
             back.try_clone().unwrap(),
             client.clone(),
         );
-        let up = wifi_pipe(back, wifi, seed);
+        let up = wifi_pipe(back, wifi, seed, up_watch);
         std::thread::spawn(move || {
             let mut b = [0u8; 4096];
             while let Ok((n, from)) = front.recv_from(&mut b) {
@@ -502,7 +621,7 @@ fn two_way(
             }
         });
     }
-    let down = wifi_pipe(front, wifi, seed + 1);
+    let down = wifi_pipe(front, wifi, seed + 1, None);
     std::thread::spawn(move || {
         let mut b = [0u8; 4096];
         while let Ok((n, _)) = back.recv_from(&mut b) {
@@ -516,11 +635,17 @@ fn two_way(
 }
 
 /// A sender through `wifi` on `sock`: loss, then delay and jitter, order kept.
-fn wifi_pipe(sock: UdpSocket, wifi: Wifi, seed: u64) -> impl Fn(&[u8], SocketAddr) {
+fn wifi_pipe(
+    sock: UdpSocket,
+    wifi: Wifi,
+    seed: u64,
+    watch: Option<Watch>,
+) -> impl Fn(&[u8], SocketAddr) {
     let rng = Mutex::new(Rng::new(seed));
     let (tx, rx) = std::sync::mpsc::channel::<(Instant, Vec<u8>, SocketAddr)>();
     let delayed = wifi.delay_ms > 0.0 || wifi.jitter_ms > 0.0;
     let out = sock.try_clone().unwrap();
+    let w = watch.clone();
     if delayed {
         std::thread::spawn(move || {
             for (due, d, to) in rx {
@@ -529,6 +654,9 @@ fn wifi_pipe(sock: UdpSocket, wifi: Wifi, seed: u64) -> impl Fn(&[u8], SocketAdd
                     std::thread::sleep(due - now);
                 }
                 let _ = out.send_to(&d, to);
+                if let Some(w) = &w {
+                    w(&d);
+                }
             }
         });
     }
@@ -543,6 +671,9 @@ fn wifi_pipe(sock: UdpSocket, wifi: Wifi, seed: u64) -> impl Fn(&[u8], SocketAdd
         }
         if !delayed {
             let _ = sock.send_to(d, to);
+            if let Some(w) = &watch {
+                w(d);
+            }
             return;
         }
         let mut last = last_due.lock().unwrap();
