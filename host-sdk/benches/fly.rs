@@ -108,7 +108,9 @@ fn main() {
             .to_string()
     });
     if !std::path::Path::new(&fw).is_file() {
-        eprintln!("{fw} missing: cargo build --release -p drone-fw (bench/fly.sh does), or set ADIS_FW");
+        eprintln!(
+            "{fw} missing: cargo build --release -p drone-fw (bench/fly.sh does), or set ADIS_FW"
+        );
         std::process::exit(2);
     }
     let hover_s = env_f64("HOVER_S", 30.0);
