@@ -59,8 +59,8 @@ fn fly(n: u8, command: Vec<String>, wifi: Wifi, hover_s: f64, probes: usize) -> 
     let mut lab = Lab::start_wifi(
         n,
         SimParams {
+            // The same drone in each run (the seed sets its sensor biases): only the link differs.
             start_position_world_m: [0.4, 0.3],
-            seed: u64::from(n),
             ..SimParams::default()
         },
         "",
@@ -135,18 +135,20 @@ fn main() {
         .collect();
     let figures: Vec<Figures> = handles.into_iter().map(|h| h.join().unwrap()).collect();
     println!(
-        "\n| | hover RMS ({hover_s:.0} s) | worst horizontal error | fix-to-command p50 | p95 | max | probes answered |"
+        "\n| | hover RMS ({hover_s:.0} s) | worst horizontal error | fix-to-command min | p50 | mean | p95 | max | probes answered |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     for f in &figures {
         let l = &f.latencies_ms;
         println!(
-            "| {} | {:.1} cm ({} samples) | {:.1} cm | {:.1} ms | {:.1} ms | {:.1} ms | {} of {} |",
+            "| {} | {:.1} cm ({} samples) | {:.1} cm | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {} of {} |",
             f.label,
             f.rms_m * 100.0,
             f.samples,
             f.max_m * 100.0,
+            pct(l, 0.0),
             pct(l, 0.5),
+            l.iter().sum::<f64>() / l.len().max(1) as f64,
             pct(l, 0.95),
             l.last().copied().unwrap_or(f64::NAN),
             l.len(),
