@@ -131,11 +131,16 @@ pub fn configs(o: &FlyOptions) -> Result<Vec<Config>> {
             .drones
             .iter()
             .map(|a| {
+                if a.parse::<SocketAddr>().is_ok() {
+                    bail!(
+                        "--drone {a}: give the drone's address without a port (its ports are 5554 and 5556; others go in --config as navdata_port and at_port)"
+                    );
+                }
                 let mut t = Table::new();
                 t.insert("address".into(), Value::String(a.clone()));
-                t
+                Ok(t)
             })
-            .collect(),
+            .collect::<Result<_>>()?,
         (None, true) if o.config.is_some() => vec![Table::new()],
         (None, true) => bail!("no drone: give --drone ADDR (repeatable) or --config FILE"),
     };

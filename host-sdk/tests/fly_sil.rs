@@ -338,6 +338,7 @@ fn fly_and_command_refuse_bad_input_clearly() {
     );
     let cases: Vec<(Vec<String>, &str)> = vec![
         (vec!["fly".into(), "--check-config".into()], "no drone"),
+        (vec!["fly".into(), "--drone".into(), "127.0.0.1:5556".into(), "--key".into(), key.clone(), "--check-config".into()], "without a port"),
         (vec!["fly".into(), "--drone".into(), "127.0.0.1".into(), "--check-config".into()], "lab key is missing"),
         (vec!["fly".into(), "--drone".into(), "127.0.0.1".into(), "--key".into(), key.clone(), "--controller".into(), "nope".into(), "--check-config".into()], "not compiled in"),
         (vec!["fly".into(), "--drone".into(), "no such host".into(), "--key".into(), key.clone(), "--check-config".into()], "drone.address"),
