@@ -287,6 +287,94 @@ fn two_drones_from_one_adis_fly_process() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The paper's figure 2b: two `adis fly` processes (as on two external computers), one drone
+/// each, from one fix stream (`adis sim --mocap-to` to both). Each keeps its own drone's marker.
+#[test]
+fn two_adis_fly_processes_one_drone_each() {
+    let dir = std::env::temp_dir().join(format!("adis-two-procs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("lab.key"), format!("{}\n", lab::KEY_HEX)).unwrap();
+    let key = dir.join("lab.key").display().to_string();
+    let _sim = Sim::start(&[
+        "--drones",
+        "2",
+        "--ip",
+        "127.0.7.1",
+        "--seed",
+        "9",
+        "--mocap-to",
+        "127.0.7.100:5570",
+        "--mocap-to",
+        "127.0.7.101:5570",
+        "--mocap-key",
+        &key,
+    ]);
+    let mut procs = Vec::new();
+    for k in 0..2u8 {
+        let host = format!("127.0.7.{}", 100 + k);
+        let cfg = dir.join(format!("p{k}.toml"));
+        std::fs::write(
+            &cfg,
+            format!(
+                "drone_id = {id}\nmarker_ids = [{id}]\ncontroller = \"hover\"\n[drone]\naddress = \"127.0.7.{d}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{host}:5570\"\ncommands_listen = \"{host}:5572\"\n[console]\nlisten = \"{host}:2323\"\n",
+                id = k + 1,
+                d = k + 1
+            ),
+        )
+        .unwrap();
+        procs.push(Kill(
+            Command::new(ADIS)
+                .args(["fly", "--config"])
+                .arg(&cfg)
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        ));
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let truths = [
+        truth("127.0.7.1", stop.clone()),
+        truth("127.0.7.2", stop.clone()),
+    ];
+    std::thread::sleep(Duration::from_millis(1500));
+    let setpoints: [[f64; 3]; 2] = [[-0.2, 0.3, 1.1], [1.7, 0.2, 0.9]];
+    for (k, sp) in setpoints.iter().enumerate() {
+        let to = format!("127.0.7.{}:5572", 100 + k);
+        let sp = sp.map(|v| v.to_string());
+        let (ok, text) = adis_command(&dir, &to, &["setpoint", &sp[0], &sp[1], &sp[2]]);
+        assert!(ok, "{text}");
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            let (ok, text) = adis_command(&dir, &to, &["takeoff"]);
+            if ok {
+                break;
+            }
+            assert!(text.contains("Busy") && Instant::now() < deadline, "{text}");
+            std::thread::sleep(Duration::from_millis(300));
+        }
+    }
+    std::thread::sleep(Duration::from_secs(12));
+    let start = truths.each_ref().map(|t| t.lock().unwrap().len());
+    std::thread::sleep(Duration::from_secs(8));
+    for k in 0..2 {
+        let s: Vec<[f64; 3]> = truths[k].lock().unwrap()[start[k]..]
+            .iter()
+            .map(|x| x.1)
+            .collect();
+        let e = lab::rms(&s, setpoints[k]);
+        eprintln!("two adis fly processes: drone {} RMS {e:.3} m", k + 1);
+        assert!(
+            s.len() > 600 && e < 0.10,
+            "drone {}: RMS {e} over {}",
+            k + 1,
+            s.len()
+        );
+    }
+    stop.store(true, Ordering::Relaxed);
+    drop(procs);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Bad input at the command line or in the configuration gets a clear error, never a panic.
 #[test]
 fn fly_and_command_refuse_bad_input_clearly() {
