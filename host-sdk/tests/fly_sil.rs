@@ -82,6 +82,33 @@ fn fly_console_is_the_onboard_console() {
 /// Control states and positions from a simulated drone's ground truth.
 type Track = Arc<Mutex<Vec<(String, [f64; 3])>>>;
 
+/// Ctrl-C on `adis fly` lands the flying drone, then the process exits cleanly.
+#[test]
+fn fly_ctrl_c_lands_then_quits() {
+    let mut lab = host(98)(SimParams::default(), "");
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(2));
+    let pid = lab.fw.id().to_string();
+    let sent = Command::new("kill").args(["-INT", &pid]).status().unwrap();
+    assert!(sent.success());
+    lab.wait_for_state("TRANS_LANDING", 1.0);
+    lab.wait_for_state("LANDED", 8.0);
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = lab.fw.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(3),
+            "adis fly still running after landing"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{status:?}");
+    let log = lab.stop();
+    assert!(log.contains("landing every drone"), "{log}");
+}
+
 /// Subscribes to a simulated drone's ground truth (JSON, 100 Hz) and keeps its positions.
 fn truth(sim: &str, stop: Arc<AtomicBool>) -> Track {
     let out = Arc::new(Mutex::new(Vec::new()));
