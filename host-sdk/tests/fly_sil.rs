@@ -89,7 +89,11 @@ fn fly_ctrl_c_lands_then_quits() {
     lab.takeoff("hover", [0.0, 0.0, 1.0]);
     std::thread::sleep(Duration::from_secs(2));
     let pid = lab.fw.id().to_string();
-    let sent = Command::new("kill").args(["-INT", &pid]).status().unwrap();
+    // The shell's builtin kill: no procps needed, no unsafe signal call here.
+    let sent = Command::new("sh")
+        .args(["-c", &format!("kill -INT {pid}")])
+        .status()
+        .unwrap();
     assert!(sent.success());
     lab.wait_for_state("TRANS_LANDING", 1.0);
     lab.wait_for_state("LANDED", 8.0);
