@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Builds the ADIS USB image for an AR.Drone 2.0:
-#   chroot-image/out/adis-fw       the static ARM firmware (stripped)
+#   chroot-image/out/adis-fw       the static ARM firmware (stripped; adis-fw.debug keeps symbols)
 #   chroot-image/out/adis-usb.img  an ext2 filesystem holding the chroot and the boot scripts
+# With --soft-float (armv7-unknown-linux-musleabi) the same go to chroot-image/out/soft-float/.
 # On a fresh Debian 12 machine it installs what it needs (Debian's Rust 1.96 with its std
 # source, the ARM cross linker and musl, e2fsprogs, qemu-user for the tests). No root needed for
 # the image itself (mke2fs -d, then debugfs for the device nodes); apt needs root.
@@ -11,11 +12,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 lab=chroot-image/lab.example.toml
 target=armv7-unknown-linux-musleabihf
+out=chroot-image/out
 while (($#)); do
   case $1 in
     --lab) lab=$2; shift 2 ;;
-    --soft-float) target=armv7-unknown-linux-musleabi; shift ;;
-    -h|--help) sed -n 2,9p "$0"; exit 0 ;;
+    --soft-float) target=armv7-unknown-linux-musleabi; out=chroot-image/out/soft-float; shift ;;
+    -h|--help) sed -n 2,11p "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)"; exit 2 ;;
   esac
 done
@@ -49,10 +51,12 @@ PATH=/usr/bin:$PATH RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=targ
   /usr/bin/cargo build --locked --profile fw --target "$target" -Zbuild-std=std,panic_abort \
   -p drone-fw --bin adis-fw
 end=$(date +%s.%N)
-mkdir -p chroot-image/out
-cp "target/arm/$target/fw/adis-fw" chroot-image/out/adis-fw
-file chroot-image/out/adis-fw | grep -q "ARM, EABI5.*statically linked" || { echo "not a static ARM EABI5 binary"; exit 1; }
-printf 'build.sh: adis-fw %s bytes (%s), built in %.1f s\n' "$(stat -c %s chroot-image/out/adis-fw)" "$target" "$(echo "$end - $start" | bc 2>/dev/null || python3 -c "print($end-$start)")"
+mkdir -p "$out"
+${gcc%-gcc}-strip -o "$out/adis-fw" "target/arm/$target/fw/adis-fw"
+# The unstripped binary (same code, with symbols) for gdb and the fault-injection test.
+cp "target/arm/$target/fw/adis-fw" "$out/adis-fw.debug"
+file "$out/adis-fw" | grep -q "ARM, EABI5.*statically linked" || { echo "not a static ARM EABI5 binary"; exit 1; }
+printf 'build.sh: adis-fw %s bytes (%s), built in %.1f s\n' "$(stat -c %s "$out/adis-fw")" "$target" "$(echo "$end - $start" | bc 2>/dev/null || python3 -c "print($end-$start)")"
 
 # 3. The chroot and the boot scripts, from the lab file.
 root=$(mktemp -d)
@@ -90,8 +94,8 @@ open(f"{root}/etc/hosts", "w").write(f"127.0.0.1 localhost\n{net['host']} adis-h
 # Boot hook, run by the drone's own BusyBox 1.14 sh (not in the chroot: the image has no shell).
 open(f"{root}/boot/adis-boot.sh", "w").write(f"""#!/bin/sh
 # ADIS boot hook: mount the stick, join the lab network, start adis-fw in the chroot.
-# Run at boot once chroot-image/install.sh (issue 5, to come) adds it to the drone's start-up,
-# or by hand; logs to /tmp/adis-boot.log.
+# Run at boot by the hook chroot-image/install.sh puts on the drone (/data/adis/hook.sh), or by
+# hand; logs to /tmp/adis-boot.log.
 # The ADIS_* variables exist for the tests (a fake drone without root); the drone sets none.
 STICK=${{ADIS_STICK:-/dev/sda1}}
 MNT=${{ADIS_MNT:-/data/video/usb}}
@@ -105,6 +109,10 @@ if ! grep -q " $MNT " $MOUNTS; then
   mount -t ext2 $STICK $MNT || {{ echo "adis: cannot mount $STICK"; exit 1; }}
 fi
 grep -q " $MNT/proc " $MOUNTS || mount -t proc proc $MNT/proc
+if pidof adis-fw >/dev/null; then echo "adis: adis-fw already running"; exit 0; fi
+# Let the stock start-up finish (wifi_setup.sh, then program.elf) before taking over the Wi-Fi.
+i=0
+while ! pidof program.elf >/dev/null && [ $i -lt 60 ]; do sleep 1; i=$((i+1)); done
 # Managed mode on the lab network, reserved address, keep-alive (the chip freezes without it).
 ifconfig ath0 down
 iwconfig ath0 mode managed essid "{net['ssid']}"
@@ -121,9 +129,9 @@ else:
     print(f"build.sh: no link.key_hex in {sys.argv[1]}: generated a key (starts {key[:8]}); the host needs the same key:")
     print(f"          debugfs -R 'cat /etc/adis/lab.key' chroot-image/out/adis-usb.img, or set key_hex and rebuild")
 PY
-cp chroot-image/out/adis-fw "$root/bin/adis-fw"
+cp "$out/adis-fw" "$root/bin/adis-fw"
 chmod 755 "$root/bin/adis-fw"
-img=chroot-image/out/adis-usb.img
+img=$out/adis-usb.img
 rm -f "$img"
 mke2fs -q -t ext2 -L ADIS -d "$root" "$img" 32M
 # Device nodes without root: debugfs writes them into the image (std reads /dev/urandom when

@@ -114,19 +114,47 @@ fn image_holds_the_chroot_with_the_right_modes() {
 #[test]
 fn the_firmware_is_a_static_arm_eabi5_executable() {
     let Some(_) = image() else { return };
-    let bin = Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-fw");
-    let out = String::from_utf8(Command::new("file").arg(&bin).output().unwrap().stdout).unwrap();
-    assert!(
-        out.contains("ELF 32-bit LSB executable, ARM, EABI5"),
-        "{out}"
-    );
-    assert!(out.contains("statically linked"), "{out}");
-    assert!(
-        out.contains("stripped") && !out.contains("not stripped"),
-        "{out}"
-    );
-    let size = std::fs::metadata(&bin).unwrap().len();
-    assert!(size <= 1_000_000, "goal: at most 1 MB stripped, got {size}");
+    let out_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out");
+    // The default build and the soft-float one (build.sh --soft-float), each with its float ABI.
+    for (bin, abi) in [
+        (out_dir.join("adis-fw"), "hard-float ABI"),
+        (out_dir.join("soft-float/adis-fw"), "soft-float ABI"),
+    ] {
+        if !bin.is_file() && abi == "soft-float ABI" {
+            assert!(
+                std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+                "no soft-float build (chroot-image/build.sh --soft-float)"
+            );
+            continue;
+        }
+        let out =
+            String::from_utf8(Command::new("file").arg(&bin).output().unwrap().stdout).unwrap();
+        assert!(
+            out.contains("ELF 32-bit LSB executable, ARM, EABI5"),
+            "{out}"
+        );
+        assert!(out.contains("statically linked"), "{out}");
+        assert!(
+            out.contains("stripped") && !out.contains("not stripped"),
+            "{out}"
+        );
+        let header = String::from_utf8(
+            Command::new("readelf")
+                .arg("-h")
+                .arg(&bin)
+                .output()
+                .unwrap()
+                .stdout,
+        )
+        .unwrap();
+        assert!(header.contains(abi), "{}: {header}", bin.display());
+        let size = std::fs::metadata(&bin).unwrap().len();
+        assert!(
+            size <= 1_000_000,
+            "{}: goal at most 1 MB stripped, got {size}",
+            bin.display()
+        );
+    }
 }
 
 /// The boot hook in a fake drone: BusyBox sh with recording stubs for mount, ifconfig, iwconfig,
@@ -170,7 +198,18 @@ fn boot_hook_issues_the_expected_commands_in_order() {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
     }
-    for applet in ["mkdir", "grep", "sleep", "cat"] {
+    // pidof: adis-fw is not running yet, program.elf (the stock flight software) is.
+    let pidof = stubs.join("pidof");
+    std::fs::write(
+        &pidof,
+        format!("#!{busybox} sh\necho \"pidof $*\" >> \"$ADIS_CALLS\"\n[ \"$1\" = program.elf ]\n"),
+    )
+    .unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&pidof, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    for applet in ["mkdir", "grep", "sleep", "cat", "["] {
         let _ = std::os::unix::fs::symlink(&busybox, stubs.join(applet));
     }
     let run = |mounts: &str| -> Vec<String> {
@@ -208,6 +247,8 @@ fn boot_hook_issues_the_expected_commands_in_order() {
     let expected = [
         format!("mount -t ext2 {stick} {mnt}"),
         format!("mount -t proc proc {mnt}/proc"),
+        "pidof adis-fw".to_string(),
+        "pidof program.elf".to_string(),
         "ifconfig ath0 down".to_string(),
         "iwconfig ath0 mode managed essid adis-lab".to_string(),
         "ifconfig ath0 192.168.50.101 netmask 255.255.255.0 up".to_string(),
@@ -223,6 +264,7 @@ fn boot_hook_issues_the_expected_commands_in_order() {
         "/dev/sda1 {mnt} ext2 rw 0 0\nproc {mnt}/proc proc rw 0 0\n"
     ));
     assert_eq!(calls, expected[2..].to_vec());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn which(name: &str) -> Result<String, ()> {

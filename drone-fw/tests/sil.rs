@@ -122,12 +122,21 @@ fn console_with_a_real_telnet_client() {
     }
 }
 
-/// The end-to-end proof of the cross build: the static ARM binary of the USB image
+/// The end-to-end proof of the cross build: the static ARM binary taken out of the USB image
 /// (`chroot-image/build.sh`) flies the simulator under qemu-arm, with the kernel version the
 /// drone reports (2.6.32), and holds a hover for 20 s within the same 10 cm RMS rule.
 #[test]
 fn arm_binary_hovers_under_qemu() {
-    let bin = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-fw");
+    let img =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-usb.img");
+    // The binary taken out of the image (debugfs dump), not the copy beside it.
+    let bin = std::env::temp_dir().join(format!("adis-fw-from-image-{}", std::process::id()));
+    let _ = Proc::new("debugfs")
+        .arg("-R")
+        .arg(format!("dump -p /bin/adis-fw {}", bin.display()))
+        .arg(&img)
+        .stderr(Stdio::null())
+        .status();
     let qemu = Proc::new("qemu-arm")
         .arg("-version")
         .stdout(Stdio::null())
@@ -136,11 +145,23 @@ fn arm_binary_hovers_under_qemu() {
     if !(bin.is_file() && qemu) {
         assert!(
             std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "qemu-arm or chroot-image/out/adis-fw missing (run chroot-image/build.sh)"
+            "qemu-arm, debugfs or chroot-image/out/adis-usb.img missing (run chroot-image/build.sh)"
         );
-        eprintln!("SKIPPED: qemu-arm or chroot-image/out/adis-fw missing");
+        eprintln!("SKIPPED: qemu-arm, debugfs or chroot-image/out/adis-usb.img missing");
         return;
     }
+    let from_image = std::fs::read(&bin).unwrap();
+    let _ = std::fs::remove_file(&bin);
+    assert_eq!(
+        from_image,
+        std::fs::read(img.with_file_name("adis-fw")).unwrap(),
+        "the image's /bin/adis-fw is not chroot-image/out/adis-fw"
+    );
+    // qemu runs it from a file: keep the image's copy in the lab's temp dir.
+    let bin = std::env::temp_dir().join(format!("adis-fw-from-image-{}.run", std::process::id()));
+    std::fs::write(&bin, &from_image).unwrap();
+    std::fs::set_permissions(&bin, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let bin_path = bin.clone();
     let bin = bin.to_str().unwrap().to_string();
     let mut lab = Lab::start_with(
         87,
@@ -167,6 +188,258 @@ fn arm_binary_hovers_under_qemu() {
     lab.act_ok(Action::Land);
     lab.wait_for_state("LANDED", 8.0);
     lab.stop();
+    let _ = std::fs::remove_file(bin_path);
+}
+
+/// The soft-float build (`chroot-image/build.sh --soft-float`, armv7-unknown-linux-musleabi:
+/// every float operation of the flight core in libgcc's software routines) flies too.
+#[test]
+fn soft_float_arm_binary_hovers_under_qemu() {
+    let bin = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../chroot-image/out/soft-float/adis-fw");
+    let qemu = Proc::new("qemu-arm")
+        .arg("-version")
+        .stdout(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !(bin.is_file() && qemu) {
+        assert!(
+            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "qemu-arm or chroot-image/out/soft-float/adis-fw missing (run chroot-image/build.sh --soft-float)"
+        );
+        eprintln!("SKIPPED: qemu-arm or the soft-float build missing");
+        return;
+    }
+    let bin = bin.to_str().unwrap().to_string();
+    let mut lab = Lab::start_with(
+        90,
+        SimParams {
+            start_position_world_m: [0.2, 0.3],
+            ..SimParams::default()
+        },
+        "",
+        &["qemu-arm", "-r", "2.6.32", &bin],
+    );
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(6));
+    let samples = lab.record(10.0);
+    let e = rms(&samples, [0.0, 0.0, 1.0]);
+    eprintln!("soft-float ARM adis-fw under qemu-arm: hover RMS {e:.3} m over 10 s");
+    assert!(e < 0.10, "RMS {e}");
+    lab.act_ok(Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    lab.stop();
+}
+
+/// The ARM binary as it behaves on the drone's Linux 2.6.32, where clock_gettime64, statx,
+/// getrandom and accept4 do not exist. qemu-user implements them all, so a copy of the binary
+/// is made in which each of those calls is renumbered to one no kernel has
+/// (tests/support/enosys.py): every one fails with ENOSYS, as on the drone, and the fallbacks in
+/// musl and std run. The copy must fly a hover (10 s, same rule), answer on the console (accept4
+/// falls back to accept), and, in qemu's -strace log of the whole run, make none of the four
+/// calls and no call outside the list of those Linux 2.6.32 has (docs/arm-syscalls.md).
+#[test]
+fn arm_binary_flies_with_only_the_drones_2_6_32_system_calls() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let debug = root.join("chroot-image/out/adis-fw.debug");
+    let tools = ["qemu-arm", "python3", "arm-linux-gnueabihf-objdump"]
+        .iter()
+        .all(|t| {
+            Proc::new("sh")
+                .arg("-c")
+                .arg(format!("command -v {t}"))
+                .stdout(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        });
+    if !(debug.is_file() && tools) {
+        assert!(
+            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "qemu-arm, python3, binutils-arm-linux-gnueabihf or chroot-image/out/adis-fw.debug missing (run chroot-image/build.sh)"
+        );
+        eprintln!("SKIPPED: qemu-arm/python3/ARM binutils or adis-fw.debug missing");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("adis-enosys-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let patched = dir.join("adis-fw.2632");
+    let out = Proc::new("python3")
+        .arg(root.join("drone-fw/tests/support/enosys.py"))
+        .arg(&debug)
+        .arg(&patched)
+        .output()
+        .unwrap();
+    let sites = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "enosys.py: {}{sites}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!("renumbered:\n{sites}");
+    let strace = dir.join("strace.log");
+    let (patched_s, strace_s) = (patched.to_str().unwrap(), strace.to_str().unwrap());
+    let mut lab = Lab::start_with(
+        89,
+        SimParams {
+            start_position_world_m: [-0.3, 0.2],
+            ..SimParams::default()
+        },
+        "",
+        &[
+            "qemu-arm", "-r", "2.6.32", "-D", strace_s, "-strace", patched_s,
+        ],
+    );
+    // The console: accept4 -> ENOSYS -> accept + fcntl. (qemu takes a moment to start.)
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let (mut console, seen) = loop {
+        let mut seen = String::new();
+        if let Ok(mut c) = std::net::TcpStream::connect((lab.fw_ip.as_str(), 2323)) {
+            c.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            c.write_all(b"status\r\n").unwrap();
+            let mut reader = BufReader::new(c.try_clone().unwrap());
+            // Bytes, not a String: the console starts with telnet negotiation (0xff...).
+            while !seen.contains("loop: ") {
+                let mut line = Vec::new();
+                if reader.read_until(b'\n', &mut line).unwrap_or(0) == 0 {
+                    break;
+                }
+                seen.push_str(&String::from_utf8_lossy(&line));
+            }
+            if seen.contains("loop: ") || Instant::now() > deadline {
+                break (c, seen);
+            }
+        }
+        if Instant::now() > deadline {
+            let ip = lab.fw_ip.clone();
+            panic!("no console on {ip}:2323; adis-fw said:\n{}", lab.stop());
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    if !seen.contains("loop: ") {
+        panic!("console answered:\n{seen}\nadis-fw said:\n{}", lab.stop());
+    }
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(6));
+    let samples = lab.record(10.0);
+    let e = rms(&samples, [0.0, 0.0, 1.0]);
+    eprintln!("ARM adis-fw with 2.6.32's calls only: hover RMS {e:.3} m over 10 s");
+    assert!(e < 0.10, "RMS {e}");
+    lab.act_ok(Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    console.write_all(b"quit\r\n").unwrap();
+    lab.stop();
+
+    let log = std::fs::read_to_string(&strace).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut calls = std::collections::BTreeMap::<String, usize>::new();
+    let mut unknown = 0;
+    for line in log.lines() {
+        let mut words = line.splitn(2, ' ');
+        let (Some(pid), Some(rest)) = (words.next(), words.next()) else {
+            continue;
+        };
+        if pid.parse::<u32>().is_err() {
+            continue;
+        }
+        if rest.starts_with("Unknown syscall 65280") {
+            unknown += 1;
+        } else if let Some((name, _)) = rest.split_once('(') {
+            if name
+                .chars()
+                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+            {
+                *calls.entry(name.to_string()).or_default() += 1;
+            }
+        }
+    }
+    eprintln!("system calls of the flight: {calls:?}, ENOSYS (renumbered) {unknown}");
+    for missing in ["clock_gettime64", "statx", "getrandom", "accept4"] {
+        assert!(
+            !calls.contains_key(missing),
+            "{missing} was called: {calls:?}"
+        );
+    }
+    // Each fallback ran: the renumbered calls failed and their replacements were made.
+    assert!(unknown > 100, "renumbered calls seen by qemu: {unknown}");
+    for fallback in ["clock_gettime", "fstat64", "accept"] {
+        assert!(calls.contains_key(fallback), "no {fallback}: {calls:?}");
+    }
+    assert!(
+        log.contains("open(\"/dev/urandom\""),
+        "getrandom's fallback did not read /dev/urandom"
+    );
+    // Calls in Linux 2.6.32 on ARM (arch/arm/kernel/calls.S of 2.6.32), as far as std, musl and
+    // the firmware can use them.
+    const IN_2_6_32: &[&str] = &[
+        "accept",
+        "bind",
+        "brk",
+        "clock_gettime",
+        "clock_nanosleep",
+        "clone",
+        "close",
+        "connect",
+        "dup",
+        "exit",
+        "exit_group",
+        "fcntl64",
+        "fstat64",
+        "fsync",
+        "futex",
+        "getcwd",
+        "getpeername",
+        "getpid",
+        "getsockname",
+        "getsockopt",
+        "gettid",
+        "ioctl",
+        "listen",
+        "lseek",
+        "_llseek",
+        "lstat64",
+        "madvise",
+        "mmap2",
+        "mprotect",
+        "mremap",
+        "munmap",
+        "nanosleep",
+        "open",
+        "openat",
+        "pipe2",
+        "poll",
+        "prctl",
+        "read",
+        "readlink",
+        "recvfrom",
+        "rename",
+        "rt_sigaction",
+        "rt_sigprocmask",
+        "sched_getaffinity",
+        "sched_yield",
+        "sendto",
+        "set_robust_list",
+        "set_tid_address",
+        "setsockopt",
+        "shutdown",
+        "sigaltstack",
+        "socket",
+        "stat64",
+        "sysinfo",
+        "tgkill",
+        "ugetrlimit",
+        "uname",
+        "unlink",
+        "write",
+        "writev",
+    ];
+    let outside: Vec<_> = calls
+        .keys()
+        .filter(|c| !IN_2_6_32.contains(&c.as_str()))
+        .collect();
+    assert!(
+        outside.is_empty(),
+        "calls not in the 2.6.32 list: {outside:?}"
+    );
 }
 
 /// The navdata and battery failsafes with the real binary: navdata cut for 0.7 s is

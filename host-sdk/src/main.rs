@@ -8,6 +8,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod cli_localize;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "adis",
@@ -32,6 +34,11 @@ enum Top {
     /// Send one command to a drone's controller over the ADIS link, retried until acknowledged
     /// (an emergency: several copies at once, never waiting).
     Command(CommandArgs),
+    /// The localization server: cameras in, tracked markers out to the drones at camera rate.
+    Localize(cli_localize::LocalizeArgs),
+    /// Evaluations of the localization system (paper section 7).
+    #[command(subcommand)]
+    Eval(EvalCmd),
 }
 
 #[derive(clap::Args, Debug)]
@@ -80,6 +87,12 @@ struct CommandArgs {
     /// takeoff | land | emergency | start NAME | stop | setpoint X Y Z [YAW] | param NAME VALUE | trim
     #[arg(required = true, trailing_var_arg = true, allow_hyphen_values = true)]
     words: Vec<String>,
+}
+
+#[derive(Subcommand, Debug)]
+enum EvalCmd {
+    /// Paper section 7.4 in simulation: 3 cameras, thin and wide overlaps, a car with 3 markers.
+    Tracking(cli_localize::TrackingArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -207,6 +220,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Sim(args) => sim_cmd(args),
         Top::Fly(args) => fly_cmd(args),
         Top::Command(args) => command_cmd(args),
+        Top::Localize(a) => cli_localize::localize_cmd(&a),
+        Top::Eval(EvalCmd::Tracking(a)) => cli_localize::tracking_cmd(&a),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,
