@@ -473,13 +473,13 @@ fn applied_and_duplicates(status: &str) -> (u64, u64) {
 /// applied twice would show as the drone toggling back.
 #[test]
 fn commands_survive_30_percent_loss_and_apply_exactly_once() {
-    let lab = Lab::start(89, SimParams::default(), "");
+    let lab = Lab::start(101, SimParams::default(), "");
     let lossy = Wifi {
         delay_ms: 0.0,
         jitter_ms: 0.0,
         loss: 0.3,
     };
-    let relay = lab::lossy_relay("127.0.3.89:5572", lab.commands_addr(), lossy, 89);
+    let relay = lab::lossy_relay("127.0.3.101:5572", lab.commands_addr(), lossy, 101);
     let key = LinkKey::from_hex(lab::KEY_HEX).unwrap();
     std::thread::sleep(Duration::from_millis(1500)); // the navdata handshake
     let mut seq = 1_000u32;

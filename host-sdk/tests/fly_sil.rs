@@ -29,43 +29,43 @@ fn host(n: u8) -> impl Fn(SimParams, &str) -> Lab {
 
 #[test]
 fn fly_hover_within_10_cm_rms_for_60_s() {
-    scenarios::hover(&host(91));
+    scenarios::hover(&host(121));
 }
 
 #[test]
 fn fly_pid_position_hold() {
-    scenarios::pid(&host(92));
+    scenarios::pid(&host(122));
 }
 
 #[test]
 fn fly_figure8_within_15_cm_for_95_percent() {
-    scenarios::figure8(&host(93));
+    scenarios::figure8(&host(123));
 }
 
 #[test]
 fn fly_waypoint_mission_lands_at_the_end() {
-    scenarios::waypoints(&host(94));
+    scenarios::waypoints(&host(124));
 }
 
 #[test]
 fn fly_failsafes_and_emergency() {
-    scenarios::failsafes_and_emergency(&host(95));
+    scenarios::failsafes_and_emergency(&host(125));
 }
 
 #[test]
 fn fly_navdata_and_battery_failsafes() {
-    scenarios::navdata_and_battery_failsafes(&host(96));
+    scenarios::navdata_and_battery_failsafes(&host(126));
 }
 
 /// The console on the host is the onboard one: the same commands and answers, its own banner.
 #[test]
 fn fly_console_is_the_onboard_console() {
-    let lab = host(97)(SimParams::default(), "");
+    let lab = host(127)(SimParams::default(), "");
     std::thread::sleep(Duration::from_millis(1500));
     let out =
         lab.console("help\r\ncontrollers\r\nstart nosuch\r\nstart pid\r\nset kp 1.3\r\nstatus");
     for needle in [
-        "ADIS console on the host for drone 7 (127.0.2.97)",
+        "ADIS console on the host for drone 7 (127.0.2.127)",
         "goto X Y Z [YAW]",
         "figure8",
         "refused: UnknownController",
@@ -85,7 +85,7 @@ type Track = Arc<Mutex<Vec<(String, [f64; 3])>>>;
 /// Ctrl-C on `adis fly` lands the flying drone, then the process exits cleanly.
 #[test]
 fn fly_ctrl_c_lands_then_quits() {
-    let mut lab = host(98)(SimParams::default(), "");
+    let mut lab = host(128)(SimParams::default(), "");
     lab.takeoff("hover", [0.0, 0.0, 1.0]);
     std::thread::sleep(Duration::from_secs(2));
     let pid = lab.fw.id().to_string();
@@ -111,6 +111,93 @@ fn fly_ctrl_c_lands_then_quits() {
     assert!(status.success(), "{status:?}");
     let log = lab.stop();
     assert!(log.contains("landing every drone"), "{log}");
+}
+
+/// The paper's figure 1: the localization server (`host_sdk::localize::server`, synthetic
+/// ceiling camera over the simulated drone, tracking, PositionFix streaming) and `adis fly` on
+/// one host, the drone across the Wi-Fi-like link: the hover holds on the server's fixes.
+#[test]
+fn fly_hovers_on_the_localization_servers_fixes() {
+    use host_sdk::localize::config::{
+        Camera, CameraSource, Colour, Drone, Lab as LocalizeLab, Marker,
+    };
+    use host_sdk::localize::tracker::TrackerParams;
+    use host_sdk::localize::{eval_tracking::DownCamera, fuse::FusionParams, server};
+    let n = 129u8;
+    let mut lab = host(n)(
+        SimParams {
+            start_position_world_m: [0.4, -0.3],
+            ..SimParams::default()
+        },
+        "",
+    );
+    lab.fixes_on.store(false, Ordering::Relaxed); // the lab's own camera off: the server's instead
+    let cfg = LocalizeLab {
+        key: LinkKey::from_hex(lab::KEY_HEX).unwrap(),
+        rate_hz: 30.0,
+        sender_id: 1,
+        subscribers: vec![],
+        tracker: TrackerParams::default(),
+        fusion: FusionParams::default(),
+        colours: vec![Colour {
+            name: "pink".into(),
+            marker_height_m: 0.0,
+            hue_deg: None,
+        }],
+        cameras: vec![Camera {
+            id: 1,
+            source: CameraSource::Synthetic {
+                pixel_noise_px: 0.3,
+            },
+            model: DownCamera {
+                floor_point_m: [0.5, -0.5],
+                height_m: 3.0,
+                yaw_rad: 0.0,
+                focal_px: 500.0,
+                size_px: [640, 480],
+            },
+        }],
+        markers: vec![Marker {
+            id: 3,
+            colour: 0,
+            start_m: None,
+            truth: Some(format!("127.0.0.{n}:5560").parse().unwrap()),
+        }],
+        drones: vec![Drone {
+            id: 7,
+            fixes_to: format!("{}:5570", lab.fw_ip).parse().unwrap(),
+            markers: vec![3],
+        }],
+    };
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let server = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(server::run(cfg, stop_rx, None, &|_| {}))
+            .unwrap()
+    });
+    std::thread::sleep(Duration::from_secs(1));
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(5));
+    let samples = lab.record(20.0);
+    let e = lab::rms(&samples, [0.0, 0.0, 1.0]);
+    let tel = lab.telemetry.lock().unwrap().clone();
+    lab.act_ok(link::Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    let _ = stop_tx.send(true);
+    let stats = server.join().unwrap();
+    lab.stop();
+    eprintln!(
+        "adis fly on the localization server's fixes (server {:.1} Hz), over Wi-Fi: hover RMS {e:.3} m over 20 s",
+        stats.rate_hz
+    );
+    assert!(e < 0.10, "hover RMS {e}");
+    assert!(
+        tel.iter().all(|t| t.failsafe == link::Failsafe::None),
+        "a failsafe fired"
+    );
 }
 
 /// Subscribes to a simulated drone's ground truth (JSON, 100 Hz) and keeps its positions.
