@@ -7,3 +7,4 @@
 
 pub mod navdata_tool;
 pub mod sim;
+pub mod vision;

@@ -1,0 +1,1 @@
+//! Vision (placeholder while building deps)
