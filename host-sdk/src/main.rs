@@ -8,6 +8,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod cli_vision;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "adis",
@@ -26,6 +28,26 @@ enum Top {
     Navdata(NavdataCmd),
     /// Simulate AR.Drone 2.0 drones on this machine, as real ones behave on the network.
     Sim(SimArgs),
+    /// Calibrate a ceiling camera: lens distortion and floor homography from a marker pattern.
+    Calibrate(Box<cli_vision::CalibrateArgs>),
+    /// Find the markers in images (or webcam frames) and print their floor positions.
+    Locate {
+        /// The camera file written by `adis calibrate`.
+        #[arg(long)]
+        camera: PathBuf,
+        /// One JSON object per marker.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        input: cli_vision::InputArgs,
+        #[command(flatten)]
+        detect: cli_vision::DetectArgs,
+    },
+    /// Evaluations of the localization system (paper section 7).
+    #[command(subcommand)]
+    Eval(cli_vision::EvalCmd),
+    /// Render frames of the simulated ceiling camera (PNG files).
+    Render(cli_vision::RenderArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -151,6 +173,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Top::Navdata(NavdataCmd::Decode { files, json }) => decode_cmd(&files, json),
         Top::Sim(args) => sim_cmd(args),
+        Top::Calibrate(args) => cli_vision::calibrate_cmd(&args),
+        Top::Locate {
+            camera,
+            json,
+            input,
+            detect,
+        } => cli_vision::locate(&camera, &input, &detect, json),
+        Top::Eval(cmd) => cli_vision::eval_cmd(&cmd),
+        Top::Render(args) => cli_vision::render_cmd(&args),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,

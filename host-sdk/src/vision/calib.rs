@@ -1,0 +1,718 @@
+//! Calibration: lens (intrinsics + distortion) by direct nonlinear least squares on a pattern of
+//! known floor points, then the floor homography by normalized DLT with SVD (paper eq. 5-6).
+//!
+//! Why not Zhang's method: a ceiling camera looks straight down at a fixed floor, and Zhang's
+//! closed form needs several views of a plane at *different tilts* (a fronto-parallel view gives
+//! it no constraint on the focal length). What the pixel-to-floor map needs is the distortion
+//! and one homography, and a single view of a dense pattern determines both: we minimise the
+//! pixel reprojection error of `distort(K [R|t] X)` over the distortion centre, the five
+//! Brown-Conrady coefficients and the pose (Levenberg-Marquardt), with the focal length held at
+//! a nominal value (in a fronto-parallel view it trades exactly against the distortion
+//! coefficients' scale and the pose's height, so any sensible value gives the same pixel-to-floor
+//! map). Given several views with different tilts, the focal lengths are fitted too (then it is
+//! Zhang's bundle adjustment, initialised from the nominal focal length rather than the closed
+//! form). The floor homography is finally fitted, as in the paper, by normalized DLT on the
+//! *undistorted* detections of the floor view.
+
+use super::camera::{CalibrationReport, Camera, CameraFileError, Distortion, Intrinsics, Lens};
+use super::detect::Blob;
+use super::floor::pixel_to_floor;
+use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
+use serde::Deserialize;
+
+/// Why calibration failed.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
+pub enum CalibError {
+    /// Fewer points than the model needs.
+    #[error("{got} points, at least {needed} needed")]
+    TooFewPoints {
+        /// Points needed.
+        needed: usize,
+        /// Points given.
+        got: usize,
+    },
+    /// Floor and pixel lists differ in length.
+    #[error("{floor} floor points but {pixels} pixel points")]
+    Mismatch {
+        /// Floor points.
+        floor: usize,
+        /// Pixel points.
+        pixels: usize,
+    },
+    /// A coordinate is NaN or infinite.
+    #[error("a point is not finite")]
+    NotFinite,
+    /// The points are degenerate (collinear, coincident): no unique homography.
+    #[error("the points are degenerate (collinear or coincident)")]
+    Degenerate,
+    /// The frame shows a different number of markers than the pattern has.
+    #[error("found {found} markers, the pattern has {expected}")]
+    WrongCount {
+        /// Pattern points.
+        expected: usize,
+        /// Detected markers.
+        found: usize,
+    },
+    /// The result is not a valid camera.
+    #[error(transparent)]
+    Camera(#[from] CameraFileError),
+}
+
+/// Normalized DLT (Hartley): the homography H with `pixel ~ H * floor`, from >= 4 pairs,
+/// as the right singular vector of the smallest singular value.
+pub fn normalized_dlt(
+    floor_m: &[[f64; 2]],
+    pixel_px: &[[f64; 2]],
+) -> Result<Matrix3<f64>, CalibError> {
+    if floor_m.len() != pixel_px.len() {
+        return Err(CalibError::Mismatch {
+            floor: floor_m.len(),
+            pixels: pixel_px.len(),
+        });
+    }
+    if floor_m.len() < 4 {
+        return Err(CalibError::TooFewPoints {
+            needed: 4,
+            got: floor_m.len(),
+        });
+    }
+    if !floor_m
+        .iter()
+        .chain(pixel_px)
+        .all(|p| p[0].is_finite() && p[1].is_finite())
+    {
+        return Err(CalibError::NotFinite);
+    }
+    let ta = normalizer(floor_m)?;
+    let tb = normalizer(pixel_px)?;
+    let n = floor_m.len();
+    let rows = (2 * n).max(9);
+    let mut a = DMatrix::<f64>::zeros(rows, 9);
+    for (i, (p, q)) in floor_m.iter().zip(pixel_px).enumerate() {
+        let p = ta * Vector3::new(p[0], p[1], 1.0);
+        let q = tb * Vector3::new(q[0], q[1], 1.0);
+        let (x, y, w) = (p.x, p.y, p.z);
+        let (u, v, s) = (q.x, q.y, q.z);
+        // [0, -s p, v p] and [s p, 0, -u p]
+        let r0 = [0.0, 0.0, 0.0, -s * x, -s * y, -s * w, v * x, v * y, v * w];
+        let r1 = [s * x, s * y, s * w, 0.0, 0.0, 0.0, -u * x, -u * y, -u * w];
+        for j in 0..9 {
+            a[(2 * i, j)] = r0[j];
+            a[(2 * i + 1, j)] = r1[j];
+        }
+    }
+    let svd = a.svd(false, true);
+    let vt = svd.v_t.ok_or(CalibError::Degenerate)?;
+    let sv = &svd.singular_values;
+    let (mut k_min, mut s_min) = (0, f64::INFINITY);
+    for (k, &s) in sv.iter().enumerate() {
+        if s < s_min {
+            s_min = s;
+            k_min = k;
+        }
+    }
+    // Degenerate: a second (near-)null singular value.
+    let mut sorted: Vec<f64> = sv.iter().copied().collect();
+    sorted.sort_by(f64::total_cmp);
+    if sorted.len() >= 2 && sorted[1] < 1e-9 * sorted[sorted.len() - 1].max(1e-300) {
+        return Err(CalibError::Degenerate);
+    }
+    let h = vt.row(k_min);
+    let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
+    let tb_inv = tb.try_inverse().ok_or(CalibError::Degenerate)?;
+    let hm = tb_inv * hn * ta;
+    let scale = hm.abs().max();
+    if !(scale > 0.0 && scale.is_finite()) || hm.determinant().abs() < 1e-18 * scale.powi(3) {
+        return Err(CalibError::Degenerate);
+    }
+    Ok(hm / scale)
+}
+
+/// Hartley's normalizing similarity: centroid to the origin, mean distance sqrt(2).
+fn normalizer(pts: &[[f64; 2]]) -> Result<Matrix3<f64>, CalibError> {
+    let n = pts.len() as f64;
+    let mx = pts.iter().map(|p| p[0]).sum::<f64>() / n;
+    let my = pts.iter().map(|p| p[1]).sum::<f64>() / n;
+    let d = pts
+        .iter()
+        .map(|p| (p[0] - mx).hypot(p[1] - my))
+        .sum::<f64>()
+        / n;
+    if !(d > 1e-12 && d.is_finite()) {
+        return Err(CalibError::Degenerate);
+    }
+    let s = std::f64::consts::SQRT_2 / d;
+    Ok(Matrix3::new(
+        s,
+        0.0,
+        -s * mx,
+        0.0,
+        s,
+        -s * my,
+        0.0,
+        0.0,
+        1.0,
+    ))
+}
+
+/// Applies a homography to a point.
+pub fn apply_homography(h: &Matrix3<f64>, p: [f64; 2]) -> Option<[f64; 2]> {
+    let q = h * Vector3::new(p[0], p[1], 1.0);
+    (q.z.abs() > 1e-15).then(|| [q.x / q.z, q.y / q.z])
+}
+
+/// One view of the pattern: floor points and where they were seen (distorted pixels).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatternView {
+    /// Floor (or pattern-plane) coordinates, m.
+    pub floor_m: Vec<[f64; 2]>,
+    /// Detected centroids, px, same order.
+    pub pixels_px: Vec<[f64; 2]>,
+}
+
+/// What to estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibOptions {
+    /// Image width, px.
+    pub width_px: u32,
+    /// Image height, px.
+    pub height_px: u32,
+    /// Estimate lens distortion (false: the paper's homography-only model).
+    pub lens: bool,
+    /// Nominal focal length, px (held fixed unless `fit_focal`).
+    pub focal_px: f64,
+    /// Fit fx and fy too (needs several views at different tilts).
+    pub fit_focal: bool,
+    /// Fit the tangential coefficients p1, p2.
+    pub tangential: bool,
+    /// Fit k3.
+    pub k3: bool,
+    /// Levenberg-Marquardt iterations at most.
+    pub max_iterations: u32,
+}
+
+impl CalibOptions {
+    /// Defaults for an image size: lens corrected, focal length from a 62° horizontal field of
+    /// view (a typical webcam), k1 k2 p1 p2 k3 fitted.
+    pub fn new(width_px: u32, height_px: u32) -> Self {
+        CalibOptions {
+            width_px,
+            height_px,
+            lens: true,
+            focal_px: f64::from(width_px) / 2.0 / (31f64.to_radians()).tan(),
+            fit_focal: false,
+            tangential: true,
+            k3: true,
+            max_iterations: 200,
+        }
+    }
+}
+
+/// Error of one pattern point after calibration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointError {
+    /// Floor position, m.
+    pub floor_m: [f64; 2],
+    /// Detected pixel, px.
+    pub detected_px: [f64; 2],
+    /// Where the calibrated camera projects the floor point, px.
+    pub reprojected_px: [f64; 2],
+    /// The detection mapped back to the floor, m.
+    pub located_m: [f64; 2],
+}
+
+impl PointError {
+    /// Pixel distance between detection and reprojection, px.
+    pub fn pixel_error_px(&self) -> f64 {
+        (self.detected_px[0] - self.reprojected_px[0])
+            .hypot(self.detected_px[1] - self.reprojected_px[1])
+    }
+
+    /// Floor distance between the truth and the located detection, m.
+    pub fn floor_error_m(&self) -> f64 {
+        (self.floor_m[0] - self.located_m[0]).hypot(self.floor_m[1] - self.located_m[1])
+    }
+}
+
+/// Calibration progress, for a command line to show.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Progress {
+    /// Initial homography and pose.
+    Initialized {
+        /// RMS pixel error before the lens fit, px.
+        rms_px: f64,
+    },
+    /// One accepted Levenberg-Marquardt step.
+    Iteration {
+        /// Iteration number.
+        iteration: u32,
+        /// RMS pixel error, px.
+        rms_px: f64,
+    },
+}
+
+/// A calibration: the camera and the per-point errors of the floor view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibration {
+    /// The calibrated camera.
+    pub camera: Camera,
+    /// Errors of the first (floor) view's points.
+    pub points: Vec<PointError>,
+}
+
+const N_INTR: usize = 9; // fx fy cx cy k1 k2 p1 p2 k3
+
+fn lens_from(theta: &[f64], w: u32, h: u32) -> Lens {
+    Lens {
+        width_px: w,
+        height_px: h,
+        intrinsics: Intrinsics {
+            fx_px: theta[0],
+            fy_px: theta[1],
+            cx_px: theta[2],
+            cy_px: theta[3],
+        },
+        distortion: Distortion {
+            k1: theta[4],
+            k2: theta[5],
+            p1: theta[6],
+            p2: theta[7],
+            k3: theta[8],
+        },
+    }
+}
+
+fn residuals(theta: &[f64], views: &[PatternView], w: u32, h: u32, out: &mut Vec<f64>) {
+    out.clear();
+    let lens = lens_from(theta, w, h);
+    for (k, view) in views.iter().enumerate() {
+        let o = N_INTR + 6 * k;
+        let rot = Rotation3::new(Vector3::new(theta[o], theta[o + 1], theta[o + 2]));
+        let t = Vector3::new(theta[o + 3], theta[o + 4], theta[o + 5]);
+        for (p, q) in view.floor_m.iter().zip(&view.pixels_px) {
+            let pc = rot * Vector3::new(p[0], p[1], 0.0) + t;
+            match lens.project(pc) {
+                Some((u, v)) => {
+                    out.push(u - q[0]);
+                    out.push(v - q[1]);
+                }
+                None => {
+                    out.push(1e6);
+                    out.push(1e6);
+                }
+            }
+        }
+    }
+}
+
+/// Initial pose from a homography and K (Zhang's decomposition, orthonormalized by SVD).
+fn pose_from_homography(
+    hm: &Matrix3<f64>,
+    k: &Matrix3<f64>,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let m = k.try_inverse()? * hm;
+    let (m1, m2, m3) = (
+        m.column(0).into_owned(),
+        m.column(1).into_owned(),
+        m.column(2).into_owned(),
+    );
+    let mut lambda = 2.0 / (m1.norm() + m2.norm());
+    if (m3 * lambda).z < 0.0 {
+        lambda = -lambda;
+    }
+    let r1 = m1 * lambda;
+    let r2 = m2 * lambda;
+    let r3 = r1.cross(&r2);
+    let t = m3 * lambda;
+    let approx = Matrix3::from_columns(&[r1, r2, r3]);
+    let svd = approx.svd(true, true);
+    let mut r = svd.u? * svd.v_t?;
+    if r.determinant() < 0.0 {
+        r = -r;
+    }
+    let rot = Rotation3::from_matrix_unchecked(r);
+    Some((rot.scaled_axis(), t))
+}
+
+fn rms(r: &[f64]) -> f64 {
+    if r.is_empty() {
+        return 0.0;
+    }
+    (r.iter().map(|v| v * v).sum::<f64>() / (r.len() / 2).max(1) as f64).sqrt()
+}
+
+/// Calibrates a camera from one or more views of a pattern; the first view's points are floor
+/// coordinates and define the floor homography.
+pub fn calibrate(
+    views: &[PatternView],
+    opts: &CalibOptions,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<Calibration, CalibError> {
+    let first = views
+        .first()
+        .ok_or(CalibError::TooFewPoints { needed: 4, got: 0 })?;
+    for v in views {
+        if v.floor_m.len() != v.pixels_px.len() {
+            return Err(CalibError::Mismatch {
+                floor: v.floor_m.len(),
+                pixels: v.pixels_px.len(),
+            });
+        }
+    }
+    let (w, h) = (opts.width_px, opts.height_px);
+    let f0 = if opts.focal_px.is_finite() && opts.focal_px > 0.0 {
+        opts.focal_px
+    } else {
+        f64::from(w)
+    };
+    let mut theta = vec![
+        f0,
+        f0,
+        f64::from(w) / 2.0 - 0.5,
+        f64::from(h) / 2.0 - 0.5,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    ];
+    let lens = if opts.lens {
+        // Lens fit needs enough points for 7-9 lens parameters plus 6 per view.
+        let needed = 12;
+        if first.floor_m.len() < needed {
+            return Err(CalibError::TooFewPoints {
+                needed,
+                got: first.floor_m.len(),
+            });
+        }
+        let k0 = lens_from(&theta, w, h).intrinsics.matrix();
+        for v in views {
+            let hm = normalized_dlt(&v.floor_m, &v.pixels_px)?;
+            let (rv, t) = pose_from_homography(&hm, &k0).ok_or(CalibError::Degenerate)?;
+            theta.extend_from_slice(&[rv.x, rv.y, rv.z, t.x, t.y, t.z]);
+        }
+        let mut free: Vec<usize> = Vec::new();
+        if opts.fit_focal {
+            free.extend([0, 1]);
+        }
+        free.extend([2, 3, 4, 5]);
+        if opts.tangential {
+            free.extend([6, 7]);
+        }
+        if opts.k3 {
+            free.push(8);
+        }
+        free.extend(N_INTR..theta.len());
+        levenberg_marquardt(
+            &mut theta,
+            &free,
+            views,
+            w,
+            h,
+            opts.max_iterations,
+            progress,
+        );
+        lens_from(&theta, w, h)
+    } else {
+        lens_from(&theta, w, h)
+    };
+    // Floor homography: normalized DLT on the undistorted detections of the floor view.
+    let undistorted: Vec<[f64; 2]> = first
+        .pixels_px
+        .iter()
+        .map(|p| {
+            lens.undistort_px(p[0], p[1])
+                .map(|(u, v)| [u, v])
+                .ok_or(CalibError::Degenerate)
+        })
+        .collect::<Result<_, _>>()?;
+    let hm = normalized_dlt(&first.floor_m, &undistorted)?;
+    let mut camera = Camera::new(lens, hm, None)?;
+    let points: Vec<PointError> = first
+        .floor_m
+        .iter()
+        .zip(&first.pixels_px)
+        .map(|(f, p)| {
+            let reprojected_px = camera
+                .floor_to_pixel(f[0], f[1])
+                .map_or([f64::NAN; 2], |(u, v)| [u, v]);
+            let located_m =
+                pixel_to_floor(&camera, p[0], p[1]).map_or([f64::NAN; 2], |q| [q.x_m, q.y_m]);
+            PointError {
+                floor_m: *f,
+                detected_px: *p,
+                reprojected_px,
+                located_m,
+            }
+        })
+        .collect();
+    let px: Vec<f64> = points.iter().map(PointError::pixel_error_px).collect();
+    let fl: Vec<f64> = points.iter().map(PointError::floor_error_m).collect();
+    let rms_of = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    camera.report = Some(CalibrationReport {
+        points: points.len() as u32,
+        reprojection_rms_px: rms_of(&px),
+        reprojection_max_px: px.iter().copied().fold(0.0, f64::max),
+        floor_rms_m: rms_of(&fl),
+        floor_max_m: fl.iter().copied().fold(0.0, f64::max),
+        lens_corrected: opts.lens,
+    });
+    Ok(Calibration { camera, points })
+}
+
+fn levenberg_marquardt(
+    theta: &mut [f64],
+    free: &[usize],
+    views: &[PatternView],
+    w: u32,
+    h: u32,
+    max_iterations: u32,
+    progress: &mut dyn FnMut(Progress),
+) {
+    let mut r = Vec::new();
+    residuals(theta, views, w, h, &mut r);
+    let mut cost: f64 = r.iter().map(|v| v * v).sum();
+    progress(Progress::Initialized { rms_px: rms(&r) });
+    let m = r.len();
+    let n = free.len();
+    let mut lambda = 1e-3;
+    let mut rp = Vec::new();
+    let mut rm = Vec::new();
+    for iteration in 1..=max_iterations {
+        // Central-difference Jacobian over the free parameters.
+        let mut jac = DMatrix::<f64>::zeros(m, n);
+        for (col, &idx) in free.iter().enumerate() {
+            let step = 1e-6 * theta[idx].abs().max(1e-2);
+            let keep = theta[idx];
+            theta[idx] = keep + step;
+            residuals(theta, views, w, h, &mut rp);
+            theta[idx] = keep - step;
+            residuals(theta, views, w, h, &mut rm);
+            theta[idx] = keep;
+            for row in 0..m {
+                jac[(row, col)] = (rp[row] - rm[row]) / (2.0 * step);
+            }
+        }
+        let rv = DVector::from_column_slice(&r);
+        let jtj = jac.transpose() * &jac;
+        let jtr = jac.transpose() * rv;
+        let mut improved = false;
+        for _ in 0..12 {
+            let mut a = jtj.clone();
+            for d in 0..n {
+                a[(d, d)] += lambda * jtj[(d, d)].max(1e-12);
+            }
+            let Some(chol) = a.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let delta = chol.solve(&(-&jtr));
+            let mut trial = theta.to_vec();
+            for (k, &idx) in free.iter().enumerate() {
+                trial[idx] += delta[k];
+            }
+            residuals(&trial, views, w, h, &mut rp);
+            let c: f64 = rp.iter().map(|v| v * v).sum();
+            if c.is_finite() && c < cost {
+                let rel = (cost - c) / cost.max(1e-300);
+                theta.copy_from_slice(&trial);
+                std::mem::swap(&mut r, &mut rp);
+                cost = c;
+                lambda = (lambda / 10.0).max(1e-12);
+                improved = true;
+                progress(Progress::Iteration {
+                    iteration,
+                    rms_px: rms(&r),
+                });
+                if rel < 1e-12 {
+                    return;
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            return;
+        }
+    }
+}
+
+/// Why a pattern file was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
+pub enum PatternError {
+    /// Not TOML, or a field missing or of the wrong type.
+    #[error("pattern file: {0}")]
+    Syntax(String),
+    /// Values out of range or inconsistent.
+    #[error("pattern file: {0}")]
+    Invalid(&'static str),
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PatternRepr {
+    rows: u32,
+    cols: u32,
+    #[serde(default)]
+    first_m: Option<[f64; 2]>,
+    #[serde(default)]
+    right_m: Option<[f64; 2]>,
+    #[serde(default)]
+    down_m: Option<[f64; 2]>,
+    #[serde(default)]
+    points_m: Option<Vec<[f64; 2]>>,
+    #[serde(default = "default_marker_diameter")]
+    marker_diameter_m: f64,
+}
+
+fn default_marker_diameter() -> f64 {
+    0.05
+}
+
+/// A calibration pattern: `rows x cols` markers on the floor, listed in image order (top row
+/// first, each row left to right as the camera sees it).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pattern {
+    /// Rows as the camera sees them.
+    pub rows: u32,
+    /// Columns.
+    pub cols: u32,
+    /// Floor positions, m, in image order.
+    pub points_m: Vec<[f64; 2]>,
+    /// Marker diameter, m.
+    pub marker_diameter_m: f64,
+}
+
+impl Pattern {
+    /// A grid: `first_m` is the marker the camera sees top-left, `right_m` the floor step to
+    /// its right-hand neighbour in the image, `down_m` to the one below it.
+    pub fn grid(
+        rows: u32,
+        cols: u32,
+        first_m: [f64; 2],
+        right_m: [f64; 2],
+        down_m: [f64; 2],
+    ) -> Pattern {
+        let mut points_m = Vec::with_capacity((rows * cols) as usize);
+        for i in 0..rows {
+            for j in 0..cols {
+                let (fi, fj) = (f64::from(i), f64::from(j));
+                points_m.push([
+                    first_m[0] + fj * right_m[0] + fi * down_m[0],
+                    first_m[1] + fj * right_m[1] + fi * down_m[1],
+                ]);
+            }
+        }
+        Pattern {
+            rows,
+            cols,
+            points_m,
+            marker_diameter_m: 0.05,
+        }
+    }
+
+    /// Parses a pattern file: `rows`, `cols`, then either `first_m`, `right_m`, `down_m` (a
+    /// grid) or `points_m` (every point, image order); `marker_diameter_m` optional. Never panics.
+    pub fn from_toml(text: &str) -> Result<Pattern, PatternError> {
+        let r: PatternRepr =
+            toml::from_str(text).map_err(|e| PatternError::Syntax(e.to_string()))?;
+        if r.rows < 2 || r.cols < 2 || r.rows > 1000 || r.cols > 1000 {
+            return Err(PatternError::Invalid("rows and cols must be 2..=1000"));
+        }
+        if !(r.marker_diameter_m.is_finite() && r.marker_diameter_m > 0.0) {
+            return Err(PatternError::Invalid("marker_diameter_m must be positive"));
+        }
+        let mut p = match (r.points_m, r.first_m, r.right_m, r.down_m) {
+            (Some(points_m), None, None, None) => {
+                if points_m.len() != (r.rows * r.cols) as usize {
+                    return Err(PatternError::Invalid(
+                        "points_m must hold rows * cols points",
+                    ));
+                }
+                Pattern {
+                    rows: r.rows,
+                    cols: r.cols,
+                    points_m,
+                    marker_diameter_m: 0.05,
+                }
+            }
+            (None, Some(f), Some(a), Some(b)) => Pattern::grid(r.rows, r.cols, f, a, b),
+            _ => {
+                return Err(PatternError::Invalid(
+                    "give either points_m or all of first_m, right_m, down_m",
+                ))
+            }
+        };
+        if !p
+            .points_m
+            .iter()
+            .all(|q| q[0].is_finite() && q[1].is_finite() && q[0].abs() < 1e6 && q[1].abs() < 1e6)
+        {
+            return Err(PatternError::Invalid(
+                "coordinates must be finite numbers below 1e6",
+            ));
+        }
+        p.marker_diameter_m = r.marker_diameter_m;
+        Ok(p)
+    }
+
+    /// Puts one frame's detections in the pattern's order: sorted by v into `rows` rows of
+    /// `cols`, each row sorted by u. Needs exactly `rows * cols` detections and a pattern roughly
+    /// aligned with the image axes (rows bowed or tilted by less than half their spacing).
+    pub fn order(&self, blobs: &[Blob]) -> Result<Vec<[f64; 2]>, CalibError> {
+        let expected = self.points_m.len();
+        if blobs.len() != expected {
+            return Err(CalibError::WrongCount {
+                expected,
+                found: blobs.len(),
+            });
+        }
+        let mut pts: Vec<[f64; 2]> = blobs.iter().map(|b| [b.u_px, b.v_px]).collect();
+        if !pts.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
+            return Err(CalibError::NotFinite);
+        }
+        pts.sort_by(|a, b| a[1].total_cmp(&b[1]));
+        for row in pts.chunks_mut(self.cols as usize) {
+            row.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        }
+        Ok(pts)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dlt_recovers_an_exact_homography() {
+        let h = Matrix3::new(500.0, 12.0, 320.0, -8.0, -498.0, 240.0, 0.01, -0.02, 1.0);
+        let floor: Vec<[f64; 2]> = (0..5)
+            .flat_map(|i| (0..4).map(move |j| [f64::from(i) * 0.4, f64::from(j) * 0.3]))
+            .collect();
+        let px: Vec<[f64; 2]> = floor
+            .iter()
+            .map(|p| apply_homography(&h, *p).unwrap_or([0.0; 2]))
+            .collect();
+        let est = normalized_dlt(&floor, &px).expect("dlt");
+        for (f, q) in floor.iter().zip(&px) {
+            let r = apply_homography(&est, *f).expect("finite");
+            assert!((r[0] - q[0]).abs() < 1e-8 && (r[1] - q[1]).abs() < 1e-8);
+        }
+    }
+
+    #[test]
+    fn dlt_refuses_collinear_points() {
+        let floor: Vec<[f64; 2]> = (0..6).map(|i| [f64::from(i), 2.0 * f64::from(i)]).collect();
+        let px = floor.clone();
+        assert_eq!(normalized_dlt(&floor, &px), Err(CalibError::Degenerate));
+        assert!(matches!(
+            normalized_dlt(&floor[..3], &px[..3]),
+            Err(CalibError::TooFewPoints { .. })
+        ));
+        let mut bad = floor.clone();
+        bad[0][0] = f64::NAN;
+        assert_eq!(normalized_dlt(&bad, &px), Err(CalibError::NotFinite));
+    }
+}

@@ -1,0 +1,616 @@
+//! Marker detection by colour segmentation: threshold (HSV exactly as OpenCV's 8-bit
+//! `cvtColor(RGB2HSV)` + `inRange`, or a plain RGB box), 8-connected components, area and
+//! circularity filters, subpixel centroids.
+//!
+//! # Why it is fast
+//! * **One read of the frame, on a grid.** Pixels are classified on a coarse grid of step
+//!   `scan_stride_px` (derived from the smallest accepted marker: every disc of at least
+//!   `min_area_px` contains a grid point), and a component is flood-filled at full resolution only
+//!   from a grid hit. With stride 1 every pixel is classified, which is what OpenCV does.
+//! * **A colour lookup table.** RGB is quantized to 5 bits per channel (32 768 cells, 32 KiB,
+//!   L1/L2 resident). A cell is `OUT` when none of its 512 colours passes the threshold, `IN` when
+//!   all do, `MIXED` otherwise; only `MIXED` cells run the exact per-pixel test, so the mask is
+//!   *exactly* the one the exact test gives (bit-identical to OpenCV's `inRange` on its HSV).
+//!   Cells are classified lazily the first time a frame contains them, so a detector costs
+//!   nothing to build and a steady scene runs on table hits only.
+//! * **No allocation per pixel or per frame** once the scratch buffers (visited bitmap, fill
+//!   stack, pixel list) have grown to the scene.
+
+use super::frame::Frame;
+
+/// Exact HSV thresholds in OpenCV's 8-bit units: hue in 2° steps (0..=179, so 300° is 150),
+/// saturation and value 0..=255. `hue_min_cv > hue_max_cv` wraps through red (e.g. 170..=10).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HsvRange {
+    /// Lowest hue, 2° units.
+    pub hue_min_cv: u8,
+    /// Highest hue, 2° units.
+    pub hue_max_cv: u8,
+    /// Lowest saturation.
+    pub sat_min: u8,
+    /// Highest saturation.
+    pub sat_max: u8,
+    /// Lowest value.
+    pub val_min: u8,
+    /// Highest value.
+    pub val_max: u8,
+}
+
+impl HsvRange {
+    /// Hue `centre_deg` ± `half_width_deg`, saturation >= `sat_min`, value >= `val_min`.
+    pub fn around_hue_deg(centre_deg: f64, half_width_deg: f64, sat_min: u8, val_min: u8) -> Self {
+        let to_cv = |deg: f64| ((deg.rem_euclid(360.0) / 2.0).round() as i64).rem_euclid(180) as u8;
+        HsvRange {
+            hue_min_cv: to_cv(centre_deg - half_width_deg),
+            hue_max_cv: to_cv(centre_deg + half_width_deg),
+            sat_min,
+            sat_max: 255,
+            val_min,
+            val_max: 255,
+        }
+    }
+
+    /// The paper's markers: pink, hue about 300°.
+    pub fn pink() -> Self {
+        HsvRange::around_hue_deg(300.0, 24.0, 90, 70)
+    }
+
+    /// Whether an OpenCV-HSV triple is inside.
+    pub fn contains_hsv(&self, h: u8, s: u8, v: u8) -> bool {
+        let hue_ok = if self.hue_min_cv <= self.hue_max_cv {
+            (self.hue_min_cv..=self.hue_max_cv).contains(&h)
+        } else {
+            h >= self.hue_min_cv || h <= self.hue_max_cv
+        };
+        hue_ok
+            && (self.sat_min..=self.sat_max).contains(&s)
+            && (self.val_min..=self.val_max).contains(&v)
+    }
+}
+
+/// The fast RGB rule of the paper's weak-machine mode: each channel in a range, and the
+/// chroma (max - min channel) at least `chroma_min`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RgbBox {
+    /// Red range.
+    pub r: (u8, u8),
+    /// Green range.
+    pub g: (u8, u8),
+    /// Blue range.
+    pub b: (u8, u8),
+    /// Least max - min channel.
+    pub chroma_min: u8,
+}
+
+impl RgbBox {
+    /// Pink: strong red and blue, weak green.
+    pub fn pink() -> Self {
+        RgbBox {
+            r: (110, 255),
+            g: (0, 170),
+            b: (90, 255),
+            chroma_min: 60,
+        }
+    }
+
+    fn contains(&self, r: u8, g: u8, b: u8) -> bool {
+        let mx = r.max(g).max(b);
+        let mn = r.min(g).min(b);
+        (self.r.0..=self.r.1).contains(&r)
+            && (self.g.0..=self.g.1).contains(&g)
+            && (self.b.0..=self.b.1).contains(&b)
+            && mx - mn >= self.chroma_min
+    }
+}
+
+/// Which colour test segments the frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ColorModel {
+    /// HSV thresholds (OpenCV semantics).
+    Hsv(HsvRange),
+    /// RGB box (the paper's fast mode).
+    Rgb(RgbBox),
+}
+
+impl ColorModel {
+    /// The exact per-pixel test.
+    #[inline]
+    pub fn contains(&self, r: u8, g: u8, b: u8) -> bool {
+        match self {
+            ColorModel::Hsv(range) => {
+                let (h, s, v) = rgb_to_hsv_cv(r, g, b);
+                range.contains_hsv(h, s, v)
+            }
+            ColorModel::Rgb(rule) => rule.contains(r, g, b),
+        }
+    }
+}
+
+const HSV_SHIFT: u32 = 12;
+
+const fn div_tables() -> ([i32; 256], [i32; 256]) {
+    // OpenCV's sdiv_table and hdiv_table180: saturate_cast<int>((255 << 12) / i) and
+    // ((180 << 12) / (6 i)), rounded to nearest (no entry is exactly half-way).
+    let mut s = [0i32; 256];
+    let mut h = [0i32; 256];
+    let mut i = 1;
+    while i < 256 {
+        let num_s = 255i64 << HSV_SHIFT;
+        s[i] = ((2 * num_s + i as i64) / (2 * i as i64)) as i32;
+        let num_h = 180i64 << HSV_SHIFT;
+        let den_h = 6 * i as i64;
+        h[i] = ((2 * num_h + den_h) / (2 * den_h)) as i32;
+        i += 1;
+    }
+    (s, h)
+}
+
+const DIV_TABLES: ([i32; 256], [i32; 256]) = div_tables();
+
+/// RGB to HSV exactly as OpenCV's 8-bit `cvtColor(..., COLOR_RGB2HSV)` computes it
+/// (H in 0..180, S and V in 0..=255).
+#[inline]
+pub fn rgb_to_hsv_cv(r: u8, g: u8, b: u8) -> (u8, u8, u8) {
+    let (r, g, b) = (i32::from(r), i32::from(g), i32::from(b));
+    let v = r.max(g).max(b);
+    let vmin = r.min(g).min(b);
+    let diff = v - vmin;
+    let round = 1 << (HSV_SHIFT - 1);
+    let s = (diff * DIV_TABLES.0[v as usize] + round) >> HSV_SHIFT;
+    let h0 = if v == r {
+        g - b
+    } else if v == g {
+        b - r + 2 * diff
+    } else {
+        r - g + 4 * diff
+    };
+    let mut h = (h0 * DIV_TABLES.1[diff as usize] + round) >> HSV_SHIFT;
+    if h < 0 {
+        h += 180;
+    }
+    (h as u8, s as u8, v as u8)
+}
+
+/// How a marker's centre is estimated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CentroidMode {
+    /// Mean of the thresholded pixels' centres (what OpenCV's moments of the mask give).
+    Binary,
+    /// Coverage-weighted: each pixel of the component and of the ring around it is weighted by
+    /// how much of it the marker covers, estimated from its chroma between the background's and
+    /// the marker interior's. Removes the threshold's quantization of the edge.
+    Coverage,
+}
+
+/// Detector settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectorConfig {
+    /// Colour test.
+    pub color: ColorModel,
+    /// Smallest accepted component, px.
+    pub min_area_px: u32,
+    /// Largest accepted component, px.
+    pub max_area_px: u32,
+    /// Least circularity (1 for a filled disc; see [`Blob::circularity`]).
+    pub min_circularity: f64,
+    /// Centroid estimator.
+    pub centroid: CentroidMode,
+    /// Grid step of the first scan, px; 0 derives it from `min_area_px`.
+    pub scan_stride_px: u32,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        DetectorConfig {
+            color: ColorModel::Hsv(HsvRange::pink()),
+            min_area_px: 12,
+            max_area_px: 200_000,
+            min_circularity: 0.6,
+            centroid: CentroidMode::Coverage,
+            scan_stride_px: 0,
+        }
+    }
+}
+
+impl DetectorConfig {
+    /// The scan stride in use: the largest step such that a disc of `min_area_px` always
+    /// contains a grid point (side s fits in the disc when s * sqrt(2) <= diameter), with a 10 %
+    /// margin for ragged edges.
+    pub fn effective_stride_px(&self) -> u32 {
+        if self.scan_stride_px > 0 {
+            return self.scan_stride_px;
+        }
+        let d = (4.0 * f64::from(self.min_area_px) / std::f64::consts::PI).sqrt();
+        ((0.9 * d / std::f64::consts::SQRT_2).floor() as u32).clamp(1, 64)
+    }
+}
+
+/// One detected marker.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Blob {
+    /// Centroid, u, px (origin at the centre of the top-left pixel).
+    pub u_px: f64,
+    /// Centroid, v, px.
+    pub v_px: f64,
+    /// Thresholded pixels.
+    pub area_px: u32,
+    /// `sqrt(λmin/λmax) * min(c, 1/c)` with `c = area / (4π sqrt(det Σ))`, Σ the pixels'
+    /// covariance: 1 for a filled disc, lower for ellipses, rings and ragged shapes.
+    pub circularity: f64,
+    /// Bounding box, inclusive: x0, y0, x1, y1, px.
+    pub bbox_px: [u32; 4],
+}
+
+const OUT: u8 = 0;
+const IN: u8 = 1;
+const MIXED: u8 = 2;
+const UNKNOWN: u8 = 3;
+
+/// A reusable detector (holds the colour table and scratch buffers).
+#[derive(Debug, Clone)]
+pub struct Detector {
+    config: DetectorConfig,
+    lut: Vec<u8>,
+    visited: Vec<u64>,
+    stack: Vec<u32>,
+    pixels: Vec<u32>,
+    local: Vec<u8>,
+    blobs: Vec<Blob>,
+}
+
+#[inline]
+fn cell_index(r: u8, g: u8, b: u8) -> usize {
+    (usize::from(r >> 3) << 10) | (usize::from(g >> 3) << 5) | usize::from(b >> 3)
+}
+
+impl Detector {
+    /// A detector for `config`.
+    pub fn new(config: DetectorConfig) -> Detector {
+        Detector {
+            config,
+            lut: vec![UNKNOWN; 1 << 15],
+            visited: Vec::new(),
+            stack: Vec::new(),
+            pixels: Vec::new(),
+            local: Vec::new(),
+            blobs: Vec::new(),
+        }
+    }
+
+    /// Its settings.
+    pub fn config(&self) -> &DetectorConfig {
+        &self.config
+    }
+
+    /// Classifies every colour cell now (otherwise done lazily, as frames show them).
+    pub fn warm_all(&mut self) {
+        for cell in 0..self.lut.len() {
+            if self.lut[cell] == UNKNOWN {
+                self.lut[cell] = classify_cell(&self.config.color, cell);
+            }
+        }
+    }
+
+    #[inline]
+    fn is_in(&mut self, r: u8, g: u8, b: u8) -> bool {
+        let cell = cell_index(r, g, b);
+        match self.lut[cell] {
+            OUT => false,
+            IN => true,
+            MIXED => self.config.color.contains(r, g, b),
+            _ => {
+                let c = classify_cell(&self.config.color, cell);
+                self.lut[cell] = c;
+                c == IN || (c == MIXED && self.config.color.contains(r, g, b))
+            }
+        }
+    }
+
+    /// Detects the markers in `frame`.
+    pub fn detect(&mut self, frame: &Frame) -> &[Blob] {
+        self.blobs.clear();
+        let w = frame.width_px() as usize;
+        let h = frame.height_px() as usize;
+        let words = (w * h).div_ceil(64);
+        self.visited.clear();
+        self.visited.resize(words, 0);
+        let rgb = frame.rgb();
+        let s = self.config.effective_stride_px() as usize;
+        let mut y = 0;
+        while y < h {
+            let row = &rgb[3 * y * w..3 * (y + 1) * w];
+            let mut x = 0;
+            while x < w {
+                let i = 3 * x;
+                let (r, g, b) = (row[i], row[i + 1], row[i + 2]);
+                // Hot path: one table load, nearly always OUT.
+                if self.lut[cell_index(r, g, b)] != OUT {
+                    let p = y * w + x;
+                    if self.visited[p >> 6] & (1 << (p & 63)) == 0 && self.is_in(r, g, b) {
+                        self.fill(rgb, w, h, p);
+                    }
+                }
+                x += s;
+            }
+            y += s;
+        }
+        &self.blobs
+    }
+
+    /// Flood-fills the 8-connected component containing pixel `seed` and records it if it
+    /// passes the filters.
+    fn fill(&mut self, rgb: &[u8], w: usize, h: usize, seed: usize) {
+        self.stack.clear();
+        self.pixels.clear();
+        self.visited[seed >> 6] |= 1 << (seed & 63);
+        self.stack.push(seed as u32);
+        let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) =
+            (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0usize, 0usize);
+        let keep_pixels = self.config.centroid == CentroidMode::Coverage;
+        while let Some(p) = self.stack.pop() {
+            let p = p as usize;
+            let (x, y) = (p % w, p / w);
+            n += 1;
+            let (xu, yu) = (x as u64, y as u64);
+            sx += xu;
+            sy += yu;
+            sxx += xu * xu;
+            syy += yu * yu;
+            sxy += xu * yu;
+            x0 = x0.min(x);
+            y0 = y0.min(y);
+            x1 = x1.max(x);
+            y1 = y1.max(y);
+            if keep_pixels {
+                self.pixels.push(p as u32);
+            }
+            let ya = y.saturating_sub(1);
+            let yb = (y + 1).min(h - 1);
+            let xa = x.saturating_sub(1);
+            let xb = (x + 1).min(w - 1);
+            for ny in ya..=yb {
+                for nx in xa..=xb {
+                    let q = ny * w + nx;
+                    if self.visited[q >> 6] & (1 << (q & 63)) != 0 {
+                        continue;
+                    }
+                    let i = 3 * q;
+                    if self.is_in(rgb[i], rgb[i + 1], rgb[i + 2]) {
+                        self.visited[q >> 6] |= 1 << (q & 63);
+                        self.stack.push(q as u32);
+                    }
+                }
+            }
+        }
+        let c = &self.config;
+        if n < u64::from(c.min_area_px) || n > u64::from(c.max_area_px) {
+            return;
+        }
+        let nf = n as f64;
+        let mx = sx as f64 / nf;
+        let my = sy as f64 / nf;
+        let cxx = sxx as f64 / nf - mx * mx;
+        let cyy = syy as f64 / nf - my * my;
+        let cxy = sxy as f64 / nf - mx * my;
+        let circularity = circularity(nf, cxx, cyy, cxy);
+        if circularity < c.min_circularity {
+            return;
+        }
+        let bbox = [x0, y0, x1, y1];
+        let (u, v) = match c.centroid {
+            CentroidMode::Binary => (mx, my),
+            CentroidMode::Coverage => self.coverage_centroid(rgb, w, h, bbox).unwrap_or((mx, my)),
+        };
+        self.blobs.push(Blob {
+            u_px: u,
+            v_px: v,
+            area_px: n.min(u64::from(u32::MAX)) as u32,
+            circularity,
+            bbox_px: [x0 as u32, y0 as u32, x1 as u32, y1 as u32],
+        });
+    }
+
+    /// Coverage-weighted centroid over the component (`self.pixels`) and its 8-neighbour ring.
+    fn coverage_centroid(
+        &mut self,
+        rgb: &[u8],
+        w: usize,
+        h: usize,
+        bbox: [usize; 4],
+    ) -> Option<(f64, f64)> {
+        let chroma = |p: usize| {
+            let i = 3 * p;
+            let (r, g, b) = (rgb[i], rgb[i + 1], rgb[i + 2]);
+            f64::from(r.max(g).max(b) - r.min(g).min(b))
+        };
+        // Local window: bbox grown by 2 (ring at distance 1, background frame at distance 2).
+        let lx0 = bbox[0].saturating_sub(2);
+        let ly0 = bbox[1].saturating_sub(2);
+        let lx1 = (bbox[2] + 2).min(w - 1);
+        let ly1 = (bbox[3] + 2).min(h - 1);
+        let lw = lx1 - lx0 + 1;
+        let lh = ly1 - ly0 + 1;
+        self.local.clear();
+        self.local.resize(lw * lh, 0);
+        for &p in &self.pixels {
+            let p = p as usize;
+            let (x, y) = (p % w, p / w);
+            self.local[(y - ly0) * lw + (x - lx0)] = 1;
+        }
+        // Mark the ring (2) and find interior pixels' chroma.
+        let mut fg_sum = 0.0;
+        let mut fg_n = 0.0;
+        let mut fg_max: f64 = 0.0;
+        for ly in 0..lh {
+            for lx in 0..lw {
+                let here = self.local[ly * lw + lx];
+                let mut member_nb = 0;
+                let mut all_nb = 0;
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        if dx == 0 && dy == 0 {
+                            continue;
+                        }
+                        let (qx, qy) = (lx as i64 + dx, ly as i64 + dy);
+                        if qx < 0 || qy < 0 || qx >= lw as i64 || qy >= lh as i64 {
+                            continue;
+                        }
+                        all_nb += 1;
+                        if self.local[qy as usize * lw + qx as usize] == 1 {
+                            member_nb += 1;
+                        }
+                    }
+                }
+                let p = (ly0 + ly) * w + lx0 + lx;
+                if here == 1 {
+                    let c = chroma(p);
+                    fg_max = fg_max.max(c);
+                    if member_nb == all_nb && all_nb == 8 {
+                        fg_sum += c;
+                        fg_n += 1.0;
+                    }
+                } else if member_nb > 0 {
+                    self.local[ly * lw + lx] = 2;
+                }
+            }
+        }
+        let c_fg = if fg_n > 0.0 { fg_sum / fg_n } else { fg_max };
+        // Background: pixels of the window that are neither component nor ring.
+        let mut bg_sum = 0.0;
+        let mut bg_n = 0.0;
+        for ly in 0..lh {
+            for lx in 0..lw {
+                if self.local[ly * lw + lx] == 0 {
+                    bg_sum += chroma((ly0 + ly) * w + lx0 + lx);
+                    bg_n += 1.0;
+                }
+            }
+        }
+        let c_bg = if bg_n > 0.0 { bg_sum / bg_n } else { 0.0 };
+        let span = c_fg - c_bg;
+        if !(span > 1.0) {
+            return None;
+        }
+        let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
+        for ly in 0..lh {
+            for lx in 0..lw {
+                if self.local[ly * lw + lx] == 0 {
+                    continue;
+                }
+                let (x, y) = (lx0 + lx, ly0 + ly);
+                let wgt = ((chroma(y * w + x) - c_bg) / span).clamp(0.0, 1.0);
+                sw += wgt;
+                su += wgt * x as f64;
+                sv += wgt * y as f64;
+            }
+        }
+        (sw > 0.0).then(|| (su / sw, sv / sw))
+    }
+}
+
+fn circularity(n: f64, cxx: f64, cyy: f64, cxy: f64) -> f64 {
+    let tr = cxx + cyy;
+    let det = cxx * cyy - cxy * cxy;
+    if n < 3.0 || det <= 0.0 || tr <= 0.0 {
+        // One pixel, or a line: a disc of area <= 2 is indistinguishable from a speck.
+        return if n <= 2.0 { 1.0 } else { 0.0 };
+    }
+    let disc = (tr * tr / 4.0 - det).max(0.0).sqrt();
+    let l1 = tr / 2.0 + disc;
+    let l2 = tr / 2.0 - disc;
+    let roundness = (l2.max(0.0) / l1).sqrt();
+    let compact = n / (4.0 * std::f64::consts::PI * det.sqrt());
+    roundness * compact.min(1.0 / compact)
+}
+
+/// Classifies a colour cell by testing its 512 colours.
+fn classify_cell(color: &ColorModel, cell: usize) -> u8 {
+    let r0 = ((cell >> 10) & 31) as u8 * 8;
+    let g0 = ((cell >> 5) & 31) as u8 * 8;
+    let b0 = (cell & 31) as u8 * 8;
+    let mut any_in = false;
+    let mut any_out = false;
+    for dr in 0..8u8 {
+        for dg in 0..8u8 {
+            for db in 0..8u8 {
+                if color.contains(r0 + dr, g0 + dg, b0 + db) {
+                    any_in = true;
+                } else {
+                    any_out = true;
+                }
+                if any_in && any_out {
+                    return MIXED;
+                }
+            }
+        }
+    }
+    if any_in {
+        IN
+    } else {
+        OUT
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hsv_matches_known_opencv_values() {
+        // Values from cv2.cvtColor(np.uint8([[[r, g, b]]]), cv2.COLOR_RGB2HSV).
+        assert_eq!(rgb_to_hsv_cv(255, 0, 0), (0, 255, 255));
+        assert_eq!(rgb_to_hsv_cv(0, 255, 0), (60, 255, 255));
+        assert_eq!(rgb_to_hsv_cv(0, 0, 255), (120, 255, 255));
+        assert_eq!(rgb_to_hsv_cv(255, 0, 255), (150, 255, 255));
+        assert_eq!(rgb_to_hsv_cv(0, 0, 0), (0, 0, 0));
+        assert_eq!(rgb_to_hsv_cv(128, 128, 128), (0, 0, 128));
+    }
+
+    #[test]
+    fn lut_mask_equals_exact_mask() {
+        let mut d = Detector::new(DetectorConfig::default());
+        for r in (0..=255u8).step_by(3) {
+            for g in (0..=255u8).step_by(5) {
+                for b in (0..=255u8).step_by(3) {
+                    assert_eq!(
+                        d.is_in(r, g, b),
+                        d.config.color.contains(r, g, b),
+                        "{r} {g} {b}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn circularity_of_shapes() {
+        // A filled disc of radius 10 px.
+        let mut pts = Vec::new();
+        for y in -10i32..=10 {
+            for x in -10i32..=10 {
+                if x * x + y * y <= 100 {
+                    pts.push((f64::from(x), f64::from(y)));
+                }
+            }
+        }
+        let stats = |p: &[(f64, f64)]| {
+            let n = p.len() as f64;
+            let mx = p.iter().map(|q| q.0).sum::<f64>() / n;
+            let my = p.iter().map(|q| q.1).sum::<f64>() / n;
+            let cxx = p.iter().map(|q| (q.0 - mx).powi(2)).sum::<f64>() / n;
+            let cyy = p.iter().map(|q| (q.1 - my).powi(2)).sum::<f64>() / n;
+            let cxy = p.iter().map(|q| (q.0 - mx) * (q.1 - my)).sum::<f64>() / n;
+            circularity(n, cxx, cyy, cxy)
+        };
+        assert!(stats(&pts) > 0.95, "{}", stats(&pts));
+        let line: Vec<_> = (0..40).map(|i| (f64::from(i), 0.0)).collect();
+        assert!(stats(&line) < 0.1);
+        let ring: Vec<_> = pts
+            .iter()
+            .copied()
+            .filter(|q| q.0 * q.0 + q.1 * q.1 >= 49.0)
+            .collect();
+        assert!(stats(&ring) < 0.6, "{}", stats(&ring));
+    }
+}

@@ -1,0 +1,462 @@
+//! The paper's accuracy evaluation (section 7.1) and its calibration-placement test (Table 1),
+//! run in simulation with the real pipeline: synthetic frames -> detector -> calibration ->
+//! undistortion -> eq. 6.
+//!
+//! Setup (paper 7.1): one camera 4 m above the floor, 5 cm markers, the measuring points at the
+//! crossings of a 40 cm grid drawn over the whole field of view, 30 consecutive frames per point,
+//! the mode of the 30 measurements taken as the measured value, mean and standard deviation
+//! reported too. In simulation all grid points carry a marker at once (they are ~50 px apart, so
+//! they cannot disturb each other's detection), which gives the same 30 samples per point.
+//! The calibration pattern is laid and detected first, exactly as a user would: a separate grid
+//! of markers, offset from the measuring points so that no measured point was a calibration point.
+
+use super::calib::{calibrate, CalibError, CalibOptions, Pattern, PatternView, Progress};
+use super::camera::{CalibrationReport, Camera, Lens};
+use super::detect::{Blob, Detector, DetectorConfig};
+use super::floor::pixel_to_floor;
+use super::synthetic::{webcam_lens, Marker, Renderer, Rig};
+use crate::sim::rng::Rng;
+use nalgebra::Vector3;
+use serde::Serialize;
+
+/// Where the calibration pattern is laid (paper Table 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Placement {
+    /// A 5 x 5 grid, 20 cm spacing, under the image centre.
+    Centred,
+    /// A grid of 40 cm spacing over the whole field of view.
+    Scattered,
+}
+
+/// The simulated experiment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setup {
+    /// The true lens of the simulated camera.
+    pub lens: Lens,
+    /// Camera height, m.
+    pub camera_height_m: f64,
+    /// Camera yaw and tilts, rad (a ceiling mount is never perfectly level).
+    pub yaw_tilt_rad: [f64; 3],
+    /// Marker diameter, m.
+    pub marker_diameter_m: f64,
+    /// Measuring grid spacing, m.
+    pub grid_spacing_m: f64,
+    /// Frames per measuring point.
+    pub samples: u32,
+    /// Frames averaged per calibration.
+    pub calibration_frames: u32,
+    /// Calibration pattern placement.
+    pub placement: Placement,
+    /// Correct lens distortion (false: the paper's homography-only model).
+    pub lens_correction: bool,
+    /// Noise seed.
+    pub seed: u64,
+}
+
+impl Default for Setup {
+    fn default() -> Self {
+        Setup {
+            lens: webcam_lens(),
+            camera_height_m: 4.0,
+            yaw_tilt_rad: [
+                0.8f64.to_radians(),
+                0.6f64.to_radians(),
+                -0.4f64.to_radians(),
+            ],
+            marker_diameter_m: 0.05,
+            grid_spacing_m: 0.4,
+            samples: 30,
+            calibration_frames: 10,
+            placement: Placement::Scattered,
+            lens_correction: true,
+            seed: 1,
+        }
+    }
+}
+
+/// Results at one measuring point. Positions in m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PointResult {
+    /// True position.
+    pub truth_m: [f64; 2],
+    /// Mode of the samples (per coordinate, at 1 mm resolution).
+    pub mode_m: [f64; 2],
+    /// Mean of the samples.
+    pub mean_m: [f64; 2],
+    /// Standard deviation of the samples, per coordinate.
+    pub std_m: [f64; 2],
+    /// Distance from the mode to the truth (the paper's accuracy error).
+    pub error_m: f64,
+    /// Distance from the mean to the truth.
+    pub error_mean_m: f64,
+    /// Frames in which the marker was found.
+    pub found: u32,
+}
+
+/// Overall figures of an accuracy run (m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Summary {
+    /// Largest per-point error.
+    pub max_m: f64,
+    /// Mean per-point error.
+    pub mean_m: f64,
+    /// Standard deviation of the per-point errors.
+    pub std_m: f64,
+    /// Mean of the per-point sample standard deviations (x and y): the paper's "std".
+    pub sample_std_m: f64,
+    /// Smallest per-point error.
+    pub min_m: f64,
+}
+
+/// A complete accuracy run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AccuracyResult {
+    /// Pattern placement used for calibration.
+    pub placement: Placement,
+    /// Whether lens distortion was corrected.
+    pub lens_correction: bool,
+    /// Measuring points.
+    pub points: Vec<PointResult>,
+    /// Overall figures.
+    pub summary: Summary,
+    /// Marker-frames with no detection.
+    pub missed: u32,
+    /// The calibration's own report.
+    #[serde(skip)]
+    pub calibration: Option<CalibrationReport>,
+    /// The camera calibrated in the run.
+    #[serde(skip)]
+    pub camera: Option<Camera>,
+}
+
+/// Why an evaluation failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EvalError {
+    /// Calibration failed.
+    #[error("calibration: {0}")]
+    Calib(#[from] CalibError),
+    /// No calibration frame showed the whole pattern.
+    #[error("no calibration frame showed all {expected} pattern markers")]
+    PatternNotSeen {
+        /// Pattern markers.
+        expected: usize,
+    },
+    /// A frame could not be made.
+    #[error("rendering: {0}")]
+    Frame(#[from] super::frame::FrameError),
+    /// No measuring point is in view.
+    #[error("no measuring point in view")]
+    NoPoints,
+}
+
+/// What an evaluation reports while it runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum EvalProgress {
+    /// Calibration frames detected.
+    Calibrating {
+        /// Frames done.
+        frame: u32,
+        /// Frames in all.
+        of: u32,
+    },
+    /// A calibration fit step.
+    Fit(Progress),
+    /// Measuring frames.
+    Measuring {
+        /// Frames done.
+        frame: u32,
+        /// Frames in all.
+        of: u32,
+    },
+}
+
+impl Setup {
+    /// The simulated camera's pose and renderer.
+    pub fn renderer(&self) -> Renderer {
+        let [yaw, tu, tv] = self.yaw_tilt_rad;
+        Renderer::lab(Rig::ceiling(
+            self.lens,
+            [0.0, 0.0, self.camera_height_m],
+            yaw,
+            tu,
+            tv,
+        ))
+    }
+
+    /// Detector settings for this image scale: markers down to a third of the expected area.
+    pub fn detector_config(&self) -> DetectorConfig {
+        let d_px = self.marker_diameter_m / self.camera_height_m * self.lens.intrinsics.fx_px;
+        let area = std::f64::consts::PI * d_px * d_px / 4.0;
+        DetectorConfig {
+            min_area_px: ((area / 3.0).floor() as u32).max(4),
+            ..DetectorConfig::default()
+        }
+    }
+
+    fn visible(&self, rig: &Rig, x: f64, y: f64) -> bool {
+        let margin =
+            self.marker_diameter_m / self.camera_height_m * self.lens.intrinsics.fx_px + 4.0;
+        rig.world_to_pixel(Vector3::new(x, y, 0.0))
+            .is_some_and(|(u, v)| {
+                u >= margin
+                    && v >= margin
+                    && u <= f64::from(self.lens.width_px) - 1.0 - margin
+                    && v <= f64::from(self.lens.height_px) - 1.0 - margin
+            })
+    }
+
+    /// The measuring points: the 40 cm grid's crossings (one at the camera's foot) in view.
+    pub fn measuring_points(&self) -> Vec<[f64; 2]> {
+        let rig = self.renderer().rig;
+        let s = self.grid_spacing_m;
+        let mut pts = Vec::new();
+        for j in -40i32..=40 {
+            for i in -40i32..=40 {
+                let (x, y) = (f64::from(i) * s, f64::from(j) * s);
+                if self.visible(&rig, x, y) {
+                    pts.push([x, y]);
+                }
+            }
+        }
+        pts
+    }
+
+    /// The calibration pattern for the placement.
+    pub fn pattern(&self) -> Pattern {
+        let rig = self.renderer().rig;
+        match self.placement {
+            Placement::Centred => {
+                let s = 0.2;
+                let mut p =
+                    Pattern::grid(5, 5, [-2.0 * s + 0.1, 2.0 * s + 0.1], [s, 0.0], [0.0, -s]);
+                p.marker_diameter_m = self.marker_diameter_m;
+                p
+            }
+            Placement::Scattered => {
+                // The largest rectangle of the offset grid (x, y = 0.2 + 0.4 k) fully in view.
+                let s = self.grid_spacing_m;
+                let mut best = (0, 0);
+                for a in 1..20i32 {
+                    for b in 1..20i32 {
+                        let all = (-a..a).all(|i| {
+                            let x = (f64::from(i) + 0.5) * s;
+                            (-b..b).all(|k| self.visible(&rig, x, (f64::from(k) + 0.5) * s))
+                        });
+                        if all && a * b > best.0 * best.1 {
+                            best = (a, b);
+                        }
+                    }
+                }
+                let (a, b) = (best.0.max(1), best.1.max(1));
+                let first = [(f64::from(-a) + 0.5) * s, (f64::from(b - 1) + 0.5) * s];
+                let mut p =
+                    Pattern::grid((2 * b) as u32, (2 * a) as u32, first, [s, 0.0], [0.0, -s]);
+                p.marker_diameter_m = self.marker_diameter_m;
+                p
+            }
+        }
+    }
+}
+
+/// Mode at 1 mm resolution; ties go to the value nearest the mean.
+fn mode_1mm(samples: &[f64]) -> f64 {
+    let mut mm: Vec<i64> = samples
+        .iter()
+        .map(|v| (v * 1000.0).round() as i64)
+        .collect();
+    mm.sort_unstable();
+    let mean = samples.iter().sum::<f64>() / samples.len().max(1) as f64;
+    let (mut best, mut best_n) = (mm.first().copied().unwrap_or(0), 0usize);
+    let mut i = 0;
+    while i < mm.len() {
+        let mut j = i;
+        while j < mm.len() && mm[j] == mm[i] {
+            j += 1;
+        }
+        let n = j - i;
+        let closer = ((mm[i] as f64 / 1000.0) - mean).abs() < ((best as f64 / 1000.0) - mean).abs();
+        if n > best_n || (n == best_n && closer) {
+            best = mm[i];
+            best_n = n;
+        }
+        i = j;
+    }
+    best as f64 / 1000.0
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
+    (m, var.sqrt())
+}
+
+/// Calibrates the simulated camera as a user would: lays the pattern, averages the detected
+/// centroids over the calibration frames, fits.
+pub fn calibrate_in_simulation(
+    setup: &Setup,
+    rng: &mut Rng,
+    progress: &mut dyn FnMut(EvalProgress),
+) -> Result<super::calib::Calibration, EvalError> {
+    let renderer = setup.renderer();
+    let pattern = setup.pattern();
+    let markers: Vec<Marker> = pattern
+        .points_m
+        .iter()
+        .enumerate()
+        .map(|(k, p)| Marker::pink(k as u32, p[0], p[1], 0.0, setup.marker_diameter_m))
+        .collect();
+    let clean = renderer.render_clean(&markers);
+    let mut detector = Detector::new(setup.detector_config());
+    let n = pattern.points_m.len();
+    let mut sum = vec![[0.0f64; 2]; n];
+    let mut frames_ok = 0u32;
+    for f in 0..setup.calibration_frames.max(1) {
+        let frame = renderer.expose(&clean, rng)?;
+        let blobs = detector.detect(&frame);
+        if let Ok(ordered) = pattern.order(blobs) {
+            for (s, p) in sum.iter_mut().zip(&ordered) {
+                s[0] += p[0];
+                s[1] += p[1];
+            }
+            frames_ok += 1;
+        }
+        progress(EvalProgress::Calibrating {
+            frame: f + 1,
+            of: setup.calibration_frames.max(1),
+        });
+    }
+    if frames_ok == 0 {
+        return Err(EvalError::PatternNotSeen { expected: n });
+    }
+    let pixels_px: Vec<[f64; 2]> = sum
+        .iter()
+        .map(|s| [s[0] / f64::from(frames_ok), s[1] / f64::from(frames_ok)])
+        .collect();
+    let mut opts = CalibOptions::new(setup.lens.width_px, setup.lens.height_px);
+    opts.lens = setup.lens_correction;
+    let view = PatternView {
+        floor_m: pattern.points_m.clone(),
+        pixels_px,
+    };
+    Ok(calibrate(&[view], &opts, &mut |p| {
+        progress(EvalProgress::Fit(p))
+    })?)
+}
+
+/// Runs the section 7.1 experiment.
+pub fn run_accuracy(
+    setup: &Setup,
+    progress: &mut dyn FnMut(EvalProgress),
+) -> Result<AccuracyResult, EvalError> {
+    let mut rng = Rng::new(setup.seed);
+    let calibration = calibrate_in_simulation(setup, &mut rng, progress)?;
+    let camera = calibration.camera;
+    let renderer = setup.renderer();
+    let truth = setup.measuring_points();
+    if truth.is_empty() {
+        return Err(EvalError::NoPoints);
+    }
+    let markers: Vec<Marker> = truth
+        .iter()
+        .enumerate()
+        .map(|(k, p)| Marker::pink(k as u32, p[0], p[1], 0.0, setup.marker_diameter_m))
+        .collect();
+    // Where each marker should appear (true camera), to match detections to points.
+    let expected_px: Vec<(f64, f64)> = truth
+        .iter()
+        .map(|p| {
+            renderer
+                .rig
+                .world_to_pixel(Vector3::new(p[0], p[1], 0.0))
+                .unwrap_or((f64::NAN, f64::NAN))
+        })
+        .collect();
+    let clean = renderer.render_clean(&markers);
+    let mut detector = Detector::new(setup.detector_config());
+    let mut samples: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); truth.len()];
+    let gate_px = 0.5 * setup.grid_spacing_m / setup.camera_height_m * setup.lens.intrinsics.fx_px;
+    let mut missed = 0u32;
+    let frames = setup.samples.max(1);
+    for f in 0..frames {
+        let frame = renderer.expose(&clean, &mut rng)?;
+        let blobs: Vec<Blob> = detector.detect(&frame).to_vec();
+        for (k, e) in expected_px.iter().enumerate() {
+            let nearest = blobs
+                .iter()
+                .map(|b| ((b.u_px - e.0).hypot(b.v_px - e.1), b))
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            match nearest {
+                Some((d, b)) if d < gate_px => match pixel_to_floor(&camera, b.u_px, b.v_px) {
+                    Ok(q) => {
+                        samples[k].0.push(q.x_m);
+                        samples[k].1.push(q.y_m);
+                    }
+                    Err(_) => missed += 1,
+                },
+                _ => missed += 1,
+            }
+        }
+        progress(EvalProgress::Measuring {
+            frame: f + 1,
+            of: frames,
+        });
+    }
+    let mut points = Vec::new();
+    for (t, (xs, ys)) in truth.iter().zip(&samples) {
+        if xs.is_empty() {
+            continue;
+        }
+        let mode_m = [mode_1mm(xs), mode_1mm(ys)];
+        let (mx, sx) = mean_std(xs);
+        let (my, sy) = mean_std(ys);
+        points.push(PointResult {
+            truth_m: *t,
+            mode_m,
+            mean_m: [mx, my],
+            std_m: [sx, sy],
+            error_m: (mode_m[0] - t[0]).hypot(mode_m[1] - t[1]),
+            error_mean_m: (mx - t[0]).hypot(my - t[1]),
+            found: xs.len() as u32,
+        });
+    }
+    if points.is_empty() {
+        return Err(EvalError::NoPoints);
+    }
+    let errs: Vec<f64> = points.iter().map(|p| p.error_m).collect();
+    let (mean_m, std_m) = mean_std(&errs);
+    let sample_std_m = points
+        .iter()
+        .map(|p| (p.std_m[0] + p.std_m[1]) / 2.0)
+        .sum::<f64>()
+        / points.len() as f64;
+    let summary = Summary {
+        max_m: errs.iter().copied().fold(0.0, f64::max),
+        min_m: errs.iter().copied().fold(f64::INFINITY, f64::min),
+        mean_m,
+        std_m,
+        sample_std_m,
+    };
+    Ok(AccuracyResult {
+        placement: setup.placement,
+        lens_correction: setup.lens_correction,
+        points,
+        summary,
+        missed,
+        calibration: camera.report.clone(),
+        camera: Some(camera),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mode_takes_the_most_frequent_millimetre() {
+        assert_eq!(mode_1mm(&[0.1002, 0.1004, 0.1011, 0.0998, 0.1003]), 0.1);
+        assert_eq!(mode_1mm(&[0.2, 0.2, 0.3]), 0.2);
+    }
+}

@@ -1,0 +1,304 @@
+//! Frames (8-bit RGB images) and the one trait every frame source implements: V4L2 webcams
+//! ([`super::v4l`]), image files and sequences ([`ImageFiles`]) and the synthetic ceiling
+//! camera ([`super::synthetic::SyntheticSource`]).
+//!
+//! Decoding is sans-IO: [`decode_image`], [`yuyv_to_frame`] and [`mjpeg_to_frame`] take bytes;
+//! only [`ImageFiles`] and the V4L2 source touch the file system or a device.
+
+use std::path::{Path, PathBuf};
+
+/// An 8-bit RGB image, rows top to bottom, 3 bytes per pixel, no padding.
+/// Invariant: `rgb.len() == 3 * width_px * height_px`, both sides nonzero.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Frame {
+    width_px: u32,
+    height_px: u32,
+    rgb: Vec<u8>,
+}
+
+impl std::fmt::Debug for Frame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Frame({}x{} RGB)", self.width_px, self.height_px)
+    }
+}
+
+/// Why bytes are not a frame.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FrameError {
+    /// Width or height zero, or above 65536.
+    #[error("bad frame size {width_px}x{height_px}")]
+    BadSize {
+        /// Width, px.
+        width_px: u32,
+        /// Height, px.
+        height_px: u32,
+    },
+    /// The buffer does not hold exactly one frame of that size.
+    #[error("frame buffer holds {got} bytes, {width_px}x{height_px} needs {needed}")]
+    BadLength {
+        /// Width, px.
+        width_px: u32,
+        /// Height, px.
+        height_px: u32,
+        /// Bytes needed.
+        needed: usize,
+        /// Bytes given.
+        got: usize,
+    },
+    /// The image decoder refused the bytes (not an image, truncated, unsupported format).
+    #[error("cannot decode image: {0}")]
+    Decode(String),
+}
+
+/// Why a frame source could not give a frame.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SourceError {
+    /// Reading a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A file or device frame did not decode.
+    #[error("{what}: {source}")]
+    Frame {
+        /// The file or device.
+        what: String,
+        /// Why.
+        source: FrameError,
+    },
+    /// The capture device could not be opened or configured, or stopped streaming.
+    #[error("{device}: {reason}")]
+    Device {
+        /// The device path.
+        device: String,
+        /// What failed.
+        reason: String,
+    },
+}
+
+impl Frame {
+    /// A frame from packed RGB bytes.
+    pub fn from_rgb(width_px: u32, height_px: u32, rgb: Vec<u8>) -> Result<Frame, FrameError> {
+        let needed = checked_len(width_px, height_px)?;
+        if rgb.len() != needed {
+            return Err(FrameError::BadLength {
+                width_px,
+                height_px,
+                needed,
+                got: rgb.len(),
+            });
+        }
+        Ok(Frame {
+            width_px,
+            height_px,
+            rgb,
+        })
+    }
+
+    /// A frame of one colour.
+    pub fn filled(width_px: u32, height_px: u32, rgb: [u8; 3]) -> Result<Frame, FrameError> {
+        let n = checked_len(width_px, height_px)?;
+        let mut v = Vec::with_capacity(n);
+        for _ in 0..n / 3 {
+            v.extend_from_slice(&rgb);
+        }
+        Frame::from_rgb(width_px, height_px, v)
+    }
+
+    /// Width, px.
+    pub fn width_px(&self) -> u32 {
+        self.width_px
+    }
+
+    /// Height, px.
+    pub fn height_px(&self) -> u32 {
+        self.height_px
+    }
+
+    /// Packed RGB bytes.
+    pub fn rgb(&self) -> &[u8] {
+        &self.rgb
+    }
+
+    /// Mutable packed RGB bytes (the length cannot change).
+    pub fn rgb_mut(&mut self) -> &mut [u8] {
+        &mut self.rgb
+    }
+
+    /// The pixel at (x, y), if inside.
+    pub fn pixel(&self, x: u32, y: u32) -> Option<[u8; 3]> {
+        if x >= self.width_px || y >= self.height_px {
+            return None;
+        }
+        let i = 3 * (y as usize * self.width_px as usize + x as usize);
+        Some([self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]])
+    }
+
+    /// Encodes as PNG.
+    pub fn to_png(&self) -> Result<Vec<u8>, FrameError> {
+        let mut out = std::io::Cursor::new(Vec::new());
+        image::write_buffer_with_format(
+            &mut out,
+            &self.rgb,
+            self.width_px,
+            self.height_px,
+            image::ExtendedColorType::Rgb8,
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| FrameError::Decode(e.to_string()))?;
+        Ok(out.into_inner())
+    }
+}
+
+fn checked_len(width_px: u32, height_px: u32) -> Result<usize, FrameError> {
+    if width_px == 0 || height_px == 0 || width_px > 65_536 || height_px > 65_536 {
+        return Err(FrameError::BadSize {
+            width_px,
+            height_px,
+        });
+    }
+    Ok(3 * width_px as usize * height_px as usize)
+}
+
+/// Decodes a PNG or JPEG file's bytes (any colour type: converted to RGB8).
+pub fn decode_image(bytes: &[u8]) -> Result<Frame, FrameError> {
+    let img = image::load_from_memory(bytes).map_err(|e| FrameError::Decode(e.to_string()))?;
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    Frame::from_rgb(w, h, rgb.into_raw())
+}
+
+/// Decodes one MJPEG frame (a JPEG image) as webcams send it.
+pub fn mjpeg_to_frame(bytes: &[u8]) -> Result<Frame, FrameError> {
+    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
+        .map_err(|e| FrameError::Decode(e.to_string()))?;
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    Frame::from_rgb(w, h, rgb.into_raw())
+}
+
+/// Converts a packed YUYV 4:2:2 frame (BT.601, limited range, as UVC webcams send) to RGB.
+/// Width must be even.
+pub fn yuyv_to_frame(width_px: u32, height_px: u32, yuyv: &[u8]) -> Result<Frame, FrameError> {
+    let n_rgb = checked_len(width_px, height_px)?;
+    if width_px % 2 != 0 {
+        return Err(FrameError::BadSize {
+            width_px,
+            height_px,
+        });
+    }
+    let needed = 2 * width_px as usize * height_px as usize;
+    // Drivers may pad the buffer; a short one is an error.
+    if yuyv.len() < needed {
+        return Err(FrameError::BadLength {
+            width_px,
+            height_px,
+            needed,
+            got: yuyv.len(),
+        });
+    }
+    let mut rgb = vec![0u8; n_rgb];
+    for (src, dst) in yuyv[..needed].chunks_exact(4).zip(rgb.chunks_exact_mut(6)) {
+        let (y0, u, y1, v) = (src[0], src[1], src[2], src[3]);
+        let d = i32::from(u) - 128;
+        let e = i32::from(v) - 128;
+        for (k, y) in [y0, y1].into_iter().enumerate() {
+            let c = 298 * (i32::from(y) - 16);
+            let r = (c + 409 * e + 128) >> 8;
+            let g = (c - 100 * d - 208 * e + 128) >> 8;
+            let b = (c + 516 * d + 128) >> 8;
+            dst[3 * k] = r.clamp(0, 255) as u8;
+            dst[3 * k + 1] = g.clamp(0, 255) as u8;
+            dst[3 * k + 2] = b.clamp(0, 255) as u8;
+        }
+    }
+    Frame::from_rgb(width_px, height_px, rgb)
+}
+
+/// Anything that yields frames: a webcam, image files, the synthetic camera.
+pub trait FrameSource {
+    /// The next frame; `Ok(None)` at the end of a finite source.
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError>;
+    /// What this source is, for messages ("/dev/video0 640x480 MJPG", "frame_0001.png").
+    fn describe(&self) -> String;
+    /// A name for the frame the next call returns (a file name), if the source has one.
+    fn next_name(&self) -> Option<String> {
+        None
+    }
+}
+
+/// Image files (PNG, JPEG) read in order: a list of files, or every image in a directory
+/// sorted by name (an image sequence).
+#[derive(Debug, Clone)]
+pub struct ImageFiles {
+    paths: Vec<PathBuf>,
+    next: usize,
+}
+
+impl ImageFiles {
+    /// The given files, in order.
+    pub fn new(paths: Vec<PathBuf>) -> ImageFiles {
+        ImageFiles { paths, next: 0 }
+    }
+
+    /// Every `.png`, `.jpg`, `.jpeg` in `dir`, sorted by file name.
+    pub fn sequence(dir: &Path) -> Result<ImageFiles, SourceError> {
+        let io = |source| SourceError::Io {
+            path: dir.to_path_buf(),
+            source,
+        };
+        let mut paths = Vec::new();
+        for entry in std::fs::read_dir(dir).map_err(io)? {
+            let p = entry.map_err(io)?.path();
+            let ext = p
+                .extension()
+                .and_then(|e| e.to_str())
+                .map(str::to_ascii_lowercase);
+            if matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
+                paths.push(p);
+            }
+        }
+        paths.sort();
+        Ok(ImageFiles::new(paths))
+    }
+
+    /// The files, in order.
+    pub fn paths(&self) -> &[PathBuf] {
+        &self.paths
+    }
+}
+
+impl FrameSource for ImageFiles {
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        let Some(path) = self.paths.get(self.next).cloned() else {
+            return Ok(None);
+        };
+        self.next += 1;
+        let bytes = std::fs::read(&path).map_err(|source| SourceError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        decode_image(&bytes)
+            .map(Some)
+            .map_err(|source| SourceError::Frame {
+                what: path.display().to_string(),
+                source,
+            })
+    }
+
+    fn next_name(&self) -> Option<String> {
+        self.paths.get(self.next).map(|p| p.display().to_string())
+    }
+
+    fn describe(&self) -> String {
+        match self.paths.len() {
+            1 => self.paths[0].display().to_string(),
+            n => format!("{n} image files"),
+        }
+    }
+}
