@@ -462,6 +462,9 @@ pub struct AccuracyArgs {
     /// Noise seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Use the simulated camera's true calibration (isolates the detector's error).
+    #[arg(long)]
+    true_camera: bool,
     /// Calibration pattern placement (accuracy only).
     #[arg(long, value_enum, default_value_t = PlacementArg::Scattered)]
     placement: PlacementArg,
@@ -510,6 +513,7 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
                     seed: a.seed,
                     placement: a.placement.into(),
                     lens_correction: lens,
+                    true_camera: a.true_camera && lens,
                     ..Setup::default()
                 };
                 let r = eval::run_accuracy(&setup, &mut eval_progress(label))?;

@@ -7,11 +7,11 @@
 //! and one homography, and a single view of a dense pattern determines both: we minimise the
 //! pixel reprojection error of `distort(K [R|t] X)` over the distortion centre, the five
 //! Brown-Conrady coefficients and the pose (Levenberg-Marquardt), with the focal length held at
-//! a nominal value (in a fronto-parallel view it trades exactly against the distortion
-//! coefficients' scale and the pose's height, so any sensible value gives the same pixel-to-floor
-//! map). Given several views with different tilts, the focal lengths are fitted too (then it is
-//! Zhang's bundle adjustment, initialised from the nominal focal length rather than the closed
-//! form). The floor homography is finally fitted, as in the paper, by normalized DLT on the
+//! a nominal value as the start (in an exactly fronto-parallel view it trades against the
+//! distortion coefficients' scale and the pose's height, so any sensible value gives the same
+//! pixel-to-floor map; the slight tilt of any real mount makes fx and fy observable, and they are
+//! fitted too). With several views this is Zhang's bundle adjustment, initialised from the
+//! nominal focal length rather than from Zhang's closed form. The floor homography is finally fitted, as in the paper, by normalized DLT on the
 //! *undistorted* detections of the floor view.
 
 use super::camera::{CalibrationReport, Camera, CameraFileError, Distortion, Intrinsics, Lens};
@@ -180,9 +180,9 @@ pub struct CalibOptions {
     pub height_px: u32,
     /// Estimate lens distortion (false: the paper's homography-only model).
     pub lens: bool,
-    /// Nominal focal length, px (held fixed unless `fit_focal`).
+    /// Nominal focal length, px (the start value; held fixed unless `fit_focal`).
     pub focal_px: f64,
-    /// Fit fx and fy too (needs several views at different tilts).
+    /// Fit fx and fy too.
     pub fit_focal: bool,
     /// Fit the tangential coefficients p1, p2.
     pub tangential: bool,
@@ -193,15 +193,18 @@ pub struct CalibOptions {
 }
 
 impl CalibOptions {
-    /// Defaults for an image size: lens corrected, focal length from a 62° horizontal field of
-    /// view (a typical webcam), k1 k2 p1 p2 k3 fitted.
+    /// Defaults for an image size: lens corrected, everything fitted (fx, fy, cx, cy, k1, k2,
+    /// p1, p2, k3), starting from the focal length of a 62° horizontal field of view (a typical
+    /// webcam). A ceiling mount is never exactly level, and the slight perspective lets one view
+    /// fix fx and fy; in an exactly level view they are unobservable, the damping keeps them
+    /// near the start value, and the pixel-to-floor map is unaffected.
     pub fn new(width_px: u32, height_px: u32) -> Self {
         CalibOptions {
             width_px,
             height_px,
             lens: true,
             focal_px: f64::from(width_px) / 2.0 / (31f64.to_radians()).tan(),
-            fit_focal: false,
+            fit_focal: true,
             tangential: true,
             k3: true,
             max_iterations: 200,
@@ -553,8 +556,12 @@ pub enum PatternError {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct PatternRepr {
-    rows: u32,
-    cols: u32,
+    #[serde(default)]
+    rows: Option<u32>,
+    #[serde(default)]
+    cols: Option<u32>,
+    #[serde(default)]
+    row_lengths: Option<Vec<u32>>,
     #[serde(default)]
     first_m: Option<[f64; 2]>,
     #[serde(default)]
@@ -571,14 +578,13 @@ fn default_marker_diameter() -> f64 {
     0.05
 }
 
-/// A calibration pattern: `rows x cols` markers on the floor, listed in image order (top row
-/// first, each row left to right as the camera sees it).
+/// A calibration pattern: markers on the floor in rows as the camera sees them, listed in image
+/// order (top row first, each row left to right). Rows may differ in length, so a pattern can
+/// follow a wide lens's barrel-shaped field into the image corners.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pattern {
-    /// Rows as the camera sees them.
-    pub rows: u32,
-    /// Columns.
-    pub cols: u32,
+    /// Markers per row, top row first.
+    pub row_lengths: Vec<u32>,
     /// Floor positions, m, in image order.
     pub points_m: Vec<[f64; 2]>,
     /// Marker diameter, m.
@@ -606,45 +612,72 @@ impl Pattern {
             }
         }
         Pattern {
-            rows,
-            cols,
+            row_lengths: vec![cols; rows as usize],
             points_m,
             marker_diameter_m: 0.05,
         }
     }
 
-    /// Parses a pattern file: `rows`, `cols`, then either `first_m`, `right_m`, `down_m` (a
-    /// grid) or `points_m` (every point, image order); `marker_diameter_m` optional. Never panics.
+    /// Parses a pattern file. Either a grid (`rows`, `cols`, `first_m`, `right_m`, `down_m`) or
+    /// explicit points (`points_m` in image order, with `rows` and `cols` or `row_lengths`);
+    /// `marker_diameter_m` optional (0.05). Never panics.
     pub fn from_toml(text: &str) -> Result<Pattern, PatternError> {
         let r: PatternRepr =
             toml::from_str(text).map_err(|e| PatternError::Syntax(e.to_string()))?;
-        if r.rows < 2 || r.cols < 2 || r.rows > 1000 || r.cols > 1000 {
-            return Err(PatternError::Invalid("rows and cols must be 2..=1000"));
-        }
         if !(r.marker_diameter_m.is_finite() && r.marker_diameter_m > 0.0) {
             return Err(PatternError::Invalid("marker_diameter_m must be positive"));
         }
+        let row_lengths = match (r.rows, r.cols, r.row_lengths) {
+            (Some(rows), Some(cols), None) => {
+                if !(2..=1000).contains(&rows) || !(2..=1000).contains(&cols) {
+                    return Err(PatternError::Invalid("rows and cols must be 2..=1000"));
+                }
+                vec![cols; rows as usize]
+            }
+            (None, None, Some(lengths)) => {
+                if !(2..=1000).contains(&lengths.len())
+                    || lengths.iter().any(|&n| !(1..=1000).contains(&n))
+                {
+                    return Err(PatternError::Invalid(
+                        "row_lengths must list 2..=1000 rows of 1..=1000 markers",
+                    ));
+                }
+                lengths
+            }
+            _ => return Err(PatternError::Invalid("give rows and cols, or row_lengths")),
+        };
+        let total: u32 = row_lengths.iter().sum();
         let mut p = match (r.points_m, r.first_m, r.right_m, r.down_m) {
             (Some(points_m), None, None, None) => {
-                if points_m.len() != (r.rows * r.cols) as usize {
+                if points_m.len() != total as usize {
                     return Err(PatternError::Invalid(
-                        "points_m must hold rows * cols points",
+                        "points_m must hold one point per marker of the rows",
                     ));
                 }
                 Pattern {
-                    rows: r.rows,
-                    cols: r.cols,
+                    row_lengths,
                     points_m,
                     marker_diameter_m: 0.05,
                 }
             }
-            (None, Some(f), Some(a), Some(b)) => Pattern::grid(r.rows, r.cols, f, a, b),
+            (None, Some(f), Some(a), Some(b)) => {
+                let cols = row_lengths[0];
+                if row_lengths.iter().any(|&n| n != cols) {
+                    return Err(PatternError::Invalid(
+                        "a grid (first_m, right_m, down_m) needs rows and cols",
+                    ));
+                }
+                Pattern::grid(row_lengths.len() as u32, cols, f, a, b)
+            }
             _ => {
                 return Err(PatternError::Invalid(
                     "give either points_m or all of first_m, right_m, down_m",
                 ))
             }
         };
+        if total < 4 {
+            return Err(PatternError::Invalid("a pattern needs at least 4 markers"));
+        }
         if !p
             .points_m
             .iter()
@@ -658,8 +691,24 @@ impl Pattern {
         Ok(p)
     }
 
-    /// Puts one frame's detections in the pattern's order: sorted by v into `rows` rows of
-    /// `cols`, each row sorted by u. Needs exactly `rows * cols` detections and a pattern roughly
+    /// The pattern file text of this pattern (explicit points).
+    pub fn to_toml(&self) -> String {
+        let mut s = String::from("# ADIS calibration pattern: floor positions in image order (top row first, left to right).\n");
+        s.push_str(&format!(
+            "marker_diameter_m = {:?}\n",
+            self.marker_diameter_m
+        ));
+        s.push_str(&format!("row_lengths = {:?}\n", self.row_lengths));
+        s.push_str("points_m = [\n");
+        for p in &self.points_m {
+            s.push_str(&format!("  [{:?}, {:?}],\n", p[0], p[1]));
+        }
+        s.push_str("]\n");
+        s
+    }
+
+    /// Puts one frame's detections in the pattern's order: sorted by v and cut into the rows,
+    /// each row sorted by u. Needs exactly as many detections as markers and a pattern roughly
     /// aligned with the image axes (rows bowed or tilted by less than half their spacing).
     pub fn order(&self, blobs: &[Blob]) -> Result<Vec<[f64; 2]>, CalibError> {
         let expected = self.points_m.len();
@@ -674,8 +723,11 @@ impl Pattern {
             return Err(CalibError::NotFinite);
         }
         pts.sort_by(|a, b| a[1].total_cmp(&b[1]));
-        for row in pts.chunks_mut(self.cols as usize) {
-            row.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        let mut start = 0usize;
+        for &n in &self.row_lengths {
+            let end = (start + n as usize).min(pts.len());
+            pts[start..end].sort_by(|a, b| a[0].total_cmp(&b[0]));
+            start = end;
         }
         Ok(pts)
     }

@@ -147,6 +147,23 @@ impl Lens {
         Some((k.fx_px * xd + k.cx_px, k.fy_px * yd + k.cy_px))
     }
 
+    /// Whether a camera-frame point is inside the lens model's field: in front of the camera and
+    /// within the radius where the radial distortion is still monotonic (beyond it the polynomial
+    /// folds back and far-away points would wrongly land inside the image).
+    pub fn in_field(&self, p_camera: Vector3<f64>) -> bool {
+        if p_camera.z <= 1e-9 {
+            return false;
+        }
+        let r = (p_camera.x / p_camera.z).hypot(p_camera.y / p_camera.z);
+        let d = &self.distortion;
+        let slope = |r: f64| {
+            let r2 = r * r;
+            1.0 + r2 * (3.0 * d.k1 + r2 * (5.0 * d.k2 + r2 * 7.0 * d.k3))
+        };
+        let steps = 200;
+        (0..=steps).all(|i| slope(r * f64::from(i) / f64::from(steps)) > 0.0)
+    }
+
     /// Distorted pixel to normalized undistorted coordinates.
     pub fn normalize(&self, u_px: f64, v_px: f64) -> Option<(f64, f64)> {
         let k = &self.intrinsics;

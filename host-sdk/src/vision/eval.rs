@@ -42,6 +42,9 @@ pub struct Setup {
     pub marker_diameter_m: f64,
     /// Measuring grid spacing, m.
     pub grid_spacing_m: f64,
+    /// Spacing of the scattered calibration pattern, m (its points sit half a spacing off the
+    /// measuring grid's, so that no measured point is a calibration point).
+    pub calibration_spacing_m: f64,
     /// Frames per measuring point.
     pub samples: u32,
     /// Frames averaged per calibration.
@@ -52,6 +55,9 @@ pub struct Setup {
     pub lens_correction: bool,
     /// Noise seed.
     pub seed: u64,
+    /// Use the simulated camera's true calibration instead of calibrating (isolates the
+    /// detector's share of the error).
+    pub true_camera: bool,
 }
 
 impl Default for Setup {
@@ -66,11 +72,13 @@ impl Default for Setup {
             ],
             marker_diameter_m: 0.05,
             grid_spacing_m: 0.4,
+            calibration_spacing_m: 0.4,
             samples: 30,
             calibration_frames: 10,
             placement: Placement::Scattered,
             lens_correction: true,
             seed: 1,
+            true_camera: false,
         }
     }
 }
@@ -195,9 +203,14 @@ impl Setup {
         }
     }
 
-    fn visible(&self, rig: &Rig, x: f64, y: f64) -> bool {
-        let margin =
-            self.marker_diameter_m / self.camera_height_m * self.lens.intrinsics.fx_px + 4.0;
+    /// The marker's nominal diameter in the image, px.
+    pub fn marker_px(&self) -> f64 {
+        self.marker_diameter_m / self.camera_height_m * self.lens.intrinsics.fx_px
+    }
+
+    /// Whether a floor point's marker is in view with `margin_px` to the image border.
+    fn visible(&self, rig: &Rig, x: f64, y: f64, margin_px: f64) -> bool {
+        let margin = margin_px;
         rig.world_to_pixel(Vector3::new(x, y, 0.0))
             .is_some_and(|(u, v)| {
                 u >= margin
@@ -215,7 +228,7 @@ impl Setup {
         for j in -40i32..=40 {
             for i in -40i32..=40 {
                 let (x, y) = (f64::from(i) * s, f64::from(j) * s);
-                if self.visible(&rig, x, y) {
+                if self.visible(&rig, x, y, self.marker_px() + 4.0) {
                     pts.push([x, y]);
                 }
             }
@@ -235,33 +248,50 @@ impl Setup {
                 p
             }
             Placement::Scattered => {
-                // The largest rectangle of the offset grid (x, y = 0.2 + 0.4 k) fully in view.
-                let s = self.grid_spacing_m;
-                let mut best = (0, 0);
-                for a in 1..20i32 {
-                    for b in 1..20i32 {
-                        let all = (-a..a).all(|i| {
-                            let x = (f64::from(i) + 0.5) * s;
-                            (-b..b).all(|k| self.visible(&rig, x, (f64::from(k) + 0.5) * s))
-                        });
-                        if all && a * b > best.0 * best.1 {
-                            best = (a, b);
-                        }
+                // Every point of the offset grid (x, y = s/2 + s k) in view, row by row as the
+                // camera sees them (+y is up in the image).
+                let s = self.calibration_spacing_m;
+                let mut row_lengths = Vec::new();
+                let mut points_m = Vec::new();
+                for j in (-80i32..80).rev() {
+                    let y = (f64::from(j) + 0.5) * s;
+                    let row: Vec<[f64; 2]> = (-80i32..80)
+                        .map(|i| [(f64::from(i) + 0.5) * s, y])
+                        // A calibration marker may sit right at the border (fully visible): the
+                        // pattern must reach into the corners where the distortion is largest.
+                        .filter(|p| self.visible(&rig, p[0], p[1], self.marker_px() / 2.0 + 3.0))
+                        .collect();
+                    if !row.is_empty() {
+                        row_lengths.push(row.len() as u32);
+                        points_m.extend(row);
                     }
                 }
-                let (a, b) = (best.0.max(1), best.1.max(1));
-                let first = [(f64::from(-a) + 0.5) * s, (f64::from(b - 1) + 0.5) * s];
-                let mut p =
-                    Pattern::grid((2 * b) as u32, (2 * a) as u32, first, [s, 0.0], [0.0, -s]);
-                p.marker_diameter_m = self.marker_diameter_m;
-                p
+                Pattern {
+                    row_lengths,
+                    points_m,
+                    marker_diameter_m: self.marker_diameter_m,
+                }
             }
         }
     }
 }
 
-/// Mode at 1 mm resolution; ties go to the value nearest the mean.
+/// Mode of continuous samples: the most populated 1 mm bin (ties: the one nearest the mean),
+/// then the mean of the samples in it (so the result is not snapped to the millimetre grid).
 fn mode_1mm(samples: &[f64]) -> f64 {
+    let bin = mode_bin_1mm(samples);
+    let inside: Vec<f64> = samples
+        .iter()
+        .copied()
+        .filter(|v| (v * 1000.0).round() as i64 == bin)
+        .collect();
+    if inside.is_empty() {
+        return bin as f64 / 1000.0;
+    }
+    inside.iter().sum::<f64>() / inside.len() as f64
+}
+
+fn mode_bin_1mm(samples: &[f64]) -> i64 {
     let mut mm: Vec<i64> = samples
         .iter()
         .map(|v| (v * 1000.0).round() as i64)
@@ -283,7 +313,7 @@ fn mode_1mm(samples: &[f64]) -> f64 {
         }
         i = j;
     }
-    best as f64 / 1000.0
+    best
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -352,9 +382,13 @@ pub fn run_accuracy(
     progress: &mut dyn FnMut(EvalProgress),
 ) -> Result<AccuracyResult, EvalError> {
     let mut rng = Rng::new(setup.seed);
-    let calibration = calibrate_in_simulation(setup, &mut rng, progress)?;
-    let camera = calibration.camera;
     let renderer = setup.renderer();
+    let camera = if setup.true_camera {
+        Camera::new(renderer.rig.lens, renderer.rig.floor_homography(), None)
+            .map_err(CalibError::from)?
+    } else {
+        calibrate_in_simulation(setup, &mut rng, progress)?.camera
+    };
     let truth = setup.measuring_points();
     if truth.is_empty() {
         return Err(EvalError::NoPoints);
@@ -456,7 +490,11 @@ mod tests {
 
     #[test]
     fn mode_takes_the_most_frequent_millimetre() {
-        assert_eq!(mode_1mm(&[0.1002, 0.1004, 0.1011, 0.0998, 0.1003]), 0.1);
+        let m = mode_1mm(&[0.1002, 0.1004, 0.1011, 0.0998, 0.1003]);
+        assert!(
+            (m - (0.1002 + 0.1004 + 0.0998 + 0.1003) / 4.0).abs() < 1e-12,
+            "{m}"
+        );
         assert_eq!(mode_1mm(&[0.2, 0.2, 0.3]), 0.2);
     }
 }

@@ -82,10 +82,13 @@ impl Rig {
         }
     }
 
-    /// World point to distorted pixel.
+    /// World point to distorted pixel; `None` outside the lens's field.
     pub fn world_to_pixel(&self, p_world_m: Vector3<f64>) -> Option<(f64, f64)> {
-        self.lens
-            .project(self.world_to_camera * (p_world_m - self.position_world_m))
+        let pc = self.world_to_camera * (p_world_m - self.position_world_m);
+        if !self.lens.in_field(pc) {
+            return None;
+        }
+        self.lens.project(pc)
     }
 
     /// The floor homography of this pose: floor (x, y, 1) to undistorted pixels, H = K [r1 r2 t].
