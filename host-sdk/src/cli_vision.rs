@@ -7,7 +7,7 @@ use host_sdk::vision::calib::{calibrate, CalibOptions, Pattern, PatternView, Pro
 use host_sdk::vision::detect::{CentroidMode, ColorModel, DetectorConfig, HsvRange, RgbBox};
 use host_sdk::vision::eval::{self, EvalProgress, Placement, Setup};
 use host_sdk::vision::frame::{Frame, FrameSource, ImageFiles};
-use host_sdk::vision::synthetic::{Marker, Scenario};
+use host_sdk::vision::synthetic::{webcam_lens, wide_lens, Marker, Scenario};
 use host_sdk::vision::{pixel_to_floor, plot, Camera, Detector};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -282,6 +282,14 @@ impl From<PlacementArg> for Placement {
 fn print_fit_progress(p: Progress) {
     match p {
         Progress::Initialized { rms_px } => eprintln!("fit: start, rms {rms_px:.3} px"),
+        Progress::Model(m) => eprintln!(
+            "fit: lens model k1{}{}{}{}{}",
+            if m.k2 { " k2" } else { "" },
+            if m.tangential { " p1 p2" } else { "" },
+            if m.k3 { " k3" } else { "" },
+            if m.centre { " cx cy" } else { "" },
+            if m.focal { " fx fy" } else { "" }
+        ),
         Progress::Iteration { iteration, rms_px } => {
             if iteration <= 5 || iteration % 10 == 0 {
                 eprintln!("fit: iteration {iteration}, rms {rms_px:.4} px");
@@ -462,6 +470,9 @@ pub struct AccuracyArgs {
     /// Noise seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Simulate the cheap wide lens (about twice the webcam's distortion).
+    #[arg(long)]
+    wide_lens: bool,
     /// Use the simulated camera's true calibration (isolates the detector's error).
     #[arg(long)]
     true_camera: bool,
@@ -514,6 +525,11 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
                     placement: a.placement.into(),
                     lens_correction: lens,
                     true_camera: a.true_camera && lens,
+                    lens: if a.wide_lens {
+                        wide_lens()
+                    } else {
+                        webcam_lens()
+                    },
                     ..Setup::default()
                 };
                 let r = eval::run_accuracy(&setup, &mut eval_progress(label))?;
@@ -586,6 +602,11 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
                         seed: a.seed,
                         placement,
                         lens_correction: lens,
+                        lens: if a.wide_lens {
+                            wide_lens()
+                        } else {
+                            webcam_lens()
+                        },
                         ..Setup::default()
                     };
                     let label = format!(

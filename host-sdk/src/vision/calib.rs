@@ -238,9 +238,75 @@ impl PointError {
     }
 }
 
+/// Which lens parameters a calibration fits. Chosen from how much of the image the pattern
+/// covers: distortion grows with the radius, so a pattern under the image centre cannot tell a
+/// sixth-order term, the tangential terms or the distortion centre apart, and fitting them
+/// anyway extrapolates wildly into the corners.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LensModel {
+    /// fx, fy.
+    pub focal: bool,
+    /// cx, cy.
+    pub centre: bool,
+    /// k2.
+    pub k2: bool,
+    /// p1, p2.
+    pub tangential: bool,
+    /// k3.
+    pub k3: bool,
+}
+
+impl LensModel {
+    /// The model for a pattern reaching `coverage` (the farthest point's distance from the image
+    /// centre over the half-diagonal): everything the options allow from 0.75 on, k1, k2, the
+    /// focal lengths and the centre from 0.45, k1 alone below.
+    pub fn for_coverage(coverage: f64, opts: &CalibOptions) -> LensModel {
+        if coverage >= 0.75 {
+            LensModel {
+                focal: opts.fit_focal,
+                centre: true,
+                k2: true,
+                tangential: opts.tangential,
+                k3: opts.k3,
+            }
+        } else if coverage >= 0.45 {
+            LensModel {
+                focal: opts.fit_focal,
+                centre: true,
+                k2: true,
+                tangential: false,
+                k3: false,
+            }
+        } else {
+            LensModel {
+                focal: false,
+                centre: false,
+                k2: false,
+                tangential: false,
+                k3: false,
+            }
+        }
+    }
+}
+
+/// How far the pattern reaches: the largest distance of a point from the image centre over the
+/// half-diagonal (1 = a corner).
+pub fn coverage(views: &[PatternView], width_px: u32, height_px: u32) -> f64 {
+    let (cx, cy) = (f64::from(width_px) / 2.0, f64::from(height_px) / 2.0);
+    let half_diag = cx.hypot(cy).max(1.0);
+    views
+        .iter()
+        .flat_map(|v| v.pixels_px.iter())
+        .map(|p| (p[0] - cx).hypot(p[1] - cy) / half_diag)
+        .filter(|r| r.is_finite())
+        .fold(0.0, f64::max)
+}
+
 /// Calibration progress, for a command line to show.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Progress {
+    /// The lens parameters that will be fitted.
+    Model(LensModel),
     /// Initial homography and pose.
     Initialized {
         /// RMS pixel error before the lens fit, px.
@@ -395,15 +461,23 @@ pub fn calibrate(
             let (rv, t) = pose_from_homography(&hm, &k0).ok_or(CalibError::Degenerate)?;
             theta.extend_from_slice(&[rv.x, rv.y, rv.z, t.x, t.y, t.z]);
         }
+        let model = LensModel::for_coverage(coverage(views, w, h), opts);
+        progress(Progress::Model(model));
         let mut free: Vec<usize> = Vec::new();
-        if opts.fit_focal {
+        if model.focal {
             free.extend([0, 1]);
         }
-        free.extend([2, 3, 4, 5]);
-        if opts.tangential {
+        if model.centre {
+            free.extend([2, 3]);
+        }
+        free.push(4);
+        if model.k2 {
+            free.push(5);
+        }
+        if model.tangential {
             free.extend([6, 7]);
         }
-        if opts.k3 {
+        if model.k3 {
             free.push(8);
         }
         free.extend(N_INTR..theta.len());

@@ -195,9 +195,10 @@ pub struct CleanImage {
     dn: Vec<f32>,
 }
 
-/// A webcam-like lens: 640 x 480, about 62° horizontal field of view, moderate barrel
-/// distortion of a cheap wide lens (corners pulled in by about 20 px), principal point a few
-/// pixels off centre.
+/// A webcam-like lens: 640 x 480, about 62° horizontal field of view, the barrel distortion of
+/// a typical webcam (corners pulled in by about 13 px), principal point a few pixels off centre,
+/// pixels 0.3 % taller than wide. Uncorrected, it gives about the paper's maximum error
+/// (section 7.1: 8.7 cm) at 4 m.
 pub fn webcam_lens() -> Lens {
     Lens {
         width_px: 640,
@@ -209,13 +210,27 @@ pub fn webcam_lens() -> Lens {
             cy_px: 236.8,
         },
         distortion: Distortion {
-            k1: -0.26,
-            k2: 0.09,
+            k1: -0.17,
+            k2: 0.06,
             p1: 0.0012,
             p2: -0.0008,
-            k3: -0.012,
+            k3: -0.008,
         },
     }
+}
+
+/// A cheap wide lens: the same sensor with twice the webcam's distortion and more (corners
+/// pulled in by about 20 px).
+pub fn wide_lens() -> Lens {
+    let mut l = webcam_lens();
+    l.distortion = Distortion {
+        k1: -0.26,
+        k2: 0.09,
+        p1: 0.0012,
+        p2: -0.0008,
+        k3: -0.012,
+    };
+    l
 }
 
 impl Renderer {
