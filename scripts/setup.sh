@@ -20,6 +20,8 @@ command -v telnet >/dev/null 2>&1 || need_apt+=(telnet)
 # BusyBox runs the boot hook in a fake drone in the tests (the drone runs BusyBox 1.14).
 command -v busybox >/dev/null 2>&1 || need_apt+=(busybox)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
+# libclang: bindgen generates the V4L2 bindings of the `v4l` crate (webcam capture).
+have_pkg libclang-dev || need_apt+=(libclang-dev)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
 python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need_apt+=(python3-venv)
@@ -46,9 +48,10 @@ if [[ ! -d bench/node_modules/ar-drone ]]; then
   fi
 fi
 
-# PyPI clients the simulator is validated against, in a venv of their own.
-if [[ ! -x target/pyclients/bin/python ]] || ! target/pyclients/bin/python -c "import ardrone" 2>/dev/null; then
-  echo "setup: python venv target/pyclients (ardrone-sdk)"
+# PyPI clients the simulator is validated against, and OpenCV (the vision baseline), in a venv
+# of their own.
+if [[ ! -x target/pyclients/bin/python ]] || ! target/pyclients/bin/python -c "import ardrone, cv2, numpy" 2>/dev/null; then
+  echo "setup: python venv target/pyclients (ardrone-sdk, opencv-python-headless)"
   python3 -m venv target/pyclients
   target/pyclients/bin/pip install -q --disable-pip-version-check -r tests/clients/requirements.txt
 fi
