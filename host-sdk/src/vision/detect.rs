@@ -250,8 +250,9 @@ const UNKNOWN: u8 = 3;
 #[derive(Debug, Clone)]
 pub struct Detector {
     config: DetectorConfig,
-    lut: Vec<u8>,
+    lut: Box<[u8; 1 << 15]>,
     visited: Vec<u64>,
+    candidates: Vec<u32>,
     stack: Vec<u32>,
     pixels: Vec<u32>,
     local: Vec<u8>,
@@ -260,7 +261,7 @@ pub struct Detector {
 
 #[inline]
 fn cell_index(r: u8, g: u8, b: u8) -> usize {
-    (usize::from(r >> 3) << 10) | (usize::from(g >> 3) << 5) | usize::from(b >> 3)
+    ((usize::from(r >> 3) << 10) | (usize::from(g >> 3) << 5) | usize::from(b >> 3)) & 0x7FFF
 }
 
 impl Detector {
@@ -268,8 +269,9 @@ impl Detector {
     pub fn new(config: DetectorConfig) -> Detector {
         Detector {
             config,
-            lut: vec![UNKNOWN; 1 << 15],
+            lut: Box::new([UNKNOWN; 1 << 15]),
             visited: Vec::new(),
+            candidates: Vec::new(),
             stack: Vec::new(),
             pixels: Vec::new(),
             local: Vec::new(),
@@ -319,18 +321,30 @@ impl Detector {
         let mut y = 0;
         while y < h {
             let row = &rgb[3 * y * w..3 * (y + 1) * w];
-            let mut x = 0;
-            while x < w {
-                let i = 3 * x;
-                let (r, g, b) = (row[i], row[i + 1], row[i + 2]);
-                // Hot path: one table load, nearly always OUT.
-                if self.lut[cell_index(r, g, b)] != OUT {
-                    let p = y * w + x;
-                    if self.visited[p >> 6] & (1 << (p & 63)) == 0 && self.is_in(r, g, b) {
-                        self.fill(rgb, w, h, p);
-                    }
+            // Hot loop: one table load per grid pixel, no bounds checks (the cell index is
+            // 15 bits), nearly always OUT. Hits are handled after the row.
+            self.candidates.clear();
+            let lut: &[u8; 1 << 15] = &self.lut;
+            let step = 3 * s;
+            let mut chunks = row.chunks_exact(step);
+            for (k, px) in chunks.by_ref().enumerate() {
+                if lut[cell_index(px[0], px[1], px[2])] != OUT {
+                    self.candidates.push((k * s) as u32);
                 }
-                x += s;
+            }
+            let rest = chunks.remainder();
+            if rest.len() >= 3 && lut[cell_index(rest[0], rest[1], rest[2])] != OUT {
+                self.candidates.push(((row.len() - rest.len()) / 3) as u32);
+            }
+            for c in 0..self.candidates.len() {
+                let x = self.candidates[c] as usize;
+                let p = y * w + x;
+                let i = 3 * x;
+                if self.visited[p >> 6] & (1 << (p & 63)) == 0
+                    && self.is_in(row[i], row[i + 1], row[i + 2])
+                {
+                    self.fill(rgb, w, h, p);
+                }
             }
             y += s;
         }
