@@ -161,7 +161,7 @@ pub fn locate(
             Ok(Some(f)) => f,
             Ok(None) => break,
             Err(e) => {
-                eprintln!("error: {e}");
+                eprintln!("error: {:#}", anyhow::Error::from(e));
                 failed = true;
                 index += 1;
                 if input.device.is_some() {
@@ -250,7 +250,7 @@ pub struct CalibrateArgs {
     #[arg(long, default_value_t = 62.0)]
     hfov_deg: f64,
     /// Calibrate the simulated ceiling camera instead (renders the pattern itself; no input).
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["images", "device", "pattern"])]
     synthetic: bool,
     /// Pattern placement for --synthetic.
     #[arg(long, value_enum, default_value_t = PlacementArg::Scattered)]

@@ -56,7 +56,7 @@ pub enum FrameError {
 #[non_exhaustive]
 pub enum SourceError {
     /// Reading a file failed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -64,7 +64,7 @@ pub enum SourceError {
         source: std::io::Error,
     },
     /// A file or device frame did not decode.
-    #[error("{what}: {source}")]
+    #[error("{what}")]
     Frame {
         /// The file or device.
         what: String,
