@@ -100,7 +100,7 @@ fn stride_one_and_auto_stride_give_identical_results() {
 fn filters_reject_specks_lines_and_rings() {
     let mut f = Frame::filled(120, 80, [100, 100, 100]).unwrap();
     let pink = [220u8, 70, 200];
-    let mut put = |x: usize, y: usize, f: &mut Frame| {
+    let put = |x: usize, y: usize, f: &mut Frame| {
         let i = 3 * (y * 120 + x);
         f.rgb_mut()[i..i + 3].copy_from_slice(&pink);
     };

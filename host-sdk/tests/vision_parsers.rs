@@ -10,16 +10,37 @@ use proptest::prelude::*;
 fn camera_strategy() -> impl Strategy<Value = Camera> {
     (
         (16u32..4000, 16u32..4000),
-        (100.0f64..3000.0, 100.0f64..3000.0, -50.0f64..2000.0, -50.0f64..2000.0),
+        (
+            100.0f64..3000.0,
+            100.0f64..3000.0,
+            -50.0f64..2000.0,
+            -50.0f64..2000.0,
+        ),
         prop::array::uniform5(-1.0f64..1.0),
-        (-0.5f64..0.5, -0.5f64..0.5, 0.0f64..6.28, 1.0f64..10.0),
+        (
+            -0.5f64..0.5,
+            -0.5f64..0.5,
+            0.0f64..std::f64::consts::TAU,
+            1.0f64..10.0,
+        ),
     )
         .prop_map(|((w, h), (fx, fy, cx, cy), d, (tu, tv, yaw, height))| {
             let lens = Lens {
                 width_px: w,
                 height_px: h,
-                intrinsics: Intrinsics { fx_px: fx, fy_px: fy, cx_px: cx, cy_px: cy },
-                distortion: Distortion { k1: d[0], k2: d[1], p1: d[2] / 10.0, p2: d[3] / 10.0, k3: d[4] },
+                intrinsics: Intrinsics {
+                    fx_px: fx,
+                    fy_px: fy,
+                    cx_px: cx,
+                    cy_px: cy,
+                },
+                distortion: Distortion {
+                    k1: d[0],
+                    k2: d[1],
+                    p1: d[2] / 10.0,
+                    p2: d[3] / 10.0,
+                    k3: d[4],
+                },
             };
             let rig = Rig::ceiling(lens, [0.3, -0.2, height], yaw, tu, tv);
             Camera::new(lens, rig.floor_homography(), None).expect("a valid camera")
@@ -28,7 +49,9 @@ fn camera_strategy() -> impl Strategy<Value = Camera> {
 
 fn valid_camera_text() -> String {
     let rig = Rig::ceiling(webcam_lens(), [0.0, 0.0, 4.0], 0.01, 0.0, 0.0);
-    Camera::new(rig.lens, rig.floor_homography(), None).unwrap().to_toml()
+    Camera::new(rig.lens, rig.floor_homography(), None)
+        .unwrap()
+        .to_toml()
 }
 
 proptest! {
@@ -121,26 +144,66 @@ proptest! {
 #[test]
 fn camera_file_errors_name_the_problem() {
     let text = valid_camera_text();
-    let no_k1: String = text.lines().filter(|l| !l.starts_with("k1")).map(|l| format!("{l}\n")).collect();
+    let no_k1: String = text
+        .lines()
+        .filter(|l| !l.starts_with("k1"))
+        .map(|l| format!("{l}\n"))
+        .collect();
     let e = Camera::from_toml(&no_k1).unwrap_err().to_string();
     assert!(e.contains("missing field `k1`"), "{e}");
     let e = Camera::from_toml(&text.replace("format = 1", "format = 7")).unwrap_err();
-    assert_eq!(e, CameraFileError::Format { found: 7, supported: 1 });
+    assert_eq!(
+        e,
+        CameraFileError::Format {
+            found: 7,
+            supported: 1
+        }
+    );
     let fx = text.lines().find(|l| l.starts_with("fx_px")).unwrap();
     let e = Camera::from_toml(&text.replace(fx, "fx_px = -3.0")).unwrap_err();
-    assert!(matches!(e, CameraFileError::Invalid { field: "intrinsics", .. }), "{e}");
-    let e = Camera::from_toml(&format!("{text}\nextra = 1\n")).unwrap_err().to_string();
+    assert!(
+        matches!(
+            e,
+            CameraFileError::Invalid {
+                field: "intrinsics",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let e = Camera::from_toml(&format!("{text}\nextra = 1\n"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("unknown field"), "{e}");
 }
 
 #[test]
 fn scenario_and_pattern_errors_name_the_problem() {
-    assert!(Scenario::from_toml("[[marker]]\nid = 1\nx_m = 0.0\n").unwrap_err().to_string().contains("missing field `y_m`"));
-    assert!(Scenario::from_toml("[[marker]]\nid = 1\nx_m = 0.0\ny_m = 0.0\ndiameter_m = -1.0\n").unwrap_err().to_string().contains("diameter_m"));
-    let s = Scenario::from_toml("[[marker]]\nid = 1\nx_m = 0.5\ny_m = -0.5\nvelocity_m_s = [0.1, 0.0]\n").unwrap();
+    assert!(Scenario::from_toml("[[marker]]\nid = 1\nx_m = 0.0\n")
+        .unwrap_err()
+        .to_string()
+        .contains("missing field `y_m`"));
+    assert!(
+        Scenario::from_toml("[[marker]]\nid = 1\nx_m = 0.0\ny_m = 0.0\ndiameter_m = -1.0\n")
+            .unwrap_err()
+            .to_string()
+            .contains("diameter_m")
+    );
+    let s = Scenario::from_toml(
+        "[[marker]]\nid = 1\nx_m = 0.5\ny_m = -0.5\nvelocity_m_s = [0.1, 0.0]\n",
+    )
+    .unwrap();
     assert_eq!(s.len(), 1);
-    assert!(Pattern::from_toml("rows = 3\ncols = 3\n").unwrap_err().to_string().contains("points_m"));
-    assert!(Pattern::from_toml("row_lengths = [2, 3]\npoints_m = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]\n").unwrap_err().to_string().contains("one point per marker"));
+    assert!(Pattern::from_toml("rows = 3\ncols = 3\n")
+        .unwrap_err()
+        .to_string()
+        .contains("points_m"));
+    assert!(Pattern::from_toml(
+        "row_lengths = [2, 3]\npoints_m = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]\n"
+    )
+    .unwrap_err()
+    .to_string()
+    .contains("one point per marker"));
     let p = Pattern::from_toml("row_lengths = [2, 3]\npoints_m = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [2.0, 1.0]]\n").unwrap();
     assert_eq!(p.row_lengths, vec![2, 3]);
 }

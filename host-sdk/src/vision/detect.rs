@@ -503,7 +503,7 @@ impl Detector {
         }
         let c_bg = if bg_n > 0.0 { bg_sum / bg_n } else { 0.0 };
         let span = c_fg - c_bg;
-        if !(span > 1.0) {
+        if span.is_nan() || span <= 1.0 {
             return None;
         }
         let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);

@@ -57,7 +57,7 @@ pub fn pixel_to_floor(camera: &Camera, u_px: f64, v_px: f64) -> Result<FloorPoin
 /// Paper eq. 6 on an already undistorted pixel.
 pub fn undistorted_to_floor(camera: &Camera, u_px: f64, v_px: f64) -> Option<FloorPoint> {
     let p = camera.px_to_floor * Vector3::new(u_px, v_px, 1.0);
-    if !(p.z.abs() > 1e-12) {
+    if p.z.is_nan() || p.z.abs() <= 1e-12 {
         return None;
     }
     let (x_m, y_m) = (p.x / p.z, p.y / p.z);
