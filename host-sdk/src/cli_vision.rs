@@ -556,23 +556,23 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
             } else {
                 println!("paper 7.1 in simulation: camera 4 m, 5 cm markers, 40 cm grid, {} samples/point, pattern {:?}", a.samples, Placement::from(a.placement));
                 println!(
-                    "{:<12} {:>7} {:>9} {:>9} {:>9} {:>12} {:>7}",
-                    "lens", "points", "max cm", "mean cm", "std cm", "sample std", "missed"
+                    "{:<12} {:>7} {:>9} {:>9} {:>9} {:>14} {:>7}",
+                    "lens", "points", "max mm", "mean mm", "std mm", "sample std mm", "missed"
                 );
                 for (label, r) in &results {
                     let s = r.summary;
                     println!(
-                        "{:<12} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>9.3} cm {:>7}",
+                        "{:<12} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>14.3} {:>7}",
                         label,
                         r.points.len(),
-                        s.max_m * 100.0,
-                        s.mean_m * 100.0,
-                        s.std_m * 100.0,
-                        s.sample_std_m * 100.0,
+                        s.max_m * 1000.0,
+                        s.mean_m * 1000.0,
+                        s.std_m * 1000.0,
+                        s.sample_std_m * 1000.0,
                         r.missed
                     );
                 }
-                println!("paper (uncorrected, real camera): max 8.7 cm, mean 3.9 cm, std 0.5 cm; goal with correction: max <= 1 cm, mean <= 0.3 cm");
+                println!("paper (uncorrected, real camera): max 87 mm, mean 39 mm, std 5 mm; goal with correction: max <= 10 mm, mean <= 3 mm");
                 for (label, r) in &results {
                     println!("{label} per point (x, y -> error of the mode, mm):");
                     for p in &r.points {
@@ -641,12 +641,12 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
                 println!("paper Table 1 in simulation (error over the whole 40 cm grid, {} samples/point)", a.samples);
                 println!(
                     "{:<10} {:<12} {:>9} {:>9} {:>9}   paper mean / std",
-                    "pattern", "lens", "mean cm", "std cm", "max cm"
+                    "pattern", "lens", "mean mm", "std mm", "max mm"
                 );
                 for r in &rows {
                     let paper = match (r.placement, r.lens_correction) {
-                        (Placement::Centred, false) => "4.1 / 4.7 cm",
-                        (Placement::Scattered, false) => "5.9 / 7.5 cm",
+                        (Placement::Centred, false) => "41 / 47 mm",
+                        (Placement::Scattered, false) => "59 / 75 mm",
                         _ => "-",
                     };
                     println!(
@@ -657,9 +657,9 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
                         } else {
                             "uncorrected"
                         },
-                        r.summary.mean_m * 100.0,
-                        r.summary.std_m * 100.0,
-                        r.summary.max_m * 100.0
+                        r.summary.mean_m * 1000.0,
+                        r.summary.std_m * 1000.0,
+                        r.summary.max_m * 1000.0
                     );
                 }
             }
@@ -676,12 +676,17 @@ fn write_plots(dir: &Path, label: &str, r: &eval::AccuracyResult) -> Result<()> 
         .map(|p| (p.truth_m[0], p.truth_m[1], p.error_m))
         .collect();
     let max_err = err.iter().map(|e| e.2).fold(0.0, f64::max);
+    let (factor, unit) = if max_err < 0.01 {
+        (1000.0, "MM")
+    } else {
+        (100.0, "CM")
+    };
     let title = format!(
-        "ERROR OF THE MODE, CM ({label}) MAX {:.2} MEAN {:.2}",
-        r.summary.max_m * 100.0,
-        r.summary.mean_m * 100.0
+        "ERROR OF THE MODE, {unit} ({label}) MAX {:.2} MEAN {:.2}",
+        r.summary.max_m * factor,
+        r.summary.mean_m * factor
     );
-    let png = plot::heat_map_png(&err, spacing, max_err, 100.0, &title, "CM")?;
+    let png = plot::heat_map_png(&err, spacing, max_err, factor, &title, unit)?;
     std::fs::write(dir.join(format!("error_{label}.png")), png)?;
     for (axis, k) in [("x", 0usize), ("y", 1usize)] {
         let sd: Vec<_> = r

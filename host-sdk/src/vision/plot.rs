@@ -187,7 +187,11 @@ pub fn heat_map_png(
         let (x0, y0) = (pad + col * cell, top + row * cell);
         let colour = ramp(v / max);
         c.rect(x0 + 1, y0 + 1, x0 + cell - 1, y0 + cell - 1, colour);
-        let label = format!("{:.1}", v * label_factor);
+        let label = if max * label_factor < 1.0 {
+            format!("{:.2}", v * label_factor)
+        } else {
+            format!("{:.1}", v * label_factor)
+        };
         let lum =
             0.3 * f64::from(colour[0]) + 0.59 * f64::from(colour[1]) + 0.11 * f64::from(colour[2]);
         let ink = if lum > 140.0 {
