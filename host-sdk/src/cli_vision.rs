@@ -282,8 +282,8 @@ impl From<PlacementArg> for Placement {
 fn print_fit_progress(p: Progress) {
     match p {
         Progress::Initialized { rms_px } => eprintln!("fit: start, rms {rms_px:.3} px"),
-        Progress::Model(m) => eprintln!(
-            "fit: lens model k1{}{}{}{}{}",
+        Progress::Model { model: m, coverage } => eprintln!(
+            "fit: pattern coverage {coverage:.2}, lens model k1{}{}{}{}{}",
             if m.k2 { " k2" } else { "" },
             if m.tangential { " p1 p2" } else { "" },
             if m.k3 { " k3" } else { "" },

@@ -305,8 +305,13 @@ pub fn coverage(views: &[PatternView], width_px: u32, height_px: u32) -> f64 {
 /// Calibration progress, for a command line to show.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Progress {
-    /// The lens parameters that will be fitted.
-    Model(LensModel),
+    /// The lens parameters that will be fitted, chosen from the pattern's coverage.
+    Model {
+        /// The parameters.
+        model: LensModel,
+        /// The farthest point's distance from the image centre over the half-diagonal.
+        coverage: f64,
+    },
     /// Initial homography and pose.
     Initialized {
         /// RMS pixel error before the lens fit, px.
@@ -461,8 +466,12 @@ pub fn calibrate(
             let (rv, t) = pose_from_homography(&hm, &k0).ok_or(CalibError::Degenerate)?;
             theta.extend_from_slice(&[rv.x, rv.y, rv.z, t.x, t.y, t.z]);
         }
-        let model = LensModel::for_coverage(coverage(views, w, h), opts);
-        progress(Progress::Model(model));
+        let reach = coverage(views, w, h);
+        let model = LensModel::for_coverage(reach, opts);
+        progress(Progress::Model {
+            model,
+            coverage: reach,
+        });
         let mut free: Vec<usize> = Vec::new();
         if model.focal {
             free.extend([0, 1]);

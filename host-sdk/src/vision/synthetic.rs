@@ -196,7 +196,7 @@ pub struct CleanImage {
 }
 
 /// A webcam-like lens: 640 x 480, about 62° horizontal field of view, the barrel distortion of
-/// a typical webcam (corners pulled in by about 13 px), principal point a few pixels off centre,
+/// a typical webcam (what would be imaged at a corner is pulled in by about 40 px), principal point a few pixels off centre,
 /// pixels 0.3 % taller than wide. Uncorrected, it gives about the paper's maximum error
 /// (section 7.1: 8.7 cm) at 4 m.
 pub fn webcam_lens() -> Lens {
@@ -219,8 +219,8 @@ pub fn webcam_lens() -> Lens {
     }
 }
 
-/// A cheap wide lens: the same sensor with twice the webcam's distortion and more (corners
-/// pulled in by about 20 px).
+/// A cheap wide lens: the same sensor with about 1.5 times the webcam's distortion (what would
+/// be imaged at a corner is pulled in by about 74 px).
 pub fn wide_lens() -> Lens {
     let mut l = webcam_lens();
     l.distortion = Distortion {
