@@ -162,3 +162,46 @@ fn dlt_on_undistorted_points_is_the_true_homography() {
         assert!((a * scale - b).abs() < 1e-6 * h.abs().max(), "{a} vs {b}");
     }
 }
+
+#[test]
+fn pattern_order_survives_a_camera_turned_by_30_degrees() {
+    use host_sdk::vision::calib::Pattern;
+    use host_sdk::vision::synthetic::{Marker, Renderer};
+    use host_sdk::vision::{Detector, DetectorConfig};
+    for yaw_deg in [-30.0f64, 12.0, 30.0] {
+        let rig = Rig::ceiling(
+            webcam_lens(),
+            [0.0, 0.0, 4.0],
+            yaw_deg.to_radians(),
+            0.01,
+            0.0,
+        );
+        // The grid as the camera sees it: rows along the image's u axis, turned with the camera.
+        let (c, s) = (yaw_deg.to_radians().cos(), yaw_deg.to_radians().sin());
+        let right = [0.4 * c, 0.4 * s];
+        let down = [0.4 * s, -0.4 * c];
+        let first = [
+            -2.0 * right[0] - 1.5 * down[0],
+            -2.0 * right[1] - 1.5 * down[1],
+        ];
+        let pattern = Pattern::grid(4, 5, first, right, down);
+        let markers: Vec<Marker> = pattern
+            .points_m
+            .iter()
+            .enumerate()
+            .map(|(k, p)| Marker::pink(k as u32, p[0], p[1], 0.0, 0.05))
+            .collect();
+        let frame = Renderer::lab(rig)
+            .render(&markers, &mut Rng::new(2))
+            .unwrap();
+        let mut d = Detector::new(DetectorConfig::default());
+        let ordered = pattern.order(d.detect(&frame)).expect("all markers found");
+        for (p, q) in pattern.points_m.iter().zip(&ordered) {
+            let (u, v) = rig.world_to_pixel(Vector3::new(p[0], p[1], 0.0)).unwrap();
+            assert!(
+                (u - q[0]).hypot(v - q[1]) < 0.5,
+                "yaw {yaw_deg}: point {p:?} matched to {q:?}, expected ({u}, {v})"
+            );
+        }
+    }
+}

@@ -790,9 +790,11 @@ impl Pattern {
         s
     }
 
-    /// Puts one frame's detections in the pattern's order: sorted by v and cut into the rows,
-    /// each row sorted by u. Needs exactly as many detections as markers and a pattern roughly
-    /// aligned with the image axes (rows bowed or tilted by less than half their spacing).
+    /// Puts one frame's detections in the pattern's order: turned so that the grid's rows run
+    /// along u (its direction from the nearest-neighbour vectors, so a camera turned by up to
+    /// ±45° about the vertical is fine), sorted by v and cut into the rows, each row sorted by u.
+    /// Needs exactly as many detections as markers, and rows bowed by the lens by less than half
+    /// their spacing. O(n²) in the markers (a few hundred at most).
     pub fn order(&self, blobs: &[Blob]) -> Result<Vec<[f64; 2]>, CalibError> {
         let expected = self.points_m.len();
         if blobs.len() != expected {
@@ -805,14 +807,41 @@ impl Pattern {
         if !pts.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
             return Err(CalibError::NotFinite);
         }
-        pts.sort_by(|a, b| a[1].total_cmp(&b[1]));
+        // Undo the grid's rotation in the image (camera yaw, up to ±45°): the grid's direction is
+        // the mean of the nearest-neighbour directions, folded modulo 90° (angle times four).
+        let (mut c4, mut s4) = (0.0, 0.0);
+        for (i, p) in pts.iter().enumerate() {
+            let nearest = pts
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, q)| [q[0] - p[0], q[1] - p[1]])
+                .min_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])));
+            if let Some(d) = nearest {
+                let a = d[1].atan2(d[0]);
+                c4 += (4.0 * a).cos();
+                s4 += (4.0 * a).sin();
+            }
+        }
+        let phi = if c4.hypot(s4) > 1e-9 {
+            s4.atan2(c4) / 4.0
+        } else {
+            0.0
+        };
+        let (c, s) = (phi.cos(), phi.sin());
+        // Sort in the grid-aligned frame; keep the original pixels.
+        let mut keyed: Vec<([f64; 2], [f64; 2])> = pts
+            .iter()
+            .map(|p| ([c * p[0] + s * p[1], -s * p[0] + c * p[1]], *p))
+            .collect();
+        keyed.sort_by(|a, b| a.0[1].total_cmp(&b.0[1]));
         let mut start = 0usize;
         for &n in &self.row_lengths {
-            let end = (start + n as usize).min(pts.len());
-            pts[start..end].sort_by(|a, b| a[0].total_cmp(&b[0]));
+            let end = (start + n as usize).min(keyed.len());
+            keyed[start..end].sort_by(|a, b| a.0[0].total_cmp(&b.0[0]));
             start = end;
         }
-        Ok(pts)
+        Ok(keyed.into_iter().map(|k| k.1).collect())
     }
 }
 
