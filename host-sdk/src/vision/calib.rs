@@ -803,7 +803,7 @@ impl Pattern {
                 found: blobs.len(),
             });
         }
-        let mut pts: Vec<[f64; 2]> = blobs.iter().map(|b| [b.u_px, b.v_px]).collect();
+        let pts: Vec<[f64; 2]> = blobs.iter().map(|b| [b.u_px, b.v_px]).collect();
         if !pts.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
             return Err(CalibError::NotFinite);
         }
