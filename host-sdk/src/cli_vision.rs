@@ -16,9 +16,10 @@ use std::process::ExitCode;
 /// Marker colour and shape settings shared by the commands that detect.
 #[derive(clap::Args, Debug, Clone)]
 pub struct DetectArgs {
-    /// Marker hue, degrees (pink is about 300).
-    #[arg(long, default_value_t = 300.0)]
-    hue_deg: f64,
+    /// Marker hue, degrees (pink is about 300); repeat for markers of several colours
+    /// (`adis locate` reports each marker's hue).
+    #[arg(long, default_values_t = [300.0], allow_negative_numbers = true)]
+    hue_deg: Vec<f64>,
     /// Accepted hue either side of --hue-deg, degrees.
     #[arg(long, default_value_t = 24.0)]
     hue_width_deg: f64,
@@ -43,9 +44,10 @@ pub struct DetectArgs {
 }
 
 impl DetectArgs {
-    fn config(&self) -> Result<DetectorConfig> {
+    /// One detector configuration per marker colour (one for the RGB rule).
+    fn configs(&self) -> Result<Vec<(Option<f64>, DetectorConfig)>> {
         anyhow::ensure!(
-            self.hue_deg.is_finite()
+            self.hue_deg.iter().all(|h| h.is_finite())
                 && self.hue_width_deg.is_finite()
                 && (0.0..180.0).contains(&self.hue_width_deg),
             "--hue-deg must be a number and --hue-width-deg in [0, 180)"
@@ -54,17 +56,7 @@ impl DetectArgs {
             self.min_circularity.is_finite() && (0.0..=1.0).contains(&self.min_circularity),
             "--min-circularity must be in [0, 1]"
         );
-        Ok(DetectorConfig {
-            color: if self.rgb {
-                ColorModel::Rgb(RgbBox::pink())
-            } else {
-                ColorModel::Hsv(HsvRange::around_hue_deg(
-                    self.hue_deg,
-                    self.hue_width_deg,
-                    self.sat_min,
-                    self.val_min,
-                ))
-            },
+        let base = DetectorConfig {
             min_area_px: self.min_area_px.max(1),
             min_circularity: self.min_circularity,
             centroid: if self.binary_centroid {
@@ -73,7 +65,41 @@ impl DetectArgs {
                 CentroidMode::Coverage
             },
             ..DetectorConfig::default()
-        })
+        };
+        if self.rgb {
+            return Ok(vec![(
+                None,
+                DetectorConfig {
+                    color: ColorModel::Rgb(RgbBox::pink()),
+                    ..base
+                },
+            )]);
+        }
+        Ok(self
+            .hue_deg
+            .iter()
+            .map(|&h| {
+                let range =
+                    HsvRange::around_hue_deg(h, self.hue_width_deg, self.sat_min, self.val_min);
+                (
+                    Some(h),
+                    DetectorConfig {
+                        color: ColorModel::Hsv(range),
+                        ..base
+                    },
+                )
+            })
+            .collect())
+    }
+
+    /// The one configuration of a command that detects one colour.
+    fn config(&self) -> Result<DetectorConfig> {
+        let mut c = self.configs()?;
+        anyhow::ensure!(
+            c.len() == 1,
+            "give one --hue-deg here (the pattern is one colour)"
+        );
+        Ok(c.remove(0).1)
     }
 }
 
@@ -146,7 +172,11 @@ pub fn locate(
     json: bool,
 ) -> Result<ExitCode> {
     let cam = read_camera(camera)?;
-    let mut detector = Detector::new(detect.config()?);
+    let mut detectors: Vec<(Option<f64>, Detector)> = detect
+        .configs()?
+        .into_iter()
+        .map(|(h, c)| (h, Detector::new(c)))
+        .collect();
     let (mut source, limit) = input.open()?;
     let mut failed = false;
     let stdout = std::io::stdout();
@@ -182,15 +212,24 @@ pub fn locate(
             failed = true;
             continue;
         }
-        let blobs = detector.detect(&frame).to_vec();
+        let mut blobs = Vec::new();
+        for (hue, d) in &mut detectors {
+            blobs.extend(d.detect(&frame).iter().map(|b| (*hue, *b)));
+        }
         if !json {
             writeln!(out, "{name}: {} marker(s)", blobs.len())?;
         }
-        for (k, b) in blobs.iter().enumerate() {
+        let several = detectors.len() > 1;
+        for (k, (hue, b)) in blobs.iter().enumerate() {
             let floor = pixel_to_floor(&cam, b.u_px, b.v_px);
+            let colour = match hue {
+                Some(h) if several => format!("  hue {h}°"),
+                _ => String::new(),
+            };
             if json {
                 let mut v = serde_json::json!({
                     "image": name, "marker": k, "u_px": b.u_px, "v_px": b.v_px, "area_px": b.area_px,
+                    "hue_deg": hue,
                 });
                 match floor {
                     Ok(q) => {
@@ -204,10 +243,14 @@ pub fn locate(
                 match floor {
                     Ok(q) => writeln!(
                         out,
-                        "  marker {k}: pixel ({:8.3}, {:8.3}) px  floor ({:8.4}, {:8.4}) m  area {} px",
+                        "  marker {k}: pixel ({:8.3}, {:8.3}) px  floor ({:8.4}, {:8.4}) m  area {} px{colour}",
                         b.u_px, b.v_px, q.x_m, q.y_m, b.area_px
                     )?,
-                    Err(e) => writeln!(out, "  marker {k}: pixel ({:8.3}, {:8.3}) px  {e}", b.u_px, b.v_px)?,
+                    Err(e) => writeln!(
+                        out,
+                        "  marker {k}: pixel ({:8.3}, {:8.3}) px  {e}{colour}",
+                        b.u_px, b.v_px
+                    )?,
                 }
             }
         }

@@ -405,3 +405,60 @@ fn bad_input_gets_a_clear_error_and_a_non_zero_exit() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn locate_tells_markers_of_several_colours_apart() {
+    let dir = tmp_dir("colours");
+    let rig = rig();
+    let cam_path = dir.join("cam.toml");
+    std::fs::write(
+        &cam_path,
+        Camera::new(rig.lens, rig.floor_homography(), None)
+            .unwrap()
+            .to_toml(),
+    )
+    .unwrap();
+    let green = Marker {
+        albedo_rgb: [0.15, 0.75, 0.25],
+        ..Marker::pink(1, -0.9, 0.6, 0.0, 0.05)
+    };
+    let markers = [Marker::pink(0, 0.5, -0.3, 0.0, 0.05), green];
+    let img = dir.join("two.png");
+    std::fs::write(
+        &img,
+        Renderer::lab(rig)
+            .render(&markers, &mut Rng::new(4))
+            .unwrap()
+            .to_png()
+            .unwrap(),
+    )
+    .unwrap();
+    // Pink only: one marker.
+    let out = adis(&["locate", "--camera", s(&cam_path), s(&img), "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(common::json_lines(out.stdout).len(), 1);
+    // Pink and green.
+    let out = adis(&[
+        "locate",
+        "--camera",
+        s(&cam_path),
+        s(&img),
+        "--json",
+        "--hue-deg",
+        "300",
+        "--hue-deg",
+        "130",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let recs = common::json_lines(out.stdout);
+    assert_eq!(recs.len(), 2, "{recs:?}");
+    for (m, hue) in markers.iter().zip([300.0, 130.0]) {
+        let r = recs
+            .iter()
+            .find(|r| r["hue_deg"].as_f64() == Some(hue))
+            .expect("one marker per colour");
+        let e = (r["x_m"].as_f64().unwrap() - m.x_m).hypot(r["y_m"].as_f64().unwrap() - m.y_m);
+        assert!(e < 0.003, "hue {hue}: {e} m");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
