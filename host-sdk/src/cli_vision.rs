@@ -513,7 +513,11 @@ pub struct AccuracyArgs {
     /// Noise seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Simulate the cheap wide lens (about twice the webcam's distortion).
+    /// Camera vibration, px (standard deviation of each frame's image offset per axis; about 0.7
+    /// px gives the paper's 5 mm sample standard deviation at 4 m).
+    #[arg(long, default_value_t = 0.0)]
+    jitter_px: f64,
+    /// Simulate the cheap wide lens (about 1.5 times the webcam's distortion).
     #[arg(long)]
     wide_lens: bool,
     /// Use the simulated camera's true calibration (isolates the detector's error).
@@ -544,6 +548,8 @@ fn summary_json(r: &eval::AccuracyResult) -> serde_json::Value {
         "mean_m": r.summary.mean_m,
         "std_m": r.summary.std_m,
         "sample_std_m": r.summary.sample_std_m,
+        "max_of_means_m": r.summary.max_of_means_m,
+        "mean_of_means_m": r.summary.mean_of_means_m,
         "min_m": r.summary.min_m,
         "points": r.points.len(),
         "missed": r.missed,
@@ -554,6 +560,11 @@ fn summary_json(r: &eval::AccuracyResult) -> serde_json::Value {
 /// `adis eval`.
 pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
     match cmd {
+        EvalCmd::Accuracy(a) | EvalCmd::Table1(a)
+            if !(a.jitter_px.is_finite() && (0.0..=20.0).contains(&a.jitter_px)) =>
+        {
+            bail!("--jitter-px must be in [0, 20]")
+        }
         EvalCmd::Accuracy(a) => {
             anyhow::ensure!(
                 a.samples >= 1 && a.calibration_frames >= 1,
@@ -568,6 +579,7 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
                     placement: a.placement.into(),
                     lens_correction: lens,
                     true_camera: a.true_camera && lens,
+                    jitter_px: a.jitter_px,
                     lens: if a.wide_lens {
                         wide_lens()
                     } else {
@@ -597,22 +609,37 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
                     .collect();
                 println!("{}", serde_json::Value::Array(all));
             } else {
-                println!("paper 7.1 in simulation: camera 4 m, 5 cm markers, 40 cm grid, {} samples/point, pattern {:?}", a.samples, Placement::from(a.placement));
                 println!(
-                    "{:<12} {:>7} {:>9} {:>9} {:>9} {:>14} {:>7}",
-                    "lens", "points", "max mm", "mean mm", "std mm", "sample std mm", "missed"
+                    "paper 7.1 in simulation: camera 4 m, 5 cm markers, 40 cm grid, {} samples/point, pattern {:?}, vibration {} px; errors of the mode",
+                    a.samples,
+                    Placement::from(a.placement),
+                    a.jitter_px
+                );
+                println!(
+                    "{:<12} {:>7} {:>9} {:>9} {:>9} {:>14} {:>7}   of the means: {:>7} {:>8}",
+                    "lens",
+                    "points",
+                    "max mm",
+                    "mean mm",
+                    "std mm",
+                    "sample std mm",
+                    "missed",
+                    "max mm",
+                    "mean mm"
                 );
                 for (label, r) in &results {
                     let s = r.summary;
                     println!(
-                        "{:<12} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>14.3} {:>7}",
+                        "{:<12} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>14.3} {:>7}                 {:>7.2} {:>8.2}",
                         label,
                         r.points.len(),
                         s.max_m * 1000.0,
                         s.mean_m * 1000.0,
                         s.std_m * 1000.0,
                         s.sample_std_m * 1000.0,
-                        r.missed
+                        r.missed,
+                        s.max_of_means_m * 1000.0,
+                        s.mean_of_means_m * 1000.0
                     );
                 }
                 println!("paper (uncorrected, real camera): max 87 mm, mean 39 mm, std 5 mm; goal with correction: max <= 10 mm, mean <= 3 mm");
@@ -645,6 +672,7 @@ pub fn eval_cmd(cmd: &EvalCmd) -> Result<ExitCode> {
                         seed: a.seed,
                         placement,
                         lens_correction: lens,
+                        jitter_px: a.jitter_px,
                         lens: if a.wide_lens {
                             wide_lens()
                         } else {

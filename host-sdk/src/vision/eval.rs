@@ -4,7 +4,9 @@
 //!
 //! Setup (paper 7.1): one camera 4 m above the floor, 5 cm markers, the measuring points at the
 //! crossings of a 40 cm grid drawn over the whole field of view, 30 consecutive frames per point,
-//! the mode of the 30 measurements taken as the measured value, mean and standard deviation
+//! the mode of the 30 measurements taken as the measured value (the peak of their kernel density,
+//! per coordinate: the paper does not say how it took the mode of continuous values), mean and
+//! standard deviation
 //! reported too. In simulation all grid points carry a marker at once (they are ~50 px apart, so
 //! they cannot disturb each other's detection), which gives the same 30 samples per point.
 //! The calibration pattern is laid and detected first, exactly as a user would: a separate grid
@@ -58,6 +60,9 @@ pub struct Setup {
     /// Use the simulated camera's true calibration instead of calibrating (isolates the
     /// detector's share of the error).
     pub true_camera: bool,
+    /// Camera vibration: each frame's picture moves by a Gaussian offset of this standard
+    /// deviation, px, per axis (0: a rigid mount).
+    pub jitter_px: f64,
 }
 
 impl Default for Setup {
@@ -79,6 +84,7 @@ impl Default for Setup {
             lens_correction: true,
             seed: 1,
             true_camera: false,
+            jitter_px: 0.0,
         }
     }
 }
@@ -88,7 +94,7 @@ impl Default for Setup {
 pub struct PointResult {
     /// True position.
     pub truth_m: [f64; 2],
-    /// Mode of the samples (per coordinate, at 1 mm resolution).
+    /// Mode of the samples, per coordinate (peak of the kernel density estimate).
     pub mode_m: [f64; 2],
     /// Mean of the samples.
     pub mean_m: [f64; 2],
@@ -113,6 +119,10 @@ pub struct Summary {
     pub std_m: f64,
     /// Mean of the per-point sample standard deviations (x and y): the paper's "std".
     pub sample_std_m: f64,
+    /// Largest distance from a point's mean (instead of its mode) to the truth.
+    pub max_of_means_m: f64,
+    /// Mean distance from the points' means to the truth.
+    pub mean_of_means_m: f64,
     /// Smallest per-point error.
     pub min_m: f64,
 }
@@ -276,44 +286,48 @@ impl Setup {
     }
 }
 
-/// Mode of continuous samples: the most populated 1 mm bin (ties: the one nearest the mean),
-/// then the mean of the samples in it (so the result is not snapped to the millimetre grid).
-fn mode_1mm(samples: &[f64]) -> f64 {
-    let bin = mode_bin_1mm(samples);
-    let inside: Vec<f64> = samples
-        .iter()
-        .copied()
-        .filter(|v| (v * 1000.0).round() as i64 == bin)
-        .collect();
-    if inside.is_empty() {
-        return bin as f64 / 1000.0;
+/// Mode of continuous samples as the peak of their kernel density estimate (Gaussian kernel,
+/// Silverman's bandwidth, at least 0.1 mm), searched on a grid of a tenth of the bandwidth.
+/// Unlike a histogram's fullest bin it does not depend on where the bin edges fall.
+pub fn mode_kde(samples: &[f64]) -> f64 {
+    let n = samples.len();
+    if n == 0 {
+        return f64::NAN;
     }
-    inside.iter().sum::<f64>() / inside.len() as f64
-}
-
-fn mode_bin_1mm(samples: &[f64]) -> i64 {
-    let mut mm: Vec<i64> = samples
-        .iter()
-        .map(|v| (v * 1000.0).round() as i64)
-        .collect();
-    mm.sort_unstable();
-    let mean = samples.iter().sum::<f64>() / samples.len().max(1) as f64;
-    let (mut best, mut best_n) = (mm.first().copied().unwrap_or(0), 0usize);
-    let mut i = 0;
-    while i < mm.len() {
-        let mut j = i;
-        while j < mm.len() && mm[j] == mm[i] {
-            j += 1;
+    let (mean, sd) = mean_std(samples);
+    let h = (1.06 * sd * (n as f64).powf(-0.2)).max(1e-4);
+    let lo = samples.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = samples.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let steps = (((hi - lo) / (h / 10.0)).ceil() as usize).min(10_000);
+    let (mut best, mut best_d) = (mean, f64::NEG_INFINITY);
+    for k in 0..=steps {
+        let x = lo + (hi - lo) * k as f64 / steps.max(1) as f64;
+        let d: f64 = samples
+            .iter()
+            .map(|v| (-0.5 * ((x - v) / h).powi(2)).exp())
+            .sum();
+        if d > best_d {
+            best_d = d;
+            best = x;
         }
-        let n = j - i;
-        let closer = ((mm[i] as f64 / 1000.0) - mean).abs() < ((best as f64 / 1000.0) - mean).abs();
-        if n > best_n || (n == best_n && closer) {
-            best = mm[i];
-            best_n = n;
-        }
-        i = j;
     }
     best
+}
+
+/// One frame of a static scene: the clean image, moved by the camera's vibration if any, plus
+/// sensor noise.
+fn frame_of(
+    setup: &Setup,
+    renderer: &Renderer,
+    clean: &super::synthetic::CleanImage,
+    rng: &mut Rng,
+) -> Result<super::frame::Frame, EvalError> {
+    if setup.jitter_px > 0.0 {
+        let (dx, dy) = (rng.gauss(setup.jitter_px), rng.gauss(setup.jitter_px));
+        Ok(renderer.expose(&clean.shifted(dx, dy), rng)?)
+    } else {
+        Ok(renderer.expose(clean, rng)?)
+    }
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -344,7 +358,7 @@ pub fn calibrate_in_simulation(
     let mut sum = vec![[0.0f64; 2]; n];
     let mut frames_ok = 0u32;
     for f in 0..setup.calibration_frames.max(1) {
-        let frame = renderer.expose(&clean, rng)?;
+        let frame = frame_of(setup, &renderer, &clean, rng)?;
         let blobs = detector.detect(&frame);
         if let Ok(ordered) = pattern.order(blobs) {
             for (s, p) in sum.iter_mut().zip(&ordered) {
@@ -415,7 +429,7 @@ pub fn run_accuracy(
     let mut missed = 0u32;
     let frames = setup.samples.max(1);
     for f in 0..frames {
-        let frame = renderer.expose(&clean, &mut rng)?;
+        let frame = frame_of(setup, &renderer, &clean, &mut rng)?;
         let blobs: Vec<Blob> = detector.detect(&frame).to_vec();
         for (k, e) in expected_px.iter().enumerate() {
             let nearest = blobs
@@ -443,7 +457,7 @@ pub fn run_accuracy(
         if xs.is_empty() {
             continue;
         }
-        let mode_m = [mode_1mm(xs), mode_1mm(ys)];
+        let mode_m = [mode_kde(xs), mode_kde(ys)];
         let (mx, sx) = mean_std(xs);
         let (my, sy) = mean_std(ys);
         points.push(PointResult {
@@ -466,7 +480,10 @@ pub fn run_accuracy(
         .map(|p| (p.std_m[0] + p.std_m[1]) / 2.0)
         .sum::<f64>()
         / points.len() as f64;
+    let errs_of_means: Vec<f64> = points.iter().map(|p| p.error_mean_m).collect();
     let summary = Summary {
+        max_of_means_m: errs_of_means.iter().copied().fold(0.0, f64::max),
+        mean_of_means_m: mean_std(&errs_of_means).0,
         max_m: errs.iter().copied().fold(0.0, f64::max),
         min_m: errs.iter().copied().fold(f64::INFINITY, f64::min),
         mean_m,

@@ -195,6 +195,42 @@ pub struct CleanImage {
     dn: Vec<f32>,
 }
 
+impl CleanImage {
+    /// The image moved by (`dx_px`, `dy_px`) (bilinear; what a small pan or tilt of a vibrating
+    /// camera does to the picture, to well below a pixel of error for sub-degree motion). Pixels
+    /// that come from outside the image repeat the border.
+    pub fn shifted(&self, dx_px: f64, dy_px: f64) -> CleanImage {
+        let (w, h) = (self.width_px as usize, self.height_px as usize);
+        let mut dn = vec![0f32; self.dn.len()];
+        let (ix, iy) = (dx_px.floor(), dy_px.floor());
+        let (fx, fy) = ((dx_px - ix) as f32, (dy_px - iy) as f32);
+        let (ix, iy) = (ix as i64, iy as i64);
+        let at = |x: i64, y: i64, c: usize| {
+            let x = x.clamp(0, w as i64 - 1) as usize;
+            let y = y.clamp(0, h as i64 - 1) as usize;
+            self.dn[3 * (y * w + x) + c]
+        };
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                // Output (x, y) shows source (x - dx, y - dy).
+                let (sx, sy) = (x - ix - 1, y - iy - 1);
+                for c in 0..3 {
+                    let a = at(sx, sy, c) * fx * fy
+                        + at(sx + 1, sy, c) * (1.0 - fx) * fy
+                        + at(sx, sy + 1, c) * fx * (1.0 - fy)
+                        + at(sx + 1, sy + 1, c) * (1.0 - fx) * (1.0 - fy);
+                    dn[3 * (y as usize * w + x as usize) + c] = a;
+                }
+            }
+        }
+        CleanImage {
+            width_px: self.width_px,
+            height_px: self.height_px,
+            dn,
+        }
+    }
+}
+
 /// A webcam-like lens: 640 x 480, about 62° horizontal field of view, the barrel distortion of
 /// a typical webcam (what would be imaged at a corner is pulled in by about 40 px), principal point a few pixels off centre,
 /// pixels 0.3 % taller than wide. Uncorrected, it gives about the paper's maximum error
