@@ -466,12 +466,38 @@ fn locate_tells_markers_of_several_colours_apart() {
 #[test]
 fn eval_accuracy_meets_the_goal_with_the_papers_noise_level() {
     // 0.7 px of camera vibration gives about the paper's 5 mm sample standard deviation.
-    let out = adis(&["eval", "accuracy", "--samples", "10", "--calibration-frames", "3", "--jitter-px", "0.7", "--json"]);
+    let out = adis(&[
+        "eval",
+        "accuracy",
+        "--samples",
+        "10",
+        "--calibration-frames",
+        "3",
+        "--jitter-px",
+        "0.7",
+        "--json",
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
-    let c = v.as_array().unwrap().iter().find(|m| m["mode"] == "corrected").unwrap()["overall"].clone();
-    let (max, mean, sd) = (c["max_m"].as_f64().unwrap(), c["mean_m"].as_f64().unwrap(), c["sample_std_m"].as_f64().unwrap());
+    let c = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["mode"] == "corrected")
+        .unwrap()["overall"]
+        .clone();
+    let (max, mean, sd) = (
+        c["max_m"].as_f64().unwrap(),
+        c["mean_m"].as_f64().unwrap(),
+        c["sample_std_m"].as_f64().unwrap(),
+    );
     eprintln!("vibrating camera: max {max} m, mean {mean} m, sample std {sd} m");
-    assert!((0.002..0.01).contains(&sd), "sample std {sd} m: the noise is there");
-    assert!(max <= 0.01 && mean <= 0.003, "goal: max {max} m, mean {mean} m");
+    assert!(
+        (0.002..0.01).contains(&sd),
+        "sample std {sd} m: the noise is there"
+    );
+    assert!(
+        max <= 0.01 && mean <= 0.003,
+        "goal: max {max} m, mean {mean} m"
+    );
 }

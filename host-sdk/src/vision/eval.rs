@@ -506,12 +506,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn mode_takes_the_most_frequent_millimetre() {
-        let m = mode_1mm(&[0.1002, 0.1004, 0.1011, 0.0998, 0.1003]);
-        assert!(
-            (m - (0.1002 + 0.1004 + 0.0998 + 0.1003) / 4.0).abs() < 1e-12,
-            "{m}"
-        );
-        assert_eq!(mode_1mm(&[0.2, 0.2, 0.3]), 0.2);
+    fn mode_is_the_peak_of_the_density() {
+        // Symmetric samples: the mode is the centre.
+        let m = mode_kde(&[0.098, 0.099, 0.100, 0.100, 0.101, 0.102]);
+        assert!((m - 0.100).abs() < 2e-4, "{m}");
+        // Most samples near 0.2, a few outliers far away: the mode ignores them, the mean not.
+        let v = [0.2001, 0.1999, 0.2002, 0.1998, 0.2000, 0.25, 0.26];
+        let m = mode_kde(&v);
+        assert!((m - 0.2).abs() < 1e-3, "{m}");
+        assert!((mean_std(&v).0 - 0.2).abs() > 0.01);
+        assert!(mode_kde(&[]).is_nan());
+        assert_eq!(mode_kde(&[0.3]), 0.3);
     }
 }
