@@ -4,15 +4,16 @@
 //! Why not Zhang's method: a ceiling camera looks straight down at a fixed floor, and Zhang's
 //! closed form needs several views of a plane at *different tilts* (a fronto-parallel view gives
 //! it no constraint on the focal length). What the pixel-to-floor map needs is the distortion
-//! and one homography, and a single view of a dense pattern determines both: we minimise the
-//! pixel reprojection error of `distort(K [R|t] X)` over the distortion centre, the five
-//! Brown-Conrady coefficients and the pose (Levenberg-Marquardt), with the focal length held at
-//! a nominal value as the start (in an exactly fronto-parallel view it trades against the
-//! distortion coefficients' scale and the pose's height, so any sensible value gives the same
-//! pixel-to-floor map; the slight tilt of any real mount makes fx and fy observable, and they are
-//! fitted too). With several views this is Zhang's bundle adjustment, initialised from the
-//! nominal focal length rather than from Zhang's closed form. The floor homography is finally fitted, as in the paper, by normalized DLT on the
-//! *undistorted* detections of the floor view.
+//! and one homography, and a single view of a pattern that reaches into the image corners
+//! determines both: Levenberg-Marquardt minimises the pixel reprojection error of
+//! `distort(K [R|t] X)` over fx, fy, the distortion centre, the Brown-Conrady coefficients and
+//! the pose, started from a nominal focal length. In an exactly level view the focal length trades
+//! against the coefficients' scale and the camera's height (the pixel-to-floor map is the same
+//! for any of them); a real mount's slight tilt makes it weakly observable. Which coefficients
+//! are fitted follows the pattern's coverage ([`LensModel::for_coverage`]). With several views
+//! this is Zhang's bundle adjustment, started from the nominal focal length rather than from his
+//! closed form. The floor homography is finally fitted, as in the paper, by normalized DLT on
+//! the *undistorted* detections of the floor view.
 
 use super::camera::{CalibrationReport, Camera, CameraFileError, Distortion, Intrinsics, Lens};
 use super::detect::Blob;
