@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod cli_localize;
 mod cli_vision;
 
 #[derive(Parser, Debug)]
@@ -43,11 +44,22 @@ enum Top {
         #[command(flatten)]
         detect: cli_vision::DetectArgs,
     },
-    /// Evaluations of the localization system (paper section 7).
-    #[command(subcommand)]
-    Eval(cli_vision::EvalCmd),
     /// Render frames of the simulated ceiling camera (PNG files).
     Render(cli_vision::RenderArgs),
+    /// The localization server: cameras in, tracked markers out to the drones at camera rate.
+    Localize(cli_localize::LocalizeArgs),
+    /// Evaluations of the localization system (paper section 7).
+    #[command(subcommand)]
+    Eval(EvalCmd),
+}
+
+#[derive(Subcommand, Debug)]
+enum EvalCmd {
+    /// Paper section 7.4 in simulation: 3 cameras, thin and wide overlaps, a car with 3 markers.
+    Tracking(cli_localize::TrackingArgs),
+    /// Section 7.1 (accuracy) and Table 1 (calibration pattern placement).
+    #[command(flatten)]
+    Vision(cli_vision::EvalCmd),
 }
 
 #[derive(clap::Args, Debug)]
@@ -180,8 +192,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             input,
             detect,
         } => cli_vision::locate(&camera, &input, &detect, json),
-        Top::Eval(cmd) => cli_vision::eval_cmd(&cmd),
         Top::Render(args) => cli_vision::render_cmd(&args),
+        Top::Localize(a) => cli_localize::localize_cmd(&a),
+        Top::Eval(EvalCmd::Tracking(a)) => cli_localize::tracking_cmd(&a),
+        Top::Eval(EvalCmd::Vision(cmd)) => cli_vision::eval_cmd(&cmd),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,
