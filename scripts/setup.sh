@@ -24,6 +24,8 @@ have_pkg busybox || need_apt+=(busybox)
 # Network namespaces for the installer's fake drone.
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
+# libclang: bindgen generates the V4L2 bindings of the `v4l` crate (webcam capture).
+have_pkg libclang-dev || need_apt+=(libclang-dev)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
 python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need_apt+=(python3-venv)
@@ -57,8 +59,8 @@ if [[ ! -d bench/node_modules/ar-drone ]]; then
   fi
 fi
 
-# PyPI clients the simulator is validated against, in a venv of their own.
-# (Re)installed whenever tests/clients/requirements.txt changes.
+# PyPI clients the simulator is validated against, and OpenCV (the vision baseline), in a venv
+# of their own. (Re)installed whenever tests/clients/requirements.txt changes.
 if [[ ! -x target/pyclients/bin/python ]] || ! cmp -s tests/clients/requirements.txt target/pyclients/requirements.installed; then
   echo "setup: python venv target/pyclients (tests/clients/requirements.txt)"
   python3 -m venv target/pyclients

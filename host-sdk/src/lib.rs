@@ -25,3 +25,4 @@ pub fn wall_clock_first_seq() -> u32 {
 
 pub mod navdata_tool;
 pub mod sim;
+pub mod vision;

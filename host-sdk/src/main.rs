@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 mod cli_localize;
+mod cli_vision;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -34,6 +35,23 @@ enum Top {
     /// Send one command to a drone's controller over the ADIS link, retried until acknowledged
     /// (an emergency: several copies at once, never waiting).
     Command(CommandArgs),
+    /// Calibrate a ceiling camera: lens distortion and floor homography from a marker pattern.
+    Calibrate(Box<cli_vision::CalibrateArgs>),
+    /// Find the markers in images (or webcam frames) and print their floor positions.
+    Locate {
+        /// The camera file written by `adis calibrate`.
+        #[arg(long)]
+        camera: PathBuf,
+        /// One JSON object per marker.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        input: cli_vision::InputArgs,
+        #[command(flatten)]
+        detect: cli_vision::DetectArgs,
+    },
+    /// Render frames of the simulated ceiling camera (PNG files).
+    Render(cli_vision::RenderArgs),
     /// The localization server: cameras in, tracked markers out to the drones at camera rate.
     Localize(cli_localize::LocalizeArgs),
     /// Evaluations of the localization system (paper section 7).
@@ -93,6 +111,9 @@ struct CommandArgs {
 enum EvalCmd {
     /// Paper section 7.4 in simulation: 3 cameras, thin and wide overlaps, a car with 3 markers.
     Tracking(cli_localize::TrackingArgs),
+    /// Section 7.1 (accuracy) and Table 1 (calibration pattern placement).
+    #[command(flatten)]
+    Vision(cli_vision::EvalCmd),
 }
 
 #[derive(clap::Args, Debug)]
@@ -207,6 +228,13 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(code) => code,
+        // `adis locate ... | head`: the reader has gone, nothing left to say.
+        Err(e)
+            if e.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) =>
+        {
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
@@ -220,8 +248,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Sim(args) => sim_cmd(args),
         Top::Fly(args) => fly_cmd(args),
         Top::Command(args) => command_cmd(args),
+        Top::Calibrate(args) => cli_vision::calibrate_cmd(&args),
+        Top::Locate {
+            camera,
+            json,
+            input,
+            detect,
+        } => cli_vision::locate(&camera, &input, &detect, json),
+        Top::Render(args) => cli_vision::render_cmd(&args),
         Top::Localize(a) => cli_localize::localize_cmd(&a),
         Top::Eval(EvalCmd::Tracking(a)) => cli_localize::tracking_cmd(&a),
+        Top::Eval(EvalCmd::Vision(cmd)) => cli_vision::eval_cmd(&cmd),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,
