@@ -293,16 +293,6 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         path: path.to_path_buf(),
         message,
     };
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let key_path = dir.join(&raw.server.key_file);
-    let key_text = std::fs::read_to_string(&key_path).map_err(|e| ConfigError::Key {
-        path: key_path.clone(),
-        message: e.to_string(),
-    })?;
-    let key = navdata::link::LinkKey::from_hex(key_text.trim()).map_err(|e| ConfigError::Key {
-        path: key_path.clone(),
-        message: format!("{e:?} (64 hex digits expected)"),
-    })?;
     let rate_hz = finite_pos(raw.server.rate_hz, "[server] rate_hz").map_err(invalid)?;
     if rate_hz > 240.0 {
         return Err(invalid(format!("[server] rate_hz {rate_hz} is above 240")));
@@ -518,6 +508,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
             markers: d.markers.clone(),
         });
     }
+    // The key last: everything in the file itself is checked first.
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let key_path = dir.join(&raw.server.key_file);
+    let key_text = std::fs::read_to_string(&key_path).map_err(|e| ConfigError::Key {
+        path: key_path.clone(),
+        message: e.to_string(),
+    })?;
+    let key = navdata::link::LinkKey::from_hex(key_text.trim()).map_err(|e| ConfigError::Key {
+        path: key_path.clone(),
+        message: format!("{e:?} (64 hex digits expected)"),
+    })?;
     Ok(Lab {
         key,
         rate_hz,
