@@ -7,11 +7,6 @@
 
 mod lab;
 
-use host_sdk::localize::config::{Camera, CameraSource, Colour, Drone, Lab as LocalizeLab, Marker};
-use host_sdk::localize::eval_tracking::DownCamera;
-use host_sdk::localize::fuse::FusionParams;
-use host_sdk::localize::server;
-use host_sdk::localize::tracker::TrackerParams;
 use host_sdk::sim::{rng::Rng, SimParams};
 use lab::{rms, Lab};
 use navdata::link::{self, Action, LinkKey};
@@ -89,52 +84,8 @@ fn hover_on_the_servers_fixes_through_20_percent_loss() {
             }
         });
     }
-    let cfg = LocalizeLab {
-        key: LinkKey::from_hex(lab::KEY_HEX).unwrap(),
-        rate_hz: 30.0,
-        sender_id: 1,
-        subscribers: vec![sub_addr],
-        tracker: TrackerParams::default(),
-        fusion: FusionParams::default(),
-        colours: vec![Colour {
-            name: "pink".into(),
-            marker_height_m: 0.0,
-            hue_deg: None,
-        }],
-        cameras: vec![Camera {
-            id: 1,
-            source: CameraSource::Synthetic {
-                pixel_noise_px: 0.3,
-            },
-            model: DownCamera {
-                floor_point_m: [0.5, -0.5],
-                height_m: 3.0,
-                yaw_rad: 0.0,
-                focal_px: 500.0,
-                size_px: [640, 480],
-            },
-        }],
-        markers: vec![Marker {
-            id: 3,
-            colour: 0,
-            start_m: None,
-            truth: Some(format!("127.0.0.{n}:5560").parse().unwrap()),
-        }],
-        drones: vec![Drone {
-            id: 7,
-            fixes_to: relay_addr.parse().unwrap(),
-            markers: vec![3],
-        }],
-    };
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let server = std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
-        rt.block_on(server::run(cfg, stop_rx, None, &|_| {}))
-            .unwrap()
-    });
+    let (server, stop_tx) =
+        lab::localization_server(n, relay_addr.parse().unwrap(), vec![sub_addr]);
     std::thread::sleep(Duration::from_secs(1));
     lab.takeoff("hover", [0.0, 0.0, 1.0]);
     std::thread::sleep(Duration::from_secs(5));

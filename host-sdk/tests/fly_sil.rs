@@ -118,11 +118,6 @@ fn fly_ctrl_c_lands_then_quits() {
 /// one host, the drone across the Wi-Fi-like link: the hover holds on the server's fixes.
 #[test]
 fn fly_hovers_on_the_localization_servers_fixes() {
-    use host_sdk::localize::config::{
-        Camera, CameraSource, Colour, Drone, Lab as LocalizeLab, Marker,
-    };
-    use host_sdk::localize::tracker::TrackerParams;
-    use host_sdk::localize::{eval_tracking::DownCamera, fuse::FusionParams, server};
     let n = 129u8;
     let mut lab = host(n)(
         SimParams {
@@ -132,52 +127,8 @@ fn fly_hovers_on_the_localization_servers_fixes() {
         "",
     );
     lab.fixes_on.store(false, Ordering::Relaxed); // the lab's own camera off: the server's instead
-    let cfg = LocalizeLab {
-        key: LinkKey::from_hex(lab::KEY_HEX).unwrap(),
-        rate_hz: 30.0,
-        sender_id: 1,
-        subscribers: vec![],
-        tracker: TrackerParams::default(),
-        fusion: FusionParams::default(),
-        colours: vec![Colour {
-            name: "pink".into(),
-            marker_height_m: 0.0,
-            hue_deg: None,
-        }],
-        cameras: vec![Camera {
-            id: 1,
-            source: CameraSource::Synthetic {
-                pixel_noise_px: 0.3,
-            },
-            model: DownCamera {
-                floor_point_m: [0.5, -0.5],
-                height_m: 3.0,
-                yaw_rad: 0.0,
-                focal_px: 500.0,
-                size_px: [640, 480],
-            },
-        }],
-        markers: vec![Marker {
-            id: 3,
-            colour: 0,
-            start_m: None,
-            truth: Some(format!("127.0.0.{n}:5560").parse().unwrap()),
-        }],
-        drones: vec![Drone {
-            id: 7,
-            fixes_to: format!("{}:5570", lab.fw_ip).parse().unwrap(),
-            markers: vec![3],
-        }],
-    };
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let server = std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
-        rt.block_on(server::run(cfg, stop_rx, None, &|_| {}))
-            .unwrap()
-    });
+    let (server, stop_tx) =
+        lab::localization_server(n, format!("{}:5570", lab.fw_ip).parse().unwrap(), vec![]);
     std::thread::sleep(Duration::from_secs(1));
     lab.takeoff("hover", [0.0, 0.0, 1.0]);
     std::thread::sleep(Duration::from_secs(5));

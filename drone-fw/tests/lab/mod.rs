@@ -683,3 +683,69 @@ fn wifi_pipe(
         let _ = tx.send((due, d.to_vec(), to));
     }
 }
+
+/// A localization server (`host_sdk::localize::server`) for lab `n`: one synthetic ceiling
+/// camera where the lab's own camera hangs (3 m over (0.5, -0.5)), tracking the simulated
+/// drone's marker 3 from its ground truth, its fixes to `fixes_to` (the firmware's fix port,
+/// or a relay) and every fix to `subscribers`. Returns the thread running it and its stop
+/// switch; the thread returns the server's counters.
+pub fn localization_server(
+    n: u8,
+    fixes_to: std::net::SocketAddr,
+    subscribers: Vec<std::net::SocketAddr>,
+) -> (
+    std::thread::JoinHandle<host_sdk::localize::server::ServerStats>,
+    tokio::sync::watch::Sender<bool>,
+) {
+    use host_sdk::localize::config::{
+        Camera, CameraSource, Colour, Drone, Lab as Localize, Marker,
+    };
+    use host_sdk::localize::eval_tracking::DownCamera;
+    let cfg = Localize {
+        key: LinkKey::from_hex(KEY_HEX).unwrap(),
+        rate_hz: 30.0,
+        sender_id: 1,
+        subscribers,
+        tracker: Default::default(),
+        fusion: Default::default(),
+        colours: vec![Colour {
+            name: "pink".into(),
+            marker_height_m: 0.0,
+            hue_deg: None,
+        }],
+        cameras: vec![Camera {
+            id: 1,
+            source: CameraSource::Synthetic {
+                pixel_noise_px: 0.3,
+            },
+            model: DownCamera {
+                floor_point_m: [f64::from(CAM_XY[0]), f64::from(CAM_XY[1])],
+                height_m: f64::from(CAM_H),
+                yaw_rad: 0.0,
+                focal_px: 500.0,
+                size_px: [640, 480],
+            },
+        }],
+        markers: vec![Marker {
+            id: 3,
+            colour: 0,
+            start_m: None,
+            truth: Some(format!("127.0.0.{n}:5560").parse().unwrap()),
+        }],
+        drones: vec![Drone {
+            id: 7,
+            fixes_to,
+            markers: vec![3],
+        }],
+    };
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let server = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(host_sdk::localize::server::run(cfg, stop_rx, None, &|_| {}))
+            .unwrap()
+    });
+    (server, stop_tx)
+}
