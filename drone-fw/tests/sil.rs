@@ -122,9 +122,59 @@ fn console_with_a_real_telnet_client() {
     }
 }
 
+/// Hovers the simulator with an ARM binary under `qemu-arm -r 2.6.32` (the kernel version the
+/// drone reports) for `secs` within the 10 cm RMS rule, with the loop on its 30 Hz grid and no
+/// failsafe, then lands. `n` is the lab number.
+fn qemu_hover(n: u8, bin: &std::path::Path, start: [f64; 2], secs: f64, what: &str) {
+    let bin = bin.to_str().unwrap().to_string();
+    let mut lab = Lab::start_with(
+        n,
+        SimParams {
+            start_position_world_m: start,
+            ..SimParams::default()
+        },
+        "",
+        &["qemu-arm", "-r", "2.6.32", &bin],
+    );
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(6));
+    let samples = lab.record(secs);
+    let e = rms(&samples, [0.0, 0.0, 1.0]);
+    eprintln!("{what} under qemu-arm: hover RMS {e:.3} m over {secs} s");
+    assert!(e < 0.10, "{what}: RMS {e}");
+    let last = lab.telemetry.lock().unwrap().last().cloned().unwrap();
+    assert_eq!(last.failsafe, link::Failsafe::None);
+    assert!(
+        (30_000..=37_000).contains(&last.loop_period_us_p50),
+        "{what}: loop period p50 {}",
+        last.loop_period_us_p50
+    );
+    lab.act_ok(Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    lab.stop();
+}
+
+fn have_qemu_arm() -> bool {
+    Proc::new("qemu-arm")
+        .arg("-version")
+        .stdout(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+fn skip_unless(ok: bool, what: &str) -> bool {
+    if !ok {
+        assert!(
+            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "{what} missing (run chroot-image/build.sh)"
+        );
+        eprintln!("SKIPPED: {what} missing");
+    }
+    ok
+}
+
 /// The end-to-end proof of the cross build: the static ARM binary taken out of the USB image
-/// (`chroot-image/build.sh`) flies the simulator under qemu-arm, with the kernel version the
-/// drone reports (2.6.32), and holds a hover for 20 s within the same 10 cm RMS rule.
+/// (`chroot-image/build.sh`) flies the simulator under qemu-arm for 20 s.
 #[test]
 fn arm_binary_hovers_under_qemu() {
     let img =
@@ -137,58 +187,20 @@ fn arm_binary_hovers_under_qemu() {
         .arg(&img)
         .stderr(Stdio::null())
         .status();
-    let qemu = Proc::new("qemu-arm")
-        .arg("-version")
-        .stdout(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !(bin.is_file() && qemu) {
-        assert!(
-            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "qemu-arm, debugfs or chroot-image/out/adis-usb.img missing (run chroot-image/build.sh)"
-        );
-        eprintln!("SKIPPED: qemu-arm, debugfs or chroot-image/out/adis-usb.img missing");
+    if !skip_unless(
+        bin.is_file() && have_qemu_arm(),
+        "qemu-arm, debugfs or chroot-image/out/adis-usb.img",
+    ) {
         return;
     }
-    let from_image = std::fs::read(&bin).unwrap();
-    let _ = std::fs::remove_file(&bin);
+    std::fs::set_permissions(&bin, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
     assert_eq!(
-        from_image,
+        std::fs::read(&bin).unwrap(),
         std::fs::read(img.with_file_name("adis-fw")).unwrap(),
         "the image's /bin/adis-fw is not chroot-image/out/adis-fw"
     );
-    // qemu runs it from a file: keep the image's copy in the lab's temp dir.
-    let bin = std::env::temp_dir().join(format!("adis-fw-from-image-{}.run", std::process::id()));
-    std::fs::write(&bin, &from_image).unwrap();
-    std::fs::set_permissions(&bin, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
-    let bin_path = bin.clone();
-    let bin = bin.to_str().unwrap().to_string();
-    let mut lab = Lab::start_with(
-        87,
-        SimParams {
-            start_position_world_m: [0.3, -0.2],
-            ..SimParams::default()
-        },
-        "",
-        &["qemu-arm", "-r", "2.6.32", &bin],
-    );
-    lab.takeoff("hover", [0.0, 0.0, 1.0]);
-    std::thread::sleep(Duration::from_secs(6));
-    let samples = lab.record(20.0);
-    let e = rms(&samples, [0.0, 0.0, 1.0]);
-    eprintln!("ARM adis-fw under qemu-arm: hover RMS {e:.3} m over 20 s");
-    assert!(e < 0.10, "RMS {e}");
-    let last = lab.telemetry.lock().unwrap().last().cloned().unwrap();
-    assert_eq!(last.failsafe, link::Failsafe::None);
-    assert!(
-        (30_000..=37_000).contains(&last.loop_period_us_p50),
-        "{}",
-        last.loop_period_us_p50
-    );
-    lab.act_ok(Action::Land);
-    lab.wait_for_state("LANDED", 8.0);
-    lab.stop();
-    let _ = std::fs::remove_file(bin_path);
+    qemu_hover(87, &bin, [0.3, -0.2], 20.0, "ARM adis-fw from the image");
+    let _ = std::fs::remove_file(&bin);
 }
 
 /// The soft-float build (`chroot-image/build.sh --soft-float`, armv7-unknown-linux-musleabi:
@@ -197,38 +209,12 @@ fn arm_binary_hovers_under_qemu() {
 fn soft_float_arm_binary_hovers_under_qemu() {
     let bin = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../chroot-image/out/soft-float/adis-fw");
-    let qemu = Proc::new("qemu-arm")
-        .arg("-version")
-        .stdout(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !(bin.is_file() && qemu) {
-        assert!(
-            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "qemu-arm or chroot-image/out/soft-float/adis-fw missing (run chroot-image/build.sh --soft-float)"
-        );
-        eprintln!("SKIPPED: qemu-arm or the soft-float build missing");
-        return;
+    if skip_unless(
+        bin.is_file() && have_qemu_arm(),
+        "qemu-arm or chroot-image/out/soft-float/adis-fw (build.sh --soft-float)",
+    ) {
+        qemu_hover(90, &bin, [0.2, 0.3], 10.0, "soft-float ARM adis-fw");
     }
-    let bin = bin.to_str().unwrap().to_string();
-    let mut lab = Lab::start_with(
-        90,
-        SimParams {
-            start_position_world_m: [0.2, 0.3],
-            ..SimParams::default()
-        },
-        "",
-        &["qemu-arm", "-r", "2.6.32", &bin],
-    );
-    lab.takeoff("hover", [0.0, 0.0, 1.0]);
-    std::thread::sleep(Duration::from_secs(6));
-    let samples = lab.record(10.0);
-    let e = rms(&samples, [0.0, 0.0, 1.0]);
-    eprintln!("soft-float ARM adis-fw under qemu-arm: hover RMS {e:.3} m over 10 s");
-    assert!(e < 0.10, "RMS {e}");
-    lab.act_ok(Action::Land);
-    lab.wait_for_state("LANDED", 8.0);
-    lab.stop();
 }
 
 /// The ARM binary as it behaves on the drone's Linux 2.6.32, where clock_gettime64, statx,
@@ -252,12 +238,10 @@ fn arm_binary_flies_with_only_the_drones_2_6_32_system_calls() {
                 .status()
                 .is_ok_and(|s| s.success())
         });
-    if !(debug.is_file() && tools) {
-        assert!(
-            std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "qemu-arm, python3, binutils-arm-linux-gnueabihf or chroot-image/out/adis-fw.debug missing (run chroot-image/build.sh)"
-        );
-        eprintln!("SKIPPED: qemu-arm/python3/ARM binutils or adis-fw.debug missing");
+    if !skip_unless(
+        debug.is_file() && tools,
+        "qemu-arm, python3, binutils-arm-linux-gnueabihf or chroot-image/out/adis-fw.debug",
+    ) {
         return;
     }
     let dir = std::env::temp_dir().join(format!("adis-enosys-{}", std::process::id()));
