@@ -28,7 +28,7 @@ log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 set +e
 # The software-in-the-loop tests fly in real time and mostly wait: let them overlap.
-cargo test --workspace --locked -- --test-threads 8 2>&1 | tee "$log"
+cargo test --workspace --locked --no-fail-fast -- --test-threads 8 2>&1 | tee "$log"
 rc=${PIPESTATUS[0]}
 set -e
 passed=$(grep -Eo 'test result: [a-zA-Z]+\. [0-9]+ passed' "$log" | grep -Eo '[0-9]+ passed' | awk '{s+=$1} END {print s+0}')
