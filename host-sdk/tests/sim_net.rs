@@ -79,14 +79,26 @@ fn three_drones_on_aliases_with_ground_truth() {
         .collect();
     assert!(z[0] == 0.0 && z[2] == 0.0, "{z:?}");
     assert!((z[1] - 1.0).abs() < 0.1, "{z:?} {}", sim.stop());
-    // Truth comes at 100 Hz of simulated time.
+    // Truth comes at 100 Hz of simulated time: samples 10 ms apart as a rule, always on the
+    // 5 ms physics grid (a loaded machine may make the simulator send one late or skip one).
     let s = &subs[1];
-    let a = truth(s)["t_s"].as_f64().unwrap();
-    for _ in 0..49 {
-        truth(s);
+    let t: Vec<f64> = (0..51).map(|_| truth(s)["t_s"].as_f64().unwrap()).collect();
+    let mut steps: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    for (w, d) in t.windows(2).zip(&steps) {
+        let k = (d / 0.01).round();
+        assert!(
+            k >= 1.0 && (d - k * 0.01).abs() < 1e-6,
+            "{} -> {}",
+            w[0],
+            w[1]
+        );
     }
-    let b = truth(s)["t_s"].as_f64().unwrap();
-    assert!(((b - a) - 0.5).abs() < 0.05, "{a} -> {b}");
+    steps.sort_by(f64::total_cmp);
+    assert!(
+        (steps[25] - 0.01).abs() < 1e-6,
+        "median step {} s",
+        steps[25]
+    );
     let log = sim.stop();
     assert!(
         log.contains("drone 2: navdata udp 127.0.0.33:5554"),
