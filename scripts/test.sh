@@ -48,6 +48,7 @@ PATH=/usr/bin:$PATH RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=targ
 
 step "fuzz targets compile (they run with cargo +nightly fuzz, see docs/fuzzing.md)"
 cargo check --quiet --manifest-path navdata/fuzz/Cargo.toml --bins
+cargo check --quiet --locked --manifest-path host-sdk/fuzz-discover/Cargo.toml --bins
 
 step "summary"
 echo "tests: $passed passed, $failed failed"

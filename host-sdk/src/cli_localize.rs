@@ -24,6 +24,12 @@ pub struct LocalizeArgs {
     /// Only check the lab file and print what it describes.
     #[arg(long)]
     check: bool,
+    /// The flight log of the fixes sent (MCAP; default: logs/localize-DATE-TIME.mcap).
+    #[arg(long, conflicts_with = "no_log")]
+    log: Option<PathBuf>,
+    /// Record no flight log.
+    #[arg(long)]
+    no_log: bool,
 }
 
 /// Options of `adis eval tracking`.
@@ -96,6 +102,18 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
     if a.check {
         return Ok(ExitCode::SUCCESS);
     }
+    let log_path = crate::cli_flightlog::log_path("localize", a.log.as_deref(), a.no_log);
+    let mut log = match &log_path {
+        Some(p) => {
+            eprintln!(
+                "localize: recording the fixes to {} (--no-log: none)",
+                p.display()
+            );
+            Some(crate::cli_flightlog::open_log(p, "localize")?)
+        }
+        None => None,
+    };
+    let sender = lab.sender_id;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -103,6 +121,7 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
     let json = a.json;
     let every = (a.status_every > 0.0).then(|| Duration::from_secs_f64(a.status_every));
     let duration = a.duration;
+    let log_ref = &mut log;
     let stats = rt.block_on(async move {
         let (tx, rx) = tokio::sync::watch::channel(false);
         tokio::spawn(async move {
@@ -115,8 +134,24 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
             let _ = tx.send(true);
         });
         let print = move |s: &server::ServerStats| eprintln!("{}", status_line(s, json));
-        server::run(lab, rx, every, &print).await
-    })?;
+        let mut on_fixes = |t_ns: u64, markers: &[navdata::link::MarkerFix]| -> Result<()> {
+            if let Some(l) = log_ref.as_mut() {
+                l.record(
+                    t_ns,
+                    host_sdk::flightlog::topic::FIXES,
+                    &host_sdk::flightlog::schema::POSITION_FIX,
+                    &serde_json::json!({ "sender": sender, "markers": markers }),
+                )?;
+            }
+            Ok(())
+        };
+        server::run_logged(lab, rx, every, &print, &mut on_fixes).await
+    });
+    // The log is finished also when the run failed: what it recorded stays readable.
+    if let (Some(l), Some(p)) = (log, &log_path) {
+        crate::cli_flightlog::close_log(l, p)?;
+    }
+    let stats = stats?;
     println!("{}", status_line(&stats, json));
     Ok(ExitCode::SUCCESS)
 }

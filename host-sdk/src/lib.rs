@@ -5,6 +5,8 @@
 //! issues and docs/).
 #![forbid(unsafe_code)]
 
+pub mod discover;
+pub mod flightlog;
 pub mod localize;
 
 /// The first link sequence number of a host sender that keeps no state: from the wall clock,

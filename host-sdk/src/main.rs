@@ -8,6 +8,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod cli_discover;
+mod cli_flightlog;
 mod cli_localize;
 
 #[derive(Parser, Debug)]
@@ -30,6 +32,12 @@ enum Top {
     Sim(SimArgs),
     /// The localization server: cameras in, tracked markers out to the drones at camera rate.
     Localize(cli_localize::LocalizeArgs),
+    /// Find the lab's drones and cameras on the network: ping sweep, ARP cache, registry.
+    Discover(cli_discover::DiscoverArgs),
+    /// Record the lab's link traffic (fixes, telemetry, commands) into an MCAP flight log.
+    Record(cli_flightlog::RecordArgs),
+    /// Draw a flight log's trajectories, fix rate and set-point errors as PNG figures.
+    Plot(cli_flightlog::PlotArgs),
     /// Evaluations of the localization system (paper section 7).
     #[command(subcommand)]
     Eval(EvalCmd),
@@ -166,6 +174,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Sim(args) => sim_cmd(args),
         Top::Localize(a) => cli_localize::localize_cmd(&a),
         Top::Eval(EvalCmd::Tracking(a)) => cli_localize::tracking_cmd(&a),
+        Top::Discover(a) => cli_discover::discover_cmd(&a),
+        Top::Record(a) => cli_flightlog::record_cmd(&a),
+        Top::Plot(a) => cli_flightlog::plot_cmd(&a),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,

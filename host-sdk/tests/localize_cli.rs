@@ -141,6 +141,7 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
             "--json",
             "--status-every",
             "0",
+            "--no-log",
         ])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

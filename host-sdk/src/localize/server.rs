@@ -147,9 +147,22 @@ pub fn pipeline_for(lab: &Lab) -> Pipeline {
 /// Runs the server until `stop` turns true; `status` gets a line every `status_every`.
 pub async fn run(
     lab: Lab,
+    stop: watch::Receiver<bool>,
+    status_every: Option<Duration>,
+    status: &(dyn Fn(&ServerStats) + Send + Sync),
+) -> Result<ServerStats> {
+    run_logged(lab, stop, status_every, status, &mut |_, _| Ok(())).await
+}
+
+/// [`run`], handing every cycle's fixes (all markers, before they are split per drone) to
+/// `on_fixes` with the cycle's wall-clock time in ns since the UNIX epoch: the flight log's
+/// hook. An error from it stops the server.
+pub async fn run_logged(
+    lab: Lab,
     mut stop: watch::Receiver<bool>,
     status_every: Option<Duration>,
     status: &(dyn Fn(&ServerStats) + Send + Sync),
+    on_fixes: &mut (dyn FnMut(u64, &[MarkerFix]) -> Result<()> + Send),
 ) -> Result<ServerStats> {
     let sock = UdpSocket::bind("0.0.0.0:0")
         .await
@@ -246,6 +259,9 @@ pub async fn run(
         }
         let fixes = pipeline.step(t_us, &dets);
         let markers = marker_fixes(&fixes, t_us);
+        if !markers.is_empty() {
+            on_fixes(crate::flightlog::now_ns(), &markers)?;
+        }
         // Each drone: its own markers.
         for d in &lab.drones {
             let mine: Vec<MarkerFix> = markers

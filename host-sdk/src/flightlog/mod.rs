@@ -1,0 +1,360 @@
+//! Flight logs: every run's position fixes, telemetry and commands in one MCAP file
+//! (<https://mcap.dev>) that Foxglove opens as it is.
+//!
+//! Messages are JSON (message encoding `json`) with a JSON Schema per message type (schema
+//! encoding `jsonschema`), the encoding Foxglove reads without plug-ins; chunks are zstd
+//! compressed, and the file ends with the summary and indexes Foxglove uses to seek. Topics
+//! ([`topic`]): `/fixes` (every PositionFix), `/telemetry/drone-<id>` (one per drone),
+//! `/commands` and `/command_acks`.
+//!
+//! The API takes time as an argument and never reads a clock: [`FlightLog::record`] writes
+//! one value at a log time the caller gives (nanoseconds since the UNIX epoch, the convention
+//! of MCAP and Foxglove). [`read`] is the other way round, for `adis plot` and the tests.
+
+pub mod plot;
+pub mod schema;
+
+use navdata::link::{Header, Message};
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::io::{Seek, Write};
+
+/// Topic names.
+pub mod topic {
+    /// Every PositionFix.
+    pub const FIXES: &str = "/fixes";
+    /// Commands to drones.
+    pub const COMMANDS: &str = "/commands";
+    /// The drones' answers to commands.
+    pub const COMMAND_ACKS: &str = "/command_acks";
+    /// Prefix of the telemetry topics.
+    pub const TELEMETRY_PREFIX: &str = "/telemetry/drone-";
+
+    /// The telemetry topic of a drone.
+    pub fn telemetry(drone_id: u16) -> String {
+        format!("{TELEMETRY_PREFIX}{drone_id}")
+    }
+}
+
+/// What can go wrong writing or reading a flight log.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum LogError {
+    /// The MCAP writer or reader failed (I/O, or the file is damaged).
+    #[error("MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+    /// The value does not serialize to JSON.
+    #[error("cannot encode a message for {topic}: {source}")]
+    Encode {
+        /// The topic.
+        topic: String,
+        /// Why.
+        source: serde_json::Error,
+    },
+    /// Not an MCAP file (wrong magic bytes).
+    #[error("not an MCAP file (it does not start with the MCAP magic bytes)")]
+    NotMcap,
+    /// A message that is not JSON.
+    #[error("message {index} on {topic} is not JSON: {source}")]
+    Decode {
+        /// Its place in the file.
+        index: usize,
+        /// Its topic.
+        topic: String,
+        /// Why.
+        source: serde_json::Error,
+    },
+}
+
+/// A flight log being written. Call [`FlightLog::finish`] at the end: without it the file has
+/// no summary (readers that stream, as ours and Foxglove's, still read what was written up
+/// to the last complete chunk).
+pub struct FlightLog<W: Write + Seek> {
+    writer: mcap::Writer<W>,
+    schemas: HashMap<&'static str, u16>,
+    channels: HashMap<String, u16>,
+    sequence: HashMap<u16, u32>,
+    counts: BTreeMap<String, u64>,
+}
+
+impl<W: Write + Seek> std::fmt::Debug for FlightLog<W> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FlightLog")
+            .field("counts", &self.counts)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<W: Write + Seek> FlightLog<W> {
+    /// Starts a log in `w`, with `metadata` (program, arguments, lab file...) as an MCAP
+    /// metadata record named `adis`.
+    pub fn new(w: W, metadata: &[(&str, String)]) -> Result<Self, LogError> {
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .profile("")
+            .library(concat!("adis ", env!("CARGO_PKG_VERSION")))
+            .create(w)?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: "adis".into(),
+            metadata: metadata
+                .iter()
+                .map(|(k, v)| ((*k).to_string(), v.clone()))
+                .collect(),
+        })?;
+        Ok(FlightLog {
+            writer,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            sequence: HashMap::new(),
+            counts: BTreeMap::new(),
+        })
+    }
+
+    /// Writes `value` as JSON on `topic` at `log_time_ns` (since the UNIX epoch), declaring
+    /// the topic with `schema` the first time.
+    pub fn record<T: Serialize + ?Sized>(
+        &mut self,
+        log_time_ns: u64,
+        topic: &str,
+        schema: &schema::Schema,
+        value: &T,
+    ) -> Result<(), LogError> {
+        let data = serde_json::to_vec(value).map_err(|source| LogError::Encode {
+            topic: topic.to_string(),
+            source,
+        })?;
+        let channel_id = match self.channels.get(topic) {
+            Some(&id) => id,
+            None => {
+                let schema_id = match self.schemas.get(schema.name) {
+                    Some(&id) => id,
+                    None => {
+                        let id = self.writer.add_schema(
+                            schema.name,
+                            "jsonschema",
+                            schema.json_schema.as_bytes(),
+                        )?;
+                        self.schemas.insert(schema.name, id);
+                        id
+                    }
+                };
+                let id = self
+                    .writer
+                    .add_channel(schema_id, topic, "json", &BTreeMap::new())?;
+                self.channels.insert(topic.to_string(), id);
+                id
+            }
+        };
+        let seq = self.sequence.entry(channel_id).or_insert(0);
+        *seq = seq.wrapping_add(1);
+        self.writer.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence: *seq,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            },
+            &data,
+        )?;
+        *self.counts.entry(topic.to_string()).or_insert(0) += 1;
+        Ok(())
+    }
+
+    /// Writes a link message on its topic, with the datagram's sender and sequence number.
+    pub fn record_link(
+        &mut self,
+        log_time_ns: u64,
+        header: &Header,
+        message: &Message,
+    ) -> Result<(), LogError> {
+        let (topic, schema, body) = match message {
+            Message::PositionFix(f) => (
+                topic::FIXES.to_string(),
+                &schema::POSITION_FIX,
+                serde_json::to_value(f),
+            ),
+            Message::Telemetry(t) => (
+                topic::telemetry(t.drone_id),
+                &schema::TELEMETRY,
+                serde_json::to_value(t),
+            ),
+            Message::Command(c) => (
+                topic::COMMANDS.to_string(),
+                &schema::COMMAND,
+                serde_json::to_value(c),
+            ),
+            Message::CommandAck(a) => (
+                topic::COMMAND_ACKS.to_string(),
+                &schema::COMMAND_ACK,
+                serde_json::to_value(a),
+            ),
+        };
+        let mut body = body.map_err(|source| LogError::Encode {
+            topic: topic.clone(),
+            source,
+        })?;
+        if let serde_json::Value::Object(m) = &mut body {
+            m.insert("sender".into(), header.sender.into());
+            m.insert("seq".into(), header.seq.into());
+        }
+        self.record(log_time_ns, &topic, schema, &body)
+    }
+
+    /// Messages written so far, per topic.
+    pub fn counts(&self) -> &BTreeMap<String, u64> {
+        &self.counts
+    }
+
+    /// Writes the summary and indexes, and returns the sink.
+    pub fn finish(mut self) -> Result<W, LogError> {
+        self.writer.finish()?;
+        Ok(self.writer.into_inner())
+    }
+}
+
+/// One message read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Logged {
+    /// Its topic.
+    pub topic: String,
+    /// Its log time, ns since the UNIX epoch.
+    pub log_time_ns: u64,
+    /// Its JSON value.
+    pub value: serde_json::Value,
+}
+
+/// Reads every message of an MCAP flight log, in file order. A file cut short (the program
+/// was killed before [`FlightLog::finish`]) reads up to its last complete chunk.
+pub fn read(bytes: &[u8]) -> Result<Vec<Logged>, LogError> {
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(LogError::NotMcap);
+    }
+    let stream =
+        mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())?;
+    let mut out = Vec::new();
+    for (index, m) in stream.enumerate() {
+        let m = match m {
+            Ok(m) => m,
+            // A log cut short: keep what came before.
+            Err(mcap::McapError::UnexpectedEof) if !out.is_empty() => break,
+            Err(e) => return Err(e.into()),
+        };
+        let value = serde_json::from_slice(&m.data).map_err(|source| LogError::Decode {
+            index,
+            topic: m.channel.topic.clone(),
+            source,
+        })?;
+        out.push(Logged {
+            topic: m.channel.topic.clone(),
+            log_time_ns: m.log_time,
+            value,
+        });
+    }
+    Ok(out)
+}
+
+/// Nanoseconds since the UNIX epoch now (for the IO shells; the log itself never reads it).
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// `logs/<program>-YYYYMMDD-HHMMSS.mcap` for a UNIX time: the default log file of a run.
+pub fn default_path(program: &str, unix_s: u64) -> std::path::PathBuf {
+    let days = (unix_s / 86_400) as i64;
+    let secs = unix_s % 86_400;
+    // Howard Hinnant's civil_from_days.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    std::path::PathBuf::from("logs").join(format!(
+        "{program}-{y:04}{m:02}{d:02}-{:02}{:02}{:02}.mcap",
+        secs / 3600,
+        secs / 60 % 60,
+        secs % 60
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use navdata::link::{Action, Command, Kind, MarkerFix, PositionFix, Telemetry};
+
+    #[test]
+    fn writes_and_reads_back() {
+        let mut log = FlightLog::new(
+            std::io::Cursor::new(Vec::new()),
+            &[("program", "test".into())],
+        )
+        .unwrap();
+        let h = |kind, seq| Header {
+            version: 1,
+            kind,
+            sender: 7,
+            seq,
+        };
+        let mut fix = PositionFix::default();
+        fix.markers
+            .push(MarkerFix {
+                marker_id: 3,
+                position_world_m: [1.0, 2.0, 0.5],
+                velocity_world_m_s: [0.0, 0.0, f32::NAN],
+                ..MarkerFix::default()
+            })
+            .unwrap();
+        log.record_link(1_000, &h(Kind::PositionFix, 1), &Message::PositionFix(fix))
+            .unwrap();
+        let t = Telemetry {
+            drone_id: 2,
+            ..Telemetry::default()
+        };
+        log.record_link(2_000, &h(Kind::Telemetry, 2), &Message::Telemetry(t))
+            .unwrap();
+        log.record_link(
+            3_000,
+            &h(Kind::Command, 3),
+            &Message::Command(Command {
+                id: 9,
+                action: Action::Takeoff,
+            }),
+        )
+        .unwrap();
+        assert_eq!(log.counts().len(), 3);
+        let bytes = log.finish().unwrap().into_inner();
+        let msgs = read(&bytes).unwrap();
+        let topics: Vec<&str> = msgs.iter().map(|m| m.topic.as_str()).collect();
+        assert_eq!(topics, ["/fixes", "/telemetry/drone-2", "/commands"]);
+        assert_eq!(msgs[0].value["markers"][0]["position_world_m"][1], 2.0);
+        assert!(msgs[0].value["markers"][0]["velocity_world_m_s"][2].is_null());
+        assert_eq!(msgs[0].value["sender"], 7);
+        assert_eq!(msgs[2].value["action"], "Takeoff");
+        assert_eq!(msgs[1].log_time_ns, 2_000);
+        // Not MCAP: a clear error.
+        assert!(matches!(read(b"hello"), Err(LogError::NotMcap)));
+    }
+
+    #[test]
+    fn default_paths_are_dated() {
+        assert_eq!(
+            default_path("localize", 1_765_584_000 + 3_723)
+                .to_str()
+                .unwrap(),
+            "logs/localize-20251213-010203.mcap"
+        );
+        assert_eq!(
+            default_path("x", 0).to_str().unwrap(),
+            "logs/x-19700101-000000.mcap"
+        );
+        assert_eq!(
+            default_path("x", 951_782_400).to_str().unwrap(),
+            "logs/x-20000229-000000.mcap"
+        );
+    }
+}

@@ -1,0 +1,453 @@
+//! `adis plot LOG`: what a flight log shows, as PNG figures.
+//!
+//! [`Series::from_log`] is the sans-IO part: the messages of a log in, per-marker trajectories,
+//! per-drone position and set-point, and fix rates out. [`draw`] renders them with plotters'
+//! bitmap backend: `trajectories.png` (x-y of every marker and drone, the set-points),
+//! `fix_rate.png` (fixes per second of each marker), and with telemetry
+//! `tracking_error.png` (distance from each drone to its set-point over time).
+
+use super::{topic, Logged};
+use plotters::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// One telemetry sample: (t_s, position_world_m, setpoint_world_m).
+pub type DroneSample = (f64, [f64; 3], [f64; 3]);
+
+/// What a log holds, ready to draw. Times are seconds since the log's first message.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Series {
+    /// Per marker id: (t_s, x_m, y_m) of every fix.
+    pub markers: BTreeMap<u16, Vec<[f64; 3]>>,
+    /// Per drone id: (t_s, position_world_m, setpoint_world_m) of every telemetry message
+    /// with a position.
+    pub drones: BTreeMap<u16, Vec<DroneSample>>,
+    /// Per marker id: fixes in each whole second of the log.
+    pub fix_rate_hz: BTreeMap<u16, Vec<u32>>,
+    /// Log duration, s.
+    pub duration_s: f64,
+}
+
+fn num(v: &serde_json::Value) -> Option<f64> {
+    v.as_f64().filter(|x| x.is_finite())
+}
+
+fn vec3(v: &serde_json::Value) -> Option<[f64; 3]> {
+    let a = v.as_array()?;
+    Some([num(a.first()?)?, num(a.get(1)?)?, num(a.get(2)?)?])
+}
+
+impl Series {
+    /// Extracts the series from a log's messages; messages that lack a field are skipped.
+    pub fn from_log(msgs: &[Logged]) -> Series {
+        let mut s = Series::default();
+        let Some(t0) = msgs.iter().map(|m| m.log_time_ns).min() else {
+            return s;
+        };
+        let t = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
+        for m in msgs {
+            let ts = t(m.log_time_ns);
+            s.duration_s = s.duration_s.max(ts);
+            if m.topic == topic::FIXES {
+                for mk in m.value["markers"].as_array().into_iter().flatten() {
+                    let (Some(id), Some(p)) = (
+                        mk["marker_id"].as_u64().and_then(|i| u16::try_from(i).ok()),
+                        mk["position_world_m"].as_array(),
+                    ) else {
+                        continue;
+                    };
+                    let (Some(x), Some(y)) = (p.first().and_then(num), p.get(1).and_then(num))
+                    else {
+                        continue;
+                    };
+                    s.markers.entry(id).or_default().push([ts, x, y]);
+                    let bins = s.fix_rate_hz.entry(id).or_default();
+                    let bin = ts as usize;
+                    if bins.len() <= bin {
+                        bins.resize(bin + 1, 0);
+                    }
+                    if let Some(b) = bins.get_mut(bin) {
+                        *b += 1;
+                    }
+                }
+            } else if let Some(id) = m.topic.strip_prefix(topic::TELEMETRY_PREFIX) {
+                let Ok(id) = id.parse::<u16>() else { continue };
+                if let (Some(p), Some(sp)) = (
+                    vec3(&m.value["position_world_m"]),
+                    vec3(&m.value["setpoint_world_m"]),
+                ) {
+                    s.drones.entry(id).or_default().push((ts, p, sp));
+                }
+            }
+        }
+        // Every marker's bins cover the whole log, so a marker that vanished shows as 0 Hz.
+        let n = s.duration_s as usize + 1;
+        for bins in s.fix_rate_hz.values_mut() {
+            bins.resize(n, 0);
+        }
+        s
+    }
+
+    /// RMS distance from each drone to its set-point, m.
+    pub fn rms_error_m(&self) -> BTreeMap<u16, f64> {
+        self.drones
+            .iter()
+            .filter(|(_, v)| !v.is_empty())
+            .map(|(id, v)| {
+                let ss: f64 = v.iter().map(|(_, p, sp)| dist2(p, sp)).sum();
+                (*id, (ss / v.len() as f64).sqrt())
+            })
+            .collect()
+    }
+
+    /// Mean fix rate of each marker over the whole seconds of the log, Hz.
+    pub fn mean_fix_rate_hz(&self) -> BTreeMap<u16, f64> {
+        self.markers
+            .iter()
+            .map(|(id, v)| (*id, v.len() as f64 / self.duration_s.max(1e-9)))
+            .collect()
+    }
+}
+
+fn dist2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+}
+
+/// Why the figures could not be drawn.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlotError {
+    /// The log holds neither fixes nor telemetry.
+    #[error("the log has no position fixes and no telemetry: nothing to plot")]
+    Empty,
+    /// The output directory cannot be made.
+    #[error("cannot create {path}: {source}")]
+    OutDir {
+        /// The directory.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Drawing or encoding failed.
+    #[error("cannot draw {path}: {message}")]
+    Draw {
+        /// The file.
+        path: PathBuf,
+        /// plotters' message.
+        message: String,
+    },
+}
+
+/// Figure size, pixels.
+pub const SIZE_PX: (u32, u32) = (1000, 800);
+
+const FONT_PATHS: [&str; 3] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+/// Registers a font for the labels (ADIS_FONT, else DejaVu Sans from fonts-dejavu-core).
+/// Without one the figures are drawn without text. Returns the font file used.
+fn load_font() -> Option<String> {
+    static FONT: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
+    FONT.get_or_init(|| {
+        let candidates = std::env::var("ADIS_FONT")
+            .ok()
+            .into_iter()
+            .chain(FONT_PATHS.iter().map(|s| (*s).to_string()));
+        for p in candidates {
+            if let Ok(bytes) = std::fs::read(&p) {
+                let leaked: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, leaked).is_ok() {
+                    return Some(p);
+                }
+            }
+        }
+        None
+    })
+    .clone()
+}
+
+fn draw_err(path: &Path) -> impl Fn(String) -> PlotError + '_ {
+    move |message| PlotError::Draw {
+        path: path.to_path_buf(),
+        message,
+    }
+}
+
+/// Axis bounds of points, padded by 5 % (and at least `min_span` wide).
+fn bounds(vals: impl Iterator<Item = f64>, min_span: f64) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in vals.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (0.0, min_span);
+    }
+    let span = (hi - lo).max(min_span);
+    let mid = (hi + lo) / 2.0;
+    (mid - span * 0.6, mid + span * 0.6)
+}
+
+/// Draws the figures into `out_dir`; returns the files written.
+pub fn draw(series: &Series, out_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    if series.markers.is_empty() && series.drones.is_empty() {
+        return Err(PlotError::Empty);
+    }
+    std::fs::create_dir_all(out_dir).map_err(|source| PlotError::OutDir {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
+    let text = load_font().is_some();
+    let mut files = Vec::new();
+    let p = out_dir.join("trajectories.png");
+    trajectories(series, &p, text).map_err(draw_err(&p))?;
+    files.push(p);
+    if !series.fix_rate_hz.is_empty() {
+        let p = out_dir.join("fix_rate.png");
+        fix_rate(series, &p, text).map_err(draw_err(&p))?;
+        files.push(p);
+    }
+    if !series.drones.is_empty() {
+        let p = out_dir.join("tracking_error.png");
+        tracking_error(series, &p, text).map_err(draw_err(&p))?;
+        files.push(p);
+    }
+    Ok(files)
+}
+
+fn colour(i: usize) -> RGBColor {
+    let c = Palette99::pick(i).to_rgba();
+    RGBColor(c.0, c.1, c.2)
+}
+
+fn trajectories(s: &Series, path: &Path, text: bool) -> Result<(), String> {
+    let root = BitMapBackend::new(path, SIZE_PX).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let xs = s
+        .markers
+        .values()
+        .flatten()
+        .map(|p| p[1])
+        .chain(s.drones.values().flatten().flat_map(|d| [d.1[0], d.2[0]]));
+    let ys = s
+        .markers
+        .values()
+        .flatten()
+        .map(|p| p[2])
+        .chain(s.drones.values().flatten().flat_map(|d| [d.1[1], d.2[1]]));
+    let (mut x0, mut x1) = bounds(xs, 0.5);
+    let (mut y0, mut y1) = bounds(ys, 0.5);
+    // Equal scale on both axes: widen the narrower one to the plot area's aspect.
+    let aspect = f64::from(SIZE_PX.0 - 110) / f64::from(SIZE_PX.1 - 110);
+    if (x1 - x0) / (y1 - y0) < aspect {
+        let w = (y1 - y0) * aspect;
+        let m = (x0 + x1) / 2.0;
+        (x0, x1) = (m - w / 2.0, m + w / 2.0);
+    } else {
+        let h = (x1 - x0) / aspect;
+        let m = (y0 + y1) / 2.0;
+        (y0, y1) = (m - h / 2.0, m + h / 2.0);
+    }
+    let mut b = ChartBuilder::on(&root);
+    b.margin(20).x_label_area_size(45).y_label_area_size(55);
+    if text {
+        b.caption("Trajectories (world frame, top view)", ("sans-serif", 26));
+    }
+    let mut chart = b
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| e.to_string())?;
+    let mut mesh = chart.configure_mesh();
+    if text {
+        mesh.x_desc("x (m)").y_desc("y (m)");
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(|e| e.to_string())?;
+    let mut i = 0;
+    for (id, pts) in &s.markers {
+        let c = colour(i);
+        i += 1;
+        // Where it ends: a dot, so a marker that did not move shows too.
+        chart
+            .draw_series(pts.last().map(|p| Circle::new((p[1], p[2]), 5, c.filled())))
+            .map_err(|e| e.to_string())?;
+        let series = chart
+            .draw_series(LineSeries::new(
+                pts.iter().map(|p| (p[1], p[2])),
+                c.stroke_width(2),
+            ))
+            .map_err(|e| e.to_string())?;
+        if text {
+            series
+                .label(format!("marker {id} (fixes)"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+    }
+    for (id, pts) in &s.drones {
+        let c = colour(i);
+        i += 1;
+        chart
+            .draw_series(
+                pts.last()
+                    .map(|d| Circle::new((d.1[0], d.1[1]), 5, c.filled())),
+            )
+            .map_err(|e| e.to_string())?;
+        let series = chart
+            .draw_series(LineSeries::new(
+                pts.iter().map(|d| (d.1[0], d.1[1])),
+                c.stroke_width(2),
+            ))
+            .map_err(|e| e.to_string())?;
+        if text {
+            series
+                .label(format!("drone {id} (telemetry)"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        let mut sps: Vec<(f64, f64)> = pts.iter().map(|d| (d.2[0], d.2[1])).collect();
+        sps.dedup();
+        let series = chart
+            .draw_series(sps.into_iter().map(|p| Cross::new(p, 6, c.stroke_width(2))))
+            .map_err(|e| e.to_string())?;
+        if text {
+            series
+                .label(format!("drone {id} set-points"))
+                .legend(move |(x, y)| Cross::new((x + 10, y), 5, c.stroke_width(2)));
+        }
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 16))
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+type TimeChart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+fn time_chart<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    caption: &str,
+    y_desc: &str,
+    t1: f64,
+    y1: f64,
+    text: bool,
+) -> Result<TimeChart<'a, 'b>, String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let mut b = ChartBuilder::on(root);
+    b.margin(20).x_label_area_size(45).y_label_area_size(65);
+    if text {
+        b.caption(caption, ("sans-serif", 26));
+    }
+    let mut chart = b
+        .build_cartesian_2d(0.0..t1.max(1.0), 0.0..y1)
+        .map_err(|e| e.to_string())?;
+    let mut mesh = chart.configure_mesh();
+    if text {
+        mesh.x_desc("time since the log started (s)").y_desc(y_desc);
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(|e| e.to_string())?;
+    Ok(chart)
+}
+
+fn fix_rate(s: &Series, path: &Path, text: bool) -> Result<(), String> {
+    let root = BitMapBackend::new(path, SIZE_PX).into_drawing_area();
+    let top = s.fix_rate_hz.values().flatten().copied().max().unwrap_or(0);
+    let t1 = s.fix_rate_hz.values().map(Vec::len).max().unwrap_or(1) as f64;
+    let mut chart = time_chart(
+        &root,
+        "Fix rate per marker",
+        "fixes per second (Hz)",
+        t1,
+        f64::from(top.max(1)) * 1.15,
+        text,
+    )?;
+    for (i, (id, bins)) in s.fix_rate_hz.iter().enumerate() {
+        let c = colour(i);
+        // A step per whole second; the last, partial second is left out.
+        let full = bins.len().saturating_sub(1).max(1).min(bins.len());
+        let pts = bins
+            .iter()
+            .take(full)
+            .enumerate()
+            .flat_map(|(k, &n)| [(k as f64, f64::from(n)), (k as f64 + 1.0, f64::from(n))]);
+        let series = chart
+            .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+            .map_err(|e| e.to_string())?;
+        if text {
+            series.label(format!("marker {id}")).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+            });
+        }
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 16))
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+fn tracking_error(s: &Series, path: &Path, text: bool) -> Result<(), String> {
+    let root = BitMapBackend::new(path, SIZE_PX).into_drawing_area();
+    let top = s
+        .drones
+        .values()
+        .flatten()
+        .map(|d| dist2(&d.1, &d.2).sqrt())
+        .fold(0.0f64, f64::max);
+    let mut chart = time_chart(
+        &root,
+        "Distance from each drone to its set-point",
+        "error (m)",
+        s.duration_s,
+        (top * 1.15).max(0.05),
+        text,
+    )?;
+    for (i, (id, pts)) in s.drones.iter().enumerate() {
+        let c = colour(i + s.markers.len());
+        let series = chart
+            .draw_series(LineSeries::new(
+                pts.iter().map(|d| (d.0, dist2(&d.1, &d.2).sqrt())),
+                c.stroke_width(2),
+            ))
+            .map_err(|e| e.to_string())?;
+        if text {
+            series.label(format!("drone {id}")).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+            });
+        }
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 16))
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
