@@ -21,7 +21,9 @@ command -v telnet >/dev/null 2>&1 || need_apt+=(telnet)
 # `busybox`, not `busybox-static`: the static one's shell runs its own applets before PATH, so
 # the tests' recording stubs (mount, route...) would not run and real commands would.
 have_pkg busybox || need_apt+=(busybox)
-# Network namespaces for the installer's fake drone.
+# The labels of `adis plot`'s figures (DejaVu Sans; without it they are drawn without text).
+have_pkg fonts-dejavu-core || need_apt+=(fonts-dejavu-core)
+# Network namespaces for the installer's fake drone and the discovery test's lab network.
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.

@@ -70,6 +70,23 @@ pub fn close_log(log: FileLog, path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Resolves on Ctrl-C (SIGINT) or SIGTERM: the end of a run that has no --duration, after
+/// which the flight log is finished properly.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
+}
+
 /// Options of `adis record`.
 #[derive(clap::Args, Debug)]
 pub struct RecordArgs {
@@ -150,9 +167,7 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
         let sleep_until = async move {
             match deadline {
                 Some(d) => tokio::time::sleep_until(d.into()).await,
-                None => {
-                    let _ = tokio::signal::ctrl_c().await;
-                }
+                None => shutdown_signal().await,
             }
         };
         tokio::pin!(sleep_until);

@@ -127,9 +127,7 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
         tokio::spawn(async move {
             match duration {
                 Some(d) => tokio::time::sleep(Duration::from_secs_f64(d)).await,
-                None => {
-                    let _ = tokio::signal::ctrl_c().await;
-                }
+                None => crate::cli_flightlog::shutdown_signal().await,
             }
             let _ = tx.send(true);
         });

@@ -272,8 +272,6 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
             dir.join("lab.key").to_str().unwrap(),
             "--out",
             log.to_str().unwrap(),
-            "--duration",
-            "2.5",
             "--status-every",
             "0",
         ])
@@ -350,6 +348,14 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
         );
     }
     tx.send_to(&ack, ("127.0.0.1", tele_port)).unwrap();
+    // No --duration: SIGTERM ends the recording, and the log is finished (the Python reader
+    // checks its summary below).
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
 
     let out = child.wait_with_output().unwrap();
     let err = text(&out.stderr);
@@ -392,6 +398,7 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
             "adis.Telemetry"
         );
         assert_eq!(py["metadata"]["adis"]["program"], "record");
+        assert_eq!(py["statistics_message_count"], 67, "the summary is written");
     }
 
     let plots = dir.join("plots");
@@ -407,8 +414,28 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
         drawn > 10_000 && near > 100,
         "{drawn} drawn, {near} of the drone's colour"
     );
-    let (_, _, _, near) = png_stats(&plots.join("trajectories.png"), SECOND);
+    let (_, _, with_text, near) = png_stats(&plots.join("trajectories.png"), SECOND);
     assert!(near > 200, "{near} pixels of the drone's track");
+    // Without a font: the same figures, without their labels, and a warning.
+    let bare = dir.join("bare");
+    let o = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .args([
+            "plot",
+            log.to_str().unwrap(),
+            "--out",
+            bare.to_str().unwrap(),
+        ])
+        .env("ADIS_FONT", "/nonexistent.ttf")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("no font"), "{}", text(&o.stderr));
+    let (w, h, without_text, near) = png_stats(&bare.join("trajectories.png"), SECOND);
+    assert!((w, h) == (1000, 800) && near > 200, "{near}");
+    assert!(
+        with_text > without_text + 2_000,
+        "labels: {with_text} pixels drawn with text, {without_text} without"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -54,6 +54,9 @@ pub enum LogError {
     /// Not an MCAP file (wrong magic bytes).
     #[error("not an MCAP file (it does not start with the MCAP magic bytes)")]
     NotMcap,
+    /// The file ends before its first complete chunk (its writer was killed early).
+    #[error("the log ends before its first complete chunk of messages (the program writing it was killed?)")]
+    Truncated,
     /// A message that is not JSON.
     #[error("message {index} on {topic} is not JSON: {source}")]
     Decode {
@@ -65,6 +68,11 @@ pub enum LogError {
         source: serde_json::Error,
     },
 }
+
+/// Uncompressed bytes per chunk: a chunk reaches the file when it is full, so a run that
+/// dies without [`FlightLog::finish`] (SIGKILL, power) loses at most this much, about 7 s of
+/// 30 Hz fixes of 4 markers. mcap's default, 768 KiB, would be minutes.
+pub const CHUNK_BYTES: u64 = 64 * 1024;
 
 /// A flight log being written. Call [`FlightLog::finish`] at the end: without it the file has
 /// no summary (readers that stream, as ours and Foxglove's, still read what was written up
@@ -93,6 +101,7 @@ impl<W: Write + Seek> FlightLog<W> {
             .compression(Some(mcap::Compression::Zstd))
             .profile("")
             .library(concat!("adis ", env!("CARGO_PKG_VERSION")))
+            .chunk_size(Some(CHUNK_BYTES))
             .create(w)?;
         writer.write_metadata(&mcap::records::Metadata {
             name: "adis".into(),
@@ -223,32 +232,89 @@ pub struct Logged {
     pub value: serde_json::Value,
 }
 
+/// The largest record or chunk [`read`] accepts. mcap's own `MessageStream` trusts a chunk's
+/// length fields and allocates what a damaged one says (found by tests/flightlog_props.rs:
+/// an abort on a 72 PB allocation), so [`read`] drives mcap's sans-IO reader with this limit
+/// and checks each chunk's CRC before it parses its records.
+pub const MAX_RECORD_BYTES: usize = 256 * 1024 * 1024;
+
 /// Reads every message of an MCAP flight log, in file order. A file cut short (the program
-/// was killed before [`FlightLog::finish`]) reads up to its last complete chunk.
+/// was killed before [`FlightLog::finish`]) reads up to its last complete chunk. No input
+/// panics or allocates more than [`MAX_RECORD_BYTES`] at once.
 pub fn read(bytes: &[u8]) -> Result<Vec<Logged>, LogError> {
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(LogError::NotMcap);
     }
-    let stream =
-        mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())?;
+    let limit = MAX_RECORD_BYTES.min(bytes.len().saturating_mul(64).max(1 << 20));
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_record_length_limit(limit)
+            .with_validate_chunk_crcs(true)
+            .with_prevalidate_chunk_crcs(true),
+    );
+    let mut topics: HashMap<u16, String> = HashMap::new();
     let mut out = Vec::new();
-    for (index, m) in stream.enumerate() {
-        let m = match m {
-            Ok(m) => m,
-            // A log cut short: keep what came before.
-            Err(mcap::McapError::UnexpectedEof) if !out.is_empty() => break,
+    let mut pos = 0usize;
+    let truncated = |out: Vec<Logged>| {
+        if out.is_empty() {
+            Err(LogError::Truncated)
+        } else {
+            Ok(out)
+        }
+    };
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(e) => e,
+            // A log cut short (its writer was killed in the middle of a chunk): keep what
+            // came before.
+            Err(
+                mcap::McapError::UnexpectedEof
+                | mcap::McapError::UnexpectedEoc
+                | mcap::McapError::BadChunkLength { .. },
+            ) => return truncated(out),
             Err(e) => return Err(e.into()),
         };
-        let value = serde_json::from_slice(&m.data).map_err(|source| LogError::Decode {
-            index,
-            topic: m.channel.topic.clone(),
-            source,
-        })?;
-        out.push(Logged {
-            topic: m.channel.topic.clone(),
-            log_time_ns: m.log_time,
-            value,
-        });
+        let request = match event {
+            LinearReadEvent::ReadRequest(n) => n,
+            LinearReadEvent::Record { data, opcode } => {
+                match mcap::parse_record(opcode, data)? {
+                    mcap::records::Record::Channel(c) => {
+                        topics.insert(c.id, c.topic);
+                    }
+                    mcap::records::Record::Message { header, data } => {
+                        let topic = topics.get(&header.channel_id).cloned().ok_or(
+                            mcap::McapError::UnknownChannel(header.sequence, header.channel_id),
+                        )?;
+                        let value =
+                            serde_json::from_slice(&data).map_err(|source| LogError::Decode {
+                                index: out.len(),
+                                topic: topic.clone(),
+                                source,
+                            })?;
+                        out.push(Logged {
+                            topic,
+                            log_time_ns: header.log_time,
+                            value,
+                        });
+                    }
+                    _ => {}
+                }
+                continue;
+            }
+        };
+        let rest = bytes.get(pos..).unwrap_or(&[]);
+        if rest.is_empty() {
+            return truncated(out);
+        }
+        let want = request.clamp(1, rest.len());
+        let buf = reader.insert(want);
+        let n = buf.len().min(want);
+        if let (Some(dst), Some(src)) = (buf.get_mut(..n), rest.get(..n)) {
+            dst.copy_from_slice(src);
+        }
+        reader.notify_read(n);
+        pos += n;
     }
     Ok(out)
 }
@@ -338,6 +404,63 @@ mod tests {
         assert_eq!(msgs[1].log_time_ns, 2_000);
         // Not MCAP: a clear error.
         assert!(matches!(read(b"hello"), Err(LogError::NotMcap)));
+    }
+
+    /// A sink the test keeps a handle on after the log is gone.
+    #[derive(Clone, Default)]
+    struct Shared(std::rc::Rc<std::cell::RefCell<std::io::Cursor<Vec<u8>>>>);
+
+    impl Write for Shared {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.borrow_mut().write(b)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Seek for Shared {
+        fn seek(&mut self, p: std::io::SeekFrom) -> std::io::Result<u64> {
+            self.0.borrow_mut().seek(p)
+        }
+    }
+
+    #[test]
+    fn a_killed_run_keeps_its_complete_chunks() {
+        let sink = Shared::default();
+        let mut log = FlightLog::new(sink.clone(), &[]).unwrap();
+        let n = 3000u64;
+        for k in 0..n {
+            let t = Telemetry {
+                drone_id: 1,
+                time_us: k,
+                ..Telemetry::default()
+            };
+            let h = Header {
+                version: 1,
+                kind: Kind::Telemetry,
+                sender: 1,
+                seq: k as u32,
+            };
+            log.record_link(k, &h, &Message::Telemetry(t)).unwrap();
+        }
+        // SIGKILL: no finish, no Drop.
+        std::mem::forget(log);
+        let bytes = sink.0.borrow().get_ref().clone();
+        let msgs = read(&bytes).unwrap();
+        assert!(
+            !msgs.is_empty() && (msgs.len() as u64) < n,
+            "{} of {n}",
+            msgs.len()
+        );
+        // Each lost message is in the last, unfinished chunk.
+        let lost_bytes =
+            (n - msgs.len() as u64) * serde_json::to_vec(&msgs[0].value).unwrap().len() as u64;
+        assert!(lost_bytes <= CHUNK_BYTES + 1024, "{lost_bytes} bytes lost");
+        assert!(msgs
+            .iter()
+            .enumerate()
+            .all(|(i, m)| m.log_time_ns == i as u64));
     }
 
     #[test]

@@ -147,15 +147,16 @@ const FONT_PATHS: [&str; 3] = [
     "/usr/share/fonts/dejavu/DejaVuSans.ttf",
 ];
 
-/// Registers a font for the labels (ADIS_FONT, else DejaVu Sans from fonts-dejavu-core).
-/// Without one the figures are drawn without text. Returns the font file used.
-fn load_font() -> Option<String> {
+/// Registers a font for the labels: the file ADIS_FONT names if it is set, else DejaVu Sans
+/// (Debian's fonts-dejavu-core). Without one the figures are drawn without text, and
+/// [`draw`] says so. Returns the font file used.
+pub fn load_font() -> Option<String> {
     static FONT: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
     FONT.get_or_init(|| {
-        let candidates = std::env::var("ADIS_FONT")
-            .ok()
-            .into_iter()
-            .chain(FONT_PATHS.iter().map(|s| (*s).to_string()));
+        let candidates: Vec<String> = match std::env::var("ADIS_FONT") {
+            Ok(p) => vec![p],
+            Err(_) => FONT_PATHS.iter().map(|s| (*s).to_string()).collect(),
+        };
         for p in candidates {
             if let Ok(bytes) = std::fs::read(&p) {
                 let leaked: &'static [u8] = Box::leak(bytes.into_boxed_slice());
@@ -201,6 +202,11 @@ pub fn draw(series: &Series, out_dir: &Path) -> Result<Vec<PathBuf>, PlotError> 
         source,
     })?;
     let text = load_font().is_some();
+    if !text {
+        eprintln!(
+            "plot: no font (install fonts-dejavu-core, or set ADIS_FONT to a .ttf file): figures without text"
+        );
+    }
     let mut files = Vec::new();
     let p = out_dir.join("trajectories.png");
     trajectories(series, &p, text).map_err(draw_err(&p))?;
