@@ -23,6 +23,10 @@ pub struct DiscoverArgs {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
+    /// Do not delete the ranges' entries from the ARP cache before probing (by default they
+    /// are, as root, so that a device that left in the last minute is not reported online).
+    #[arg(long)]
+    keep_cache: bool,
     /// Do not probe: report what the ARP cache holds now.
     #[arg(long)]
     no_sweep: bool,
@@ -72,7 +76,17 @@ pub fn discover_cmd(a: &DiscoverArgs) -> Result<ExitCode> {
                 .join(", "),
             a.timeout
         );
-        let s = sweep::sweep(&ranges, Duration::from_secs_f64(a.timeout), &a.arp)?;
+        let s = sweep::sweep(
+            &ranges,
+            Duration::from_secs_f64(a.timeout),
+            &a.arp,
+            a.keep_cache,
+        )?;
+        if let sweep::Cleared::Failed(why) = &s.cleared {
+            eprintln!(
+                "discover: could not clear the cached entries ({why}; needs root): a device that left in the last minute may still show as online"
+            );
+        }
         if s.send_errors > 0 {
             eprintln!(
                 "discover: {} probes refused by the kernel ({})",
@@ -80,6 +94,21 @@ pub fn discover_cmd(a: &DiscoverArgs) -> Result<ExitCode> {
                 s.last_error.as_deref().unwrap_or("")
             );
         }
+        let answered = s
+            .entries
+            .iter()
+            .filter(|e| e.is_resolved() && ranges.iter().any(|r| r.contains(e.address)))
+            .count();
+        eprintln!(
+            "discover: {answered} devices answered, {} probes in {:.2} s{}",
+            s.sent,
+            s.elapsed.as_secs_f64(),
+            match s.cleared {
+                sweep::Cleared::Deleted(n) => format!(" ({n} cached entries cleared first)"),
+                sweep::Cleared::Kept => " (cache kept)".to_string(),
+                sweep::Cleared::Failed(_) => String::new(),
+            }
+        );
         s.entries
     };
     let report = discover::report(&reg, &entries, &ranges);

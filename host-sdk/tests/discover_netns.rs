@@ -207,6 +207,44 @@ fn finds_online_misplaced_and_unknown_devices_in_namespaces() {
         assert!(text.contains(line), "{line:?} not in:\n{text}");
     }
 
+    // drone-1 leaves (switched off: its address is gone). The kernel still holds its entry
+    // as REACHABLE (15 s at least), so with the cache kept it looks online; by default the
+    // sweep clears the range's entries first and it is offline.
+    must(&format!("ip -n {} addr flush dev eth0", lab.devices[0]));
+    let names = |out: &Output| -> Vec<String> {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        r["online"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|o| o["name"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let regs = reg.to_str().unwrap();
+    let kept = lab.adis(&[
+        "discover",
+        "--registry",
+        regs,
+        "--timeout",
+        "1",
+        "--json",
+        "--keep-cache",
+    ]);
+    assert_eq!(names(&kept), ["drone-1", "drone-2", "cam-north"]);
+    assert!(String::from_utf8_lossy(&kept.stderr).contains("(cache kept)"));
+    let fresh = lab.adis(&["discover", "--registry", regs, "--timeout", "1", "--json"]);
+    assert_eq!(names(&fresh), ["drone-2", "cam-north"]);
+    let err = String::from_utf8_lossy(&fresh.stderr);
+    assert!(
+        err.contains("3 devices answered") && err.contains("(4 cached entries cleared first)"),
+        "{err}"
+    );
+
     // A range this host has no route to: a clear error, not an empty report.
     let out = lab.adis(&["discover", "--range", "203.0.113.0/28", "--timeout", "0.2"]);
     let err = String::from_utf8_lossy(&out.stderr);
@@ -217,5 +255,5 @@ fn finds_online_misplaced_and_unknown_devices_in_namespaces() {
     );
     drop(lab);
     let _ = std::fs::remove_dir_all(&dir);
-    assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", t0.elapsed());
+    assert!(t0.elapsed() < Duration::from_secs(12), "{:?}", t0.elapsed());
 }

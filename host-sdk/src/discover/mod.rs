@@ -207,6 +207,21 @@ pub fn report(registry: &Registry, entries: &[ArpEntry], ranges: &[AddrRange]) -
     out
 }
 
+/// The cache entries a sweep must clear before probing: resolved, not static, inside the
+/// ranges. The kernel keeps a neighbour that answered REACHABLE for 15-45 s and then STALE
+/// until traffic re-checks it, and does not ARP for an entry it has, so without clearing, a
+/// drone switched off half a minute ago would still be reported online.
+pub fn entries_to_clear<'a>(entries: &'a [ArpEntry], ranges: &[AddrRange]) -> Vec<&'a ArpEntry> {
+    entries
+        .iter()
+        .filter(|e| {
+            e.is_resolved()
+                && e.flags & arp::ATF_PERM == 0
+                && ranges.iter().any(|r| r.contains(e.address))
+        })
+        .collect()
+}
+
 impl Conflict {
     /// One line for a person.
     pub fn describe(&self) -> String {
@@ -402,6 +417,18 @@ mac = "02:00:00:00:00:22"
             holder_mac: "02:00:00:00:00:03".parse().unwrap(),
             holder_name: Some("d3".into())
         }));
+        let clear: Vec<Ipv4Addr> = entries_to_clear(&e2, &ranges)
+            .iter()
+            .map(|e| e.address)
+            .collect();
+        assert_eq!(clear.len(), 5, "{clear:?}: resolved, in the range");
+        assert!(
+            !clear.contains(&Ipv4Addr::new(198, 18, 0, 13))
+                && !clear.contains(&Ipv4Addr::new(10, 0, 2, 2))
+        );
+        let mut perm = e2.clone();
+        perm[0].flags |= arp::ATF_PERM;
+        assert_eq!(entries_to_clear(&perm, &ranges).len(), 4);
         let json = serde_json::to_value(&r).unwrap();
         assert_eq!(json["online"][0]["mac"], "02:00:00:00:00:01");
         assert_eq!(json["conflicts"][0]["conflict"], "wrong_address");

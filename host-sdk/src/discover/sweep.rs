@@ -20,6 +20,8 @@ pub const PROBE_PORT: u16 = 9;
 /// What a sweep did and found.
 #[derive(Debug, Clone)]
 pub struct Sweep {
+    /// What happened to the entries already cached.
+    pub cleared: Cleared,
     /// Datagrams sent.
     pub sent: u64,
     /// Datagrams the kernel refused (no route, ...), with the last reason.
@@ -126,12 +128,74 @@ impl Senders {
     }
 }
 
-/// Probes every address of `ranges`, waits `wait` for the answers, and returns the ARP cache
-/// read from `arp_path` (/proc/net/arp).
-pub fn sweep(ranges: &[AddrRange], wait: Duration, arp_path: &Path) -> Result<Sweep, SweepError> {
+/// How the sweep treated the entries already in the cache.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Cleared {
+    /// Asked not to (`--keep-cache`).
+    Kept,
+    /// Deleted this many entries, so each neighbour had to answer again.
+    Deleted(usize),
+    /// Could not (not root / no CAP_NET_ADMIN, or no `ip`): entries of devices that left in the
+    /// last minute may still count as online.
+    Failed(String),
+}
+
+/// Deletes the resolved entries of the ranges from the kernel's cache with one `ip -batch`
+/// run (iproute2; needs CAP_NET_ADMIN), so that only neighbours answering now are found.
+pub fn clear_cache(entries: &[ArpEntry], ranges: &[AddrRange]) -> Cleared {
+    use std::io::Write;
+    let todo = super::entries_to_clear(entries, ranges);
+    if todo.is_empty() {
+        return Cleared::Deleted(0);
+    }
+    let script: String = todo
+        .iter()
+        .map(|e| format!("neigh del {} dev {}\n", e.address, e.device))
+        .collect();
+    let child = std::process::Command::new("ip")
+        .args(["-force", "-batch", "-"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn();
+    let mut child = match child {
+        Ok(c) => c,
+        Err(e) => return Cleared::Failed(format!("cannot run ip (iproute2): {e}")),
+    };
+    if let Some(mut stdin) = child.stdin.take() {
+        let _ = stdin.write_all(script.as_bytes());
+    }
+    match child.wait_with_output() {
+        Ok(o) if o.status.success() => Cleared::Deleted(todo.len()),
+        Ok(o) => Cleared::Failed(
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .next()
+                .unwrap_or("ip failed")
+                .to_string(),
+        ),
+        Err(e) => Cleared::Failed(e.to_string()),
+    }
+}
+
+/// Clears the ranges' entries from the cache (unless `keep_cache`), probes every address of
+/// `ranges`, waits `wait` for the answers, and returns the ARP cache read from `arp_path`
+/// (/proc/net/arp).
+pub fn sweep(
+    ranges: &[AddrRange],
+    wait: Duration,
+    arp_path: &Path,
+    keep_cache: bool,
+) -> Result<Sweep, SweepError> {
     let t0 = Instant::now();
+    let cleared = if keep_cache {
+        Cleared::Kept
+    } else {
+        clear_cache(&read_arp(arp_path)?, ranges)
+    };
     let mut senders = Senders::new()?;
     let mut s = Sweep {
+        cleared,
         sent: 0,
         send_errors: 0,
         last_error: None,
