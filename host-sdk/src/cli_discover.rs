@@ -100,8 +100,9 @@ pub fn discover_cmd(a: &DiscoverArgs) -> Result<ExitCode> {
             .filter(|e| e.is_resolved() && ranges.iter().any(|r| r.contains(e.address)))
             .count();
         eprintln!(
-            "discover: {answered} devices answered, {} probes in {:.2} s{}",
+            "discover: {answered} devices answered, {} probes from {} sockets in {:.2} s{}",
             s.sent,
+            s.sockets,
             s.elapsed.as_secs_f64(),
             match s.cleared {
                 sweep::Cleared::Deleted(n) => format!(" ({n} cached entries cleared first)"),

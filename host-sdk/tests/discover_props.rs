@@ -163,3 +163,12 @@ proptest! {
         let _ = rep.to_text();
     }
 }
+
+#[test]
+fn the_example_registry_parses() {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../labs/lab-net.example.toml");
+    let r = registry::parse(&std::fs::read_to_string(p).unwrap()).unwrap();
+    assert_eq!(r.components.len(), 4);
+    assert_eq!(r.range.unwrap().len(), 254);
+    assert_eq!(registry::default_ranges(&r), vec![r.range.unwrap()]);
+}

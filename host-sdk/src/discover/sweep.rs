@@ -24,6 +24,8 @@ pub struct Sweep {
     pub cleared: Cleared,
     /// Datagrams sent.
     pub sent: u64,
+    /// Sockets it took (one more each time a send buffer fills).
+    pub sockets: usize,
     /// Datagrams the kernel refused (no route, ...), with the last reason.
     pub send_errors: u64,
     /// The last send error, if any.
@@ -197,6 +199,7 @@ pub fn sweep(
     let mut s = Sweep {
         cleared,
         sent: 0,
+        sockets: 0,
         send_errors: 0,
         last_error: None,
         entries: Vec::new(),
@@ -227,6 +230,7 @@ pub fn sweep(
         &mut s,
     );
     std::thread::sleep(wait.saturating_sub(t0.elapsed()));
+    s.sockets = senders.socks.len();
     s.entries = read_arp(arp_path)?;
     s.elapsed = t0.elapsed();
     Ok(s)

@@ -22,8 +22,9 @@ pub struct Series {
     /// Per drone id: (t_s, position_world_m, setpoint_world_m) of every telemetry message
     /// with a position.
     pub drones: BTreeMap<u16, Vec<DroneSample>>,
-    /// Per marker id: fixes in each whole second of the log.
-    pub fix_rate_hz: BTreeMap<u16, Vec<u32>>,
+    /// Per marker id: fixes in each whole second of the log (second -> count; seconds without
+    /// a fix are absent). Sparse, so a damaged log with absurd times cannot make it huge.
+    pub fix_rate_hz: BTreeMap<u16, BTreeMap<u64, u32>>,
     /// Log duration, s.
     pub duration_s: f64,
 }
@@ -61,14 +62,11 @@ impl Series {
                         continue;
                     };
                     s.markers.entry(id).or_default().push([ts, x, y]);
-                    let bins = s.fix_rate_hz.entry(id).or_default();
-                    let bin = ts as usize;
-                    if bins.len() <= bin {
-                        bins.resize(bin + 1, 0);
-                    }
-                    if let Some(b) = bins.get_mut(bin) {
-                        *b += 1;
-                    }
+                    *s.fix_rate_hz
+                        .entry(id)
+                        .or_default()
+                        .entry(ts as u64)
+                        .or_insert(0) += 1;
                 }
             } else if let Some(id) = m.topic.strip_prefix(topic::TELEMETRY_PREFIX) {
                 let Ok(id) = id.parse::<u16>() else { continue };
@@ -79,11 +77,6 @@ impl Series {
                     s.drones.entry(id).or_default().push((ts, p, sp));
                 }
             }
-        }
-        // Every marker's bins cover the whole log, so a marker that vanished shows as 0 Hz.
-        let n = s.duration_s as usize + 1;
-        for bins in s.fix_rate_hz.values_mut() {
-            bins.resize(n, 0);
         }
         s
     }
@@ -137,6 +130,12 @@ pub enum PlotError {
         message: String,
     },
 }
+
+/// The fix-rate figure shows at most this many seconds (a day) and this many markers; the
+/// other figures show everything.
+pub const MAX_RATE_SECONDS: u64 = 86_400;
+/// See [`MAX_RATE_SECONDS`].
+pub const MAX_RATE_MARKERS: usize = 32;
 
 /// Figure size, pixels.
 pub const SIZE_PX: (u32, u32) = (1000, 800);
@@ -375,25 +374,28 @@ fn time_chart<'a, 'b>(
 
 fn fix_rate(s: &Series, path: &Path, text: bool) -> Result<(), String> {
     let root = BitMapBackend::new(path, SIZE_PX).into_drawing_area();
-    let top = s.fix_rate_hz.values().flatten().copied().max().unwrap_or(0);
-    let t1 = s.fix_rate_hz.values().map(Vec::len).max().unwrap_or(1) as f64;
+    let shown = || s.fix_rate_hz.iter().take(MAX_RATE_MARKERS);
+    let top = shown()
+        .flat_map(|(_, b)| b.values())
+        .copied()
+        .max()
+        .unwrap_or(0);
+    // Whole seconds of the log; the last, partial one is left out.
+    let seconds = (s.duration_s as u64).clamp(1, MAX_RATE_SECONDS);
     let mut chart = time_chart(
         &root,
         "Fix rate per marker",
         "fixes per second (Hz)",
-        t1,
+        seconds as f64,
         f64::from(top.max(1)) * 1.15,
         text,
     )?;
-    for (i, (id, bins)) in s.fix_rate_hz.iter().enumerate() {
+    for (i, (id, bins)) in shown().enumerate() {
         let c = colour(i);
-        // A step per whole second; the last, partial second is left out.
-        let full = bins.len().saturating_sub(1).max(1).min(bins.len());
-        let pts = bins
-            .iter()
-            .take(full)
-            .enumerate()
-            .flat_map(|(k, &n)| [(k as f64, f64::from(n)), (k as f64 + 1.0, f64::from(n))]);
+        let pts = (0..seconds).flat_map(|k| {
+            let n = f64::from(bins.get(&k).copied().unwrap_or(0));
+            [(k as f64, n), (k as f64 + 1.0, n)]
+        });
         let series = chart
             .draw_series(LineSeries::new(pts, c.stroke_width(2)))
             .map_err(|e| e.to_string())?;
@@ -456,4 +458,75 @@ fn tracking_error(s: &Series, path: &Path, text: bool) -> Result<(), String> {
             .map_err(|e| e.to_string())?;
     }
     root.present().map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fix(t: u64, id: u16, x: f64) -> Logged {
+        Logged {
+            topic: topic::FIXES.into(),
+            log_time_ns: t,
+            value: serde_json::json!({"markers": [{"marker_id": id, "position_world_m": [x, 0.5, 0.0]}]}),
+        }
+    }
+
+    #[test]
+    fn series_from_a_log() {
+        let mut msgs: Vec<Logged> = (0..90)
+            .map(|k| fix(1_000 + k * 33_333_333, 2, k as f64 * 0.01))
+            .collect();
+        msgs.push(Logged {
+            topic: "/telemetry/drone-7".into(),
+            log_time_ns: 2_000_000_000,
+            value: serde_json::json!({"position_world_m": [1.0, 1.0, 1.0], "setpoint_world_m": [1.0, 1.3, 1.4]}),
+        });
+        msgs.push(Logged {
+            topic: "/telemetry/drone-7".into(),
+            log_time_ns: 2_100_000_000,
+            value: serde_json::json!({"position_world_m": [null, 1.0, 1.0], "setpoint_world_m": [1.0, 1.3, 1.4]}),
+        });
+        msgs.push(Logged {
+            topic: "/other".into(),
+            log_time_ns: 5,
+            value: serde_json::json!(3),
+        });
+        let s = Series::from_log(&msgs);
+        assert_eq!(s.markers[&2].len(), 90);
+        assert_eq!(s.fix_rate_hz[&2].values().sum::<u32>(), 90);
+        assert_eq!(s.fix_rate_hz[&2][&1], 30);
+        assert_eq!(
+            s.drones[&7].len(),
+            1,
+            "the sample without a position is skipped"
+        );
+        assert!((s.rms_error_m()[&7] - 0.5).abs() < 1e-12);
+        assert!(
+            (s.duration_s - 2.966_666_652).abs() < 1e-6,
+            "{}",
+            s.duration_s
+        );
+    }
+
+    #[test]
+    fn absurd_times_stay_small_and_draw() {
+        let msgs = vec![
+            fix(0, 1, 0.0),
+            fix(u64::MAX, 1, 1.0),
+            fix(u64::MAX / 2, 40_000, 2.0),
+        ];
+        let s = Series::from_log(&msgs);
+        assert_eq!(s.fix_rate_hz.values().map(BTreeMap::len).sum::<usize>(), 3);
+        let dir = std::env::temp_dir().join(format!("adis-plot-absurd-{}", std::process::id()));
+        let t0 = std::time::Instant::now();
+        let files = draw(&s, &dir).unwrap();
+        assert_eq!(files.len(), 2);
+        assert!(t0.elapsed().as_secs() < 20, "{:?}", t0.elapsed());
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(matches!(
+            draw(&Series::default(), &dir),
+            Err(PlotError::Empty)
+        ));
+    }
 }

@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# A recorded flight for docs/flight-logs.md: `adis sim` (one drone, mocap fixes), the real
+# `adis-fw` flying the figure-8 example controller on those fixes, and `adis record` taking the
+# drone's telemetry and a copy of the fixes; then `adis plot` draws the log into
+# docs/img/flightlog-*.png. About 40 s. Usage: bash bench/flightlog-figure.sh [SECONDS_OF_FIGURE8]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+secs=${1:-25}
+export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-target}
+cargo build --release --locked -q -p host-sdk --bin adis
+cargo build --release --locked -q -p drone-fw --bin adis-fw
+bin=$CARGO_TARGET_DIR/release
+work=$(mktemp -d)
+pids=()
+cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done; wait 2>/dev/null || true; rm -rf "$work"; }
+trap cleanup EXIT
+key=$(printf '4d%.0s' $(seq 32))
+echo "$key" > "$work/lab.key"
+cat > "$work/fw.toml" <<TOML
+drone_id = 7
+marker_ids = [1]
+[drone]
+address = "127.0.0.1"
+[link]
+key_file = "lab.key"
+fixes_listen = "127.0.1.1:5570"
+commands_listen = "127.0.1.1:5572"
+telemetry_to = ["127.0.0.1:5581"]
+[console]
+listen = "127.0.1.1:2323"
+TOML
+"$bin/adis" record --listen 127.0.0.1:5581 --listen 127.0.0.1:5582 --key "$work/lab.key" \
+  --out "$work/flight.mcap" --status-every 0 2> "$work/record.log" & pids+=($!)
+"$bin/adis" sim --status-every 0 --mocap-to 127.0.1.1:5570 --mocap-to 127.0.0.1:5582 \
+  --mocap-key "$work/lab.key" 2> "$work/sim.log" & pids+=($!)
+sleep 0.5
+(cd "$work" && exec "$bin/adis-fw" --config fw.toml > fw.out 2> fw.log) & pids+=($!)
+sleep 1.5
+exec 3<>/dev/tcp/127.0.1.1/2323
+printf 'goto 0 0 1\nstart figure8\ntakeoff\n' >&3
+sleep "$secs"
+printf 'land\n' >&3
+sleep 4
+exec 3>&-
+kill -TERM "${pids[0]}"; wait "${pids[0]}" || true
+cat "$work/record.log"
+"$bin/adis" plot "$work/flight.mcap" --out "$work/plots"
+for f in trajectories fix_rate tracking_error; do cp "$work/plots/$f.png" "docs/img/flightlog-$f.png"; done
+echo "wrote docs/img/flightlog-{trajectories,fix_rate,tracking_error}.png"
