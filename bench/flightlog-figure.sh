@@ -2,7 +2,7 @@
 # A recorded flight for docs/flight-logs.md: `adis sim` (one drone, mocap fixes), the real
 # `adis-fw` flying the figure-8 example controller on those fixes, and `adis record` taking the
 # drone's telemetry and a copy of the fixes; then `adis plot` draws the log into
-# docs/img/flightlog-*.png. About 40 s. Usage: bash bench/flightlog-figure.sh [SECONDS_OF_FIGURE8]
+# docs/img/flightlog-*.png. About 40 s. Usage: [LOG_OUT=FILE] bash bench/flightlog-figure.sh [SECONDS_OF_FIGURE8]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-25}
@@ -45,5 +45,6 @@ exec 3>&-
 kill -TERM "${pids[0]}"; wait "${pids[0]}" || true
 cat "$work/record.log"
 "$bin/adis" plot "$work/flight.mcap" --out "$work/plots"
+if [[ -n ${LOG_OUT:-} ]]; then cp "$work/flight.mcap" "$LOG_OUT"; echo "kept the log as $LOG_OUT"; fi
 for f in trajectories fix_rate tracking_error; do cp "$work/plots/$f.png" "docs/img/flightlog-$f.png"; done
 echo "wrote docs/img/flightlog-{trajectories,fix_rate,tracking_error}.png"

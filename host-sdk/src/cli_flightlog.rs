@@ -235,7 +235,8 @@ pub fn plot_cmd(a: &PlotArgs) -> Result<ExitCode> {
         "markers": series.markers.iter().map(|(id, v)| (id.to_string(), serde_json::json!(v.len()))).collect::<serde_json::Map<_, _>>(),
         "mean_fix_rate_hz": series.mean_fix_rate_hz().iter().map(|(id, r)| (id.to_string(), serde_json::json!(r))).collect::<serde_json::Map<_, _>>(),
         "drones": series.drones.iter().map(|(id, v)| (id.to_string(), serde_json::json!(v.len()))).collect::<serde_json::Map<_, _>>(),
-        "rms_setpoint_error_m": series.rms_error_m().iter().map(|(id, r)| (id.to_string(), serde_json::json!(r))).collect::<serde_json::Map<_, _>>(),
+        "rms_tracking_error_m": series.rms_error_m().iter().map(|(id, r)| (id.to_string(), serde_json::json!(r))).collect::<serde_json::Map<_, _>>(),
+        "tracking_target": series.reference.iter().map(|(id, r)| (id.to_string(), serde_json::json!(if *r { "reference" } else { "setpoint" }))).collect::<serde_json::Map<_, _>>(),
         "files": files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
     });
     if a.json {
@@ -251,7 +252,12 @@ pub fn plot_cmd(a: &PlotArgs) -> Result<ExitCode> {
             println!("  marker {id}: {r:.1} fixes/s");
         }
         for (id, r) in series.rms_error_m() {
-            println!("  drone {id}: RMS distance to the set-point {:.3} m", r);
+            let target = if series.reference.get(&id).copied().unwrap_or(false) {
+                "its controller's reference"
+            } else {
+                "the set-point"
+            };
+            println!("  drone {id}: RMS distance to {target} {r:.3} m");
         }
         for f in &files {
             println!("wrote {}", f.display());

@@ -7,8 +7,8 @@
 mod common;
 
 use navdata::link::{
-    self, AckResult, Action, Command as LinkCommand, CommandAck, LinkKey, MarkerFix, Message,
-    PositionFix, Telemetry,
+    self, AckResult, Action, Command as LinkCommand, CommandAck, FlightPhase, LinkKey, MarkerFix,
+    Message, PositionFix, Telemetry,
 };
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
@@ -289,7 +289,7 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
         tx.send_to(&buf[..n], ("127.0.0.1", port)).unwrap();
         buf[..n].to_vec()
     };
-    // 60 telemetry messages of drone 3 flying a circle 0.1 m off its set-point.
+    // 60 telemetry messages of drone 3 flying a circle 0.1 m off its set-point, then 5 landed.
     for k in 0..60 {
         let a = k as f32 * 0.1;
         let sp = [a.cos(), a.sin(), 1.0];
@@ -298,6 +298,7 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
             time_us: k * 33_333,
             setpoint_world_m: sp,
             position_world_m: [sp[0] + 0.06, sp[1] + 0.08, 1.0],
+            phase: FlightPhase::Flying,
             ..Telemetry::default()
         };
         send(&mut drone, &Message::Telemetry(t), tele_port, &key);
@@ -312,6 +313,19 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
                 .unwrap();
             send(&mut server, &Message::PositionFix(f), fix_port, &key);
         }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Landed after the flight, 1 m under the set-point: not part of the flight's error.
+    for k in 0..5 {
+        let t = Telemetry {
+            drone_id: 3,
+            time_us: 2_000_000 + k * 33_333,
+            setpoint_world_m: [0.0, 0.0, 1.0],
+            position_world_m: [0.0, 0.0, 0.0],
+            phase: FlightPhase::Landed,
+            ..Telemetry::default()
+        };
+        send(&mut drone, &Message::Telemetry(t), tele_port, &key);
         std::thread::sleep(Duration::from_millis(10));
     }
     let mut host = link::Sender::new(50, 1);
@@ -367,11 +381,11 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
     );
     let msgs = mcap_messages(&log);
     let count = |t: &str| msgs.iter().filter(|m| m.0 == t).count();
-    assert_eq!(count("/telemetry/drone-3"), 60, "{err}");
+    assert_eq!(count("/telemetry/drone-3"), 65, "{err}");
     assert_eq!(count("/fixes"), 5);
     assert_eq!(count("/commands"), 1);
     assert_eq!(count("/command_acks"), 1);
-    assert_eq!(msgs.len(), 67);
+    assert_eq!(msgs.len(), 72);
     assert!(msgs.windows(2).all(|w| w[1].1 >= w[0].1));
     let cmd = msgs.iter().find(|m| m.0 == "/commands").unwrap();
     assert_eq!(cmd.2["action"], "Takeoff");
@@ -384,7 +398,7 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
 
     if let Some(py) = python_counts(&log) {
         for (t, n) in [
-            ("/telemetry/drone-3", 60),
+            ("/telemetry/drone-3", 65),
             ("/fixes", 5),
             ("/commands", 1),
             ("/command_acks", 1),
@@ -398,14 +412,18 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
             "adis.Telemetry"
         );
         assert_eq!(py["metadata"]["adis"]["program"], "record");
-        assert_eq!(py["statistics_message_count"], 67, "the summary is written");
+        assert_eq!(py["statistics_message_count"], 72, "the summary is written");
     }
 
     let plots = dir.join("plots");
     let s = plot(&log, &plots);
-    let rms = s["rms_setpoint_error_m"]["3"].as_f64().unwrap();
-    assert!((rms - 0.1).abs() < 1e-4, "RMS {rms} m, flown 0.1 m off");
-    assert_eq!(s["drones"]["3"], 60);
+    let rms = s["rms_tracking_error_m"]["3"].as_f64().unwrap();
+    assert_eq!(s["tracking_target"]["3"], "setpoint");
+    assert!(
+        (rms - 0.1).abs() < 1e-4,
+        "RMS {rms} m, flown 0.1 m off (landed samples excluded)"
+    );
+    assert_eq!(s["drones"]["3"], 65);
     let files = s["files"].as_array().unwrap();
     assert_eq!(files.len(), 3, "{s}");
     let (w, h, drawn, near) = png_stats(&plots.join("tracking_error.png"), SECOND);

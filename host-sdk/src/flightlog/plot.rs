@@ -4,24 +4,34 @@
 //! per-drone position and set-point, and fix rates out. [`draw`] renders them with plotters'
 //! bitmap backend: `trajectories.png` (x-y of every marker and drone, the set-points),
 //! `fix_rate.png` (fixes per second of each marker), and with telemetry
-//! `tracking_error.png` (distance from each drone to its set-point over time).
+//! `tracking_error.png` (distance from each drone to its target over time).
+//!
+//! A drone's target is its set-point, unless its controller tracks a moving reference and
+//! publishes it as the debug values `ref_x` and `ref_y` (as the `figure8` example does): then
+//! the target is (`ref_x`, `ref_y`, set-point z), since the distance to the set-point (the
+//! figure's centre) would say nothing about how well it flies the figure.
 
 use super::{topic, Logged};
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// One telemetry sample: (t_s, position_world_m, setpoint_world_m).
-pub type DroneSample = (f64, [f64; 3], [f64; 3]);
+/// One telemetry sample: (t_s, position_world_m, target_world_m, flying): the target is the
+/// set-point, or the controller's reference (see the module docs); flying is the telemetry's
+/// phase `Flying`.
+pub type DroneSample = (f64, [f64; 3], [f64; 3], bool);
 
 /// What a log holds, ready to draw. Times are seconds since the log's first message.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Series {
     /// Per marker id: (t_s, x_m, y_m) of every fix.
     pub markers: BTreeMap<u16, Vec<[f64; 3]>>,
-    /// Per drone id: (t_s, position_world_m, setpoint_world_m) of every telemetry message
+    /// Per drone id: (t_s, position_world_m, target_world_m) of every telemetry message
     /// with a position.
     pub drones: BTreeMap<u16, Vec<DroneSample>>,
+    /// Per drone id: whether its target came from the controller's `ref_x`/`ref_y` (in its
+    /// last sample) rather than the set-point.
+    pub reference: BTreeMap<u16, bool>,
     /// Per marker id: fixes in each whole second of the log (second -> count; seconds without
     /// a fix are absent). Sparse, so a damaged log with absurd times cannot make it huge.
     pub fix_rate_hz: BTreeMap<u16, BTreeMap<u64, u32>>,
@@ -74,21 +84,46 @@ impl Series {
                     vec3(&m.value["position_world_m"]),
                     vec3(&m.value["setpoint_world_m"]),
                 ) {
-                    s.drones.entry(id).or_default().push((ts, p, sp));
+                    let debug = |name: &str| {
+                        m.value["debug"]
+                            .as_array()
+                            .into_iter()
+                            .flatten()
+                            .find(|d| d["name"] == name)
+                            .and_then(|d| num(&d["value"]))
+                    };
+                    let (target, reference) = match (debug("ref_x"), debug("ref_y")) {
+                        (Some(x), Some(y)) => ([x, y, sp[2]], true),
+                        _ => (sp, false),
+                    };
+                    let flying = m.value["phase"] == "Flying";
+                    s.drones
+                        .entry(id)
+                        .or_default()
+                        .push((ts, p, target, flying));
+                    s.reference.insert(id, reference);
                 }
             }
         }
         s
     }
 
-    /// RMS distance from each drone to its set-point, m.
+    /// RMS distance from each drone to its target, m, over the samples in flight (phase
+    /// `Flying`): on the ground before take-off the distance to a set-point in the air says
+    /// nothing. A drone that never flew: over all its samples.
     pub fn rms_error_m(&self) -> BTreeMap<u16, f64> {
         self.drones
             .iter()
             .filter(|(_, v)| !v.is_empty())
             .map(|(id, v)| {
-                let ss: f64 = v.iter().map(|(_, p, sp)| dist2(p, sp)).sum();
-                (*id, (ss / v.len() as f64).sqrt())
+                let flying: Vec<&DroneSample> = v.iter().filter(|d| d.3).collect();
+                let used: Vec<&DroneSample> = if flying.is_empty() {
+                    v.iter().collect()
+                } else {
+                    flying
+                };
+                let ss: f64 = used.iter().map(|d| dist2(&d.1, &d.2)).sum();
+                (*id, (ss / used.len() as f64).sqrt())
             })
             .collect()
     }
@@ -282,14 +317,14 @@ fn trajectories(s: &Series, path: &Path, text: bool) -> Result<(), String> {
         let series = chart
             .draw_series(LineSeries::new(
                 pts.iter().map(|p| (p[1], p[2])),
-                c.stroke_width(2),
+                c.stroke_width(1),
             ))
             .map_err(|e| e.to_string())?;
         if text {
             series
                 .label(format!("marker {id} (fixes)"))
                 .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1))
                 });
         }
     }
@@ -305,25 +340,41 @@ fn trajectories(s: &Series, path: &Path, text: bool) -> Result<(), String> {
         let series = chart
             .draw_series(LineSeries::new(
                 pts.iter().map(|d| (d.1[0], d.1[1])),
-                c.stroke_width(2),
+                c.stroke_width(1),
             ))
             .map_err(|e| e.to_string())?;
         if text {
             series
                 .label(format!("drone {id} (telemetry)"))
                 .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1))
                 });
         }
-        let mut sps: Vec<(f64, f64)> = pts.iter().map(|d| (d.2[0], d.2[1])).collect();
-        sps.dedup();
-        let series = chart
-            .draw_series(sps.into_iter().map(|p| Cross::new(p, 6, c.stroke_width(2))))
-            .map_err(|e| e.to_string())?;
-        if text {
-            series
-                .label(format!("drone {id} set-points"))
-                .legend(move |(x, y)| Cross::new((x + 10, y), 5, c.stroke_width(2)));
+        if s.reference.get(id).copied().unwrap_or(false) {
+            let series = chart
+                .draw_series(LineSeries::new(
+                    pts.iter().map(|d| (d.2[0], d.2[1])),
+                    BLACK.mix(0.6).stroke_width(1),
+                ))
+                .map_err(|e| e.to_string())?;
+            if text {
+                series
+                    .label(format!("drone {id} reference (ref_x, ref_y)"))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.6).stroke_width(1))
+                    });
+            }
+        } else {
+            let mut sps: Vec<(f64, f64)> = pts.iter().map(|d| (d.2[0], d.2[1])).collect();
+            sps.dedup();
+            let series = chart
+                .draw_series(sps.into_iter().map(|p| Cross::new(p, 6, c.stroke_width(1))))
+                .map_err(|e| e.to_string())?;
+            if text {
+                series
+                    .label(format!("drone {id} set-points"))
+                    .legend(move |(x, y)| Cross::new((x + 10, y), 5, c.stroke_width(1)));
+            }
         }
     }
     if text {
@@ -397,11 +448,11 @@ fn fix_rate(s: &Series, path: &Path, text: bool) -> Result<(), String> {
             [(k as f64, n), (k as f64 + 1.0, n)]
         });
         let series = chart
-            .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+            .draw_series(LineSeries::new(pts, c.stroke_width(1)))
             .map_err(|e| e.to_string())?;
         if text {
             series.label(format!("marker {id}")).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1))
             });
         }
     }
@@ -428,7 +479,7 @@ fn tracking_error(s: &Series, path: &Path, text: bool) -> Result<(), String> {
         .fold(0.0f64, f64::max);
     let mut chart = time_chart(
         &root,
-        "Distance from each drone to its set-point",
+        "Distance from each drone to its target",
         "error (m)",
         s.duration_s,
         (top * 1.15).max(0.05),
@@ -439,12 +490,17 @@ fn tracking_error(s: &Series, path: &Path, text: bool) -> Result<(), String> {
         let series = chart
             .draw_series(LineSeries::new(
                 pts.iter().map(|d| (d.0, dist2(&d.1, &d.2).sqrt())),
-                c.stroke_width(2),
+                c.stroke_width(1),
             ))
             .map_err(|e| e.to_string())?;
         if text {
-            series.label(format!("drone {id}")).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+            let label = if s.reference.get(id).copied().unwrap_or(false) {
+                format!("drone {id}, to its controller's reference")
+            } else {
+                format!("drone {id}, to its set-point")
+            };
+            series.label(label).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1))
             });
         }
     }
@@ -507,6 +563,18 @@ mod tests {
             "{}",
             s.duration_s
         );
+        assert!(!s.reference[&7]);
+        // A controller that publishes its reference: the target follows it.
+        msgs.push(Logged {
+            topic: "/telemetry/drone-8".into(),
+            log_time_ns: 2_200_000_000,
+            value: serde_json::json!({"position_world_m": [1.0, 1.0, 1.0], "setpoint_world_m": [0.0, 0.0, 1.0],
+                "debug": [{"name": "ref_y", "value": 1.0}, {"name": "ref_x", "value": 1.3}]}),
+        });
+        let s = Series::from_log(&msgs);
+        assert!(s.reference[&8]);
+        assert_eq!(s.drones[&8][0].2, [1.3, 1.0, 1.0]);
+        assert!((s.rms_error_m()[&8] - 0.3).abs() < 1e-12);
     }
 
     #[test]
