@@ -509,6 +509,29 @@ fn bad_input_gets_clear_errors() {
         "{}",
         text(&o.stderr)
     );
+    // Found by the fuzz target flightlog_read: a Metadata record whose string length says
+    // 2.8 GB made mcap's record parser reserve it and abort. Under a 1 GiB address-space limit
+    // the old reader died with "memory allocation of 2835349511 bytes failed".
+    let fixture = common::repo_root().join("host-sdk/tests/fixtures/fuzz-oom-metadata.mcap");
+    let has_prlimit = Command::new("prlimit").arg("--version").output().is_ok();
+    if common::require_external(has_prlimit, "prlimit (util-linux)") {
+        let o = Command::new("prlimit")
+            .args(["--as=1073741824", env!("CARGO_BIN_EXE_adis"), "plot"])
+            .arg(&fixture)
+            .args(["--out", dir.join("oom").to_str().unwrap()])
+            .output()
+            .unwrap();
+        let e = text(&o.stderr);
+        assert!(
+            !o.status.success() && o.status.code() == Some(1),
+            "{:?}: {e}",
+            o.status
+        );
+        assert!(
+            !e.contains("memory allocation") && e.starts_with("error: "),
+            "{e}"
+        );
+    }
     std::fs::write(dir.join("bad.key"), "not hex\n").unwrap();
     check(
         &[

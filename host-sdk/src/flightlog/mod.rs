@@ -42,7 +42,7 @@ pub mod topic {
 pub enum LogError {
     /// The MCAP writer or reader failed (I/O, or the file is damaged).
     #[error("MCAP: {0}")]
-    Mcap(#[from] mcap::McapError),
+    Mcap(mcap::McapError),
     /// The value does not serialize to JSON.
     #[error("cannot encode a message for {topic}: {source}")]
     Encode {
@@ -57,6 +57,12 @@ pub enum LogError {
     /// The file ends before its first complete chunk (its writer was killed early).
     #[error("the log ends before its first complete chunk of messages (the program writing it was killed?)")]
     Truncated,
+    /// A Channel or Message record too short for its fields.
+    #[error("a damaged {0} record")]
+    BadRecord(&'static str),
+    /// A message on a channel that was not declared before it.
+    #[error("a message on channel {0}, which the file does not declare")]
+    UnknownChannel(u16),
     /// A message that is not JSON.
     #[error("message {index} on {topic} is not JSON: {source}")]
     Decode {
@@ -73,6 +79,12 @@ pub enum LogError {
 /// dies without [`FlightLog::finish`] (SIGKILL, power) loses at most this much, about 7 s of
 /// 30 Hz fixes of 4 markers. mcap's default, 768 KiB, would be minutes.
 pub const CHUNK_BYTES: u64 = 64 * 1024;
+
+impl From<mcap::McapError> for LogError {
+    fn from(e: mcap::McapError) -> Self {
+        LogError::Mcap(e)
+    }
+}
 
 /// A flight log being written. Call [`FlightLog::finish`] at the end: without it the file has
 /// no summary (readers that stream, as ours and Foxglove's, still read what was written up
@@ -278,23 +290,34 @@ pub fn read(bytes: &[u8]) -> Result<Vec<Logged>, LogError> {
         let request = match event {
             LinearReadEvent::ReadRequest(n) => n,
             LinearReadEvent::Record { data, opcode } => {
-                match mcap::parse_record(opcode, data)? {
-                    mcap::records::Record::Channel(c) => {
-                        topics.insert(c.id, c.topic);
+                // Channel and Message records are parsed here, with every length checked:
+                // mcap's `parse_record` reserves whatever a string's length prefix says (a
+                // fuzzed Metadata record made it ask for 2.8 GB), and nothing else is needed.
+                match opcode {
+                    mcap::records::op::CHANNEL => {
+                        if let Some((id, topic)) = channel_record(data) {
+                            topics.insert(id, topic);
+                        } else {
+                            return Err(LogError::BadRecord("channel"));
+                        }
                     }
-                    mcap::records::Record::Message { header, data } => {
-                        let topic = topics.get(&header.channel_id).cloned().ok_or(
-                            mcap::McapError::UnknownChannel(header.sequence, header.channel_id),
-                        )?;
+                    mcap::records::op::MESSAGE => {
+                        let Some((channel_id, log_time_ns, payload)) = message_record(data) else {
+                            return Err(LogError::BadRecord("message"));
+                        };
+                        let topic = topics
+                            .get(&channel_id)
+                            .cloned()
+                            .ok_or(LogError::UnknownChannel(channel_id))?;
                         let value =
-                            serde_json::from_slice(&data).map_err(|source| LogError::Decode {
+                            serde_json::from_slice(payload).map_err(|source| LogError::Decode {
                                 index: out.len(),
                                 topic: topic.clone(),
                                 source,
                             })?;
                         out.push(Logged {
                             topic,
-                            log_time_ns: header.log_time,
+                            log_time_ns,
                             value,
                         });
                     }
@@ -317,6 +340,32 @@ pub fn read(bytes: &[u8]) -> Result<Vec<Logged>, LogError> {
         pos += n;
     }
     Ok(out)
+}
+
+fn le_u16(b: &[u8], at: usize) -> Option<u16> {
+    Some(u16::from_le_bytes(b.get(at..at + 2)?.try_into().ok()?))
+}
+
+fn le_u32(b: &[u8], at: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?))
+}
+
+fn le_u64(b: &[u8], at: usize) -> Option<u64> {
+    Some(u64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?))
+}
+
+/// A Channel record's id and topic (MCAP spec: id u16, schema_id u16, topic string, ...).
+fn channel_record(b: &[u8]) -> Option<(u16, String)> {
+    let id = le_u16(b, 0)?;
+    let len = le_u32(b, 4)? as usize;
+    let topic = b.get(8..8usize.checked_add(len)?)?;
+    Some((id, String::from_utf8(topic.to_vec()).ok()?))
+}
+
+/// A Message record's channel id, log time and data (channel_id u16, sequence u32, log_time
+/// u64, publish_time u64, data).
+fn message_record(b: &[u8]) -> Option<(u16, u64, &[u8])> {
+    Some((le_u16(b, 0)?, le_u64(b, 6)?, b.get(22..)?))
 }
 
 /// Nanoseconds since the UNIX epoch now (for the IO shells; the log itself never reads it).
