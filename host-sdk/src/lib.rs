@@ -7,6 +7,8 @@
 #![forbid(unsafe_code)]
 
 pub mod command;
+pub mod discover;
+pub mod flightlog;
 pub mod fly;
 pub mod localize;
 
