@@ -3,10 +3,12 @@
 //! The host side of ADIS: today the navdata tools (`adis navdata decode|capture`), the
 //! simulator (`adis sim`), host control (`adis fly`, [`fly`]) and reliable commands
 //! (`adis command`, [`command`]), the localization server (`adis localize`, [`localize`]);
-//! discovery and the dashboard grow here (see the issues and docs/).
+//! the dashboard (`adis viz`, [`viz`]) and the simulated lab (`adis demo`, [`demo`]); discovery
+//! grows here (see the issues and docs/).
 #![forbid(unsafe_code)]
 
 pub mod command;
+pub mod demo;
 pub mod fly;
 pub mod localize;
 
@@ -26,3 +28,4 @@ pub fn wall_clock_first_seq() -> u32 {
 pub mod navdata_tool;
 pub mod sim;
 pub mod vision;
+pub mod viz;

@@ -10,6 +10,7 @@ use std::time::Duration;
 
 mod cli_localize;
 mod cli_vision;
+mod cli_viz;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -57,6 +58,12 @@ enum Top {
     /// Evaluations of the localization system (paper section 7).
     #[command(subcommand)]
     Eval(EvalCmd),
+    /// The dashboard: a live floor map, per-drone telemetry and controls, in a web browser
+    /// (docs/dashboard.md).
+    Viz(cli_viz::VizArgs),
+    /// A whole simulated lab on this machine: 2 drones, 4 ceiling cameras, the localization
+    /// server, one adis-fw per drone and the dashboard (docs/dashboard.md).
+    Demo(cli_viz::DemoArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -259,6 +266,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Localize(a) => cli_localize::localize_cmd(&a),
         Top::Eval(EvalCmd::Tracking(a)) => cli_localize::tracking_cmd(&a),
         Top::Eval(EvalCmd::Vision(cmd)) => cli_vision::eval_cmd(&cmd),
+        Top::Viz(a) => cli_viz::viz_cmd(&a),
+        Top::Demo(a) => cli_viz::demo_cmd(&a),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,
