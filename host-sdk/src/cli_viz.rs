@@ -109,7 +109,7 @@ pub fn viz_cmd(a: &VizArgs) -> Result<ExitCode> {
 pub struct DemoArgs {
     /// Run this many seconds, then land, print the summary and exit (0 only if every drone met
     /// its flight goal). Default: until Ctrl-C.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// No browser expected: status lines instead of a redrawn line (implied when stdout is
     /// not a terminal).
@@ -129,7 +129,7 @@ pub struct DemoArgs {
     #[arg(long)]
     workdir: Option<PathBuf>,
     /// Seconds between status lines when not on a terminal.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
     status_every: f64,
 }
 

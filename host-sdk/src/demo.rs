@@ -680,7 +680,13 @@ async fn fly(
                 format!("start {}", d.controller),
                 "takeoff".to_string(),
             ] {
-                let r = commander.send(d.id, &words).await?;
+                // Busy: the firmware has not finished its navdata handshake with the drone.
+                let busy_until = Instant::now() + Duration::from_secs(10);
+                let mut r = commander.send(d.id, &words).await?;
+                while r.result == "refused: Busy" && Instant::now() < busy_until {
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                    r = commander.send(d.id, &words).await?;
+                }
                 if r.result != "ok" {
                     bail!("drone {}: `{words}`: {}", d.id, r.result);
                 }

@@ -1,0 +1,94 @@
+//! `adis demo --headless --duration 30`: the whole simulated lab unattended (2 drones, 4
+//! cameras, the localization server, one firmware per drone, the dashboard), in real time. It
+//! must exit 0 with a summary in which every drone met its flight goal, and the figures must
+//! be those of a working lab (fix rate near the camera rate, centimetre errors). And bad
+//! options are refused with a message.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+use std::process::Command;
+
+/// The number after `key` in `line` (`key 12.5 cm` gives 12.5).
+fn figure(line: &str, key: &str) -> f64 {
+    let rest = &line[line
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} in {line:?}"))
+        + key.len()..];
+    rest.trim_start()
+        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap_or_else(|_| panic!("a number after {key:?} in {line:?}"))
+}
+
+#[test]
+fn headless_demo_meets_every_flight_goal() {
+    let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .args([
+            "demo",
+            "--headless",
+            "--duration",
+            "30",
+            "--http",
+            "127.0.0.1:0",
+            "--net",
+            "79",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "adis demo failed");
+    assert!(stdout.contains("dashboard: http://127.0.0.1:"));
+    // A status line came while flying.
+    assert!(stdout
+        .lines()
+        .any(|l| l.contains("drone 1 hover Flying") && l.contains("drone 2 figure8 Flying")));
+    let line = |prefix: &str| {
+        stdout
+            .lines()
+            .find(|l| l.starts_with(prefix))
+            .unwrap_or_else(|| panic!("no line {prefix:?}"))
+            .to_string()
+    };
+    let d1 = line("drone 1 (hover):");
+    let d2 = line("drone 2 (figure8):");
+    for d in [&d1, &d2] {
+        assert!(d.ends_with(": PASS"), "{d}");
+        // 30 Hz cameras, each drone seen by one of them: nearly every cycle gives a fix.
+        let rate = figure(d, "fix rate");
+        assert!((27.0..=31.0).contains(&rate), "{d}");
+        assert!(figure(d, "fix error RMS") < 2.0, "{d}");
+        assert!(figure(d, "onboard position error RMS") < 5.0, "{d}");
+        assert!(figure(d, "fix age p50") < 100.0, "{d}");
+    }
+    let hover = figure(&d1, "hover error RMS");
+    assert!(hover <= 10.0, "{d1}");
+    assert!(figure(&d1, " over") >= 15.0, "evaluated too short: {d1}");
+    assert!(figure(&d2, "figure-8") <= 5.0, "{d2}");
+    let loc = line("localization:");
+    assert!(figure(&loc, "localization:") > 28.0, "{loc}");
+    assert!(stdout.contains("result: PASS"));
+}
+
+#[test]
+fn bad_options_are_refused() {
+    for (args, want) in [
+        (&["--duration", "-3"][..], "--duration"),
+        (&["--duration", "nan"][..], "--duration"),
+        (&["--net", "0"][..], "--net"),
+        (&["--net", "300"][..], "300"),
+        (&["--http", "nowhere"][..], "--http"),
+        (&["--status-every", "0"][..], "--status-every"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+            .arg("demo")
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} accepted");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
