@@ -26,6 +26,8 @@ command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
 # libclang: bindgen generates the V4L2 bindings of the `v4l` crate (webcam capture).
 have_pkg libclang-dev || need_apt+=(libclang-dev)
+# Debian's Chromium: the dashboard's tests drive it headless (tests/browser/, playwright-core).
+command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
 python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need_apt+=(python3-venv)
@@ -57,6 +59,14 @@ if [[ ! -d bench/node_modules/ar-drone ]]; then
   else
     npm install --prefix bench --no-audit --no-fund --loglevel=error
   fi
+fi
+
+# playwright-core drives the system Chromium in the dashboard test (no browser download),
+# pinned by tests/browser/package-lock.json.
+if [[ ! -d tests/browser/node_modules/playwright-core ]] || ! cmp -s tests/browser/package-lock.json tests/browser/node_modules/.package-lock.installed; then
+  echo "setup: npm ci (tests/browser/)"
+  PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 npm ci --prefix tests/browser --no-audit --no-fund --loglevel=error
+  cp tests/browser/package-lock.json tests/browser/node_modules/.package-lock.installed
 fi
 
 # PyPI clients the simulator is validated against, and OpenCV (the vision baseline), in a venv

@@ -40,10 +40,12 @@ async function main() {
     // ("refused: Busy" while the firmware's navdata handshake with the drone is not done: a
     // user would click again, and so does this.)
     const t0 = Date.now();
+    const finals = () => page.$$eval("#log-cmds div", ds => ds.map(d => d.textContent).filter(t => /^drone 1: takeoff: (ok|refused|no ack)/.test(t)));
     for (let attempt = 1; ; attempt++) {
+      const before = (await finals()).length;
       await page.click("#drone-1 [data-action=takeoff]");
-      await page.waitForFunction(() => { const d = document.querySelector("#log div"); return d && /drone 1: takeoff: (ok|refused|no ack)/.test(d.textContent); }, null, { timeout: 8000 });
-      out.takeoff_log = await page.$eval("#log div", d => d.textContent);
+      await page.waitForFunction(n => [...document.querySelectorAll("#log-cmds div")].filter(d => /^drone 1: takeoff: (ok|refused|no ack)/.test(d.textContent)).length > n, before, { timeout: 8000 });
+      out.takeoff_log = (await finals())[0];
       out.takeoff_clicks = attempt;
       if (!/refused: Busy/.test(out.takeoff_log) || attempt >= 10) break;
       await page.waitForTimeout(500);
@@ -54,7 +56,7 @@ async function main() {
     // A controller, then a click on the map: the set-point goes there.
     await page.selectOption("#drone-1 [data-field=ctlselect]", "hover");
     await page.click("#drone-1 [data-action=start]");
-    await page.waitForFunction(() => [...document.querySelectorAll("#log div")].some(d => /start hover: ok/.test(d.textContent)), null, { timeout: 8000 });
+    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /start hover: ok/.test(d.textContent)), null, { timeout: 8000 });
     const target = [0.4, 0.3];
     const px = await page.evaluate(t => {
       const c = document.getElementById("map"), r = c.getBoundingClientRect();
@@ -62,7 +64,7 @@ async function main() {
       return [r.left + x * r.width / c.width, r.top + y * r.height / c.height];
     }, target);
     await page.mouse.click(px[0], px[1]);
-    await page.waitForFunction(() => [...document.querySelectorAll("#log div")].some(d => /setpoint .*: ok/.test(d.textContent)), null, { timeout: 8000 });
+    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /setpoint .*: ok/.test(d.textContent)), null, { timeout: 8000 });
     const until = Date.now() + 8000;
     for (;;) {
       const p = await page.evaluate(async () => {
