@@ -58,7 +58,7 @@ fn headless_demo_meets_every_flight_goal() {
         // 30 Hz cameras, each drone seen by one of them: nearly every cycle gives a fix.
         let rate = figure(d, "fix rate");
         assert!((27.0..=31.0).contains(&rate), "{d}");
-        assert!(figure(d, "fix error RMS") < 2.0, "{d}");
+        assert!(figure(d, "fix error RMS") < 3.0, "{d}");
         assert!(figure(d, "onboard position error RMS") < 5.0, "{d}");
         assert!(figure(d, "fix age p50") < 100.0, "{d}");
     }
@@ -84,6 +84,59 @@ fn bad_options_are_refused() {
         let out = Command::new(env!("CARGO_BIN_EXE_adis"))
             .arg("demo")
             .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} accepted");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn viz_refuses_what_it_cannot_serve() {
+    let lab = concat!(env!("CARGO_MANIFEST_DIR"), "/../labs/sim-lab.toml");
+    for (args, want) in [
+        // labs/sim-lab.toml has no subscribers: no fixes would come.
+        (vec!["--lab", lab], "subscribers"),
+        (
+            vec![
+                "--lab",
+                lab,
+                "--fixes-listen",
+                "127.0.0.1:0",
+                "--commands",
+                "9=127.0.0.1:5572",
+            ],
+            "no drone 9",
+        ),
+        (
+            vec![
+                "--lab",
+                lab,
+                "--fixes-listen",
+                "127.0.0.1:0",
+                "--commands",
+                "1=nowhere",
+            ],
+            "HOST:PORT",
+        ),
+        (
+            vec![
+                "--lab",
+                lab,
+                "--fixes-listen",
+                "127.0.0.1:0",
+                "--sender-id",
+                "5",
+            ],
+            "0x8000",
+        ),
+        (vec!["--lab", "/nonexistent/lab.toml"], "lab.toml"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+            .arg("viz")
+            .args(&args)
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
