@@ -155,7 +155,7 @@ fn get(addr: SocketAddr, path: &str) -> (u16, String) {
 
 #[test]
 fn bad_requests_get_a_status_and_a_reason() {
-    let (cmd, _) = fake_drone(0, true);
+    let (cmd, seen) = fake_drone(0, true);
     let r = start(vec![DroneEntry {
         id: 1,
         markers: vec![1],
@@ -183,6 +183,16 @@ fn bad_requests_get_a_status_and_a_reason() {
             b"POST /api/command HTTP/1.1\r\nContent-Length: 50\r\n\r\n{}".to_vec(),
             400,
         ),
+        // Not declared as JSON (a form or a text/plain fetch from any page needs no CORS
+        // preflight), or from another site's page: refused.
+        (
+            b"POST /api/command HTTP/1.1\r\nContent-Type: text/plain\r\nContent-Length: 34\r\n\r\n{\"drone\": 1, \"command\": \"takeoff\"}".to_vec(),
+            415,
+        ),
+        (
+            b"POST /api/command HTTP/1.1\r\nHost: 127.0.0.1:1\r\nOrigin: http://evil.example\r\nContent-Type: application/json\r\nContent-Length: 34\r\n\r\n{\"drone\": 1, \"command\": \"takeoff\"}".to_vec(),
+            403,
+        ),
         // No blank line: the connection closes mid-head.
         (b"GET / HTTP/1.1\r\nHost: x".to_vec(), 400),
     ];
@@ -197,6 +207,10 @@ fn bad_requests_get_a_status_and_a_reason() {
         let v: serde_json::Value = serde_json::from_str(&body).unwrap();
         assert!(!v["error"].as_str().unwrap().is_empty());
     }
+    assert!(
+        seen.lock().unwrap().is_empty(),
+        "a refused request reached the drone"
+    );
     for (body, want, says) in [
         ("not json", 400, "expected"),
         ("{\"drone\": 1}", 400, "command"),

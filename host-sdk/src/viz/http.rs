@@ -23,6 +23,40 @@ pub struct Request {
     pub path: String,
     /// The body (empty without `Content-Length`).
     pub body: Vec<u8>,
+    /// The `Content-Type` header, if any.
+    pub content_type: Option<String>,
+    /// The `Host` header, if any.
+    pub host: Option<String>,
+    /// The `Origin` header, if any (browsers send it with cross-origin and POST requests).
+    pub origin: Option<String>,
+}
+
+impl Request {
+    /// Whether a browser sent this from a page of another site: an `Origin` whose host and
+    /// port differ from the `Host` the request was sent to. Such requests must not fly drones
+    /// (cross-site request forgery from any page the user has open).
+    pub fn cross_origin(&self) -> bool {
+        match (&self.origin, &self.host) {
+            (None, _) => false,
+            (Some(o), Some(h)) => {
+                let o = o
+                    .strip_prefix("http://")
+                    .or_else(|| o.strip_prefix("https://"))
+                    .unwrap_or("");
+                !o.eq_ignore_ascii_case(h)
+            }
+            (Some(_), None) => true,
+        }
+    }
+
+    /// Whether the body is declared as JSON (`application/json`, any parameters).
+    pub fn is_json(&self) -> bool {
+        self.content_type.as_deref().is_some_and(|c| {
+            c.split(';')
+                .next()
+                .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/json"))
+        })
+    }
 }
 
 /// Why a request was refused: the status to answer and a reason.
@@ -76,6 +110,7 @@ pub fn parse_head(head: &[u8]) -> Result<(Request, usize), Refusal> {
     }
     let path = target.split(['?', '#']).next().unwrap_or("/").to_string();
     let mut length = 0usize;
+    let (mut content_type, mut host, mut origin) = (None, None, None);
     for line in lines {
         if line.is_empty() {
             continue;
@@ -97,6 +132,12 @@ pub fn parse_head(head: &[u8]) -> Result<(Request, usize), Refusal> {
                     format!("body of {length} bytes: at most {MAX_BODY}"),
                 ));
             }
+        } else if name.eq_ignore_ascii_case("content-type") {
+            content_type = Some(value.to_string());
+        } else if name.eq_ignore_ascii_case("host") {
+            host = Some(value.to_string());
+        } else if name.eq_ignore_ascii_case("origin") {
+            origin = Some(value.to_string());
         } else if name.eq_ignore_ascii_case("transfer-encoding") {
             return Err(refuse(
                 411,
@@ -109,6 +150,9 @@ pub fn parse_head(head: &[u8]) -> Result<(Request, usize), Refusal> {
             method: method.to_string(),
             path,
             body: Vec::new(),
+            content_type,
+            host,
+            origin,
         },
         length,
     ))
@@ -162,11 +206,13 @@ fn status_text(status: u16) -> &'static str {
     match status {
         200 => "OK",
         400 => "Bad Request",
+        403 => "Forbidden",
         404 => "Not Found",
         405 => "Method Not Allowed",
         408 => "Request Timeout",
         411 => "Length Required",
         413 => "Content Too Large",
+        415 => "Unsupported Media Type",
         431 => "Request Header Fields Too Large",
         503 => "Service Unavailable",
         504 => "Gateway Timeout",
@@ -230,6 +276,18 @@ mod tests {
         );
         let (r, n) = parse_head(b"POST /api/command HTTP/1.1\r\ncontent-length: 12\r\n").unwrap();
         assert_eq!((r.method.as_str(), n), ("POST", 12));
+        let (r, _) = parse_head(
+            b"POST / HTTP/1.1\r\nHost: 127.0.0.1:8750\r\nOrigin: http://127.0.0.1:8750\r\nContent-Type: application/json; charset=utf-8\r\n",
+        )
+        .unwrap();
+        assert!(r.is_json() && !r.cross_origin());
+        let (r, _) = parse_head(
+            b"POST / HTTP/1.1\r\nHost: 127.0.0.1:8750\r\nOrigin: http://evil.example\r\nContent-Type: text/plain\r\n",
+        )
+        .unwrap();
+        assert!(!r.is_json() && r.cross_origin());
+        let (r, _) = parse_head(b"POST / HTTP/1.1\r\nOrigin: null\r\n").unwrap();
+        assert!(r.cross_origin());
         for (bad, status) in [
             (&b"GET /\r\n"[..], 400),
             (b"GET / HTTP/2\r\n", 505),

@@ -479,6 +479,24 @@ async fn handle(mut stream: TcpStream, ctx: Ctx) -> std::io::Result<()> {
             http::respond(&mut stream, 200, JSON, body.as_bytes()).await
         }
         ("GET", "/events") => events(stream, ctx).await,
+        ("POST", "/api/command") if req.cross_origin() => {
+            http::respond(
+                &mut stream,
+                403,
+                JSON,
+                &http::error_json("commands from another site's page are refused"),
+            )
+            .await
+        }
+        ("POST", "/api/command") if !req.is_json() => {
+            http::respond(
+                &mut stream,
+                415,
+                JSON,
+                &http::error_json("send the command as Content-Type: application/json"),
+            )
+            .await
+        }
         ("POST", "/api/command") => {
             let (status, body) = command_request(&req.body, &ctx).await;
             http::respond(&mut stream, status, JSON, body.to_string().as_bytes()).await
