@@ -734,9 +734,13 @@ fn status_line(
     for d in drones {
         let f = m.drones.get(&d.id);
         parts.push(format!(
-            "drone {} {} {}{} err {}",
+            "drone {} {}{}{} err {}",
             d.id,
-            f.map_or("", |f| f.controller.as_str()),
+            f.map_or(String::new(), |f| if f.controller.is_empty() {
+                String::new()
+            } else {
+                format!("{} ", f.controller)
+            }),
             phase_name(f.and_then(|f| f.phase)),
             f.and_then(|f| f.failsafe)
                 .filter(|x| *x != link::Failsafe::None)
