@@ -1,9 +1,10 @@
 //! The dashboard in headless Chromium (Debian's `chromium`, driven by playwright-core from
 //! tests/browser/, both installed by scripts/setup.sh): `adis demo --idle` runs the simulated
 //! lab with the drones on the ground; tests/browser/dashboard.js loads the page, sees both
-//! drones' telemetry, clicks drone 1's "Take off", starts a controller and clicks on the map;
-//! this test checks in the simulator's ground truth that drone 1 rose (and drone 2 did not),
-//! and keeps the screenshot in artifacts/dashboard.png.
+//! drones' telemetry, clicks drone 1's "Take off", starts a controller, clicks on the map, takes
+//! the screenshot and clicks EMERGENCY; this test checks in the simulator's ground truth that
+//! drone 1 rose, then fell (and drone 2 never rose), and keeps the screenshot in
+//! artifacts/dashboard.png.
 //!
 //! Without chromium, node or tests/browser/node_modules the test says so and passes, unless
 //! ADIS_REQUIRE_EXTERNAL=1 (set by the suite).
@@ -134,10 +135,23 @@ fn take_off_from_the_dashboard_in_headless_chromium() {
         .unwrap()
         .contains("takeoff: ok"));
     assert_eq!(seen["markers_on_map"], serde_json::json!([1, 2]));
-    // The simulator's truth: drone 1 took off and flies near 1 m, drone 2 stayed down.
-    let (z_now, z_max) = *d1.lock().unwrap();
+    // The simulator's truth: drone 1 took off and flew near 1 m, then fell when the emergency
+    // cut its motors; drone 2 stayed down.
+    assert!(seen["emergency_log"]
+        .as_str()
+        .unwrap()
+        .contains("emergency: ok"));
+    let t = Instant::now();
+    let (mut z_now, z_max) = *d1.lock().unwrap();
     assert!(z_max > 0.7, "drone 1 never rose: max altitude {z_max} m");
-    assert!(z_now > 0.7, "drone 1 is not flying: {z_now} m");
+    while z_now > 0.1 && t.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(50));
+        z_now = d1.lock().unwrap().0;
+    }
+    assert!(
+        z_now <= 0.1,
+        "drone 1 still at {z_now} m 3 s after the emergency"
+    );
     assert!(d2.lock().unwrap().1 < 0.1, "drone 2 took off");
     // The map click's set-point (0.4, 0.3) is where the firmware steers.
     let sp = seen["setpoint"].as_array().unwrap();

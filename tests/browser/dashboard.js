@@ -1,7 +1,8 @@
 // Drives the ADIS dashboard in headless Chromium (Debian's `chromium`, through playwright-core
 // pinned in tests/browser/package.json): the page loads and shows every drone with telemetry,
-// a click on drone 1's "Take off" is acknowledged and the drone flies, a click on the map moves
-// its set-point there, and a screenshot is written.
+// a click on drone 1's "Take off" is acknowledged and the drone flies, a controller starts from
+// the list, a click on the map moves its set-point there, a screenshot is written, and the
+// EMERGENCY button cuts the motors.
 //
 //   node tests/browser/dashboard.js URL SCREENSHOT.png
 //
@@ -82,6 +83,12 @@ async function main() {
     out.debug_legend = await page.$eval("#drone-1 [data-field=legend]", e => e.textContent);
     await page.screenshot({ path: shot, fullPage: true });
     out.screenshot = shot;
+    // Last, the red button: the motors stop (the caller sees the drone fall in the truth).
+    await page.click("#drone-1 [data-action=emergency]");
+    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /drone 1: emergency: ok/.test(d.textContent)), null, { timeout: 8000 });
+    out.emergency_log = (await page.$$eval("#log-cmds div", ds => ds.map(d => d.textContent).filter(t => /emergency/.test(t))))[0];
+    await page.waitForFunction(() => document.querySelector("#drone-1 [data-field=phase]").textContent.startsWith("Emergency"), null, { timeout: 8000 });
+    out.phase_after_emergency = await page.$eval("#drone-1 [data-field=phase]", e => e.textContent);
     out.page_errors = errors;
     if (errors.length) throw new Error(`errors in the page: ${errors.join("; ")}`);
     console.log(JSON.stringify(out));
