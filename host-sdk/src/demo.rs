@@ -545,6 +545,20 @@ pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<D
         );
     }
 
+    // A firmware that cannot bind its sockets (an adis-fw or adis fly on 0.0.0.0:5570 here?)
+    // ends at once: say so now rather than after the telemetry wait.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    if let Some(i) = fw_threads.iter().position(|t| t.is_finished()) {
+        let t = fw_threads.swap_remove(i);
+        fw_stop.request();
+        let _ = stop_tx.send(true);
+        let why = match t.join() {
+            Ok(Err(e)) => format!("{e:#}"),
+            Ok(Ok(())) => "it stopped".into(),
+            Err(_) => "it panicked".into(),
+        };
+        bail!("a drone's firmware could not start: {why} (another adis-fw, adis fly or demo on these ports? try --net N)");
+    }
     println!("ADIS demo: 2 simulated drones, 4 ceiling cameras, the localization server, one adis-fw per drone");
     println!("dashboard: {url}");
     println!(

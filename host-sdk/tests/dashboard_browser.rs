@@ -91,16 +91,32 @@ fn take_off_from_the_dashboard_in_headless_chromium() {
             ])
             .arg(&workdir)
             .stdout(Stdio::piped())
-            .stderr(Stdio::null())
+            .stderr(Stdio::piped())
             .spawn()
             .unwrap(),
     );
+    // What the demo says on stderr, for the failure message.
+    let errors = Arc::new(Mutex::new(String::new()));
+    {
+        let (e, r) = (errors.clone(), demo.0.stderr.take().unwrap());
+        std::thread::spawn(move || {
+            for l in BufReader::new(r).lines().map_while(Result::ok) {
+                let mut e = e.lock().unwrap();
+                e.push_str(&l);
+                e.push('\n');
+            }
+        });
+    }
     let mut lines = BufReader::new(demo.0.stdout.take().unwrap()).lines();
     let url = loop {
-        let l = lines
-            .next()
-            .expect("adis demo ended before printing the URL")
-            .unwrap();
+        let Some(l) = lines.next() else {
+            std::thread::sleep(Duration::from_millis(200));
+            panic!(
+                "adis demo ended before printing the URL: {}",
+                errors.lock().unwrap()
+            );
+        };
+        let l = l.unwrap();
         if let Some(u) = l.strip_prefix("dashboard: ") {
             break u.to_string();
         }

@@ -145,3 +145,33 @@ fn viz_refuses_what_it_cannot_serve() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_taken_firmware_port_is_reported_at_once() {
+    let _taken = std::net::UdpSocket::bind("127.85.1.1:5572").unwrap();
+    let t = std::time::Instant::now();
+    let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .args([
+            "demo",
+            "--headless",
+            "--duration",
+            "20",
+            "--http",
+            "127.0.0.1:0",
+            "--net",
+            "85",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("cannot bind commands on 127.85.1.1:5572") && err.contains("--net"),
+        "{err}"
+    );
+    assert!(
+        t.elapsed() < std::time::Duration::from_secs(10),
+        "{:?}",
+        t.elapsed()
+    );
+}
