@@ -108,7 +108,8 @@ pub fn viz_cmd(a: &VizArgs) -> Result<ExitCode> {
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
     /// Run this many seconds, then land, print the summary and exit (0 only if every drone met
-    /// its flight goal). Default: until Ctrl-C.
+    /// its flight goal; the goals are judged on at least 5 s of flight after take-off and 4 s of
+    /// settling, so give 15 or more). Default: until Ctrl-C.
     #[arg(long, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// No browser expected: status lines instead of a redrawn line (implied when stdout is
@@ -159,6 +160,7 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         http: a.http,
         duration_s: a.duration,
         idle: a.idle,
+        headless: a.headless,
         workdir: workdir.clone(),
         status_every_s: a.status_every,
     };

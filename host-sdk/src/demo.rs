@@ -102,6 +102,8 @@ pub struct DemoOptions {
     pub duration_s: Option<f64>,
     /// Do not take off: leave the drones to the dashboard (goals are not checked).
     pub idle: bool,
+    /// Status lines, never a redrawn line (as when stdout is not a terminal).
+    pub headless: bool,
     /// Where the generated lab files go.
     pub workdir: PathBuf,
     /// Seconds between status lines when stdout is not a terminal (on a terminal the line is
@@ -428,7 +430,7 @@ fn phase_name(p: Option<FlightPhase>) -> &'static str {
 pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<DemoReport> {
     let net = Net(opts.net);
     let drones = demo_drones();
-    let out_is_tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
+    let out_is_tty = !opts.headless && std::io::IsTerminal::is_terminal(&std::io::stdout());
     if let Some(d) = opts.duration_s {
         if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
             bail!("--duration must be a number of seconds in (0, 86400], got {d}");
