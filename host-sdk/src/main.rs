@@ -12,6 +12,7 @@ mod cli_discover;
 mod cli_flightlog;
 mod cli_localize;
 mod cli_vision;
+mod cli_viz;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -65,6 +66,12 @@ enum Top {
     /// Evaluations of the localization system (paper section 7).
     #[command(subcommand)]
     Eval(EvalCmd),
+    /// The dashboard: a live floor map, per-drone telemetry and controls, in a web browser
+    /// (docs/dashboard.md).
+    Viz(cli_viz::VizArgs),
+    /// A whole simulated lab on this machine: 2 drones, 4 ceiling cameras, the localization
+    /// server, one adis-fw per drone and the dashboard (docs/dashboard.md).
+    Demo(cli_viz::DemoArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -270,6 +277,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Discover(a) => cli_discover::discover_cmd(&a),
         Top::Record(a) => cli_flightlog::record_cmd(&a),
         Top::Plot(a) => cli_flightlog::plot_cmd(&a),
+        Top::Viz(a) => cli_viz::viz_cmd(&a),
+        Top::Demo(a) => cli_viz::demo_cmd(&a),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,
