@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod cli_depth;
 mod cli_localize;
 mod cli_vision;
 
@@ -111,6 +112,9 @@ struct CommandArgs {
 enum EvalCmd {
     /// Paper section 7.4 in simulation: 3 cameras, thin and wide overlaps, a car with 3 markers.
     Tracking(cli_localize::TrackingArgs),
+    /// Paper section 7.2 in simulation: a Kinect v1, markers at 0, 1, 1.5 and 2 m; ours and the
+    /// paper's method.
+    Depth(cli_depth::DepthArgs),
     /// Section 7.1 (accuracy) and Table 1 (calibration pattern placement).
     #[command(flatten)]
     Vision(cli_vision::EvalCmd),
@@ -259,6 +263,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Localize(a) => cli_localize::localize_cmd(&a),
         Top::Eval(EvalCmd::Tracking(a)) => cli_localize::tracking_cmd(&a),
         Top::Eval(EvalCmd::Vision(cmd)) => cli_vision::eval_cmd(&cmd),
+        Top::Eval(EvalCmd::Depth(a)) => cli_depth::eval_depth(&a),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,

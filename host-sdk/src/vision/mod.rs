@@ -14,6 +14,7 @@
 
 pub mod calib;
 pub mod camera;
+pub mod depth;
 pub mod detect;
 pub mod eval;
 pub mod floor;
