@@ -4,6 +4,7 @@
 //! is what the server streams: one [`Fix`] per confirmed marker.
 
 use super::fuse::{CameraView, Detection, Fusion, FusionParams};
+
 use super::tracker::{DeclaredMarker, Measurement, TrackState, Tracker, TrackerParams};
 
 /// A localized marker of one cycle.
@@ -21,6 +22,22 @@ pub struct Fix {
     pub camera_floor_point_m: [f64; 2],
     /// The height the position was corrected for, metres (0: on the floor plane).
     pub assumed_height_m: f64,
+    /// A depth camera's measurement this cycle: the floor point under the marker and its
+    /// height, metres. `None`: no depth camera measured it (an RGB camera, a miss, or no depth
+    /// at the marker: its height is unknown and the track carries on with the uncorrected 2D
+    /// position, paper section 7.4).
+    pub measured_3d_m: Option<[f64; 3]>,
+}
+
+/// A depth camera's detection: the uncorrected floor position the tracker gets, and the
+/// depth result where the camera had depth at the marker.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthDetection {
+    /// Camera, colour and the uncorrected (apparent) floor position, as eq. 6 gives it.
+    pub detection: Detection,
+    /// The floor point under the marker and its height (eqs. 10 and 7), metres; `None`:
+    /// no depth at the marker.
+    pub measured_3d_m: Option<[f64; 3]>,
 }
 
 /// The localization core.
@@ -78,7 +95,29 @@ impl Pipeline {
 
     /// One cycle at `t_us`.
     pub fn step(&mut self, t_us: u64, detections: &[Detection]) -> Vec<Fix> {
-        let corrected: Vec<Detection> = detections
+        self.step_depth(t_us, detections, &[])
+    }
+
+    /// One cycle with depth cameras' detections too. RGB detections are corrected for their
+    /// colour's declared height as in [`Pipeline::step`]; depth detections reach the tracker
+    /// with their uncorrected position whether or not they have depth (so a depth dropout is
+    /// no jump for the tracker: paper section 7.4), and their 3D result rides along to the fix.
+    pub fn step_depth(
+        &mut self,
+        t_us: u64,
+        detections: &[Detection],
+        depth: &[DepthDetection],
+    ) -> Vec<Fix> {
+        self.step_inner(t_us, detections, depth)
+    }
+
+    fn step_inner(
+        &mut self,
+        t_us: u64,
+        detections: &[Detection],
+        depth: &[DepthDetection],
+    ) -> Vec<Fix> {
+        let mut corrected: Vec<Detection> = detections
             .iter()
             .filter(|d| d.position_m.iter().all(|v| v.is_finite()))
             .filter_map(|d| {
@@ -94,7 +133,29 @@ impl Pipeline {
                 })
             })
             .collect();
+        let depth: Vec<&DepthDetection> = depth
+            .iter()
+            .filter(|d| d.detection.position_m.iter().all(|v| v.is_finite()))
+            .filter(|d| self.fusion.cameras().get(d.detection.camera).is_some())
+            .collect();
+        corrected.extend(depth.iter().map(|d| d.detection));
+        let depth_cams: Vec<usize> = depth.iter().map(|d| d.detection.camera).collect();
         let fused = self.fusion.fuse(&corrected);
+        // The depth result of a fused point: its depth camera's detection nearest to it.
+        let measured_of = |p: &super::fuse::FusedPoint| -> Option<[f64; 3]> {
+            depth
+                .iter()
+                .filter(|d| {
+                    d.detection.colour == p.colour && p.cameras.contains(&d.detection.camera)
+                })
+                .map(|d| {
+                    let q = d.detection.position_m;
+                    ((q[0] - p.position_m[0]).hypot(q[1] - p.position_m[1]), d)
+                })
+                .filter(|(e, _)| *e < 1e-6 || p.cameras.len() > 1)
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .and_then(|(_, d)| d.measured_3d_m)
+        };
         let measurements: Vec<Measurement> = fused
             .iter()
             .map(|p| Measurement {
@@ -131,15 +192,22 @@ impl Pipeline {
                     }
                 };
                 Fix {
+                    measured_3d_m: point.and_then(measured_of),
                     seen: point.is_some(),
                     camera_ids: ids,
                     camera_height_m: h,
                     camera_floor_point_m: fp,
-                    assumed_height_m: self
-                        .colour_height_m
-                        .get(usize::from(track.colour))
-                        .copied()
-                        .unwrap_or(0.0),
+                    // Depth cameras' positions reach the tracker uncorrected.
+                    assumed_height_m: if point
+                        .is_some_and(|p| p.cameras.iter().any(|c| depth_cams.contains(c)))
+                    {
+                        0.0
+                    } else {
+                        self.colour_height_m
+                            .get(usize::from(track.colour))
+                            .copied()
+                            .unwrap_or(0.0)
+                    },
                     track,
                 }
             })

@@ -89,11 +89,16 @@ pub fn marker_fixes(fixes: &[Fix], timestamp_us: u64) -> Vec<MarkerFix> {
         .map(|f| MarkerFix {
             marker_id: f.track.id,
             timestamp_us,
-            position_world_m: [
-                f.track.position_m[0] as f32,
-                f.track.position_m[1] as f32,
-                f.assumed_height_m as f32,
-            ],
+            // A depth camera's measurement: the floor point under the marker and its height;
+            // otherwise the track's position, corrected for the assumed height.
+            position_world_m: match f.measured_3d_m {
+                Some(p) => [p[0] as f32, p[1] as f32, p[2] as f32],
+                None => [
+                    f.track.position_m[0] as f32,
+                    f.track.position_m[1] as f32,
+                    f.assumed_height_m as f32,
+                ],
+            },
             velocity_world_m_s: [
                 f.track.velocity_m_s[0] as f32,
                 f.track.velocity_m_s[1] as f32,
