@@ -82,8 +82,8 @@ fn bad_lab_files_get_clear_errors() {
             "marker 4: no colour named \"blue\"",
         ),
         (
-            base.replace("source = \"synthetic\"", "source = \"kinect\""),
-            "source \"kinect\"",
+            base.replace("source = \"synthetic\"", "source = \"webcam\""),
+            "source \"webcam\": expected \"synthetic\", \"synthetic-depth\" or \"kinect\"",
         ),
         (
             base.replace("key_file = \"lab.key\"", "key_file = \"nope.key\""),
@@ -117,6 +117,61 @@ fn bad_lab_files_get_clear_errors() {
     let p = lab(&dir, &base);
     let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--duration=-3"]);
     assert!(!ok && err.contains("--duration must be"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `good` with a second camera of `source` at `x_m`, and the first camera's source replaced.
+fn two_cameras(first: &str, second: &str, x_m: f64) -> String {
+    good("127.0.0.1:5560", "127.0.0.1:5570")
+        .replace("source = \"synthetic\"", &format!("source = \"{first}\""))
+        .replace(
+            "[[marker]]",
+            &format!(
+                "[[camera]]\nid = 2\nsource = \"{second}\"\nfloor_point_m = [{x_m:.1}, 0.0]\nheight_m = 3.0\n[[marker]]"
+            ),
+        )
+}
+
+#[test]
+fn overlapping_depth_cameras_are_refused_with_the_reason() {
+    let dir = std::env::temp_dir().join(format!("adis-localize-depth-{}", std::process::id()));
+    // Footprints 3.84 m wide (3 m up, f 500 px, 640 px): 3 m apart they overlap, 5 m not.
+    for (a, b) in [
+        ("synthetic-depth", "synthetic-depth"),
+        ("kinect", "kinect"),
+        ("kinect", "synthetic-depth"),
+    ] {
+        let p = lab(&dir, &two_cameras(a, b, 3.0));
+        let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--check"]);
+        assert!(!ok, "{a} + {b} accepted");
+        for want in [
+            "cameras 1 and 2: both are depth cameras",
+            "footprints overlap",
+            "infrared patterns would blind each other",
+        ] {
+            assert!(err.contains(want), "{want:?} not in {err:?}");
+        }
+        let p = lab(&dir, &two_cameras(a, b, 5.0));
+        let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--check"]);
+        assert!(ok, "{a} + {b} apart refused: {err}");
+    }
+    // A depth camera may overlap an RGB camera (only depth cameras project a pattern).
+    for (a, b) in [("synthetic-depth", "synthetic"), ("synthetic", "kinect")] {
+        let p = lab(&dir, &two_cameras(a, b, 3.0));
+        let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--check"]);
+        assert!(ok, "{a} + {b} refused: {err}");
+    }
+    // A real Kinect passes the check, but the server does not read Kinects yet: it says so.
+    let p = lab(
+        &dir,
+        &good("127.0.0.1:5560", "127.0.0.1:5570")
+            .replace("source = \"synthetic\"", "source = \"kinect\""),
+    );
+    let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--duration", "1"]);
+    assert!(
+        !ok && err.contains("camera 1: source \"kinect\": real Kinects are not wired"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

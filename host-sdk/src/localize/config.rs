@@ -21,6 +21,8 @@
 //! focal_px = 500.0
 //! size_px = [640, 480]
 //! pixel_noise_px = 0.3
+//! # source = "synthetic-depth": a simulated Kinect v1 (depth camera, docs/depth.md);
+//! # source = "kinect": a real one. Two depth cameras' footprints must not overlap.
 //!
 //! [[marker]]
 //! id = 1
@@ -191,12 +193,31 @@ struct RawDrone {
 
 /// Where a camera's frames come from.
 #[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
 pub enum CameraSource {
     /// A simulated ceiling camera over simulated drones.
     Synthetic {
         /// Pixel noise, one sigma.
         pixel_noise_px: f64,
     },
+    /// A simulated Kinect v1 (RGB and depth) over simulated drones: it measures the markers'
+    /// heights (`source = "synthetic-depth"`).
+    SyntheticDepth {
+        /// Pixel noise, one sigma.
+        pixel_noise_px: f64,
+    },
+    /// A real Kinect v1 through libfreenect (`source = "kinect"`, cargo feature `kinect`).
+    Kinect,
+}
+
+impl CameraSource {
+    /// Whether it is a depth camera (projects an infrared pattern).
+    pub fn is_depth(&self) -> bool {
+        matches!(
+            self,
+            CameraSource::SyntheticDepth { .. } | CameraSource::Kinect
+        )
+    }
 }
 
 /// One camera.
@@ -430,9 +451,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
             "synthetic" => CameraSource::Synthetic {
                 pixel_noise_px: c.pixel_noise_px,
             },
+            "synthetic-depth" => CameraSource::SyntheticDepth {
+                pixel_noise_px: c.pixel_noise_px,
+            },
+            "kinect" => CameraSource::Kinect,
             other => {
                 return Err(invalid(format!(
-                    "{w}: source {other:?}: expected \"synthetic\" (webcams, files and remote camera nodes are not wired to the server yet)"
+                    "{w}: source {other:?}: expected \"synthetic\", \"synthetic-depth\" or \"kinect\" (webcams, files and remote camera nodes are not wired to the server yet)"
                 )))
             }
         };
@@ -447,6 +472,25 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
                 size_px: c.size_px,
             },
         });
+    }
+
+    // Two Kinects looking at the same floor blind each other: each one's depth comes from
+    // finding its own infrared speckle pattern, and the other's pattern over it leaves no
+    // depth where both fall (paper section 7.4).
+    for (i, a) in cameras.iter().enumerate() {
+        for b in cameras.iter().skip(i + 1) {
+            if !(a.source.is_depth() && b.source.is_depth()) {
+                continue;
+            }
+            let overlap = a.model.footprint().intersect(&b.model.footprint());
+            let area = overlap.area_m2();
+            if !overlap.is_empty() && area > 1e-6 {
+                return Err(invalid(format!(
+                    "cameras {} and {}: both are depth cameras and their floor footprints overlap ({area:.2} m2): their infrared patterns would blind each other (no depth where both fall, paper section 7.4); move them apart, or make one an RGB camera",
+                    a.id, b.id
+                )));
+            }
+        }
     }
 
     let mut markers = Vec::new();
@@ -477,9 +521,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
             truth,
         });
     }
-    let synthetic = cameras
-        .iter()
-        .any(|c| matches!(c.source, CameraSource::Synthetic { .. }));
+    let synthetic = cameras.iter().any(|c| {
+        matches!(
+            c.source,
+            CameraSource::Synthetic { .. } | CameraSource::SyntheticDepth { .. }
+        )
+    });
     if markers.is_empty() {
         return Err(invalid(
             "no [[marker]]: declare the markers to track".into(),

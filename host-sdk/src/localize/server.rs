@@ -9,7 +9,7 @@
 
 use super::config::{CameraSource, Lab};
 use super::fuse::{CameraView, Detection};
-use super::pipeline::{Fix, Pipeline};
+use super::pipeline::{DepthDetection, Fix, Pipeline};
 use super::tracker::DeclaredMarker;
 use crate::sim::rng::Rng;
 use anyhow::{Context, Result};
@@ -156,6 +156,16 @@ pub async fn run(
     status_every: Option<Duration>,
     status: &(dyn Fn(&ServerStats) + Send + Sync),
 ) -> Result<ServerStats> {
+    if let Some(c) = lab
+        .cameras
+        .iter()
+        .find(|c| c.source == CameraSource::Kinect)
+    {
+        anyhow::bail!(
+            "camera {}: source \"kinect\": real Kinects are not wired to the server yet (the `kinect` feature gives host_sdk::vision::kinect as a DepthSource; docs/depth.md)",
+            c.id
+        );
+    }
     let sock = UdpSocket::bind("0.0.0.0:0")
         .await
         .context("cannot open the server's UDP socket")?;
@@ -219,8 +229,14 @@ pub async fn run(
         let t_us = frame.duration_since(start).as_micros() as u64;
         // The synthetic cameras' detections.
         let mut dets = Vec::new();
+        let mut depth_dets = Vec::new();
         for (ci, cam) in lab.cameras.iter().enumerate() {
-            let CameraSource::Synthetic { pixel_noise_px } = cam.source;
+            let (pixel_noise_px, depth) = match cam.source {
+                CameraSource::Synthetic { pixel_noise_px } => (pixel_noise_px, false),
+                CameraSource::SyntheticDepth { pixel_noise_px } => (pixel_noise_px, true),
+                // Refused before the loop starts.
+                _ => continue,
+            };
             for m in &lab.markers {
                 let Some(p) = m.truth.and_then(|a| truth.get(&a)) else {
                     continue;
@@ -239,17 +255,31 @@ pub async fn run(
                     px[0] + pixel_noise_px * rng.normal(),
                     px[1] + pixel_noise_px * rng.normal(),
                 ];
-                dets.push(Detection {
+                let det = Detection {
                     camera: ci,
                     position_m: cam.model.to_floor(noisy),
                     colour: m.colour,
-                });
+                };
+                if depth {
+                    // The simulated Kinect's 3D result: the truth with the error `adis eval
+                    // depth` measures for our method (about 5 mm, one sigma per axis).
+                    depth_dets.push(DepthDetection {
+                        detection: det,
+                        measured_3d_m: Some([
+                            p[0] + 0.005 * rng.normal(),
+                            p[1] + 0.005 * rng.normal(),
+                            p[2].max(0.0) + 0.005 * rng.normal(),
+                        ]),
+                    });
+                } else {
+                    dets.push(det);
+                }
                 if let Some(c) = stats.detections.get_mut(ci) {
                     *c += 1;
                 }
             }
         }
-        let fixes = pipeline.step(t_us, &dets);
+        let fixes = pipeline.step_depth(t_us, &dets, &depth_dets);
         let markers = marker_fixes(&fixes, t_us);
         // Each drone: its own markers.
         for d in &lab.drones {
