@@ -26,6 +26,8 @@ command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
 # libclang: bindgen generates the V4L2 bindings of the `v4l` crate (webcam capture).
 have_pkg libclang-dev || need_apt+=(libclang-dev)
+# libfreenect (Kinect v1): the crate adis-freenect links it; host-sdk's feature `kinect` uses it.
+have_pkg libfreenect-dev || need_apt+=(libfreenect-dev)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
 python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need_apt+=(python3-venv)

@@ -23,6 +23,9 @@ cargo fmt --all -- --check
 step "cargo clippy -D warnings"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
+step "host-sdk with the kinect feature (libfreenect) compiles and passes clippy"
+cargo clippy -p host-sdk --features kinect --all-targets --locked -- -D warnings
+
 step "cargo test"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

@@ -19,6 +19,8 @@ pub mod detect;
 pub mod eval;
 pub mod floor;
 pub mod frame;
+#[cfg(feature = "kinect")]
+pub mod kinect;
 pub mod plot;
 pub mod synthetic;
 #[cfg(feature = "v4l")]
