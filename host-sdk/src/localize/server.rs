@@ -89,16 +89,14 @@ pub fn marker_fixes(fixes: &[Fix], timestamp_us: u64) -> Vec<MarkerFix> {
         .map(|f| MarkerFix {
             marker_id: f.track.id,
             timestamp_us,
-            // A depth camera's measurement: the floor point under the marker and its height;
-            // otherwise the track's position, corrected for the assumed height.
-            position_world_m: match f.measured_3d_m {
-                Some(p) => [p[0] as f32, p[1] as f32, p[2] as f32],
-                None => [
-                    f.track.position_m[0] as f32,
-                    f.track.position_m[1] as f32,
-                    f.assumed_height_m as f32,
-                ],
-            },
+            // The track's position, corrected for the assumed height only: the firmware applies
+            // eq. 8 with its own altitude to every fix. A depth camera's 3D result
+            // (`Fix::measured_3d_m`) is not on the link yet (docs/depth.md).
+            position_world_m: [
+                f.track.position_m[0] as f32,
+                f.track.position_m[1] as f32,
+                f.assumed_height_m as f32,
+            ],
             velocity_world_m_s: [
                 f.track.velocity_m_s[0] as f32,
                 f.track.velocity_m_s[1] as f32,

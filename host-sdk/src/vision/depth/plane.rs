@@ -62,6 +62,9 @@ pub struct RansacParams {
     pub inlier_threshold_m: f64,
     /// Use every `stride_px`-th pixel in each direction (1: all).
     pub stride_px: u32,
+    /// Points RANSAC scores its hypotheses on (an even subset; 0: all). The least-squares
+    /// refinements use every point.
+    pub score_points: u32,
     /// Least-squares refinements (each refits on the inliers of the last fit).
     pub refinements: u32,
     /// Seed of the random samples (the fit is deterministic).
@@ -75,6 +78,7 @@ impl Default for RansacParams {
             // Three sigma of the Kinect's depth noise plus half its quantization step at 4 m.
             inlier_threshold_m: 0.06,
             stride_px: 4,
+            score_points: 3000,
             refinements: 2,
             seed: 1,
         }
@@ -252,12 +256,17 @@ pub fn fit_plane_points(
         let i = ((rng.next_u64() >> 11) as usize) % n;
         points.get(i).map_or([0.0; 3], |p| p.map(f64::from))
     };
+    let step = match params.score_points as usize {
+        0 => 1,
+        m => n.div_ceil(m).max(1),
+    };
+    let subset: Vec<[f32; 3]> = points.iter().step_by(step).copied().collect();
     let mut best: Option<(Plane, usize)> = None;
     for _ in 0..params.iterations.max(1) {
         let Some(p) = Plane::through(pick(&mut rng), pick(&mut rng), pick(&mut rng)) else {
             continue;
         };
-        let k = count_inliers(points, &p, thr);
+        let k = count_inliers(&subset, &p, thr);
         if best.is_none_or(|(_, b)| k > b) {
             best = Some((p, k));
         }
@@ -268,9 +277,9 @@ pub fn fit_plane_points(
             points: n,
         });
     };
-    if k * 3 < n {
+    if k * 3 < subset.len() {
         return Err(PlaneError::NoPlane {
-            inliers: k,
+            inliers: k * step,
             points: n,
         });
     }
