@@ -1,6 +1,6 @@
 //! Depth localization speed, one core, on a synthetic Kinect v1 640x480 frame (camera 3.8 m
 //! up, 5 markers at 0-2 m): the ground-plane fit (back-projection of every 4th pixel, 200
-//! RANSAC hypotheses, two least-squares refinements), the per-marker 3D location (eqs. 10 and
+//! RANSAC hypotheses scored on 3,000 of them, two least-squares refinements on all), the per-marker 3D location (eqs. 10 and
 //! 7, homography), and the per-frame cost with the plane refitted every 30 frames (once a
 //! second at 30 Hz: the floor is static). Prints one JSON line per measurement (median of the
 //! repetitions).
