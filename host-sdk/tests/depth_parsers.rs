@@ -41,3 +41,60 @@ proptest! {
         let _ = decode_depth_png(&png[..n]);
     }
 }
+
+/// A lab with two cameras of these sources at these floor points (3 m up, default lens).
+fn two_camera_lab(a: &str, b: &str, pa: [f64; 2], pb: [f64; 2], yaw_b: f64) -> String {
+    format!(
+        r#"[server]
+key_file = "lab.key"
+[[colour]]
+name = "pink"
+[[camera]]
+id = 1
+source = "{a}"
+floor_point_m = [{}, {}]
+height_m = 3.0
+[[camera]]
+id = 2
+source = "{b}"
+floor_point_m = [{}, {}]
+height_m = 3.0
+yaw_deg = {yaw_b}
+[[marker]]
+id = 4
+colour = "pink"
+truth = "127.0.0.1:5560"
+"#,
+        pa[0], pa[1], pb[0], pb[1]
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Two depth cameras are refused exactly when their footprints overlap; a depth and an RGB
+    /// camera never for that reason; the message says why.
+    #[test]
+    fn depth_cameras_refused_iff_footprints_overlap(
+        x in -8.0f64..8.0, y in -6.0f64..6.0, yaw in 0.0f64..90.0, kinect in any::<bool>(),
+    ) {
+        use host_sdk::localize::config::parse;
+        let dir = std::env::temp_dir().join(format!("adis-depth-props-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("lab.key"), "5e".repeat(32)).unwrap();
+        let path = dir.join("lab.toml");
+        let src = if kinect { "kinect" } else { "synthetic-depth" };
+        let depth = parse(&two_camera_lab("synthetic-depth", src, [0.0, 0.0], [x, y], yaw), &path);
+        let mixed = parse(&two_camera_lab("synthetic", src, [0.0, 0.0], [x, y], yaw), &path).unwrap();
+        let (a, b) = (&mixed.cameras[0].model, &mixed.cameras[1].model);
+        let overlap = a.footprint().intersect(&b.footprint());
+        let overlaps = !overlap.is_empty() && overlap.area_m2() > 1e-6;
+        match depth {
+            Ok(_) => prop_assert!(!overlaps, "accepted overlapping depth cameras at {x} {y} {yaw}"),
+            Err(e) => {
+                prop_assert!(overlaps, "refused at {x} {y} {yaw}: {e}");
+                prop_assert!(e.to_string().contains("infrared patterns would blind each other"), "{e}");
+            }
+        }
+    }
+}
