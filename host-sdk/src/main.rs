@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod cli_depth;
 mod cli_discover;
 mod cli_flightlog;
 mod cli_localize;
@@ -126,6 +127,9 @@ struct CommandArgs {
 enum EvalCmd {
     /// Paper section 7.4 in simulation: 3 cameras, thin and wide overlaps, a car with 3 markers.
     Tracking(cli_localize::TrackingArgs),
+    /// Paper section 7.2 in simulation: a Kinect v1, markers at 0, 1, 1.5 and 2 m; ours and the
+    /// paper's method.
+    Depth(cli_depth::DepthArgs),
     /// Section 7.1 (accuracy) and Table 1 (calibration pattern placement).
     #[command(flatten)]
     Vision(cli_vision::EvalCmd),
@@ -279,6 +283,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Plot(a) => cli_flightlog::plot_cmd(&a),
         Top::Viz(a) => cli_viz::viz_cmd(&a),
         Top::Demo(a) => cli_viz::demo_cmd(&a),
+        Top::Eval(EvalCmd::Depth(a)) => cli_depth::eval_depth(&a),
         Top::Navdata(NavdataCmd::Capture {
             drone,
             at_port,

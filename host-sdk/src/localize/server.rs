@@ -9,7 +9,7 @@
 
 use super::config::{CameraSource, Lab};
 use super::fuse::{CameraView, Detection};
-use super::pipeline::{Fix, Pipeline};
+use super::pipeline::{DepthDetection, Fix, Pipeline};
 use super::tracker::DeclaredMarker;
 use crate::sim::rng::Rng;
 use anyhow::{Context, Result};
@@ -89,6 +89,9 @@ pub fn marker_fixes(fixes: &[Fix], timestamp_us: u64) -> Vec<MarkerFix> {
         .map(|f| MarkerFix {
             marker_id: f.track.id,
             timestamp_us,
+            // The track's position, corrected for the assumed height only: the firmware applies
+            // eq. 8 with its own altitude to every fix. A depth camera's 3D result
+            // (`Fix::measured_3d_m`) is not on the link yet (docs/depth.md).
             position_world_m: [
                 f.track.position_m[0] as f32,
                 f.track.position_m[1] as f32,
@@ -164,6 +167,16 @@ pub async fn run_logged(
     status: &(dyn Fn(&ServerStats) + Send + Sync),
     on_fixes: &mut (dyn FnMut(u64, &[MarkerFix]) -> Result<()> + Send),
 ) -> Result<ServerStats> {
+    if let Some(c) = lab
+        .cameras
+        .iter()
+        .find(|c| c.source == CameraSource::Kinect)
+    {
+        anyhow::bail!(
+            "camera {}: source \"kinect\": real Kinects are not wired to the server yet (the `kinect` feature gives host_sdk::vision::kinect as a DepthSource; docs/depth.md)",
+            c.id
+        );
+    }
     let sock = UdpSocket::bind("0.0.0.0:0")
         .await
         .context("cannot open the server's UDP socket")?;
@@ -227,8 +240,14 @@ pub async fn run_logged(
         let t_us = frame.duration_since(start).as_micros() as u64;
         // The synthetic cameras' detections.
         let mut dets = Vec::new();
+        let mut depth_dets = Vec::new();
         for (ci, cam) in lab.cameras.iter().enumerate() {
-            let CameraSource::Synthetic { pixel_noise_px } = cam.source;
+            let (pixel_noise_px, depth) = match cam.source {
+                CameraSource::Synthetic { pixel_noise_px } => (pixel_noise_px, false),
+                CameraSource::SyntheticDepth { pixel_noise_px } => (pixel_noise_px, true),
+                // Refused before the loop starts.
+                _ => continue,
+            };
             for m in &lab.markers {
                 let Some(p) = m.truth.and_then(|a| truth.get(&a)) else {
                     continue;
@@ -247,17 +266,31 @@ pub async fn run_logged(
                     px[0] + pixel_noise_px * rng.normal(),
                     px[1] + pixel_noise_px * rng.normal(),
                 ];
-                dets.push(Detection {
+                let det = Detection {
                     camera: ci,
                     position_m: cam.model.to_floor(noisy),
                     colour: m.colour,
-                });
+                };
+                if depth {
+                    // The simulated Kinect's 3D result: the truth with the error `adis eval
+                    // depth` measures for our method (about 5 mm, one sigma per axis).
+                    depth_dets.push(DepthDetection {
+                        detection: det,
+                        measured_3d_m: Some([
+                            p[0] + 0.005 * rng.normal(),
+                            p[1] + 0.005 * rng.normal(),
+                            p[2].max(0.0) + 0.005 * rng.normal(),
+                        ]),
+                    });
+                } else {
+                    dets.push(det);
+                }
                 if let Some(c) = stats.detections.get_mut(ci) {
                     *c += 1;
                 }
             }
         }
-        let fixes = pipeline.step(t_us, &dets);
+        let fixes = pipeline.step_depth(t_us, &dets, &depth_dets);
         let markers = marker_fixes(&fixes, t_us);
         if !markers.is_empty() {
             on_fixes(crate::flightlog::now_ns(), &markers)?;

@@ -14,10 +14,13 @@
 
 pub mod calib;
 pub mod camera;
+pub mod depth;
 pub mod detect;
 pub mod eval;
 pub mod floor;
 pub mod frame;
+#[cfg(feature = "kinect")]
+pub mod kinect;
 pub mod plot;
 pub mod synthetic;
 #[cfg(feature = "v4l")]
