@@ -8,7 +8,8 @@
 //! offset size field
 //! 0      4    magic "ADIS"
 //! 4      1    version (1)
-//! 5      1    message kind (1 PositionFix, 2 Telemetry, 3 Command, 4 CommandAck)
+//! 5      1    message kind (1 PositionFix, 2 Telemetry, 3 Command, 4 CommandAck,
+//!             5 CameraDetections)
 //! 6      2    sender id (u16 LE)
 //! 8      4    sequence number (u32 LE), per sender, increasing
 //! 12     n    postcard payload: the Message, its variant index (kind - 1) first
@@ -65,6 +66,10 @@ pub const MAX_DEBUG_VALUES: usize = 16;
 pub const MAX_CONTROLLER_NAME: usize = 24;
 /// Longest parameter or debug value name, in bytes of UTF-8.
 pub const MAX_PARAM_NAME: usize = 16;
+/// Most detections one [`CameraDetections`] carries.
+pub const MAX_DETECTIONS: usize = 64;
+/// The localization server's port for remote camera nodes' [`CameraDetections`].
+pub const CAMERA_PORT: u16 = 5576;
 
 // ---------------------------------------------------------------------------
 // Errors
@@ -108,7 +113,7 @@ pub enum LinkError {
         /// The sender id the (unauthenticated, so untrusted) header claims.
         sender: u16,
     },
-    /// The authenticated kind byte is none of 1 to 4.
+    /// The authenticated kind byte is none of 1 to 5.
     #[error("unknown message kind {kind}")]
     UnknownKind {
         /// The kind byte found at offset 5.
@@ -432,6 +437,34 @@ pub struct CommandAck {
     pub result: AckResult,
 }
 
+/// One marker seen by a remote camera node in one frame: its floor point (the node applied
+/// its own calibration: undistortion and the floor homography, paper eq. 6) and the pixel.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct FloorDetection {
+    /// Colour class: index into the node's list of marker colours.
+    pub colour: u8,
+    /// Where the camera's ray through the marker meets the floor plane, world frame, metres
+    /// (before height correction).
+    pub position_floor_m: [f32; 2],
+    /// The detected centroid, distorted pixel coordinates (u, v), px.
+    pub pixel_px: [f32; 2],
+}
+
+/// Kind 5: what a remote camera node detected in one frame, sent to the localization server.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CameraDetections {
+    /// Id of the camera (as the lab file names it).
+    pub camera_id: u16,
+    /// Frame counter of the node, from 0.
+    pub frame_seq: u32,
+    /// When the frame was captured, node clock, microseconds.
+    pub timestamp_us: u64,
+    /// Capture to send time on the node (detection included), microseconds.
+    pub capture_to_send_us: u32,
+    /// The markers seen, at most [`MAX_DETECTIONS`].
+    pub detections: heapless::Vec<FloorDetection, MAX_DETECTIONS>,
+}
+
 /// The kind byte of a datagram (offset 5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
@@ -444,6 +477,8 @@ pub enum Kind {
     Command = 3,
     /// [`CommandAck`].
     CommandAck = 4,
+    /// [`CameraDetections`].
+    CameraDetections = 5,
 }
 
 impl Kind {
@@ -454,6 +489,7 @@ impl Kind {
             2 => Some(Self::Telemetry),
             3 => Some(Self::Command),
             4 => Some(Self::CommandAck),
+            5 => Some(Self::CameraDetections),
             _ => None,
         }
     }
@@ -477,6 +513,8 @@ pub enum Message {
     Command(Command),
     /// Kind 4.
     CommandAck(CommandAck),
+    /// Kind 5.
+    CameraDetections(CameraDetections),
 }
 
 impl Message {
@@ -487,6 +525,7 @@ impl Message {
             Self::Telemetry(_) => Kind::Telemetry,
             Self::Command(_) => Kind::Command,
             Self::CommandAck(_) => Kind::CommandAck,
+            Self::CameraDetections(_) => Kind::CameraDetections,
         }
     }
 
@@ -519,6 +558,12 @@ impl From<Command> for Message {
 impl From<CommandAck> for Message {
     fn from(m: CommandAck) -> Self {
         Self::CommandAck(m)
+    }
+}
+
+impl From<CameraDetections> for Message {
+    fn from(m: CameraDetections) -> Self {
+        Self::CameraDetections(m)
     }
 }
 
@@ -1141,11 +1186,33 @@ mod tests {
         ]
     }
 
+    fn full_detections() -> Message {
+        let mut detections = heapless::Vec::new();
+        for i in 0..MAX_DETECTIONS {
+            detections
+                .push(FloorDetection {
+                    colour: u8::MAX - i as u8,
+                    position_floor_m: [i as f32 * 0.25, -1.5],
+                    pixel_px: [639.5, 0.5 + i as f32],
+                })
+                .unwrap();
+        }
+        Message::CameraDetections(CameraDetections {
+            camera_id: u16::MAX,
+            frame_seq: u32::MAX,
+            timestamp_us: u64::MAX,
+            capture_to_send_us: u32::MAX,
+            detections,
+        })
+    }
+
     fn samples() -> Vec<Message> {
         let mut v = std::vec![
             Message::PositionFix(PositionFix::default()),
             vector_fix(),
             full_fix(),
+            Message::CameraDetections(CameraDetections::default()),
+            full_detections(),
             Message::Telemetry(Telemetry::default()),
             full_telemetry(),
         ];
@@ -1228,6 +1295,7 @@ mod tests {
                 }),
                 3,
             ),
+            (Message::CameraDetections(CameraDetections::default()), 5),
         ] {
             let d = sealed(&msg);
             assert_eq!(d[5], kind);
@@ -1288,12 +1356,43 @@ mod tests {
             result: AckResult::Rejected(RejectReason::Busy),
         });
         assert_eq!(ack.sealed_len(), HEADER_LEN + 8 + MAC_LEN);
+        // Kind 5 at its longest: 1 + 3 + 5 + 10 + 5 + 1 + 64 * (1 + 8 + 8) = 1113 bytes.
+        let det = full_detections();
+        assert_eq!(det.sealed_len(), HEADER_LEN + 1113 + MAC_LEN);
+        assert!(det.sealed_len() <= MAX_DATAGRAM);
         for msg in samples() {
             assert!(msg.sealed_len() >= MIN_DATAGRAM);
         }
         assert_eq!(
             Message::PositionFix(PositionFix::default()).sealed_len(),
             MIN_DATAGRAM
+        );
+    }
+
+    #[test]
+    fn documented_camera_detections_payload() {
+        let mut detections = heapless::Vec::new();
+        detections
+            .push(FloorDetection {
+                colour: 1,
+                position_floor_m: [1.5, -2.25],
+                pixel_px: [320.0, 240.5],
+            })
+            .unwrap();
+        let d = sealed(&Message::CameraDetections(CameraDetections {
+            camera_id: 5,
+            frame_seq: 300,
+            timestamp_us: 1000,
+            capture_to_send_us: 700,
+            detections,
+        }));
+        assert_eq!(d[5], 5);
+        assert_eq!(
+            d[HEADER_LEN..d.len() - MAC_LEN],
+            [
+                0x04, 0x05, 0xac, 0x02, 0xe8, 0x07, 0xbc, 0x05, 0x01, 0x01, 0x00, 0x00, 0xc0, 0x3f,
+                0x00, 0x00, 0x10, 0xc0, 0x00, 0x00, 0xa0, 0x43, 0x00, 0x80, 0x70, 0x43
+            ]
         );
     }
 
@@ -1403,7 +1502,7 @@ mod tests {
                 payload: 4
             })
         );
-        for kind in [0u8, 5, 255] {
+        for kind in [0u8, 6, 255] {
             let mut d = sealed(&vector_fix());
             d[5] = kind;
             remac(&mut d);
@@ -1427,8 +1526,12 @@ mod tests {
             Err(LinkError::Malformed { fault, .. }) => fault,
             other => panic!("{payload:?}: {other:?}"),
         };
-        // Message variant 4 does not exist; AckResult variant 2 neither; RejectReason 6 neither.
-        assert_eq!(malformed(4, &[4, 0]), DecodeFault::Invalid);
+        // Message variant 5 does not exist; AckResult variant 2 neither; RejectReason 6 neither.
+        assert_eq!(malformed(4, &[5, 0]), DecodeFault::Invalid);
+        // 65 detections are over the capacity of 64.
+        let mut over = std::vec![4u8, 1, 0, 0, 0, 65];
+        over.resize(over.len() + 65 * 17, 0);
+        assert_eq!(malformed(5, &over), DecodeFault::Invalid);
         assert_eq!(malformed(4, &[3, 5, 2]), DecodeFault::Invalid);
         assert_eq!(malformed(4, &[3, 5, 1, 6]), DecodeFault::Invalid);
         // Payload ends inside the message.

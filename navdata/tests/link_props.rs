@@ -10,9 +10,10 @@
 use std::collections::{HashMap, HashSet};
 
 use navdata::link::{
-    mac, open, seal, AckResult, Action, Command, CommandAck, DebugValue, Failsafe, FlightPhase,
-    Kind, LinkError, LinkKey, MarkerFix, Message, PositionFix, RejectReason, ReplayGuard,
-    Telemetry, HEADER_LEN, MAC_LEN, MAGIC, MAX_DATAGRAM, MAX_PAYLOAD, REPLAY_WINDOW, VERSION,
+    mac, open, seal, AckResult, Action, CameraDetections, Command, CommandAck, DebugValue,
+    Failsafe, FlightPhase, FloorDetection, Kind, LinkError, LinkKey, MarkerFix, Message,
+    PositionFix, RejectReason, ReplayGuard, Telemetry, HEADER_LEN, MAC_LEN, MAGIC, MAX_DATAGRAM,
+    MAX_DETECTIONS, MAX_PAYLOAD, REPLAY_WINDOW, VERSION,
 };
 use proptest::prelude::*;
 
@@ -196,8 +197,41 @@ fn reason() -> impl Strategy<Value = RejectReason> {
     ]
 }
 
+fn camera_detections(f: BoxedStrategy<f32>) -> impl Strategy<Value = Message> {
+    let det = (any::<u8>(), f.clone(), f.clone(), f.clone(), f).prop_map(|(colour, x, y, u, v)| {
+        FloorDetection {
+            colour,
+            position_floor_m: [x, y],
+            pixel_px: [u, v],
+        }
+    });
+    (
+        any::<u16>(),
+        any::<u32>(),
+        any::<u64>(),
+        any::<u32>(),
+        proptest::collection::vec(det, 0..=MAX_DETECTIONS),
+    )
+        .prop_map(
+            |(camera_id, frame_seq, timestamp_us, capture_to_send_us, v)| {
+                let mut detections = heapless::Vec::new();
+                for d in v {
+                    detections.push(d).unwrap();
+                }
+                Message::CameraDetections(CameraDetections {
+                    camera_id,
+                    frame_seq,
+                    timestamp_us,
+                    capture_to_send_us,
+                    detections,
+                })
+            },
+        )
+}
+
 fn message(f: BoxedStrategy<f32>) -> impl Strategy<Value = Message> {
     prop_oneof![
+        camera_detections(f.clone()),
         position_fix(f.clone()),
         telemetry(f.clone()),
         (any::<u32>(), action(f)).prop_map(|(id, action)| Message::Command(Command { id, action })),
@@ -243,7 +277,7 @@ proptest! {
 
     #[test]
     fn authenticated_garbage_never_panics_and_what_opens_reseals(
-        kind in 0u8..6,
+        kind in 0u8..7,
         sender in any::<u16>(),
         seq in any::<u32>(),
         payload in proptest::collection::vec(any::<u8>(), 0..=MAX_PAYLOAD),

@@ -15,7 +15,7 @@ fuzz_target!(|data: &[u8]| {
     let key = LinkKey::from_bytes([0x5a; 32]);
     // Kind chosen by the first byte; the payload gets the matching variant index so that the
     // fuzzer rarely wastes inputs on a kind mismatch.
-    let kind = Kind::from_byte(kind_byte % 4 + 1).unwrap();
+    let kind = Kind::from_byte(kind_byte % 5 + 1).unwrap();
     let mut d = [0u8; MAX_DATAGRAM];
     d[..4].copy_from_slice(&MAGIC);
     d[4] = VERSION;
