@@ -7,7 +7,7 @@
 
 mod lab;
 
-use host_sdk::localize::config::{Camera, CameraSource, Colour, Drone, Lab as LocalizeLab, Marker};
+use host_sdk::localize::config::{Camera, Colour, Drone, Lab as LocalizeLab, Marker};
 use host_sdk::localize::eval_tracking::DownCamera;
 use host_sdk::localize::fuse::FusionParams;
 use host_sdk::localize::server;
@@ -94,6 +94,7 @@ fn hover_on_the_servers_fixes_through_20_percent_loss() {
         rate_hz: 30.0,
         sender_id: 1,
         subscribers: vec![sub_addr],
+        camera_listen: None,
         tracker: TrackerParams::default(),
         fusion: FusionParams::default(),
         colours: vec![Colour {
@@ -101,19 +102,17 @@ fn hover_on_the_servers_fixes_through_20_percent_loss() {
             marker_height_m: 0.0,
             hue_deg: None,
         }],
-        cameras: vec![Camera {
-            id: 1,
-            source: CameraSource::Synthetic {
-                pixel_noise_px: 0.3,
-            },
-            model: DownCamera {
+        cameras: vec![Camera::synthetic(
+            1,
+            DownCamera {
                 floor_point_m: [0.5, -0.5],
                 height_m: 3.0,
                 yaw_rad: 0.0,
                 focal_px: 500.0,
                 size_px: [640, 480],
             },
-        }],
+            0.3,
+        )],
         markers: vec![Marker {
             id: 3,
             colour: 0,

@@ -5,7 +5,7 @@
 //! end writes a CSV and an SVG plot of both over time.
 //!
 //!     cargo run --release -p host-sdk --example localize_soak -- [SECS] [MARKERS] [OUT_DIR]
-use host_sdk::localize::config::{Camera, CameraSource, Colour, Lab, Marker};
+use host_sdk::localize::config::{Camera, Colour, Lab, Marker};
 use host_sdk::localize::eval_tracking::DownCamera;
 use host_sdk::localize::fuse::FusionParams;
 use host_sdk::localize::server::{self, ServerStats};
@@ -92,24 +92,25 @@ fn main() -> anyhow::Result<()> {
             }
         });
     }
-    let cam = |x: f64, y: f64, id: u16| Camera {
-        id,
-        source: CameraSource::Synthetic {
-            pixel_noise_px: 0.3,
-        },
-        model: DownCamera {
-            floor_point_m: [x, y],
-            height_m: 3.0,
-            yaw_rad: 0.0,
-            focal_px: 500.0,
-            size_px: [640, 480],
-        },
+    let cam = |x: f64, y: f64, id: u16| {
+        Camera::synthetic(
+            id,
+            DownCamera {
+                floor_point_m: [x, y],
+                height_m: 3.0,
+                yaw_rad: 0.0,
+                focal_px: 500.0,
+                size_px: [640, 480],
+            },
+            0.3,
+        )
     };
     let lab = Lab {
         key: LinkKey::from_hex(&"ab".repeat(32)).map_err(|e| anyhow::anyhow!("{e:?}"))?,
         rate_hz: 30.0,
         sender_id: 1,
         subscribers: vec![sub_addr],
+        camera_listen: None,
         tracker: TrackerParams::default(),
         fusion: FusionParams::default(),
         colours: vec![Colour {

@@ -1,6 +1,7 @@
 //! `adis localize` and `adis eval tracking`: the command-line side of [`host_sdk::localize`].
 
 use anyhow::{Context, Result};
+use host_sdk::camnode;
 use host_sdk::localize::{config, eval_tracking, server};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -26,6 +27,120 @@ pub struct LocalizeArgs {
     check: bool,
 }
 
+/// Options of `adis camera`.
+#[derive(clap::Args, Debug)]
+pub struct CameraArgs {
+    /// The camera node file (see docs/camera-node.md).
+    #[arg(long)]
+    config: PathBuf,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Seconds between status refreshes (0: none).
+    #[arg(long, default_value_t = 0.5)]
+    status_every: f64,
+    /// Status lines and the final summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Only check the file and print what it describes.
+    #[arg(long)]
+    check: bool,
+}
+
+fn node_status(s: &camnode::NodeStats) -> String {
+    format!(
+        "camera: {:.1} fps, {} markers (frame {}), {} datagrams, link {}, capture to send p50 {} us p99 {} us{}{}",
+        s.rate_hz,
+        s.last_detections,
+        s.frames,
+        s.datagrams,
+        s.link,
+        s.capture_to_send_us[0],
+        s.capture_to_send_us[1],
+        s.view.map_or(String::new(), |v| format!(", view {v:?} ({} viewers)", s.viewers)),
+        s.last_camera_error
+            .as_ref()
+            .map_or(String::new(), |e| format!(", {} camera errors (last: {e})", s.camera_errors))
+    )
+}
+
+/// `adis camera`.
+pub fn camera_cmd(a: &CameraArgs) -> Result<ExitCode> {
+    use std::io::IsTerminal;
+    let cfg = camnode::load(&a.config)?;
+    anyhow::ensure!(
+        a.status_every.is_finite() && a.status_every >= 0.0,
+        "--status-every must be >= 0 seconds"
+    );
+    if let Some(d) = a.duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration must be a positive number of seconds"
+        );
+    }
+    eprintln!(
+        "camera {}: to {} as link sender {}, {} colours",
+        cfg.camera_id,
+        cfg.server,
+        cfg.sender_id,
+        cfg.camera.colours.len()
+    );
+    if a.check {
+        return Ok(ExitCode::SUCCESS);
+    }
+    let mut node = camnode::Node::start(cfg)?;
+    eprintln!("camera: source {}", node.describe());
+    if let Some(h) = node.http_addr() {
+        eprintln!("camera: web view at http://{h}/ (MJPEG at /stream; click the image to switch)");
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        let _ = std::thread::Builder::new()
+            .name("ctrl-c".into())
+            .spawn(move || {
+                if let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                {
+                    rt.block_on(async {
+                        let _ = tokio::signal::ctrl_c().await;
+                    });
+                    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            });
+    }
+    let t0 = std::time::Instant::now();
+    let duration = a.duration.map(Duration::from_secs_f64);
+    let until = || {
+        stop.load(std::sync::atomic::Ordering::Relaxed)
+            || duration.is_some_and(|d| t0.elapsed() >= d)
+    };
+    let json = a.json;
+    let tty = std::io::stderr().is_terminal() && !json;
+    let every = (a.status_every > 0.0).then(|| Duration::from_secs_f64(a.status_every));
+    let mut print = |s: &camnode::NodeStats| {
+        if json {
+            eprintln!("{}", serde_json::to_string(s).unwrap_or_default());
+        } else if tty {
+            // One line, refreshed in place.
+            eprint!("\r{}\x1b[K", node_status(s));
+        } else {
+            eprintln!("{}", node_status(s));
+        }
+    };
+    let stats = node.run(until, every, &mut print)?;
+    if tty {
+        eprintln!();
+    }
+    if json {
+        println!("{}", serde_json::to_string(&stats)?);
+    } else {
+        println!("{}", node_status(&stats));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 /// Options of `adis eval tracking`.
 #[derive(clap::Args, Debug)]
 pub struct TrackingArgs {
@@ -48,8 +163,10 @@ fn status_line(s: &server::ServerStats, json: bool) -> String {
         serde_json::to_string(s).unwrap_or_default()
     } else {
         format!(
-            "localize: {:.1} Hz, {} tracks ({} born, {} lost), detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles",
-            s.rate_hz, s.tracks, s.births, s.deaths, s.detections, s.datagrams, s.latency_us[0], s.latency_us[1], s.late_cycles
+            "localize: {:.1} Hz, {} tracks ({} born, {} lost), frames per camera {:?}, detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles{}{}",
+            s.rate_hz, s.tracks, s.births, s.deaths, s.frames, s.detections, s.datagrams, s.latency_us[0], s.latency_us[1], s.late_cycles,
+            if s.remote_rejected > 0 { format!(", {} camera node datagrams refused", s.remote_rejected) } else { String::new() },
+            s.last_camera_error.as_ref().map_or(String::new(), |e| format!(", last camera error: {e}"))
         )
     }
 }
@@ -77,6 +194,17 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
         lab.subscribers.len(),
         lab.rate_hz
     );
+    for c in &lab.cameras {
+        eprintln!(
+            "  camera {} ({}): H {:.2} m over ({:.2}, {:.2}) m, footprint {:.2} m2",
+            c.id,
+            c.source_name(),
+            c.height_m,
+            c.floor_point_m[0],
+            c.floor_point_m[1],
+            c.footprint.area_m2()
+        );
+    }
     for z in pipeline.fusion().zones() {
         let id = |i: usize| {
             pipeline

@@ -2,10 +2,12 @@
 //!
 //! The host side of ADIS: today the navdata tools (`adis navdata decode|capture`), the
 //! simulator (`adis sim`), host control (`adis fly`, [`fly`]) and reliable commands
-//! (`adis command`, [`command`]), the localization server (`adis localize`, [`localize`]);
+//! (`adis command`, [`command`]), the localization server (`adis localize`, [`localize`]),
+//! the remote camera node (`adis camera`, [`camnode`]);
 //! discovery and the dashboard grow here (see the issues and docs/).
 #![forbid(unsafe_code)]
 
+pub mod camnode;
 pub mod command;
 pub mod fly;
 pub mod localize;

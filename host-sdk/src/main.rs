@@ -52,8 +52,14 @@ enum Top {
     },
     /// Render frames of the simulated ceiling camera (PNG files).
     Render(cli_vision::RenderArgs),
+    /// Write the true calibration (camera file) of a simulated ceiling camera hung at a given
+    /// place: what `source = "render"` cameras need.
+    SimCamera(cli_vision::SimCameraArgs),
     /// The localization server: cameras in, tracked markers out to the drones at camera rate.
     Localize(cli_localize::LocalizeArgs),
+    /// A remote camera node: capture and detect here, send the detections to the
+    /// localization server; a live web view (docs/camera-node.md).
+    Camera(cli_localize::CameraArgs),
     /// Evaluations of the localization system (paper section 7).
     #[command(subcommand)]
     Eval(EvalCmd),
@@ -256,7 +262,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             detect,
         } => cli_vision::locate(&camera, &input, &detect, json),
         Top::Render(args) => cli_vision::render_cmd(&args),
+        Top::SimCamera(args) => cli_vision::sim_camera_cmd(&args),
         Top::Localize(a) => cli_localize::localize_cmd(&a),
+        Top::Camera(a) => cli_localize::camera_cmd(&a),
         Top::Eval(EvalCmd::Tracking(a)) => cli_localize::tracking_cmd(&a),
         Top::Eval(EvalCmd::Vision(cmd)) => cli_vision::eval_cmd(&cmd),
         Top::Navdata(NavdataCmd::Capture {

@@ -118,9 +118,7 @@ fn fly_ctrl_c_lands_then_quits() {
 /// one host, the drone across the Wi-Fi-like link: the hover holds on the server's fixes.
 #[test]
 fn fly_hovers_on_the_localization_servers_fixes() {
-    use host_sdk::localize::config::{
-        Camera, CameraSource, Colour, Drone, Lab as LocalizeLab, Marker,
-    };
+    use host_sdk::localize::config::{Camera, Colour, Drone, Lab as LocalizeLab, Marker};
     use host_sdk::localize::tracker::TrackerParams;
     use host_sdk::localize::{eval_tracking::DownCamera, fuse::FusionParams, server};
     let n = 129u8;
@@ -137,6 +135,7 @@ fn fly_hovers_on_the_localization_servers_fixes() {
         rate_hz: 30.0,
         sender_id: 1,
         subscribers: vec![],
+        camera_listen: None,
         tracker: TrackerParams::default(),
         fusion: FusionParams::default(),
         colours: vec![Colour {
@@ -144,19 +143,17 @@ fn fly_hovers_on_the_localization_servers_fixes() {
             marker_height_m: 0.0,
             hue_deg: None,
         }],
-        cameras: vec![Camera {
-            id: 1,
-            source: CameraSource::Synthetic {
-                pixel_noise_px: 0.3,
-            },
-            model: DownCamera {
+        cameras: vec![Camera::synthetic(
+            1,
+            DownCamera {
                 floor_point_m: [0.5, -0.5],
                 height_m: 3.0,
                 yaw_rad: 0.0,
                 focal_px: 500.0,
                 size_px: [640, 480],
             },
-        }],
+            0.3,
+        )],
         markers: vec![Marker {
             id: 3,
             colour: 0,

@@ -91,7 +91,7 @@ fn bad_lab_files_get_clear_errors() {
         ),
         (
             base.replace("truth = \"127.0.0.1:5560\"\n", ""),
-            "marker 4: synthetic cameras need",
+            "marker 4: synthetic and render cameras need",
         ),
         (
             base.replace("[server]\n", "[server]\nrate_hz = 0\n"),

@@ -14,7 +14,8 @@
 //!
 //! [[camera]]
 //! id = 1
-//! source = "synthetic"          # a simulated ceiling camera (below)
+//! source = "synthetic"          # detection-level simulation; or "device", "files", "render",
+//!                               # "remote" (docs/localization.md, docs/camera-node.md)
 //! floor_point_m = [0.0, 0.0]    # the floor point under the camera
 //! height_m = 3.0
 //! yaw_deg = 0.0
@@ -36,7 +37,10 @@
 
 use super::eval_tracking::DownCamera;
 use super::fuse::FusionParams;
+use super::geometry::Polygon;
 use super::tracker::TrackerParams;
+use crate::vision::live::{LiveCamera, MarkerColour, RenderMarker, SourceSpec};
+use crate::vision::ImageFiles;
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -106,6 +110,8 @@ struct RawServer {
     sender_id: u16,
     #[serde(default)]
     subscribers: Vec<String>,
+    #[serde(default)]
+    camera_listen: Option<String>,
 }
 
 fn default_rate() -> f64 {
@@ -148,8 +154,26 @@ struct RawColour {
 struct RawCamera {
     id: u16,
     source: String,
-    floor_point_m: [f64; 2],
-    height_m: f64,
+    #[serde(default)]
+    floor_point_m: Option<[f64; 2]>,
+    #[serde(default)]
+    height_m: Option<f64>,
+    #[serde(default)]
+    camera: Option<String>,
+    #[serde(default)]
+    device: Option<String>,
+    #[serde(default)]
+    files: Option<String>,
+    #[serde(default = "default_true", rename = "loop")]
+    looped: bool,
+    #[serde(default)]
+    seed: u64,
+    #[serde(default = "default_diameter")]
+    marker_diameter_m: f64,
+    #[serde(default)]
+    footprint_m: Option<Vec<[f64; 2]>>,
+    #[serde(default)]
+    colours: Option<Vec<String>>,
     #[serde(default)]
     yaw_deg: f64,
     #[serde(default = "default_focal")]
@@ -160,6 +184,12 @@ struct RawCamera {
     pixel_noise_px: f64,
 }
 
+fn default_true() -> bool {
+    true
+}
+fn default_diameter() -> f64 {
+    0.1
+}
 fn default_focal() -> f64 {
     500.0
 }
@@ -189,25 +219,69 @@ struct RawDrone {
     markers: Vec<u16>,
 }
 
-/// Where a camera's frames come from.
+/// Where a camera's detections come from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CameraSource {
-    /// A simulated ceiling camera over simulated drones.
+    /// Detection-level simulation: the simulated drones projected through a pinhole with
+    /// pixel noise (no images), at the server's cycle.
     Synthetic {
+        /// The camera's geometry.
+        model: DownCamera,
         /// Pixel noise, one sigma.
         pixel_noise_px: f64,
+    },
+    /// A camera captured and detected in this process (`device`, `files`, `render`), on its
+    /// own thread.
+    Local(Box<LiveCamera>),
+    /// A remote camera node (`adis camera`) sending `CameraDetections`.
+    Remote {
+        /// The lab colour of each of the node's colour classes (by the node's order).
+        colours: Vec<u8>,
     },
 }
 
 /// One camera.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Camera {
-    /// Id (in fixes and logs).
+    /// Id (in fixes and logs; a remote node's `camera_id`).
     pub id: u16,
-    /// Where its frames come from.
+    /// Where its detections come from.
     pub source: CameraSource,
-    /// Its geometry (calibrated).
-    pub model: DownCamera,
+    /// What it sees of the floor.
+    pub footprint: Polygon,
+    /// Its height above the floor, metres (H of eq. 8).
+    pub height_m: f64,
+    /// The floor point under it, metres ((x3, y3) of eq. 8).
+    pub floor_point_m: [f64; 2],
+}
+
+impl Camera {
+    /// A detection-level simulated camera.
+    pub fn synthetic(id: u16, model: DownCamera, pixel_noise_px: f64) -> Camera {
+        Camera {
+            id,
+            footprint: model.footprint(),
+            height_m: model.height_m,
+            floor_point_m: model.floor_point_m,
+            source: CameraSource::Synthetic {
+                model,
+                pixel_noise_px,
+            },
+        }
+    }
+
+    /// Its source's name as the lab file spells it.
+    pub fn source_name(&self) -> &'static str {
+        match &self.source {
+            CameraSource::Synthetic { .. } => "synthetic",
+            CameraSource::Local(l) => match l.source {
+                SourceSpec::Device { .. } => "device",
+                SourceSpec::Files { .. } => "files",
+                SourceSpec::Render { .. } => "render",
+            },
+            CameraSource::Remote { .. } => "remote",
+        }
+    }
 }
 
 /// A marker colour.
@@ -256,6 +330,8 @@ pub struct Lab {
     pub sender_id: u16,
     /// Addresses that receive every fix.
     pub subscribers: Vec<SocketAddr>,
+    /// Where remote camera nodes send their detections (needed with remote cameras).
+    pub camera_listen: Option<SocketAddr>,
     /// Tracker settings.
     pub tracker: TrackerParams,
     /// Fusion settings.
@@ -313,6 +389,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         .iter()
         .map(|s| addr(s, "[server] subscribers"))
         .collect::<Result<Vec<_>, _>>()
+        .map_err(invalid)?;
+    let camera_listen = raw
+        .server
+        .camera_listen
+        .as_deref()
+        .map(|s| addr(s, "[server] camera_listen"))
+        .transpose()
         .map_err(invalid)?;
 
     let mut tracker = TrackerParams::default();
@@ -407,46 +490,251 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         if cameras.iter().any(|k: &Camera| k.id == c.id) {
             return Err(invalid(format!("{w}: id used twice")));
         }
-        let height_m = finite_pos(c.height_m, &format!("{w}: height_m")).map_err(invalid)?;
-        if height_m > 20.0 {
-            return Err(invalid(format!("{w}: height_m {height_m} is above 20 m")));
+        if let Some(h) = c.height_m {
+            let h = finite_pos(h, &format!("{w}: height_m")).map_err(invalid)?;
+            if h > 20.0 {
+                return Err(invalid(format!("{w}: height_m {h} is above 20 m")));
+            }
         }
-        let focal_px = finite_pos(c.focal_px, &format!("{w}: focal_px")).map_err(invalid)?;
-        if c.size_px[0] < 16 || c.size_px[1] < 16 || c.size_px[0] > 8192 || c.size_px[1] > 8192 {
-            return Err(invalid(format!(
-                "{w}: size_px {:?} out of 16..8192",
-                c.size_px
-            )));
-        }
-        if !c.floor_point_m.iter().all(|v| v.is_finite()) || !c.yaw_deg.is_finite() {
+        if !c
+            .floor_point_m
+            .is_none_or(|p| p.iter().all(|v| v.is_finite()))
+            || !c.yaw_deg.is_finite()
+        {
             return Err(invalid(format!(
                 "{w}: floor_point_m and yaw_deg must be numbers"
             )));
         }
-        if !(c.pixel_noise_px.is_finite() && c.pixel_noise_px >= 0.0) {
-            return Err(invalid(format!("{w}: pixel_noise_px must be >= 0")));
-        }
-        let source = match c.source.as_str() {
-            "synthetic" => CameraSource::Synthetic {
-                pixel_noise_px: c.pixel_noise_px,
-            },
-            other => {
-                return Err(invalid(format!(
-                    "{w}: source {other:?}: expected \"synthetic\" (webcams, files and remote camera nodes are not wired to the server yet)"
+        let only = |present: bool, key: &str, sources: &str| {
+            if present {
+                Err(invalid(format!(
+                    "{w}: {key} is only for source = {sources}"
                 )))
+            } else {
+                Ok(())
             }
         };
-        cameras.push(Camera {
-            id: c.id,
-            source,
-            model: DownCamera {
-                floor_point_m: c.floor_point_m,
+        let src = c.source.as_str();
+        only(
+            c.device.is_some() && src != "device",
+            "device",
+            "\"device\"",
+        )?;
+        only(c.files.is_some() && src != "files", "files", "\"files\"")?;
+        only(
+            c.footprint_m.is_some() && src != "remote",
+            "footprint_m",
+            "\"remote\"",
+        )?;
+        only(
+            c.colours.is_some() && src != "remote",
+            "colours",
+            "\"remote\"",
+        )?;
+        only(
+            c.camera.is_some() && src == "synthetic",
+            "camera (a calibration file)",
+            "\"device\", \"files\", \"render\" or \"remote\"",
+        )?;
+        let camera = if src == "synthetic" {
+            let (Some(floor_point_m), Some(height_m)) = (c.floor_point_m, c.height_m) else {
+                return Err(invalid(format!(
+                    "{w}: synthetic cameras need floor_point_m and height_m"
+                )));
+            };
+            let focal_px = finite_pos(c.focal_px, &format!("{w}: focal_px")).map_err(invalid)?;
+            if c.size_px[0] < 16 || c.size_px[1] < 16 || c.size_px[0] > 8192 || c.size_px[1] > 8192
+            {
+                return Err(invalid(format!(
+                    "{w}: size_px {:?} out of 16..8192",
+                    c.size_px
+                )));
+            }
+            if !(c.pixel_noise_px.is_finite() && c.pixel_noise_px >= 0.0) {
+                return Err(invalid(format!("{w}: pixel_noise_px must be >= 0")));
+            }
+            Camera::synthetic(
+                c.id,
+                DownCamera {
+                    floor_point_m,
+                    height_m,
+                    yaw_rad: c.yaw_deg.to_radians(),
+                    focal_px,
+                    size_px: c.size_px,
+                },
+                c.pixel_noise_px,
+            )
+        } else {
+            if !matches!(src, "device" | "files" | "render" | "remote") {
+                return Err(invalid(format!(
+                    "{w}: source {src:?}: expected \"synthetic\", \"device\", \"files\", \"render\" or \"remote\""
+                )));
+            }
+            // The calibration: the file `adis calibrate` writes.
+            let calibration = match &c.camera {
+                Some(f) => Some(load_calibration(&dir.join(f)).map_err(|m| invalid(format!("{w}: {m}")))?),
+                None if src == "remote" => None,
+                None => {
+                    return Err(invalid(format!(
+                        "{w}: source {src:?} needs its calibration: camera = \"cam{}.toml\" (written by adis calibrate)",
+                        c.id
+                    )))
+                }
+            };
+            // H and (x3, y3): given, or from the calibration's pose.
+            let pose = calibration.as_ref().and_then(|k| k.floor_pose());
+            let height_m = match (c.height_m, pose) {
+                (Some(h), _) => h,
+                (None, Some(p)) => p.position_world_m.z,
+                (None, None) => {
+                    return Err(invalid(format!(
+                        "{w}: give height_m (the calibration {} no camera pose)",
+                        if calibration.is_some() {
+                            "gives"
+                        } else {
+                            "is missing: it gives"
+                        }
+                    )))
+                }
+            };
+            let floor_point_m = match (c.floor_point_m, pose) {
+                (Some(p), _) => p,
+                (None, Some(p)) => [p.position_world_m.x, p.position_world_m.y],
+                (None, None) => {
+                    return Err(invalid(format!("{w}: give floor_point_m")));
+                }
+            };
+            if !(height_m.is_finite() && height_m > 0.0 && height_m <= 20.0) {
+                return Err(invalid(format!(
+                    "{w}: camera height {height_m} m is not in 0..20 m"
+                )));
+            }
+            let footprint = match (&c.footprint_m, &calibration) {
+                (Some(v), _) => Polygon::convex_hull(v),
+                (None, Some(k)) => Polygon::convex_hull(&k.floor_border_m(16)),
+                (None, None) => {
+                    return Err(invalid(format!(
+                        "{w}: a remote camera needs camera = \"CAM.toml\" (its calibration) or footprint_m = [[x, y], ...]"
+                    )))
+                }
+            };
+            if footprint.is_empty() {
+                return Err(invalid(format!("{w}: its floor footprint has no area")));
+            }
+            let lab_colours = || -> Vec<MarkerColour> {
+                colours
+                    .iter()
+                    .map(|k| MarkerColour {
+                        name: k.name.clone(),
+                        hue_deg: k.hue_deg,
+                    })
+                    .collect()
+            };
+            let source = match (src, calibration) {
+                ("remote", _) => {
+                    let names: Vec<String> = c
+                        .colours
+                        .clone()
+                        .unwrap_or_else(|| colours.iter().map(|k| k.name.clone()).collect());
+                    let map = names
+                        .iter()
+                        .map(|n| {
+                            colours
+                                .iter()
+                                .position(|k| &k.name == n)
+                                .map(|i| u8::try_from(i).unwrap_or(u8::MAX))
+                                .ok_or_else(|| {
+                                    invalid(format!("{w}: colours: no colour named {n:?}"))
+                                })
+                        })
+                        .collect::<Result<Vec<u8>, _>>()?;
+                    CameraSource::Remote { colours: map }
+                }
+                (_, Some(calibration)) => {
+                    let spec = match src {
+                        "device" => SourceSpec::Device {
+                            path: c.device.clone().ok_or_else(|| {
+                                invalid(format!(
+                                    "{w}: source \"device\" needs device = \"/dev/video0\""
+                                ))
+                            })?,
+                        },
+                        "files" => {
+                            let f = c.files.as_deref().ok_or_else(|| {
+                                invalid(format!("{w}: source \"files\" needs files = \"DIR\" (an image sequence)"))
+                            })?;
+                            let p = dir.join(f);
+                            let paths = if p.is_dir() {
+                                ImageFiles::sequence(&p)
+                                    .map_err(|e| invalid(format!("{w}: files: {e}")))?
+                                    .paths()
+                                    .to_vec()
+                            } else if p.is_file() {
+                                vec![p.clone()]
+                            } else {
+                                return Err(invalid(format!(
+                                    "{w}: files: {} does not exist",
+                                    p.display()
+                                )));
+                            };
+                            if paths.is_empty() {
+                                return Err(invalid(format!(
+                                    "{w}: files: no .png or .jpg images in {}",
+                                    p.display()
+                                )));
+                            }
+                            SourceSpec::Files {
+                                paths,
+                                looped: c.looped,
+                                rate_hz,
+                            }
+                        }
+                        _ => {
+                            if !(c.marker_diameter_m.is_finite()
+                                && c.marker_diameter_m > 0.0
+                                && c.marker_diameter_m < 2.0)
+                            {
+                                return Err(invalid(format!(
+                                    "{w}: marker_diameter_m must be 0..2 m"
+                                )));
+                            }
+                            // The markers are filled in below, once they are read.
+                            SourceSpec::Render {
+                                markers: Vec::new(),
+                                seed: c.seed,
+                                rate_hz,
+                            }
+                        }
+                    };
+                    CameraSource::Local(Box::new(LiveCamera {
+                        calibration,
+                        source: spec,
+                        colours: lab_colours(),
+                    }))
+                }
+                _ => unreachable_calibration(&w).map_err(invalid)?,
+            };
+            Camera {
+                id: c.id,
+                source,
+                footprint,
                 height_m,
-                yaw_rad: c.yaw_deg.to_radians(),
-                focal_px,
-                size_px: c.size_px,
-            },
-        });
+                floor_point_m,
+            }
+        };
+        cameras.push(camera);
+    }
+    if camera_listen.is_none() {
+        if let Some(c) = cameras
+            .iter()
+            .find(|c| matches!(c.source, CameraSource::Remote { .. }))
+        {
+            return Err(invalid(format!(
+                "camera {}: remote cameras need [server] camera_listen = \"0.0.0.0:{}\"",
+                c.id,
+                navdata::link::CAMERA_PORT
+            )));
+        }
     }
 
     let mut markers = Vec::new();
@@ -477,9 +765,10 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
             truth,
         });
     }
-    let synthetic = cameras
-        .iter()
-        .any(|c| matches!(c.source, CameraSource::Synthetic { .. }));
+    let synthetic = cameras.iter().any(|c| {
+        matches!(c.source, CameraSource::Synthetic { .. })
+            || matches!(&c.source, CameraSource::Local(l) if matches!(l.source, SourceSpec::Render { .. }))
+    });
     if markers.is_empty() {
         return Err(invalid(
             "no [[marker]]: declare the markers to track".into(),
@@ -488,9 +777,26 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
     if synthetic {
         if let Some(m) = markers.iter().find(|m| m.truth.is_none()) {
             return Err(invalid(format!(
-                "marker {}: synthetic cameras need the simulated drone that carries it (truth = \"ADDR:5560\")",
+                "marker {}: synthetic and render cameras need the simulated drone that carries it (truth = \"ADDR:5560\")",
                 m.id
             )));
+        }
+    }
+    // Render cameras draw every marker, carried by its simulated drone.
+    for (cam, raw_cam) in cameras.iter_mut().zip(&raw.cameras) {
+        if let CameraSource::Local(l) = &mut cam.source {
+            if let SourceSpec::Render { markers: list, .. } = &mut l.source {
+                *list = markers
+                    .iter()
+                    .filter_map(|m| {
+                        Some(RenderMarker {
+                            truth: m.truth?,
+                            colour: m.colour,
+                            diameter_m: raw_cam.marker_diameter_m,
+                        })
+                    })
+                    .collect();
+            }
         }
     }
     let mut drones = Vec::new();
@@ -523,6 +829,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         rate_hz,
         sender_id: raw.server.sender_id,
         subscribers,
+        camera_listen,
         tracker,
         fusion,
         colours,
@@ -530,6 +837,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         markers,
         drones,
     })
+}
+
+fn unreachable_calibration(w: &str) -> Result<CameraSource, String> {
+    Err(format!("{w}: no calibration"))
+}
+
+/// Reads a camera file (`adis calibrate`), with the reason it cannot be used.
+pub fn load_calibration(path: &Path) -> Result<crate::vision::Camera, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read the camera file {}: {e}", path.display()))?;
+    crate::vision::Camera::from_toml(&text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// Reads and parses a lab file.

@@ -3,19 +3,32 @@
 //! the camera rate. Each drone gets the fixes of the markers it carries at its fix port; each
 //! subscriber gets every marker's fixes.
 //!
-//! Sources today: synthetic ceiling cameras over simulated drones (the ground truth of
+//! Sources: detection-level synthetic cameras over simulated drones (the ground truth of
 //! `adis sim`, see docs/protocol/sim.md), each projecting the markers through its pinhole with
-//! pixel noise and back to the floor, as [`super::eval_tracking`] does.
+//! pixel noise and back to the floor, as [`super::eval_tracking`] does; local cameras
+//! (`device`, `files`, `render`: frames captured and detected on a thread per camera,
+//! [`crate::vision::live`]); remote camera nodes (`adis camera`) sending `CameraDetections`.
+//!
+//! When a cycle runs: labs of synthetic cameras only run on a clock at `rate_hz`. With frame
+//! cameras (local or remote) a cycle runs as soon as every live frame camera (one that
+//! delivered a frame in the last second) has a frame not yet used, so a frame is streamed
+//! the moment its set is complete; a deadline of 1.5 periods after the last cycle covers
+//! cameras that fall silent. The latency figure (`latency_us`) is the time from the arrival
+//! of the newest frame of the cycle (a local frame: when its source returned it, before
+//! detection; a remote one: when its datagram arrived) to the last datagram sent for it.
 
 use super::config::{CameraSource, Lab};
 use super::fuse::{CameraView, Detection};
 use super::pipeline::{Fix, Pipeline};
 use super::tracker::DeclaredMarker;
 use crate::sim::rng::Rng;
+use crate::vision::live::{parse_truth, spawn_capture, CaptureEvent, FloorDetection};
 use anyhow::{Context, Result};
 use navdata::link::{self, MarkerFix, Message, PositionFix, MAX_MARKERS};
 use std::collections::HashMap;
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
@@ -40,7 +53,20 @@ pub struct ServerStats {
     /// Tracks dropped so far.
     pub deaths: u64,
     /// Frame to last datagram of the cycle, microseconds: p50, p99, max (of the whole run).
+    /// With frame cameras: from the arrival of the cycle's newest frame (detection included
+    /// for local cameras); synthetic cameras only: from the start of the cycle.
     pub latency_us: [u64; 3],
+    /// Age of the cycle's oldest frame when its last datagram left, microseconds: p50, p99,
+    /// max (cameras are not synchronized: up to a frame period more than `latency_us`).
+    pub oldest_frame_us: [u64; 3],
+    /// Frames received per camera, in lab order (synthetic cameras: 0).
+    pub frames: Vec<u64>,
+    /// Frames that failed per camera (capture or decode errors, wrong size).
+    pub camera_errors: Vec<u64>,
+    /// The last camera error, with the camera id.
+    pub last_camera_error: Option<String>,
+    /// Camera node datagrams refused (bad MAC, replays, unknown camera id, malformed).
+    pub remote_rejected: u64,
     /// Cycle rate over the run, Hz.
     pub rate_hz: f64,
 }
@@ -121,9 +147,9 @@ pub fn pipeline_for(lab: &Lab) -> Pipeline {
         .iter()
         .map(|c| CameraView {
             camera_id: c.id,
-            footprint: c.model.footprint(),
-            height_m: c.model.height_m,
-            floor_point_m: c.model.floor_point_m,
+            footprint: c.footprint.clone(),
+            height_m: c.height_m,
+            floor_point_m: c.floor_point_m,
         })
         .collect();
     let declared = lab
@@ -144,6 +170,13 @@ pub fn pipeline_for(lab: &Lab) -> Pipeline {
     )
 }
 
+/// A frame camera's newest unused frame.
+#[derive(Debug)]
+struct Slot {
+    arrived: Instant,
+    detections: Vec<Detection>,
+}
+
 /// Runs the server until `stop` turns true; `status` gets a line every `status_every`.
 pub async fn run(
     lab: Lab,
@@ -157,12 +190,72 @@ pub async fn run(
     let truth_sock = UdpSocket::bind("0.0.0.0:0")
         .await
         .context("cannot open the ground-truth socket")?;
-    let truth_addrs: Vec<SocketAddr> = {
+    let truth_addrs: Vec<SocketAddr> = if lab
+        .cameras
+        .iter()
+        .any(|c| matches!(c.source, CameraSource::Synthetic { .. }))
+    {
         let mut v: Vec<SocketAddr> = lab.markers.iter().filter_map(|m| m.truth).collect();
         v.sort();
         v.dedup();
         v
+    } else {
+        Vec::new()
     };
+    // Local cameras: a capture thread each.
+    let capture_stop = Arc::new(AtomicBool::new(false));
+    let _stop_captures = StopOnDrop(capture_stop.clone());
+    let (cap_tx, mut cap_rx) = tokio::sync::mpsc::unbounded_channel::<CaptureEvent>();
+    for (ci, cam) in lab.cameras.iter().enumerate() {
+        if let CameraSource::Local(live) = &cam.source {
+            let tx = cap_tx.clone();
+            let what = spawn_capture(
+                ci,
+                (**live).clone(),
+                false,
+                capture_stop.clone(),
+                move |ev| tx.send(ev).is_ok(),
+            )
+            .map_err(|e| {
+                let cause =
+                    std::error::Error::source(&e).map_or(String::new(), |s| format!(": {s}"));
+                anyhow::anyhow!("camera {}: cannot open its source: {e}{cause}", cam.id)
+            })?;
+            eprintln!("localize: camera {}: {what}", cam.id);
+        }
+    }
+    drop(cap_tx);
+    let mut captures_open = lab
+        .cameras
+        .iter()
+        .any(|c| matches!(c.source, CameraSource::Local(_)));
+    // Remote camera nodes.
+    let remote_ids: HashMap<u16, usize> = lab
+        .cameras
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| matches!(c.source, CameraSource::Remote { .. }))
+        .map(|(i, c)| (c.id, i))
+        .collect();
+    let remote_sock = match (remote_ids.is_empty(), lab.camera_listen) {
+        (false, Some(a)) => Some(
+            UdpSocket::bind(a)
+                .await
+                .with_context(|| format!("cannot listen for camera nodes on {a}"))?,
+        ),
+        _ => None,
+    };
+    let mut node_rx = link::Receiver::<32>::new(lab.key.clone());
+    let frame_cams: Vec<usize> = lab
+        .cameras
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| !matches!(c.source, CameraSource::Synthetic { .. }))
+        .map(|(i, _)| i)
+        .collect();
+    let mut slots: Vec<Option<Slot>> = lab.cameras.iter().map(|_| None).collect();
+    let mut last_frame: Vec<Option<Instant>> = vec![None; lab.cameras.len()];
+
     let mut truth: HashMap<SocketAddr, [f64; 3]> = HashMap::new();
     let mut pipeline = pipeline_for(&lab);
     let mut rng = Rng::new(0x10ca_11ce);
@@ -170,18 +263,26 @@ pub async fn run(
     let first = crate::wall_clock_first_seq();
     let mut sender = link::Sender::new(lab.sender_id, first);
     let period = Duration::from_secs_f64(1.0 / lab.rate_hz);
-    let mut tick = tokio::time::interval(period);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let clocked = frame_cams.is_empty();
+    let has_synthetic = lab
+        .cameras
+        .iter()
+        .any(|c| matches!(c.source, CameraSource::Synthetic { .. }));
     let start = Instant::now();
+    let mut deadline = tokio::time::Instant::now() + period;
     let mut last_status = Instant::now();
     let mut last_subscribe = None::<Instant>;
     let mut stats = ServerStats {
         detections: vec![0; lab.cameras.len()],
+        frames: vec![0; lab.cameras.len()],
+        camera_errors: vec![0; lab.cameras.len()],
         ..ServerStats::default()
     };
     let mut hist = Histogram::new();
+    let mut hist_oldest = Histogram::new();
     let mut buf = vec![0u8; link::MAX_DATAGRAM];
     let mut rx = [0u8; 2048];
+    let mut rx_node = [0u8; 2048];
     let mut last_cycle: Option<Instant> = None;
     loop {
         tokio::select! {
@@ -194,7 +295,86 @@ pub async fn run(
                 }
                 continue;
             }
-            _ = tick.tick() => {}
+            ev = cap_rx.recv(), if captures_open => match ev {
+                Some(CaptureEvent::Frame(f)) => {
+                    let dets = local_detections(f.camera, &f.detections);
+                    accept_frame(&mut slots, &mut last_frame, &mut stats, f.camera, f.captured, dets);
+                }
+                Some(CaptureEvent::Failed { camera, error }) => {
+                    if let Some(c) = stats.camera_errors.get_mut(camera) {
+                        *c += 1;
+                    }
+                    let id = lab.cameras.get(camera).map_or(0, |c| c.id);
+                    stats.last_camera_error = Some(format!("camera {id}: {error}"));
+                    continue;
+                }
+                Some(CaptureEvent::Ended { camera }) => {
+                    if let Some(t) = last_frame.get_mut(camera) {
+                        *t = None;
+                    }
+                    continue;
+                }
+                None => {
+                    captures_open = false;
+                    continue;
+                }
+            },
+            r = recv_opt(remote_sock.as_ref(), &mut rx_node) => {
+                let arrived = Instant::now();
+                let Ok((n, _from)) = r else { continue };
+                match node_rx.receive(rx_node.get(..n).unwrap_or(&[])) {
+                    Ok((_, Message::CameraDetections(d))) => {
+                        let Some(&ci) = remote_ids.get(&d.camera_id) else {
+                            stats.remote_rejected += 1;
+                            continue;
+                        };
+                        let Some(CameraSource::Remote { colours }) = lab.cameras.get(ci).map(|c| &c.source) else { continue };
+                        let dets = d
+                            .detections
+                            .iter()
+                            .filter_map(|x| {
+                                let colour = *colours.get(usize::from(x.colour))?;
+                                Some(Detection {
+                                    camera: ci,
+                                    position_m: [f64::from(x.position_floor_m[0]), f64::from(x.position_floor_m[1])],
+                                    colour,
+                                })
+                            })
+                            .collect();
+                        accept_frame(&mut slots, &mut last_frame, &mut stats, ci, arrived, dets);
+                    }
+                    _ => {
+                        stats.remote_rejected += 1;
+                        continue;
+                    }
+                }
+            }
+            _ = tokio::time::sleep_until(deadline) => {}
+        }
+        let now = Instant::now();
+        let due = tokio::time::Instant::now() >= deadline;
+        let any_fresh = slots.iter().any(Option::is_some);
+        if !clocked && due && !any_fresh && !has_synthetic {
+            // Frame cameras only and none delivered: nothing to do but wait (a cycle of
+            // misses would wear down the tracks of cameras slower than rate_hz).
+            deadline = tokio::time::Instant::now() + period.mul_f64(1.5);
+            continue;
+        }
+        if !clocked && !due {
+            // Run as soon as every live frame camera has a fresh frame.
+            let live = |i: &usize| {
+                last_frame
+                    .get(*i)
+                    .copied()
+                    .flatten()
+                    .is_some_and(|t| now.duration_since(t) < Duration::from_secs(1))
+            };
+            let fresh = |i: &usize| slots.get(*i).is_some_and(Option::is_some);
+            let complete =
+                frame_cams.iter().filter(|i| live(i)).all(fresh) && frame_cams.iter().any(fresh);
+            if !complete {
+                continue;
+            }
         }
         // (Re)subscribe to the simulated drones' truth every second: a simulator started
         // after the server, or restarted, is picked up.
@@ -211,22 +391,35 @@ pub async fn run(
             }
         }
         last_cycle = Some(frame);
+        deadline = if clocked {
+            let next = deadline + period;
+            if next < tokio::time::Instant::now() {
+                tokio::time::Instant::now() + period
+            } else {
+                next
+            }
+        } else {
+            tokio::time::Instant::now() + period.mul_f64(1.5)
+        };
         let t_us = frame.duration_since(start).as_micros() as u64;
         // The synthetic cameras' detections.
         let mut dets = Vec::new();
         for (ci, cam) in lab.cameras.iter().enumerate() {
-            let CameraSource::Synthetic { pixel_noise_px } = cam.source;
+            let CameraSource::Synthetic {
+                model,
+                pixel_noise_px,
+            } = &cam.source
+            else {
+                continue;
+            };
             for m in &lab.markers {
                 let Some(p) = m.truth.and_then(|a| truth.get(&a)) else {
                     continue;
                 };
-                let Some(px) = cam.model.project(*p) else {
+                let Some(px) = model.project(*p) else {
                     continue;
                 };
-                let [w, h] = [
-                    f64::from(cam.model.size_px[0]),
-                    f64::from(cam.model.size_px[1]),
-                ];
+                let [w, h] = [f64::from(model.size_px[0]), f64::from(model.size_px[1])];
                 if !(px[0] >= 2.0 && px[1] >= 2.0 && px[0] <= w - 2.0 && px[1] <= h - 2.0) {
                     continue;
                 }
@@ -236,12 +429,22 @@ pub async fn run(
                 ];
                 dets.push(Detection {
                     camera: ci,
-                    position_m: cam.model.to_floor(noisy),
+                    position_m: model.to_floor(noisy),
                     colour: m.colour,
                 });
                 if let Some(c) = stats.detections.get_mut(ci) {
                     *c += 1;
                 }
+            }
+        }
+        // The frame cameras' fresh frames.
+        let mut newest: Option<Instant> = None;
+        let mut oldest: Option<Instant> = None;
+        for slot in slots.iter_mut() {
+            if let Some(s) = slot.take() {
+                newest = Some(newest.map_or(s.arrived, |t| t.max(s.arrived)));
+                oldest = Some(oldest.map_or(s.arrived, |t| t.min(s.arrived)));
+                dets.extend(s.detections);
             }
         }
         let fixes = pipeline.step(t_us, &dets);
@@ -270,13 +473,19 @@ pub async fn run(
         for s in &lab.subscribers {
             send_chunks(&sock, &lab, &mut sender, &markers, *s, &mut buf, &mut stats).await;
         }
-        hist.add(frame.elapsed().as_micros() as u64);
+        hist.add(newest.unwrap_or(frame).elapsed().as_micros() as u64);
+        hist_oldest.add(oldest.unwrap_or(frame).elapsed().as_micros() as u64);
         stats.cycles += 1;
         stats.tracks = fixes.len();
         let (b, d) = pipeline.tracker().births_deaths();
         stats.births = b;
         stats.deaths = d;
         stats.latency_us = [hist.quantile(0.5), hist.quantile(0.99), hist.max];
+        stats.oldest_frame_us = [
+            hist_oldest.quantile(0.5),
+            hist_oldest.quantile(0.99),
+            hist_oldest.max,
+        ];
         stats.rate_hz = stats.cycles as f64 / start.elapsed().as_secs_f64().max(1e-9);
         if let Some(every) = status_every {
             if last_status.elapsed() >= every {
@@ -286,6 +495,63 @@ pub async fn run(
         }
     }
     Ok(stats)
+}
+
+/// Sets the flag when dropped (stops the capture threads however `run` ends).
+#[derive(Debug)]
+struct StopOnDrop(Arc<AtomicBool>);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+async fn recv_opt(
+    sock: Option<&UdpSocket>,
+    buf: &mut [u8],
+) -> std::io::Result<(usize, SocketAddr)> {
+    match sock {
+        Some(s) => s.recv_from(buf).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// A local camera's detections as the pipeline's (its colours are the lab's).
+fn local_detections(camera: usize, d: &[FloorDetection]) -> Vec<Detection> {
+    d.iter()
+        .map(|x| Detection {
+            camera,
+            position_m: x.position_floor_m,
+            colour: x.colour,
+        })
+        .collect()
+}
+
+fn accept_frame(
+    slots: &mut [Option<Slot>],
+    last_frame: &mut [Option<Instant>],
+    stats: &mut ServerStats,
+    camera: usize,
+    arrived: Instant,
+    detections: Vec<Detection>,
+) {
+    if let Some(c) = stats.frames.get_mut(camera) {
+        *c += 1;
+    }
+    if let Some(c) = stats.detections.get_mut(camera) {
+        *c += detections.len() as u64;
+    }
+    if let Some(t) = last_frame.get_mut(camera) {
+        *t = Some(arrived);
+    }
+    if let Some(s) = slots.get_mut(camera) {
+        // A newer frame replaces one not yet used (the cycle takes the newest).
+        *s = Some(Slot {
+            arrived,
+            detections,
+        });
+    }
 }
 
 async fn send_chunks(
@@ -315,27 +581,12 @@ async fn send_chunks(
     }
 }
 
-/// The position of a simulator truth datagram (docs/protocol/sim.md).
-fn parse_truth(bytes: &[u8]) -> Option<[f64; 3]> {
-    let v: serde_json::Value = serde_json::from_slice(bytes).ok()?;
-    let p = v.get("position_world_m")?.as_array()?;
-    let get = |i: usize| p.get(i).and_then(serde_json::Value::as_f64);
-    let out = [get(0)?, get(1)?, get(2)?];
-    out.iter().all(|x| x.is_finite()).then_some(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn truth_parse_and_histogram() {
-        assert_eq!(
-            parse_truth(br#"{"t_s":1,"position_world_m":[1.0,2.0,0.5]}"#),
-            Some([1.0, 2.0, 0.5])
-        );
-        assert_eq!(parse_truth(b"{}"), None);
-        assert_eq!(parse_truth(b"\xff"), None);
+    fn histogram_quantiles() {
         let mut h = Histogram::new();
         for us in 1..=100 {
             h.add(us);

@@ -7,7 +7,7 @@
 //! order and formula (k1, k2, p1, p2, k3), so coefficients are interchangeable with
 //! `cv2.calibrateCamera`'s.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Pinhole intrinsics, pixels.
@@ -277,6 +277,16 @@ pub struct Camera {
     pub report: Option<CalibrationReport>,
 }
 
+/// Where a calibrated camera hangs over the floor, recovered from its floor homography.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FloorPose {
+    /// Optical centre, world frame (floor x, y; z up), m. Its z is the camera height H of the
+    /// paper's eq. 8 and its (x, y) the floor point (x3, y3) under the camera.
+    pub position_world_m: Vector3<f64>,
+    /// World to camera rotation (camera: x right, y down in the image, z along the view).
+    pub world_to_camera: Rotation3<f64>,
+}
+
 /// The camera file format version this build reads and writes.
 pub const CAMERA_FILE_FORMAT: u32 = 1;
 
@@ -382,6 +392,67 @@ impl Camera {
         )
     }
 
+    /// The camera's pose from its floor homography. The homography of a pinhole camera is
+    /// `K [r1 r2 t]` up to scale (paper eq. 5 with W = 0), so `K^-1 H` gives the first two
+    /// columns of the rotation and the translation, scaled; the scale is fixed by making `r1`
+    /// and `r2` unit vectors, its sign by putting the camera above the floor, and the camera
+    /// centre is `-R^T t`. `None` for a degenerate homography. Exact for a noise-free
+    /// homography; with a calibrated one the rotation is re-orthonormalized.
+    pub fn floor_pose(&self) -> Option<FloorPose> {
+        let m = self.lens.intrinsics.matrix().try_inverse()? * self.floor_to_px;
+        let (m1, m2, m3) = (
+            m.column(0).into_owned(),
+            m.column(1).into_owned(),
+            m.column(2).into_owned(),
+        );
+        let norm = (m1.norm() + m2.norm()) / 2.0;
+        if !(norm.is_finite() && norm > 1e-12) {
+            return None;
+        }
+        let mut lambda = 1.0 / norm;
+        let r3 = (m1 * lambda).cross(&(m2 * lambda));
+        // The camera centre's height is -r3 . t, and flips sign with lambda (r3 does not).
+        if -r3.dot(&(m3 * lambda)) < 0.0 {
+            lambda = -lambda;
+        }
+        let (r1, r2, t) = (m1 * lambda, m2 * lambda, m3 * lambda);
+        let r3 = r1.cross(&r2);
+        let raw = Matrix3::from_columns(&[r1, r2, r3]);
+        let r = Rotation3::from_matrix_eps(&raw, 1e-12, 100, Rotation3::identity());
+        let c = -(r.inverse() * t);
+        let ok = c.iter().all(|v| v.is_finite()) && c.z > 0.0;
+        ok.then_some(FloorPose {
+            position_world_m: c,
+            world_to_camera: r,
+        })
+    }
+
+    /// What the camera sees of the floor: the image border (`per_side` points on each side,
+    /// corners included) mapped to the floor through the lens model and eq. 6. Border pixels
+    /// with no floor position (beyond the horizon, outside the lens model) are left out.
+    pub fn floor_border_m(&self, per_side: u32) -> Vec<[f64; 2]> {
+        let n = per_side.max(2);
+        let (w, h) = (
+            f64::from(self.lens.width_px) - 1.0,
+            f64::from(self.lens.height_px) - 1.0,
+        );
+        let mut out = Vec::new();
+        for k in 0..n {
+            let f = f64::from(k) / f64::from(n - 1);
+            for (u, v) in [
+                (f * w, 0.0),
+                (w, f * h),
+                ((1.0 - f) * w, h),
+                (0.0, (1.0 - f) * h),
+            ] {
+                if let Ok(p) = super::floor::pixel_to_floor(self, u, v) {
+                    out.push([p.x_m, p.y_m]);
+                }
+            }
+        }
+        out
+    }
+
     /// Floor point (height 0) to the distorted pixel where this camera sees it.
     pub fn floor_to_pixel(&self, x_m: f64, y_m: f64) -> Option<(f64, f64)> {
         let p = self.floor_to_px * Vector3::new(x_m, y_m, 1.0);
@@ -389,5 +460,39 @@ impl Camera {
             return None;
         }
         Some(self.lens.distort_px(p.x / p.z, p.y / p.z))
+    }
+}
+
+#[cfg(test)]
+mod pose_tests {
+    use super::*;
+    use crate::vision::synthetic::{webcam_lens, Rig};
+
+    #[test]
+    fn pose_from_the_homography_of_a_known_rig() {
+        for (pos, yaw_deg, tilt) in [
+            ([1.0, 2.0, 3.0], 0.0, 0.0),
+            ([-0.5, 4.0, 2.6], 37.0, 0.02),
+            ([3.0, -1.0, 4.2], -120.0, -0.03),
+        ] {
+            let rig = Rig::ceiling(webcam_lens(), pos, f64::to_radians(yaw_deg), tilt, 0.01);
+            // Any scale and sign of the stored homography gives the same pose.
+            for scale in [1.0, -0.003] {
+                let cam = Camera::new(rig.lens, rig.floor_homography() * scale, None).unwrap();
+                let pose = cam.floor_pose().unwrap();
+                let e = (pose.position_world_m - Vector3::from(pos)).norm();
+                assert!(e < 1e-9, "{pos:?}: {:?}", pose.position_world_m);
+                let de = (pose.world_to_camera.matrix() - rig.world_to_camera.matrix()).norm();
+                assert!(de < 1e-9, "{pos:?} rotation off by {de}");
+            }
+            let cam = Camera::new(rig.lens, rig.floor_homography(), None).unwrap();
+            let border = cam.floor_border_m(8);
+            assert_eq!(border.len(), 32);
+            // Each border point is where the rig's ray through that border pixel meets the floor.
+            let corner = rig.pixel_to_plane(0.0, 0.0, 0.0).unwrap();
+            assert!(border
+                .iter()
+                .any(|p| (p[0] - corner.0).hypot(p[1] - corner.1) < 1e-6));
+        }
     }
 }

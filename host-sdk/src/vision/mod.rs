@@ -18,12 +18,13 @@ pub mod detect;
 pub mod eval;
 pub mod floor;
 pub mod frame;
+pub mod live;
 pub mod plot;
 pub mod synthetic;
 #[cfg(feature = "v4l")]
 pub mod v4l;
 
-pub use camera::{Camera, CameraFileError, Distortion, Intrinsics, Lens};
+pub use camera::{Camera, CameraFileError, Distortion, FloorPose, Intrinsics, Lens};
 pub use detect::{Blob, CentroidMode, ColorModel, Detector, DetectorConfig, HsvRange, RgbBox};
 pub use floor::{pixel_to_floor, FloorError, FloorPoint};
 pub use frame::{Frame, FrameError, FrameSource, ImageFiles, SourceError};
