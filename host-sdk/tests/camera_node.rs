@@ -636,3 +636,75 @@ colour = "pink"
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn the_example_labs_check_and_overrides_replace_the_derived_pose() {
+    let labs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../labs");
+    let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .args(["localize", "--check", "--config"])
+        .arg(labs.join("sim-camnode-lab.toml"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // H and (x3, y3) derived from the adis sim-camera files.
+    assert!(
+        err.contains("camera 1 (render): H 3.00 m over (-1.20, -0.00) m"),
+        "{err}"
+    );
+    assert!(
+        err.contains("camera 2 (remote): H 3.10 m over (1.40, 0.10) m"),
+        "{err}"
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .args(["camera", "--check", "--config"])
+        .arg(labs.join("sim-camnode.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let d = dir("override");
+    let rig = Rig::ceiling(webcam_lens(), [1.0, 2.0, 2.8], 0.0, 0.0, 0.0);
+    camera_and_frames(&d, "cam.toml", rig, &[[1.0, 2.0]], 1);
+    let text = r#"[server]
+key_file = "lab.key"
+[[colour]]
+name = "pink"
+[[camera]]
+id = 1
+source = "files"
+camera = "cam.toml"
+files = "frames"
+[[camera]]
+id = 2
+source = "files"
+camera = "cam.toml"
+files = "frames"
+height_m = 2.5
+floor_point_m = [0.5, 0.25]
+[[marker]]
+id = 1
+colour = "pink"
+"#;
+    std::fs::write(d.join("lab.toml"), text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .args(["localize", "--check", "--config"])
+        .arg(d.join("lab.toml"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("camera 1 (files): H 2.80 m over (1.00, 2.00) m"),
+        "{err}"
+    );
+    assert!(
+        err.contains("camera 2 (files): H 2.50 m over (0.50, 0.25) m"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -475,3 +475,34 @@ fn documented_test_vector() {
     let k = LinkKey::from_hex(key_hex).unwrap();
     assert_eq!(format!("{k:?}"), format!("{:?}", key()));
 }
+
+/// The kind 5 example of docs/protocol/link.md is what `seal` puts in the payload.
+#[test]
+fn documented_camera_detections_example() {
+    let doc = include_str!("../../docs/protocol/link.md");
+    let mut detections = heapless::Vec::new();
+    detections
+        .push(FloorDetection {
+            colour: 1,
+            position_floor_m: [1.5, -2.25],
+            pixel_px: [320.0, 240.5],
+        })
+        .unwrap();
+    let msg = Message::CameraDetections(CameraDetections {
+        camera_id: 5,
+        frame_seq: 300,
+        timestamp_us: 1000,
+        capture_to_send_us: 700,
+        detections,
+    });
+    let d = sealed(&msg, 1, 2);
+    assert_eq!(d[5], Kind::CameraDetections.byte());
+    let hex: Vec<String> = d[HEADER_LEN..d.len() - MAC_LEN]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    let text = format!("`{}`", hex.join(" "));
+    let flat = doc.replace('\n', " ");
+    assert!(flat.contains(&text), "docs/protocol/link.md lacks {text}");
+    assert_eq!(open(&key(), &d).unwrap().1, msg);
+}
