@@ -920,7 +920,11 @@ mod tests {
             lab.cameras
                 .iter()
                 .filter(|c| {
-                    let m = &c.model;
+                    let host_sdk_model = match &c.source {
+                        crate::localize::config::CameraSource::Synthetic { model, .. } => model,
+                        _ => return false,
+                    };
+                    let m = host_sdk_model;
                     m.project([p[0], p[1], h]).is_some_and(|px| {
                         px[0] >= 0.0
                             && px[1] >= 0.0

@@ -2,11 +2,13 @@
 //!
 //! The host side of ADIS: today the navdata tools (`adis navdata decode|capture`), the
 //! simulator (`adis sim`), host control (`adis fly`, [`fly`]) and reliable commands
-//! (`adis command`, [`command`]), the localization server (`adis localize`, [`localize`]);
-//! the dashboard (`adis viz`, [`viz`]) and the simulated lab (`adis demo`, [`demo`]); discovery
-//! grows here (see the issues and docs/).
+//! (`adis command`, [`command`]), the localization server (`adis localize`, [`localize`]),
+//! the remote camera node (`adis camera`, [`camnode`]), the dashboard (`adis viz`, [`viz`]),
+//! the simulated lab (`adis demo`, [`demo`]), discovery ([`discover`]) and flight logs
+//! ([`flightlog`]).
 #![forbid(unsafe_code)]
 
+pub mod camnode;
 pub mod command;
 pub mod demo;
 pub mod discover;

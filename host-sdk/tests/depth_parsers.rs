@@ -86,8 +86,8 @@ proptest! {
         let src = if kinect { "kinect" } else { "synthetic-depth" };
         let depth = parse(&two_camera_lab("synthetic-depth", src, [0.0, 0.0], [x, y], yaw), &path);
         let mixed = parse(&two_camera_lab("synthetic", src, [0.0, 0.0], [x, y], yaw), &path).unwrap();
-        let (a, b) = (&mixed.cameras[0].model, &mixed.cameras[1].model);
-        let overlap = a.footprint().intersect(&b.footprint());
+        let (a, b) = (&mixed.cameras[0].footprint, &mixed.cameras[1].footprint);
+        let overlap = a.intersect(b);
         let overlaps = !overlap.is_empty() && overlap.area_m2() > 1e-6;
         match depth {
             Ok(_) => prop_assert!(!overlaps, "accepted overlapping depth cameras at {x} {y} {yaw}"),

@@ -697,15 +697,14 @@ pub fn localization_server(
     std::thread::JoinHandle<host_sdk::localize::server::ServerStats>,
     tokio::sync::watch::Sender<bool>,
 ) {
-    use host_sdk::localize::config::{
-        Camera, CameraSource, Colour, Drone, Lab as Localize, Marker,
-    };
+    use host_sdk::localize::config::{Camera, Colour, Drone, Lab as Localize, Marker};
     use host_sdk::localize::eval_tracking::DownCamera;
     let cfg = Localize {
         key: LinkKey::from_hex(KEY_HEX).unwrap(),
         rate_hz: 30.0,
         sender_id: 1,
         subscribers,
+        camera_listen: None,
         tracker: Default::default(),
         fusion: Default::default(),
         colours: vec![Colour {
@@ -713,19 +712,17 @@ pub fn localization_server(
             marker_height_m: 0.0,
             hue_deg: None,
         }],
-        cameras: vec![Camera {
-            id: 1,
-            source: CameraSource::Synthetic {
-                pixel_noise_px: 0.3,
-            },
-            model: DownCamera {
+        cameras: vec![Camera::synthetic(
+            1,
+            DownCamera {
                 floor_point_m: [f64::from(CAM_XY[0]), f64::from(CAM_XY[1])],
                 height_m: f64::from(CAM_H),
                 yaw_rad: 0.0,
                 focal_px: 500.0,
                 size_px: [640, 480],
             },
-        }],
+            0.3,
+        )],
         markers: vec![Marker {
             id: 3,
             colour: 0,

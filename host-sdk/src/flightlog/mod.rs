@@ -27,6 +27,8 @@ pub mod topic {
     pub const COMMANDS: &str = "/commands";
     /// The drones' answers to commands.
     pub const COMMAND_ACKS: &str = "/command_acks";
+    /// Remote camera nodes' detections.
+    pub const CAMERA_DETECTIONS: &str = "/camera_detections";
     /// Prefix of the telemetry topics.
     pub const TELEMETRY_PREFIX: &str = "/telemetry/drone-";
 
@@ -208,6 +210,11 @@ impl<W: Write + Seek> FlightLog<W> {
                 topic::COMMAND_ACKS.to_string(),
                 &schema::COMMAND_ACK,
                 serde_json::to_value(a),
+            ),
+            Message::CameraDetections(d) => (
+                topic::CAMERA_DETECTIONS.to_string(),
+                &schema::CAMERA_DETECTIONS,
+                serde_json::to_value(d),
             ),
         };
         let mut body = body.map_err(|source| LogError::Encode {

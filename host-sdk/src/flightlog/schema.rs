@@ -53,6 +53,13 @@ pub const COMMAND_ACK: Schema = Schema {
 "sender":{"type":"integer"},"seq":{"type":"integer"},"id":{"type":"integer"},"result":{"type":["string","object"]}}}"#,
 };
 
+/// `adis.CameraDetections` on /camera_detections.
+pub const CAMERA_DETECTIONS: Schema = Schema {
+    name: "adis.CameraDetections",
+    json_schema: r#"{"title":"adis.CameraDetections","description":"One frame's marker detections of a remote camera node (ADIS link kind 5; floor points in metres, pixels)","type":"object","properties":{
+"sender":{"type":"integer"},"seq":{"type":"integer"},"camera_id":{"type":"integer"},"detections":{"type":"array"}}}"#,
+};
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -60,6 +67,7 @@ mod tests {
         for s in [
             super::POSITION_FIX,
             super::TELEMETRY,
+            super::CAMERA_DETECTIONS,
             super::COMMAND,
             super::COMMAND_ACK,
         ] {
