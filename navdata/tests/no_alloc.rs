@@ -24,29 +24,38 @@ const FULL: &[u8] = include_bytes!("fixtures/navdata-full-fw2.bin");
 #[allow(unsafe_code)]
 mod counting {
     use std::alloc::{GlobalAlloc, Layout, System};
-    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::cell::Cell;
 
-    /// `System`, counting every allocation (alloc, alloc_zeroed, realloc).
+    /// `System`, counting every allocation (alloc, alloc_zeroed, realloc) of the thread that
+    /// asks: the test harness's own threads (output capture, timers) allocate at any moment,
+    /// and a process-wide count made this test fail now and then on a loaded machine.
     pub struct Counting;
 
-    pub static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+    thread_local! {
+        // `const`-initialised, no destructor: touching it never allocates.
+        static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+    }
 
-    // SAFETY: every call is forwarded unchanged to `System`; the counter is an atomic.
+    fn count() {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+    }
+
+    // SAFETY: every call is forwarded unchanged to `System`; the counter is thread-local.
     unsafe impl GlobalAlloc for Counting {
         unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+            count();
             // SAFETY: the caller upholds `GlobalAlloc::alloc`'s contract, passed on as is.
             unsafe { System.alloc(layout) }
         }
 
         unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+            count();
             // SAFETY: as `alloc`.
             unsafe { System.alloc_zeroed(layout) }
         }
 
         unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+            count();
             // SAFETY: `ptr` and `layout` come from this allocator, i.e. from `System`.
             unsafe { System.realloc(ptr, layout, new_size) }
         }
@@ -60,8 +69,9 @@ mod counting {
     #[global_allocator]
     static GLOBAL: Counting = Counting;
 
+    /// Allocations made by this thread so far.
     pub fn allocations() -> usize {
-        ALLOCATIONS.load(Ordering::SeqCst)
+        ALLOCATIONS.try_with(Cell::get).unwrap_or(0)
     }
 }
 
