@@ -27,7 +27,7 @@ use crate::localize::config::{load_calibration, ConfigError};
 use crate::vision::live::{
     spawn_capture, CaptureEvent, FrameProcessor, LiveCamera, MarkerColour, RenderMarker, SourceSpec,
 };
-use crate::vision::{Frame, ImageFiles};
+use crate::vision::Frame;
 use navdata::link::{self, CameraDetections, FloorDetection, LinkKey, Message, MAX_DETECTIONS};
 use serde::Deserialize;
 use std::io::{BufRead, BufReader, Write};
@@ -240,25 +240,8 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
                 )
             })?;
             let p = dir.join(f);
-            let paths = if p.is_dir() {
-                ImageFiles::sequence(&p)
-                    .map_err(|e| invalid(format!("[camera] files: {e}")))?
-                    .paths()
-                    .to_vec()
-            } else if p.is_file() {
-                vec![p.clone()]
-            } else {
-                return Err(invalid(format!(
-                    "[camera] files: {} does not exist",
-                    p.display()
-                )));
-            };
-            if paths.is_empty() {
-                return Err(invalid(format!(
-                    "[camera] files: no .png or .jpg images in {}",
-                    p.display()
-                )));
-            }
+            let paths = crate::vision::frame::image_paths(&p)
+                .map_err(|m| invalid(format!("[camera] {m}")))?;
             SourceSpec::Files {
                 paths,
                 looped: c.looped,

@@ -40,7 +40,6 @@ use super::fuse::FusionParams;
 use super::geometry::Polygon;
 use super::tracker::TrackerParams;
 use crate::vision::live::{LiveCamera, MarkerColour, RenderMarker, SourceSpec};
-use crate::vision::ImageFiles;
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -687,25 +686,8 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
                                 invalid(format!("{w}: source \"files\" needs files = \"DIR\" (an image sequence)"))
                             })?;
                             let p = dir.join(f);
-                            let paths = if p.is_dir() {
-                                ImageFiles::sequence(&p)
-                                    .map_err(|e| invalid(format!("{w}: files: {e}")))?
-                                    .paths()
-                                    .to_vec()
-                            } else if p.is_file() {
-                                vec![p.clone()]
-                            } else {
-                                return Err(invalid(format!(
-                                    "{w}: files: {} does not exist",
-                                    p.display()
-                                )));
-                            };
-                            if paths.is_empty() {
-                                return Err(invalid(format!(
-                                    "{w}: files: no .png or .jpg images in {}",
-                                    p.display()
-                                )));
-                            }
+                            let paths = crate::vision::frame::image_paths(&p)
+                                .map_err(|m| invalid(format!("{w}: {m}")))?;
                             SourceSpec::Files {
                                 paths,
                                 looped: c.looped,

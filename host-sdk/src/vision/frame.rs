@@ -302,3 +302,22 @@ impl FrameSource for ImageFiles {
         }
     }
 }
+
+/// The images a `files` source plays: the PNG/JPEG sequence of a folder, or one file. The error
+/// says what is wrong in the words of the lab and camera files (`files: ...`).
+pub fn image_paths(p: &Path) -> Result<Vec<PathBuf>, String> {
+    let paths = if p.is_dir() {
+        ImageFiles::sequence(p)
+            .map_err(|e| format!("files: {e}"))?
+            .paths()
+            .to_vec()
+    } else if p.is_file() {
+        vec![p.to_path_buf()]
+    } else {
+        return Err(format!("files: {} does not exist", p.display()));
+    };
+    if paths.is_empty() {
+        return Err(format!("files: no .png or .jpg images in {}", p.display()));
+    }
+    Ok(paths)
+}
