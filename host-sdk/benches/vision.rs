@@ -70,6 +70,13 @@ fn main() {
                 },
             ),
             (
+                "hsv_contour",
+                DetectorConfig {
+                    centroid: CentroidMode::Contour,
+                    ..base
+                },
+            ),
+            (
                 "rgb_coverage",
                 DetectorConfig {
                     color: ColorModel::Rgb(RgbBox::pink()),

@@ -38,9 +38,20 @@ pub struct DetectArgs {
     /// Least circularity (1 = a perfect disc).
     #[arg(long, default_value_t = 0.6)]
     min_circularity: f64,
-    /// Centroid of the thresholded pixels only (as OpenCV's moments) instead of coverage-weighted.
-    #[arg(long)]
-    binary_centroid: bool,
+    /// Centroid estimator: `coverage` (edge pixels weighted by how much of them the marker
+    /// covers; the most accurate), `binary` (mean of the thresholded pixels, as OpenCV's
+    /// connected-component statistics) or `contour` (moments of the outer border polygon, as
+    /// OpenCV's findContours + moments).
+    #[arg(long, value_enum, default_value_t = CentroidArg::Coverage)]
+    centroid: CentroidArg,
+}
+
+/// `--centroid` values.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum CentroidArg {
+    Coverage,
+    Binary,
+    Contour,
 }
 
 impl DetectArgs {
@@ -59,10 +70,10 @@ impl DetectArgs {
         let base = DetectorConfig {
             min_area_px: self.min_area_px.max(1),
             min_circularity: self.min_circularity,
-            centroid: if self.binary_centroid {
-                CentroidMode::Binary
-            } else {
-                CentroidMode::Coverage
+            centroid: match self.centroid {
+                CentroidArg::Coverage => CentroidMode::Coverage,
+                CentroidArg::Binary => CentroidMode::Binary,
+                CentroidArg::Contour => CentroidMode::Contour,
             },
             ..DetectorConfig::default()
         };

@@ -117,6 +117,42 @@ fn locate_prints_floor_positions_of_markers_in_png_files() {
         text.contains("3 marker(s)") && text.contains("floor ("),
         "{text}"
     );
+    // The other centroid estimators find the same markers, within a few mm of the default's.
+    for mode in ["binary", "contour"] {
+        let out = adis(&[
+            "locate",
+            "--camera",
+            s(&cam_path),
+            s(&files[1]),
+            "--json",
+            "--centroid",
+            mode,
+        ]);
+        assert!(out.status.success(), "{mode}: {}", stderr(&out));
+        let other = common::json_lines(out.stdout);
+        assert_eq!(other.len(), 3, "{mode}: {other:?}");
+        for o in &other {
+            let best = recs
+                .iter()
+                .filter(|r| r["image"] == s(&files[1]))
+                .map(|r| {
+                    (r["x_m"].as_f64().unwrap() - o["x_m"].as_f64().unwrap())
+                        .hypot(r["y_m"].as_f64().unwrap() - o["y_m"].as_f64().unwrap())
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(best < 0.005, "{mode}: {best} m from the coverage centroid");
+        }
+    }
+    let out = adis(&[
+        "locate",
+        "--camera",
+        s(&cam_path),
+        s(&files[1]),
+        "--centroid",
+        "median",
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("contour"), "{}", stderr(&out));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

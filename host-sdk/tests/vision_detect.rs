@@ -160,3 +160,77 @@ fn hsv_is_a_proper_hue_circle() {
         assert_eq!(rgb_to_hsv_cv(rgb[0], rgb[1], rgb[2]).0, h, "{rgb:?}");
     }
 }
+
+#[test]
+fn contour_centroids_on_discs_and_rectangles() {
+    let hsv = DetectorConfig::default().color;
+    let (e, truths, found) = errors(CentroidMode::Contour, hsv, true, 0.05);
+    assert_eq!(truths, found);
+    let max = e.iter().copied().fold(0.0, f64::max);
+    eprintln!("contour: rms {:.4} px, max {:.4} px", rms(&e), max);
+    assert!(
+        rms(&e) < 0.15 && max < 0.4,
+        "contour rms {} max {}",
+        rms(&e),
+        max
+    );
+    // A filled rectangle's border polygon is symmetric about the same centre as its pixels.
+    let mut f = Frame::filled(40, 30, [90, 90, 90]).unwrap();
+    for y in 7..19u32 {
+        for x in 5..22u32 {
+            let i = 3 * (y * 40 + x) as usize;
+            f.rgb_mut()[i..i + 3].copy_from_slice(&[255, 0, 255]);
+        }
+    }
+    let mut d = Detector::new(DetectorConfig {
+        centroid: CentroidMode::Contour,
+        min_circularity: 0.0,
+        ..DetectorConfig::default()
+    });
+    let b = d.detect(&f).to_vec();
+    assert_eq!(b.len(), 1);
+    assert!(
+        (b[0].u_px - 13.0).abs() < 1e-12 && (b[0].v_px - 12.5).abs() < 1e-12,
+        "{b:?}"
+    );
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+    /// Any mask, in every centroid mode: no panic, and every centroid finite and inside its
+    /// blob's bounding box (a polygon's centroid lies in the hull of its vertices).
+    #[test]
+    fn every_mode_gives_finite_centroids_inside_the_bbox(
+        w in 1u32..24, h in 1u32..24, bits in proptest::collection::vec(proptest::bool::weighted(0.55), 576)
+    ) {
+        let mut rgb = Vec::with_capacity((w * h * 3) as usize);
+        for &bit in bits.iter().take((w * h) as usize) {
+            rgb.extend_from_slice(if bit { &[255, 0, 255] } else { &[90, 90, 90] });
+        }
+        let f = Frame::from_rgb(w, h, rgb).unwrap();
+        for mode in [CentroidMode::Binary, CentroidMode::Coverage, CentroidMode::Contour] {
+            let mut d = Detector::new(DetectorConfig {
+                centroid: mode,
+                min_area_px: 1,
+                min_circularity: 0.0,
+                ..DetectorConfig::default()
+            });
+            for b in d.detect(&f) {
+                let [x0, y0, x1, y1] = b.bbox_px;
+                proptest::prop_assert!(b.u_px.is_finite() && b.v_px.is_finite(), "{mode:?} {b:?}");
+                proptest::prop_assert!(
+                    b.u_px >= f64::from(x0) - 1.0 - 1e-9 && b.u_px <= f64::from(x1) + 1.0 + 1e-9
+                        && b.v_px >= f64::from(y0) - 1.0 - 1e-9 && b.v_px <= f64::from(y1) + 1.0 + 1e-9,
+                    "{mode:?} {b:?}"
+                );
+                if mode == CentroidMode::Contour {
+                    proptest::prop_assert!(
+                        b.u_px >= f64::from(x0) - 1e-9 && b.u_px <= f64::from(x1) + 1e-9
+                            && b.v_px >= f64::from(y0) - 1e-9 && b.v_px <= f64::from(y1) + 1e-9,
+                        "{b:?}"
+                    );
+                }
+            }
+        }
+    }
+}

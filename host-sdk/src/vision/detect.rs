@@ -180,6 +180,12 @@ pub enum CentroidMode {
     /// how much of it the marker covers, estimated from its chroma between the background's and
     /// the marker interior's. Removes the threshold's quantization of the edge.
     Coverage,
+    /// Centroid of the polygon through the centres of the component's outer boundary pixels,
+    /// traced as OpenCV's `findContours` (Suzuki-Abe border following, 8-connected,
+    /// `RETR_EXTERNAL`, `CHAIN_APPROX_NONE`) and integrated as its `moments` of a contour
+    /// (Green's theorem): the centroid the classic OpenCV pipeline reports. A 1-pixel-wide
+    /// component has a polygon of zero area and falls back to [`CentroidMode::Binary`].
+    Contour,
 }
 
 /// Detector settings.
@@ -361,11 +367,14 @@ impl Detector {
         let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) =
             (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
         let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0usize, 0usize);
+        // The component's first pixel in raster order: the start of its outer border.
+        let mut first = usize::MAX;
         let keep_pixels = self.config.centroid == CentroidMode::Coverage;
         while let Some(p) = self.stack.pop() {
             let p = p as usize;
             let (x, y) = (p % w, p / w);
             n += 1;
+            first = first.min(p);
             let (xu, yu) = (x as u64, y as u64);
             sx += xu;
             sy += yu;
@@ -415,6 +424,7 @@ impl Detector {
         let (u, v) = match c.centroid {
             CentroidMode::Binary => (mx, my),
             CentroidMode::Coverage => self.coverage_centroid(rgb, w, h, bbox).unwrap_or((mx, my)),
+            CentroidMode::Contour => self.contour_centroid(rgb, w, h, first).unwrap_or((mx, my)),
         };
         self.blobs.push(Blob {
             u_px: u,
@@ -423,6 +433,94 @@ impl Detector {
             circularity,
             bbox_px: [x0 as u32, y0 as u32, x1 as u32, y1 as u32],
         });
+    }
+
+    /// Whether pixel (x, y) passes the colour test; outside the image is background (as
+    /// OpenCV's findContours, which pads the mask with a zero border).
+    #[inline]
+    fn is_in_at(&mut self, rgb: &[u8], w: usize, h: usize, x: i64, y: i64) -> bool {
+        if x < 0 || y < 0 || x >= w as i64 || y >= h as i64 {
+            return false;
+        }
+        let i = 3 * (y as usize * w + x as usize);
+        self.is_in(rgb[i], rgb[i + 1], rgb[i + 2])
+    }
+
+    /// Centroid of the outer border polygon of the component whose first pixel in raster
+    /// order is `start` (see [`CentroidMode::Contour`]). The border is followed exactly as
+    /// OpenCV's `icvFetchContour` does: directions 0..8 are E, NE, N, NW, W, SW, S, SE (image
+    /// rows grow downwards); the first neighbour is searched clockwise from W, every next one
+    /// counter-clockwise from the direction after the one back to the previous point; the
+    /// border is closed when it returns to the start heading for the first neighbour again.
+    fn contour_centroid(
+        &mut self,
+        rgb: &[u8],
+        w: usize,
+        h: usize,
+        start: usize,
+    ) -> Option<(f64, f64)> {
+        const DIRS: [(i64, i64); 8] = [
+            (1, 0),
+            (1, -1),
+            (0, -1),
+            (-1, -1),
+            (-1, 0),
+            (-1, 1),
+            (0, 1),
+            (1, 1),
+        ];
+        if start == usize::MAX {
+            return None;
+        }
+        let p0 = ((start % w) as i64, (start / w) as i64);
+        let step = |p: (i64, i64), s: usize| (p.0 + DIRS[s & 7].0, p.1 + DIRS[s & 7].1);
+        // First neighbour, clockwise from W (exclusive) back to W.
+        let mut s = 4usize;
+        let p1 = loop {
+            s = (s + 7) & 7;
+            let q = step(p0, s);
+            if self.is_in_at(rgb, w, h, q.0, q.1) {
+                break Some(q);
+            }
+            if s == 4 {
+                break None;
+            }
+        }?;
+        // Green's theorem over the closed polygon p0, p3..., accumulated edge by edge.
+        let (mut a00, mut a10, mut a01) = (0.0f64, 0.0f64, 0.0f64);
+        let mut edge = |a: (i64, i64), b: (i64, i64)| {
+            let (xa, ya, xb, yb) = (a.0 as f64, a.1 as f64, b.0 as f64, b.1 as f64);
+            let d = xa * yb - xb * ya;
+            a00 += d;
+            a10 += d * (xa + xb);
+            a01 += d * (ya + yb);
+        };
+        let mut p3 = p0;
+        // A border visits each pixel at most 4 times (once per side): a bound against a
+        // tracing bug turning into an endless loop.
+        let mut budget = 4 * (w * h) + 8;
+        loop {
+            let mut found = None;
+            for k in 1..=8 {
+                let q = step(p3, s + k);
+                if self.is_in_at(rgb, w, h, q.0, q.1) {
+                    found = Some(((s + k) & 7, q));
+                    break;
+                }
+            }
+            let (s4, p4) = found?;
+            edge(p3, p4);
+            if p4 == p0 && p3 == p1 {
+                break;
+            }
+            budget = budget.checked_sub(1)?;
+            p3 = p4;
+            s = (s4 + 4) & 7;
+        }
+        if a00.abs() <= f64::from(f32::EPSILON) {
+            return None;
+        }
+        Some((a10 / (3.0 * a00), a01 / (3.0 * a00)))
     }
 
     /// Coverage-weighted centroid over the component (`self.pixels`) and its 8-neighbour ring.
