@@ -14,42 +14,15 @@ use std::time::{Duration, Instant};
 /// A flight log on a file.
 pub type FileLog = FlightLog<BufWriter<File>>;
 
-/// Where a run's log goes: `explicit`, else `logs/PROGRAM-DATE-TIME.mcap`; none with `off`.
-pub fn log_path(program: &str, explicit: Option<&Path>, off: bool) -> Option<PathBuf> {
-    if off {
-        return None;
-    }
-    Some(explicit.map_or_else(
-        || {
-            flightlog::default_path(
-                program,
-                std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0, |d| d.as_secs()),
-            )
-        },
-        Path::to_path_buf,
-    ))
-}
+pub use host_sdk::flightlog::recorder::log_path;
 
 /// Creates the log file (and its directory) with the run's command line as metadata.
 pub fn open_log(path: &Path, program: &str) -> Result<FileLog> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create the log directory {}", dir.display()))?;
-    }
-    let f = File::create(path)
-        .with_context(|| format!("cannot create the flight log {}", path.display()))?;
-    let args: Vec<String> = std::env::args().collect();
-    FlightLog::new(
-        BufWriter::new(f),
-        &[
-            ("program", program.to_string()),
-            ("command_line", args.join(" ")),
-            ("adis_version", env!("CARGO_PKG_VERSION").to_string()),
-        ],
-    )
-    .with_context(|| format!("cannot start the flight log {}", path.display()))
+    Ok(host_sdk::flightlog::recorder::open_file(
+        path,
+        program,
+        &[],
+    )?)
 }
 
 /// Finishes a log and says where it is.

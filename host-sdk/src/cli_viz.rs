@@ -29,6 +29,26 @@ pub struct VizArgs {
     /// This dashboard's link sender id (0x8000 and up are host tools).
     #[arg(long, default_value_t = viz::DEFAULT_SENDER_ID)]
     sender_id: u16,
+    #[command(flatten)]
+    log: LogArgs,
+}
+
+/// The flight log options of `adis viz` and `adis demo`.
+#[derive(clap::Args, Debug)]
+pub struct LogArgs {
+    /// The flight log: fixes and telemetry received, commands sent and answered (MCAP;
+    /// default logs/PROGRAM-DATE-TIME.mcap).
+    #[arg(long, conflicts_with = "no_log")]
+    log: Option<PathBuf>,
+    /// Record no flight log.
+    #[arg(long)]
+    no_log: bool,
+}
+
+impl LogArgs {
+    fn path(&self, program: &str) -> Option<PathBuf> {
+        host_sdk::flightlog::recorder::log_path(program, self.log.as_deref(), self.no_log)
+    }
 }
 
 fn parse_commands(s: &str) -> Result<(u16, SocketAddr), String> {
@@ -77,6 +97,21 @@ pub fn viz_cmd(a: &VizArgs) -> Result<ExitCode> {
         );
     }
     let title = format!("ADIS dashboard: {}", a.lab.display());
+    let log_path = a.log.path("viz");
+    let recorder = match &log_path {
+        Some(p) => Some(host_sdk::flightlog::recorder::record_to_file(
+            p,
+            "viz",
+            &[(
+                "lab_toml",
+                std::fs::read_to_string(&a.lab).unwrap_or_default(),
+            )],
+        )?),
+        None => None,
+    };
+    let tap = recorder
+        .as_ref()
+        .map_or_else(host_sdk::flightlog::Tap::none, |r| r.tap());
     let cfg = viz::VizConfig {
         http: a.http,
         fixes_listen,
@@ -85,23 +120,34 @@ pub fn viz_cmd(a: &VizArgs) -> Result<ExitCode> {
         sender_id: a.sender_id,
         layout: viz::layout_of(&lab, &commands, &title),
         policy: navdata::reliable::RetryPolicy::default(),
+        tap,
     };
-    runtime()?.block_on(async move {
+    let result = runtime()?.block_on(async {
         let v = viz::bind(cfg).await?;
         println!("dashboard: {}", v.url()?);
         println!(
-            "fixes on {fixes_listen}, telemetry on {}; Ctrl-C stops",
-            a.telemetry_listen
+            "fixes on {fixes_listen}, telemetry on {}; Ctrl-C stops{}",
+            a.telemetry_listen,
+            log_path
+                .as_ref()
+                .map_or(String::new(), |p| format!("; recording to {}", p.display()))
         );
         let (tx, rx) = tokio::sync::watch::channel(false);
         tokio::spawn(async move {
-            if tokio::signal::ctrl_c().await.is_ok() {
-                let _ = tx.send(true);
-            }
+            crate::cli_flightlog::shutdown_signal().await;
+            let _ = tx.send(true);
         });
-        v.run(rx).await?;
-        Ok(ExitCode::SUCCESS)
-    })
+        v.run(rx).await
+    });
+    // The log is finished also when the dashboard failed: what it recorded stays readable.
+    if let (Some(r), Some(p)) = (recorder, &log_path) {
+        let (_, done) = r
+            .finish()
+            .with_context(|| format!("cannot finish the flight log {}", p.display()))?;
+        eprintln!("{}", host_sdk::flightlog::recorder::describe(p, &done));
+    }
+    result?;
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Options of `adis demo`.
@@ -132,6 +178,8 @@ pub struct DemoArgs {
     /// Seconds between status lines when not on a terminal.
     #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
     status_every: f64,
+    #[command(flatten)]
+    log: LogArgs,
 }
 
 /// `adis demo`.
@@ -163,6 +211,7 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         headless: a.headless,
         workdir: workdir.clone(),
         status_every_s: a.status_every,
+        log: a.log.path("demo"),
     };
     let headless = a.headless || !std::io::IsTerminal::is_terminal(&std::io::stdout());
     if !headless && a.duration.is_none() {

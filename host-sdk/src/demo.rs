@@ -109,6 +109,9 @@ pub struct DemoOptions {
     /// Seconds between status lines when stdout is not a terminal (on a terminal the line is
     /// redrawn every second).
     pub status_every_s: f64,
+    /// The flight log (None: no log): every fix and telemetry message the dashboard got,
+    /// every command sent and answered, and the simulator's ground truth at 50 Hz.
+    pub log: Option<PathBuf>,
 }
 
 /// The loopback addresses of a demo.
@@ -223,6 +226,10 @@ struct DroneFigures {
     samples: Vec<[f64; 3]>,
     last_err_m: Option<f64>,
     max_altitude_m: f64,
+    /// Failsafes reported while the goal was being judged, in order, each once.
+    failsafes_in_window: Vec<link::Failsafe>,
+    /// The phase it went to when it stopped flying while the goal was being judged.
+    left_flight: Option<FlightPhase>,
 }
 
 #[derive(Debug, Default)]
@@ -269,6 +276,8 @@ pub struct DemoReport {
     pub server: ServerStats,
     /// Seconds run.
     pub duration_s: f64,
+    /// Where the flight log is and what it holds (None: no log).
+    pub log: Option<String>,
 }
 
 impl DemoReport {
@@ -307,6 +316,10 @@ impl DemoReport {
             "localization: {:.1} Hz cycles, {} late, frame to datagram latency p50 {} us, p99 {} us, max {} us; {} fixes sent in {} datagrams\n",
             l.rate_hz, l.late_cycles, l.latency_us[0], l.latency_us[1], l.latency_us[2], l.fixes, l.datagrams
         ));
+        if let Some(l) = &self.log {
+            s.push_str(l);
+            s.push('\n');
+        }
         s.push_str(if self.passed() {
             "result: PASS (every drone met its flight goal)\n"
         } else if self.drones.iter().all(|d| d.passed.is_none()) {
@@ -392,6 +405,38 @@ fn evaluate(d: &DemoDrone, f: &DroneFigures) -> DroneResult {
             )
         }
     };
+    // A drone that landed on a failsafe, or stopped flying before the end, missed its goal
+    // however well it flew until then; a transient failsafe (a stale fix held in hover) is
+    // reported but not a failure.
+    let fatal = |f: &link::Failsafe| {
+        matches!(
+            f,
+            link::Failsafe::FixLostLanding
+                | link::Failsafe::NavdataLostLanding
+                | link::Failsafe::BatteryLowLanding
+                | link::Failsafe::ControllerFault
+        )
+    };
+    let mut passed = passed;
+    let mut text = text;
+    if !f.failsafes_in_window.is_empty() {
+        text.push_str(&format!(
+            "; failsafes during the flight: {}",
+            f.failsafes_in_window
+                .iter()
+                .map(|x| format!("{x:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+        passed &= !f.failsafes_in_window.iter().any(fatal);
+    }
+    if let Some(p) = f.left_flight {
+        text.push_str(&format!(
+            "; it stopped flying before the end ({})",
+            phase_name(Some(p))
+        ));
+        passed = false;
+    }
     DroneResult {
         id: d.id,
         controller: d.controller.to_string(),
@@ -430,7 +475,6 @@ fn phase_name(p: Option<FlightPhase>) -> &'static str {
 pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<DemoReport> {
     let net = Net(opts.net);
     let drones = demo_drones();
-    let out_is_tty = !opts.headless && std::io::IsTerminal::is_terminal(&std::io::stdout());
     if let Some(d) = opts.duration_s {
         if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
             bail!("--duration must be a number of seconds in (0, 86400], got {d}");
@@ -452,6 +496,49 @@ pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<D
             .with_context(|| format!("cannot write {}", p.display()))?;
         fw_cfgs.push(runtime::config::load(&p)?);
     }
+    let recorder = match &opts.log {
+        Some(p) => {
+            let mut meta = vec![("lab_toml", lab_toml(net, &drones))];
+            for (k, d) in drones.iter().enumerate() {
+                meta.push(("drone_toml", fw_toml(net, k as u8, d)));
+            }
+            Some(crate::flightlog::recorder::record_to_file(
+                p, "demo", &meta,
+            )?)
+        }
+        None => None,
+    };
+    let tap = recorder
+        .as_ref()
+        .map_or_else(crate::flightlog::Tap::none, |r| r.tap());
+    let result = run_lab(&opts, net, &drones, lab, fw_cfgs, &mut stop, &tap).await;
+    let recorded = match (recorder, &opts.log) {
+        (Some(r), Some(p)) => {
+            let (_, rec) = r
+                .finish()
+                .with_context(|| format!("cannot finish the flight log {}", p.display()))?;
+            Some(crate::flightlog::recorder::describe(p, &rec))
+        }
+        _ => None,
+    };
+    let mut report = result?;
+    report.log = recorded;
+    Ok(report)
+}
+
+async fn run_lab(
+    opts: &DemoOptions,
+    net: Net,
+    drones: &[DemoDrone],
+    lab: labcfg::Lab,
+    fw_cfgs: Vec<runtime::Config>,
+    stop: &mut watch::Receiver<bool>,
+    tap: &crate::flightlog::Tap,
+) -> Result<DemoReport> {
+    let wd = &opts.workdir;
+    let lab_path = wd.join("lab.toml");
+    let out_is_tty = !opts.headless && std::io::IsTerminal::is_terminal(&std::io::stdout());
+    let drones = drones.to_vec();
     let (stop_tx, stop_rx) = watch::channel(false);
 
     // The dashboard first: its port is the one most likely taken.
@@ -469,6 +556,7 @@ pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<D
         sender_id: viz::DEFAULT_SENDER_ID,
         layout,
         policy: navdata::reliable::RetryPolicy::default(),
+        tap: tap.clone(),
     };
     let dash = viz::bind(vcfg).await.context(
         "the dashboard cannot start (another demo running? choose --http ADDR and --net N)",
@@ -592,16 +680,17 @@ pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<D
         truths.clone(),
         drones.clone(),
         monitor.clone(),
+        tap.clone(),
     ));
 
     let started = Instant::now();
     let result = fly(
-        &opts,
+        opts,
         &drones,
         &commander,
         &monitor,
         &server_stats,
-        &mut stop,
+        stop,
         started,
         out_is_tty,
     )
@@ -657,6 +746,7 @@ pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<D
         drones: results,
         server: final_stats,
         duration_s: run_s,
+        log: None,
     })
 }
 
@@ -777,6 +867,7 @@ async fn sample_truth(
     truths: Vec<watch::Receiver<Truth>>,
     drones: Vec<DemoDrone>,
     monitor: Arc<Mutex<Monitor>>,
+    tap: crate::flightlog::Tap,
 ) {
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / MONITOR_HZ));
     loop {
@@ -785,7 +876,21 @@ async fn sample_truth(
         let mut m = lock(&monitor);
         let open = m.window_open;
         for (t, d) in truths.iter().zip(&drones) {
-            let p = t.borrow().position_world_m;
+            let truth = t.borrow().clone();
+            let p = truth.position_world_m;
+            if tap.is_recording() {
+                tap.value(
+                    &crate::flightlog::topic::truth(d.id),
+                    &crate::flightlog::schema::GROUND_TRUTH,
+                    serde_json::json!({
+                        "drone_id": d.id,
+                        "sim_time_s": truth.t_s,
+                        "position_world_m": truth.position_world_m,
+                        "velocity_world_m_s": truth.velocity_world_m_s,
+                        "yaw_rad": truth.yaw_rad,
+                    }),
+                );
+            }
             let f = m.drones.entry(d.id).or_default();
             f.max_altitude_m = f.max_altitude_m.max(p[2]);
             // The goal's error now, for the status line.
@@ -856,7 +961,16 @@ async fn monitor_link(
                 let Ok((_, Message::Telemetry(t))) = rx_tel.receive(b2.get(..n).unwrap_or(&[])) else { continue };
                 let truth = truth_of(t.drone_id);
                 let mut m = lock(&monitor);
+                let judging = m.window_open;
                 let fig = m.drones.entry(t.drone_id).or_default();
+                if judging {
+                    if t.failsafe != link::Failsafe::None && fig.failsafes_in_window.last() != Some(&t.failsafe) {
+                        fig.failsafes_in_window.push(t.failsafe);
+                    }
+                    if t.phase != FlightPhase::Flying && fig.flying_since.is_some() && fig.left_flight.is_none() {
+                        fig.left_flight = Some(t.phase);
+                    }
+                }
                 if t.phase == FlightPhase::Flying && fig.flying_since.is_none() {
                     fig.flying_since = Some(Instant::now());
                 }
@@ -987,5 +1101,39 @@ mod tests {
         assert_eq!(evaluate(d8, &f).passed, Some(true));
         f.samples = vec![[d8.setpoint_m[0], 0.6, 1.0]; 500];
         assert_eq!(evaluate(d8, &f).passed, Some(false));
+    }
+
+    /// Regression: a drone that landed on FixLost at 22 s of a 30 s run was judged on its
+    /// 18 s of good flight and passed.
+    #[test]
+    fn a_failsafe_landing_or_an_early_landing_fails_the_goal() {
+        let d = &demo_drones()[0];
+        let good = DroneFigures {
+            samples: vec![[0.01, 0.0, 1.0]; 500],
+            ..DroneFigures::default()
+        };
+        assert_eq!(evaluate(d, &good).passed, Some(true));
+        let mut f = good.clone();
+        f.failsafes_in_window = vec![
+            link::Failsafe::FixStaleHover,
+            link::Failsafe::FixLostLanding,
+        ];
+        let r = evaluate(d, &f);
+        assert_eq!(r.passed, Some(false));
+        assert!(
+            r.goal_text.contains("FixStaleHover, FixLostLanding"),
+            "{}",
+            r.goal_text
+        );
+        // A stale fix held in hover and recovered is reported, not failed.
+        f.failsafes_in_window = vec![link::Failsafe::FixStaleHover];
+        let r = evaluate(d, &f);
+        assert_eq!(r.passed, Some(true));
+        assert!(r.goal_text.contains("FixStaleHover"), "{}", r.goal_text);
+        let mut f = good.clone();
+        f.left_flight = Some(FlightPhase::Landing);
+        let r = evaluate(d, &f);
+        assert_eq!(r.passed, Some(false));
+        assert!(r.goal_text.contains("stopped flying"), "{}", r.goal_text);
     }
 }

@@ -104,6 +104,13 @@ struct FlyArgs {
     /// Validate, print the drones and exit.
     #[arg(long)]
     check_config: bool,
+    /// The flight log: fixes taken, telemetry sent, commands received and answered (MCAP;
+    /// default logs/fly-DATE-TIME.mcap).
+    #[arg(long, conflicts_with = "no_log")]
+    log: Option<PathBuf>,
+    /// Record no flight log.
+    #[arg(long)]
+    no_log: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -381,7 +388,35 @@ fn fly_cmd(a: FlyArgs) -> Result<ExitCode> {
                 });
             })?;
     }
-    runtime::run(cfgs, stop)?;
+    use host_sdk::flightlog::recorder;
+    let log_path = recorder::log_path("fly", a.log.as_deref(), a.no_log);
+    let rec = match &log_path {
+        Some(p) => {
+            let config = match &opts.config {
+                Some(c) => vec![("config", std::fs::read_to_string(c).unwrap_or_default())],
+                None => vec![],
+            };
+            eprintln!("adis fly: recording to {} (--no-log: none)", p.display());
+            Some(recorder::record_to_file(p, "fly", &config)?)
+        }
+        None => None,
+    };
+    let tap: Option<runtime::Tap> = rec.as_ref().map(|r| {
+        let t = r.tap();
+        let f: runtime::Tap = std::sync::Arc::new(
+            move |h: &navdata::link::Header, m: &navdata::link::Message| t.link(h, m),
+        );
+        f
+    });
+    let result = runtime::run_tapped(cfgs, stop, tap);
+    // The log is finished also when the flight failed: what it recorded stays readable.
+    if let (Some(r), Some(p)) = (rec, &log_path) {
+        let (_, done) = r
+            .finish()
+            .with_context(|| format!("cannot finish the flight log {}", p.display()))?;
+        eprintln!("{}", recorder::describe(p, &done));
+    }
+    result?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -46,6 +46,10 @@ fn headless_demo_meets_every_flight_goal() {
 }
 
 fn demo_checks() {
+    let dir = std::env::temp_dir().join(format!("adis-demo-log-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let log = dir.join("demo.mcap");
     let out = Command::new(env!("CARGO_BIN_EXE_adis"))
         .args([
             "demo",
@@ -56,12 +60,15 @@ fn demo_checks() {
             "127.0.0.1:0",
             "--net",
             "79",
+            "--log",
         ])
+        .arg(&log)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     eprintln!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "adis demo failed");
+    // On a failure the log stays, for `adis plot` (its path is in the summary).
+    assert!(out.status.success(), "adis demo failed (flight log kept: {})", log.display());
     assert!(stdout.contains("dashboard: http://127.0.0.1:"));
     // A status line came while flying.
     assert!(stdout
@@ -92,6 +99,61 @@ fn demo_checks() {
     let loc = line("localization:");
     assert!(figure(&loc, "localization:") > 28.0, "{loc}");
     assert!(stdout.contains("result: PASS"));
+    check_log(&log, &stdout);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The demo's flight log: every kind of message, at the rates of the run, and `adis plot`
+/// finds the same flights in it as the summary.
+fn check_log(log: &std::path::Path, stdout: &str) {
+    let bytes = std::fs::read(log).unwrap();
+    let msgs = host_sdk::flightlog::read(&bytes).unwrap();
+    let count = |topic: &str| msgs.iter().filter(|m| m.topic == topic).count();
+    let summary = stdout
+        .lines()
+        .find(|l| l.starts_with("flight log: "))
+        .unwrap_or_else(|| panic!("no flight log line in the summary"));
+    assert!(summary.contains(&log.display().to_string()), "{summary}");
+    let n = |t: &str| figure(summary, t);
+    assert_eq!(n(&format!("{} (", log.display())) as usize, msgs.len(), "{summary}");
+    // About 30 s of 30 Hz fixes (with take-off and landing around them), telemetry of both
+    // drones, the ground truth at 50 Hz.
+    let fixes = count("/fixes");
+    assert!((850..=1400).contains(&fixes), "{fixes} fixes");
+    for id in [1, 2] {
+        let tel = count(&format!("/telemetry/drone-{id}"));
+        assert!(tel >= 100, "drone {id}: {tel} telemetry messages");
+        let truth = count(&format!("/truth/drone-{id}"));
+        assert!((1300..=2200).contains(&truth), "drone {id}: {truth} truth samples");
+    }
+    // Each drone got a set-point, a controller and a take-off, then a landing: at least 8
+    // command datagrams, each answered.
+    let (cmds, acks) = (count("/commands"), count("/command_acks"));
+    assert!(cmds >= 8 && acks >= 8, "{cmds} commands, {acks} acks");
+    let takeoffs = msgs
+        .iter()
+        .filter(|m| m.topic == "/commands" && m.value["action"] == "Takeoff")
+        .count();
+    assert!(takeoffs >= 2, "{takeoffs} take-offs");
+    // Log times never go backwards by more than the queue's jitter between threads.
+    let t: Vec<u64> = msgs.iter().map(|m| m.log_time_ns).collect();
+    let span_s = (t.iter().max().unwrap() - t.iter().min().unwrap()) as f64 * 1e-9;
+    assert!((30.0..60.0).contains(&span_s), "log spans {span_s} s");
+    // adis plot reads it and finds both drones flying close to their targets.
+    let plots = log.with_file_name("plots");
+    let out = Command::new(env!("CARGO_BIN_EXE_adis"))
+        .args(["plot", "--json", "--out"])
+        .arg(&plots)
+        .arg(log)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for id in ["1", "2"] {
+        let e = v["rms_tracking_error_m"][id].as_f64().unwrap();
+        assert!(e < 0.15, "drone {id}: RMS {e} m in the log");
+    }
+    assert!(plots.join("trajectories.png").is_file());
 }
 
 #[test]
@@ -103,6 +165,8 @@ fn bad_options_are_refused() {
         (&["--net", "300"][..], "300"),
         (&["--http", "nowhere"][..], "--http"),
         (&["--status-every", "0"][..], "--status-every"),
+        (&["--log", "/proc/adis-demo.mcap"][..], "cannot create the flight log"),
+        (&["--log", "x.mcap", "--no-log"][..], "--no-log"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_adis"))
             .arg("demo")
@@ -183,6 +247,7 @@ fn a_taken_firmware_port_is_reported_at_once() {
             "127.0.0.1:0",
             "--net",
             "85",
+            "--no-log",
         ])
         .output()
         .unwrap();

@@ -5,9 +5,11 @@
 //! shown, forged datagrams refused and counted).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
+use host_sdk::flightlog::{FlightLog, Recorder, Tap};
 use host_sdk::viz::{self, DroneEntry, Layout, VizConfig};
 use navdata::link::{self, AckResult, CommandAck, LinkKey, Message, Telemetry};
 use navdata::reliable::RetryPolicy;
+use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream, UdpSocket};
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -72,6 +74,26 @@ struct Running {
 }
 
 fn start(drones: Vec<DroneEntry>) -> Running {
+    start_tapped(drones, Tap::none())
+}
+
+/// A recorder into memory, and the log's topic counts and messages when finished.
+fn memory_log() -> Recorder<std::io::Cursor<Vec<u8>>> {
+    Recorder::start(FlightLog::new(std::io::Cursor::new(Vec::new()), &[]).unwrap()).unwrap()
+}
+
+fn finish(
+    rec: Recorder<std::io::Cursor<Vec<u8>>>,
+) -> (BTreeMap<String, u64>, Vec<host_sdk::flightlog::Logged>) {
+    let (w, r) = rec.finish().unwrap();
+    assert_eq!(r.dropped, 0);
+    (
+        r.counts,
+        host_sdk::flightlog::read(&w.into_inner()).unwrap(),
+    )
+}
+
+fn start_tapped(drones: Vec<DroneEntry>, tap: Tap) -> Running {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -102,6 +124,7 @@ fn start(drones: Vec<DroneEntry>) -> Running {
             deadline_us: 1_500_000,
             ..RetryPolicy::default()
         },
+        tap,
     };
     let (stop, rx) = tokio::sync::watch::channel(false);
     let v = rt.block_on(viz::bind(cfg)).unwrap();
@@ -253,18 +276,22 @@ fn commands_are_retried_until_acked_and_emergencies_are_redundant() {
     // Drone 1 loses the first two datagrams; drone 2 never answers.
     let (a1, seen1) = fake_drone(2, true);
     let (a2, seen2) = fake_drone(0, false);
-    let r = start(vec![
-        DroneEntry {
-            id: 1,
-            markers: vec![1],
-            commands_to: a1,
-        },
-        DroneEntry {
-            id: 2,
-            markers: vec![2],
-            commands_to: a2,
-        },
-    ]);
+    let rec = memory_log();
+    let r = start_tapped(
+        vec![
+            DroneEntry {
+                id: 1,
+                markers: vec![1],
+                commands_to: a1,
+            },
+            DroneEntry {
+                id: 2,
+                markers: vec![2],
+                commands_to: a2,
+            },
+        ],
+        rec.tap(),
+    );
     let (s, v) = post(r.http, r#"{"drone": 1, "command": "takeoff"}"#);
     assert_eq!(s, 200, "{v}");
     assert_eq!(v["result"], "ok");
@@ -324,16 +351,45 @@ fn commands_are_retried_until_acked_and_emergencies_are_redundant() {
     assert_eq!(log[0]["command"], "takeoff");
     assert_eq!(log[4]["result"], "no ack");
     let _ = r.stop.send(true);
+    // The flight log: every command datagram sent (retries and the emergency's copies each
+    // with its own sequence number), every answer received.
+    let (sent1, sent2) = (seen1.lock().unwrap().len(), seen2.lock().unwrap().len());
+    let (counts, msgs) = finish(rec);
+    assert_eq!(
+        counts.get("/commands").copied(),
+        Some((sent1 + sent2) as u64),
+        "{counts:?}"
+    );
+    // Drone 1 answers every datagram but the first two.
+    assert_eq!(
+        counts.get("/command_acks").copied(),
+        Some(sent1 as u64 - 2),
+        "{counts:?}"
+    );
+    let seqs: Vec<u64> = msgs
+        .iter()
+        .filter(|m| m.topic == "/commands")
+        .map(|m| m.value["seq"].as_u64().unwrap())
+        .collect();
+    assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
+    assert!(msgs
+        .iter()
+        .filter(|m| m.topic == "/commands")
+        .all(|m| m.value["sender"] == viz::DEFAULT_SENDER_ID));
 }
 
 #[test]
 fn telemetry_and_fixes_show_forgeries_do_not() {
     let (a1, _) = fake_drone(0, true);
-    let r = start(vec![DroneEntry {
-        id: 1,
-        markers: vec![1],
-        commands_to: a1,
-    }]);
+    let rec = memory_log();
+    let r = start_tapped(
+        vec![DroneEntry {
+            id: 1,
+            markers: vec![1],
+            commands_to: a1,
+        }],
+        rec.tap(),
+    );
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut tx = link::Sender::new(1, 100);
     let mut out = [0u8; link::MAX_DATAGRAM];
@@ -422,4 +478,18 @@ fn telemetry_and_fixes_show_forgeries_do_not() {
     let ev: serde_json::Value = serde_json::from_str(first).unwrap();
     assert_eq!(ev["drones"][0]["telemetry"]["battery_percent"], 77.0);
     let _ = r.stop.send(true);
+    // The flight log has what was shown, and neither the replay nor the forgeries.
+    let (counts, msgs) = finish(rec);
+    assert_eq!(counts.get("/telemetry/drone-1"), Some(&1), "{counts:?}");
+    assert_eq!(counts.get("/fixes"), Some(&1), "{counts:?}");
+    assert_eq!(counts.len(), 2, "{counts:?}");
+    let tel = msgs
+        .iter()
+        .find(|m| m.topic == "/telemetry/drone-1")
+        .unwrap();
+    assert_eq!(tel.value["altitude_m"], 0.8f32 as f64);
+    assert_eq!(
+        (tel.value["sender"].as_u64(), tel.value["seq"].as_u64()),
+        (Some(1), Some(100))
+    );
 }

@@ -45,6 +45,12 @@ enum Event {
     Subscribe(Sender<String>),
 }
 
+/// Sees every link message a drone's loop accepted or sent: the position fixes it took (once
+/// per fix socket, not once per drone sharing it), the commands it received, and the
+/// acknowledgements and telemetry it sent, with their datagram headers. `adis fly` records its
+/// flight log through one; it runs on the drone's loop thread, so it must not block.
+pub type Tap = Arc<dyn Fn(&link::Header, &Message) + Send + Sync>;
+
 /// Asks [`run`] to return. Each drone still in the air is first told to land (as `land` would),
 /// and its loop goes on until the drone reports it has landed or [`LAND_ON_STOP`] has passed;
 /// then every thread ends within about 250 ms and the sockets are closed.
@@ -181,6 +187,11 @@ fn bind(cfg: Config, now: Micros) -> Result<Bound> {
 /// each with its own navdata, AT, command and console sockets. Returns the first error of any
 /// drone's loop; a bind error comes before anything starts.
 pub fn run(cfgs: Vec<Config>, stop: Stop) -> Result<()> {
+    run_tapped(cfgs, stop, None)
+}
+
+/// [`run`], with every message accepted or sent handed to `tap` (see [`Tap`]).
+pub fn run_tapped(cfgs: Vec<Config>, stop: Stop, tap: Option<Tap>) -> Result<()> {
     anyhow::ensure!(!cfgs.is_empty(), "no drone to fly");
     let start = Instant::now();
     let now = move || -> Micros { start.elapsed().as_micros() as Micros };
@@ -214,10 +225,10 @@ pub fn run(cfgs: Vec<Config>, stop: Stop) -> Result<()> {
         );
         let id = cfg.core.drone_id;
         let (tx, rx) = mpsc::channel::<Event>();
-        fix_routes
-            .entry(cfg.fixes_listen)
-            .or_default()
-            .push(tx.clone());
+        let routes = fix_routes.entry(cfg.fixes_listen).or_default();
+        // The first drone on a fix socket shows its fixes to the tap; the others get the same.
+        let tap_fixes = routes.is_empty();
+        routes.push(tx.clone());
         let t = tx.clone();
         spawn_udp_reader(
             format!("navdata-{id}"),
@@ -252,6 +263,7 @@ pub fn run(cfgs: Vec<Config>, stop: Stop) -> Result<()> {
             })?;
         drop(tx);
         let stop = stop.clone();
+        let tap = tap.clone();
         let handle = std::thread::Builder::new()
             .name(format!("drone-{id}"))
             .spawn(move || {
@@ -261,7 +273,11 @@ pub fn run(cfgs: Vec<Config>, stop: Stop) -> Result<()> {
                     telemetry,
                     commands,
                 };
-                main_loop(&mut core, &rx, &now, &cfg, &sockets, &stop)
+                let taps = Taps {
+                    tap,
+                    fixes: tap_fixes,
+                };
+                main_loop(&mut core, &rx, &now, &cfg, &sockets, &stop, &taps)
             })?;
         loops.push((id, handle));
     }
@@ -308,6 +324,35 @@ struct Sockets {
     commands: UdpSocket,
 }
 
+/// A drone loop's view of the [`Tap`].
+struct Taps {
+    tap: Option<Tap>,
+    /// Whether this loop shows its fixes (see [`run_tapped`]).
+    fixes: bool,
+}
+
+impl Taps {
+    fn received(&self, h: &link::Header, m: &Message) {
+        if let Some(t) = &self.tap {
+            t(h, m);
+        }
+    }
+
+    /// A message just sealed by `sender` (whose sequence number it used).
+    fn sent(&self, sender: &link::Sender, m: &Message) {
+        if let Some(t) = &self.tap {
+            let seq = sender.next_seq().map_or(u32::MAX, |n| n.wrapping_sub(1));
+            let h = link::Header {
+                version: link::VERSION,
+                kind: m.kind(),
+                sender: sender.id(),
+                seq,
+            };
+            t(&h, m);
+        }
+    }
+}
+
 fn main_loop(
     core: &mut FlightCore,
     rx: &Receiver<Event>,
@@ -315,6 +360,7 @@ fn main_loop(
     cfg: &Config,
     sockets: &Sockets,
     stop: &Stop,
+    taps: &Taps,
 ) -> Result<()> {
     let Sockets {
         nav,
@@ -355,15 +401,21 @@ fn main_loop(
                     }
                 }
                 Event::Fix(b) => {
-                    if let Ok((_, Message::PositionFix(f))) = fix_rx.receive(&b) {
-                        let t = now();
-                        for m in &f.markers {
-                            core.on_fix(t, m);
+                    if let Ok((h, msg)) = fix_rx.receive(&b) {
+                        if let Message::PositionFix(f) = &msg {
+                            let t = now();
+                            for m in &f.markers {
+                                core.on_fix(t, m);
+                            }
+                            if taps.fixes {
+                                taps.received(&h, &msg);
+                            }
                         }
                     }
                 }
                 Event::Command(b, from) => {
                     if let Ok((h, Message::Command(c))) = cmd_rx.receive(&b) {
+                        taps.received(&h, &Message::Command(c.clone()));
                         let mut applied = false;
                         let result = dedup.apply(h.sender, c.id, || {
                             applied = true;
@@ -374,6 +426,7 @@ fn main_loop(
                         let ack = Message::CommandAck(link::CommandAck { id: c.id, result });
                         if let Ok(n) = tele_tx.seal(&cfg.key, &ack, &mut buf) {
                             let _ = cmd_sock.send_to(buf.get(..n).unwrap_or(&[]), from);
+                            taps.sent(&tele_tx, &ack);
                         }
                     }
                 }
@@ -402,10 +455,12 @@ fn main_loop(
                 let _ = at.send_to(out.at.as_bytes(), cfg.at_addr);
             }
             if let Some(tel) = out.telemetry {
-                if let Ok(n) = tele_tx.seal(&cfg.key, &Message::Telemetry(tel), &mut buf) {
+                let msg = Message::Telemetry(tel);
+                if let Ok(n) = tele_tx.seal(&cfg.key, &msg, &mut buf) {
                     for to in &cfg.telemetry_to {
                         let _ = telemetry.send_to(buf.get(..n).unwrap_or(&[]), to);
                     }
+                    taps.sent(&tele_tx, &msg);
                 }
             }
             if !subscribers.is_empty() && t.saturating_sub(last_log) >= 500_000 {

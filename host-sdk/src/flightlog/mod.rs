@@ -5,14 +5,19 @@
 //! encoding `jsonschema`), the encoding Foxglove reads without plug-ins; chunks are zstd
 //! compressed, and the file ends with the summary and indexes Foxglove uses to seek. Topics
 //! ([`topic`]): `/fixes` (every PositionFix), `/telemetry/drone-<id>` (one per drone),
-//! `/commands` and `/command_acks`.
+//! `/commands` and `/command_acks`, `/camera_detections`, and in simulated labs
+//! `/truth/drone-<id>` (the simulator's ground truth). [`recorder`] writes a log from a running
+//! program without blocking it.
 //!
 //! The API takes time as an argument and never reads a clock: [`FlightLog::record`] writes
 //! one value at a log time the caller gives (nanoseconds since the UNIX epoch, the convention
 //! of MCAP and Foxglove). [`read`] is the other way round, for `adis plot` and the tests.
 
 pub mod plot;
+pub mod recorder;
 pub mod schema;
+
+pub use recorder::{Recorder, Tap};
 
 use navdata::link::{Header, Message};
 use serde::Serialize;
@@ -31,6 +36,13 @@ pub mod topic {
     pub const CAMERA_DETECTIONS: &str = "/camera_detections";
     /// Prefix of the telemetry topics.
     pub const TELEMETRY_PREFIX: &str = "/telemetry/drone-";
+    /// Prefix of the ground-truth topics (simulated labs).
+    pub const TRUTH_PREFIX: &str = "/truth/drone-";
+
+    /// The ground-truth topic of a simulated drone.
+    pub fn truth(drone_id: u16) -> String {
+        format!("{TRUTH_PREFIX}{drone_id}")
+    }
 
     /// The telemetry topic of a drone.
     pub fn telemetry(drone_id: u16) -> String {

@@ -60,6 +60,16 @@ pub const CAMERA_DETECTIONS: Schema = Schema {
 "sender":{"type":"integer"},"seq":{"type":"integer"},"camera_id":{"type":"integer"},"detections":{"type":"array"}}}"#,
 };
 
+/// `adis.GroundTruth` on /truth/drone-ID: the simulator's true state (simulated labs only).
+pub const GROUND_TRUTH: Schema = Schema {
+    name: "adis.GroundTruth",
+    json_schema: r#"{"title":"adis.GroundTruth","description":"A simulated drone's true state (adis demo; no real lab has it)","type":"object","properties":{
+"drone_id":{"type":"integer"},
+"position_world_m":{"type":"array","items":{"type":"number"},"minItems":3,"maxItems":3},
+"velocity_world_m_s":{"type":"array","items":{"type":"number"},"minItems":3,"maxItems":3},
+"yaw_rad":{"type":"number"}}}"#,
+};
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -70,6 +80,7 @@ mod tests {
             super::CAMERA_DETECTIONS,
             super::COMMAND,
             super::COMMAND_ACK,
+            super::GROUND_TRUTH,
         ] {
             let v: serde_json::Value = serde_json::from_str(s.json_schema).unwrap();
             assert_eq!(v["title"], s.name);

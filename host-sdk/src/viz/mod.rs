@@ -18,6 +18,7 @@
 
 pub mod http;
 
+use crate::flightlog::Tap;
 use crate::localize::config::Lab;
 use anyhow::{Context, Result};
 use navdata::link::{self, AckResult, Action, LinkKey, Message, Telemetry};
@@ -165,6 +166,10 @@ pub struct VizConfig {
     pub layout: Layout,
     /// Retries and deadlines of commands.
     pub policy: RetryPolicy,
+    /// The flight log: every fix and telemetry message received, every command datagram sent
+    /// (retries included, each with its own sequence number) and every answer
+    /// ([`Tap::none`]: no log).
+    pub tap: Tap,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -392,6 +397,7 @@ impl Viz {
             telemetry,
             cfg.key.clone(),
             live.clone(),
+            cfg.tap.clone(),
         ));
         let cmd_task = tokio::spawn(command_loop(
             commands,
@@ -603,6 +609,7 @@ async fn receive_link(
     telemetry: UdpSocket,
     key: LinkKey,
     live: Arc<Mutex<Live>>,
+    tap: Tap,
 ) {
     let mut rx_fix = link::Receiver::<8>::new(key.clone());
     let mut rx_tel = link::Receiver::<32>::new(key);
@@ -615,8 +622,11 @@ async fn receive_link(
                 let now = Instant::now();
                 let mut l = lock(&live);
                 match rx_fix.receive(b1.get(..n).unwrap_or(&[])) {
-                    Ok((_, Message::PositionFix(f))) => {
+                    Ok((h, Message::PositionFix(f))) => {
                         l.counters.fix_datagrams += 1;
+                        if tap.is_recording() {
+                            tap.link_owned(&h, Message::PositionFix(f.clone()));
+                        }
                         for m in &f.markers {
                             l.markers.insert(m.marker_id, MarkerLive {
                                 id: m.marker_id,
@@ -636,8 +646,11 @@ async fn receive_link(
                 let now = Instant::now();
                 let mut l = lock(&live);
                 match rx_tel.receive(b2.get(..n).unwrap_or(&[])) {
-                    Ok((_, Message::Telemetry(t))) => {
+                    Ok((h, Message::Telemetry(t))) => {
                         l.counters.telemetry_datagrams += 1;
+                        if tap.is_recording() {
+                            tap.link_owned(&h, Message::Telemetry(t.clone()));
+                        }
                         let d = l.drones.entry(t.drone_id).or_insert_with(|| DroneLive {
                             id: t.drone_id,
                             telemetry: None,
@@ -698,8 +711,21 @@ async fn command_loop(
                     let Some(f) = inflight.get(&c.id) else {
                         continue;
                     };
-                    if let Ok(n) = link_tx.seal(&cfg.key, &Message::Command(c.clone()), &mut out) {
+                    let seq = link_tx.next_seq();
+                    let msg = Message::Command(c.clone());
+                    if let Ok(n) = link_tx.seal(&cfg.key, &msg, &mut out) {
                         let _ = sock.send_to(out.get(..n).unwrap_or(&[]), f.to).await;
+                        if let Some(seq) = seq {
+                            cfg.tap.link(
+                                &link::Header {
+                                    version: link::VERSION,
+                                    kind: msg.kind(),
+                                    sender: cfg.sender_id,
+                                    seq,
+                                },
+                                &msg,
+                            );
+                        }
                     }
                     let mut l = lock(&live);
                     if let Some(r) = l.commands.iter_mut().find(|r| r.id == c.id) {
@@ -763,7 +789,8 @@ async fn command_loop(
             }
             r = sock.recv_from(&mut buf) => {
                 let Ok((n, _)) = r else { continue };
-                if let Ok((_, Message::CommandAck(a))) = link_rx.receive(buf.get(..n).unwrap_or(&[])) {
+                if let Ok((h, Message::CommandAck(a))) = link_rx.receive(buf.get(..n).unwrap_or(&[])) {
+                    cfg.tap.link_owned(&h, Message::CommandAck(a.clone()));
                     if let Some(done) = tx.on_ack(now(), &a) {
                         if let Some(mut f) = inflight.remove(&done.id) {
                             let rec = {
