@@ -68,7 +68,11 @@ fn demo_checks() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     eprintln!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     // On a failure the log stays, for `adis plot` (its path is in the summary).
-    assert!(out.status.success(), "adis demo failed (flight log kept: {})", log.display());
+    assert!(
+        out.status.success(),
+        "adis demo failed (flight log kept: {})",
+        log.display()
+    );
     assert!(stdout.contains("dashboard: http://127.0.0.1:"));
     // A status line came while flying.
     assert!(stdout
@@ -115,7 +119,11 @@ fn check_log(log: &std::path::Path, stdout: &str) {
         .unwrap_or_else(|| panic!("no flight log line in the summary"));
     assert!(summary.contains(&log.display().to_string()), "{summary}");
     let n = |t: &str| figure(summary, t);
-    assert_eq!(n(&format!("{} (", log.display())) as usize, msgs.len(), "{summary}");
+    assert_eq!(
+        n(&format!("{} (", log.display())) as usize,
+        msgs.len(),
+        "{summary}"
+    );
     // About 30 s of 30 Hz fixes (with take-off and landing around them), telemetry of both
     // drones, the ground truth at 50 Hz.
     let fixes = count("/fixes");
@@ -124,7 +132,10 @@ fn check_log(log: &std::path::Path, stdout: &str) {
         let tel = count(&format!("/telemetry/drone-{id}"));
         assert!(tel >= 100, "drone {id}: {tel} telemetry messages");
         let truth = count(&format!("/truth/drone-{id}"));
-        assert!((1300..=2200).contains(&truth), "drone {id}: {truth} truth samples");
+        assert!(
+            (1300..=2200).contains(&truth),
+            "drone {id}: {truth} truth samples"
+        );
     }
     // Each drone got a set-point, a controller and a take-off, then a landing: at least 8
     // command datagrams, each answered.
@@ -147,7 +158,11 @@ fn check_log(log: &std::path::Path, stdout: &str) {
         .arg(log)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for id in ["1", "2"] {
         let e = v["rms_tracking_error_m"][id].as_f64().unwrap();
@@ -165,7 +180,10 @@ fn bad_options_are_refused() {
         (&["--net", "300"][..], "300"),
         (&["--http", "nowhere"][..], "--http"),
         (&["--status-every", "0"][..], "--status-every"),
-        (&["--log", "/proc/adis-demo.mcap"][..], "cannot create the flight log"),
+        (
+            &["--log", "/proc/adis-demo.mcap"][..],
+            "cannot create the flight log",
+        ),
         (&["--log", "x.mcap", "--no-log"][..], "--no-log"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_adis"))

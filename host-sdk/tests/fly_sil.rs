@@ -24,7 +24,21 @@ use std::time::{Duration, Instant};
 const ADIS: &str = env!("CARGO_BIN_EXE_adis");
 
 fn host(n: u8) -> impl Fn(SimParams, &str) -> Lab {
-    move |p, e| Lab::start_wifi(n, p, e, &[ADIS, "fly"], Wifi::LAB)
+    move |p, e| Lab::start_wifi(n, p, e, &[ADIS, "fly", "--no-log"], Wifi::LAB)
+}
+
+fn log_counts(
+    path: &std::path::Path,
+) -> (
+    std::collections::BTreeMap<String, usize>,
+    Vec<host_sdk::flightlog::Logged>,
+) {
+    let msgs = host_sdk::flightlog::read(&std::fs::read(path).unwrap()).unwrap();
+    let mut counts = std::collections::BTreeMap::new();
+    for m in &msgs {
+        *counts.entry(m.topic.clone()).or_insert(0) += 1;
+    }
+    (counts, msgs)
 }
 
 #[test]
@@ -85,7 +99,16 @@ type Track = Arc<Mutex<Vec<(String, [f64; 3])>>>;
 /// Ctrl-C on `adis fly` lands the flying drone, then the process exits cleanly.
 #[test]
 fn fly_ctrl_c_lands_then_quits() {
-    let mut lab = host(128)(SimParams::default(), "");
+    let log_path =
+        std::env::temp_dir().join(format!("adis-fly-ctrl-c-{}.mcap", std::process::id()));
+    let log_arg = log_path.to_str().unwrap();
+    let mut lab = Lab::start_wifi(
+        128,
+        SimParams::default(),
+        "",
+        &[ADIS, "fly", "--log", log_arg],
+        Wifi::LAB,
+    );
     lab.takeoff("hover", [0.0, 0.0, 1.0]);
     std::thread::sleep(Duration::from_secs(2));
     let pid = lab.fw.id().to_string();
@@ -111,6 +134,41 @@ fn fly_ctrl_c_lands_then_quits() {
     assert!(status.success(), "{status:?}");
     let log = lab.stop();
     assert!(log.contains("landing every drone"), "{log}");
+    // The flight log was finished on the way out: the fixes the drone took, its telemetry,
+    // the commands it got (set-point, controller, take-off) and its answers.
+    assert!(log.contains(&format!("flight log: {log_arg}")), "{log}");
+    let (counts, msgs) = log_counts(&log_path);
+    assert!(
+        counts.get("/fixes").copied().unwrap_or(0) > 60,
+        "{counts:?}"
+    );
+    assert!(
+        counts.get("/telemetry/drone-7").copied().unwrap_or(0) > 20,
+        "{counts:?}"
+    );
+    assert!(
+        counts.get("/commands").copied().unwrap_or(0) >= 3,
+        "{counts:?}"
+    );
+    assert_eq!(
+        counts.get("/commands"),
+        counts.get("/command_acks"),
+        "{counts:?}"
+    );
+    // The telemetry is the drone's own, with its sequence numbers in order.
+    let seqs: Vec<u64> = msgs
+        .iter()
+        .filter(|m| m.topic == "/telemetry/drone-7")
+        .map(|m| {
+            assert_eq!(m.value["sender"], 7);
+            m.value["seq"].as_u64().unwrap()
+        })
+        .collect();
+    assert!(seqs.windows(2).all(|w| w[0] < w[1]));
+    assert!(msgs
+        .iter()
+        .any(|m| m.topic.starts_with("/telemetry") && m.value["phase"] == "Flying"));
+    let _ = std::fs::remove_file(&log_path);
 }
 
 /// The paper's figure 1: the localization server (`host_sdk::localize::server`, synthetic
@@ -246,8 +304,10 @@ fn two_drones_from_one_adis_fly_process() {
                 "127.0.6.100:5570",
                 "--telemetry-to",
                 &tele_to,
-                "--config",
+                "--log",
             ])
+            .arg(dir.join("fleet.mcap"))
+            .arg("--config")
             .arg(dir.join("fleet.toml"))
             .stderr(Stdio::null())
             .spawn()
@@ -351,8 +411,60 @@ fn two_drones_from_one_adis_fly_process() {
     std::thread::sleep(Duration::from_secs(6));
     assert_eq!(last(1), "LANDED");
     stop.store(true, Ordering::Relaxed);
-    drop(fly);
+    // Ctrl-C: the process finishes its flight log, then exits.
+    let mut fly = fly;
+    let sent = Command::new("sh")
+        .args(["-c", &format!("kill -INT {}", fly.0.id())])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let t = Instant::now();
+    while fly.0.try_wait().unwrap().is_none() {
+        assert!(
+            t.elapsed() < Duration::from_secs(15),
+            "adis fly did not quit"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     sim.stop();
+    // One log for the fleet: both drones' telemetry, the commands of both command ports,
+    // and each fix datagram once although both drones took it.
+    let (counts, msgs) = log_counts(&dir.join("fleet.mcap"));
+    eprintln!("two drones from one adis fly: flight log {counts:?}");
+    for id in [1, 2] {
+        assert!(
+            counts
+                .get(&format!("/telemetry/drone-{id}"))
+                .copied()
+                .unwrap_or(0)
+                > 200,
+            "{counts:?}"
+        );
+    }
+    let fixes: Vec<(u64, u64)> = msgs
+        .iter()
+        .filter(|m| m.topic == "/fixes")
+        .map(|m| {
+            (
+                m.value["sender"].as_u64().unwrap(),
+                m.value["seq"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    let distinct: std::collections::BTreeSet<_> = fixes.iter().collect();
+    assert!(fixes.len() > 600, "{} fixes", fixes.len());
+    assert_eq!(distinct.len(), fixes.len(), "a fix datagram logged twice");
+    let actions: Vec<String> = msgs
+        .iter()
+        .filter(|m| m.topic == "/commands")
+        .map(|m| m.value["action"].to_string())
+        .collect();
+    for want in ["Takeoff", "Emergency", "Land", "SetSetpoint"] {
+        assert!(
+            actions.iter().any(|a| a.contains(want)),
+            "{want} not in {actions:?}"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -393,7 +505,7 @@ fn two_adis_fly_processes_one_drone_each() {
         .unwrap();
         procs.push(Kill(
             Command::new(ADIS)
-                .args(["fly", "--config"])
+                .args(["fly", "--no-log", "--config"])
                 .arg(&cfg)
                 .stderr(Stdio::null())
                 .spawn()
