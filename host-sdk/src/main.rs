@@ -378,10 +378,12 @@ fn fly_cmd(a: FlyArgs) -> Result<ExitCode> {
                     return;
                 };
                 rt.block_on(async {
-                    if tokio::signal::ctrl_c().await.is_ok() {
-                        eprintln!("adis fly: landing every drone, then quitting (Ctrl-C again: quit at once)");
-                        stop.request();
-                    }
+                    // Ctrl-C or SIGTERM: land, finish the flight log, quit.
+                    cli_flightlog::shutdown_signal().await;
+                    eprintln!(
+                        "adis fly: landing every drone, then quitting (Ctrl-C again: quit at once)"
+                    );
+                    stop.request();
                     if tokio::signal::ctrl_c().await.is_ok() {
                         std::process::exit(130);
                     }

@@ -153,6 +153,7 @@ name = "pink"
         "--json",
         "--status-every",
         "0",
+        "--no-log",
     ]);
     std::thread::sleep(Duration::from_millis(300));
     let cam = adis(&[
@@ -263,6 +264,7 @@ truth = "127.0.7.1:5560"
         "--json",
         "--status-every",
         "0",
+        "--no-log",
     ]);
     let fixes = fixes_for(&sub, 6.5);
     let out = server.wait_with_output().unwrap();
@@ -631,7 +633,7 @@ colour = "pink"
         .replace("source = \"files\"", "source = \"device\"")
         .replace("files = \"frames\"", "device = \"/dev/video-adis-none\""));
     fails_with(
-        &["localize", "--config", &p, "--duration", "1"],
+        &["localize", "--config", &p, "--duration", "1", "--no-log"],
         "camera 1: cannot open its source: /dev/video-adis-none: no such device",
     );
     let _ = std::fs::remove_dir_all(&d);

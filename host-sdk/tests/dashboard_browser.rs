@@ -90,6 +90,8 @@ fn take_off_from_the_dashboard_in_headless_chromium() {
                 "--workdir",
             ])
             .arg(&workdir)
+            .arg("--log")
+            .arg(workdir.join("dash.mcap"))
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -181,6 +183,42 @@ fn take_off_from_the_dashboard_in_headless_chromium() {
     );
     stop1.store(true, std::sync::atomic::Ordering::Relaxed);
     stop2.store(true, std::sync::atomic::Ordering::Relaxed);
+    // Ctrl-C ends the demo, which finishes its flight log: the clicks are in it, as commands
+    // from the dashboard with the drone's answers.
+    let sent = Command::new("sh")
+        .args(["-c", &format!("kill -INT {}", demo.0.id())])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let t = Instant::now();
+    while demo.0.try_wait().unwrap().is_none() {
+        assert!(
+            t.elapsed() < Duration::from_secs(20),
+            "adis demo did not quit on Ctrl-C"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let msgs =
+        host_sdk::flightlog::read(&std::fs::read(workdir.join("dash.mcap")).unwrap()).unwrap();
+    let commands: Vec<&serde_json::Value> = msgs
+        .iter()
+        .filter(|m| m.topic == "/commands")
+        .map(|m| &m.value)
+        .collect();
+    for want in ["Takeoff", "Emergency", "SetSetpoint"] {
+        assert!(
+            commands
+                .iter()
+                .any(|c| c["action"].to_string().contains(want)
+                    && c["sender"] == host_sdk::viz::DEFAULT_SENDER_ID),
+            "{want} not in the log's commands {commands:?}"
+        );
+    }
+    let acks = msgs.iter().filter(|m| m.topic == "/command_acks").count();
+    assert!(acks >= 3, "{acks} acks");
+    assert!(msgs
+        .iter()
+        .any(|m| m.topic == "/telemetry/drone-1" && m.value["phase"] == "Flying"));
     drop(demo);
     let _ = std::fs::remove_dir_all(&workdir);
 }

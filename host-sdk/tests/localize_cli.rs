@@ -46,6 +46,7 @@ fn localize(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_adis"))
         .arg("localize")
         .args(args)
+        .arg("--no-log")
         .output()
         .unwrap();
     (

@@ -195,21 +195,29 @@ pub fn log_path(program: &str, explicit: Option<&Path>, off: bool) -> Option<Pat
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum OpenError {
-    /// The directory or the file cannot be created.
-    #[error("cannot create the flight log {path}: {source}")]
-    Io {
+    /// The directory cannot be created.
+    #[error("cannot create the log directory {dir}: {error}")]
+    Dir {
+        /// The directory.
+        dir: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// The file cannot be created.
+    #[error("cannot create the flight log {path}: {error}")]
+    File {
         /// The file.
         path: PathBuf,
         /// Why.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The MCAP header cannot be written.
-    #[error("cannot start the flight log {path}: {source}")]
+    #[error("cannot start the flight log {path}: {error}")]
     Log {
         /// The file.
         path: PathBuf,
         /// Why.
-        source: LogError,
+        error: LogError,
     },
 }
 
@@ -220,14 +228,16 @@ pub fn open_file(
     program: &str,
     extra: &[(&str, String)],
 ) -> Result<FlightLog<BufWriter<File>>, OpenError> {
-    let io = |source| OpenError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
+        std::fs::create_dir_all(dir).map_err(|error| OpenError::Dir {
+            dir: dir.to_path_buf(),
+            error,
+        })?;
     }
-    let f = File::create(path).map_err(io)?;
+    let f = File::create(path).map_err(|error| OpenError::File {
+        path: path.to_path_buf(),
+        error,
+    })?;
     let args: Vec<String> = std::env::args().collect();
     let mut meta = vec![
         ("program", program.to_string()),
@@ -235,9 +245,9 @@ pub fn open_file(
         ("adis_version", env!("CARGO_PKG_VERSION").to_string()),
     ];
     meta.extend(extra.iter().cloned());
-    FlightLog::new(BufWriter::new(f), &meta).map_err(|source| OpenError::Log {
+    FlightLog::new(BufWriter::new(f), &meta).map_err(|error| OpenError::Log {
         path: path.to_path_buf(),
-        source,
+        error,
     })
 }
 
@@ -248,9 +258,9 @@ pub fn record_to_file(
     extra: &[(&str, String)],
 ) -> Result<FileRecorder, OpenError> {
     let log = open_file(path, program, extra)?;
-    Recorder::start(log).map_err(|source| OpenError::Io {
+    Recorder::start(log).map_err(|error| OpenError::File {
         path: path.to_path_buf(),
-        source,
+        error,
     })
 }
 

@@ -7,6 +7,14 @@
 //! confirmed takes the declared id of its colour that is free, the nearest by start position
 //! when there are several; with none free it takes a fresh id from 1000 up. A dead track frees
 //! its declared id for the next track of that colour.
+//!
+//! Hand-over: a marker cannot be in two places. When a new track of a colour is confirmed
+//! while a declared track of that colour has not been seen since before the new one's first
+//! hit (it coasts on its prediction), the new track is that marker come back somewhere the
+//! prediction did not expect (frames lost while it turned, a stalled camera, a jump beyond the
+//! gate): it takes the declared id at once and the coasting track ends. Without it the marker
+//! would get a fresh id and its drone would lose its fixes until the old track died, and
+//! then for good.
 
 use super::assign::{assign, FORBIDDEN};
 use super::kalman::{Kalman2d, KalmanParams};
@@ -94,6 +102,7 @@ pub struct Tracker {
     next_dynamic_id: u16,
     births: u64,
     deaths: u64,
+    handovers: u64,
 }
 
 impl Tracker {
@@ -106,7 +115,13 @@ impl Tracker {
             next_dynamic_id: 1000,
             births: 0,
             deaths: 0,
+            handovers: 0,
         }
+    }
+
+    /// Declared ids handed from a coasting track to a new one (see the module docs).
+    pub fn handovers(&self) -> u64 {
+        self.handovers
     }
 
     /// Tracks confirmed so far (births) and dropped (deaths).
@@ -166,7 +181,7 @@ impl Tracker {
         }
         // Deaths: confirmed after M misses; tentative at the first miss.
         let death = self.params.death_misses;
-        let mut keep_measurement = Vec::with_capacity(nt);
+        let mut keep_measurement: Vec<Option<usize>> = Vec::with_capacity(nt);
         let mut kept = Vec::with_capacity(nt);
         for (tr, m) in std::mem::take(&mut self.tracks)
             .into_iter()
@@ -201,18 +216,49 @@ impl Tracker {
             }
         }
         // Births.
+        let mut handed_over = vec![false; self.tracks.len()];
         for i in 0..self.tracks.len() {
             let ready = self
                 .tracks
                 .get(i)
                 .is_some_and(|t| t.id.is_none() && t.hits >= self.params.birth_hits);
             if ready {
-                let id = self.free_id(i);
+                let id = match self.coasting_declared(i, &handed_over) {
+                    Some(k) => {
+                        if let Some(h) = handed_over.get_mut(k) {
+                            *h = true;
+                        }
+                        self.handovers += 1;
+                        self.tracks.get(k).and_then(|t| t.id)
+                    }
+                    None => None,
+                };
+                let id = match id {
+                    Some(id) => id,
+                    None => self.free_id(i),
+                };
                 if let Some(t) = self.tracks.get_mut(i) {
                     t.id = Some(id);
                     self.births += 1;
                 }
             }
+        }
+        if handed_over.iter().any(|h| *h) {
+            let (mut tracks, mut keep) = (Vec::new(), Vec::new());
+            for ((t, m), gone) in std::mem::take(&mut self.tracks)
+                .into_iter()
+                .zip(keep_measurement)
+                .zip(handed_over)
+            {
+                if gone {
+                    self.deaths += 1;
+                } else {
+                    tracks.push(t);
+                    keep.push(m);
+                }
+            }
+            self.tracks = tracks;
+            keep_measurement = keep;
         }
         self.tracks
             .iter()
@@ -228,6 +274,33 @@ impl Tracker {
                 })
             })
             .collect()
+    }
+
+    /// The coasting declared track that the new track `track` takes over, if any: same colour,
+    /// a declared id, not seen since before the new track's first hit; the nearest by its
+    /// predicted position.
+    fn coasting_declared(&self, track: usize, handed_over: &[bool]) -> Option<usize> {
+        let t = self.tracks.get(track)?;
+        let pos = t.kf.position_m();
+        self.tracks
+            .iter()
+            .enumerate()
+            .filter(|(k, o)| {
+                *k != track
+                    && !handed_over.get(*k).copied().unwrap_or(true)
+                    && o.colour == t.colour
+                    && o.misses >= t.hits
+                    && o.id
+                        .is_some_and(|id| self.declared.iter().any(|d| d.id == id))
+            })
+            .min_by(|(_, a), (_, b)| {
+                let d = |o: &Track| {
+                    let p = o.kf.position_m();
+                    (p[0] - pos[0]).powi(2) + (p[1] - pos[1]).powi(2)
+                };
+                d(a).total_cmp(&d(b))
+            })
+            .map(|(k, _)| k)
     }
 
     fn free_id(&mut self, track: usize) -> u16 {
@@ -301,6 +374,65 @@ mod tests {
         }
         assert!(t.step(12 * dt, &[]).is_empty());
         assert_eq!(t.births_deaths(), (1, 1));
+    }
+
+    /// Regression (the demo's figure-8 drone, once under load): the marker's detections
+    /// stalled, then came back beyond the gate; the new track got id 1000, the drone's track
+    /// died, and the drone landed on FixLost. The new track now takes the declared id.
+    #[test]
+    fn a_marker_back_beyond_the_gate_keeps_its_declared_id() {
+        let declared = vec![
+            DeclaredMarker {
+                id: 2,
+                colour: 0,
+                start_m: Some([0.0, 0.0]),
+            },
+            DeclaredMarker {
+                id: 5,
+                colour: 0,
+                start_m: Some([3.0, 0.0]),
+            },
+        ];
+        let mut t = Tracker::new(TrackerParams::default(), declared);
+        let dt = 33_333u64;
+        let mut k = 0u64;
+        let mut step = |t: &mut Tracker, ms: &[Measurement]| {
+            k += 1;
+            t.step(k * dt, ms)
+        };
+        // Both markers tracked; marker 2 moves at 1 m/s along x.
+        let mut x = 0.0;
+        for _ in 0..20 {
+            x += 1.0 / 30.0;
+            step(&mut t, &[m(x, 0.0), m(3.0, 0.0)]);
+        }
+        // Its detections stop for 5 frames (the other marker's go on) ...
+        for _ in 0..5 {
+            step(&mut t, &[m(3.0, 0.0)]);
+        }
+        // ... and come back 0.6 m off the prediction (it turned while unseen).
+        let mut last = Vec::new();
+        for i in 0..6 {
+            last = step(
+                &mut t,
+                &[m(x - 0.2, 0.5 + 0.01 * f64::from(i)), m(3.0, 0.0)],
+            );
+        }
+        let mut ids: Vec<u16> = last.iter().map(|s| s.id).collect();
+        ids.sort_unstable();
+        assert_eq!(ids, [2, 5], "{last:?}");
+        let two = last.iter().find(|s| s.id == 2).unwrap();
+        assert!((two.position_m[1] - 0.55).abs() < 0.05, "{two:?}");
+        assert_eq!(t.handovers(), 1);
+        // A second marker of the colour appearing while both are seen gets a fresh id.
+        let out = (0..4)
+            .map(|_| step(&mut t, &[m(x - 0.2, 0.56), m(3.0, 0.0), m(1.5, -1.0)]))
+            .last()
+            .unwrap();
+        let mut ids: Vec<u16> = out.iter().map(|s| s.id).collect();
+        ids.sort_unstable();
+        assert_eq!(ids, [2, 5, 1000], "{out:?}");
+        assert_eq!(t.handovers(), 1);
     }
 
     #[test]
