@@ -876,7 +876,7 @@ async fn sample_truth(
         let mut m = lock(&monitor);
         let open = m.window_open;
         for (t, d) in truths.iter().zip(&drones) {
-            let truth = t.borrow().clone();
+            let truth = *t.borrow();
             let p = truth.position_world_m;
             if tap.is_recording() {
                 tap.value(

@@ -104,11 +104,14 @@ pub struct Recorded {
     pub dropped: u64,
 }
 
+/// What the writer thread returns: the sink and the counts per topic.
+type Written<W> = Result<(W, BTreeMap<String, u64>), LogError>;
+
 /// A flight log written on its own thread.
 pub struct Recorder<W: Write + Seek + Send + 'static> {
     tx: SyncSender<Entry>,
     dropped: Arc<AtomicU64>,
-    thread: std::thread::JoinHandle<Result<(W, BTreeMap<String, u64>), LogError>>,
+    thread: std::thread::JoinHandle<Written<W>>,
 }
 
 impl<W: Write + Seek + Send + 'static> std::fmt::Debug for Recorder<W> {

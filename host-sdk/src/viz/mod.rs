@@ -790,7 +790,7 @@ async fn command_loop(
             r = sock.recv_from(&mut buf) => {
                 let Ok((n, _)) = r else { continue };
                 if let Ok((h, Message::CommandAck(a))) = link_rx.receive(buf.get(..n).unwrap_or(&[])) {
-                    cfg.tap.link_owned(&h, Message::CommandAck(a.clone()));
+                    cfg.tap.link_owned(&h, Message::CommandAck(a));
                     if let Some(done) = tx.on_ack(now(), &a) {
                         if let Some(mut f) = inflight.remove(&done.id) {
                             let rec = {
