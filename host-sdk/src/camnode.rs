@@ -14,7 +14,8 @@
 //! http = "0.0.0.0:8080"         # the web view (leave out for none)
 //!
 //! [camera]
-//! source = "device"             # or "files", "render"
+//! source = "device"             # or "files", "render"; with depth: "kinect", "depth-files",
+//!                               # "render-depth" (the synthetic Kinect)
 //! camera = "cam5.toml"          # its calibration (adis calibrate)
 //! device = "/dev/video0"
 //!
@@ -24,6 +25,7 @@
 //! ```
 
 use crate::localize::config::{load_calibration, ConfigError};
+use crate::vision::depth::DepthFrame;
 use crate::vision::live::{
     spawn_capture, CaptureEvent, FrameProcessor, LiveCamera, MarkerColour, RenderMarker, SourceSpec,
 };
@@ -86,6 +88,8 @@ struct RawNodeCamera {
     seed: u64,
     #[serde(default = "default_diameter")]
     marker_diameter_m: f64,
+    #[serde(default)]
+    kinect: Option<u32>,
 }
 
 fn default_true() -> bool {
@@ -219,13 +223,21 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
             "[camera] device is only for source = \"device\"".into(),
         ));
     }
-    if c.files.is_some() && c.source != "files" {
+    if c.files.is_some() && !matches!(c.source.as_str(), "files" | "depth-files") {
         return Err(invalid(
-            "[camera] files is only for source = \"files\"".into(),
+            "[camera] files is only for source = \"files\" or \"depth-files\"".into(),
         ));
     }
-    if !raw.markers.is_empty() && c.source != "render" {
-        return Err(invalid("[[marker]] is only for source = \"render\"".into()));
+    if c.kinect.is_some() && c.source != "kinect" {
+        return Err(invalid(
+            "[camera] kinect is only for source = \"kinect\"".into(),
+        ));
+    }
+    let rendered = matches!(c.source.as_str(), "render" | "render-depth");
+    if !raw.markers.is_empty() && !rendered {
+        return Err(invalid(
+            "[[marker]] is only for source = \"render\" or \"render-depth\"".into(),
+        ));
     }
     let source = match c.source.as_str() {
         "device" => SourceSpec::Device {
@@ -248,12 +260,35 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
                 rate_hz: n.rate_hz,
             }
         }
-        "render" => {
-            if raw.markers.is_empty() {
-                return Err(invalid(
-                    "source \"render\" needs [[marker]] entries (colour, truth = \"ADDR:5560\")"
+        "depth-files" => {
+            let f = c.files.as_deref().ok_or_else(|| {
+                invalid(
+                    "[camera] source \"depth-files\" needs files = \"DIR\" (NAME.png + NAME.depth.png pairs)"
                         .into(),
-                ));
+                )
+            })?;
+            let d = dir.join(f);
+            if !d.is_dir() {
+                return Err(invalid(format!(
+                    "[camera] files: {} is not a directory",
+                    d.display()
+                )));
+            }
+            SourceSpec::DepthFiles {
+                dir: d,
+                looped: c.looped,
+                rate_hz: n.rate_hz,
+            }
+        }
+        "kinect" => SourceSpec::Kinect {
+            index: c.kinect.unwrap_or(0),
+        },
+        "render" | "render-depth" => {
+            if raw.markers.is_empty() {
+                return Err(invalid(format!(
+                    "source {:?} needs [[marker]] entries (colour, truth = \"ADDR:5560\")",
+                    c.source
+                )));
             }
             if !(c.marker_diameter_m.is_finite()
                 && c.marker_diameter_m > 0.0
@@ -282,15 +317,23 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
                     diameter_m: c.marker_diameter_m,
                 });
             }
-            SourceSpec::Render {
-                markers,
-                seed: c.seed,
-                rate_hz: n.rate_hz,
+            if c.source == "render-depth" {
+                SourceSpec::RenderDepth {
+                    markers,
+                    seed: c.seed,
+                    rate_hz: n.rate_hz,
+                }
+            } else {
+                SourceSpec::Render {
+                    markers,
+                    seed: c.seed,
+                    rate_hz: n.rate_hz,
+                }
             }
         }
         other => {
             return Err(invalid(format!(
-                "[camera] source {other:?}: expected \"device\", \"files\" or \"render\""
+                "[camera] source {other:?}: expected \"device\", \"files\", \"render\", \"kinect\", \"depth-files\" or \"render-depth\""
             )))
         }
     };
@@ -329,8 +372,7 @@ pub enum View {
     Rgb,
     /// The colour segmentation: white where a marker colour is, black elsewhere.
     Segmentation,
-    /// A coloured depth map (depth cameras only: no source delivers depth yet, see
-    /// docs/camera-node.md).
+    /// The depth map, coloured near (blue) to far (red) (depth cameras only).
     Depth,
 }
 
@@ -392,10 +434,13 @@ pub struct NodeStats {
     pub ended: bool,
 }
 
+/// The newest frame: its number (from 1), the image and its depth.
+type Latest = (u64, Option<Arc<Frame>>, Option<Arc<DepthFrame>>);
+
 /// State shared with the web server.
 #[derive(Debug)]
 struct Shared {
-    latest: Mutex<(u64, Option<Arc<Frame>>)>,
+    latest: Mutex<Latest>,
     view: AtomicU8,
     viewers: Mutex<usize>,
     depth_available: bool,
@@ -418,10 +463,10 @@ impl Node {
         use anyhow::Context;
         let stop = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(Shared {
-            latest: Mutex::new((0, None)),
+            latest: Mutex::new((0, None, None)),
             view: AtomicU8::new(0),
             viewers: Mutex::new(0),
-            depth_available: false,
+            depth_available: cfg.camera.source.has_depth(),
         });
         let http_addr = match cfg.http {
             Some(a) => {
@@ -563,7 +608,7 @@ impl Node {
                     }
                     if let Some(frame) = f.frame {
                         if let Ok(mut l) = self.shared.latest.lock() {
-                            *l = (f.frame_seq + 1, Some(frame));
+                            *l = (f.frame_seq + 1, Some(frame), f.depth);
                         }
                     }
                 }
@@ -657,12 +702,24 @@ fn http_loop(
     }
 }
 
-/// The image the view shows, as JPEG.
-fn render_view(frame: &Frame, view: View, seg: &FrameProcessor, quality: u8) -> Option<Vec<u8>> {
-    let shown = match view {
-        View::Segmentation => seg.segmentation(frame),
-        // No source delivers depth yet: the hook for depth cameras (docs/camera-node.md).
-        View::Rgb | View::Depth => frame.clone(),
+/// The depth map's colour scale: a Kinect v1 reads from 0.8 m (blue) to 4 m (red).
+pub const DEPTH_VIEW_RANGE_M: (f64, f64) = (0.8, 4.0);
+
+/// The image the view shows, as JPEG: the colour image, the segmentation, or the depth map
+/// coloured over [`DEPTH_VIEW_RANGE_M`] (the colour image when the frame came without depth).
+fn render_view(
+    frame: &Frame,
+    depth: Option<&DepthFrame>,
+    view: View,
+    seg: &FrameProcessor,
+    quality: u8,
+) -> Option<Vec<u8>> {
+    let shown = match (view, depth) {
+        (View::Segmentation, _) => seg.segmentation(frame),
+        (View::Depth, Some(d)) => d
+            .colourize(DEPTH_VIEW_RANGE_M.0, DEPTH_VIEW_RANGE_M.1)
+            .ok()?,
+        (View::Rgb | View::Depth, _) => frame.clone(),
     };
     encode_jpeg(&shown, quality)
 }
@@ -754,8 +811,12 @@ fn serve(
             }
         }
         ("GET", "/frame.jpg") => {
-            let frame = shared.latest.lock().ok().and_then(|l| l.1.clone());
-            match frame.and_then(|f| render_view(&f, current(), seg, quality)) {
+            let (frame, depth) = shared
+                .latest
+                .lock()
+                .map(|l| (l.1.clone(), l.2.clone()))
+                .unwrap_or((None, None));
+            match frame.and_then(|f| render_view(&f, depth.as_deref(), current(), seg, quality)) {
                 Some(j) => respond(&mut stream, "200 OK", "image/jpeg", &j),
                 None => respond(
                     &mut stream,
@@ -792,18 +853,18 @@ fn stream_frames(
 ) -> std::io::Result<()> {
     let mut sent = 0u64;
     while !stop.load(Ordering::Relaxed) {
-        let (seq, frame) = shared
+        let (seq, frame, depth) = shared
             .latest
             .lock()
-            .map(|l| (l.0, l.1.clone()))
-            .unwrap_or((0, None));
+            .map(|l| (l.0, l.1.clone(), l.2.clone()))
+            .unwrap_or((0, None, None));
         let Some(frame) = frame.filter(|_| seq != sent) else {
             std::thread::sleep(Duration::from_millis(5));
             continue;
         };
         sent = seq;
         let view = View::from_u8(shared.view.load(Ordering::Relaxed));
-        let Some(jpeg) = render_view(&frame, view, seg, quality) else {
+        let Some(jpeg) = render_view(&frame, depth.as_deref(), view, seg, quality) else {
             continue;
         };
         write!(

@@ -473,6 +473,124 @@ name = "pink"
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// With a depth camera the click cycles RGB, segmentation, depth: the depth view is the depth
+/// map coloured by distance (turbo, 0.8 m blue to 4 m red). Recorded RGB-D pairs of the
+/// synthetic Kinect 3 m up, a 40 cm disc raised to 1.5 m: the floor below the camera shows
+/// the colour of 3.0 m, the disc that of 1.5 m.
+#[test]
+fn the_depth_view_shows_the_depth_map_coloured_by_distance() {
+    use host_sdk::vision::depth::{kinect_rgb_lens, turbo_rgb, DepthRenderer, KinectModel};
+    let d = dir("depthview");
+    let rig = Rig::ceiling(kinect_rgb_lens(), [0.0, 0.0, 3.0], 0.0, 0.0, 0.0);
+    let cam = Camera::new(rig.lens, rig.floor_homography(), None).unwrap();
+    std::fs::write(d.join("kinect.toml"), cam.to_toml()).unwrap();
+    let fdir = d.join("rgbd");
+    std::fs::create_dir_all(&fdir).unwrap();
+    let kinect = DepthRenderer::new(Renderer::lab(rig), KinectModel::default());
+    let mut rng = Rng::new(5);
+    let raised = [Marker::pink(0, 0.8, 0.4, 1.5, 0.4)];
+    for k in 0..3 {
+        let f = kinect.render(&raised, &[], &mut rng).unwrap();
+        std::fs::write(fdir.join(format!("f{k}.png")), f.rgb.to_png().unwrap()).unwrap();
+        std::fs::write(
+            fdir.join(format!("f{k}.depth.png")),
+            f.depth.to_png16().unwrap(),
+        )
+        .unwrap();
+    }
+    let disc_px = rig
+        .world_to_pixel(nalgebra::Vector3::new(0.8, 0.4, 1.5))
+        .unwrap();
+    let disc_px = [disc_px.0, disc_px.1];
+    let http_port = free_tcp_port();
+    let node = d.join("node.toml");
+    std::fs::write(
+        &node,
+        format!(
+            "[node]\ncamera_id = 4\nkey_file = \"lab.key\"\nserver = \"127.0.0.1:{}\"\nhttp = \"127.0.0.1:{http_port}\"\nrate_hz = 15\n[camera]\nsource = \"depth-files\"\ncamera = \"kinect.toml\"\nfiles = \"rgbd\"\n[[colour]]\nname = \"pink\"\n",
+            free_udp_port()
+        ),
+    )
+    .unwrap();
+    let mut child = adis(&[
+        "camera",
+        "--config",
+        node.to_str().unwrap(),
+        "--duration",
+        "40",
+        "--status-every",
+        "0",
+    ]);
+    let t0 = Instant::now();
+    while !(TcpStream::connect(("127.0.0.1", http_port)).is_ok()
+        && http(http_port, "GET", "/frame.jpg").0 == 200)
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no frame from the web view"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The click cycle with depth: rgb -> segmentation -> depth -> rgb.
+    assert_eq!(
+        http(http_port, "POST", "/view/next"),
+        (200, b"segmentation".to_vec())
+    );
+    assert_eq!(
+        http(http_port, "POST", "/view/next"),
+        (200, b"depth".to_vec())
+    );
+    let (code, jpeg) = http(http_port, "GET", "/frame.jpg");
+    assert_eq!(code, 200);
+    let img = image::load_from_memory_with_format(&jpeg, image::ImageFormat::Jpeg)
+        .unwrap()
+        .to_rgb8();
+    assert_eq!(img.dimensions(), (640, 480));
+    // Mean colour of a 9x9 patch (the sensor's noise and JPEG both blur single pixels).
+    let patch = |u: f64, v: f64| {
+        let mut sum = [0u32; 3];
+        for dy in -4i32..=4 {
+            for dx in -4i32..=4 {
+                let p = img
+                    .get_pixel((u as i32 + dx) as u32, (v as i32 + dy) as u32)
+                    .0;
+                for c in 0..3 {
+                    sum[c] += u32::from(p[c]);
+                }
+            }
+        }
+        sum.map(|s| (s / 81) as i32)
+    };
+    let near = |got: [i32; 3], z_m: f64| {
+        let want = turbo_rgb((z_m - 0.8) / 3.2).map(i32::from);
+        let err = (0..3).map(|c| (got[c] - want[c]).abs()).max().unwrap();
+        assert!(err <= 40, "at {z_m} m: {got:?}, turbo gives {want:?}");
+    };
+    near(patch(320.0, 240.0), 3.0);
+    near(patch(disc_px[0], disc_px[1]), 1.5);
+    // Not the colour image: the floor there is grey, here coloured.
+    let floor = patch(320.0, 240.0);
+    assert!(
+        floor.iter().max().unwrap() - floor.iter().min().unwrap() > 60,
+        "{floor:?}"
+    );
+    // The stream says which view each frame is.
+    let mut s = TcpStream::connect(("127.0.0.1", http_port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    write!(s, "GET /stream HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    let mut r = BufReader::new(s);
+    let (view, _) = next_part(&mut r);
+    assert_eq!(view, "depth");
+    drop(r);
+    assert_eq!(
+        http(http_port, "POST", "/view/next"),
+        (200, b"rgb".to_vec())
+    );
+    let _ = child.kill();
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 fn fails_with(args: &[&str], expect: &str) {
     let out = Command::new(env!("CARGO_BIN_EXE_adis"))
         .args(args)
@@ -526,9 +644,25 @@ name = "pink"
         ),
         (
             good_node
-                .replace("source = \"files\"", "source = \"kinect\"")
+                .replace("source = \"files\"", "source = \"depth\"")
                 .replace("files = \"frames\"\n", ""),
-            "source \"kinect\"",
+            "source \"depth\": expected",
+        ),
+        (
+            good_node
+                .replace("source = \"files\"", "source = \"render-depth\"")
+                .replace("files = \"frames\"\n", ""),
+            "source \"render-depth\" needs [[marker]]",
+        ),
+        (
+            good_node
+                .replace("source = \"files\"", "source = \"depth-files\"")
+                .replace("files = \"frames\"\n", ""),
+            "needs files = \"DIR\" (NAME.png + NAME.depth.png pairs)",
+        ),
+        (
+            good_node.replace("files = \"frames\"", "files = \"frames\"\nkinect = 1"),
+            "kinect is only for source = \"kinect\"",
         ),
         (
             good_node.replace("127.0.0.1:5576", "localhost"),
@@ -629,6 +763,27 @@ colour = "pink"
     ] {
         fails_with(&["localize", "--config", &lab(&text), "--check"], expect);
     }
+    // A Kinect that is not there (or a build without libfreenect): the reason, no panic.
+    let p = node(
+        &good_node
+            .replace("source = \"files\"", "source = \"kinect\"")
+            .replace("files = \"frames\"\n", ""),
+    );
+    fails_with(
+        &["camera", "--config", &p, "--duration", "1"],
+        "camera 3: cannot open its source: kinect 0",
+    );
+    // RGB-D pairs that are not there.
+    std::fs::create_dir_all(d.join("empty")).unwrap();
+    let p = node(
+        &good_node
+            .replace("source = \"files\"", "source = \"depth-files\"")
+            .replace("files = \"frames\"", "files = \"empty\""),
+    );
+    fails_with(
+        &["camera", "--config", &p, "--duration", "1"],
+        "no RGB-D pairs (NAME.png next to NAME.depth.png)",
+    );
     let p = lab(&good_lab
         .replace("source = \"files\"", "source = \"device\"")
         .replace("files = \"frames\"", "device = \"/dev/video-adis-none\""));

@@ -230,6 +230,11 @@ pub trait FrameSource {
     fn next_name(&self) -> Option<String> {
         None
     }
+    /// The depth image registered to the frame the last call returned, for RGB-D sources
+    /// (a Kinect, recorded RGB-D pairs, the synthetic Kinect); taken once.
+    fn take_depth(&mut self) -> Option<super::depth::DepthFrame> {
+        None
+    }
 }
 
 /// Image files (PNG, JPEG) read in order: a list of files, or every image in a directory

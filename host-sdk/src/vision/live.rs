@@ -8,6 +8,7 @@
 //! (`adis camera`); docs/camera-node.md.
 
 use super::camera::Camera;
+use super::depth::{DepthFiles, DepthFrame, DepthRenderer, DepthSource, KinectModel};
 use super::detect::{ColorModel, Detector, DetectorConfig, HsvRange};
 use super::floor::pixel_to_floor;
 use super::frame::{Frame, FrameSource, ImageFiles, SourceError};
@@ -101,6 +102,54 @@ pub enum SourceSpec {
         /// Frames per second.
         rate_hz: f64,
     },
+    /// The synthetic Kinect v1 ([`DepthRenderer`]: the `Render` camera's RGB plus registered
+    /// depth with the Kinect's quantization, noise and holes) over the simulated drones'
+    /// markers, at `rate_hz`.
+    RenderDepth {
+        /// The markers to draw.
+        markers: Vec<RenderMarker>,
+        /// Noise seed.
+        seed: u64,
+        /// Frames per second.
+        rate_hz: f64,
+    },
+    /// Recorded RGB-D pairs (`NAME.png` next to `NAME.depth.png`, 16-bit mm), at `rate_hz`.
+    DepthFiles {
+        /// The directory.
+        dir: PathBuf,
+        /// Start again after the last.
+        looped: bool,
+        /// Frames per second.
+        rate_hz: f64,
+    },
+    /// A Kinect v1 through libfreenect (builds with the feature `kinect`), paced by itself.
+    Kinect {
+        /// Which one on the USB bus (0: the first).
+        index: u32,
+    },
+}
+
+impl SourceSpec {
+    /// Whether the source delivers depth along with the colour image.
+    pub fn has_depth(&self) -> bool {
+        matches!(
+            self,
+            SourceSpec::RenderDepth { .. }
+                | SourceSpec::DepthFiles { .. }
+                | SourceSpec::Kinect { .. }
+        )
+    }
+
+    /// The pace of a source that has none of its own (files, renders), Hz.
+    pub fn rate_hz(&self) -> Option<f64> {
+        match self {
+            SourceSpec::Files { rate_hz, .. }
+            | SourceSpec::Render { rate_hz, .. }
+            | SourceSpec::RenderDepth { rate_hz, .. }
+            | SourceSpec::DepthFiles { rate_hz, .. } => Some(*rate_hz),
+            SourceSpec::Device { .. } | SourceSpec::Kinect { .. } => None,
+        }
+    }
 }
 
 /// One live camera: calibration, frame source, marker colours.
@@ -297,6 +346,9 @@ impl Drop for TruthFeed {
 #[derive(Debug)]
 pub struct RenderSource {
     renderer: Renderer,
+    /// The synthetic Kinect of the same camera, for a `RenderDepth` source.
+    depth: Option<DepthRenderer>,
+    last_depth: Option<DepthFrame>,
     truth: TruthFeed,
     markers: Vec<RenderMarker>,
     albedo: Vec<[f64; 3]>,
@@ -327,6 +379,8 @@ impl RenderSource {
         };
         Ok(RenderSource {
             renderer: Renderer::lab(rig),
+            depth: None,
+            last_depth: None,
             truth,
             markers,
             albedo: colours.iter().map(MarkerColour::albedo_rgb).collect(),
@@ -336,7 +390,19 @@ impl RenderSource {
     }
 }
 
+impl RenderSource {
+    /// Renders the registered depth of a Kinect v1 too ([`FrameSource::take_depth`]).
+    pub fn with_depth(mut self) -> RenderSource {
+        self.depth = Some(DepthRenderer::new(self.renderer, KinectModel::default()));
+        self
+    }
+}
+
 impl FrameSource for RenderSource {
+    fn take_depth(&mut self) -> Option<DepthFrame> {
+        self.last_depth.take()
+    }
+
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
         self.last_truth = self
             .markers
@@ -358,20 +424,33 @@ impl FrameSource for RenderSource {
                 })
             })
             .collect();
+        let err = |source| SourceError::Frame {
+            what: "render".into(),
+            source,
+        };
+        if let Some(d) = &self.depth {
+            let f = d
+                .render(&self.last_truth, &[], &mut self.rng)
+                .map_err(err)?;
+            self.last_depth = Some(f.depth);
+            return Ok(Some(f.rgb));
+        }
         self.renderer
             .render(&self.last_truth, &mut self.rng)
             .map(Some)
-            .map_err(|source| SourceError::Frame {
-                what: "render".into(),
-                source,
-            })
+            .map_err(err)
     }
 
     fn describe(&self) -> String {
         let l = &self.renderer.rig.lens;
         let p = self.renderer.rig.position_world_m;
         format!(
-            "synthetic ceiling camera {}x{} at ({:.2}, {:.2}, {:.2}) m over {} simulated markers",
+            "synthetic {} {}x{} at ({:.2}, {:.2}, {:.2}) m over {} simulated markers",
+            if self.depth.is_some() {
+                "Kinect v1 (RGB-D)"
+            } else {
+                "ceiling camera"
+            },
             l.width_px,
             l.height_px,
             p.x,
@@ -410,6 +489,67 @@ impl FrameSource for FileLoop {
     }
 }
 
+/// An RGB-D source as a frame source: the colour image is the frame, the depth waits for
+/// [`FrameSource::take_depth`]. Recorded pairs can loop.
+struct RgbdFrames {
+    inner: Box<dyn DepthSource + Send>,
+    reopen: Option<PathBuf>,
+    depth: Option<DepthFrame>,
+}
+
+impl std::fmt::Debug for RgbdFrames {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RgbdFrames").finish_non_exhaustive()
+    }
+}
+
+impl FrameSource for RgbdFrames {
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        let mut f = self.inner.next_rgbd()?;
+        if f.is_none() {
+            if let Some(dir) = &self.reopen {
+                self.inner = Box::new(DepthFiles::sequence(dir)?);
+                f = self.inner.next_rgbd()?;
+            }
+        }
+        Ok(f.map(|f| {
+            self.depth = Some(f.depth);
+            f.rgb
+        }))
+    }
+    fn describe(&self) -> String {
+        format!(
+            "{}{}",
+            self.inner.describe(),
+            if self.reopen.is_some() {
+                ", looped"
+            } else {
+                ""
+            }
+        )
+    }
+    fn take_depth(&mut self) -> Option<DepthFrame> {
+        self.depth.take()
+    }
+}
+
+#[cfg(feature = "kinect")]
+fn open_kinect(index: u32) -> Result<Box<dyn FrameSource>, SourceError> {
+    Ok(Box::new(RgbdFrames {
+        inner: Box::new(super::kinect::Kinect::open(index)?),
+        reopen: None,
+        depth: None,
+    }))
+}
+
+#[cfg(not(feature = "kinect"))]
+fn open_kinect(index: u32) -> Result<Box<dyn FrameSource>, SourceError> {
+    Err(SourceError::Device {
+        device: format!("kinect {index}"),
+        reason: "this build has no Kinect support (feature \"kinect\", needs libfreenect)".into(),
+    })
+}
+
 /// Opens a camera's frame source (blocking: a device takes a moment).
 pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError> {
     match &cam.source {
@@ -427,7 +567,8 @@ pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError
                 looped: *looped,
             }))
         }
-        SourceSpec::Render { markers, seed, .. } => {
+        SourceSpec::Render { markers, seed, .. }
+        | SourceSpec::RenderDepth { markers, seed, .. } => {
             let mut addrs: Vec<SocketAddr> = markers.iter().map(|m| m.truth).collect();
             addrs.sort();
             addrs.dedup();
@@ -435,14 +576,34 @@ pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError
                 device: "render".into(),
                 reason: format!("cannot open the ground-truth socket: {e}"),
             })?;
-            Ok(Box::new(RenderSource::new(
+            let r = RenderSource::new(
                 &cam.calibration,
                 markers.clone(),
                 &cam.colours,
                 truth,
                 *seed,
-            )?))
+            )?;
+            Ok(if cam.source.has_depth() {
+                Box::new(r.with_depth())
+            } else {
+                Box::new(r)
+            })
         }
+        SourceSpec::DepthFiles { dir, looped, .. } => {
+            let files = DepthFiles::sequence(dir)?;
+            if files.is_empty() {
+                return Err(SourceError::Device {
+                    device: dir.display().to_string(),
+                    reason: "no RGB-D pairs (NAME.png next to NAME.depth.png)".into(),
+                });
+            }
+            Ok(Box::new(RgbdFrames {
+                inner: Box::new(files),
+                reopen: looped.then(|| dir.clone()),
+                depth: None,
+            }))
+        }
+        SourceSpec::Kinect { index } => open_kinect(*index),
     }
 }
 
@@ -476,6 +637,8 @@ pub struct CapturedFrame {
     pub detections: Vec<FloorDetection>,
     /// The frame itself, if asked for.
     pub frame: Option<Arc<Frame>>,
+    /// Its registered depth, if asked for and the source has it.
+    pub depth: Option<Arc<DepthFrame>>,
 }
 
 /// What a capture thread reports.
@@ -522,12 +685,10 @@ pub fn spawn_capture(
                     return;
                 }
             };
-            let period = match &cam.source {
-                SourceSpec::Files { rate_hz, .. } | SourceSpec::Render { rate_hz, .. } => {
-                    Some(Duration::from_secs_f64(1.0 / rate_hz.max(0.01)))
-                }
-                SourceSpec::Device { .. } => None,
-            };
+            let period = cam
+                .source
+                .rate_hz()
+                .map(|r| Duration::from_secs_f64(1.0 / r.max(0.01)));
             let mut proc = FrameProcessor::new(cam.calibration.clone(), &cam.colours);
             // Debug builds (the tests) take seconds to classify every colour: there the
             // tables fill as frames show colours, and only the first frames are slower.
@@ -551,6 +712,7 @@ pub fn spawn_capture(
                 let event = match src.next_frame() {
                     Ok(Some(frame)) => {
                         let captured = Instant::now();
+                        let depth = src.take_depth().filter(|_| keep_frames).map(Arc::new);
                         match proc.process(&frame) {
                             Ok(detections) => {
                                 let detect_us = captured.elapsed().as_micros() as u32;
@@ -562,6 +724,7 @@ pub fn spawn_capture(
                                     detect_us,
                                     detections,
                                     frame: keep_frames.then(|| Arc::new(frame)),
+                                    depth,
                                 })
                             }
                             Err(e) => CaptureEvent::Failed {

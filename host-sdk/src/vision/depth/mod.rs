@@ -75,7 +75,62 @@ pub enum DepthFrameError {
     Decode(String),
 }
 
+/// Turbo (Google's perceptually ordered rainbow, the polynomial fit of Mikhailov 2019) at
+/// `t` in [0, 1]: dark blue (near) through green and yellow to dark red (far).
+pub fn turbo_rgb(t: f64) -> [u8; 3] {
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let poly = |c: [f64; 6]| {
+        let v = c[0] + t * (c[1] + t * (c[2] + t * (c[3] + t * (c[4] + t * c[5]))));
+        (v.clamp(0.0, 1.0) * 255.0).round() as u8
+    };
+    [
+        poly([
+            0.135_721_38,
+            4.615_392_6,
+            -42.660_322_58,
+            132.131_082_34,
+            -152.942_393_96,
+            59.286_379_86,
+        ]),
+        poly([
+            0.091_402_61,
+            2.194_188_39,
+            4.842_966_58,
+            -14.185_033_33,
+            4.277_298_55,
+            2.829_566_04,
+        ]),
+        poly([
+            0.106_673_3,
+            12.641_946_08,
+            -60.582_048_36,
+            110.362_767_71,
+            -89.903_109_12,
+            27.348_249_81,
+        ]),
+    ]
+}
+
 impl DepthFrame {
+    /// The depth map as a colour image for people: each reading coloured by [`turbo_rgb`]
+    /// from `near_m` (blue) to `far_m` (red), pixels without a reading black.
+    pub fn colourize(&self, near_m: f64, far_m: f64) -> Result<Frame, super::frame::FrameError> {
+        let span = (far_m - near_m).max(1e-6);
+        let mut rgb = Vec::with_capacity(self.depth_mm.len() * 3);
+        for &mm in &self.depth_mm {
+            if mm == 0 {
+                rgb.extend_from_slice(&[0, 0, 0]);
+            } else {
+                rgb.extend_from_slice(&turbo_rgb((f64::from(mm) / 1000.0 - near_m) / span));
+            }
+        }
+        Frame::from_rgb(self.width_px, self.height_px, rgb)
+    }
+
     /// A depth frame from millimetre values.
     pub fn from_mm(
         width_px: u32,
@@ -217,6 +272,16 @@ impl DepthFiles {
         pairs.sort();
         Ok(DepthFiles { pairs, next: 0 })
     }
+
+    /// How many pairs.
+    pub fn len(&self) -> usize {
+        self.pairs.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.pairs.is_empty()
+    }
 }
 
 impl DepthSource for DepthFiles {
@@ -263,6 +328,21 @@ impl DepthSource for DepthFiles {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn colourized_depth_runs_blue_to_red_with_holes_black() {
+        let d = DepthFrame::from_mm(4, 1, vec![0, 1300, 2400, 4000]).unwrap();
+        let f = d.colourize(0.8, 4.0).unwrap();
+        assert_eq!(f.pixel(0, 0), Some([0, 0, 0]));
+        let near = f.pixel(1, 0).unwrap();
+        let mid = f.pixel(2, 0).unwrap();
+        let far = f.pixel(3, 0).unwrap();
+        assert!(near[2] > near[0] && near[2] > 40, "near is blue: {near:?}");
+        assert!(mid[1] > 150, "the middle is green-yellow: {mid:?}");
+        assert!(far[0] > far[2] && far[0] > 100, "far is red: {far:?}");
+        assert_eq!(turbo_rgb(f64::NAN), turbo_rgb(0.0));
+        assert_eq!(turbo_rgb(7.0), turbo_rgb(1.0));
+    }
 
     #[test]
     fn depth_png_round_trips_and_refuses_other_images() {
