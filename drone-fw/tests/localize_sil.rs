@@ -128,3 +128,82 @@ fn hover_on_the_servers_fixes_through_20_percent_loss() {
         "a failsafe fired"
     );
 }
+
+/// A drone flying 1 m up from one ceiling camera to the next (2.4 m apart, 3 m up: their
+/// views overlap 1.44 m on the floor but only 0.16 m at flight height), on the server's fixes.
+/// The server has the drone's altitude from its telemetry (`telemetry_listen`), so the two
+/// cameras' views of the marker agree in the overlap: one track from start to end, no gap
+/// in the fixes, no failsafe, and the drone holds its new set-point. (The same flight with
+/// `telemetry_listen` off, run by hand on 2026-12-13: 3 tracks born, 2 died, fixes 3.9 s
+/// old at worst, 1.21 m RMS from the set-point: the drone lost its fixes at the crossing.
+/// `host-sdk/tests/localize_flying.rs` shows both in the sans-IO core.)
+#[test]
+fn a_drone_flies_from_one_camera_to_the_next_on_the_servers_fixes() {
+    let n = 92u8;
+    let telemetry_listen = format!("127.0.4.{n}:5578");
+    let mut lab = Lab::start_telemetry_to(
+        n,
+        SimParams {
+            start_position_world_m: [0.0, 0.0],
+            ..SimParams::default()
+        },
+        "",
+        std::slice::from_ref(&telemetry_listen),
+    );
+    lab.fixes_on.store(false, Ordering::Relaxed);
+    let cams = [([0.0, 0.0], 3.0), ([2.4, 0.0], 3.0)];
+    let (server, stop_tx) = lab::localization_server_with(
+        n,
+        format!("{}:5570", lab.fw_ip).parse().unwrap(),
+        vec![],
+        &cams,
+        Some(telemetry_listen.parse().unwrap()),
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    lab.takeoff("hover", [0.0, 0.0, 1.0]);
+    std::thread::sleep(Duration::from_secs(4));
+    let from = lab.telemetry.lock().unwrap().len();
+    lab.act_ok(Action::SetSetpoint {
+        position_world_m: [2.4, 0.0, 1.0],
+        yaw_rad: 0.0,
+    });
+    std::thread::sleep(Duration::from_secs(10));
+    let samples = lab.record(5.0);
+    let e = rms(&samples, [2.4, 0.0, 1.0]);
+    let tel: Vec<link::Telemetry> = lab.telemetry.lock().unwrap()[from..].to_vec();
+    lab.act_ok(Action::Land);
+    lab.wait_for_state("LANDED", 8.0);
+    let _ = stop_tx.send(true);
+    let stats = server.join().unwrap();
+    lab.stop();
+    let worst_age = tel
+        .iter()
+        .map(|t| t.fix_age_ms)
+        .filter(|a| *a != u32::MAX)
+        .max()
+        .unwrap_or(u32::MAX);
+    let max_x = tel
+        .iter()
+        .map(|t| t.position_world_m[0])
+        .fold(f32::MIN, f32::max);
+    eprintln!(
+        "camera to camera: RMS {e:.3} m at the new set-point; worst fix age {worst_age} ms over {} telemetry messages; server births {} deaths {}, {} telemetry datagrams ({} refused)",
+        tel.len(),
+        stats.births,
+        stats.deaths,
+        stats.telemetry,
+        stats.telemetry_rejected
+    );
+    assert!(max_x > 2.2, "the drone did not cross: x up to {max_x}");
+    assert!(e < 0.10, "RMS {e} m at (2.4, 0, 1)");
+    assert!(
+        tel.iter().all(|t| t.failsafe == link::Failsafe::None),
+        "a failsafe fired: {:?}",
+        tel.iter()
+            .map(|t| t.failsafe)
+            .find(|f| *f != link::Failsafe::None)
+    );
+    assert!(worst_age < 150, "a fix gap of {worst_age} ms");
+    assert!(stats.telemetry > 100, "{stats:?}");
+    assert_eq!((stats.births, stats.deaths), (1, 0), "one track: {stats:?}");
+}

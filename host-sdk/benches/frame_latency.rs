@@ -115,6 +115,7 @@ fn main() -> anyhow::Result<()> {
         sender_id: 1,
         subscribers: vec![sub_addr],
         camera_listen: None,
+        telemetry_listen: None,
         tracker: TrackerParams::default(),
         fusion: FusionParams::default(),
         colours: vec![Colour {

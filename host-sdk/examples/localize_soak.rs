@@ -111,6 +111,7 @@ fn main() -> anyhow::Result<()> {
         sender_id: 1,
         subscribers: vec![sub_addr],
         camera_listen: None,
+        telemetry_listen: None,
         tracker: TrackerParams::default(),
         fusion: FusionParams::default(),
         colours: vec![Colour {

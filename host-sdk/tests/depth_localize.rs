@@ -159,8 +159,12 @@ fn a_depth_dropout_keeps_the_marker_id_and_marks_the_height_unknown() {
 
 #[test]
 fn tracking_corrected_positions_spawns_a_new_marker_at_a_dropout() {
-    // The paper's failure, to show the test above would catch it.
+    // The paper's failure, to show the test above would catch it: the jump at a dropout
+    // leaves the track behind and a new one is born. (Since the tracker's hand-over the new
+    // track takes id 7 back after its birth hits, where the paper's got a new id; the marker
+    // still goes unreported for frames at every dropout.)
     let r = run(true);
     assert!(r.births >= 2, "births {} ids {:?}", r.births, r.ids);
-    assert!(r.ids[DARK.start as usize + 3] != Some(7), "{:?}", r.ids);
+    let unreported = r.ids[3..].iter().filter(|i| i.is_none()).count();
+    assert!(unreported >= 2, "{:?}", r.ids);
 }

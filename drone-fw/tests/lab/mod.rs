@@ -119,6 +119,35 @@ impl Lab {
         command: &[&str],
         wifi: Wifi,
     ) -> Lab {
+        Self::start_full(n, sim_params, extra_config, command, wifi, &[])
+    }
+
+    /// Like [`Lab::start`], the firmware also sending its telemetry to `telemetry_to` (a
+    /// localization server's `telemetry_listen`).
+    pub fn start_telemetry_to(
+        n: u8,
+        sim_params: SimParams,
+        extra_config: &str,
+        telemetry_to: &[String],
+    ) -> Lab {
+        Self::start_full(
+            n,
+            sim_params,
+            extra_config,
+            &[adis_fw()],
+            Wifi::NONE,
+            telemetry_to,
+        )
+    }
+
+    fn start_full(
+        n: u8,
+        sim_params: SimParams,
+        extra_config: &str,
+        command: &[&str],
+        wifi: Wifi,
+        telemetry_to: &[String],
+    ) -> Lab {
         let sim_ip: IpAddr = format!("127.0.0.{n}").parse().unwrap();
         let fw_ip = format!("127.0.1.{n}");
         // The simulator, in this process.
@@ -151,8 +180,9 @@ impl Lab {
         std::fs::write(dir.join("lab.key"), format!("{KEY_HEX}\n")).unwrap();
         let tele = UdpSocket::bind("127.0.0.1:0").unwrap();
         let tele_port = tele.local_addr().unwrap().port();
+        let more_telemetry: String = telemetry_to.iter().map(|a| format!(", \"{a}\"")).collect();
         let cfg = format!(
-            "drone_id = 7\nmarker_ids = [3]\n{extra_config}\n[drone]\naddress = \"{sim_ip}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw_ip}:5570\"\ncommands_listen = \"{fw_ip}:5572\"\ntelemetry_to = [\"127.0.0.1:{tele_port}\"]\n[console]\nlisten = \"{fw_ip}:2323\"\n"
+            "drone_id = 7\nmarker_ids = [3]\n{extra_config}\n[drone]\naddress = \"{sim_ip}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw_ip}:5570\"\ncommands_listen = \"{fw_ip}:5572\"\ntelemetry_to = [\"127.0.0.1:{tele_port}\"{more_telemetry}]\n[console]\nlisten = \"{fw_ip}:2323\"\n"
         );
         // The firmware talks to the drone through a relay on 127.0.2.n, where a test can cut the
         // navdata as a failing Wi-Fi link would.
@@ -697,6 +727,26 @@ pub fn localization_server(
     std::thread::JoinHandle<host_sdk::localize::server::ServerStats>,
     tokio::sync::watch::Sender<bool>,
 ) {
+    let cams = [(
+        [f64::from(CAM_XY[0]), f64::from(CAM_XY[1])],
+        f64::from(CAM_H),
+    )];
+    localization_server_with(n, fixes_to, subscribers, &cams, None)
+}
+
+/// [`localization_server`] with these synthetic cameras (floor point, height; looking
+/// straight down, 500 px focal length, 640x480) and, with `telemetry_listen`, the drone's
+/// altitude from its telemetry.
+pub fn localization_server_with(
+    n: u8,
+    fixes_to: std::net::SocketAddr,
+    subscribers: Vec<std::net::SocketAddr>,
+    cameras: &[([f64; 2], f64)],
+    telemetry_listen: Option<std::net::SocketAddr>,
+) -> (
+    std::thread::JoinHandle<host_sdk::localize::server::ServerStats>,
+    tokio::sync::watch::Sender<bool>,
+) {
     use host_sdk::localize::config::{Camera, Colour, Drone, Lab as Localize, Marker};
     use host_sdk::localize::eval_tracking::DownCamera;
     let cfg = Localize {
@@ -705,6 +755,7 @@ pub fn localization_server(
         sender_id: 1,
         subscribers,
         camera_listen: None,
+        telemetry_listen,
         tracker: Default::default(),
         fusion: Default::default(),
         colours: vec![Colour {
@@ -712,17 +763,23 @@ pub fn localization_server(
             marker_height_m: 0.0,
             hue_deg: None,
         }],
-        cameras: vec![Camera::synthetic(
-            1,
-            DownCamera {
-                floor_point_m: [f64::from(CAM_XY[0]), f64::from(CAM_XY[1])],
-                height_m: f64::from(CAM_H),
-                yaw_rad: 0.0,
-                focal_px: 500.0,
-                size_px: [640, 480],
-            },
-            0.3,
-        )],
+        cameras: cameras
+            .iter()
+            .enumerate()
+            .map(|(i, (floor_point_m, height_m))| {
+                Camera::synthetic(
+                    i as u16 + 1,
+                    DownCamera {
+                        floor_point_m: *floor_point_m,
+                        height_m: *height_m,
+                        yaw_rad: 0.0,
+                        focal_px: 500.0,
+                        size_px: [640, 480],
+                    },
+                    0.3,
+                )
+            })
+            .collect(),
         markers: vec![Marker {
             id: 3,
             colour: 0,
@@ -733,6 +790,7 @@ pub fn localization_server(
             id: 7,
             fixes_to,
             markers: vec![3],
+            marker_height_m: 0.0,
         }],
     };
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);

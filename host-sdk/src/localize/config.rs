@@ -7,6 +7,7 @@
 //! key_file = "lab.key"          # the lab key (64 hex digits), relative to this file
 //! rate_hz = 30                  # cycle rate: synthetic cameras' frame rate
 //! subscribers = ["127.0.0.1:5575"]  # get every marker's fixes (controllers, dashboard)
+//! telemetry_listen = "0.0.0.0:5578" # optional: the drones' telemetry (their altitudes)
 //!
 //! [[colour]]
 //! name = "pink"
@@ -33,6 +34,7 @@
 //! id = 1
 //! fixes_to = "127.0.1.1:5570"   # its firmware's fix port (or a host controller's)
 //! markers = [1]
+//! marker_height_m = 0.0         # optional: its markers above its altimeter's zero
 //! ```
 
 use super::eval_tracking::DownCamera;
@@ -111,6 +113,8 @@ struct RawServer {
     subscribers: Vec<String>,
     #[serde(default)]
     camera_listen: Option<String>,
+    #[serde(default)]
+    telemetry_listen: Option<String>,
 }
 
 fn default_rate() -> f64 {
@@ -216,6 +220,8 @@ struct RawDrone {
     id: u16,
     fixes_to: String,
     markers: Vec<u16>,
+    #[serde(default)]
+    marker_height_m: f64,
 }
 
 /// Where a camera's detections come from.
@@ -345,6 +351,9 @@ pub struct Drone {
     pub fixes_to: SocketAddr,
     /// The markers it carries.
     pub markers: Vec<u16>,
+    /// How far its markers sit above its altimeter's zero, metres (as its firmware's
+    /// `marker_height_m`): with its telemetry, its markers are at altitude + this.
+    pub marker_height_m: f64,
 }
 
 /// A checked lab file.
@@ -360,6 +369,10 @@ pub struct Lab {
     pub subscribers: Vec<SocketAddr>,
     /// Where remote camera nodes send their detections (needed with remote cameras).
     pub camera_listen: Option<SocketAddr>,
+    /// Where the drones' telemetry arrives (add it to each drone's `telemetry_to`): their
+    /// altitudes let the server merge a flying drone's views in overlaps and carry its track
+    /// from camera to camera (docs/localization.md).
+    pub telemetry_listen: Option<SocketAddr>,
     /// Tracker settings.
     pub tracker: TrackerParams,
     /// Fusion settings.
@@ -414,6 +427,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         .camera_listen
         .as_deref()
         .map(|s| addr(s, "[server] camera_listen"))
+        .transpose()
+        .map_err(invalid)?;
+    let telemetry_listen = raw
+        .server
+        .telemetry_listen
+        .as_deref()
+        .map(|s| addr(s, "[server] telemetry_listen"))
         .transpose()
         .map_err(invalid)?;
 
@@ -847,10 +867,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
                 )));
             }
         }
+        if !(d.marker_height_m.is_finite() && (-1.0..=1.0).contains(&d.marker_height_m)) {
+            return Err(invalid(format!(
+                "{w}: marker_height_m must be -1..1 m, got {}",
+                d.marker_height_m
+            )));
+        }
         drones.push(Drone {
             id: d.id,
             fixes_to,
             markers: d.markers.clone(),
+            marker_height_m: d.marker_height_m,
         });
     }
     // The key last: everything in the file itself is checked first.
@@ -869,6 +896,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         sender_id: raw.server.sender_id,
         subscribers,
         camera_listen,
+        telemetry_listen,
         tracker,
         fusion,
         colours,

@@ -122,6 +122,12 @@ impl Kalman2d {
         [self.x.pos_m, self.y.pos_m]
     }
 
+    /// Moves the estimate to `position_m`, keeping velocity and covariance.
+    pub fn set_position_m(&mut self, position_m: [f64; 2]) {
+        self.x.pos_m = position_m[0];
+        self.y.pos_m = position_m[1];
+    }
+
     /// Estimated velocity, m/s.
     pub fn velocity_m_s(&self) -> [f64; 2] {
         [self.x.vel_m_s, self.y.vel_m_s]

@@ -2,6 +2,18 @@
 //! are corrected for the declared height of their colour's markers (eq. 8 inverted, with
 //! each camera's own H and floor point), fused across overlap zones, and tracked. The output
 //! is what the server streams: one [`Fix`] per confirmed marker.
+//!
+//! Markers at a height the lab does not declare (a drone's, whose altitude changes) are seen
+//! by each camera at another apparent floor point (parallax: a marker 1 m up under a camera
+//! 3 m high appears 1.5 times as far from the camera's floor point as it is), so two cameras'
+//! views of one flying marker can be a metre apart in an overlap, and the track would jump
+//! when the marker passes from one camera to the next. When the marker's height is known
+//! ([`Pipeline::set_marker_height`]: the server feeds each drone's altimeter from its
+//! telemetry), a detection near the predicted position of that marker is corrected for it
+//! before fusion, so the cameras agree and the tracker works on the true floor position; the
+//! fix then goes out as the apparent floor point of its (virtual) camera
+//! ([`Fix::apparent_position_m`]), so that the drone's own eq. 8, with its fresher altimeter,
+//! gives the position back.
 
 use super::fuse::{CameraView, Detection, Fusion, FusionParams};
 
@@ -22,11 +34,49 @@ pub struct Fix {
     pub camera_floor_point_m: [f64; 2],
     /// The height the position was corrected for, metres (0: on the floor plane).
     pub assumed_height_m: f64,
+    /// The height of a marker known at run time (a drone's altitude) that its detections were
+    /// corrected for, metres: the fix is then sent as [`Fix::apparent_position_m`].
+    pub live_height_m: Option<f64>,
     /// A depth camera's measurement this cycle: the floor point under the marker and its
     /// height, metres. `None`: no depth camera measured it (an RGB camera, a miss, or no depth
     /// at the marker: its height is unknown and the track carries on with the uncorrected 2D
     /// position, paper section 7.4).
     pub measured_3d_m: Option<[f64; 3]>,
+}
+
+impl Fix {
+    /// The position to send: the tracked position, or for a marker corrected for its live
+    /// height, the floor point its (virtual) camera sees it at (eq. 8 the other way round), for
+    /// the drone to correct with its own altimeter.
+    pub fn apparent_position_m(&self) -> [f64; 2] {
+        match self.live_height_m {
+            Some(h) => apparent_floor_point(
+                self.track.position_m,
+                self.camera_floor_point_m,
+                self.camera_height_m,
+                h,
+            ),
+            None => self.track.position_m,
+        }
+    }
+}
+
+/// Where a camera `camera_h_m` high over `camera_floor_m` sees a marker `height_m` above the
+/// floor point `true_m`: the inverse of [`correct_height`].
+pub fn apparent_floor_point(
+    true_m: [f64; 2],
+    camera_floor_m: [f64; 2],
+    camera_h_m: f64,
+    height_m: f64,
+) -> [f64; 2] {
+    if camera_h_m.is_nan() || camera_h_m <= 0.0 || height_m == 0.0 || height_m >= camera_h_m {
+        return true_m;
+    }
+    let k = camera_h_m / (camera_h_m - height_m);
+    [
+        camera_floor_m[0] + (true_m[0] - camera_floor_m[0]) * k,
+        camera_floor_m[1] + (true_m[1] - camera_floor_m[1]) * k,
+    ]
 }
 
 /// A depth camera's detection: the uncorrected floor position the tracker gets, and the
@@ -47,7 +97,18 @@ pub struct Pipeline {
     tracker: Tracker,
     /// Declared marker height per colour class, metres.
     colour_height_m: Vec<f64>,
+    /// Heights known at run time, per marker id, metres.
+    live_height_m: std::collections::HashMap<u16, f64>,
+    /// Live-height markers whose track already follows corrected positions (the others are
+    /// moved there at their next detection).
+    corrected_tracks: std::collections::HashSet<u16>,
+    /// The last cycle's time, µs.
+    last_t_us: u64,
 }
+
+/// How far from a marker's predicted position a detection corrected for that marker's live
+/// height may be to count as that marker's, metres.
+pub const LIVE_HEIGHT_GATE_M: f64 = 0.5;
 
 /// Undoes the parallax of a marker `height_m` above the floor seen by a camera `camera_h_m`
 /// high over `camera_floor_m`: eq. 8, x = x3 + (x' - x3)(H - h)/H.
@@ -80,6 +141,24 @@ impl Pipeline {
             fusion: Fusion::new(cameras, fusion),
             tracker: Tracker::new(tracker, declared),
             colour_height_m,
+            live_height_m: std::collections::HashMap::new(),
+            corrected_tracks: std::collections::HashSet::new(),
+            last_t_us: 0,
+        }
+    }
+
+    /// Sets the height of marker `id` known at run time (a drone's altitude from its
+    /// telemetry), metres; `None` forgets it (stale telemetry: the detections are taken at
+    /// their colour's declared height again).
+    pub fn set_marker_height(&mut self, id: u16, height_m: Option<f64>) {
+        match height_m.filter(|h| h.is_finite() && *h >= 0.0) {
+            Some(h) => {
+                self.live_height_m.insert(id, h);
+            }
+            None => {
+                self.live_height_m.remove(&id);
+                self.corrected_tracks.remove(&id);
+            }
         }
     }
 
@@ -117,11 +196,56 @@ impl Pipeline {
         detections: &[Detection],
         depth: &[DepthDetection],
     ) -> Vec<Fix> {
+        // Markers of known live height, where the tracker expects them.
+        let live: Vec<(u16, u8, [f64; 2], f64)> = if self.live_height_m.is_empty() {
+            Vec::new()
+        } else {
+            self.tracker
+                .predictions(t_us)
+                .into_iter()
+                .filter_map(|(id, colour, p)| {
+                    self.live_height_m.get(&id).map(|h| (id, colour, p, *h))
+                })
+                .collect()
+        };
+        // A live track that still follows apparent positions is matched on the detection as
+        // it is, then moved to the corrected position.
+        self.corrected_tracks
+            .retain(|id| live.iter().any(|l| l.0 == *id));
+        let mut live_ids: Vec<u16> = Vec::new();
+        let mut relocate: Vec<(u16, [f64; 2])> = Vec::new();
+        let corrected_tracks = &self.corrected_tracks;
         let mut corrected: Vec<Detection> = detections
             .iter()
             .filter(|d| d.position_m.iter().all(|v| v.is_finite()))
             .filter_map(|d| {
                 let cam = self.fusion.cameras().get(d.camera)?;
+                // The live marker this detection is: corrected for that marker's height (or
+                // as it is, for a track not yet switched), it lands near its prediction.
+                let nearest = live
+                    .iter()
+                    .filter(|l| l.1 == d.colour)
+                    .map(|l| {
+                        let q = correct_height(d.position_m, cam.floor_point_m, cam.height_m, l.3);
+                        let cmp = if corrected_tracks.contains(&l.0) {
+                            q
+                        } else {
+                            d.position_m
+                        };
+                        ((cmp[0] - l.2[0]).hypot(cmp[1] - l.2[1]), q, l.0)
+                    })
+                    .filter(|(e, _, _)| *e <= LIVE_HEIGHT_GATE_M)
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                if let Some((_, q, id)) = nearest {
+                    live_ids.push(id);
+                    if !corrected_tracks.contains(&id) {
+                        relocate.push((id, q));
+                    }
+                    return Some(Detection {
+                        position_m: q,
+                        ..*d
+                    });
+                }
                 let h = self
                     .colour_height_m
                     .get(usize::from(d.colour))
@@ -133,6 +257,12 @@ impl Pipeline {
                 })
             })
             .collect();
+        self.last_t_us = t_us;
+        for (id, q) in relocate {
+            if self.tracker.relocate(id, q) {
+                self.corrected_tracks.insert(id);
+            }
+        }
         let depth: Vec<&DepthDetection> = depth
             .iter()
             .filter(|d| d.detection.position_m.iter().all(|v| v.is_finite()))
@@ -191,7 +321,16 @@ impl Pipeline {
                         }
                     }
                 };
+                // Corrected for its live height: this cycle's detection was (or, predicted
+                // only, it is flying on).
+                let live_height_m = self
+                    .live_height_m
+                    .get(&track.id)
+                    .copied()
+                    .filter(|_| self.corrected_tracks.contains(&track.id))
+                    .filter(|_| point.is_none() || live_ids.contains(&track.id));
                 Fix {
+                    live_height_m,
                     measured_3d_m: point.and_then(measured_of),
                     seen: point.is_some(),
                     camera_ids: ids,

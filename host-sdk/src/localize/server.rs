@@ -69,6 +69,10 @@ pub struct ServerStats {
     pub remote_rejected: u64,
     /// Cycle rate over the run, Hz.
     pub rate_hz: f64,
+    /// Telemetry datagrams accepted (their altitudes correct the drones' markers).
+    pub telemetry: u64,
+    /// Telemetry datagrams refused (bad MAC, replays, malformed, not telemetry).
+    pub telemetry_rejected: u64,
 }
 
 /// Latency histogram, 1 µs bins up to 100 ms.
@@ -108,34 +112,44 @@ impl Histogram {
     }
 }
 
+/// How long a drone's telemetry altitude is used after it arrived (telemetry comes at about
+/// 10 Hz: a few lost datagrams do not matter; a drone gone silent is taken at the floor again).
+pub const ALTITUDE_FRESH: Duration = Duration::from_millis(600);
+
 /// The fixes of one cycle as link markers.
 pub fn marker_fixes(fixes: &[Fix], timestamp_us: u64) -> Vec<MarkerFix> {
     fixes
         .iter()
-        .map(|f| MarkerFix {
-            marker_id: f.track.id,
-            timestamp_us,
-            position_world_m: [
-                f.track.position_m[0] as f32,
-                f.track.position_m[1] as f32,
-                f.assumed_height_m as f32,
-            ],
-            velocity_world_m_s: [
-                f.track.velocity_m_s[0] as f32,
-                f.track.velocity_m_s[1] as f32,
-                f32::NAN,
-            ],
-            quality: if f.seen {
-                1.0
+        .map(|f| {
+            // A marker tracked at its live height goes out as its camera sees it, for the
+            // drone's eq. 8 (z 0: an apparent floor point).
+            let p = f.apparent_position_m();
+            let z = if f.live_height_m.is_some() {
+                0.0
             } else {
-                (0.8 - 0.1 * f.track.misses as f32).max(0.1)
-            },
-            camera_id: f.camera_ids.first().copied().unwrap_or(0),
-            camera_height_m: f.camera_height_m as f32,
-            camera_floor_point_m: [
-                f.camera_floor_point_m[0] as f32,
-                f.camera_floor_point_m[1] as f32,
-            ],
+                f.assumed_height_m
+            };
+            MarkerFix {
+                marker_id: f.track.id,
+                timestamp_us,
+                position_world_m: [p[0] as f32, p[1] as f32, z as f32],
+                velocity_world_m_s: [
+                    f.track.velocity_m_s[0] as f32,
+                    f.track.velocity_m_s[1] as f32,
+                    f32::NAN,
+                ],
+                quality: if f.seen {
+                    1.0
+                } else {
+                    (0.8 - 0.1 * f.track.misses as f32).max(0.1)
+                },
+                camera_id: f.camera_ids.first().copied().unwrap_or(0),
+                camera_height_m: f.camera_height_m as f32,
+                camera_floor_point_m: [
+                    f.camera_floor_point_m[0] as f32,
+                    f.camera_floor_point_m[1] as f32,
+                ],
+            }
         })
         .collect()
 }
@@ -270,6 +284,18 @@ pub async fn run_logged(
         _ => None,
     };
     let mut node_rx = link::Receiver::<32>::new(lab.key.clone());
+    // The drones' telemetry: their altitudes.
+    let telemetry_sock = match lab.telemetry_listen {
+        Some(a) => Some(
+            UdpSocket::bind(a)
+                .await
+                .with_context(|| format!("cannot listen for telemetry on {a}"))?,
+        ),
+        None => None,
+    };
+    let mut telemetry_rx = link::Receiver::<32>::new(lab.key.clone());
+    let mut altitude: HashMap<u16, (f64, Instant)> = HashMap::new();
+    let mut rx_tel = [0u8; 2048];
     let frame_cams: Vec<usize> = lab
         .cameras
         .iter()
@@ -350,6 +376,17 @@ pub async fn run_logged(
                     continue;
                 }
             },
+            r = recv_opt(telemetry_sock.as_ref(), &mut rx_tel) => {
+                let Ok((n, _)) = r else { continue };
+                match telemetry_rx.receive(rx_tel.get(..n).unwrap_or(&[])) {
+                    Ok((_, Message::Telemetry(t))) if t.altitude_m.is_finite() => {
+                        stats.telemetry += 1;
+                        altitude.insert(t.drone_id, (f64::from(t.altitude_m), Instant::now()));
+                    }
+                    _ => stats.telemetry_rejected += 1,
+                }
+                continue;
+            }
             r = recv_opt(remote_sock.as_ref(), &mut rx_node) => {
                 let arrived = Instant::now();
                 let Ok((n, _from)) = r else { continue };
@@ -495,6 +532,18 @@ pub async fn run_logged(
                 newest = Some(newest.map_or(s.arrived, |t| t.max(s.arrived)));
                 oldest = Some(oldest.map_or(s.arrived, |t| t.min(s.arrived)));
                 dets.extend(s.detections);
+            }
+        }
+        // Each drone's markers at its altitude, while its telemetry is fresh.
+        if telemetry_sock.is_some() {
+            for d in &lab.drones {
+                let h = altitude
+                    .get(&d.id)
+                    .filter(|(_, at)| now.duration_since(*at) <= ALTITUDE_FRESH)
+                    .map(|(h, _)| (h + d.marker_height_m).max(0.0));
+                for m in &d.markers {
+                    pipeline.set_marker_height(*m, h);
+                }
             }
         }
         let fixes = pipeline.step_depth(t_us, &dets, &depth_dets);

@@ -119,6 +119,32 @@ impl Tracker {
         }
     }
 
+    /// Where each confirmed track is expected at `t_us` (constant velocity from its last
+    /// update): (id, colour, position m). Does not change the tracker.
+    pub fn predictions(&self, t_us: u64) -> Vec<(u16, u8, [f64; 2])> {
+        self.tracks
+            .iter()
+            .filter_map(|t| {
+                let id = t.id?;
+                let dt = t_us.saturating_sub(t.last_us) as f64 * 1e-6;
+                let (p, v) = (t.kf.position_m(), t.kf.velocity_m_s());
+                Some((id, t.colour, [p[0] + v[0] * dt, p[1] + v[1] * dt]))
+            })
+            .collect()
+    }
+
+    /// Moves the confirmed track `id` to `position_m`, keeping its velocity and uncertainty
+    /// (the pipeline's switch of a track to height-corrected positions); false if no such track.
+    pub fn relocate(&mut self, id: u16, position_m: [f64; 2]) -> bool {
+        match self.tracks.iter_mut().find(|t| t.id == Some(id)) {
+            Some(t) if position_m.iter().all(|v| v.is_finite()) => {
+                t.kf.set_position_m(position_m);
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// Declared ids handed from a coasting track to a new one (see the module docs).
     pub fn handovers(&self) -> u64 {
         self.handovers

@@ -76,7 +76,7 @@ pub enum DepthFrameError {
 }
 
 /// Turbo (Google's perceptually ordered rainbow, the polynomial fit of Mikhailov 2019) at
-/// `t` in [0, 1]: dark blue (near) through green and yellow to dark red (far).
+/// `t` in [0, 1]: near black and blue (near) through green and yellow to dark red (far).
 pub fn turbo_rgb(t: f64) -> [u8; 3] {
     let t = if t.is_finite() {
         t.clamp(0.0, 1.0)
