@@ -98,6 +98,14 @@ fn bad_lab_files_get_clear_errors() {
             base.replace("[server]\n", "[server]\nrate_hz = 0\n"),
             "rate_hz must be a positive number",
         ),
+        (
+            base.replace("[server]\n", "[server]\ntelemetry_listen = \"drones\"\n"),
+            "[server] telemetry_listen: \"drones\" is not an address",
+        ),
+        (
+            base.replace("markers = [4]", "markers = [4]\nmarker_height_m = 5.0"),
+            "drone 1: marker_height_m must be -1..1 m, got 5",
+        ),
     ];
     for (text, expected) in cases {
         let p = lab(&dir, &text);
