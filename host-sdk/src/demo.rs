@@ -1024,7 +1024,10 @@ mod tests {
         // Neighbours overlap, and so do the diagonals around drone 1.
         assert_eq!(layout.zones.len(), 6);
         assert_eq!(lab.subscribers.len(), 2);
-        assert_eq!(lab.telemetry_listen, Some("127.77.2.1:5578".parse().unwrap()));
+        assert_eq!(
+            lab.telemetry_listen,
+            Some("127.77.2.1:5578".parse().unwrap())
+        );
         for (k, d) in drones.iter().enumerate() {
             let c = runtime::config::parse(&fw_toml(Net(77), k as u8, d), &dir).unwrap();
             assert_eq!(c.core.drone_id, d.id);
