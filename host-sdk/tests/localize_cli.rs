@@ -191,9 +191,13 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
     rx.set_read_timeout(Some(Duration::from_millis(200)))
         .unwrap();
     let dir = std::env::temp_dir().join(format!("adis-localize-run-{}", std::process::id()));
+    // The drone's telemetry reaches the server too (its altitude; landed here).
     let p = lab(
         &dir,
-        &good("127.0.5.1:5560", &rx.local_addr().unwrap().to_string()),
+        &good("127.0.5.1:5560", &rx.local_addr().unwrap().to_string()).replace(
+            "[server]\n",
+            "[server]\ntelemetry_listen = \"127.0.5.9:5578\"\n",
+        ),
     );
     let child = Command::new(env!("CARGO_BIN_EXE_adis"))
         .args([
@@ -215,7 +219,38 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
     let mut fixes = Vec::new();
     let t0 = Instant::now();
     let mut buf = [0u8; 2048];
+    let tele = UdpSocket::bind("127.0.5.10:0").unwrap();
+    let mut tele_tx = link::Sender::new(1, 1);
+    let mut sent_telemetry = 0;
     while t0.elapsed() < Duration::from_secs(4) {
+        if t0.elapsed() > Duration::from_secs(1) && sent_telemetry < 20 {
+            let t = link::Telemetry {
+                drone_id: 1,
+                altitude_m: 0.0,
+                ..link::Telemetry::default()
+            };
+            let mut out = [0u8; link::MAX_DATAGRAM];
+            let n = tele_tx
+                .seal(
+                    &LinkKey::from_hex(KEY).unwrap(),
+                    &Message::Telemetry(t.clone()),
+                    &mut out,
+                )
+                .unwrap();
+            tele.send_to(&out[..n], "127.0.5.9:5578").unwrap();
+            if sent_telemetry < 3 {
+                // A forgery: another key.
+                let n = link::Sender::new(1, 900 + sent_telemetry)
+                    .seal(
+                        &LinkKey::from_bytes([1; 32]),
+                        &Message::Telemetry(t),
+                        &mut out,
+                    )
+                    .unwrap();
+                tele.send_to(&out[..n], "127.0.5.9:5578").unwrap();
+            }
+            sent_telemetry += 1;
+        }
         if let Ok(n) = rx.recv(&mut buf) {
             if let Ok((_, Message::PositionFix(f))) = receiver.receive(&buf[..n]) {
                 fixes.push((Instant::now(), f));
@@ -232,6 +267,14 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
     let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(stats["cycles"].as_u64().unwrap() >= 85, "{stats}");
     assert_eq!(stats["births"].as_u64(), Some(1), "{stats}");
+    assert_eq!(
+        (
+            stats["telemetry"].as_u64(),
+            stats["telemetry_rejected"].as_u64()
+        ),
+        (Some(20), Some(3)),
+        "{stats}"
+    );
     // About 30 fixes a second once the track is confirmed, for marker 4, where the drone is
     // (landed at the origin, under the camera).
     assert!(fixes.len() >= 80, "{} fixes", fixes.len());
