@@ -205,5 +205,9 @@ fn a_drone_flies_from_one_camera_to_the_next_on_the_servers_fixes() {
     );
     assert!(worst_age < 150, "a fix gap of {worst_age} ms");
     assert!(stats.telemetry > 100, "{stats:?}");
-    assert_eq!((stats.births, stats.deaths), (1, 0), "one track: {stats:?}");
+    assert_eq!(
+        (stats.births, stats.deaths, stats.handovers),
+        (1, 0, 0),
+        "one track: {stats:?}"
+    );
 }

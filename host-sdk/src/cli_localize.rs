@@ -169,8 +169,8 @@ fn status_line(s: &server::ServerStats, json: bool) -> String {
         serde_json::to_string(s).unwrap_or_default()
     } else {
         format!(
-            "localize: {:.1} Hz, {} tracks ({} born, {} lost), frames per camera {:?}, detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles{}{}{}",
-            s.rate_hz, s.tracks, s.births, s.deaths, s.frames, s.detections, s.datagrams, s.latency_us[0], s.latency_us[1], s.late_cycles,
+            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles{}{}{}",
+            s.rate_hz, s.tracks, s.births, s.deaths, s.handovers, s.frames, s.detections, s.datagrams, s.latency_us[0], s.latency_us[1], s.late_cycles,
             if s.remote_rejected > 0 { format!(", {} camera node datagrams refused", s.remote_rejected) } else { String::new() },
             if s.telemetry + s.telemetry_rejected > 0 { format!(", drone telemetry {} ({} refused)", s.telemetry, s.telemetry_rejected) } else { String::new() },
             s.last_camera_error.as_ref().map_or(String::new(), |e| format!(", last camera error: {e}"))

@@ -68,8 +68,9 @@ pub struct DemoDrone {
     pub goal: Goal,
 }
 
-/// The two drones: a hover under camera 1 and a figure-8 under camera 2, each where only its
-/// own camera sees it at flight height (see [`lab_toml`] for why).
+/// The two drones: a hover under camera 1, and a figure-8 between cameras 1 and 2 that passes
+/// from one camera's view to the other's twice a lap (their views overlap 0.16 m at 1 m: see
+/// [`lab_toml`]).
 pub fn demo_drones() -> Vec<DemoDrone> {
     vec![
         DemoDrone {
@@ -81,9 +82,9 @@ pub fn demo_drones() -> Vec<DemoDrone> {
         },
         DemoDrone {
             id: 2,
-            start_m: [3.0, 0.0],
+            start_m: [1.2, 0.0],
             controller: "figure8",
-            setpoint_m: [3.0, 0.0, 1.0],
+            setpoint_m: [1.2, 0.0, 1.0],
             goal: Goal::Figure8 {
                 bound_m: 0.15,
                 max_far: 0.05,
@@ -140,16 +141,15 @@ impl Net {
     }
 }
 
-/// The lab file of the demo: four cameras 3 m up in a 2 x 2 grid (3.0 m by 2.2 m apart), each
+/// The lab file of the demo: four cameras 3 m up in a 2 x 2 grid (2.4 m by 2.2 m apart), each
 /// pair overlapping on the floor (all four meet in the middle), the drones' markers and fix
 /// addresses, the dashboard and the monitor as subscribers.
 ///
-/// The drones fly where one camera sees them at their flight height (1 m up, the cameras'
-/// views meet only near the floor: 3 m apart, 3 m high). The server gets the drones'
-/// telemetry (`telemetry_listen`), so a drone flown from one view to the next through the
-/// dashboard, low enough for the views to overlap, keeps its track: its altitude corrects
-/// the parallax that sets a marker 1 m up as far as 1 m apart in two cameras
-/// (docs/localization.md).
+/// The figure-8 drone flies from camera 1's view into camera 2's and back: 1 m up under cameras
+/// 3 m high and 2.4 m apart the views overlap 0.16 m, and each camera sees the marker at
+/// another floor point (parallax: up to 0.6 m apart there). The server gets the drones'
+/// telemetry (`telemetry_listen`) and corrects the parallax with each drone's altitude, so the
+/// two views are one marker and one track (docs/localization.md).
 pub fn lab_toml(net: Net, drones: &[DemoDrone]) -> String {
     let host = net.host();
     let mut s = format!(
@@ -159,9 +159,9 @@ pub fn lab_toml(net: Net, drones: &[DemoDrone]) -> String {
     );
     let cams = [
         (1, [0.0, 0.0], 0.0),
-        (2, [3.0, 0.0], 2.0),
+        (2, [2.4, 0.0], 2.0),
         (3, [0.0, 2.2], -1.5),
-        (4, [3.0, 2.2], 1.0),
+        (4, [2.4, 2.2], 1.0),
     ];
     for (id, p, yaw) in cams {
         s.push_str(&format!(
@@ -1034,8 +1034,8 @@ mod tests {
             assert_eq!(c.telemetry_to.len(), 3);
         }
         // At flight height (1 m, 3 m cameras) a marker appears 1.5 times as far from a
-        // camera's floor point as it is: every point of each drone's path is seen by one
-        // camera only, and the four floor footprints all overlap in the middle.
+        // camera's floor point as it is: the hover is seen by camera 1 alone, and every point
+        // of the figure-8 by camera 1 or 2 (no blind strip between them), some by both.
         let seen = |p: [f64; 2], h: f64| {
             lab.cameras
                 .iter()
@@ -1046,31 +1046,56 @@ mod tests {
                     };
                     let m = host_sdk_model;
                     m.project([p[0], p[1], h]).is_some_and(|px| {
-                        px[0] >= 0.0
-                            && px[1] >= 0.0
-                            && px[0] <= f64::from(m.size_px[0])
-                            && px[1] <= f64::from(m.size_px[1])
+                        px[0] >= 2.0
+                            && px[1] >= 2.0
+                            && px[0] <= f64::from(m.size_px[0]) - 2.0
+                            && px[1] <= f64::from(m.size_px[1]) - 2.0
                     })
                 })
-                .count()
+                .map(|c| c.id)
+                .collect::<Vec<u16>>()
         };
-        for d in &drones {
+        let (mut only_1, mut only_2, mut both) = (0, 0, 0);
+        for (k, d) in drones.iter().enumerate() {
             for i in 0..600 {
                 let (r, _, _) = drone_fw::examples::Figure8::reference(
                     [d.setpoint_m[0] as f32, d.setpoint_m[1] as f32],
                     12.0,
                     i as f32 * 0.02,
                 );
-                for h in [0.0, 0.5, 1.0, 1.2] {
-                    assert_eq!(
-                        seen([f64::from(r[0]), f64::from(r[1])], h),
-                        1,
-                        "{d:?} {r:?} {h}"
+                let p = [f64::from(r[0]), f64::from(r[1])];
+                for h in [0.0, 0.5, 0.95, 1.0, 1.05] {
+                    let ids = seen(
+                        if k == 0 {
+                            d.setpoint_m[..2].try_into().unwrap()
+                        } else {
+                            p
+                        },
+                        h,
                     );
+                    if k == 0 {
+                        assert_eq!(ids, [1], "the hover at {h} m");
+                        continue;
+                    }
+                    assert!(
+                        !ids.is_empty() && ids.iter().all(|c| *c <= 2),
+                        "{p:?} at {h} m: {ids:?}"
+                    );
+                    if h == 1.0 {
+                        match ids.as_slice() {
+                            [1] => only_1 += 1,
+                            [2] => only_2 += 1,
+                            _ => both += 1,
+                        }
+                    }
                 }
             }
         }
-        assert_eq!(seen([1.5, 1.1], 0.0), 4);
+        assert!(
+            only_1 > 100 && only_2 > 100 && both > 5,
+            "{only_1} {only_2} {both}"
+        );
+        assert_eq!(seen([1.2, 1.1], 0.0).len(), 4);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

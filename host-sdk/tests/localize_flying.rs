@@ -214,3 +214,58 @@ fn a_track_switches_to_corrected_positions_when_the_altitude_arrives() {
     let fixes = p.step(15 * 33_333, &det);
     assert!(fixes.iter().all(|f| f.live_height_m.is_none()));
 }
+
+/// Take-off in an overlap: an AR.Drone's ultrasound reads 0.24 m until the drone is that high,
+/// so the altitude from telemetry is wrong by up to 0.24 m there. Seen by two cameras, the
+/// marker's height comes from their views instead: one track, no ghost beside it.
+#[test]
+fn a_take_off_in_an_overlap_makes_no_ghost_track_despite_the_altimeter() {
+    let views = cameras();
+    let mut p = Pipeline::new(
+        views.clone(),
+        FusionParams::default(),
+        TrackerParams::default(),
+        vec![DeclaredMarker {
+            id: 1,
+            colour: 0,
+            start_m: Some([0.75, 0.0]),
+        }],
+        vec![0.0],
+    );
+    let x = [0.75, 0.0];
+    let mut ids = std::collections::BTreeSet::new();
+    for k in 0..60u64 {
+        // On the floor for 1 s, then up at 0.5 m/s.
+        let t_s = k as f64 / 30.0;
+        let h = (0.5 * (t_s - 1.0)).clamp(0.0, 0.5);
+        p.set_marker_height(1, Some(if h > 0.0 { h.max(0.24) } else { 0.0 }));
+        let dets: Vec<Detection> = views
+            .iter()
+            .enumerate()
+            .filter_map(|(i, v)| {
+                let a = apparent_floor_point(x, v.floor_point_m, v.height_m, h);
+                v.footprint.contains(a).then_some(Detection {
+                    camera: i,
+                    position_m: a,
+                    colour: 0,
+                })
+            })
+            .collect();
+        assert_eq!(dets.len(), 2, "both cameras see it");
+        for f in p.step(k * 33_333, &dets) {
+            ids.insert(f.track.id);
+            if f.seen && k > 3 {
+                // The apparent point goes out for the height the cameras see: eq. 8 with the
+                // true height gives the position back.
+                let q = correct_height(
+                    f.apparent_position_m(),
+                    f.camera_floor_point_m,
+                    f.camera_height_m,
+                    h,
+                );
+                assert!((q[0] - x[0]).hypot(q[1] - x[1]) < 0.01, "cycle {k}: {q:?}");
+            }
+        }
+    }
+    assert_eq!(ids.into_iter().collect::<Vec<_>>(), [1]);
+}

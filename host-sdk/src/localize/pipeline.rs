@@ -61,6 +61,56 @@ impl Fix {
     }
 }
 
+/// The height at which the views of one marker by several cameras agree: each view is an
+/// apparent floor point p with its camera's floor point c and height H; corrected for a height
+/// h it is p - h (p - c)/H, and the views agree where their spread is least (a least-squares
+/// line search, closed form). `None` with fewer than two cameras' views, without baseline
+/// (the cameras see it from the same side alike), when the views do not agree at any height
+/// within 5 cm, or when the height is not between the floor and the lowest camera.
+pub fn stereo_height_m(views: &[([f64; 2], [f64; 2], f64)]) -> Option<f64> {
+    let n = views.len();
+    if n < 2 || views.iter().any(|v| !(v.2.is_finite() && v.2 > 0.0)) {
+        return None;
+    }
+    let u: Vec<[f64; 2]> = views
+        .iter()
+        .map(|(p, c, h)| [(p[0] - c[0]) / h, (p[1] - c[1]) / h])
+        .collect();
+    let mean = |f: &dyn Fn(usize) -> [f64; 2]| {
+        let mut m = [0.0, 0.0];
+        for i in 0..n {
+            let v = f(i);
+            m[0] += v[0] / n as f64;
+            m[1] += v[1] / n as f64;
+        }
+        m
+    };
+    let pm = mean(&|i| views[i].0);
+    let um = mean(&|i| u[i]);
+    let (mut ab, mut bb) = (0.0, 0.0);
+    for i in 0..n {
+        let a = [views[i].0[0] - pm[0], views[i].0[1] - pm[1]];
+        let b = [u[i][0] - um[0], u[i][1] - um[1]];
+        ab += a[0] * b[0] + a[1] * b[1];
+        bb += b[0] * b[0] + b[1] * b[1];
+    }
+    if bb < 1e-6 {
+        return None;
+    }
+    let h = ab / bb;
+    let lowest = views.iter().map(|v| v.2).fold(f64::INFINITY, f64::min);
+    if !(h.is_finite() && h > -0.05 && h < lowest - 0.1) {
+        return None;
+    }
+    let mut ss = 0.0;
+    for i in 0..n {
+        let a = [views[i].0[0] - pm[0], views[i].0[1] - pm[1]];
+        let b = [u[i][0] - um[0], u[i][1] - um[1]];
+        ss += (a[0] - h * b[0]).powi(2) + (a[1] - h * b[1]).powi(2);
+    }
+    ((ss / n as f64).sqrt() <= 0.05).then_some(h.max(0.0))
+}
+
 /// Where a camera `camera_h_m` high over `camera_floor_m` sees a marker `height_m` above the
 /// floor point `true_m`: the inverse of [`correct_height`].
 pub fn apparent_floor_point(
@@ -213,13 +263,15 @@ impl Pipeline {
         self.corrected_tracks
             .retain(|id| live.iter().any(|l| l.0 == *id));
         let mut live_ids: Vec<u16> = Vec::new();
-        let mut relocate: Vec<(u16, [f64; 2])> = Vec::new();
         let corrected_tracks = &self.corrected_tracks;
-        let mut corrected: Vec<Detection> = detections
+        let cams = self.fusion.cameras();
+        // Each detection, with the live marker it is (kept raw, corrected below) or corrected
+        // for its colour's declared height.
+        let staged: Vec<(Detection, Option<u16>)> = detections
             .iter()
             .filter(|d| d.position_m.iter().all(|v| v.is_finite()))
             .filter_map(|d| {
-                let cam = self.fusion.cameras().get(d.camera)?;
+                let cam = cams.get(d.camera)?;
                 // The live marker this detection is: corrected for that marker's height (or
                 // as it is, for a track not yet switched), it lands near its prediction.
                 let nearest = live
@@ -232,31 +284,86 @@ impl Pipeline {
                         } else {
                             d.position_m
                         };
-                        ((cmp[0] - l.2[0]).hypot(cmp[1] - l.2[1]), q, l.0)
+                        ((cmp[0] - l.2[0]).hypot(cmp[1] - l.2[1]), l.0)
                     })
-                    .filter(|(e, _, _)| *e <= LIVE_HEIGHT_GATE_M)
+                    .filter(|(e, _)| *e <= LIVE_HEIGHT_GATE_M)
                     .min_by(|a, b| a.0.total_cmp(&b.0));
-                if let Some((_, q, id)) = nearest {
-                    live_ids.push(id);
-                    if !corrected_tracks.contains(&id) {
-                        relocate.push((id, q));
-                    }
-                    return Some(Detection {
-                        position_m: q,
-                        ..*d
-                    });
+                if let Some((_, id)) = nearest {
+                    return Some((*d, Some(id)));
                 }
                 let h = self
                     .colour_height_m
                     .get(usize::from(d.colour))
                     .copied()
                     .unwrap_or(0.0);
-                Some(Detection {
-                    position_m: correct_height(d.position_m, cam.floor_point_m, cam.height_m, h),
-                    ..*d
-                })
+                Some((
+                    Detection {
+                        position_m: correct_height(
+                            d.position_m,
+                            cam.floor_point_m,
+                            cam.height_m,
+                            h,
+                        ),
+                        ..*d
+                    },
+                    None,
+                ))
             })
             .collect();
+        // A live marker seen by two cameras or more: its height from their views (they agree
+        // at one height only), better than the altimeter where that is off (an AR.Drone's
+        // ultrasound reads 0.24 m until it is that high).
+        let mut cycle_height: std::collections::HashMap<u16, f64> =
+            std::collections::HashMap::new();
+        for (_, id) in &staged {
+            let Some(id) = id else { continue };
+            if cycle_height.contains_key(id) {
+                continue;
+            }
+            let views: Vec<([f64; 2], [f64; 2], f64)> = staged
+                .iter()
+                .filter(|(_, j)| *j == Some(*id))
+                .filter_map(|(e, _)| {
+                    let c = cams.get(e.camera)?;
+                    Some((e.position_m, c.floor_point_m, c.height_m))
+                })
+                .collect();
+            let distinct_cameras = {
+                let mut c: Vec<usize> = staged
+                    .iter()
+                    .filter(|(_, j)| *j == Some(*id))
+                    .map(|(e, _)| e.camera)
+                    .collect();
+                c.sort_unstable();
+                c.dedup();
+                c.len()
+            };
+            let h = (distinct_cameras >= 2)
+                .then(|| stereo_height_m(&views))
+                .flatten()
+                .or_else(|| self.live_height_m.get(id).copied())
+                .unwrap_or(0.0);
+            cycle_height.insert(*id, h);
+        }
+        let mut relocate: Vec<(u16, [f64; 2])> = Vec::new();
+        let mut corrected: Vec<Detection> = Vec::with_capacity(staged.len());
+        for (d, id) in &staged {
+            match (id, cams.get(d.camera)) {
+                (Some(id), Some(c)) => {
+                    let h = cycle_height.get(id).copied().unwrap_or(0.0);
+                    let q = correct_height(d.position_m, c.floor_point_m, c.height_m, h);
+                    live_ids.push(*id);
+                    if !corrected_tracks.contains(id) && !relocate.iter().any(|r| r.0 == *id) {
+                        relocate.push((*id, q));
+                    }
+                    corrected.push(Detection {
+                        position_m: q,
+                        ..*d
+                    });
+                }
+                _ => corrected.push(*d),
+            }
+        }
         self.last_t_us = t_us;
         for (id, q) in relocate {
             if self.tracker.relocate(id, q) {
@@ -323,9 +430,9 @@ impl Pipeline {
                 };
                 // Corrected for its live height: this cycle's detection was (or, predicted
                 // only, it is flying on).
-                let live_height_m = self
-                    .live_height_m
+                let live_height_m = cycle_height
                     .get(&track.id)
+                    .or_else(|| self.live_height_m.get(&track.id))
                     .copied()
                     .filter(|_| self.corrected_tracks.contains(&track.id))
                     .filter(|_| point.is_none() || live_ids.contains(&track.id));
@@ -357,6 +464,29 @@ impl Pipeline {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stereo_height_is_where_the_views_agree() {
+        // A marker at (1.2, 0.3) 0.8 m up under cameras over (0, 0) at 3 m and (2.4, 0) at 3.2 m.
+        let (x, h) = ([1.2, 0.3], 0.8);
+        let views: Vec<([f64; 2], [f64; 2], f64)> = [([0.0, 0.0], 3.0), ([2.4, 0.0], 3.2)]
+            .iter()
+            .map(|(c, hc)| (apparent_floor_point(x, *c, *hc, h), *c, *hc))
+            .collect();
+        let got = stereo_height_m(&views).unwrap();
+        assert!((got - h).abs() < 1e-9, "{got}");
+        // On the floor: 0.
+        let floor: Vec<_> = views.iter().map(|v| (x, v.1, v.2)).collect();
+        assert!(stereo_height_m(&floor).unwrap().abs() < 1e-9);
+        // One view, no baseline, or views that agree at no height: none.
+        assert_eq!(stereo_height_m(&views[..1]), None);
+        assert_eq!(stereo_height_m(&[views[0], views[0]]), None);
+        let apart = [
+            views[0],
+            ([views[1].0[0], views[1].0[1] + 0.5], views[1].1, views[1].2),
+        ];
+        assert_eq!(stereo_height_m(&apart), None);
+    }
 
     #[test]
     fn height_correction_is_eq_8() {

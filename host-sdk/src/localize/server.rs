@@ -50,8 +50,11 @@ pub struct ServerStats {
     pub tracks: usize,
     /// Tracks confirmed so far.
     pub births: u64,
-    /// Tracks dropped so far.
+    /// Tracks dropped so far (a hand-over counts one).
     pub deaths: u64,
+    /// Declared ids handed from a coasting track to a new one so far (a marker back where
+    /// its prediction did not expect it: docs/localization.md).
+    pub handovers: u64,
     /// Frame to last datagram of the cycle, microseconds: p50, p99, max (of the whole run).
     /// With frame cameras: from the arrival of the cycle's newest frame (detection included
     /// for local cameras); synthetic cameras only: from the start of the cycle.
@@ -582,6 +585,7 @@ pub async fn run_logged(
         let (b, d) = pipeline.tracker().births_deaths();
         stats.births = b;
         stats.deaths = d;
+        stats.handovers = pipeline.tracker().handovers();
         stats.latency_us = [hist.quantile(0.5), hist.quantile(0.99), hist.max];
         stats.oldest_frame_us = [
             hist_oldest.quantile(0.5),
