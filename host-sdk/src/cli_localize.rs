@@ -25,6 +25,11 @@ pub struct LocalizeArgs {
     /// Only check the lab file and print what it describes.
     #[arg(long)]
     check: bool,
+    /// The drones' flight height, metres: the overlaps are also reported at this height
+    /// (a flying marker crosses from one camera to the next only where their views overlap
+    /// there).
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    flight_height_m: f64,
     /// The flight log of the fixes sent (MCAP; default: logs/localize-DATE-TIME.mcap).
     #[arg(long, conflicts_with = "no_log")]
     log: Option<PathBuf>,
@@ -185,6 +190,11 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
         a.status_every.is_finite() && a.status_every >= 0.0,
         "--status-every must be >= 0 seconds"
     );
+    anyhow::ensure!(
+        a.flight_height_m.is_finite() && (0.0..10.0).contains(&a.flight_height_m),
+        "--flight-height-m must be 0..10 m, got {}",
+        a.flight_height_m
+    );
     if let Some(d) = a.duration {
         anyhow::ensure!(
             d.is_finite() && d > 0.0,
@@ -220,8 +230,28 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
                 .get(i)
                 .map_or(0, |c| c.camera_id)
         };
+        // The same overlap for a marker at the flight height: each footprint scaled towards
+        // its camera's floor point by (H - h)/H.
+        let h = a.flight_height_m;
+        let at_height = |i: usize| {
+            pipeline.fusion().cameras().get(i).map(|c| {
+                c.footprint
+                    .scaled_about(c.floor_point_m, (c.height_m - h) / c.height_m)
+            })
+        };
+        let aloft = match (at_height(z.cameras.0), at_height(z.cameras.1)) {
+            (Some(p), Some(q)) => p.intersect(&q),
+            _ => Default::default(),
+        };
+        let aloft_text = if aloft.is_empty() {
+            format!(
+                "none at {h:.2} m: a drone crossing from one to the other at that height loses its fixes between them"
+            )
+        } else {
+            format!("{:.2} m at its narrowest at {h:.2} m", aloft.min_width_m())
+        };
         eprintln!(
-            "  overlap cameras {} and {}: {:.2} m2, {:.2} m at its narrowest",
+            "  overlap cameras {} and {}: {:.2} m2, {:.2} m at its narrowest on the floor; {aloft_text}",
             id(z.cameras.0),
             id(z.cameras.1),
             z.polygon.area_m2(),

@@ -296,3 +296,54 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
     assert!((28.0..=31.5).contains(&rate), "{rate} fixes/s");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--check` reports each overlap on the floor and at the drones' flight height, where a
+/// flying marker can pass from one camera to the next (or, with none, where it cannot).
+#[test]
+fn check_reports_the_overlaps_at_flight_height() {
+    let dir = std::env::temp_dir().join(format!("adis-localize-aloft-{}", std::process::id()));
+    let two = |dx: f64| {
+        format!(
+            "[server]\nkey_file = \"lab.key\"\n[[colour]]\nname = \"pink\"\n\
+             [[camera]]\nid = 1\nsource = \"synthetic\"\nfloor_point_m = [0.0, 0.0]\nheight_m = 3.0\nfocal_px = 500.0\nsize_px = [640, 480]\n\
+             [[camera]]\nid = 2\nsource = \"synthetic\"\nfloor_point_m = [{dx}, 0.0]\nheight_m = 3.0\nfocal_px = 500.0\nsize_px = [640, 480]\n\
+             [[marker]]\nid = 1\ncolour = \"pink\"\ntruth = \"127.0.0.1:5560\"\n"
+        )
+    };
+    // 2.4 m apart: 1.44 m of overlap on the floor, 0.16 m at 1 m (footprints 3.84 m wide on
+    // the floor, 2.56 m at 1 m).
+    let p = lab(&dir, &two(2.4));
+    let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--check"]);
+    assert!(ok, "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.contains("overlap cameras 1 and 2"))
+        .unwrap();
+    assert!(
+        line.contains("1.44 m at its narrowest on the floor"),
+        "{line}"
+    );
+    assert!(line.contains("0.16 m at its narrowest at 1.00 m"), "{line}");
+    // 3 m apart: nothing in common at 1 m; at 0.5 m they meet again.
+    let p = lab(&dir, &two(3.0));
+    let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--check"]);
+    assert!(ok, "{err}");
+    assert!(err.contains("none at 1.00 m: a drone crossing"), "{err}");
+    let (_, _, err) = localize(&[
+        "--config",
+        p.to_str().unwrap(),
+        "--check",
+        "--flight-height-m",
+        "0.5",
+    ]);
+    assert!(err.contains("at its narrowest at 0.50 m"), "{err}");
+    let (ok, _, err) = localize(&[
+        "--config",
+        p.to_str().unwrap(),
+        "--check",
+        "--flight-height-m",
+        "-1",
+    ]);
+    assert!(!ok && err.contains("--flight-height-m"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

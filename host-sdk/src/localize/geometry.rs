@@ -54,6 +54,27 @@ impl Polygon {
         Polygon { vertices_m: hull }
     }
 
+    /// The polygon scaled by `k` about `centre` (vertices c + (v - c) k): a camera's floor
+    /// footprint seen at a height h above the floor is its footprint scaled by (H - h)/H about
+    /// the camera's floor point.
+    pub fn scaled_about(&self, centre: [f64; 2], k: f64) -> Polygon {
+        if !(k.is_finite() && k > 0.0) {
+            return Polygon::default();
+        }
+        Polygon {
+            vertices_m: self
+                .vertices_m
+                .iter()
+                .map(|v| {
+                    [
+                        centre[0] + (v[0] - centre[0]) * k,
+                        centre[1] + (v[1] - centre[1]) * k,
+                    ]
+                })
+                .collect(),
+        }
+    }
+
     /// True for a polygon with no area.
     pub fn is_empty(&self) -> bool {
         self.vertices_m.len() < 3 || self.area_m2() <= 0.0
