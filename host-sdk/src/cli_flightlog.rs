@@ -209,6 +209,7 @@ pub fn plot_cmd(a: &PlotArgs) -> Result<ExitCode> {
         "mean_fix_rate_hz": series.mean_fix_rate_hz().iter().map(|(id, r)| (id.to_string(), serde_json::json!(r))).collect::<serde_json::Map<_, _>>(),
         "drones": series.drones.iter().map(|(id, v)| (id.to_string(), serde_json::json!(v.len()))).collect::<serde_json::Map<_, _>>(),
         "rms_tracking_error_m": series.rms_error_m().iter().map(|(id, r)| (id.to_string(), serde_json::json!(r))).collect::<serde_json::Map<_, _>>(),
+        "corrected_markers": series.corrected.iter().map(|(m, d)| (m.to_string(), serde_json::json!(d))).collect::<serde_json::Map<_, _>>(),
         "tracking_target": series.reference.iter().map(|(id, r)| (id.to_string(), serde_json::json!(if *r { "reference" } else { "setpoint" }))).collect::<serde_json::Map<_, _>>(),
         "files": files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
     });

@@ -268,7 +268,16 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
                 "localize: recording the fixes to {} (--no-log: none)",
                 p.display()
             );
-            Some(crate::cli_flightlog::open_log(p, "localize")?)
+            let mut log = crate::cli_flightlog::open_log(p, "localize")?;
+            log.record(
+                host_sdk::flightlog::now_ns(),
+                host_sdk::flightlog::topic::CARRIERS,
+                &host_sdk::flightlog::schema::CARRIERS,
+                &host_sdk::flightlog::carriers_value(
+                    lab.drones.iter().map(|d| (d.id, d.markers.as_slice())),
+                ),
+            )?;
+            Some(log)
         }
         None => None,
     };

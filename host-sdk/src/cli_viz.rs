@@ -112,6 +112,13 @@ pub fn viz_cmd(a: &VizArgs) -> Result<ExitCode> {
     let tap = recorder
         .as_ref()
         .map_or_else(host_sdk::flightlog::Tap::none, |r| r.tap());
+    tap.value(
+        host_sdk::flightlog::topic::CARRIERS,
+        &host_sdk::flightlog::schema::CARRIERS,
+        host_sdk::flightlog::carriers_value(
+            lab.drones.iter().map(|d| (d.id, d.markers.as_slice())),
+        ),
+    );
     let cfg = viz::VizConfig {
         http: a.http,
         fixes_listen,

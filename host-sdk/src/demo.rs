@@ -513,6 +513,11 @@ pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<D
     let tap = recorder
         .as_ref()
         .map_or_else(crate::flightlog::Tap::none, |r| r.tap());
+    tap.value(
+        crate::flightlog::topic::CARRIERS,
+        &crate::flightlog::schema::CARRIERS,
+        crate::flightlog::carriers_value(lab.drones.iter().map(|d| (d.id, d.markers.as_slice()))),
+    );
     let result = run_lab(&opts, net, &drones, lab, fw_cfgs, &mut stop, &tap).await;
     let recorded = match (recorder, &opts.log) {
         (Some(r), Some(p)) => {

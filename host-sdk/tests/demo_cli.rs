@@ -169,6 +169,12 @@ fn check_log(log: &std::path::Path, stdout: &str) {
         assert!(e < 0.15, "drone {id}: RMS {e} m in the log");
     }
     assert!(plots.join("trajectories.png").is_file());
+    // The drones' markers are drawn where the drones were: eq. 8 with their altitudes.
+    assert_eq!(
+        v["corrected_markers"],
+        serde_json::json!({"1": 1, "2": 2}),
+        "{v}"
+    );
 }
 
 #[test]

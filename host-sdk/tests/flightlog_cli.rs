@@ -178,10 +178,17 @@ markers = [4]
     let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
 
     // 1. The mcap crate.
-    let msgs = mcap_messages(log);
+    let all = mcap_messages(log);
+    // First which drone carries which marker (for `adis plot`'s eq. 8), then the fixes.
+    assert_eq!(all[0].0, "/carriers", "{:?}", all[0]);
+    assert_eq!(
+        all[0].2,
+        serde_json::json!({"drones": [{"drone_id": 1, "marker_ids": [4]}]})
+    );
+    let msgs: Vec<_> = all.into_iter().skip(1).collect();
     let n = msgs.len();
     assert!(
-        err.contains(&format!("({n} messages: /fixes {n})")),
+        err.contains(&format!("({} messages: /carriers 1, /fixes {n})", n + 1)),
         "{err}"
     );
     assert!(n >= 80, "{n} fixes");
@@ -220,15 +227,16 @@ markers = [4]
         assert_eq!(f["message_encoding"], "json");
         assert_eq!(f["all_json"], true);
         assert_eq!(f["time_increasing"], true);
-        assert_eq!(py["statistics_message_count"], n);
+        assert_eq!(py["statistics_message_count"], n + 1);
         assert_eq!(py["metadata"]["adis"]["program"], "localize");
-        assert_eq!(py["topics"].as_object().unwrap().len(), 1);
+        assert_eq!(py["topics"].as_object().unwrap().len(), 2);
+        assert_eq!(py["topics"]["/carriers"]["schema"], "adis.Carriers");
     }
 
     // 3. adis plot.
     let plots = dir.join("plots");
     let s = plot(log, &plots);
-    assert_eq!(s["messages"], n);
+    assert_eq!(s["messages"], n + 1);
     assert_eq!(s["markers"]["4"], n);
     let rate = s["mean_fix_rate_hz"]["4"].as_f64().unwrap();
     assert!((27.0..31.5).contains(&rate), "{rate} Hz");

@@ -36,6 +36,8 @@ pub mod topic {
     pub const CAMERA_DETECTIONS: &str = "/camera_detections";
     /// Prefix of the telemetry topics.
     pub const TELEMETRY_PREFIX: &str = "/telemetry/drone-";
+    /// Which drone carries which marker (recorded once at the start of a run).
+    pub const CARRIERS: &str = "/carriers";
     /// Prefix of the ground-truth topics (simulated labs).
     pub const TRUTH_PREFIX: &str = "/truth/drone-";
 
@@ -385,6 +387,16 @@ fn channel_record(b: &[u8]) -> Option<(u16, String)> {
 /// u64, publish_time u64, data).
 fn message_record(b: &[u8]) -> Option<(u16, u64, &[u8])> {
     Some((le_u16(b, 0)?, le_u64(b, 6)?, b.get(22..)?))
+}
+
+/// The `/carriers` message: which drone carries which markers.
+pub fn carriers_value<'a>(drones: impl IntoIterator<Item = (u16, &'a [u16])>) -> serde_json::Value {
+    serde_json::json!({
+        "drones": drones
+            .into_iter()
+            .map(|(id, markers)| serde_json::json!({"drone_id": id, "marker_ids": markers}))
+            .collect::<Vec<_>>()
+    })
 }
 
 /// Nanoseconds since the UNIX epoch now (for the IO shells; the log itself never reads it).

@@ -37,6 +37,10 @@ pub struct Series {
     pub fix_rate_hz: BTreeMap<u16, BTreeMap<u64, u32>>,
     /// Log duration, s.
     pub duration_s: f64,
+    /// Markers whose fixes were corrected for their drone's altitude (eq. 8, as the drone
+    /// does), with that drone's id: the log's `/carriers` says which drone carries which
+    /// marker, its telemetry gives the altitude. The others are plotted as sent.
+    pub corrected: BTreeMap<u16, u16>,
 }
 
 fn num(v: &serde_json::Value) -> Option<f64> {
@@ -56,6 +60,40 @@ impl Series {
             return s;
         };
         let t = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
+        // Which drone carries which marker, and each drone's altitude over time: a drone
+        // marker's fix is the apparent floor point its camera saw (the drone corrects it
+        // with eq. 8): corrected here the same way, it shows where the drone was.
+        let mut carrier: BTreeMap<u16, u16> = BTreeMap::new();
+        let mut altitude: BTreeMap<u16, Vec<(u64, f64)>> = BTreeMap::new();
+        for m in msgs {
+            if m.topic == topic::CARRIERS {
+                for d in m.value["drones"].as_array().into_iter().flatten() {
+                    let Some(drone) = d["drone_id"].as_u64().and_then(|i| u16::try_from(i).ok())
+                    else {
+                        continue;
+                    };
+                    for mk in d["marker_ids"].as_array().into_iter().flatten() {
+                        if let Some(mk) = mk.as_u64().and_then(|i| u16::try_from(i).ok()) {
+                            carrier.insert(mk, drone);
+                        }
+                    }
+                }
+            } else if let Some(id) = m.topic.strip_prefix(topic::TELEMETRY_PREFIX) {
+                if let (Ok(id), Some(h)) = (id.parse::<u16>(), num(&m.value["altitude_m"])) {
+                    altitude.entry(id).or_default().push((m.log_time_ns, h));
+                }
+            }
+        }
+        for v in altitude.values_mut() {
+            v.sort_by_key(|a| a.0);
+        }
+        // The drone's altitude at `ns`: its newest telemetry before, within a second.
+        let altitude_at = |drone: u16, ns: u64| -> Option<f64> {
+            let v = altitude.get(&drone)?;
+            let i = v.partition_point(|a| a.0 <= ns);
+            let (at, h) = *v.get(i.checked_sub(1)?)?;
+            (ns - at <= 1_000_000_000).then_some(h)
+        };
         for m in msgs {
             let ts = t(m.log_time_ns);
             s.duration_s = s.duration_s.max(ts);
@@ -70,6 +108,25 @@ impl Series {
                     let (Some(x), Some(y)) = (p.first().and_then(num), p.get(1).and_then(num))
                     else {
                         continue;
+                    };
+                    // Eq. 8 for an apparent point (z 0) of a drone's marker.
+                    let apparent = p.get(2).and_then(num).is_none_or(|z| z == 0.0);
+                    let cam_h = num(&mk["camera_height_m"]);
+                    let cam_c = mk["camera_floor_point_m"]
+                        .as_array()
+                        .and_then(|c| Some([num(c.first()?)?, num(c.get(1)?)?]));
+                    let (x, y) = match (carrier.get(&id), cam_h, cam_c) {
+                        (Some(&drone), Some(hc), Some(c)) if apparent && hc > 0.0 => {
+                            match altitude_at(drone, m.log_time_ns) {
+                                Some(h) if h > 0.0 && h < hc => {
+                                    s.corrected.insert(id, drone);
+                                    let k = (hc - h) / hc;
+                                    (c[0] + (x - c[0]) * k, c[1] + (y - c[1]) * k)
+                                }
+                                _ => (x, y),
+                            }
+                        }
+                        _ => (x, y),
                     };
                     s.markers.entry(id).or_default().push([ts, x, y]);
                     *s.fix_rate_hz
@@ -322,7 +379,10 @@ fn trajectories(s: &Series, path: &Path, text: bool) -> Result<(), String> {
             .map_err(|e| e.to_string())?;
         if text {
             series
-                .label(format!("marker {id} (fixes)"))
+                .label(match s.corrected.get(id) {
+                    Some(d) => format!("marker {id} (fixes, eq. 8 with drone {d}'s altitude)"),
+                    None => format!("marker {id} (fixes)"),
+                })
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(1))
                 });
@@ -526,6 +586,39 @@ mod tests {
             log_time_ns: t,
             value: serde_json::json!({"markers": [{"marker_id": id, "position_world_m": [x, 0.5, 0.0]}]}),
         }
+    }
+
+    /// A drone's marker: its fixes are apparent floor points; with `/carriers` and the drone's
+    /// telemetry altitude they are plotted where the drone was (eq. 8).
+    #[test]
+    fn drone_markers_are_corrected_with_the_carriers_altitude() {
+        let fix = |t: u64| Logged {
+            topic: topic::FIXES.into(),
+            log_time_ns: t,
+            value: serde_json::json!({"markers": [{"marker_id": 4, "position_world_m": [1.5, 0.0, 0.0],
+                "camera_height_m": 3.0, "camera_floor_point_m": [0.0, 0.0]}]}),
+        };
+        let tel = |t: u64| Logged {
+            topic: "/telemetry/drone-2".into(),
+            log_time_ns: t,
+            value: serde_json::json!({"altitude_m": 1.0, "position_world_m": [1.0, 0.0, 1.0], "setpoint_world_m": [1.0, 0.0, 1.0]}),
+        };
+        let carriers = Logged {
+            topic: topic::CARRIERS.into(),
+            log_time_ns: 0,
+            value: serde_json::json!({"drones": [{"drone_id": 2, "marker_ids": [4]}]}),
+        };
+        let msgs = vec![carriers.clone(), tel(100), fix(200), fix(300)];
+        let s = Series::from_log(&msgs);
+        assert_eq!(s.corrected.get(&4), Some(&2));
+        for p in &s.markers[&4] {
+            assert!((p[1] - 1.0).abs() < 1e-12 && p[2].abs() < 1e-12, "{p:?}");
+        }
+        // Without the carriers, or before any telemetry: as sent.
+        let s = Series::from_log(&[tel(100), fix(200)]);
+        assert!(s.corrected.is_empty() && (s.markers[&4][0][1] - 1.5).abs() < 1e-12);
+        let s = Series::from_log(&[carriers, fix(50), tel(100)]);
+        assert!((s.markers[&4][0][1] - 1.5).abs() < 1e-12);
     }
 
     #[test]

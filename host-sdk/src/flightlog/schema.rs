@@ -70,6 +70,13 @@ pub const GROUND_TRUTH: Schema = Schema {
 "yaw_rad":{"type":"number"}}}"#,
 };
 
+/// `adis.Carriers` on /carriers: which drone carries which markers.
+pub const CARRIERS: Schema = Schema {
+    name: "adis.Carriers",
+    json_schema: r#"{"title":"adis.Carriers","description":"Which drone carries which markers (from the lab file or the drones' configurations)","type":"object","properties":{
+"drones":{"type":"array","items":{"type":"object","properties":{"drone_id":{"type":"integer"},"marker_ids":{"type":"array","items":{"type":"integer"}}}}}}}"#,
+};
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -81,6 +88,7 @@ mod tests {
             super::COMMAND,
             super::COMMAND_ACK,
             super::GROUND_TRUTH,
+            super::CARRIERS,
         ] {
             let v: serde_json::Value = serde_json::from_str(s.json_schema).unwrap();
             assert_eq!(v["title"], s.name);
