@@ -30,15 +30,9 @@ pub fn close_log(log: FileLog, path: &Path) -> Result<()> {
     let counts = log.counts().clone();
     log.finish()
         .with_context(|| format!("cannot finish the flight log {}", path.display()))?;
-    let total: u64 = counts.values().sum();
     eprintln!(
-        "flight log: {} ({total} messages: {})",
-        path.display(),
-        counts
-            .iter()
-            .map(|(t, n)| format!("{t} {n}"))
-            .collect::<Vec<_>>()
-            .join(", ")
+        "{}",
+        flightlog::recorder::describe(path, &flightlog::recorder::Recorded { counts, dropped: 0 })
     );
     Ok(())
 }

@@ -404,14 +404,13 @@ fn fly_cmd(a: FlyArgs) -> Result<ExitCode> {
         None => None,
     };
     if let Some(r) = &rec {
-        let markers: Vec<(u16, Vec<u16>)> = cfgs
-            .iter()
-            .map(|c| (c.core.drone_id, c.core.marker_ids.iter().copied().collect()))
-            .collect();
         r.tap().value(
             host_sdk::flightlog::topic::CARRIERS,
             &host_sdk::flightlog::schema::CARRIERS,
-            host_sdk::flightlog::carriers_value(markers.iter().map(|(d, m)| (*d, m.as_slice()))),
+            host_sdk::flightlog::carriers_value(
+                cfgs.iter()
+                    .map(|c| (c.core.drone_id, &c.core.marker_ids[..])),
+            ),
         );
     }
     let tap: Option<runtime::Tap> = rec.as_ref().map(|r| {

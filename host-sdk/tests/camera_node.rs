@@ -351,6 +351,31 @@ fn black_white_fraction(jpeg: &[u8]) -> (f64, usize) {
     (bw as f64 / f64::from(640 * 480), white)
 }
 
+/// Starts `adis camera` with `node` (40 s at most) and waits until its web view on
+/// `http_port` serves a processed frame.
+fn node_with_web_view(node: &Path, http_port: u16) -> std::process::Child {
+    let child = adis(&[
+        "camera",
+        "--config",
+        node.to_str().unwrap(),
+        "--duration",
+        "40",
+        "--status-every",
+        "0",
+    ]);
+    let t0 = Instant::now();
+    while !(TcpStream::connect(("127.0.0.1", http_port)).is_ok()
+        && http(http_port, "GET", "/frame.jpg").0 == 200)
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no frame from the web view"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    child
+}
+
 #[test]
 fn the_web_view_streams_jpeg_and_a_click_switches_to_the_segmentation() {
     let d = dir("mjpeg");
@@ -384,29 +409,7 @@ name = "pink"
         ),
     )
     .unwrap();
-    let mut child = adis(&[
-        "camera",
-        "--config",
-        node.to_str().unwrap(),
-        "--duration",
-        "40",
-        "--status-every",
-        "0",
-    ]);
-    // Up once a frame has been processed.
-    let t0 = Instant::now();
-    loop {
-        if TcpStream::connect(("127.0.0.1", http_port)).is_ok()
-            && http(http_port, "GET", "/frame.jpg").0 == 200
-        {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "no frame from the web view"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let mut child = node_with_web_view(&node, http_port);
     let (code, page) = http(http_port, "GET", "/");
     let page = String::from_utf8(page).unwrap();
     assert_eq!(code, 200);
@@ -512,25 +515,7 @@ fn the_depth_view_shows_the_depth_map_coloured_by_distance() {
         ),
     )
     .unwrap();
-    let mut child = adis(&[
-        "camera",
-        "--config",
-        node.to_str().unwrap(),
-        "--duration",
-        "40",
-        "--status-every",
-        "0",
-    ]);
-    let t0 = Instant::now();
-    while !(TcpStream::connect(("127.0.0.1", http_port)).is_ok()
-        && http(http_port, "GET", "/frame.jpg").0 == 200)
-    {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "no frame from the web view"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let mut child = node_with_web_view(&node, http_port);
     // The click cycle with depth: rgb -> segmentation -> depth -> rgb.
     assert_eq!(
         http(http_port, "POST", "/view/next"),

@@ -42,6 +42,22 @@ fn cameras() -> Vec<CameraView> {
     ]
 }
 
+/// The core over [`cameras`], with the marker 1 (colour 0, on no declared height) that a drone
+/// carries, first seen near `start_m`.
+fn pipeline(start_m: Option<[f64; 2]>) -> Pipeline {
+    Pipeline::new(
+        cameras(),
+        FusionParams::default(),
+        TrackerParams::default(),
+        vec![DeclaredMarker {
+            id: 1,
+            colour: 0,
+            start_m,
+        }],
+        vec![0.0],
+    )
+}
+
 struct Flight {
     /// Cycles in which marker 1 had a fix.
     fixed: usize,
@@ -57,17 +73,7 @@ struct Flight {
 /// The marker flies x from -0.4 to 2.2 m at y 0.3 m, 1 m up, at 0.5 m/s; 30 Hz cycles.
 fn fly(live_height: bool) -> Flight {
     let views = cameras();
-    let mut p = Pipeline::new(
-        views.clone(),
-        FusionParams::default(),
-        TrackerParams::default(),
-        vec![DeclaredMarker {
-            id: 1,
-            colour: 0,
-            start_m: Some([-0.4, 0.3]),
-        }],
-        vec![0.0],
-    );
+    let mut p = pipeline(Some([-0.4, 0.3]));
     let mut rng = Rng::new(3);
     let h = 1.0;
     let mut out = Flight {
@@ -165,17 +171,7 @@ fn a_flying_marker_keeps_its_id_and_fixes_across_cameras_with_its_altitude() {
 #[test]
 fn a_track_switches_to_corrected_positions_when_the_altitude_arrives() {
     let views = cameras();
-    let mut p = Pipeline::new(
-        views.clone(),
-        FusionParams::default(),
-        TrackerParams::default(),
-        vec![DeclaredMarker {
-            id: 1,
-            colour: 0,
-            start_m: None,
-        }],
-        vec![0.0],
-    );
+    let mut p = pipeline(None);
     let truth = [0.5, 0.4];
     let h = 1.2;
     let a = apparent_floor_point(truth, views[0].floor_point_m, H, h);
@@ -221,17 +217,7 @@ fn a_track_switches_to_corrected_positions_when_the_altitude_arrives() {
 #[test]
 fn a_take_off_in_an_overlap_makes_no_ghost_track_despite_the_altimeter() {
     let views = cameras();
-    let mut p = Pipeline::new(
-        views.clone(),
-        FusionParams::default(),
-        TrackerParams::default(),
-        vec![DeclaredMarker {
-            id: 1,
-            colour: 0,
-            start_m: Some([0.75, 0.0]),
-        }],
-        vec![0.0],
-    );
+    let mut p = pipeline(Some([0.75, 0.0]));
     let x = [0.75, 0.0];
     let mut ids = std::collections::BTreeSet::new();
     for k in 0..60u64 {

@@ -414,19 +414,21 @@ fn main_loop(
                     }
                 }
                 Event::Command(b, from) => {
-                    if let Ok((h, Message::Command(c))) = cmd_rx.receive(&b) {
-                        taps.received(&h, &Message::Command(c.clone()));
-                        let mut applied = false;
-                        let result = dedup.apply(h.sender, c.id, || {
-                            applied = true;
-                            applied_commands += 1;
-                            core.on_action(now(), &c.action)
-                        });
-                        urgent = applied && matches!(c.action, Action::Emergency);
-                        let ack = Message::CommandAck(link::CommandAck { id: c.id, result });
-                        if let Ok(n) = tele_tx.seal(&cfg.key, &ack, &mut buf) {
-                            let _ = cmd_sock.send_to(buf.get(..n).unwrap_or(&[]), from);
-                            taps.sent(&tele_tx, &ack);
+                    if let Ok((h, msg)) = cmd_rx.receive(&b) {
+                        if let Message::Command(c) = &msg {
+                            taps.received(&h, &msg);
+                            let mut applied = false;
+                            let result = dedup.apply(h.sender, c.id, || {
+                                applied = true;
+                                applied_commands += 1;
+                                core.on_action(now(), &c.action)
+                            });
+                            urgent = applied && matches!(c.action, Action::Emergency);
+                            let ack = Message::CommandAck(link::CommandAck { id: c.id, result });
+                            if let Ok(n) = tele_tx.seal(&cfg.key, &ack, &mut buf) {
+                                let _ = cmd_sock.send_to(buf.get(..n).unwrap_or(&[]), from);
+                                taps.sent(&tele_tx, &ack);
+                            }
                         }
                     }
                 }

@@ -61,13 +61,17 @@ impl Fix {
     }
 }
 
+/// One camera's view of a marker: the apparent floor point, the camera's floor point and its
+/// height, metres.
+pub type View = ([f64; 2], [f64; 2], f64);
+
 /// The height at which the views of one marker by several cameras agree: each view is an
 /// apparent floor point p with its camera's floor point c and height H; corrected for a height
 /// h it is p - h (p - c)/H, and the views agree where their spread is least (a least-squares
 /// line search, closed form). `None` with fewer than two cameras' views, without baseline
 /// (the cameras see it from the same side alike), when the views do not agree at any height
 /// within 5 cm, or when the height is not between the floor and the lowest camera.
-pub fn stereo_height_m(views: &[([f64; 2], [f64; 2], f64)]) -> Option<f64> {
+pub fn stereo_height_m(views: &[View]) -> Option<f64> {
     let n = views.len();
     if n < 2 || views.iter().any(|v| !(v.2.is_finite() && v.2 > 0.0)) {
         return None;
@@ -152,8 +156,6 @@ pub struct Pipeline {
     /// Live-height markers whose track already follows corrected positions (the others are
     /// moved there at their next detection).
     corrected_tracks: std::collections::HashSet<u16>,
-    /// The last cycle's time, µs.
-    last_t_us: u64,
 }
 
 /// How far from a marker's predicted position a detection corrected for that marker's live
@@ -193,7 +195,6 @@ impl Pipeline {
             colour_height_m,
             live_height_m: std::collections::HashMap::new(),
             corrected_tracks: std::collections::HashSet::new(),
-            last_t_us: 0,
         }
     }
 
@@ -262,7 +263,6 @@ impl Pipeline {
         // it is, then moved to the corrected position.
         self.corrected_tracks
             .retain(|id| live.iter().any(|l| l.0 == *id));
-        let mut live_ids: Vec<u16> = Vec::new();
         let corrected_tracks = &self.corrected_tracks;
         let cams = self.fusion.cameras();
         // Each detection, with the live marker it is (kept raw, corrected below) or corrected
@@ -320,25 +320,17 @@ impl Pipeline {
             if cycle_height.contains_key(id) {
                 continue;
             }
-            let views: Vec<([f64; 2], [f64; 2], f64)> = staged
+            let mine: Vec<(usize, View)> = staged
                 .iter()
                 .filter(|(_, j)| *j == Some(*id))
                 .filter_map(|(e, _)| {
                     let c = cams.get(e.camera)?;
-                    Some((e.position_m, c.floor_point_m, c.height_m))
+                    Some((e.camera, (e.position_m, c.floor_point_m, c.height_m)))
                 })
                 .collect();
-            let distinct_cameras = {
-                let mut c: Vec<usize> = staged
-                    .iter()
-                    .filter(|(_, j)| *j == Some(*id))
-                    .map(|(e, _)| e.camera)
-                    .collect();
-                c.sort_unstable();
-                c.dedup();
-                c.len()
-            };
-            let h = (distinct_cameras >= 2)
+            let two_cameras = mine.iter().any(|m| m.0 != mine[0].0);
+            let views: Vec<View> = mine.iter().map(|m| m.1).collect();
+            let h = two_cameras
                 .then(|| stereo_height_m(&views))
                 .flatten()
                 .or_else(|| self.live_height_m.get(id).copied())
@@ -352,7 +344,6 @@ impl Pipeline {
                 (Some(id), Some(c)) => {
                     let h = cycle_height.get(id).copied().unwrap_or(0.0);
                     let q = correct_height(d.position_m, c.floor_point_m, c.height_m, h);
-                    live_ids.push(*id);
                     if !corrected_tracks.contains(id) && !relocate.iter().any(|r| r.0 == *id) {
                         relocate.push((*id, q));
                     }
@@ -364,7 +355,6 @@ impl Pipeline {
                 _ => corrected.push(*d),
             }
         }
-        self.last_t_us = t_us;
         for (id, q) in relocate {
             if self.tracker.relocate(id, q) {
                 self.corrected_tracks.insert(id);
@@ -430,12 +420,14 @@ impl Pipeline {
                 };
                 // Corrected for its live height: this cycle's detection was (or, predicted
                 // only, it is flying on).
-                let live_height_m = cycle_height
-                    .get(&track.id)
-                    .or_else(|| self.live_height_m.get(&track.id))
-                    .copied()
-                    .filter(|_| self.corrected_tracks.contains(&track.id))
-                    .filter(|_| point.is_none() || live_ids.contains(&track.id));
+                let this_cycle = cycle_height.get(&track.id);
+                let live_height_m = if point.is_some() {
+                    this_cycle
+                } else {
+                    this_cycle.or_else(|| self.live_height_m.get(&track.id))
+                }
+                .copied()
+                .filter(|_| self.corrected_tracks.contains(&track.id));
                 Fix {
                     live_height_m,
                     measured_3d_m: point.and_then(measured_of),
@@ -469,7 +461,7 @@ mod tests {
     fn stereo_height_is_where_the_views_agree() {
         // A marker at (1.2, 0.3) 0.8 m up under cameras over (0, 0) at 3 m and (2.4, 0) at 3.2 m.
         let (x, h) = ([1.2, 0.3], 0.8);
-        let views: Vec<([f64; 2], [f64; 2], f64)> = [([0.0, 0.0], 3.0), ([2.4, 0.0], 3.2)]
+        let views: Vec<View> = [([0.0, 0.0], 3.0), ([2.4, 0.0], 3.2)]
             .iter()
             .map(|(c, hc)| (apparent_floor_point(x, *c, *hc, h), *c, *hc))
             .collect();
