@@ -1,5 +1,5 @@
 //! The localization server's IO shell (`adis localize`): camera sources in, the sans-IO
-//! [`Pipeline`] in the middle, PositionFix datagrams out on the authenticated ADIS link, at
+//! [`ServerCore`] in the middle (the pipeline, the cycle schedule, the routing and sealing), PositionFix datagrams out on the authenticated ADIS link, at
 //! the camera rate. Each drone gets the fixes of the markers it carries at its fix port; each
 //! subscriber gets every marker's fixes.
 //!
@@ -9,20 +9,19 @@
 //! (`device`, `files`, `render`: frames captured and detected on a thread per camera,
 //! [`adis_vision::live`]); remote camera nodes (`adis camera`) sending `CameraDetections`.
 //!
-//! Every decision is sans-IO, in [`adis_localize`]: when a cycle runs and which frames it
+//! Every decision is sans-IO, in [`adis_localize`] ([`ServerCore`] holds them all, and the
+//! virtual-clock lab drives the same core): when a cycle runs and which frames it
 //! uses ([`adis_localize::schedule`], with the cycle policy and the latency figures), what
 //! the synthetic cameras see ([`adis_localize::synthetic`]), the drones' altitudes and who
 //! gets which fixes ([`adis_localize::serve`]). This shell reads the clock (the server's
 //! [`ServerTime`]: since `run` started), moves the bytes and calls them.
 
 use adis_localize::config::{CameraSource, Lab};
-use adis_localize::pipeline::Pipeline;
-use adis_localize::schedule::{Action, Every, Scheduler, ServerTime};
-use adis_localize::serve::{route, Altitudes};
-use adis_localize::synthetic::{SyntheticCameras, TruthTable, SERVER_SEED};
+use adis_localize::schedule::{Every, ServerTime};
+use adis_localize::server_core::ServerCore;
 use adis_vision::live::{spawn_capture, CaptureEvent};
 use anyhow::{Context, Result};
-use navdata::link::{self, MarkerFix, Message, PositionFix};
+use navdata::link::MarkerFix;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -32,50 +31,7 @@ use tokio::sync::watch;
 
 pub use adis_localize::serve::{marker_fixes, ALTITUDE_FRESH};
 
-/// Counters of a run.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct ServerStats {
-    /// Cycles run.
-    pub cycles: u64,
-    /// Cycles late by more than one period (skipped ticks).
-    pub late_cycles: u64,
-    /// Datagrams sent.
-    pub datagrams: u64,
-    /// Marker fixes sent (a marker in one datagram counts once).
-    pub fixes: u64,
-    /// Detections per camera, in lab order.
-    pub detections: Vec<u64>,
-    /// Confirmed tracks now.
-    pub tracks: usize,
-    /// Tracks confirmed so far.
-    pub births: u64,
-    /// Tracks dropped so far (a hand-over counts one).
-    pub deaths: u64,
-    /// Declared ids handed from a coasting track to a new one so far (a marker back where
-    /// its prediction did not expect it: docs/localization.md).
-    pub handovers: u64,
-    /// Frame to last datagram of the cycle, microseconds: p50, p99, max (of the whole run).
-    /// With frame cameras: from the arrival of the cycle's newest frame (detection included
-    /// for local cameras); synthetic cameras only: from the start of the cycle.
-    pub latency_us: [u64; 3],
-    /// Age of the cycle's oldest frame when its last datagram left, microseconds: p50, p99,
-    /// max (cameras are not synchronized: up to a frame period more than `latency_us`).
-    pub oldest_frame_us: [u64; 3],
-    /// Frames received per camera, in lab order (synthetic cameras: 0).
-    pub frames: Vec<u64>,
-    /// Frames that failed per camera (capture or decode errors, wrong size).
-    pub camera_errors: Vec<u64>,
-    /// The last camera error, with the camera id.
-    pub last_camera_error: Option<String>,
-    /// Camera node datagrams refused (bad MAC, replays, unknown camera id, malformed).
-    pub remote_rejected: u64,
-    /// Cycle rate over the run, Hz.
-    pub rate_hz: f64,
-    /// Telemetry datagrams accepted (their altitudes correct the drones' markers).
-    pub telemetry: u64,
-    /// Telemetry datagrams refused (bad MAC, replays, malformed, not telemetry).
-    pub telemetry_rejected: u64,
-}
+pub use adis_localize::server_core::ServerStats;
 
 /// Runs the server until `stop` turns true; `status` gets a line every `status_every`.
 pub async fn run(
@@ -137,7 +93,6 @@ pub async fn run_logged(
     let truth_sock = UdpSocket::bind("0.0.0.0:0")
         .await
         .context("cannot open the ground-truth socket")?;
-    let mut truth = TruthTable::for_lab(&lab);
     // Local cameras: a capture thread each.
     let capture_stop = Arc::new(AtomicBool::new(false));
     let _stop_captures = StopOnDrop(capture_stop.clone());
@@ -178,7 +133,6 @@ pub async fn run_logged(
         ),
         _ => None,
     };
-    let mut node_rx = link::Receiver::<32>::new(lab.key.clone());
     // The drones' telemetry: their altitudes.
     let telemetry_sock = match lab.telemetry_listen {
         Some(a) => Some(
@@ -188,24 +142,11 @@ pub async fn run_logged(
         ),
         None => None,
     };
-    let mut telemetry_rx = link::Receiver::<32>::new(lab.key.clone());
-    let mut altitudes = Altitudes::new();
     let mut rx_tel = [0u8; 2048];
-
-    let mut pipeline = Pipeline::for_lab(&lab);
-    let mut synthetic = SyntheticCameras::for_lab(&lab, SERVER_SEED);
     // A restarted sender must not look like a replay: start from the wall clock.
     let first = navdata::link::wall_clock_first_seq();
-    let mut sender = link::Sender::new(lab.sender_id, first);
-    let mut sched = Scheduler::for_lab(&lab, clock.now());
+    let mut core = ServerCore::new(lab, clock.now(), first);
     let mut status_due = status_every.map(|every| Every::starting(every, clock.now()));
-    let mut stats = ServerStats {
-        detections: vec![0; lab.cameras.len()],
-        frames: vec![0; lab.cameras.len()],
-        camera_errors: vec![0; lab.cameras.len()],
-        ..ServerStats::default()
-    };
-    let mut buf = vec![0u8; link::MAX_DATAGRAM];
     let mut rx = [0u8; 2048];
     let mut rx_node = [0u8; 2048];
     loop {
@@ -213,24 +154,20 @@ pub async fn run_logged(
             _ = stop.changed() => if *stop.borrow() { break; },
             r = truth_sock.recv_from(&mut rx) => {
                 if let Ok((n, from)) = r {
-                    truth.datagram(from, rx.get(..n).unwrap_or(&[]));
+                    core.truth_datagram(from, rx.get(..n).unwrap_or(&[]));
                 }
                 continue;
             }
             ev = cap_rx.recv(), if captures_open => match ev {
                 Some(CaptureEvent::Frame(f)) => {
-                    sched.local_frame(f.camera, clock.at(f.captured), &f.detections);
+                    core.local_frame(f.camera, clock.at(f.captured), &f.detections);
                 }
                 Some(CaptureEvent::Failed { camera, error }) => {
-                    if let Some(c) = stats.camera_errors.get_mut(camera) {
-                        *c += 1;
-                    }
-                    let id = lab.cameras.get(camera).map_or(0, |c| c.id);
-                    stats.last_camera_error = Some(format!("camera {id}: {error}"));
+                    core.camera_failed(camera, &error);
                     continue;
                 }
                 Some(CaptureEvent::Ended { camera }) => {
-                    sched.camera_ended(camera);
+                    core.camera_ended(camera);
                     continue;
                 }
                 None => {
@@ -239,108 +176,39 @@ pub async fn run_logged(
                 }
             },
             r = recv_opt(telemetry_sock.as_ref(), &mut rx_tel) => {
-                let Ok((n, _)) = r else { continue };
-                let accepted = match telemetry_rx.receive(rx_tel.get(..n).unwrap_or(&[])) {
-                    Ok((_, Message::Telemetry(t))) => altitudes.telemetry(clock.now(), &t),
-                    _ => false,
-                };
-                if accepted {
-                    stats.telemetry += 1;
-                } else {
-                    stats.telemetry_rejected += 1;
+                if let Ok((n, _)) = r {
+                    core.telemetry_datagram(clock.now(), rx_tel.get(..n).unwrap_or(&[]));
                 }
                 continue;
             }
             r = recv_opt(remote_sock.as_ref(), &mut rx_node) => {
                 let arrived = clock.now();
                 let Ok((n, _from)) = r else { continue };
-                match node_rx.receive(rx_node.get(..n).unwrap_or(&[])) {
-                    Ok((_, Message::CameraDetections(d))) => {
-                        if sched.remote_frame(arrived, &d).is_err() {
-                            stats.remote_rejected += 1;
-                            continue;
-                        }
-                    }
-                    _ => {
-                        stats.remote_rejected += 1;
-                        continue;
-                    }
+                if !core.node_datagram(arrived, rx_node.get(..n).unwrap_or(&[])) {
+                    continue;
                 }
             }
-            _ = tokio::time::sleep_until(clock.instant(sched.deadline())) => {}
+            _ = tokio::time::sleep_until(clock.instant(core.deadline())) => {}
         }
         let now = clock.now();
-        let mut cycle = match sched.poll(now) {
-            Action::Wait { .. } => continue,
-            Action::Cycle(c) => c,
-        };
-        for a in truth.subscribe_due(now) {
+        let Some(out) = core.poll(now) else { continue };
+        for a in &out.truth_subscriptions {
             let _ = truth_sock.send_to(b"sub", a).await;
         }
-        let t_us = cycle.timestamp_us;
-        // The synthetic cameras' detections, then the frame cameras'.
-        let seen = synthetic.capture(cycle.time, &truth.positions());
-        let mut dets = seen.detections;
-        dets.append(&mut cycle.detections);
-        // Each drone's markers at its altitude, while its telemetry is fresh.
-        if telemetry_sock.is_some() {
-            for (m, h) in altitudes.marker_heights(now, &lab.drones) {
-                pipeline.set_marker_height(m, h);
-            }
+        if !out.markers.is_empty() {
+            on_fixes(adis_flightlog::now_ns(), &out.markers)?;
         }
-        let fixes = pipeline.step_depth(t_us, &dets, &seen.depth_detections);
-        let markers = marker_fixes(&fixes, t_us);
-        if !markers.is_empty() {
-            on_fixes(adis_flightlog::now_ns(), &markers)?;
+        let mut sent = Vec::with_capacity(out.datagrams.len());
+        for d in &out.datagrams {
+            sent.push(sock.send_to(&d.bytes, d.to).await.is_ok());
         }
-        for out in route(&lab, &markers) {
-            let n_markers = out.markers.len() as u64;
-            if let Ok(n) = sender.seal(
-                &lab.key,
-                &Message::PositionFix(PositionFix {
-                    markers: out.markers,
-                }),
-                &mut buf,
-            ) {
-                if sock
-                    .send_to(buf.get(..n).unwrap_or(&[]), out.to)
-                    .await
-                    .is_ok()
-                {
-                    stats.datagrams += 1;
-                    stats.fixes += n_markers;
-                }
-            }
-        }
-        let sent = clock.now();
-        sched.cycle_sent(&cycle, sent);
-        stats.tracks = fixes.len();
-        let (b, d) = pipeline.tracker().births_deaths();
-        stats.births = b;
-        stats.deaths = d;
-        stats.handovers = pipeline.tracker().handovers();
-        copy_counts(&mut stats, &sched, &synthetic);
-        if status_due.as_mut().is_some_and(|e| e.due(sent)) {
-            status(&stats);
+        let at = clock.now();
+        core.cycle_sent(&out, &sent, at);
+        if status_due.as_mut().is_some_and(|e| e.due(at)) {
+            status(core.stats());
         }
     }
-    copy_counts(&mut stats, &sched, &synthetic);
-    Ok(stats)
-}
-
-/// The scheduler's and the synthetic cameras' counters into `stats`.
-fn copy_counts(stats: &mut ServerStats, sched: &Scheduler, synthetic: &SyntheticCameras) {
-    let s = sched.stats();
-    stats.cycles = s.cycles;
-    stats.late_cycles = s.late_cycles;
-    stats.latency_us = s.latency_us;
-    stats.oldest_frame_us = s.oldest_frame_us;
-    stats.rate_hz = s.rate_hz;
-    stats.frames.clone_from(&s.frames);
-    for (i, d) in stats.detections.iter_mut().enumerate() {
-        *d = s.frame_detections.get(i).copied().unwrap_or(0)
-            + synthetic.detections().get(i).copied().unwrap_or(0);
-    }
+    Ok(core.finish())
 }
 
 /// Sets the flag when dropped (stops the capture threads however `run` ends).

@@ -13,5 +13,6 @@ pub mod mot;
 pub mod pipeline;
 pub mod schedule;
 pub mod serve;
+pub mod server_core;
 pub mod synthetic;
 pub mod tracker;
