@@ -96,7 +96,7 @@ impl Scene {
             }
         }
         let fixes = self.pipeline.step(self.t_us, &dets);
-        marker_fixes(&fixes, self.t_us).len()
+        marker_fixes(&fixes).len()
     }
 }
 

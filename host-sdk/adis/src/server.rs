@@ -31,7 +31,7 @@ use tokio::sync::watch;
 
 pub use adis_localize::serve::{marker_fixes, ALTITUDE_FRESH};
 
-pub use adis_localize::server_core::ServerStats;
+pub use adis_localize::server_core::{FixSource, ServerStats};
 
 /// Runs the server until `stop` turns true; `status` gets a line every `status_every`.
 pub async fn run(
@@ -40,7 +40,7 @@ pub async fn run(
     status_every: Option<Duration>,
     status: &(dyn Fn(&ServerStats) + Send + Sync),
 ) -> Result<ServerStats> {
-    run_logged(lab, stop, status_every, status, &mut |_, _| Ok(())).await
+    run_logged(lab, stop, status_every, status, &mut |_, _, _| Ok(())).await
 }
 
 /// The server's clock: [`ServerTime`] since its epoch.
@@ -63,15 +63,16 @@ impl Clock {
     }
 }
 
-/// [`run`], handing every cycle's fixes (all markers, before they are split per drone) to
-/// `on_fixes` with the cycle's wall-clock time in ns since the UNIX epoch: the flight log's
-/// hook. An error from it stops the server.
+/// [`run`], handing every output tick's fixes (all markers, before they are split per drone)
+/// to `on_fixes` with the tick's wall-clock time in ns since the UNIX epoch and where each fix
+/// came from (its newest measurement's capture time, camera and frame index, in the same
+/// order): the flight log's hook. An error from it stops the server.
 pub async fn run_logged(
     lab: Lab,
     mut stop: watch::Receiver<bool>,
     status_every: Option<Duration>,
     status: &(dyn Fn(&ServerStats) + Send + Sync),
-    on_fixes: &mut (dyn FnMut(u64, &[MarkerFix]) -> Result<()> + Send),
+    on_fixes: &mut (dyn FnMut(u64, &[MarkerFix], &[FixSource]) -> Result<()> + Send),
 ) -> Result<ServerStats> {
     // The epoch comes before the capture threads start: their first frames are not older.
     let clock = Clock {
@@ -160,7 +161,15 @@ pub async fn run_logged(
             }
             ev = cap_rx.recv(), if captures_open => match ev {
                 Some(CaptureEvent::Frame(f)) => {
-                    core.local_frame(f.camera, clock.at(f.captured), &f.detections);
+                    // The source's time of the frame (its arrival from the source until the
+                    // sources stamp capture times), and its arrival here.
+                    core.local_frame(
+                        f.camera,
+                        clock.at(f.captured),
+                        clock.now(),
+                        f.frame_seq,
+                        &f.detections,
+                    );
                 }
                 Some(CaptureEvent::Failed { camera, error }) => {
                     core.camera_failed(camera, &error);
@@ -196,7 +205,8 @@ pub async fn run_logged(
             let _ = truth_sock.send_to(b"sub", a).await;
         }
         if !out.markers.is_empty() {
-            on_fixes(adis_flightlog::now_ns(), &out.markers)?;
+            on_fixes(adis_flightlog::now_ns(), &out.markers, &out.sources)?;
+            core.logged(out.markers.len() as u64);
         }
         let mut sent = Vec::with_capacity(out.datagrams.len());
         for d in &out.datagrams {

@@ -400,6 +400,47 @@ pub fn carriers_value<'a>(drones: impl IntoIterator<Item = (u16, &'a [u16])>) ->
     })
 }
 
+/// Where a logged fix came from: the frame of its newest measurement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FixFrame {
+    /// The frame's capture time, microseconds on the localization server's clock (the fix's
+    /// `timestamp_us`).
+    pub capture_time_us: u64,
+    /// The frame's camera (lab id).
+    pub camera_id: u16,
+    /// The frame's index in its camera.
+    pub frame_index: u64,
+}
+
+/// The `/fixes` message of one output of the localization server: `sender`, and each
+/// marker's fix with the frame it came from (`"frame": {"camera_id", "index",
+/// "capture_time_us"}`; a fix without one is logged without it, as logs before it were).
+pub fn fixes_value(
+    sender: u16,
+    markers: &[navdata::link::MarkerFix],
+    frames: impl IntoIterator<Item = FixFrame>,
+) -> serde_json::Value {
+    let mut frames = frames.into_iter();
+    let markers: Vec<serde_json::Value> = markers
+        .iter()
+        .map(|m| {
+            let mut v = serde_json::to_value(m).unwrap_or(serde_json::Value::Null);
+            if let (Some(f), Some(o)) = (frames.next(), v.as_object_mut()) {
+                o.insert(
+                    "frame".into(),
+                    serde_json::json!({
+                        "camera_id": f.camera_id,
+                        "index": f.frame_index,
+                        "capture_time_us": f.capture_time_us,
+                    }),
+                );
+            }
+            v
+        })
+        .collect();
+    serde_json::json!({ "sender": sender, "markers": markers })
+}
+
 /// Nanoseconds since the UNIX epoch now (for the IO shells; the log itself never reads it).
 pub fn now_ns() -> u64 {
     std::time::SystemTime::now()
@@ -433,6 +474,31 @@ pub fn default_path(program: &str, unix_s: u64) -> std::path::PathBuf {
 mod tests {
     use super::*;
     use navdata::link::{Action, Command, Kind, MarkerFix, PositionFix, Telemetry};
+
+    #[test]
+    fn each_logged_fix_carries_its_frame() {
+        let m = |id| MarkerFix {
+            marker_id: id,
+            timestamp_us: 40_000,
+            ..MarkerFix::default()
+        };
+        let frame = FixFrame {
+            capture_time_us: 40_000,
+            camera_id: 2,
+            frame_index: 17,
+        };
+        let v = fixes_value(1, &[m(3), m(4)], [frame]);
+        assert_eq!(v["sender"], 1);
+        let f = &v["markers"][0]["frame"];
+        assert_eq!(
+            (&f["camera_id"], &f["index"], &f["capture_time_us"]),
+            (&2.into(), &17.into(), &40_000.into())
+        );
+        assert_eq!(v["markers"][0]["marker_id"], 3);
+        // A fix with no frame is logged as before.
+        assert!(v["markers"][1].get("frame").is_none());
+        assert_eq!(v["markers"][1]["timestamp_us"], 40_000);
+    }
 
     #[test]
     fn writes_and_reads_back() {

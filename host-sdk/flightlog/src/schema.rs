@@ -17,11 +17,12 @@ pub const POSITION_FIX: Schema = Schema {
     json_schema: r#"{"title":"adis.PositionFix","description":"Tracked markers of one localization cycle (ADIS link kind 1)","type":"object","properties":{
 "sender":{"type":"integer"},"seq":{"type":"integer"},
 "markers":{"type":"array","items":{"type":"object","properties":{
-"marker_id":{"type":"integer"},"timestamp_us":{"type":"integer","description":"capture time, us since the server started"},
+"marker_id":{"type":"integer"},"timestamp_us":{"type":"integer","description":"capture time of the fix's newest measurement, us on the server's clock (since it started)"},
 "position_world_m":{"type":"array","items":{"type":["number","null"]},"minItems":3,"maxItems":3},
 "velocity_world_m_s":{"type":"array","items":{"type":["number","null"]},"minItems":3,"maxItems":3},
 "quality":{"type":"number"},"camera_id":{"type":"integer"},"camera_height_m":{"type":"number"},
-"camera_floor_point_m":{"type":"array","items":{"type":"number"},"minItems":2,"maxItems":2}}}}}}"#,
+"camera_floor_point_m":{"type":"array","items":{"type":"number"},"minItems":2,"maxItems":2},
+"frame":{"type":"object","description":"the frame of the fix's newest measurement (logs of adis localize; absent in older logs)","properties":{"camera_id":{"type":"integer"},"index":{"type":"integer"},"capture_time_us":{"type":"integer","description":"capture time, us on the server's clock"}}}}}}}}"#,
 };
 
 /// `adis.Telemetry` on /telemetry/drone-ID.

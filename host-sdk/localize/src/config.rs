@@ -142,6 +142,7 @@ struct RawTracker {
     gate_m: Option<f64>,
     meas_sigma_m: Option<f64>,
     accel_sigma_m_s2: Option<f64>,
+    max_speed_m_s: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -475,6 +476,11 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         tracker.kalman.accel_sigma_m_s2 =
             finite_pos(v, "[tracker] accel_sigma_m_s2").map_err(invalid)?;
     }
+    if let Some(v) = t.max_speed_m_s {
+        tracker.max_speed_m_s = finite_pos(v, "[tracker] max_speed_m_s").map_err(invalid)?;
+    }
+    // Births and deaths are counted in the lab's periods.
+    tracker.period_us = (1e6 / rate_hz).round() as u64;
     let mut fusion = FusionParams::default();
     let f = &raw.fusion;
     if let Some(v) = f.zone_margin_m {

@@ -52,6 +52,25 @@ pub struct FusedPoint {
     pub camera_height_m: f64,
     /// Mean floor point under the cameras, metres.
     pub camera_floor_point_m: [f64; 2],
+    /// The detections it was made of (indices into the fused slice).
+    pub detections: Vec<usize>,
+}
+
+/// Another camera's latest view of a marker, predicted to the capture time of the frame it
+/// is matched with ([`Fusion::match_latest`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LatestView {
+    /// The camera (index).
+    pub camera: usize,
+    /// Where it saw the marker, predicted with the velocity of the track the view updated,
+    /// metres (height-corrected, not moved by any zone offset).
+    pub position_m: [f64; 2],
+    /// Colour class.
+    pub colour: u8,
+    /// The track the view updated (its key), if any.
+    pub track: Option<u64>,
+    /// Whether that track is confirmed.
+    pub confirmed: bool,
 }
 
 /// Settings of the overlap matching.
@@ -85,6 +104,13 @@ pub struct Zone {
     pub polygon: Polygon,
     /// The last fitted shift from b's points to a's, metres (the start of the next fit).
     offset_m: [f64; 2],
+}
+
+impl Zone {
+    /// The zone's offset estimate: the shift from camera b's views to camera a's, metres.
+    pub fn offset_m(&self) -> [f64; 2] {
+        self.offset_m
+    }
 }
 
 /// The multi-camera fusion state.
@@ -284,6 +310,11 @@ impl Fusion {
         }
     }
 
+    /// The settings.
+    pub fn params(&self) -> &FusionParams {
+        &self.params
+    }
+
     /// The overlap zones.
     pub fn zones(&self) -> &[Zone] {
         &self.zones
@@ -292,6 +323,105 @@ impl Fusion {
     /// The cameras.
     pub fn cameras(&self) -> &[CameraView] {
         &self.cameras
+    }
+
+    /// Matches the points of one frame set (fused among its own `frame_cameras`) with the
+    /// other cameras' latest views predicted to the frame's capture time, zone by zone, by
+    /// shape as [`Fusion::fuse`] does (the zone's offset estimate carries over, whichever
+    /// camera's frame comes). A matched point moves by half the zone's offset towards the
+    /// other camera's view (the mean of the two views, as an in-step merge gives it, so the
+    /// cameras' calibration offsets do not make the track zig-zag) and takes the other camera
+    /// into its virtual camera. Returns, per point, the view it was matched with.
+    pub fn match_latest(
+        &mut self,
+        points: &mut [FusedPoint],
+        frame_cameras: &[usize],
+        latest: &[LatestView],
+    ) -> Vec<Option<LatestView>> {
+        let mut out: Vec<Option<LatestView>> = vec![None; points.len()];
+        let params = self.params;
+        for zi in 0..self.zones.len() {
+            let Some(zone) = self.zones.get(zi) else {
+                continue;
+            };
+            let (ca, cb) = zone.cameras;
+            let (mine, other, mine_is_a) =
+                match (frame_cameras.contains(&ca), frame_cameras.contains(&cb)) {
+                    (true, false) => (ca, cb, true),
+                    (false, true) => (cb, ca, false),
+                    _ => continue,
+                };
+            let polygon = zone.polygon.clone();
+            let in_zone = |p: [f64; 2]| polygon.contains_with_margin(p, params.zone_margin_m);
+            let mut colours: Vec<u8> = points.iter().map(|p| p.colour).collect();
+            colours.sort_unstable();
+            colours.dedup();
+            for colour in colours {
+                let ip: Vec<usize> = points
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, p)| {
+                        p.colour == colour
+                            && p.cameras == [mine]
+                            && out.get(*i).is_some_and(Option::is_none)
+                            && in_zone(p.position_m)
+                    })
+                    .map(|(i, _)| i)
+                    .collect();
+                let iv: Vec<&LatestView> = latest
+                    .iter()
+                    .filter(|v| v.camera == other && v.colour == colour && in_zone(v.position_m))
+                    .collect();
+                if ip.is_empty() || iv.is_empty() {
+                    continue;
+                }
+                let pp: Vec<[f64; 2]> = ip
+                    .iter()
+                    .filter_map(|&i| points.get(i).map(|p| p.position_m))
+                    .collect();
+                let pv: Vec<[f64; 2]> = iv.iter().map(|v| v.position_m).collect();
+                let Some(zone) = self.zones.get_mut(zi) else {
+                    continue;
+                };
+                // The offset is the shift from b's views to a's.
+                let pairs: Vec<(usize, usize)> = if mine_is_a {
+                    match_shapes(&pp, &pv, &mut zone.offset_m, &params)
+                } else {
+                    match_shapes(&pv, &pp, &mut zone.offset_m, &params)
+                        .into_iter()
+                        .map(|(v, p)| (p, v))
+                        .collect()
+                };
+                let off = zone.offset_m;
+                let sign = if mine_is_a { -0.5 } else { 0.5 };
+                for (p, v) in pairs {
+                    let (Some(&pi), Some(view)) = (ip.get(p), iv.get(v)) else {
+                        continue;
+                    };
+                    let Some(point) = points.get_mut(pi) else {
+                        continue;
+                    };
+                    point.position_m = [
+                        point.position_m[0] + sign * off[0],
+                        point.position_m[1] + sign * off[1],
+                    ];
+                    let mut cams = vec![mine, other];
+                    cams.sort_unstable();
+                    let views: Vec<&CameraView> =
+                        cams.iter().filter_map(|&c| self.cameras.get(c)).collect();
+                    let k = views.len().max(1) as f64;
+                    point.camera_height_m = views.iter().map(|v| v.height_m).sum::<f64>() / k;
+                    point.camera_floor_point_m = views.iter().fold([0.0, 0.0], |s, v| {
+                        [s[0] + v.floor_point_m[0] / k, s[1] + v.floor_point_m[1] / k]
+                    });
+                    point.cameras = cams;
+                    if let Some(o) = out.get_mut(pi) {
+                        *o = Some(**view);
+                    }
+                }
+            }
+        }
+        out
     }
 
     /// One cycle: the detections of all cameras in, one point per marker out.
@@ -394,6 +524,7 @@ impl Fusion {
                 cameras,
                 camera_height_m: h,
                 camera_floor_point_m: fp,
+                detections: members.clone(),
             });
         }
         out

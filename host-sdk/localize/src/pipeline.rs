@@ -15,16 +15,35 @@
 //! ([`Fix::apparent_position_m`]), so that the drone's own eq. 8, with its fresher altimeter,
 //! gives the position back.
 
-use super::fuse::{CameraView, Detection, Fusion, FusionParams};
+use super::fuse::{CameraView, Detection, Fusion, FusionParams, LatestView};
 
-use super::tracker::{DeclaredMarker, Measurement, TrackState, Tracker, TrackerParams};
+use super::tracker::{DeclaredMarker, Link, Measurement, TrackState, Tracker, TrackerParams};
+use std::collections::HashMap;
 
-/// A localized marker of one cycle.
+/// How old another camera's latest views may be to be matched with a frame, microseconds
+/// (older: that camera stalled, its views say nothing of this instant).
+pub const LATEST_VIEW_MAX_AGE_US: u64 = 100_000;
+
+/// One camera's view of a marker in its latest frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct StoredView {
+    position_m: [f64; 2],
+    colour: u8,
+    track: Option<u64>,
+    velocity_m_s: [f64; 2],
+    captured_us: u64,
+}
+
+/// A localized marker: a confirmed track at its newest measurement.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fix {
-    /// The track.
+    /// The track (its position and velocity at its newest measurement).
     pub track: TrackState,
-    /// Whether a camera saw it this cycle (false: predicted through a miss).
+    /// The capture time of its newest measurement, microseconds on the frames' clock (the
+    /// server's: [`crate::schedule::ServerTime`]).
+    pub timestamp_us: u64,
+    /// Whether a camera saw it in this frame (a tick's fixes: since the previous tick; false:
+    /// not measured, its newest measurement is older).
     pub seen: bool,
     /// The cameras that saw it (ids), the first the reference.
     pub camera_ids: Vec<u16>,
@@ -149,6 +168,12 @@ pub struct Pipeline {
     /// Live-height markers whose track already follows corrected positions (the others are
     /// moved there at their next detection).
     corrected_tracks: std::collections::HashSet<u16>,
+    /// Each camera's views in its latest frame.
+    latest: Vec<Vec<StoredView>>,
+    /// Each confirmed track's fix at its newest measurement, by track key.
+    last_fix: HashMap<u64, Fix>,
+    /// Detections dropped as a second view of a confirmed marker (identity safety).
+    second_views: u64,
 }
 
 /// How far from a marker's predicted position a detection corrected for that marker's live
@@ -182,6 +207,9 @@ impl Pipeline {
             colour_height_m,
             live_height_m: std::collections::HashMap::new(),
             corrected_tracks: std::collections::HashSet::new(),
+            latest: Vec::new(),
+            last_fix: HashMap::new(),
+            second_views: 0,
         }
     }
 
@@ -210,27 +238,84 @@ impl Pipeline {
         &self.tracker
     }
 
-    /// One cycle at `t_us`.
+    /// A frame of every camera at once at `t_us` (an in-step set: cameras synchronized, or
+    /// a simulation). Returns the confirmed tracks' fixes.
     pub fn step(&mut self, t_us: u64, detections: &[Detection]) -> Vec<Fix> {
         self.step_depth(t_us, detections, &[])
     }
 
-    /// One cycle with depth cameras' detections too. RGB detections are corrected for their
-    /// colour's declared height as in [`Pipeline::step`]; depth detections reach the tracker
-    /// with their uncorrected position whether or not they have depth (so a depth dropout is
-    /// no jump for the tracker: paper section 7.4), and their 3D result rides along to the fix.
+    /// [`Pipeline::step`] with depth cameras' detections too. RGB detections are corrected
+    /// for their colour's declared height; depth detections reach the tracker with their
+    /// uncorrected position whether or not they have depth (so a depth dropout is no jump for
+    /// the tracker: paper section 7.4), and their 3D result rides along to the fix.
     pub fn step_depth(
         &mut self,
         t_us: u64,
         detections: &[Detection],
         depth: &[DepthDetection],
     ) -> Vec<Fix> {
-        self.step_inner(t_us, detections, depth)
+        let all: Vec<usize> = (0..self.fusion.cameras().len()).collect();
+        self.frame_set(t_us, &all, detections, depth)
     }
 
-    fn step_inner(
+    /// One camera's frame captured at `t_us` (frames come in capture-time order: the
+    /// server's reorder buffer, [`crate::schedule`]). Returns the confirmed tracks' fixes.
+    pub fn frame(&mut self, t_us: u64, camera: usize, detections: &[Detection]) -> Vec<Fix> {
+        self.frame_set(t_us, &[camera], detections, &[])
+    }
+
+    /// Detections dropped so far as a second view of a confirmed marker (seen at the same
+    /// instant by another camera, not matched by shape: not a new marker).
+    pub fn second_views(&self) -> u64 {
+        self.second_views
+    }
+
+    /// The confirmed tracks' fixes as they stand, each at its newest measurement; `seen`
+    /// when measured after `since_us`.
+    pub fn current_fixes(&self, since_us: Option<u64>) -> Vec<Fix> {
+        let cams = self.fusion.cameras();
+        self.tracker
+            .confirmed()
+            .into_iter()
+            .map(|track| {
+                let seen = since_us.is_none_or(|s| track.updated_us > s);
+                match self.last_fix.get(&track.key) {
+                    Some(f) => Fix {
+                        track,
+                        timestamp_us: track.updated_us,
+                        seen,
+                        ..f.clone()
+                    },
+                    None => {
+                        let c = nearest_camera(cams, track.position_m);
+                        Fix {
+                            track,
+                            timestamp_us: track.updated_us,
+                            seen,
+                            camera_ids: c.map(|c| vec![c.camera_id]).unwrap_or_default(),
+                            camera_height_m: c.map_or(0.0, |c| c.height_m),
+                            camera_floor_point_m: c.map_or([0.0, 0.0], |c| c.floor_point_m),
+                            assumed_height_m: self
+                                .colour_height_m
+                                .get(usize::from(track.colour))
+                                .copied()
+                                .unwrap_or(0.0),
+                            live_height_m: None,
+                            measured_3d_m: None,
+                        }
+                    }
+                }
+            })
+            .collect()
+    }
+
+    /// A set of frames captured at the same instant `t_us` by `frame_cameras` (one camera,
+    /// or several in step): height correction, fusion among the set's cameras and with the
+    /// other cameras' latest views predicted to `t_us`, tracking.
+    pub fn frame_set(
         &mut self,
         t_us: u64,
+        frame_cameras: &[usize],
         detections: &[Detection],
         depth: &[DepthDetection],
     ) -> Vec<Fix> {
@@ -354,7 +439,86 @@ impl Pipeline {
             .collect();
         corrected.extend(depth.iter().map(|d| d.detection));
         let depth_cams: Vec<usize> = depth.iter().map(|d| d.detection.camera).collect();
-        let fused = self.fusion.fuse(&corrected);
+        let mut fused = self.fusion.fuse(&corrected);
+        // The other cameras' latest views, predicted to this instant with the velocities of
+        // the tracks they updated.
+        let tracks_now: HashMap<u64, (Option<u16>, [f64; 2])> = self
+            .tracker
+            .all_predictions(t_us)
+            .into_iter()
+            .map(|(key, id, _, _, v)| (key, (id, v)))
+            .collect();
+        let mut latest: Vec<LatestView> = Vec::new();
+        for (c, views) in self.latest.iter().enumerate() {
+            if frame_cameras.contains(&c) {
+                continue;
+            }
+            for v in views {
+                if v.captured_us > t_us || t_us - v.captured_us > LATEST_VIEW_MAX_AGE_US {
+                    continue;
+                }
+                let now = v.track.and_then(|k| tracks_now.get(&k));
+                let vel = now.map_or(v.velocity_m_s, |n| n.1);
+                let dt = (t_us - v.captured_us) as f64 * 1e-6;
+                latest.push(LatestView {
+                    camera: c,
+                    position_m: [v.position_m[0] + vel[0] * dt, v.position_m[1] + vel[1] * dt],
+                    colour: v.colour,
+                    track: v.track.filter(|_| now.is_some()),
+                    confirmed: now.is_some_and(|n| n.0.is_some()),
+                });
+            }
+        }
+        let matched = self.fusion.match_latest(&mut fused, frame_cameras, &latest);
+        // Identity safety: a point not matched by shape that lies within the overlap offset
+        // of another camera's view of a confirmed marker at this instant is that marker's
+        // second view; so is one next to another camera's point of this set (which of the two
+        // updates the marker, the tracker decides).
+        let max_offset_m = self.fusion.params().max_offset_m;
+        let d = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+        let links: Vec<Link> = fused
+            .iter()
+            .enumerate()
+            .map(|(j, p)| {
+                let same_as = matched.get(j).copied().flatten().and_then(|v| v.track);
+                if same_as.is_some() || p.cameras.len() != 1 {
+                    return Link {
+                        same_as,
+                        ..Link::default()
+                    };
+                }
+                let duplicate_of = latest
+                    .iter()
+                    .filter(|v| {
+                        v.confirmed
+                            && v.colour == p.colour
+                            && !p.cameras.contains(&v.camera)
+                            && d(v.position_m, p.position_m) <= max_offset_m
+                    })
+                    .min_by(|a, b| {
+                        d(a.position_m, p.position_m).total_cmp(&d(b.position_m, p.position_m))
+                    })
+                    .and_then(|v| v.track);
+                let second_view_of = fused
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, q)| {
+                        *k != j
+                            && q.colour == p.colour
+                            && !q.cameras.iter().any(|c| p.cameras.contains(c))
+                            && d(q.position_m, p.position_m) <= max_offset_m
+                    })
+                    .min_by(|a, b| {
+                        d(a.1.position_m, p.position_m).total_cmp(&d(b.1.position_m, p.position_m))
+                    })
+                    .map(|(k, _)| k);
+                Link {
+                    same_as: None,
+                    duplicate_of,
+                    second_view_of,
+                }
+            })
+            .collect();
         // The depth result of a fused point: its depth camera's detection nearest to it.
         let measured_of = |p: &super::fuse::FusedPoint| -> Option<[f64; 3]> {
             depth
@@ -377,9 +541,45 @@ impl Pipeline {
                 colour: p.colour,
             })
             .collect();
-        let tracks = self.tracker.step(t_us, &measurements);
         let cams = self.fusion.cameras();
-        tracks
+        let sees = |p: [f64; 2]| {
+            frame_cameras
+                .iter()
+                .filter_map(|&c| cams.get(c))
+                .any(|c| c.footprint.contains(p))
+        };
+        let tracks = self.tracker.frame(t_us, &measurements, &links, &sees);
+        self.second_views += self.tracker.second_views_dropped();
+        // This frame's views, for the next frames of the other cameras.
+        if self.latest.len() < cams.len() {
+            self.latest.resize(cams.len(), Vec::new());
+        }
+        let assigned = self.tracker.assigned();
+        for &c in frame_cameras {
+            let views: Vec<StoredView> = fused
+                .iter()
+                .enumerate()
+                .flat_map(|(j, p)| {
+                    let a = assigned.get(j).copied().flatten();
+                    p.detections
+                        .iter()
+                        .filter_map(|&i| corrected.get(i))
+                        .filter(|e| e.camera == c)
+                        .map(move |e| StoredView {
+                            position_m: e.position_m,
+                            colour: e.colour,
+                            track: a.map(|a| a.0),
+                            velocity_m_s: a.map_or([0.0, 0.0], |a| a.1),
+                            captured_us: t_us,
+                        })
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+            if let Some(l) = self.latest.get_mut(c) {
+                *l = views;
+            }
+        }
+        let fixes: Vec<Fix> = tracks
             .into_iter()
             .map(|track| {
                 let point = track.measurement.and_then(|j| fused.get(j));
@@ -393,13 +593,8 @@ impl Pipeline {
                         p.camera_floor_point_m,
                     ),
                     None => {
-                        // Predicted only: the camera whose footprint holds the prediction.
-                        let c = cams.iter().min_by(|a, b| {
-                            a.footprint
-                                .distance_outside_m(track.position_m)
-                                .total_cmp(&b.footprint.distance_outside_m(track.position_m))
-                        });
-                        match c {
+                        // Not measured: the camera whose footprint holds it.
+                        match nearest_camera(cams, track.position_m) {
                             Some(c) => (vec![c.camera_id], c.height_m, c.floor_point_m),
                             None => (Vec::new(), 0.0, [0.0, 0.0]),
                         }
@@ -416,6 +611,7 @@ impl Pipeline {
                 .copied()
                 .filter(|_| self.corrected_tracks.contains(&track.id));
                 Fix {
+                    timestamp_us: track.updated_us,
                     live_height_m,
                     measured_3d_m: point.and_then(measured_of),
                     seen: point.is_some(),
@@ -436,8 +632,28 @@ impl Pipeline {
                     track,
                 }
             })
-            .collect()
+            .collect();
+        // Each measured track's fix, for the ticks; forget the dead ones.
+        for f in &fixes {
+            if f.seen {
+                self.last_fix.insert(f.track.key, f.clone());
+            }
+        }
+        if self.last_fix.len() > fixes.len() {
+            let alive: std::collections::HashSet<u64> = fixes.iter().map(|f| f.track.key).collect();
+            self.last_fix.retain(|k, _| alive.contains(k));
+        }
+        fixes
     }
+}
+
+/// The camera whose footprint holds `p` (or is nearest to it).
+fn nearest_camera(cams: &[CameraView], p: [f64; 2]) -> Option<&CameraView> {
+    cams.iter().min_by(|a, b| {
+        a.footprint
+            .distance_outside_m(p)
+            .total_cmp(&b.footprint.distance_outside_m(p))
+    })
 }
 
 impl Pipeline {

@@ -15,8 +15,9 @@ use std::time::Duration;
 /// 10 Hz: a few lost datagrams do not matter; a drone gone silent is taken at the floor again).
 pub const ALTITUDE_FRESH: Duration = Duration::from_millis(600);
 
-/// The fixes of one cycle as link markers.
-pub fn marker_fixes(fixes: &[Fix], timestamp_us: u64) -> Vec<MarkerFix> {
+/// Fixes as link markers, each stamped with the capture time of its newest measurement
+/// ([`Fix::timestamp_us`], microseconds on the server's clock).
+pub fn marker_fixes(fixes: &[Fix]) -> Vec<MarkerFix> {
     fixes
         .iter()
         .map(|f| {
@@ -30,7 +31,7 @@ pub fn marker_fixes(fixes: &[Fix], timestamp_us: u64) -> Vec<MarkerFix> {
             };
             MarkerFix {
                 marker_id: f.track.id,
-                timestamp_us,
+                timestamp_us: f.timestamp_us,
                 position_world_m: [p[0] as f32, p[1] as f32, z as f32],
                 velocity_world_m_s: [
                     f.track.velocity_m_s[0] as f32,

@@ -4,17 +4,26 @@
 //! [`ServerCore`] answers with the datagrams to send ([`CycleOutput`]). The virtual-clock lab
 //! drives the same core from its own clock, so a simulated lab and a real one run one code.
 //!
-//! Inputs: local cameras' frames ([`ServerCore::local_frame`]), camera nodes', drones'
-//! telemetry and the simulator's ground-truth datagrams (raw bytes: the core opens and checks
-//! them). Outputs: at each cycle, the fixes (for the flight log), the sealed PositionFix
-//! datagrams with their destinations, and the ground-truth subscriptions that are due.
+//! Inputs: local cameras' frames with their capture and arrival times
+//! ([`ServerCore::local_frame`]), camera nodes', drones' telemetry and the simulator's
+//! ground-truth datagrams (raw bytes: the core opens and checks them). Frames pass the
+//! reorder buffer ([`crate::schedule`]) and are fused and tracked one by one in capture-time
+//! order ([`Pipeline::frame`]); the synthetic cameras' frames of one instant as one in-step
+//! set. Outputs: at each output tick, the fixes (each stamped with the capture time of its
+//! newest measurement, with the frame it came from, for the flight log), the sealed
+//! PositionFix datagrams with their destinations, and the ground-truth subscriptions that
+//! are due. After an output, poll again at once while [`ServerCore::deadline`] is not later
+//! than now (frames or ticks still ready).
 
 use crate::config::Lab;
+use crate::fuse::Detection;
+use crate::pipeline::DepthDetection;
 use crate::pipeline::Pipeline;
-use crate::schedule::{Action, Cycle, Scheduler, ServerTime};
+use crate::schedule::{Action, Cycle, Frame, Scheduler, ServerTime};
 use crate::serve::{marker_fixes, route, Altitudes};
 use crate::synthetic::{SyntheticCameras, TruthTable, SERVER_SEED};
 use navdata::link::{self, MarkerFix, Message, PositionFix};
+use std::collections::HashMap;
 use std::net::SocketAddr;
 
 /// Counters of a run.
@@ -54,6 +63,16 @@ pub struct ServerStats {
     pub last_camera_error: Option<String>,
     /// Camera node datagrams refused (bad MAC, replays, unknown camera id, malformed).
     pub remote_rejected: u64,
+    /// Frames dropped per camera by the reorder buffer: beyond its bound, or captured before
+    /// a frame already handled (they came later than the reorder window).
+    pub frames_dropped: Vec<u64>,
+    /// How long frames were held in the reorder buffer, microseconds: p50, p99, max.
+    pub reorder_us: [u64; 3],
+    /// Detections that started no track as a second view of a marker another camera saw at
+    /// the same instant.
+    pub second_views: u64,
+    /// Marker fixes handed to the flight log (the `run_logged` hook).
+    pub logged_fixes: u64,
     /// Cycle rate over the run, Hz.
     pub rate_hz: f64,
     /// Telemetry datagrams accepted (their altitudes correct the drones' markers).
@@ -73,14 +92,31 @@ pub struct Datagram {
     pub markers: u64,
 }
 
-/// What one cycle produced.
+/// Where a fix came from: its newest measurement's frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct FixSource {
+    /// The marker.
+    pub marker_id: u16,
+    /// The capture time of the frame, microseconds on the server's clock (the fix's
+    /// `timestamp_us`).
+    pub capture_time_us: u64,
+    /// The frame's camera (lab id; a synthetic in-step set: the reference camera).
+    pub camera_id: u16,
+    /// The frame's index in its camera (a camera node's `frame_seq`; synthetic cameras:
+    /// their frame count).
+    pub frame_index: u64,
+}
+
+/// What one output tick produced.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CycleOutput {
-    /// The cycle (for [`ServerCore::cycle_sent`]).
+    /// The tick (for [`ServerCore::cycle_sent`]).
     pub cycle: Cycle,
-    /// Every marker's fix of the cycle, before it is split per destination (the flight
+    /// Every marker's fix of the tick, before it is split per destination (the flight
     /// log's record).
     pub markers: Vec<MarkerFix>,
+    /// Where each of `markers` came from, in the same order.
+    pub sources: Vec<FixSource>,
     /// The PositionFix datagrams, in sending order.
     pub datagrams: Vec<Datagram>,
     /// Simulated drones whose ground truth is to be (re)subscribed now (the datagram `sub`).
@@ -100,6 +136,13 @@ pub struct ServerCore {
     node_rx: link::Receiver<32>,
     telemetry_rx: link::Receiver<32>,
     stats: ServerStats,
+    /// Lab indices of the synthetic cameras (one in-step set).
+    synthetic_cameras: Vec<usize>,
+    synthetic_frames: u64,
+    /// Each track's newest measurement's frame, by track key.
+    sources: HashMap<u64, FixSource>,
+    /// The previous tick's grid time, microseconds.
+    last_tick_us: Option<u64>,
 }
 
 impl ServerCore {
@@ -108,7 +151,24 @@ impl ServerCore {
     /// `navdata::link::wall_clock_first_seq`).
     pub fn new(lab: Lab, now: ServerTime, first_seq: u32) -> ServerCore {
         let n = lab.cameras.len();
+        let synthetic_cameras = lab
+            .cameras
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| {
+                matches!(
+                    c.source,
+                    crate::config::CameraSource::Synthetic { .. }
+                        | crate::config::CameraSource::SyntheticDepth { .. }
+                )
+            })
+            .map(|(i, _)| i)
+            .collect();
         ServerCore {
+            synthetic_cameras,
+            synthetic_frames: 0,
+            sources: HashMap::new(),
+            last_tick_us: None,
             pipeline: Pipeline::for_lab(&lab),
             synthetic: SyntheticCameras::for_lab(&lab, SERVER_SEED),
             sched: Scheduler::for_lab(&lab, now),
@@ -121,6 +181,7 @@ impl ServerCore {
                 detections: vec![0; n],
                 frames: vec![0; n],
                 camera_errors: vec![0; n],
+                frames_dropped: vec![0; n],
                 ..ServerStats::default()
             },
             lab,
@@ -142,19 +203,30 @@ impl ServerCore {
         &self.pipeline
     }
 
-    /// When the shell must call [`ServerCore::poll`] again at the latest.
+    /// When the shell must call [`ServerCore::poll`] again at the latest (not later than
+    /// the last poll: at once).
     pub fn deadline(&self) -> ServerTime {
         self.sched.deadline()
     }
 
-    /// A local camera's frame (lab index `camera`), captured at `captured`.
+    /// A local camera's frame (lab index `camera`, the source's frame `frame_index`),
+    /// captured at `captured` and handed to the server at `arrived` (both on the server's
+    /// clock).
     pub fn local_frame(
         &mut self,
         camera: usize,
         captured: ServerTime,
+        arrived: ServerTime,
+        frame_index: u64,
         detections: &[adis_vision::live::FloorDetection],
     ) {
-        self.sched.local_frame(camera, captured, detections);
+        self.sched
+            .local_frame(camera, captured, arrived, frame_index, detections);
+    }
+
+    /// Notes to the flight log: `n` marker fixes of an output went to it.
+    pub fn logged(&mut self, n: u64) {
+        self.stats.logged_fixes += n;
     }
 
     /// A local camera's frame failed.
@@ -202,28 +274,106 @@ impl ServerCore {
         self.truth.datagram(from, bytes);
     }
 
-    /// Runs a cycle if one is due at `now` (after an input, or when the deadline passed).
+    /// Handles what is due at `now` (after an input, or when the deadline passed): the
+    /// synthetic cameras' turn, the frames the reorder buffer releases, and the output tick
+    /// if one is due (then it returns; poll again while the deadline is not later than now).
     pub fn poll(&mut self, now: ServerTime) -> Option<CycleOutput> {
-        let mut cycle = match self.sched.poll(now) {
-            Action::Wait { .. } => return None,
-            Action::Cycle(c) => c,
+        // Bounded: the buffer holds at most REORDER_CAPACITY frames per camera.
+        let bound = 4 + self.lab.cameras.len() * (crate::schedule::REORDER_CAPACITY + 2);
+        for _ in 0..bound {
+            match self.sched.poll(now) {
+                Action::Wait { .. } => return None,
+                Action::Synthetic { at } => self.synthetic_turn(at, now),
+                Action::Frame(f) => self.frame(f, now),
+                Action::Cycle(c) => return Some(self.output(c, now)),
+            }
+        }
+        None
+    }
+
+    /// The synthetic cameras see at `at`: one in-step frame set into the buffer.
+    fn synthetic_turn(&mut self, at: ServerTime, now: ServerTime) {
+        let Some(&first) = self.synthetic_cameras.first() else {
+            return;
         };
-        let truth_subscriptions = self.truth.subscribe_due(now).to_vec();
-        let t_us = cycle.timestamp_us;
-        // The synthetic cameras' detections, then the frame cameras'.
-        let seen = self.synthetic.capture(cycle.time, &self.truth.positions());
-        let mut dets = seen.detections;
-        dets.append(&mut cycle.detections);
+        let seen = self.synthetic.capture(at, &self.truth.positions());
+        self.synthetic_frames += 1;
+        self.sched.frame(Frame {
+            camera: first,
+            captured: at,
+            arrived: now,
+            frame_index: self.synthetic_frames,
+            detections: seen.detections,
+            depth: seen.depth_detections,
+        });
+    }
+
+    /// A released frame: fused and tracked at its capture time.
+    fn frame(&mut self, f: Frame, now: ServerTime) {
         // Each drone's markers at its altitude, while its telemetry is fresh.
         if self.lab.telemetry_listen.is_some() {
             for (m, h) in self.altitudes.marker_heights(now, &self.lab.drones) {
                 self.pipeline.set_marker_height(m, h);
             }
         }
-        let fixes = self
-            .pipeline
-            .step_depth(t_us, &dets, &seen.depth_detections);
-        let markers = marker_fixes(&fixes, t_us);
+        let t_us = f.captured.as_us();
+        let synthetic = self.synthetic_cameras.contains(&f.camera);
+        let cameras: Vec<usize> = if synthetic {
+            self.synthetic_cameras.clone()
+        } else {
+            vec![f.camera]
+        };
+        let dets: Vec<Detection> = f.detections;
+        let depth: Vec<DepthDetection> = f.depth;
+        let fixes = self.pipeline.frame_set(t_us, &cameras, &dets, &depth);
+        self.stats.second_views += self.pipeline.tracker().second_views_dropped();
+        let frame_camera_id = self.lab.cameras.get(f.camera).map_or(0, |c| c.id);
+        for fix in fixes.iter().filter(|x| x.seen) {
+            let camera_id = if synthetic {
+                fix.camera_ids.first().copied().unwrap_or(frame_camera_id)
+            } else {
+                frame_camera_id
+            };
+            self.sources.insert(
+                fix.track.key,
+                FixSource {
+                    marker_id: fix.track.id,
+                    capture_time_us: t_us,
+                    camera_id,
+                    frame_index: f.frame_index,
+                },
+            );
+        }
+        if self.sources.len() > 2 * fixes.len() + 16 {
+            let alive: std::collections::HashSet<u64> = fixes.iter().map(|x| x.track.key).collect();
+            self.sources.retain(|k, _| alive.contains(k));
+        }
+    }
+
+    /// The output of tick `cycle`: every confirmed marker's fix, sealed for its receivers.
+    fn output(&mut self, cycle: Cycle, now: ServerTime) -> CycleOutput {
+        let truth_subscriptions = self.truth.subscribe_due(now).to_vec();
+        let fixes = self.pipeline.current_fixes(self.last_tick_us);
+        self.last_tick_us = Some(cycle.timestamp_us);
+        let markers = marker_fixes(&fixes);
+        let sources = fixes
+            .iter()
+            .map(|x| {
+                self.sources
+                    .get(&x.track.key)
+                    .copied()
+                    .map(|s| FixSource {
+                        marker_id: x.track.id,
+                        ..s
+                    })
+                    .unwrap_or(FixSource {
+                        marker_id: x.track.id,
+                        capture_time_us: x.timestamp_us,
+                        camera_id: x.camera_ids.first().copied().unwrap_or(0),
+                        frame_index: 0,
+                    })
+            })
+            .collect();
         let mut datagrams = Vec::new();
         let mut buf = vec![0u8; link::MAX_DATAGRAM];
         for out in route(&self.lab, &markers) {
@@ -240,12 +390,13 @@ impl ServerCore {
             }
         }
         self.stats.tracks = fixes.len();
-        Some(CycleOutput {
+        CycleOutput {
             cycle,
             markers,
+            sources,
             datagrams,
             truth_subscriptions,
-        })
+        }
     }
 
     /// `out`'s datagrams left at `now`; `sent` of them were sent (the others failed).
@@ -274,6 +425,11 @@ impl ServerCore {
         stats.oldest_frame_us = s.oldest_frame_us;
         stats.rate_hz = s.rate_hz;
         stats.frames.clone_from(&s.frames);
+        stats.reorder_us = s.held_us;
+        for (i, d) in stats.frames_dropped.iter_mut().enumerate() {
+            *d =
+                s.dropped.get(i).copied().unwrap_or(0) + s.late_frames.get(i).copied().unwrap_or(0);
+        }
         for (i, d) in stats.detections.iter_mut().enumerate() {
             *d = s.frame_detections.get(i).copied().unwrap_or(0)
                 + self.synthetic.detections().get(i).copied().unwrap_or(0);

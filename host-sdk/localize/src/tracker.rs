@@ -1,23 +1,42 @@
 //! Multi-marker tracking: one constant-velocity Kalman filter per marker, gating by
-//! Mahalanobis and Euclidean distance, optimal assignment of detections to tracks, birth after
-//! N hits in a row and death after M misses in a row, and ids that stay with a marker across
-//! all the cameras (the tracker works in the world frame, after fusion).
+//! Mahalanobis and Euclidean distance, optimal assignment of detections to tracks, births and
+//! deaths in time, and ids that stay with a marker across all the cameras (the tracker works
+//! in the world frame, after fusion).
 //!
-//! Ids: a lab declares its markers (id, colour, optionally where it starts). A track that is
-//! confirmed takes the declared id of its colour that is free, the nearest by start position
-//! when there are several; with none free it takes a fresh id from 1000 up. A dead track frees
-//! its declared id for the next track of that colour.
+//! Frames come one at a time in capture-time order ([`Tracker::frame`]), from cameras that
+//! are not synchronized: every track is predicted to the frame's capture time before
+//! association (its filter stays at its last measurement; the prediction is a copy), and a
+//! track not found in a frame is missed only when the frame's camera could see it (its
+//! footprint holds the prediction): a marker out of one camera's view is not missed by that
+//! camera's frames. [`Tracker::step`] is a frame of every camera at once (an in-step set).
+//!
+//! Births and deaths are in time, not in frames: a track is confirmed after `birth_hits` hits
+//! in a row spanning at least `birth_hits - 1` periods (`period_us`, the lab's rate), and a
+//! confirmed track is dropped once it has not been measured for `death_misses` periods; a
+//! tentative one at its first miss, or when not measured for two periods.
+//!
+//! Ids: a lab declares its markers (id, colour, optionally where it starts). A confirmed track
+//! takes a free declared id of its colour only where that marker could physically be: within
+//! (time since it was last seen) x `max_speed_m_s` of where it was last seen, plus the gate
+//! (`gate_m`); a declared marker never seen yet: anywhere if it has no start, else within
+//! [`START_SLACK_M`] plus (time since the first frame) x `max_speed_m_s` of its start. Among
+//! those the nearest by start position; with none it takes a fresh id from 1000 up. A dead
+//! track frees its declared id.
 //!
 //! Hand-over: a marker cannot be in two places. When a new track of a colour is confirmed
-//! while a declared track of that colour has not been seen since before the new one's first
-//! hit (it coasts on its prediction), the new track is that marker come back somewhere the
-//! prediction did not expect (frames lost while it turned, a stalled camera, a jump beyond the
-//! gate): it takes the declared id at once and the coasting track ends. Without it the marker
-//! would get a fresh id and its drone would lose its fixes until the old track died, and
-//! then for good.
+//! while a declared track of that colour has not been measured since before the new one's
+//! first hit (it coasts on its prediction) and could have reached the new one's position
+//! (the same bound), the new track is that marker come back somewhere the prediction did not
+//! expect (frames lost while it turned, a stalled camera, a jump beyond the gate): it takes
+//! the declared id at once and the coasting track ends.
 
 use super::assign::{assign, FORBIDDEN};
 use super::kalman::{Kalman2d, KalmanParams};
+use std::collections::HashMap;
+
+/// How far from its declared start a declared marker never seen yet may appear at the first
+/// frame, metres (the bound grows at `max_speed_m_s` from there).
+pub const START_SLACK_M: f64 = 1.0;
 
 /// A marker the lab declares.
 #[derive(Debug, Clone, PartialEq)]
@@ -33,9 +52,10 @@ pub struct DeclaredMarker {
 /// Tracker settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackerParams {
-    /// Hits in a row before a track is confirmed (and reported).
+    /// Hits in a row before a track is confirmed (and reported), spanning `birth_hits - 1`
+    /// periods at least.
     pub birth_hits: u32,
-    /// Misses in a row before a confirmed track is dropped.
+    /// Periods without a measurement before a confirmed track is dropped.
     pub death_misses: u32,
     /// Gate on the squared Mahalanobis distance (chi-square, 2 dof; 13.8 = 99.9 %).
     pub gate_chi2: f64,
@@ -43,6 +63,11 @@ pub struct TrackerParams {
     pub gate_m: f64,
     /// The filters' noise.
     pub kalman: KalmanParams,
+    /// The fastest a marker moves, m/s: where a declared marker could be since it was last
+    /// seen (the module docs).
+    pub max_speed_m_s: f64,
+    /// The period births and deaths are counted in, microseconds (the lab's `1 / rate_hz`).
+    pub period_us: u64,
 }
 
 impl Default for TrackerParams {
@@ -53,6 +78,8 @@ impl Default for TrackerParams {
             gate_chi2: 13.8,
             gate_m: 0.4,
             kalman: KalmanParams::default(),
+            max_speed_m_s: 3.0,
+            period_us: 33_333,
         }
     }
 }
@@ -66,31 +93,52 @@ pub struct Measurement {
     pub colour: u8,
 }
 
+/// What the fusion knows of a measurement beyond its position ([`Tracker::frame`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Link {
+    /// Another camera's view of the same instant that it was matched with updated this
+    /// track (its key): the measurement goes to that track if it is in its gate.
+    pub same_as: Option<u64>,
+    /// It is a second view of this confirmed track (its key), seen at the same instant by
+    /// another camera and not matched by shape: it never updates that track nor starts one.
+    pub duplicate_of: Option<u64>,
+    /// Another measurement of this frame set (its index), from another camera, within the
+    /// overlap offset: if that one updated a confirmed track, this one starts no track.
+    pub second_view_of: Option<usize>,
+}
+
 /// A track as reported.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackState {
     /// The marker's id.
     pub id: u16,
+    /// The track's key (unique over the tracker's life, also for tentative tracks).
+    pub key: u64,
     /// Colour class.
     pub colour: u8,
-    /// Filtered position, metres.
+    /// Filtered position at its newest measurement, metres.
     pub position_m: [f64; 2],
     /// Filtered velocity, m/s.
     pub velocity_m_s: [f64; 2],
-    /// Index of the measurement that updated it this cycle (None: predicted only).
+    /// The capture time of its newest measurement, microseconds.
+    pub updated_us: u64,
+    /// Index of the measurement that updated it in this frame (None: not measured).
     pub measurement: Option<usize>,
-    /// Misses in a row.
+    /// Misses in a row (frames of cameras that could see it).
     pub misses: u32,
 }
 
 #[derive(Debug, Clone)]
 struct Track {
+    key: u64,
     id: Option<u16>,
     colour: u8,
+    /// The filter at its newest measurement.
     kf: Kalman2d,
     hits: u32,
     misses: u32,
-    last_us: u64,
+    first_us: u64,
+    updated_us: u64,
 }
 
 /// The tracker.
@@ -99,10 +147,22 @@ pub struct Tracker {
     params: TrackerParams,
     declared: Vec<DeclaredMarker>,
     tracks: Vec<Track>,
+    next_key: u64,
     next_dynamic_id: u16,
+    /// Where and when each declared id was last measured.
+    last_seen: HashMap<u16, ([f64; 2], u64)>,
+    first_frame_us: Option<u64>,
     births: u64,
     deaths: u64,
     handovers: u64,
+    /// Per measurement of the last frame: the track it updated (key, velocity, id).
+    assigned: Vec<Option<(u64, [f64; 2], Option<u16>)>>,
+    /// Second views that started no track, in the last frame.
+    second_views: u64,
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
 impl Tracker {
@@ -112,25 +172,51 @@ impl Tracker {
             params,
             declared,
             tracks: Vec::new(),
+            next_key: 1,
             next_dynamic_id: 1000,
+            last_seen: HashMap::new(),
+            first_frame_us: None,
             births: 0,
             deaths: 0,
             handovers: 0,
+            assigned: Vec::new(),
+            second_views: 0,
         }
     }
 
-    /// Where each confirmed track is expected at `t_us` (constant velocity from its last
-    /// update): (id, colour, position m). Does not change the tracker.
+    /// Measurements of the last frame that started no track as second views of a marker
+    /// (the [`Link`]s say which).
+    pub fn second_views_dropped(&self) -> u64 {
+        self.second_views
+    }
+
+    /// The settings.
+    pub fn params(&self) -> &TrackerParams {
+        &self.params
+    }
+
+    /// Where each confirmed track is expected at `t_us` (constant velocity from its newest
+    /// measurement): (id, colour, position m). Does not change the tracker.
     pub fn predictions(&self, t_us: u64) -> Vec<(u16, u8, [f64; 2])> {
         self.tracks
             .iter()
-            .filter_map(|t| {
-                let id = t.id?;
-                let dt = t_us.saturating_sub(t.last_us) as f64 * 1e-6;
-                let (p, v) = (t.kf.position_m(), t.kf.velocity_m_s());
-                Some((id, t.colour, [p[0] + v[0] * dt, p[1] + v[1] * dt]))
-            })
+            .filter_map(|t| Some((t.id?, t.colour, predict(t, t_us))))
             .collect()
+    }
+
+    /// Every track, tentative ones too, predicted to `t_us`: (key, id, colour, position m,
+    /// velocity m/s). Does not change the tracker.
+    pub fn all_predictions(&self, t_us: u64) -> Vec<(u64, Option<u16>, u8, [f64; 2], [f64; 2])> {
+        self.tracks
+            .iter()
+            .map(|t| (t.key, t.id, t.colour, predict(t, t_us), t.kf.velocity_m_s()))
+            .collect()
+    }
+
+    /// For each measurement of the last frame, the track it updated: (key, velocity m/s,
+    /// id if confirmed).
+    pub fn assigned(&self) -> &[Option<(u64, [f64; 2], Option<u16>)>] {
+        &self.assigned
     }
 
     /// Moves the confirmed track `id` to `position_m`, keeping its velocity and uncertainty
@@ -155,29 +241,64 @@ impl Tracker {
         (self.births, self.deaths)
     }
 
-    /// One cycle at time `t_us` with this cycle's measurements; returns the confirmed tracks.
+    /// A frame of every camera at once at `t_us` (every track could be seen); returns the
+    /// confirmed tracks.
     pub fn step(&mut self, t_us: u64, measurements: &[Measurement]) -> Vec<TrackState> {
-        for tr in &mut self.tracks {
-            let dt = t_us.saturating_sub(tr.last_us) as f64 * 1e-6;
-            tr.kf.predict(dt);
-            tr.last_us = t_us.max(tr.last_us);
-        }
+        self.frame(t_us, measurements, &[], &|_| true)
+    }
+
+    /// One frame captured at `t_us` (not before the previous frame's) with its measurements,
+    /// what fusion knows of them (`links`, by index; missing ones: nothing) and which floor
+    /// points its camera sees (`sees`: a track predicted there and not found is missed).
+    /// Returns the confirmed tracks.
+    pub fn frame(
+        &mut self,
+        t_us: u64,
+        measurements: &[Measurement],
+        links: &[Link],
+        sees: &dyn Fn([f64; 2]) -> bool,
+    ) -> Vec<TrackState> {
+        self.first_frame_us.get_or_insert(t_us);
+        self.second_views = 0;
+        let period = self.params.period_us.max(1);
+        // Every track predicted to the frame's capture time (a copy: the filter stays at its
+        // newest measurement).
+        let predicted: Vec<Kalman2d> = self
+            .tracks
+            .iter()
+            .map(|tr| {
+                let mut k = tr.kf;
+                k.predict(t_us.saturating_sub(tr.updated_us) as f64 * 1e-6);
+                k
+            })
+            .collect();
+        let link = |j: usize| links.get(j).copied().unwrap_or_default();
         let (nt, nm) = (self.tracks.len(), measurements.len());
         let mut cost = vec![FORBIDDEN; nt * nm];
-        for (i, tr) in self.tracks.iter().enumerate() {
-            let p = tr.kf.position_m();
+        for (i, (tr, kf)) in self.tracks.iter().zip(&predicted).enumerate() {
+            let p = kf.position_m();
             for (j, m) in measurements.iter().enumerate() {
                 if m.colour != tr.colour || !m.position_m.iter().all(|v| v.is_finite()) {
                     continue;
                 }
-                let d2 = tr.kf.mahalanobis2(m.position_m);
-                let e =
-                    ((m.position_m[0] - p[0]).powi(2) + (m.position_m[1] - p[1]).powi(2)).sqrt();
+                let l = link(j);
+                if l.duplicate_of == Some(tr.key) {
+                    continue;
+                }
+                let d2 = kf.mahalanobis2(m.position_m);
+                let e = dist(m.position_m, p);
                 if d2 <= self.params.gate_chi2 && e <= self.params.gate_m {
-                    // Confirmed tracks first: a tentative track never steals a measurement.
-                    let bias = if tr.id.is_some() { 0.0 } else { 1e3 };
+                    // Confirmed tracks first: a tentative track never steals a measurement;
+                    // a view matched with another camera's goes to that view's track.
+                    let bias = if l.same_as == Some(tr.key) {
+                        -1e6
+                    } else if tr.id.is_some() {
+                        0.0
+                    } else {
+                        1e3
+                    };
                     if let Some(c) = cost.get_mut(i * nm + j) {
-                        *c = d2 + bias;
+                        *c = d2 + bias + 1e6;
                     }
                 }
             }
@@ -185,37 +306,54 @@ impl Tracker {
         let matched = assign(&cost, nt, nm);
         let mut used = vec![false; nm];
         let mut measurement_of = vec![None; nt];
+        self.assigned = vec![None; nm];
         for (i, j) in matched.iter().enumerate() {
-            if let (Some(j), Some(tr)) = (j, self.tracks.get_mut(i)) {
-                if let Some(m) = measurements.get(*j) {
+            let Some(tr) = self.tracks.get_mut(i) else {
+                continue;
+            };
+            let kf = predicted.get(i).copied().unwrap_or(tr.kf);
+            match j.and_then(|j| measurements.get(j).map(|m| (j, m))) {
+                Some((j, m)) => {
+                    tr.kf = kf;
                     tr.kf.update(m.position_m);
+                    tr.updated_us = tr.updated_us.max(t_us);
                     tr.hits = tr.hits.saturating_add(1);
                     tr.misses = 0;
-                    if let Some(u) = used.get_mut(*j) {
+                    if let Some(id) = tr.id {
+                        self.last_seen.insert(id, (tr.kf.position_m(), t_us));
+                    }
+                    if let Some(u) = used.get_mut(j) {
                         *u = true;
                     }
                     if let Some(slot) = measurement_of.get_mut(i) {
-                        *slot = Some(*j);
+                        *slot = Some(j);
+                    }
+                    if let Some(a) = self.assigned.get_mut(j) {
+                        *a = Some((tr.key, tr.kf.velocity_m_s(), tr.id));
                     }
                 }
-            } else if let Some(tr) = self.tracks.get_mut(i) {
-                tr.misses = tr.misses.saturating_add(1);
-                if tr.id.is_none() {
-                    tr.hits = 0; // births need hits in a row
+                None if sees(kf.position_m()) => {
+                    tr.misses = tr.misses.saturating_add(1);
+                    if tr.id.is_none() {
+                        tr.hits = 0; // births need hits in a row
+                    }
                 }
+                None => {}
             }
         }
-        // Deaths: confirmed after M misses; tentative at the first miss.
-        let death = self.params.death_misses;
+        // Deaths, in time: confirmed after `death_misses` periods unmeasured; tentative at
+        // the first miss or after two periods unmeasured.
+        let death_us = period.saturating_mul(u64::from(self.params.death_misses));
         let mut keep_measurement: Vec<Option<usize>> = Vec::with_capacity(nt);
         let mut kept = Vec::with_capacity(nt);
         for (tr, m) in std::mem::take(&mut self.tracks)
             .into_iter()
             .zip(measurement_of)
         {
+            let unmeasured = t_us.saturating_sub(tr.updated_us);
             let dead = match tr.id {
-                Some(_) => tr.misses >= death,
-                None => tr.misses > 0,
+                Some(_) => unmeasured >= death_us,
+                None => tr.misses > 0 || unmeasured > 2 * period,
             };
             if dead {
                 if tr.id.is_some() {
@@ -227,29 +365,53 @@ impl Tracker {
             }
         }
         self.tracks = kept;
-        // New tentative tracks from the measurements nobody took.
+        // New tentative tracks from the measurements nobody took (not from second views).
         for (j, m) in measurements.iter().enumerate() {
-            if !used.get(j).copied().unwrap_or(true) && m.position_m.iter().all(|v| v.is_finite()) {
+            let l = link(j);
+            let second_view = l.duplicate_of.is_some()
+                || l.second_view_of.is_some_and(|r| {
+                    self.assigned
+                        .get(r)
+                        .copied()
+                        .flatten()
+                        .is_some_and(|a| a.2.is_some())
+                });
+            let unused = !used.get(j).copied().unwrap_or(true);
+            if unused && (second_view || l.same_as.is_some()) {
+                self.second_views += 1;
+            }
+            let free = unused && l.same_as.is_none() && !second_view;
+            if free && m.position_m.iter().all(|v| v.is_finite()) {
+                let key = self.next_key;
+                self.next_key += 1;
                 self.tracks.push(Track {
+                    key,
                     id: None,
                     colour: m.colour,
                     kf: Kalman2d::new(m.position_m, self.params.kalman),
                     hits: 1,
                     misses: 0,
-                    last_us: t_us,
+                    first_us: t_us,
+                    updated_us: t_us,
                 });
                 keep_measurement.push(Some(j));
+                if let Some(a) = self.assigned.get_mut(j) {
+                    *a = Some((key, [0.0, 0.0], None));
+                }
             }
         }
-        // Births.
+        // Births: enough hits over enough time.
+        let birth_span_us = (period.saturating_mul(u64::from(self.params.birth_hits.max(1) - 1)))
+            .saturating_sub(period / 2);
         let mut handed_over = vec![false; self.tracks.len()];
         for i in 0..self.tracks.len() {
-            let ready = self
-                .tracks
-                .get(i)
-                .is_some_and(|t| t.id.is_none() && t.hits >= self.params.birth_hits);
+            let ready = self.tracks.get(i).is_some_and(|t| {
+                t.id.is_none()
+                    && t.hits >= self.params.birth_hits
+                    && t_us.saturating_sub(t.first_us) >= birth_span_us
+            });
             if ready {
-                let id = match self.coasting_declared(i, &handed_over) {
+                let id = match self.coasting_declared(i, &handed_over, t_us) {
                     Some(k) => {
                         if let Some(h) = handed_over.get_mut(k) {
                             *h = true;
@@ -261,11 +423,14 @@ impl Tracker {
                 };
                 let id = match id {
                     Some(id) => id,
-                    None => self.free_id(i),
+                    None => self.free_id(i, t_us),
                 };
                 if let Some(t) = self.tracks.get_mut(i) {
                     t.id = Some(id);
                     self.births += 1;
+                    if t.updated_us == t_us {
+                        self.last_seen.insert(id, (t.kf.position_m(), t_us));
+                    }
                 }
             }
         }
@@ -286,15 +451,20 @@ impl Tracker {
             self.tracks = tracks;
             keep_measurement = keep;
         }
+        for a in self.assigned.iter_mut().flatten() {
+            a.2 = self.tracks.iter().find(|t| t.key == a.0).and_then(|t| t.id);
+        }
         self.tracks
             .iter()
             .zip(keep_measurement)
             .filter_map(|(t, m)| {
                 t.id.map(|id| TrackState {
                     id,
+                    key: t.key,
                     colour: t.colour,
                     position_m: t.kf.position_m(),
                     velocity_m_s: t.kf.velocity_m_s(),
+                    updated_us: t.updated_us,
                     measurement: m,
                     misses: t.misses,
                 })
@@ -302,10 +472,35 @@ impl Tracker {
             .collect()
     }
 
+    /// The confirmed tracks as they stand (each at its newest measurement).
+    pub fn confirmed(&self) -> Vec<TrackState> {
+        self.tracks
+            .iter()
+            .filter_map(|t| {
+                t.id.map(|id| TrackState {
+                    id,
+                    key: t.key,
+                    colour: t.colour,
+                    position_m: t.kf.position_m(),
+                    velocity_m_s: t.kf.velocity_m_s(),
+                    updated_us: t.updated_us,
+                    measurement: None,
+                    misses: t.misses,
+                })
+            })
+            .collect()
+    }
+
+    /// Whether a marker last at `from_m` at `since_us` could be at `to_m` at `t_us`.
+    fn reachable(&self, from_m: [f64; 2], since_us: u64, to_m: [f64; 2], t_us: u64) -> bool {
+        let dt_s = t_us.saturating_sub(since_us) as f64 * 1e-6;
+        dist(from_m, to_m) <= self.params.max_speed_m_s * dt_s + self.params.gate_m
+    }
+
     /// The coasting declared track that the new track `track` takes over, if any: same colour,
-    /// a declared id, not seen since before the new track's first hit; the nearest by its
-    /// predicted position.
-    fn coasting_declared(&self, track: usize, handed_over: &[bool]) -> Option<usize> {
+    /// a declared id, not measured since before the new track's first hit, and able to have
+    /// reached it; the nearest by its last position.
+    fn coasting_declared(&self, track: usize, handed_over: &[bool], t_us: u64) -> Option<usize> {
         let t = self.tracks.get(track)?;
         let pos = t.kf.position_m();
         self.tracks
@@ -315,21 +510,31 @@ impl Tracker {
                 *k != track
                     && !handed_over.get(*k).copied().unwrap_or(true)
                     && o.colour == t.colour
-                    && o.misses >= t.hits
+                    && o.updated_us < t.first_us
                     && o.id
                         .is_some_and(|id| self.declared.iter().any(|d| d.id == id))
+                    && self.reachable(o.kf.position_m(), o.updated_us, pos, t_us)
             })
             .min_by(|(_, a), (_, b)| {
-                let d = |o: &Track| {
-                    let p = o.kf.position_m();
-                    (p[0] - pos[0]).powi(2) + (p[1] - pos[1]).powi(2)
-                };
-                d(a).total_cmp(&d(b))
+                dist(a.kf.position_m(), pos).total_cmp(&dist(b.kf.position_m(), pos))
             })
             .map(|(k, _)| k)
     }
 
-    fn free_id(&mut self, track: usize) -> u16 {
+    /// Whether declared marker `d` could be at `pos` at `t_us` (module docs).
+    fn could_be(&self, d: &DeclaredMarker, pos: [f64; 2], t_us: u64) -> bool {
+        match (self.last_seen.get(&d.id), d.start_m) {
+            (Some((p, at)), _) => self.reachable(*p, *at, pos, t_us),
+            (None, None) => true,
+            (None, Some(s)) => {
+                let since = self.first_frame_us.unwrap_or(t_us);
+                let dt_s = t_us.saturating_sub(since) as f64 * 1e-6;
+                dist(s, pos) <= START_SLACK_M + self.params.max_speed_m_s * dt_s
+            }
+        }
+    }
+
+    fn free_id(&mut self, track: usize, t_us: u64) -> u16 {
         let Some(t) = self.tracks.get(track) else {
             return self.dynamic_id();
         };
@@ -339,13 +544,10 @@ impl Tracker {
             .declared
             .iter()
             .filter(|d| d.colour == colour && !taken.contains(&d.id))
+            .filter(|d| self.could_be(d, pos, t_us))
             .min_by(|a, b| {
-                let da = a.start_m.map_or(f64::INFINITY, |s| {
-                    (s[0] - pos[0]).powi(2) + (s[1] - pos[1]).powi(2)
-                });
-                let db = b.start_m.map_or(f64::INFINITY, |s| {
-                    (s[0] - pos[0]).powi(2) + (s[1] - pos[1]).powi(2)
-                });
+                let da = a.start_m.map_or(f64::INFINITY, |s| dist(s, pos));
+                let db = b.start_m.map_or(f64::INFINITY, |s| dist(s, pos));
                 da.total_cmp(&db).then(a.id.cmp(&b.id))
             })
             .map(|d| d.id);
@@ -366,6 +568,13 @@ impl Tracker {
             }
         }
     }
+}
+
+/// Where track `t` is expected at `t_us` (constant velocity from its newest measurement).
+fn predict(t: &Track, t_us: u64) -> [f64; 2] {
+    let dt = t_us.saturating_sub(t.updated_us) as f64 * 1e-6;
+    let (p, v) = (t.kf.position_m(), t.kf.velocity_m_s());
+    [p[0] + v[0] * dt, p[1] + v[1] * dt]
 }
 
 #[cfg(test)]

@@ -43,8 +43,9 @@ pub fn status_line(s: &server::ServerStats, json: bool) -> String {
         serde_json::to_string(s).unwrap_or_default()
     } else {
         format!(
-            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles{}{}{}",
-            s.rate_hz, s.tracks, s.births, s.deaths, s.handovers, s.frames, s.detections, s.datagrams, s.latency_us[0], s.latency_us[1], s.late_cycles,
+            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, {} fixes logged, frame to datagram p50 {} us p99 {} us, reorder hold p99 {} us, {} late cycles{}{}{}{}",
+            s.rate_hz, s.tracks, s.births, s.deaths, s.handovers, s.frames, s.detections, s.datagrams, s.logged_fixes, s.latency_us[0], s.latency_us[1], s.reorder_us[1], s.late_cycles,
+            if s.frames_dropped.iter().any(|d| *d > 0) { format!(", frames dropped per camera {:?}", s.frames_dropped) } else { String::new() },
             if s.remote_rejected > 0 { format!(", {} camera node datagrams refused", s.remote_rejected) } else { String::new() },
             if s.telemetry + s.telemetry_rejected > 0 { format!(", drone telemetry {} ({} refused)", s.telemetry, s.telemetry_rejected) } else { String::new() },
             s.last_camera_error.as_ref().map_or(String::new(), |e| format!(", last camera error: {e}"))
@@ -173,13 +174,24 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
             let _ = tx.send(true);
         });
         let print = move |s: &server::ServerStats| eprintln!("{}", status_line(s, json));
-        let mut on_fixes = |t_ns: u64, markers: &[navdata::link::MarkerFix]| -> Result<()> {
+        let mut on_fixes = |t_ns: u64,
+                            markers: &[navdata::link::MarkerFix],
+                            sources: &[server::FixSource]|
+         -> Result<()> {
             if let Some(l) = log_ref.as_mut() {
                 l.record(
                     t_ns,
                     adis_flightlog::topic::FIXES,
                     &adis_flightlog::schema::POSITION_FIX,
-                    &serde_json::json!({ "sender": sender, "markers": markers }),
+                    &adis_flightlog::fixes_value(
+                        sender,
+                        markers,
+                        sources.iter().map(|s| adis_flightlog::FixFrame {
+                            capture_time_us: s.capture_time_us,
+                            camera_id: s.camera_id,
+                            frame_index: s.frame_index,
+                        }),
+                    ),
                 )?;
             }
             Ok(())
