@@ -68,7 +68,7 @@ impl DownCamera {
         ])
     }
 
-    fn in_image(&self, px: [f64; 2], border_px: f64) -> bool {
+    pub(crate) fn in_image(&self, px: [f64; 2], border_px: f64) -> bool {
         px[0] >= border_px
             && px[1] >= border_px
             && px[0] <= f64::from(self.size_px[0]) - border_px
@@ -216,6 +216,14 @@ pub struct TrackingReport {
 /// The MOT match threshold, metres.
 pub const MOT_THRESHOLD_M: f64 = 0.2;
 
+/// Where fix `f` puts its marker at `t_us`: its position at its newest measurement, moved on
+/// with its velocity (what a receiver of the fix does).
+pub fn predicted_m(f: &super::pipeline::Fix, t_us: u64) -> [f64; 2] {
+    let dt = (t_us as f64 - f.timestamp_us as f64) * 1e-6;
+    let (p, v) = (f.track.position_m, f.track.velocity_m_s);
+    [p[0] + v[0] * dt, p[1] + v[1] * dt]
+}
+
 /// Runs the scenario.
 pub fn run(sc: &TrackingScenario) -> TrackingReport {
     let mut rng = Rng::new(sc.seed);
@@ -345,9 +353,11 @@ pub fn run(sc: &TrackingScenario) -> TrackingReport {
         let t_us = (t_s * 1e6) as u64;
         let fixes = pipeline.step(t_us, &dets);
         merged += fixes.iter().filter(|f| f.camera_ids.len() > 1).count() as u64;
+        // Each fix at the frame's time (a fix not measured in this frame is at its newest
+        // measurement: predicted on, as its receiver does).
         let tracks: Vec<(u32, [f64; 2])> = fixes
             .iter()
-            .map(|f| (u32::from(f.track.id), f.track.position_m))
+            .map(|f| (u32::from(f.track.id), predicted_m(f, t_us)))
             .collect();
         acc.update(&truth, &tracks);
         frames.push(FrameRecord { t_s, truth, tracks });

@@ -5,6 +5,7 @@
 
 pub mod assign;
 pub mod config;
+pub mod eval_async;
 pub mod eval_tracking;
 pub mod fuse;
 pub mod geometry;

@@ -715,6 +715,141 @@ mod tests {
         assert_eq!(stereo_height_m(&apart), None);
     }
 
+    use crate::geometry::Polygon;
+
+    /// Camera A over x -1..3, camera B over x 1..6 (a 2 m wide overlap), both y -1.5..1.5;
+    /// declared markers 1 (starts at (1.8, 0)) and 2 (starts at (5.8, 0.5), in B's view only),
+    /// both of colour 0.
+    fn two_cameras() -> Pipeline {
+        let cam = |id: u16, x0: f64, x1: f64| CameraView {
+            camera_id: id,
+            footprint: Polygon::convex_hull(&[[x0, -1.5], [x1, -1.5], [x1, 1.5], [x0, 1.5]]),
+            height_m: 3.0,
+            floor_point_m: [(x0 + x1) / 2.0, 0.0],
+        };
+        let declared = |id, start_m| DeclaredMarker {
+            id,
+            colour: 0,
+            start_m: Some(start_m),
+        };
+        Pipeline::new(
+            vec![cam(1, -1.0, 3.0), cam(2, 1.0, 6.0)],
+            FusionParams::default(),
+            TrackerParams::default(),
+            vec![declared(1, [1.8, 0.0]), declared(2, [5.8, 0.5])],
+            vec![0.0],
+        )
+    }
+
+    fn det(camera: usize, x: f64, y: f64) -> Detection {
+        Detection {
+            camera,
+            position_m: [x, y],
+            colour: 0,
+        }
+    }
+
+    /// Regression (a run of `files` cameras on a loaded machine): the unmerged second view
+    /// of a marker in a wide overlap became a new track and took the free declared id of a
+    /// marker 4 m away, out of view; a drone carrying that marker would have been sent
+    /// another marker's position. Here marker 2 leaves camera B's view, then B's view of
+    /// marker 1 is 25 cm off (beyond what the zone's offset accepts for a single pair).
+    #[test]
+    fn a_ghost_view_in_an_overlap_never_takes_a_far_markers_declared_id() {
+        let mut p = two_cameras();
+        let dt = 33_333u64;
+        let mut ids_seen = std::collections::BTreeSet::new();
+        for k in 0..60u64 {
+            let mut dets = vec![det(0, 1.8, 0.0)];
+            dets.push(if k < 45 {
+                det(1, 1.82, 0.0)
+            } else {
+                det(1, 2.05, 0.0) // the ghost: B's view 25 cm off
+            });
+            if k < 30 {
+                dets.push(det(1, 5.8, 0.5));
+            }
+            let fixes = p.step(k * dt, &dets);
+            if k == 29 {
+                let mut ids: Vec<u16> = fixes.iter().map(|f| f.track.id).collect();
+                ids.sort_unstable();
+                assert_eq!(ids, [1, 2], "both markers tracked first");
+            }
+            if k >= 45 {
+                for f in &fixes {
+                    ids_seen.insert(f.track.id);
+                    // Marker 1's fix stays marker 1's.
+                    assert!(f.track.id == 1, "frame {k}: {f:?}");
+                }
+            }
+        }
+        assert_eq!(ids_seen.into_iter().collect::<Vec<_>>(), [1]);
+        assert!(p.second_views() > 0);
+    }
+
+    /// The same with the cameras' frames 12 ms apart, one at a time: the ghost is matched
+    /// against camera A's latest view predicted to its instant, is not that view by shape,
+    /// and is that marker's second view: no track, no id, and marker 1's track does not
+    /// zig-zag between the two views.
+    #[test]
+    fn a_ghost_view_between_unsynchronized_frames_is_a_second_view() {
+        let mut p = two_cameras();
+        let dt = 33_333u64;
+        for k in 0..60u64 {
+            let a = p.frame(k * dt, 0, &[det(0, 1.8, 0.0)]);
+            let mut b = vec![if k < 45 {
+                det(1, 1.82, 0.0)
+            } else {
+                det(1, 2.05, 0.0)
+            }];
+            if k < 30 {
+                b.push(det(1, 5.8, 0.5));
+            }
+            let fixes = p.frame(k * dt + 12_000, 1, &b);
+            for f in a.iter().chain(&fixes).filter(|_| k >= 45) {
+                assert_eq!(f.track.id, 1, "frame {k}: {f:?}");
+                assert!(
+                    (f.track.position_m[0] - 1.81).abs() < 0.02,
+                    "frame {k}: {f:?}"
+                );
+            }
+        }
+        assert!(p.second_views() >= 14, "{}", p.second_views());
+    }
+
+    /// A marker in the overlap seen by both cameras at their own instants: B's view is
+    /// matched with A's latest one and moved by half the zone's offset, so the track runs
+    /// between the two views instead of jumping from one to the other at every frame.
+    #[test]
+    fn unsynchronized_views_of_one_marker_do_not_zig_zag() {
+        let mut p = two_cameras();
+        let (dt, v) = (33_333u64, 0.5);
+        let mut xs = Vec::new();
+        for k in 0..90u64 {
+            let x = |t_us: u64| 1.3 + v * t_us as f64 * 1e-6;
+            // B sees everything 4 cm further along x than A (calibration).
+            let a = p.frame(k * dt, 0, &[det(0, x(k * dt), 0.0)]);
+            let b = p.frame(
+                k * dt + 15_000,
+                1,
+                &[det(1, x(k * dt + 15_000) + 0.04, 0.0)],
+            );
+            if k >= 30 {
+                for fixes in [a, b] {
+                    let Some(f) = fixes.iter().find(|f| f.track.id == 1) else {
+                        panic!("{k}: {fixes:?}")
+                    };
+                    xs.push(f.track.position_m[0] - x(f.timestamp_us));
+                    assert_eq!(f.camera_ids, [1, 2], "the merged view's virtual camera");
+                }
+            }
+        }
+        // Within a few mm of the mean of the views (2 cm past A's), both cameras' frames alike.
+        let worst = xs.iter().map(|e| (e - 0.02).abs()).fold(0.0, f64::max);
+        assert!(worst < 0.004, "{worst} {xs:?}");
+        assert_eq!(p.tracker().births_deaths(), (1, 0));
+    }
+
     #[test]
     fn height_correction_is_eq_8() {
         // Camera 3 m over (1, 0); a marker 1 m up at (2, 0) appears at 1 + 1 * 3/2 = 2.5.

@@ -309,6 +309,7 @@ enum Awaited {
 #[derive(Debug, Clone)]
 pub struct Scheduler {
     period: Duration,
+    rate_hz: f64,
     window: Duration,
     awaited: Vec<Awaited>,
     has_synthetic: bool,
@@ -380,6 +381,7 @@ impl Scheduler {
             .collect();
         Scheduler {
             period,
+            rate_hz,
             window: REORDER_WINDOW,
             has_synthetic: awaited.contains(&Awaited::Never),
             has_frame_cameras: awaited.iter().any(|a| *a != Awaited::Never),
@@ -674,10 +676,26 @@ impl Scheduler {
 
     /// The grid time of tick `k`.
     fn tick_time(&self, k: u64) -> ServerTime {
-        let p = u64::try_from(self.period.as_nanos()).unwrap_or(u64::MAX);
-        ServerTime {
-            ns: self.start.ns.saturating_add(p.saturating_mul(k)),
+        let us = (k as f64 * 1e6 / self.rate_hz).round() as u64;
+        self.start + Duration::from_micros(us)
+    }
+
+    /// The last tick at or before `t` (`strict`: before), if any.
+    fn last_tick(&self, t: ServerTime, strict: bool) -> Option<u64> {
+        let since_s = t.saturating_since(self.start).as_secs_f64();
+        let mut k = (since_s * self.rate_hz).floor() as u64 + 1;
+        let after = |k: u64| {
+            let tk = self.tick_time(k);
+            if strict {
+                tk >= t
+            } else {
+                tk > t
+            }
+        };
+        while k > 0 && after(k) {
+            k -= 1;
         }
+        (!after(k)).then_some(k)
     }
 
     /// The tick due at `now`, if any: the last grid tick before the next releasable frame,
@@ -690,29 +708,24 @@ impl Scheduler {
             .and_then(|i| self.held.get(i)?.front())
             .map(|f| f.captured)
             .filter(|c| limit.is_some_and(|l| *c <= l));
-        let last_k = |t: ServerTime, strict: bool| -> Option<u64> {
-            let since = t.saturating_since(self.start).as_nanos();
-            let p = self.period.as_nanos().max(1);
-            let k = since / p;
-            let k = if strict && since % p == 0 {
-                k.checked_sub(1)?
-            } else {
-                k
-            };
-            u64::try_from(k).ok()
-        };
         match head {
-            // Ticks strictly before the next frame: the latest of them, or, when no frame
-            // came since the last tick and several are due, none (they collapse into the
-            // first tick after the frame).
+            // Ticks strictly before the next frame: the first of them when frames came since
+            // the last tick; then, with no new frame, the one left, or none when several are
+            // left (they collapse into the first tick after the frame: a stall is not
+            // replayed as a burst).
             Some(c) => {
-                let k = last_k(c, true)?;
-                let several = k > self.next_tick;
-                (k >= self.next_tick && !(several && !self.new_data)).then_some(k)
+                let k = self.last_tick(c, true)?;
+                if k < self.next_tick {
+                    None
+                } else if self.new_data {
+                    Some(self.next_tick)
+                } else {
+                    (k == self.next_tick).then_some(k)
+                }
             }
             // Ticks up to what is released.
             None => {
-                let k = last_k(released, false)?;
+                let k = self.last_tick(released, false)?;
                 (k >= self.next_tick).then_some(k)
             }
         }
@@ -913,9 +926,13 @@ mod tests {
         // At 223 both have waited the window: 90, the tick of 100, then 120.
         assert_eq!(drain(&mut s, 223).0, vec![(0, 90), (TICK, 100), (0, 120)]);
         // A second after its last frame (2 ms) camera 1 is no longer awaited: camera 0's
-        // frames go as soon as they come.
+        // frames go as soon as they come (120 at the tick of 200, the ticks missed collapse
+        // into the one after 1010).
         s.frame(frame(0, 1_010, 1_013, 5));
-        assert_eq!(drain(&mut s, 1_013).0, vec![(TICK, 1_000), (0, 1_010)]);
+        assert_eq!(
+            drain(&mut s, 1_013).0,
+            vec![(TICK, 200), (0, 1_010), (TICK, 1_000)]
+        );
         // It comes back: awaited again from its first frame.
         s.frame(frame(1, 1_020, 1_030, 9));
         s.frame(frame(0, 1_040, 1_043, 6));
@@ -982,12 +999,13 @@ mod tests {
         // The tick of 200 fires after the frame of 200, before the frame of 240.
         let i = out.iter().position(|f| *f == (TICK, 200)).unwrap();
         assert_eq!((out[i - 1], out[i + 1]), ((0, 200), (0, 240)));
-        // Nothing from 360 to 900: the frames of 320 and 360 go out in one tick (800) for
-        // the five missed, before the frame of 900.
+        // Nothing from 360 to 900: the frames of 320 and 360 go out at the tick of 400, the
+        // four after it collapse into the tick after the frame of 900.
         s.frame(frame(0, 900, 903, 10));
         let (out, _) = drain(&mut s, 903);
-        assert_eq!(out, vec![(TICK, 800), (0, 900), (TICK, 900)]);
-        assert_eq!(s.stats().late_cycles, 4);
+        assert_eq!(out, vec![(TICK, 400), (0, 900), (TICK, 900)]);
+        // Late: the tick of 400 (fired 580 ms after the one before) and the four collapsed.
+        assert_eq!(s.stats().late_cycles, 5);
     }
 
     #[test]

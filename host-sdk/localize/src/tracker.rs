@@ -38,6 +38,12 @@ use std::collections::HashMap;
 /// frame, metres (the bound grows at `max_speed_m_s` from there).
 pub const START_SLACK_M: f64 = 1.0;
 
+/// The track a measurement updated: its key, velocity (m/s) and id if confirmed.
+pub type Assigned = (u64, [f64; 2], Option<u16>);
+
+/// A track predicted to a time: key, id if confirmed, colour, position (m), velocity (m/s).
+pub type Prediction = (u64, Option<u16>, u8, [f64; 2], [f64; 2]);
+
 /// A marker the lab declares.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DeclaredMarker {
@@ -156,7 +162,7 @@ pub struct Tracker {
     deaths: u64,
     handovers: u64,
     /// Per measurement of the last frame: the track it updated (key, velocity, id).
-    assigned: Vec<Option<(u64, [f64; 2], Option<u16>)>>,
+    assigned: Vec<Option<Assigned>>,
     /// Second views that started no track, in the last frame.
     second_views: u64,
 }
@@ -206,7 +212,7 @@ impl Tracker {
 
     /// Every track, tentative ones too, predicted to `t_us`: (key, id, colour, position m,
     /// velocity m/s). Does not change the tracker.
-    pub fn all_predictions(&self, t_us: u64) -> Vec<(u64, Option<u16>, u8, [f64; 2], [f64; 2])> {
+    pub fn all_predictions(&self, t_us: u64) -> Vec<Prediction> {
         self.tracks
             .iter()
             .map(|t| (t.key, t.id, t.colour, predict(t, t_us), t.kf.velocity_m_s()))
@@ -215,7 +221,7 @@ impl Tracker {
 
     /// For each measurement of the last frame, the track it updated: (key, velocity m/s,
     /// id if confirmed).
-    pub fn assigned(&self) -> &[Option<(u64, [f64; 2], Option<u16>)>] {
+    pub fn assigned(&self) -> &[Option<Assigned>] {
         &self.assigned
     }
 
@@ -668,6 +674,101 @@ mod tests {
         ids.sort_unstable();
         assert_eq!(ids, [2, 5, 1000], "{out:?}");
         assert_eq!(t.handovers(), 1);
+    }
+
+    /// A declared id goes only where its marker could be: marker 5 was last seen at
+    /// (4, 0); half a second later a new marker of its colour at (0.5, 0) is 3.5 m away,
+    /// beyond 3 m/s x 0.5 s (plus the gate): it gets an undeclared id. Two seconds later
+    /// marker 5 could be anywhere within 6 m: a new one there takes the id.
+    #[test]
+    fn a_new_track_takes_a_declared_id_only_where_that_marker_could_be() {
+        let declared = vec![
+            DeclaredMarker {
+                id: 2,
+                colour: 0,
+                start_m: Some([-1.0, 0.0]),
+            },
+            DeclaredMarker {
+                id: 5,
+                colour: 0,
+                start_m: Some([4.0, 0.0]),
+            },
+        ];
+        let mut t = Tracker::new(TrackerParams::default(), declared);
+        let dt = 33_333u64;
+        let ids = |out: &[TrackState]| {
+            let mut v: Vec<u16> = out.iter().map(|s| s.id).collect();
+            v.sort_unstable();
+            v
+        };
+        // Markers 2 and 5 for 1 s; then 5 leaves (its track dies after 10 periods).
+        for k in 0..30 {
+            t.step(k * dt, &[m(-1.0, 0.0), m(4.0, 0.0)]);
+        }
+        for k in 30..45 {
+            t.step(k * dt, &[m(-1.0, 0.0)]);
+        }
+        let mut out = Vec::new();
+        for k in 45..50 {
+            out = t.step(k * dt, &[m(-1.0, 0.0), m(0.5, 0.0)]);
+        }
+        assert_eq!(ids(&out), [2, 1000], "{out:?}");
+        // 2 s after marker 5 was last seen: within reach.
+        for k in 50..90 {
+            out = t.step(k * dt, &[m(-1.0, 0.0), m(0.5, 0.0)]);
+        }
+        for k in 90..95 {
+            out = t.step(k * dt, &[m(-1.0, 0.0), m(0.5, 0.0), m(2.0, 1.0)]);
+        }
+        assert_eq!(ids(&out), [2, 5, 1000], "{out:?}");
+    }
+
+    /// A track out of a camera's view is not missed by that camera's frames: a tentative
+    /// track seen by camera A survives camera B's frames (which cannot see it) and is born
+    /// after three hits over two periods; the same frames from a camera that sees it kill it.
+    #[test]
+    fn only_a_camera_that_could_see_a_track_misses_it() {
+        let run = |b_sees: bool| {
+            let mut t = Tracker::new(TrackerParams::default(), vec![]);
+            let mut out = Vec::new();
+            for k in 0..4u64 {
+                t.frame(k * 33_333, &[m(1.0, 0.0)], &[], &|_| true);
+                out = t.frame(k * 33_333 + 10_000, &[], &[], &|_| b_sees);
+            }
+            out
+        };
+        assert_eq!(run(false).len(), 1);
+        assert!(run(true).is_empty());
+    }
+
+    /// Births are in time: three hits from three cameras within 10 ms are not three frames
+    /// of evidence; the track is born two periods after its first hit.
+    #[test]
+    fn births_take_time_not_frames() {
+        let mut t = Tracker::new(TrackerParams::default(), vec![]);
+        let mut born_at = None;
+        for k in 0..12u64 {
+            let at = k * 11_111;
+            let out = t.frame(at, &[m(1.0, 0.0)], &[], &|_| true);
+            if !out.is_empty() && born_at.is_none() {
+                born_at = Some(at);
+            }
+        }
+        let at = born_at.expect("born");
+        assert!((50_000..=66_666).contains(&at), "{at}");
+        // Deaths too: unseen for 10 periods of 33 ms, however many frames came meanwhile.
+        let mut alive_until = 0;
+        for k in 12..200u64 {
+            let at = k * 11_111;
+            if !t.frame(at, &[], &[], &|_| true).is_empty() {
+                alive_until = at;
+            }
+        }
+        let last_hit = 11 * 11_111;
+        assert!(
+            alive_until - last_hit < 333_330 && alive_until - last_hit >= 322_000,
+            "{alive_until}"
+        );
     }
 
     #[test]
