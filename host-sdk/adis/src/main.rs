@@ -112,6 +112,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Localize(a) => cli::localize::localize_cmd(&a),
         Top::Camera(a) => cli::camera::camera_cmd(&a),
         Top::Eval(EvalCmd::Tracking(a)) => cli::eval::tracking_cmd(&a),
+        Top::Eval(EvalCmd::Unsynchronized(a)) => cli::eval::unsynchronized_cmd(&a),
         Top::Eval(EvalCmd::Vision(cmd)) => cli::eval::eval_cmd(&cmd),
         Top::Eval(EvalCmd::Depth(a)) => cli::eval::eval_depth(&a),
         Top::Discover(a) => cli::discover::discover_cmd(&a),

@@ -782,7 +782,12 @@ impl Scheduler {
 
     /// Fires tick `k` at `now` (collapsing the ticks before it not yet fired).
     fn fire(&mut self, k: u64, now: ServerTime) -> Cycle {
-        let skipped = k.saturating_sub(self.next_tick);
+        // The first tick is no late one, however far the first frame is from the epoch.
+        let skipped = if self.last_cycle.is_some() {
+            k.saturating_sub(self.next_tick)
+        } else {
+            0
+        };
         self.next_tick = k + 1;
         let late = skipped > 0
             || self

@@ -442,3 +442,146 @@ impl ServerCore {
         self.stats
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use navdata::link::{CameraDetections, FloorDetection};
+
+    /// Two camera nodes over one floor, side by side with a 1 m overlap, at 30 and 20 fps
+    /// with their own phases; one marker of lab colour 0 (declared id 4) going along x at
+    /// 0.5 m/s from -0.5 m, into the overlap.
+    fn lab() -> Lab {
+        let text = r#"
+[server]
+key_file = "demo.key"
+rate_hz = 30
+subscribers = ["127.0.71.9:5599"]
+camera_listen = "127.0.71.1:5576"
+
+[[colour]]
+name = "pink"
+hue_deg = 300
+marker_height_m = 0.0
+
+[[camera]]
+id = 1
+source = "remote"
+footprint_m = [[-2.0, -1.5], [1.0, -1.5], [1.0, 1.5], [-2.0, 1.5]]
+floor_point_m = [-0.5, 0.0]
+height_m = 3.0
+
+[[camera]]
+id = 2
+source = "remote"
+footprint_m = [[0.0, -1.5], [3.0, -1.5], [3.0, 1.5], [0.0, 1.5]]
+floor_point_m = [1.5, 0.0]
+height_m = 3.0
+
+[[marker]]
+id = 4
+colour = "pink"
+start_m = [-1.0, 0.0]
+"#;
+        let here = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../labs/x.toml");
+        crate::config::parse(text, &here).expect("the test lab")
+    }
+
+    fn datagram(
+        sender: &mut link::Sender,
+        key: &navdata::link::LinkKey,
+        camera_id: u16,
+        frame_seq: u32,
+        x: Option<f64>,
+        capture_to_send_us: u32,
+    ) -> Vec<u8> {
+        let mut detections = heapless::Vec::new();
+        if let Some(x) = x {
+            let _ = detections.push(FloorDetection {
+                colour: 0,
+                position_floor_m: [x as f32, 0.0],
+                pixel_px: [0.0, 0.0],
+            });
+        }
+        let msg = Message::CameraDetections(CameraDetections {
+            camera_id,
+            frame_seq,
+            timestamp_us: 0,
+            capture_to_send_us,
+            detections,
+        });
+        let mut buf = vec![0u8; link::MAX_DATAGRAM];
+        let n = sender.seal(key, &msg, &mut buf).expect("sealed");
+        buf.truncate(n);
+        buf
+    }
+
+    /// Cameras at 30 and 20 fps: the fixes go out at 30 Hz on the capture-time grid, each
+    /// stamped with its newest frame's capture time (arrival less the node's
+    /// capture-to-send) and naming that frame.
+    #[test]
+    fn unsynchronized_nodes_give_fixes_at_the_lab_rate_stamped_with_their_frames() {
+        let lab = lab();
+        let key = lab.key.clone();
+        let mut core = ServerCore::new(lab, ServerTime::ZERO, 1);
+        let mut nodes = [link::Sender::new(11, 1), link::Sender::new(12, 1)];
+        // (arrival µs, camera, frame): camera 1 every 33 333 µs from 5 ms, camera 2 every
+        // 50 000 µs from 21 ms; each arrives 3 ms after its capture.
+        let mut events: Vec<(u64, usize, u32)> = Vec::new();
+        for k in 0..60u32 {
+            events.push((5_000 + u64::from(k) * 33_333 + 3_000, 0, k));
+        }
+        for k in 0..40u32 {
+            events.push((21_000 + u64::from(k) * 50_000 + 3_000, 1, k));
+        }
+        events.sort_unstable();
+        let mut outs: Vec<CycleOutput> = Vec::new();
+        for (arrived_us, cam, k) in events {
+            let captured_us = arrived_us - 3_000;
+            let x = -0.5 + 0.5 * captured_us as f64 * 1e-6;
+            // Each camera sees it within its footprint only.
+            let seen = if cam == 0 { x <= 1.0 } else { x >= 0.0 };
+            let x = seen.then_some(x);
+            let id = u16::try_from(cam + 1).unwrap();
+            let bytes = datagram(&mut nodes[cam], &key, id, k, x, 3_000);
+            let now = ServerTime::from_us(arrived_us);
+            assert!(core.node_datagram(now, &bytes));
+            while let Some(out) = core.poll(now) {
+                core.cycle_sent(&out, &vec![true; out.datagrams.len()], now);
+                outs.push(out);
+                if core.deadline() > now {
+                    break;
+                }
+            }
+        }
+        let ticks: Vec<u64> = outs.iter().map(|o| o.cycle.timestamp_us).collect();
+        // Every tick of the grid from the first, none twice.
+        assert!(ticks.windows(2).all(|w| w[1] > w[0]), "{ticks:?}");
+        let first = ticks.first().copied().unwrap();
+        let last = ticks.last().copied().unwrap();
+        assert_eq!(ticks.len() as u64, (last - first) / 33_333 + 1, "{ticks:?}");
+        assert!(ticks.len() >= 55, "{}", ticks.len());
+        let stats = core.finish();
+        assert_eq!(stats.frames, vec![60, 40]);
+        assert_eq!(stats.late_cycles, 0);
+        // Each fix: the marker's declared id, stamped with a frame's capture time, at the
+        // position of that time, and its source names that frame.
+        let mut cameras_seen = std::collections::BTreeSet::new();
+        for o in outs.iter().filter(|o| !o.markers.is_empty()) {
+            let (m, s) = (o.markers[0], o.sources[0]);
+            assert_eq!((m.marker_id, s.marker_id), (4, 4));
+            assert!(m.timestamp_us <= o.cycle.timestamp_us);
+            assert_eq!(s.capture_time_us, m.timestamp_us);
+            let (cam0, period) = if s.camera_id == 1 {
+                (5_000, 33_333)
+            } else {
+                (21_000, 50_000)
+            };
+            assert_eq!(m.timestamp_us, cam0 + s.frame_index * period, "{s:?}");
+            let x = -0.5 + 0.5 * m.timestamp_us as f64 * 1e-6;
+            assert!((f64::from(m.position_world_m[0]) - x).abs() < 0.01, "{m:?}");
+            cameras_seen.insert(s.camera_id);
+        }
+        assert_eq!(cameras_seen.into_iter().collect::<Vec<_>>(), [1, 2]);
+    }
+}

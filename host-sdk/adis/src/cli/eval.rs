@@ -15,6 +15,9 @@ use std::process::ExitCode;
 pub enum EvalCmd {
     /// Paper section 7.4 in simulation: 3 cameras, thin and wide overlaps, a car with 3 markers.
     Tracking(TrackingArgs),
+    /// Unsynchronized cameras (30, 25, 20 fps, random phases), 5 markers up to 2 m/s: the
+    /// server's asynchronous fusion, the in-step reference and the old cycle policy.
+    Unsynchronized(UnsynchronizedArgs),
     /// Paper section 7.2 in simulation: a Kinect v1, markers at 0, 1, 1.5 and 2 m; ours and the
     /// paper's method.
     Depth(DepthArgs),
@@ -100,6 +103,65 @@ pub fn tracking_cmd(a: &TrackingArgs) -> Result<ExitCode> {
         }
     }
     Ok(if ours.mot.num_switches == 0 && ours.mot.num_lost == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// Options of `adis eval unsynchronized`.
+#[derive(clap::Args, Debug)]
+pub struct UnsynchronizedArgs {
+    /// Print the figures as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Noise and phase seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// `adis eval unsynchronized`: exit 0 when the asynchronous fusion keeps every id, MOTA
+/// 0.98 and the in-step accuracy within 5 mm.
+pub fn unsynchronized_cmd(a: &UnsynchronizedArgs) -> Result<ExitCode> {
+    use adis_localize::eval_async::{run, AsyncScenario};
+    let sc = AsyncScenario {
+        seed: a.seed,
+        ..AsyncScenario::default()
+    };
+    eprintln!(
+        "eval unsynchronized: 3 cameras at {:?} fps (random phases, {}-{} ms delivery), 5 markers up to 2 m/s, {} s...",
+        sc.rates_hz,
+        sc.delivery_s.0 * 1e3,
+        sc.delivery_s.1 * 1e3,
+        sc.duration_s
+    );
+    let runs = [
+        ("asynchronous fusion", run(&sc)),
+        ("in step (30 fps in phase)", run(&sc.in_step())),
+        ("old cycle policy", run(&sc.old_policy())),
+    ];
+    if a.json {
+        let v: serde_json::Map<String, serde_json::Value> = runs
+            .iter()
+            .map(|(n, r)| Ok(((*n).to_string(), serde_json::to_value(r)?)))
+            .collect::<Result<_>>()?;
+        println!("{}", serde_json::Value::Object(v));
+    } else {
+        println!("| run | ID switches | ids for 5 markers | MOTA | MOTP | output rate | error at 1 m/s RMS | p95 | max |");
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+        for (name, r) in &runs {
+            let (m, e) = (&r.mot, &r.error_1m_s);
+            println!(
+                "| {name} | {} | {} | {:.4} | {:.1} mm | {:.1} Hz | {:.1} mm | {:.1} mm | {:.1} mm |",
+                m.num_switches, r.ids, m.mota, m.motp_m * 1e3, r.output_rate_hz, e.rms_mm, e.p95_mm, e.max_mm
+            );
+        }
+    }
+    let (ours, in_step) = (&runs[0].1, &runs[1].1);
+    let ok = ours.mot.num_switches == 0
+        && ours.mot.mota >= 0.98
+        && (ours.error_1m_s.rms_mm - in_step.error_1m_s.rms_mm).abs() <= 5.0;
+    Ok(if ok {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
