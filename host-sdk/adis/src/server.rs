@@ -43,6 +43,10 @@ pub async fn run(
     run_logged(lab, stop, status_every, status, &mut |_, _, _| Ok(())).await
 }
 
+/// The flight log's hook of [`run_logged`]: each output's wall-clock time (ns since the UNIX
+/// epoch), its fixes and where each came from.
+pub type FixesHook<'a> = dyn FnMut(u64, &[MarkerFix], &[FixSource]) -> Result<()> + Send + 'a;
+
 /// The server's clock: [`ServerTime`] since its epoch.
 #[derive(Debug, Clone, Copy)]
 struct Clock {
@@ -72,7 +76,7 @@ pub async fn run_logged(
     mut stop: watch::Receiver<bool>,
     status_every: Option<Duration>,
     status: &(dyn Fn(&ServerStats) + Send + Sync),
-    on_fixes: &mut (dyn FnMut(u64, &[MarkerFix], &[FixSource]) -> Result<()> + Send),
+    on_fixes: &mut FixesHook<'_>,
 ) -> Result<ServerStats> {
     // The epoch comes before the capture threads start: their first frames are not older.
     let clock = Clock {
