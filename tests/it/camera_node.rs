@@ -75,13 +75,34 @@ fn adis(args: &[&str]) -> std::process::Child {
 
 /// The fixes received until `n` came or `limit` passed.
 fn fixes_until(sock: &UdpSocket, n: usize, limit: Duration) -> Vec<link::PositionFix> {
+    fixes_of_frames_until(sock, n, limit, false)
+}
+
+/// The fixes `sock` gets until `n` came (`distinct_frames`: until `n` distinct capture times
+/// came: the server sends at its steady rate, a camera slower than it repeats its newest
+/// fixes), or `limit`.
+fn fixes_of_frames_until(
+    sock: &UdpSocket,
+    n: usize,
+    limit: Duration,
+    distinct_frames: bool,
+) -> Vec<link::PositionFix> {
     let mut rx = link::Receiver::<8>::new(LinkKey::from_hex(KEY).unwrap());
-    let mut out = Vec::new();
+    let mut out: Vec<link::PositionFix> = Vec::new();
+    let mut times = std::collections::BTreeSet::new();
     let mut buf = [0u8; 2048];
     let t0 = Instant::now();
-    while out.len() < n && t0.elapsed() < limit {
+    let count = |out: &Vec<link::PositionFix>, times: &std::collections::BTreeSet<u64>| {
+        if distinct_frames {
+            times.len()
+        } else {
+            out.len()
+        }
+    };
+    while count(&out, &times) < n && t0.elapsed() < limit {
         if let Ok(len) = sock.recv(&mut buf) {
             if let Ok((_, Message::PositionFix(f))) = rx.receive(&buf[..len]) {
+                times.extend(f.markers.iter().map(|m| m.timestamp_us));
                 out.push(f);
             }
         }
@@ -168,10 +189,11 @@ name = "pink"
         "--status-every",
         "0",
     ]);
-    // The server's fixes until 31 came (each from a node datagram; how fast depends on the
-    // machine's load), then Ctrl-C to the node and the server: both end their runs and print
-    // their statistics.
-    let fixes = fixes_until(&sub, 31, Duration::from_secs(60));
+    // The server's fixes until those of 31 node frames came (distinct capture times; how
+    // fast depends on the machine's load: the server sends at its steady 30 Hz, repeating a
+    // slower node's newest fixes), then Ctrl-C to the node and the server: both end their
+    // runs and print their statistics.
+    let fixes = fixes_of_frames_until(&sub, 31, Duration::from_secs(60), true);
     let interrupt = |pid: u32| {
         assert!(Command::new("kill")
             .args(["-INT", &pid.to_string()])

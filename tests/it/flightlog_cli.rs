@@ -216,7 +216,18 @@ markers = [4]
             "{v}"
         );
         assert_eq!(v["sender"], 1, "the lab file's default sender id");
+        // Where the fix came from: the frame of its newest measurement.
+        let f = &m["frame"];
+        assert_eq!(f["camera_id"], 1, "{v}");
+        assert_eq!(f["capture_time_us"], m["timestamp_us"], "{v}");
     }
+    let frames: Vec<u64> = msgs
+        .iter()
+        .map(|(_, _, v)| v["markers"][0]["frame"]["index"].as_u64().unwrap())
+        .collect();
+    assert!(frames.windows(2).all(|w| w[1] > w[0]), "{frames:?}");
+    // The status line counts what went to the log.
+    assert_eq!(stats["logged_fixes"].as_u64().unwrap(), n as u64, "{stats}");
 
     // 2. The reference Python reader.
     if let Some(py) = python_counts(log) {

@@ -329,6 +329,8 @@ pub struct Scheduler {
     next_tick: u64,
     /// The next time the synthetic cameras see.
     next_synthetic: ServerTime,
+    /// The tick of the synthetic cameras' next turn.
+    synthetic_k: u64,
     /// Frames released since the last tick: cameras, newest and oldest arrival.
     since_tick: (Vec<usize>, Option<ServerTime>, Option<ServerTime>),
     /// Whether a frame was released since the last tick.
@@ -393,7 +395,8 @@ impl Scheduler {
             ended: vec![false; n],
             released_until: None,
             next_tick: 1,
-            next_synthetic: now + period,
+            next_synthetic: now + Duration::from_micros((1e6 / rate_hz).round() as u64),
+            synthetic_k: 1,
             since_tick: (Vec::new(), None, None),
             new_data: false,
             start: now,
@@ -736,15 +739,18 @@ impl Scheduler {
     pub fn poll(&mut self, now: ServerTime) -> Action {
         self.last_poll = self.last_poll.max(now);
         if self.has_synthetic && now >= self.next_synthetic {
-            // On time: the frames are stamped on the grid; late by a period or more: now,
-            // and the grid of the synthetic cameras starts again from now.
-            let next = self.next_synthetic + self.period;
-            let (at, next) = if next <= now {
-                (now, now + self.period)
+            // On time: the frames are stamped on the tick grid; late by a period or more:
+            // now, and their turns go on from the next tick after now.
+            let on_grid = self.next_synthetic;
+            let next = self.tick_time(self.synthetic_k + 1);
+            let at = if next <= now {
+                self.synthetic_k = self.last_tick(now, false).unwrap_or(0) + 1;
+                now
             } else {
-                (self.next_synthetic, next)
+                self.synthetic_k += 1;
+                on_grid
             };
-            self.next_synthetic = next;
+            self.next_synthetic = self.tick_time(self.synthetic_k);
             return Action::Synthetic { at };
         }
         if let Some(k) = self.tick_due(now) {
@@ -1026,11 +1032,12 @@ mod tests {
             drain(&mut s, 103),
             (vec![(0, 100), (1, 100), (TICK, 100)], t(200))
         );
-        // Stalled: the turn comes late, stamped now, one tick for the ticks missed.
+        // Stalled: the turn comes late, stamped now, one tick for the ticks missed; the next
+        // turn is back on the grid.
         assert_eq!(drain(&mut s, 470).0, vec![(TICK - 1, 470)]);
         s.frame(frame(0, 470, 470, 1));
         let (out, until) = drain(&mut s, 470);
-        assert_eq!((out, until), (vec![(0, 470), (TICK, 400)], t(570)));
+        assert_eq!((out, until), (vec![(0, 470), (TICK, 400)], t(500)));
         assert_eq!(s.stats().late_cycles, 2);
         assert_eq!(
             s.stats().frames,
