@@ -79,6 +79,10 @@ fn bad_lab_files_get_clear_errors() {
             "drone 1: marker 5 is not declared",
         ),
         (
+            base.replace("height_m = 3.0", "height_m = 3.0\n[tracker]\nmax_speed_m_s = -1"),
+            "[tracker] max_speed_m_s must be a positive number, got -1",
+        ),
+        (
             base.replace("colour = \"pink\"\ntruth", "colour = \"blue\"\ntruth"),
             "marker 4: no colour named \"blue\"",
         ),

@@ -5,7 +5,7 @@
 //! ```toml
 //! [server]
 //! key_file = "lab.key"          # the lab key (64 hex digits), relative to this file
-//! rate_hz = 30                  # cycle rate: synthetic cameras' frame rate
+//! rate_hz = 30                  # output rate (fixes), and synthetic cameras' frame rate
 //! subscribers = ["127.0.0.1:5575"]  # get every marker's fixes (controllers, dashboard)
 //! telemetry_listen = "0.0.0.0:5578" # optional: the drones' telemetry (their altitudes)
 //!
@@ -372,7 +372,7 @@ pub struct Drone {
 pub struct Lab {
     /// The lab key.
     pub key: navdata::link::LinkKey,
-    /// Cycle rate, Hz.
+    /// Output rate, Hz (and the synthetic cameras' frame rate).
     pub rate_hz: f64,
     /// Link sender id of the server.
     pub sender_id: u16,
