@@ -1,6 +1,7 @@
 //! The localization server's IO shell (`adis localize`): camera sources in, the sans-IO
-//! [`ServerCore`] in the middle (the pipeline, the cycle schedule, the routing and sealing), PositionFix datagrams out on the authenticated ADIS link, at
-//! the camera rate. Each drone gets the fixes of the markers it carries at its fix port; each
+//! [`ServerCore`] in the middle (the reorder buffer, the pipeline, the output ticks, the
+//! routing and sealing), PositionFix datagrams out on the authenticated ADIS link, at the
+//! lab's `rate_hz`. Each drone gets the fixes of the markers it carries at its fix port; each
 //! subscriber gets every marker's fixes.
 //!
 //! Sources: detection-level synthetic cameras over simulated drones (the ground truth of
@@ -10,10 +11,10 @@
 //! [`adis_vision::live`]); remote camera nodes (`adis camera`) sending `CameraDetections`.
 //!
 //! Every decision is sans-IO, in [`adis_localize`] ([`ServerCore`] holds them all, and the
-//! virtual-clock lab drives the same core): when a cycle runs and which frames it
-//! uses ([`adis_localize::schedule`], with the cycle policy and the latency figures), what
-//! the synthetic cameras see ([`adis_localize::synthetic`]), the drones' altitudes and who
-//! gets which fixes ([`adis_localize::serve`]). This shell reads the clock (the server's
+//! virtual-clock lab drives the same core): in which order frames are handled and when
+//! fixes go out ([`adis_localize::schedule`]: the reorder buffer, the output ticks and the
+//! latency figures), what the synthetic cameras see ([`adis_localize::synthetic`]), the
+//! drones' altitudes and who gets which fixes ([`adis_localize::serve`]). This shell reads the clock (the server's
 //! [`ServerTime`]: since `run` started), moves the bytes and calls them.
 
 use adis_localize::config::{CameraSource, Lab};

@@ -155,7 +155,8 @@ pub struct Tracker {
     tracks: Vec<Track>,
     next_key: u64,
     next_dynamic_id: u16,
-    /// Where and when each declared id was last measured.
+    /// Where and when each declared id was last measured (declared ids only: bounded by the
+    /// lab's list).
     last_seen: HashMap<u16, ([f64; 2], u64)>,
     first_frame_us: Option<u64>,
     births: u64,
@@ -325,7 +326,8 @@ impl Tracker {
                     tr.updated_us = tr.updated_us.max(t_us);
                     tr.hits = tr.hits.saturating_add(1);
                     tr.misses = 0;
-                    if let Some(id) = tr.id {
+                    // Declared ids only: the map stays as small as the lab's list.
+                    if let Some(id) = tr.id.filter(|id| self.declared.iter().any(|d| d.id == *id)) {
                         self.last_seen.insert(id, (tr.kf.position_m(), t_us));
                     }
                     if let Some(u) = used.get_mut(j) {
@@ -434,7 +436,7 @@ impl Tracker {
                 if let Some(t) = self.tracks.get_mut(i) {
                     t.id = Some(id);
                     self.births += 1;
-                    if t.updated_us == t_us {
+                    if t.updated_us == t_us && self.declared.iter().any(|d| d.id == id) {
                         self.last_seen.insert(id, (t.kf.position_m(), t_us));
                     }
                 }
