@@ -109,6 +109,34 @@ fn unsynchronized_cameras_keep_ids_and_the_in_step_accuracy_the_old_cycle_policy
             "seed {seed}: {}",
             old.output_rate_hz
         );
+
+        // A machine that stalls 150 ms every 2 s: the frames of a stall come together. The
+        // asynchronous fusion handles them by capture time: the same fixes as without the
+        // stalls. The old cycle policy works them off as cycles a fraction of a millisecond
+        // apart, stamped with their run time: tracks break and are born again.
+        let stalled = eval_async::run(&sc.stalling());
+        let old_stalled = eval_async::run(&sc.stalling().old_policy());
+        for (name, r) in [
+            ("async, stalls", &stalled),
+            ("old cycle, stalls", &old_stalled),
+        ] {
+            eprintln!(
+                "seed {seed} {name}: {:?}, {} ids, {} births, 1 m/s error {:?}",
+                r.mot, r.ids, r.births, r.error_1m_s
+            );
+        }
+        assert_eq!(stalled.mot, ours.mot, "seed {seed}");
+        assert_eq!(stalled.error_1m_s, ours.error_1m_s, "seed {seed}");
+        assert!(
+            old_stalled.mot.mota < 0.98,
+            "seed {seed}: {:?}",
+            old_stalled.mot
+        );
+        assert!(
+            old_stalled.births > 20,
+            "seed {seed}: {}",
+            old_stalled.births
+        );
     }
 }
 

@@ -8,12 +8,13 @@
 //! by the fused position error of the marker at 1 m/s (each fix against the truth at its own
 //! capture time).
 //!
-//! Three runs of one scenario: the server's asynchronous fusion ([`Policy::Async`]), the
-//! same with every camera at 30 fps in phase (the in-step reference,
-//! [`AsyncScenario::in_step`]), and the cycle policy the server had before
-//! ([`Policy::OldCycle`], the named baseline: a cycle once every live camera has an unused
-//! frame, each camera's newest frame, everything stamped with the cycle's run time and
-//! fused as if simultaneous; it lives only here).
+//! Runs of one scenario: the server's asynchronous fusion ([`Policy::Async`]), the same with
+//! every camera at 30 fps in phase (the in-step reference, [`AsyncScenario::in_step`]), and
+//! the cycle policy the server had before ([`Policy::OldCycle`], the named baseline: a cycle
+//! once every live camera has an unused frame, each camera's newest frame, everything
+//! stamped with the cycle's run time and fused as if simultaneous; it lives only here); each
+//! also on a machine that stalls 150 ms every 2 s ([`AsyncScenario::stalling`]: the frames
+//! of a stall reach the server together when it ends).
 
 use super::eval_tracking::{predicted_m, DownCamera, FrameRecord, TrackingScenario};
 use super::fuse::{Detection, FusionParams};
@@ -196,6 +197,10 @@ pub struct AsyncScenario {
     pub seed: u64,
     /// How frames become fixes.
     pub policy: Policy,
+    /// Stalls of the server's machine: every `.0` seconds (from `.0 / 2`) nothing reaches the
+    /// server for `.1` seconds; the frames of a stall arrive when it ends, in their order,
+    /// 0.1 ms apart (a loaded machine's scheduler).
+    pub stalls_s: Option<(f64, f64)>,
 }
 
 impl Default for AsyncScenario {
@@ -217,6 +222,7 @@ impl Default for AsyncScenario {
             duration_s: 20.0,
             seed: 1,
             policy: Policy::Async,
+            stalls_s: None,
         }
     }
 }
@@ -227,6 +233,14 @@ impl AsyncScenario {
         AsyncScenario {
             rates_hz: vec![30.0; self.cameras.len()],
             random_phase: false,
+            ..self.clone()
+        }
+    }
+
+    /// The same on a machine that stalls 150 ms every 2 s.
+    pub fn stalling(&self) -> AsyncScenario {
+        AsyncScenario {
+            stalls_s: Some((2.0, 0.15)),
             ..self.clone()
         }
     }
@@ -428,6 +442,25 @@ pub fn run(sc: &AsyncScenario) -> AsyncReport {
         }
     }
     frames.sort_by(|a, b| a.arrived_s.total_cmp(&b.arrived_s));
+    if let Some((every, length)) = sc.stalls_s.filter(|s| s.0 > 0.0 && s.1 > 0.0) {
+        // A frame due during a stall arrives when it ends, after those queued before it.
+        let mut queued = 0u32;
+        let mut current = f64::NEG_INFINITY;
+        for f in &mut frames {
+            let since = f.arrived_s - every / 2.0;
+            let k = (since / every).floor();
+            let start = every / 2.0 + k * every;
+            if since >= 0.0 && f.arrived_s < start + length {
+                if start != current {
+                    current = start;
+                    queued = 0;
+                }
+                f.arrived_s = start + length + 1e-4 * f64::from(queued);
+                queued += 1;
+            }
+        }
+        frames.sort_by(|a, b| a.arrived_s.total_cmp(&b.arrived_s));
+    }
     let mut score = Scoring::new(&paths);
     let mut dropped = vec![0u64; sc.cameras.len()];
     match sc.policy {

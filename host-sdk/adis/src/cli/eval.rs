@@ -16,7 +16,8 @@ pub enum EvalCmd {
     /// Paper section 7.4 in simulation: 3 cameras, thin and wide overlaps, a car with 3 markers.
     Tracking(TrackingArgs),
     /// Unsynchronized cameras (30, 25, 20 fps, random phases), 5 markers up to 2 m/s: the
-    /// server's asynchronous fusion, the in-step reference and the old cycle policy.
+    /// server's asynchronous fusion, the in-step reference and the old cycle policy, also on
+    /// a machine that stalls.
     Unsynchronized(UnsynchronizedArgs),
     /// Paper section 7.2 in simulation: a Kinect v1, markers at 0, 1, 1.5 and 2 m; ours and the
     /// paper's method.
@@ -121,7 +122,7 @@ pub struct UnsynchronizedArgs {
 }
 
 /// `adis eval unsynchronized`: exit 0 when the asynchronous fusion keeps every id, MOTA
-/// 0.98 and the in-step accuracy within 5 mm.
+/// 0.98 and the in-step accuracy within 5 mm, with and without the stalls.
 pub fn unsynchronized_cmd(a: &UnsynchronizedArgs) -> Result<ExitCode> {
     use adis_localize::eval_async::{run, AsyncScenario};
     let sc = AsyncScenario {
@@ -139,6 +140,11 @@ pub fn unsynchronized_cmd(a: &UnsynchronizedArgs) -> Result<ExitCode> {
         ("asynchronous fusion", run(&sc)),
         ("in step (30 fps in phase)", run(&sc.in_step())),
         ("old cycle policy", run(&sc.old_policy())),
+        ("asynchronous fusion, 150 ms stalls", run(&sc.stalling())),
+        (
+            "old cycle policy, 150 ms stalls",
+            run(&sc.stalling().old_policy()),
+        ),
     ];
     if a.json {
         let v: serde_json::Map<String, serde_json::Value> = runs
@@ -147,20 +153,22 @@ pub fn unsynchronized_cmd(a: &UnsynchronizedArgs) -> Result<ExitCode> {
             .collect::<Result<_>>()?;
         println!("{}", serde_json::Value::Object(v));
     } else {
-        println!("| run | ID switches | ids for 5 markers | MOTA | MOTP | output rate | error at 1 m/s RMS | p95 | max |");
-        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+        println!("| run | ID switches | ids for 5 markers | tracks born | MOTA | MOTP | output rate | error at 1 m/s RMS | p95 | max |");
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for (name, r) in &runs {
             let (m, e) = (&r.mot, &r.error_1m_s);
             println!(
-                "| {name} | {} | {} | {:.4} | {:.1} mm | {:.1} Hz | {:.1} mm | {:.1} mm | {:.1} mm |",
-                m.num_switches, r.ids, m.mota, m.motp_m * 1e3, r.output_rate_hz, e.rms_mm, e.p95_mm, e.max_mm
+                "| {name} | {} | {} | {} | {:.4} | {:.1} mm | {:.1} Hz | {:.1} mm | {:.1} mm | {:.1} mm |",
+                m.num_switches, r.ids, r.births, m.mota, m.motp_m * 1e3, r.output_rate_hz, e.rms_mm, e.p95_mm, e.max_mm
             );
         }
     }
-    let (ours, in_step) = (&runs[0].1, &runs[1].1);
-    let ok = ours.mot.num_switches == 0
-        && ours.mot.mota >= 0.98
-        && (ours.error_1m_s.rms_mm - in_step.error_1m_s.rms_mm).abs() <= 5.0;
+    let in_step = &runs[1].1;
+    let ok = [&runs[0].1, &runs[3].1].iter().all(|r| {
+        r.mot.num_switches == 0
+            && r.mot.mota >= 0.98
+            && (r.error_1m_s.rms_mm - in_step.error_1m_s.rms_mm).abs() <= 5.0
+    });
     Ok(if ok {
         ExitCode::SUCCESS
     } else {
