@@ -21,6 +21,7 @@
 use crate::controller::{
     to_pcmd, Command as CtlCommand, Controller, Debug, Limits, Params, Phase, Setpoint, State, Tick,
 };
+use crate::fixtime::{AltitudeHistory, FixClock};
 use crate::height;
 use crate::registry::Registry;
 
@@ -65,7 +66,22 @@ pub struct CoreConfig {
     pub battery_land_percent: f32,
     /// Telemetry every this many ticks (3: 10 Hz).
     pub telemetry_every: u32,
+    /// A fix that arrives more than this much later than the fastest recent fix is refused
+    /// (held up on the network or replayed from a queue: [`crate::fixtime`]), us.
+    pub fix_max_delay_us: Micros,
+    /// Lock the tick's phase to the fix stream, so that a fix reaches the controller
+    /// [`CoreConfig::fix_lock_after_us`] after it arrives instead of waiting up to a period.
+    pub fix_phase_lock: bool,
+    /// Where the locked tick runs after a fix's arrival, us (room for a little jitter).
+    pub fix_lock_after_us: Micros,
 }
+
+/// The most the phase lock moves one tick, as a fraction of the period (1/8: a 30 Hz loop's
+/// periods stay within 29.2-37.5 ms while it locks, and are 33.3 ms once locked).
+pub const PHASE_SLEW_DIVISOR: Micros = 8;
+
+/// The fix stream the tick locks to must run at the loop's rate within 1/20 (5 %).
+pub const LOCK_RATE_TOLERANCE_DIVISOR: i64 = 20;
 
 impl Default for CoreConfig {
     fn default() -> Self {
@@ -83,6 +99,9 @@ impl Default for CoreConfig {
             navdata_land_after_us: 2_000_000,
             battery_land_percent: 10.0,
             telemetry_every: 3,
+            fix_max_delay_us: 150_000,
+            fix_phase_lock: true,
+            fix_lock_after_us: 1_000,
         }
     }
 }
@@ -139,6 +158,8 @@ pub struct CoreCounters {
     pub fixes_foreign: u64,
     /// Fixes that could not be height-corrected.
     pub fixes_rejected: u64,
+    /// Fixes refused as too late (more than `fix_max_delay_us` behind the fastest).
+    pub fixes_late: u64,
     /// Controller commands refused (NaN, infinite, out of range).
     pub controller_faults: u64,
     /// Navdata re-requests.
@@ -154,7 +175,13 @@ pub struct FlightCore {
     last_nav_us: Option<Micros>,
     link_since_us: Micros,
     nav: Option<NavSnapshot>,
+    altitudes: AltitudeHistory,
     fix: Option<Fix>,
+    fix_clock: FixClock,
+    /// The tick deadline the phase lock last set (it moves each tick at most once).
+    locked_deadline: Option<Micros>,
+    /// When the last fix that the lock saw arrived.
+    last_fix_arrival_us: Option<Micros>,
     want_fly: bool,
     emergency_since: Option<(Micros, bool)>,
     trim: bool,
@@ -206,7 +233,11 @@ impl FlightCore {
             last_nav_us: None,
             link_since_us: now,
             nav: None,
+            altitudes: AltitudeHistory::new(),
             fix: None,
+            fix_clock: FixClock::new(),
+            locked_deadline: None,
+            last_fix_arrival_us: None,
             want_fly: false,
             emergency_since: None,
             trim: false,
@@ -327,6 +358,7 @@ impl FlightCore {
             snap.battery_percent = s.battery_percent;
         }
         self.nav = Some(snap);
+        self.altitudes.record(now, snap.altitude_m);
         // The handshake.
         self.link = match self.link {
             _ if st.navdata_bootstrap() => LinkState::Configuring,
@@ -355,13 +387,26 @@ impl FlightCore {
         st.navdata_demo() != self.cfg.full_navdata
     }
 
-    /// A verified position fix for one marker (from the localization server).
+    /// A verified position fix for one marker (from the localization server), arrived at
+    /// `now`. Its capture time is estimated on the core's clock ([`crate::fixtime`]): a fix
+    /// too late is refused, eq. 8 takes the altitude the drone had at the capture time, the
+    /// fix's age counts from it, and the tick's phase moves towards the fix stream.
     pub fn on_fix(&mut self, now: Micros, fix: &MarkerFix) {
         if !self.cfg.marker_ids.contains(&fix.marker_id) {
             self.counters.fixes_foreign += 1;
             return;
         }
-        let altitude = self.nav.map_or(0.0, |n| n.altitude_m);
+        let timing = self
+            .fix_clock
+            .observe(now, fix.timestamp_us, self.cfg.fix_max_delay_us);
+        if timing.excess_delay_us > self.cfg.fix_max_delay_us {
+            self.counters.fixes_late += 1;
+            return;
+        }
+        let altitude = self
+            .altitudes
+            .at(timing.captured_us)
+            .unwrap_or_else(|| self.nav.map_or(0.0, |n| n.altitude_m));
         let h = altitude + self.cfg.marker_height_m;
         let p1 = [fix.position_world_m[0], fix.position_world_m[1]];
         match height::correct(p1, h, fix.camera_height_m, fix.camera_floor_point_m) {
@@ -370,14 +415,51 @@ impl FlightCore {
                 self.fix = Some(Fix {
                     position_world_m: [x, y, altitude],
                     velocity_world_m_s: fix.velocity_world_m_s,
-                    t_us: now,
+                    t_us: timing.captured_us,
                 });
                 if matches!(self.failsafe, Failsafe::FixStaleHover) {
                     self.failsafe = Failsafe::None;
                 }
+                self.lock_phase(now);
             }
             Err(_) => self.counters.fixes_rejected += 1,
         }
+    }
+
+    /// Moves the next tick towards `fix_lock_after_us` after a fix that arrived at `now`, by
+    /// at most a period / [`PHASE_SLEW_DIVISOR`], once per tick, the shorter way round (a fix
+    /// just after a tick delays the next one a little rather than pulling it a period early).
+    ///
+    /// Only a stream at the loop's rate moves it: the time since the previous fix must be a
+    /// whole number of periods (fixes get lost) within [`LOCK_RATE_TOLERANCE_DIVISOR`]; a
+    /// lab streaming at another rate leaves the loop on its own grid.
+    fn lock_phase(&mut self, now: Micros) {
+        let d = self.next_tick_us;
+        let t = self.cfg.tick_us as i64;
+        let prev = self.last_fix_arrival_us.replace(now);
+        if !self.cfg.fix_phase_lock || t <= 0 || self.locked_deadline == Some(d) || d <= now {
+            return;
+        }
+        let Some(prev) = prev else { return };
+        let gap = now.saturating_sub(prev) as i64;
+        let periods = (gap + t / 2) / t;
+        if periods == 0 || (gap - periods * t).abs() > periods * t / LOCK_RATE_TOLERANCE_DIVISOR {
+            return;
+        }
+        let slew = t / PHASE_SLEW_DIVISOR as i64;
+        let mut err = (d - now) as i64 - self.cfg.fix_lock_after_us as i64;
+        if err > t / 2 {
+            err -= t;
+        }
+        let shift = err.clamp(-slew, slew);
+        let moved = (d as i64 - shift).max(now as i64);
+        self.next_tick_us = u64::try_from(moved).unwrap_or(d);
+        self.locked_deadline = Some(self.next_tick_us);
+    }
+
+    /// The fix-clock estimate (offset of the server's clock, restarts).
+    pub fn fix_clock(&self) -> &FixClock {
+        &self.fix_clock
     }
 
     /// A command from the host or the console; the answer goes back to its sender.
@@ -472,7 +554,20 @@ impl FlightCore {
             .fix
             .filter(|f| now.saturating_sub(f.t_us) <= self.cfg.fix_hover_after_us);
         State {
-            position_world_m: self.fix.map(|f| f.position_world_m),
+            // The fix predicted to now with the navdata velocities (the drone's own
+            // optical-flow estimate, fresh at 15-200 Hz), at most for the hover bound; the
+            // height is the altimeter's now.
+            position_world_m: self.fix.map(|f| {
+                let dt_s =
+                    now.saturating_sub(f.t_us).min(self.cfg.fix_hover_after_us) as f32 * 1e-6;
+                let p = f.position_world_m;
+                let z = n.map_or(p[2], |n| n.altitude_m);
+                if v_rot.iter().all(|v| v.is_finite()) {
+                    [p[0] + v_rot[0] * dt_s, p[1] + v_rot[1] * dt_s, z]
+                } else {
+                    [p[0], p[1], z]
+                }
+            }),
             fix_age_s: self
                 .fix
                 .map_or(f32::INFINITY, |f| now.saturating_sub(f.t_us) as f32 * 1e-6),
@@ -734,5 +829,108 @@ impl FlightCore {
             debug,
             controllers: heapless::Vec::new(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fix(timestamp_us: u64) -> MarkerFix {
+        MarkerFix {
+            marker_id: 1,
+            timestamp_us,
+            position_world_m: [1.0, 2.0, 0.0],
+            velocity_world_m_s: [0.0; 3],
+            quality: 1.0,
+            camera_id: 1,
+            camera_height_m: 3.0,
+            camera_floor_point_m: [0.0, 0.0],
+        }
+    }
+
+    /// Fixes every 33 333 us arriving `phase_us` after the core's first tick, for `secs`
+    /// seconds, on a manual clock: for each fix, how long until the next tick ran, and the
+    /// tick times.
+    fn fly(lock: bool, phase_us: u64, secs: u64) -> (Vec<u64>, Vec<u64>) {
+        fly_every(lock, phase_us, 33_333, secs)
+    }
+
+    /// [`fly`] with fixes every `every_us`.
+    fn fly_every(lock: bool, phase_us: u64, every_us: u64, secs: u64) -> (Vec<u64>, Vec<u64>) {
+        let cfg = CoreConfig {
+            fix_phase_lock: lock,
+            ..CoreConfig::default()
+        };
+        let mut core = FlightCore::new(cfg, Registry::new(), 0);
+        let (mut waits, mut ticks) = (Vec::new(), Vec::new());
+        let mut next_fix = phase_us;
+        let mut pending: Option<u64> = None;
+        let end = secs * 1_000_000;
+        loop {
+            let t = core.next_deadline().min(next_fix);
+            if t > end {
+                break;
+            }
+            if t == next_fix {
+                core.on_fix(t, &fix(t + 1));
+                pending = Some(t);
+                next_fix += every_us;
+            }
+            if t >= core.next_deadline() {
+                let out = core.poll(t);
+                assert!(!out.at.is_empty(), "a tick sends REF at {t}");
+                ticks.push(t);
+                if let Some(a) = pending.take() {
+                    waits.push(t - a);
+                }
+            }
+        }
+        (waits, ticks)
+    }
+
+    #[test]
+    fn the_tick_locks_to_the_fix_stream_and_keeps_its_rate() {
+        for phase in [3_000, 20_000, 32_000] {
+            let (waits, ticks) = fly(true, phase, 10);
+            // Locked within the first second: every later fix waits about 1 ms.
+            let settled = &waits[30..];
+            assert!(
+                settled.iter().all(|w| *w <= 2_000),
+                "phase {phase}: {:?}",
+                &settled[..10]
+            );
+            // 30 Hz all along: 300 ticks in 10 s, no period shorter than 7/8 of one.
+            assert!((299..=301).contains(&ticks.len()), "{}", ticks.len());
+            let shortest = ticks.windows(2).map(|w| w[1] - w[0]).min().unwrap_or(0);
+            assert!(shortest >= 33_333 - 33_333 / 8, "{shortest}");
+        }
+        // A stream at another rate (25 Hz) leaves the loop on its grid.
+        let (_, ticks) = fly_every(true, 20_000, 40_000, 10);
+        assert_eq!(ticks.len(), 301);
+        assert!(ticks.windows(2).all(|w| w[1] - w[0] == 33_333));
+        // Without the lock a fix waits for the fixed grid: 13.3 ms at this phase.
+        let (waits, ticks) = fly(false, 20_000, 10);
+        assert!(waits[30..].iter().all(|w| (13_000..14_000).contains(w)));
+        assert_eq!(ticks.len(), 301);
+    }
+
+    #[test]
+    fn a_late_fix_is_refused_and_age_counts_from_capture() {
+        let mut core = FlightCore::new(CoreConfig::default(), Registry::new(), 0);
+        // Fixes 20 ms after their capture (server clock 7 s behind).
+        for k in 1..=30u64 {
+            let ts = k * 33_333;
+            core.on_fix(ts + 7_020_000, &fix(ts));
+        }
+        assert_eq!(core.counters().fixes, 30);
+        // One held 300 ms: refused; one held 100 ms: used, 100 ms old on arrival.
+        core.on_fix(31 * 33_333 + 7_320_000, &fix(31 * 33_333));
+        assert_eq!((core.counters().fixes, core.counters().fixes_late), (30, 1));
+        let now = 32 * 33_333 + 7_120_000;
+        core.on_fix(now, &fix(32 * 33_333));
+        assert_eq!(core.counters().fixes, 31);
+        let age = core.state(now).fix_age_s;
+        assert!((age - 0.1).abs() < 1e-3, "{age}");
     }
 }

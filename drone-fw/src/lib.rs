@@ -27,6 +27,7 @@
 pub mod console;
 pub mod controller;
 pub mod core;
+pub mod fixtime;
 pub mod registry;
 pub mod runtime;
 pub mod stats;

@@ -42,6 +42,10 @@ struct Figures {
     rms_m: f64,
     max_m: f64,
     samples: usize,
+    /// Figure-8 (12 s period, 0.5 m half-width): samples farther than 15 cm from the curve,
+    /// and the RMS distance to it.
+    f8_far: f64,
+    f8_rms_m: f64,
     latencies_ms: Vec<f64>,
     probes: usize,
 }
@@ -53,7 +57,34 @@ fn pct(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-fn fly(n: u8, command: Vec<String>, wifi: Wifi, hover_s: f64, probes: usize) -> Figures {
+/// Distance from `p` to the figure-8 around `c` (12 s period), metres.
+fn figure8_distance(c: [f32; 2], p: [f64; 3]) -> f64 {
+    (0..2000)
+        .map(|i| {
+            let (r, _, _) = adis_common::trajectory::figure8(c, 12.0, i as f32 * 12.0 / 2000.0);
+            (f64::from(r[0]) - p[0]).hypot(f64::from(r[1]) - p[1])
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+struct Run {
+    n: u8,
+    command: Vec<String>,
+    wifi: Wifi,
+    /// Added to the firmware's configuration.
+    extra: &'static str,
+    /// Added to the label.
+    note: &'static str,
+}
+
+fn fly(run: Run, hover_s: f64, probes: usize, f8_s: f64) -> Figures {
+    let Run {
+        n,
+        command,
+        wifi,
+        extra,
+        note,
+    } = run;
     let cmd: Vec<&str> = command.iter().map(String::as_str).collect();
     let mut lab = Lab::start_wifi(
         n,
@@ -62,7 +93,7 @@ fn fly(n: u8, command: Vec<String>, wifi: Wifi, hover_s: f64, probes: usize) -> 
             start_position_world_m: [0.4, 0.3],
             ..SimParams::default()
         },
-        "",
+        extra,
         &cmd,
         wifi,
     );
@@ -84,7 +115,19 @@ fn fly(n: u8, command: Vec<String>, wifi: Wifi, hover_s: f64, probes: usize) -> 
         std::thread::sleep(Duration::from_millis(900));
     }
     latencies_ms.sort_by(f64::total_cmp);
-    let label = lab.label.clone();
+    // The figure-8 around the hover point, after half a lap to settle.
+    lab.act_ok(navdata::link::Action::StartController {
+        name: "figure8".try_into().unwrap(),
+    });
+    std::thread::sleep(Duration::from_secs(6));
+    let f8 = lab.record(f8_s);
+    let d: Vec<f64> = f8
+        .iter()
+        .map(|p| figure8_distance([0.0, 0.0], *p))
+        .collect();
+    let f8_far = d.iter().filter(|x| **x > 0.15).count() as f64 / d.len().max(1) as f64;
+    let f8_rms_m = (d.iter().map(|x| x * x).sum::<f64>() / d.len().max(1) as f64).sqrt();
+    let label = format!("{}{note}", lab.label);
     lab.act_ok(navdata::link::Action::Land);
     lab.stop();
     Figures {
@@ -92,6 +135,8 @@ fn fly(n: u8, command: Vec<String>, wifi: Wifi, hover_s: f64, probes: usize) -> 
         rms_m,
         max_m,
         samples: samples.len(),
+        f8_far,
+        f8_rms_m,
         latencies_ms,
         probes,
     }
@@ -119,32 +164,50 @@ fn main() {
         jitter_ms: env_f64("FLY_JITTER_MS", 20.0),
         loss: env_f64("FLY_LOSS", 0.2).min(0.95),
     };
+    let f8_s = env_f64("FIGURE8_S", 24.0);
+    let run = |n, command: Vec<String>, wifi, extra, note| Run {
+        n,
+        command,
+        wifi,
+        extra,
+        note,
+    };
     let runs = [
-        (111u8, vec![fw.clone()], Wifi::NONE),
-        (112, vec![adis.clone(), "fly".into()], Wifi::LAB),
-        (113, vec![adis.clone(), "fly".into()], bad),
+        run(111u8, vec![fw.clone()], Wifi::NONE, "", ""),
+        // The loop as it was: the 30 Hz grid on its own, a fix waits for the next tick.
+        run(
+            114,
+            vec![fw.clone()],
+            Wifi::NONE,
+            "[failsafe]\nfix_phase_lock = false\n",
+            ", tick on a fixed grid",
+        ),
+        run(112, vec![adis.clone(), "fly".into()], Wifi::LAB, "", ""),
+        run(113, vec![adis.clone(), "fly".into()], bad, "", ""),
     ];
     eprintln!(
-        "flying {} drones side by side: {hover_s} s of hover, then {probes} latency probes each",
+        "flying {} drones side by side: {hover_s} s of hover, {probes} latency probes, {f8_s} s of figure-8 each",
         runs.len()
     );
     let handles: Vec<_> = runs
         .into_iter()
-        .map(|(n, c, w)| std::thread::spawn(move || fly(n, c, w, hover_s, probes)))
+        .map(|r| std::thread::spawn(move || fly(r, hover_s, probes, f8_s)))
         .collect();
     let figures: Vec<Figures> = handles.into_iter().map(|h| h.join().unwrap()).collect();
     println!(
-        "\n| | hover RMS ({hover_s:.0} s) | worst horizontal error | fix-to-command min | p50 | mean | p95 | max | probes answered |"
+        "\n| | hover RMS ({hover_s:.0} s) | worst horizontal error | figure-8 beyond 15 cm | figure-8 RMS to the curve | fix-to-command min | p50 | mean | p95 | max | probes answered |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for f in &figures {
         let l = &f.latencies_ms;
         println!(
-            "| {} | {:.1} cm ({} samples) | {:.1} cm | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {} of {} |",
+            "| {} | {:.1} cm ({} samples) | {:.1} cm | {:.1} % | {:.1} cm | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {} of {} |",
             f.label,
             f.rms_m * 100.0,
             f.samples,
             f.max_m * 100.0,
+            f.f8_far * 100.0,
+            f.f8_rms_m * 100.0,
             pct(l, 0.0),
             pct(l, 0.5),
             l.iter().sum::<f64>() / l.len().max(1) as f64,

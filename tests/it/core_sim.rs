@@ -413,7 +413,12 @@ fn unknown_controller_and_bad_values_are_refused() {
 
 #[test]
 fn loop_is_deadline_scheduled_without_drift() {
-    let mut lab = Lab::new(SimParams::default(), CoreConfig::default());
+    // On its own grid (this lab's camera runs at 30.3 Hz: the phase lock would follow it).
+    let cfg = CoreConfig {
+        fix_phase_lock: false,
+        ..CoreConfig::default()
+    };
+    let mut lab = Lab::new(SimParams::default(), cfg);
     lab.run(10.0);
     let st = lab.core.stats();
     // 1 ms polling resolution: every tick within 1 ms of its deadline, 300 ticks in 10 s.

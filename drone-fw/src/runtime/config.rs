@@ -191,6 +191,11 @@ pub struct FailsafeSection {
     pub navdata_land_ms: u64,
     /// Battery charge before landing, percent.
     pub battery_land_percent: f32,
+    /// A fix this much later than the fastest recent one is refused, ms.
+    pub fix_max_delay_ms: u64,
+    /// Lock the 30 Hz tick's phase to the fix stream (a fix reaches the controller about
+    /// 1 ms after it arrives instead of waiting up to a period).
+    pub fix_phase_lock: bool,
 }
 
 impl Default for FailsafeSection {
@@ -201,6 +206,8 @@ impl Default for FailsafeSection {
             navdata_rerequest_ms: 500,
             navdata_land_ms: 2000,
             battery_land_percent: 10.0,
+            fix_max_delay_ms: 150,
+            fix_phase_lock: true,
         }
     }
 }
@@ -345,6 +352,16 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
             ),
         });
     }
+    if !(fs.fix_max_delay_ms > 0 && fs.fix_max_delay_ms < fs.fix_hover_ms) {
+        return Err(ConfigError::Invalid {
+            key: "failsafe",
+            rule: "have 0 < fix_max_delay_ms < fix_hover_ms",
+            got: format!(
+                "fix_max_delay_ms = {}, fix_hover_ms = {}",
+                fs.fix_max_delay_ms, fs.fix_hover_ms
+            ),
+        });
+    }
     if !(fs.navdata_rerequest_ms > 0 && fs.navdata_rerequest_ms < fs.navdata_land_ms) {
         return Err(ConfigError::Invalid {
             key: "failsafe",
@@ -385,6 +402,8 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         navdata_rerequest_after_us: fs.navdata_rerequest_ms * 1000,
         navdata_land_after_us: fs.navdata_land_ms * 1000,
         battery_land_percent: fs.battery_land_percent,
+        fix_max_delay_us: fs.fix_max_delay_ms.saturating_mul(1000),
+        fix_phase_lock: fs.fix_phase_lock,
         ..CoreConfig::default()
     };
     let navdata_addr = addr(

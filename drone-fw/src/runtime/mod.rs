@@ -757,8 +757,8 @@ fn console_command(
             let st = core.stats();
             let c = core.counters();
             format!(
-                "{}\n{link_stats}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected, controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}\nset-point {:?}, params {:?}",
-                status_line(core, t), core.link_state(), c.navdata, c.fixes, c.fixes_foreign, c.fixes_rejected, c.controller_faults,
+                "{}\n{link_stats}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected / {} too late (fix clock restarted {} times), controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}\nset-point {:?}, params {:?}",
+                status_line(core, t), core.link_state(), c.navdata, c.fixes, c.fixes_foreign, c.fixes_rejected, c.fixes_late, core.fix_clock().rebases(), c.controller_faults,
                 st.ticks, st.period_percentile_us(0.5), st.period_percentile_us(0.99), st.lateness_percentile_us(0.99), st.max_lateness_us, st.overruns,
                 core.setpoint().position_world_m, core.params().iter().collect::<Vec<_>>()
             )
