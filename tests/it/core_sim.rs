@@ -43,6 +43,9 @@ struct Lab {
     truth: Vec<Truth>,
     buf: Vec<u8>,
     loss: f64,
+    /// For each fix, the time until the tick that used it, us.
+    fix_waits: Vec<u64>,
+    fix_pending: Option<u64>,
 }
 
 impl Lab {
@@ -61,6 +64,8 @@ impl Lab {
             truth: Vec::new(),
             buf: vec![0u8; 4096],
             loss: 0.10,
+            fix_waits: Vec::new(),
+            fix_pending: None,
         }
     }
 
@@ -110,8 +115,12 @@ impl Lab {
             while self.pending.front().is_some_and(|(due, _)| *due <= t) {
                 let (_, f) = self.pending.pop_front().unwrap();
                 self.core.on_fix(t, &f);
+                self.fix_pending = Some(t);
             }
             if t >= self.core.next_deadline() {
+                if let Some(a) = self.fix_pending.take() {
+                    self.fix_waits.push(t - a);
+                }
                 let out = self.core.poll(t);
                 if out.wakeup && self.navdata_on {
                     self.sim.on_navdata_wakeup(t);
@@ -426,6 +435,31 @@ fn loop_is_deadline_scheduled_without_drift() {
     assert!(st.max_lateness_us <= 1000, "{}", st.max_lateness_us);
     let p50 = st.period_percentile_us(0.5);
     assert!((33_000..=34_000).contains(&p50), "{p50}");
+}
+
+#[test]
+fn a_fix_reaches_the_controller_within_a_few_ms_of_its_arrival() {
+    let p50 = |lock: bool| {
+        let cfg = CoreConfig {
+            fix_phase_lock: lock,
+            ..CoreConfig::default()
+        };
+        let mut lab = Lab::new(SimParams::default(), cfg);
+        lab.takeoff_to_hover([0.0, 0.0, 1.0]);
+        lab.fix_waits.clear();
+        lab.run(20.0);
+        let mut w = lab.fix_waits.clone();
+        w.sort_unstable();
+        assert!(w.len() > 500, "{} fixes", w.len());
+        (w[w.len() / 2], lab.core.stats().ticks)
+    };
+    // The lab's camera streams at 30.3 Hz: locked, the loop follows it (1 ms polling here).
+    let (locked, ticks) = p50(true);
+    assert!(locked <= 2_000, "locked p50 {locked} us");
+    // On the fixed grid the camera's phase drifts through the period: half a period.
+    let (grid, _) = p50(false);
+    assert!(grid >= 10_000, "fixed grid p50 {grid} us");
+    assert!(ticks > 0);
 }
 
 #[test]
