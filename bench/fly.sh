@@ -6,5 +6,5 @@
 # Environment: HOVER_S (30), PROBES (40), FLY_DELAY_MS, FLY_JITTER_MS, FLY_LOSS.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --locked -q -p adis-controllers --bin adis-fw
+cargo build --release --locked -q -p adis-controllers --bin adis-fw -p adis --bin adis
 cargo bench --locked -q -p adis-tests --bench fly
