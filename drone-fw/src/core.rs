@@ -182,6 +182,11 @@ pub struct FlightCore {
     locked_deadline: Option<Micros>,
     /// When the last fix that the lock saw arrived.
     last_fix_arrival_us: Option<Micros>,
+    /// How far the fix stream's period is from the loop's, us per period: a running mean
+    /// over about 8 fixes (single arrivals jitter; their mean tells the stream's rate).
+    stream_period_error_us: i64,
+    /// Intervals that went into it (the lock waits for 8).
+    stream_intervals: u32,
     want_fly: bool,
     emergency_since: Option<(Micros, bool)>,
     trim: bool,
@@ -238,6 +243,8 @@ impl FlightCore {
             fix_clock: FixClock::new(),
             locked_deadline: None,
             last_fix_arrival_us: None,
+            stream_period_error_us: 0,
+            stream_intervals: 0,
             want_fly: false,
             emergency_since: None,
             trim: false,
@@ -430,20 +437,39 @@ impl FlightCore {
     /// at most a period / [`PHASE_SLEW_DIVISOR`], once per tick, the shorter way round (a fix
     /// just after a tick delays the next one a little rather than pulling it a period early).
     ///
-    /// Only a stream at the loop's rate moves it: the time since the previous fix must be a
-    /// whole number of periods (fixes get lost) within [`LOCK_RATE_TOLERANCE_DIVISOR`]; a
-    /// lab streaming at another rate leaves the loop on its own grid.
+    /// Only a stream at the loop's rate moves it: the times between fixes, counted in whole
+    /// periods (fixes get lost), must on average be the loop's period within
+    /// [`LOCK_RATE_TOLERANCE_DIVISOR`]; a lab streaming at another rate leaves the loop on its
+    /// own grid.
     fn lock_phase(&mut self, now: Micros) {
         let d = self.next_tick_us;
         let t = self.cfg.tick_us as i64;
-        let prev = self.last_fix_arrival_us.replace(now);
-        if !self.cfg.fix_phase_lock || t <= 0 || self.locked_deadline == Some(d) || d <= now {
+        if t <= 0 {
             return;
         }
-        let Some(prev) = prev else { return };
-        let gap = now.saturating_sub(prev) as i64;
-        let periods = (gap + t / 2) / t;
-        if periods == 0 || (gap - periods * t).abs() > periods * t / LOCK_RATE_TOLERANCE_DIVISOR {
+        // Several fixes of one datagram arrive together: the first one counts.
+        if let Some(prev) = self.last_fix_arrival_us {
+            let gap = now.saturating_sub(prev) as i64;
+            if gap < t / 2 {
+                return;
+            }
+            let periods = (gap + t / 2) / t;
+            // A gap of many periods (the stream paused) says nothing of its rate.
+            if periods <= 4 {
+                let e = (gap - periods * t) / periods;
+                self.stream_intervals = self.stream_intervals.saturating_add(1);
+                // The first 8 intervals: their plain mean; then a running one.
+                let k = i64::from(self.stream_intervals.min(8));
+                self.stream_period_error_us += (e - self.stream_period_error_us) / k;
+            }
+        }
+        self.last_fix_arrival_us = Some(now);
+        if !self.cfg.fix_phase_lock
+            || self.locked_deadline == Some(d)
+            || d <= now
+            || self.stream_intervals < 8
+            || self.stream_period_error_us.abs() > t / LOCK_RATE_TOLERANCE_DIVISOR
+        {
             return;
         }
         let slew = t / PHASE_SLEW_DIVISOR as i64;
@@ -858,12 +884,25 @@ mod tests {
 
     /// [`fly`] with fixes every `every_us`.
     fn fly_every(lock: bool, phase_us: u64, every_us: u64, secs: u64) -> (Vec<u64>, Vec<u64>) {
+        fly_jittered(lock, phase_us, every_us, 0, secs)
+    }
+
+    /// [`fly_every`] with each fix late by a uniform 0..`jitter_us` (seeded).
+    fn fly_jittered(
+        lock: bool,
+        phase_us: u64,
+        every_us: u64,
+        jitter_us: u64,
+        secs: u64,
+    ) -> (Vec<u64>, Vec<u64>) {
+        let mut rng = adis_common::rng::Rng::new(7);
         let cfg = CoreConfig {
             fix_phase_lock: lock,
             ..CoreConfig::default()
         };
         let mut core = FlightCore::new(cfg, Registry::new(), 0);
         let (mut waits, mut ticks) = (Vec::new(), Vec::new());
+        let mut grid = phase_us;
         let mut next_fix = phase_us;
         let mut pending: Option<u64> = None;
         let end = secs * 1_000_000;
@@ -875,7 +914,8 @@ mod tests {
             if t == next_fix {
                 core.on_fix(t, &fix(t + 1));
                 pending = Some(t);
-                next_fix += every_us;
+                grid += every_us;
+                next_fix = grid + (rng.uniform() * jitter_us as f64) as u64;
             }
             if t >= core.next_deadline() {
                 let out = core.poll(t);
@@ -905,6 +945,16 @@ mod tests {
             let shortest = ticks.windows(2).map(|w| w[1] - w[0]).min().unwrap_or(0);
             assert!(shortest >= 33_333 - 33_333 / 8, "{shortest}");
         }
+        // Arrivals jittered by 0-5 ms (a loaded server, a busy Wi-Fi): most fixes still
+        // reach the controller within a few ms; on the fixed grid, half a period.
+        let p50 = |lock| {
+            let (mut w, ticks) = fly_jittered(lock, 20_000, 33_333, 5_000, 20);
+            assert!((599..=601).contains(&ticks.len()), "{}", ticks.len());
+            w.sort_unstable();
+            w[w.len() / 2]
+        };
+        let (locked, grid) = (p50(true), p50(false));
+        assert!(locked <= 5_000 && grid >= 10_000, "{locked} {grid}");
         // A stream at another rate (25 Hz) leaves the loop on its grid.
         let (_, ticks) = fly_every(true, 20_000, 40_000, 10);
         assert_eq!(ticks.len(), 301);

@@ -248,14 +248,19 @@ impl Lab {
             let fw_fixes = format!("{fw_ip}:5570");
             std::thread::spawn(move || {
                 let sub = UdpSocket::bind("127.0.0.1:0").unwrap();
-                sub.set_read_timeout(Some(Duration::from_millis(100)))
+                // Short: the frames keep their 30 Hz grid and the 33 ms latency its timing.
+                sub.set_read_timeout(Some(Duration::from_millis(1)))
                     .unwrap();
                 sub.send_to(b"truth", (sim_ip, 5560)).unwrap();
                 let out = UdpSocket::bind("127.0.0.1:0").unwrap();
                 let mut sender = link::Sender::new(1, 1);
                 let mut rng = Rng::new(u64::from(n));
                 let mut queue: VecDeque<(Instant, Vec<u8>, bool)> = VecDeque::new();
-                let mut last_frame = Instant::now();
+                // Frames on a 30 Hz grid, stamped with their capture time on the camera's
+                // clock (µs since it started), as the localization server stamps its fixes.
+                let epoch = Instant::now();
+                let period = Duration::from_nanos(33_333_333);
+                let mut next_frame = epoch + period;
                 let mut latest: Option<Value> = None;
                 let mut buf = [0u8; 2048];
                 while !stop.load(Ordering::Relaxed) {
@@ -264,8 +269,16 @@ impl Lab {
                         truth.lock().unwrap().push(v.clone());
                         latest = Some(v);
                     }
-                    if last_frame.elapsed() >= Duration::from_millis(33) {
-                        last_frame = Instant::now();
+                    let now = Instant::now();
+                    if now >= next_frame {
+                        let captured_us = now.duration_since(epoch).as_micros() as u64;
+                        next_frame += period;
+                        if next_frame <= now {
+                            // Stalled: frames missed are skipped, the grid stays.
+                            let behind =
+                                now.duration_since(next_frame).as_nanos() / period.as_nanos() + 1;
+                            next_frame += period * behind as u32;
+                        }
                         if let Some(v) = &latest {
                             if fixes_on.load(Ordering::Relaxed) && rng.uniform() >= 0.10 {
                                 let p = &v["position_world_m"];
@@ -289,7 +302,7 @@ impl Lab {
                                 let mut markers = heapless::Vec::new();
                                 let _ = markers.push(MarkerFix {
                                     marker_id: 3,
-                                    timestamp_us: 0,
+                                    timestamp_us: captured_us.max(1),
                                     position_world_m: [
                                         CAM_XY[0]
                                             + (x - CAM_XY[0]) * k
