@@ -511,11 +511,22 @@ impl Lab {
             .unwrap_or(Value::Null)
     }
 
+    /// Waits until the drone is in `state` (in any ground-truth sample from now on: a state
+    /// that lasts one tick, as HOVERING between take-off and the controller's first command,
+    /// is not missed by a slow poll).
     pub fn wait_for_state(&self, state: &str, secs: f64) {
         let t = Instant::now();
+        let mut seen = self.truth.lock().unwrap().len().saturating_sub(1);
         while t.elapsed().as_secs_f64() < secs {
-            if self.latest()["control_state"] == state {
-                return;
+            {
+                let truth = self.truth.lock().unwrap();
+                if truth[seen.min(truth.len())..]
+                    .iter()
+                    .any(|v| v["control_state"] == state)
+                {
+                    return;
+                }
+                seen = truth.len();
             }
             std::thread::sleep(Duration::from_millis(20));
         }
