@@ -139,6 +139,7 @@ server = "127.0.0.1:{port}"
 source = "files"
 camera = "cam5.toml"
 files = "frames"
+loop = true
 [[colour]]
 name = "pink"
 "#
@@ -423,6 +424,7 @@ rate_hz = 15
 source = "files"
 camera = "cam.toml"
 files = "frames"
+loop = true
 [[colour]]
 name = "pink"
 "#,
@@ -531,7 +533,7 @@ fn the_depth_view_shows_the_depth_map_coloured_by_distance() {
     std::fs::write(
         &node,
         format!(
-            "[node]\ncamera_id = 4\nkey_file = \"lab.key\"\nserver = \"127.0.0.1:{}\"\nhttp = \"127.0.0.1:{http_port}\"\nrate_hz = 15\n[camera]\nsource = \"depth-files\"\ncamera = \"kinect.toml\"\nfiles = \"rgbd\"\n[[colour]]\nname = \"pink\"\n",
+            "[node]\ncamera_id = 4\nkey_file = \"lab.key\"\nserver = \"127.0.0.1:{}\"\nhttp = \"127.0.0.1:{http_port}\"\nrate_hz = 15\n[camera]\nsource = \"depth-files\"\ncamera = \"kinect.toml\"\nfiles = \"rgbd\"\nloop = true\n[[colour]]\nname = \"pink\"\n",
             free_udp_port()
         ),
     )
@@ -885,7 +887,7 @@ fn the_web_view_is_bounded_against_malformed_and_idle_clients() {
     std::fs::write(
         &node,
         format!(
-            "[node]\ncamera_id = 3\nkey_file = \"lab.key\"\nserver = \"127.0.0.1:{}\"\nhttp = \"127.0.0.1:{http_port}\"\nrate_hz = 15\n[camera]\nsource = \"files\"\ncamera = \"cam.toml\"\nfiles = \"frames\"\n[[colour]]\nname = \"pink\"\n",
+            "[node]\ncamera_id = 3\nkey_file = \"lab.key\"\nserver = \"127.0.0.1:{}\"\nhttp = \"127.0.0.1:{http_port}\"\nrate_hz = 15\n[camera]\nsource = \"files\"\ncamera = \"cam.toml\"\nfiles = \"frames\"\nloop = true\n[[colour]]\nname = \"pink\"\n",
             free_udp_port()
         ),
     )

@@ -128,12 +128,14 @@ fn main() -> anyhow::Result<()> {
             footprint: Polygon::convex_hull(&cal.floor_border_m(16)),
             height_m: 3.0,
             floor_point_m: [0.0, 0.0],
+            rate_hz: None,
             source: CameraSource::Local(Box::new(LiveCamera {
                 calibration: cal,
                 source: SourceSpec::Files {
                     paths,
                     looped: true,
                     rate_hz: 30.0,
+                    timestamps: None,
                 },
                 colours,
             })),
@@ -147,6 +149,7 @@ fn main() -> anyhow::Result<()> {
             })
             .collect(),
         drones: vec![],
+        replay: adis_vision::stamp::ReplayPacing::default(),
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -28,8 +28,12 @@ use crate::http;
 use adis_localize::config::{load_calibration, ConfigError};
 use adis_vision::depth::DepthFrame;
 use adis_vision::live::{
-    spawn_capture, CaptureEvent, FrameProcessor, LiveCamera, MarkerColour, RenderMarker, SourceSpec,
+    replay_turns, spawn_capture_with, CaptureEvent, CaptureOptions, FrameProcessor, LiveCamera,
+    MarkerColour, RenderMarker, SourceSpec,
 };
+use adis_vision::queue::{capture_queue, CaptureReceiver, TryRecv};
+use adis_vision::record::{FrameRecorder, RecordStatus};
+use adis_vision::stamp::{ReplayPacing, StampMapper, TIMESTAMPS_FILE};
 use adis_vision::Frame;
 use navdata::link::{self, CameraDetections, FloorDetection, LinkKey, Message, MAX_DETECTIONS};
 use serde::Deserialize;
@@ -83,7 +87,7 @@ struct RawNodeCamera {
     device: Option<String>,
     #[serde(default)]
     files: Option<String>,
-    #[serde(default = "default_true", rename = "loop")]
+    #[serde(default, rename = "loop")]
     looped: bool,
     #[serde(default)]
     seed: u64,
@@ -93,9 +97,6 @@ struct RawNodeCamera {
     kinect: Option<u32>,
 }
 
-fn default_true() -> bool {
-    true
-}
 fn default_diameter() -> f64 {
     0.1
 }
@@ -134,7 +135,19 @@ pub struct NodeConfig {
     pub jpeg_quality: u8,
     /// The camera.
     pub camera: LiveCamera,
+    /// How a `files` or `depth-files` source replays (`adis camera --replay-speed`; default
+    /// real speed).
+    pub replay: ReplayPacing,
+    /// Record the frames into this folder for later replay (`adis camera --record DIR`).
+    pub record: Option<std::path::PathBuf>,
 }
+
+/// Frames waiting between the capture thread and the node's loop (bounded: a live camera
+/// drops its oldest frame beyond it, a replay waits).
+pub const NODE_QUEUE_FRAMES: usize = 8;
+
+/// Frames waiting for the disk while recording (beyond: dropped and counted).
+pub const RECORD_QUEUE_FRAMES: usize = 32;
 
 /// Parses a camera node file's text (`path` names it in errors and resolves relative paths).
 pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
@@ -248,10 +261,12 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
             let p = dir.join(f);
             let paths = adis_vision::frame::image_paths(&p)
                 .map_err(|m| invalid(format!("[camera] {m}")))?;
+            let ts = p.join(TIMESTAMPS_FILE);
             SourceSpec::Files {
                 paths,
                 looped: c.looped,
                 rate_hz: n.rate_hz,
+                timestamps: (p.is_dir() && ts.is_file()).then_some(ts),
             }
         }
         "depth-files" => {
@@ -331,6 +346,9 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
             )))
         }
     };
+    // A bad timestamps.txt is an error of the file (`--check`), not of the run.
+    adis_vision::live::recording_times(&source)
+        .map_err(|e| invalid(format!("[camera] files: {e}")))?;
     Ok(NodeConfig {
         camera_id: n.camera_id,
         sender_id: n
@@ -346,6 +364,8 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
             source,
             colours,
         },
+        replay: ReplayPacing::Speed(1.0),
+        record: None,
     })
 }
 
@@ -426,6 +446,11 @@ pub struct NodeStats {
     pub view: Option<View>,
     /// Whether the source ended (a finite image sequence).
     pub ended: bool,
+    /// Frames dropped between the camera and the node's loop (a live camera ahead of a slow
+    /// machine; a replay waits instead).
+    pub dropped: u64,
+    /// The recording (`--record`): frames written and dropped (a slow disk), errors.
+    pub record: Option<RecordStatus>,
 }
 
 /// The newest frame: its number (from 1), the image and its depth.
@@ -447,8 +472,10 @@ pub struct Node {
     stop: Arc<AtomicBool>,
     shared: Arc<Shared>,
     http_addr: Option<SocketAddr>,
-    events: std::sync::mpsc::Receiver<CaptureEvent>,
+    events: CaptureReceiver,
     source: String,
+    mapper: StampMapper,
+    recorder: Option<FrameRecorder>,
 }
 
 impl Node {
@@ -478,13 +505,32 @@ impl Node {
             }
             None => None,
         };
-        let (tx, events) = std::sync::mpsc::channel();
-        let source = spawn_capture(
+        let recorder = match &cfg.record {
+            Some(dir) => Some(
+                FrameRecorder::start_live(vec![dir.clone()], RECORD_QUEUE_FRAMES)
+                    .with_context(|| format!("cannot record into {}", dir.display()))?,
+            ),
+            None => None,
+        };
+        let (tx, events) = capture_queue(NODE_QUEUE_FRAMES, || {});
+        let replay = cfg.camera.source.is_replay();
+        let (clock, mut turns) = replay_turns(&[&cfg.camera], cfg.replay);
+        let mapper = StampMapper::for_replay(clock);
+        let source = spawn_capture_with(
             0,
             cfg.camera.clone(),
-            http_addr.is_some(),
+            CaptureOptions {
+                keep_frames: http_addr.is_some() || recorder.is_some(),
+                replay: turns.pop().flatten(),
+            },
             stop.clone(),
-            move |ev| tx.send(ev).is_ok(),
+            move |ev| {
+                if replay {
+                    tx.send_wait(ev)
+                } else {
+                    tx.send_latest(ev)
+                }
+            },
         )
         .map_err(|e| {
             let cause = std::error::Error::source(&e).map_or(String::new(), |s| format!(": {s}"));
@@ -507,7 +553,17 @@ impl Node {
             http_addr,
             events,
             source,
+            mapper,
+            recorder,
         })
+    }
+
+    /// Ends the recording, if any: writes the queued frames and `timestamps.txt`.
+    pub fn finish_recording(&mut self) -> anyhow::Result<Option<RecordStatus>> {
+        match self.recorder.take() {
+            Some(r) => Ok(Some(r.finish()?)),
+            None => Ok(None),
+        }
     }
 
     /// The web view's address, if any (the bound one: port 0 in the file gets a free port).
@@ -550,7 +606,9 @@ impl Node {
         let mut last_status = Instant::now();
         while !until() {
             match self.events.recv_timeout(Duration::from_millis(100)) {
-                Ok(CaptureEvent::Frame(f)) => {
+                TryRecv::Event(CaptureEvent::Frame(f)) => {
+                    // The capture time on this node's clock (the source's stamp mapped).
+                    let captured = f.capture_instant(&mut self.mapper);
                     let mut detections = heapless::Vec::new();
                     for d in &f.detections {
                         let fd = FloorDetection {
@@ -566,8 +624,8 @@ impl Node {
                     let msg = Message::CameraDetections(CameraDetections {
                         camera_id: self.cfg.camera_id,
                         frame_seq: f.frame_seq as u32,
-                        timestamp_us: f.captured.duration_since(start).as_micros() as u64,
-                        capture_to_send_us: f.captured.elapsed().as_micros() as u32,
+                        timestamp_us: captured.saturating_duration_since(start).as_micros() as u64,
+                        capture_to_send_us: captured.elapsed().as_micros() as u32,
                         detections,
                     });
                     match sender.seal(&self.cfg.key, &msg, &mut buf) {
@@ -586,7 +644,7 @@ impl Node {
                             stats.link = format!("cannot seal: {e}");
                         }
                     }
-                    lat.push_back(f.captured.elapsed().as_micros() as u32);
+                    lat.push_back(captured.elapsed().as_micros() as u32);
                     if lat.len() > 256 {
                         lat.pop_front();
                     }
@@ -601,23 +659,28 @@ impl Node {
                     {
                         recent.pop_front();
                     }
-                    if let Some(frame) = f.frame {
+                    if let (Some(r), Some(frame)) = (self.recorder.as_mut(), &f.frame) {
+                        r.offer(0, f.frame_index, f.stamp, f.captured, frame.clone());
+                    }
+                    if let Some(frame) = f.frame.filter(|_| self.http_addr.is_some()) {
                         if let Ok(mut l) = self.shared.latest.lock() {
                             *l = (f.frame_seq + 1, Some(frame), f.depth);
                         }
                     }
                 }
-                Ok(CaptureEvent::Failed { error, .. }) => {
+                TryRecv::Event(CaptureEvent::Failed { error, .. }) => {
                     stats.camera_errors += 1;
                     stats.last_camera_error = Some(error);
                 }
-                Ok(CaptureEvent::Ended { .. }) => stats.ended = true,
-                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                TryRecv::Event(CaptureEvent::Ended { .. }) => stats.ended = true,
+                TryRecv::Empty => {}
+                TryRecv::Closed => {
                     stats.ended = true;
                     std::thread::sleep(Duration::from_millis(100));
                 }
             }
+            stats.dropped = self.events.dropped().iter().sum();
+            stats.record = self.recorder.as_ref().map(FrameRecorder::status);
             let span = match (recent.front(), recent.back()) {
                 (Some(a), Some(b)) if recent.len() > 1 => b.duration_since(*a).as_secs_f64(),
                 _ => 0.0,

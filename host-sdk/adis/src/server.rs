@@ -20,7 +20,11 @@ use adis_localize::pipeline::Pipeline;
 use adis_localize::schedule::{Action, Every, Scheduler, ServerTime};
 use adis_localize::serve::{route, Altitudes};
 use adis_localize::synthetic::{SyntheticCameras, TruthTable, SERVER_SEED};
-use adis_vision::live::{spawn_capture, CaptureEvent};
+use adis_vision::live::{
+    replay_turns, spawn_capture_with, CaptureEvent, CaptureOptions, CapturedFrame,
+};
+use adis_vision::queue::{capture_queue, CaptureReceiver, TryRecv};
+use adis_vision::stamp::StampMapper;
 use anyhow::{Context, Result};
 use navdata::link::{self, MarkerFix, Message, PositionFix};
 use std::net::SocketAddr;
@@ -75,6 +79,19 @@ pub struct ServerStats {
     pub telemetry: u64,
     /// Telemetry datagrams refused (bad MAC, replays, malformed, not telemetry).
     pub telemetry_rejected: u64,
+    /// Frames of live local cameras dropped before the server took them (it was behind),
+    /// per camera in lab order; replayed recordings wait instead.
+    pub frames_dropped: Vec<u64>,
+}
+
+/// Events waiting between the local cameras' capture threads and the server, per camera.
+pub const CAPTURE_QUEUE_PER_CAMERA: usize = 4;
+
+/// The capture time of a local camera's frame on the server's clock whose epoch is `epoch`:
+/// its capture stamp mapped by `mapper` (the arrival is `f.captured`). What the
+/// capture-time scheduler takes as a frame's `captured` time.
+pub fn capture_time(epoch: Instant, mapper: &mut StampMapper, f: &CapturedFrame) -> ServerTime {
+    ServerTime::from_elapsed(f.capture_instant(mapper).saturating_duration_since(epoch))
 }
 
 /// Runs the server until `stop` turns true; `status` gets a line every `status_every`.
@@ -141,16 +158,44 @@ pub async fn run_logged(
     // Local cameras: a capture thread each.
     let capture_stop = Arc::new(AtomicBool::new(false));
     let _stop_captures = StopOnDrop(capture_stop.clone());
-    let (cap_tx, mut cap_rx) = tokio::sync::mpsc::unbounded_channel::<CaptureEvent>();
+    // Bounded: replayed recordings wait for room, live cameras drop their oldest frame.
+    let cap_notify = Arc::new(tokio::sync::Notify::new());
+    let (cap_tx, cap_rx) = capture_queue(CAPTURE_QUEUE_PER_CAMERA * lab.cameras.len().max(1), {
+        let n = cap_notify.clone();
+        move || n.notify_one()
+    });
+    // Every replayed recording on one replay clock, in step by capture time.
+    let locals: Vec<&adis_vision::live::LiveCamera> = lab
+        .cameras
+        .iter()
+        .filter_map(|c| match &c.source {
+            CameraSource::Local(l) => Some(&**l),
+            _ => None,
+        })
+        .collect();
+    // (A capture-time scheduler maps the frames' stamps onto the server's clock with
+    // `capture_time(epoch, &mut StampMapper::for_replay(replay_clock), &frame)`.)
+    let (_replay_clock, turns) = replay_turns(&locals, lab.replay);
+    let mut turns = turns.into_iter();
     for (ci, cam) in lab.cameras.iter().enumerate() {
         if let CameraSource::Local(live) = &cam.source {
             let tx = cap_tx.clone();
-            let what = spawn_capture(
+            let replay = live.source.is_replay();
+            let what = spawn_capture_with(
                 ci,
                 (**live).clone(),
-                false,
+                CaptureOptions {
+                    keep_frames: false,
+                    replay: turns.next().flatten(),
+                },
                 capture_stop.clone(),
-                move |ev| tx.send(ev).is_ok(),
+                move |ev| {
+                    if replay {
+                        tx.send_wait(ev)
+                    } else {
+                        tx.send_latest(ev)
+                    }
+                },
             )
             .map_err(|e| {
                 let cause =
@@ -217,7 +262,7 @@ pub async fn run_logged(
                 }
                 continue;
             }
-            ev = cap_rx.recv(), if captures_open => match ev {
+            ev = next_capture(&cap_rx, &cap_notify), if captures_open => match ev {
                 Some(CaptureEvent::Frame(f)) => {
                     sched.local_frame(f.camera, clock.at(f.captured), &f.detections);
                 }
@@ -320,12 +365,32 @@ pub async fn run_logged(
         stats.deaths = d;
         stats.handovers = pipeline.tracker().handovers();
         copy_counts(&mut stats, &sched, &synthetic);
+        stats.frames_dropped = dropped_per_camera(&cap_rx, lab.cameras.len());
         if status_due.as_mut().is_some_and(|e| e.due(sent)) {
             status(&stats);
         }
     }
     copy_counts(&mut stats, &sched, &synthetic);
+    stats.frames_dropped = dropped_per_camera(&cap_rx, lab.cameras.len());
     Ok(stats)
+}
+
+/// The next event of the local cameras (`None`: every capture thread has ended).
+async fn next_capture(rx: &CaptureReceiver, notify: &tokio::sync::Notify) -> Option<CaptureEvent> {
+    loop {
+        match rx.try_recv() {
+            TryRecv::Event(e) => return Some(e),
+            TryRecv::Closed => return None,
+            TryRecv::Empty => notify.notified().await,
+        }
+    }
+}
+
+/// Frames dropped per camera, in lab order.
+fn dropped_per_camera(rx: &CaptureReceiver, cameras: usize) -> Vec<u64> {
+    let mut d = rx.dropped();
+    d.resize(cameras, 0);
+    d
 }
 
 /// The scheduler's and the synthetic cameras' counters into `stats`.

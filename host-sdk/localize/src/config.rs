@@ -42,6 +42,7 @@ use super::fuse::FusionParams;
 use super::geometry::Polygon;
 use super::tracker::TrackerParams;
 use adis_vision::live::{LiveCamera, MarkerColour, RenderMarker, SourceSpec};
+use adis_vision::stamp::{ReplayPacing, TIMESTAMPS_FILE};
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -109,6 +110,15 @@ struct RawLab {
     markers: Vec<RawMarker>,
     #[serde(default, rename = "drone")]
     drones: Vec<RawDrone>,
+    #[serde(default)]
+    replay: RawReplay,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawReplay {
+    speed: Option<f64>,
+    as_fast_as_possible: Option<bool>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -177,8 +187,10 @@ struct RawCamera {
     device: Option<String>,
     #[serde(default)]
     files: Option<String>,
-    #[serde(default = "default_true", rename = "loop")]
+    #[serde(default, rename = "loop")]
     looped: bool,
+    #[serde(default)]
+    rate_hz: Option<f64>,
     #[serde(default)]
     seed: u64,
     #[serde(default = "default_diameter")]
@@ -197,9 +209,6 @@ struct RawCamera {
     pixel_noise_px: f64,
 }
 
-fn default_true() -> bool {
-    true
-}
 fn default_diameter() -> f64 {
     0.1
 }
@@ -292,6 +301,9 @@ pub struct Camera {
     pub height_m: f64,
     /// The floor point under it, metres ((x3, y3) of eq. 8).
     pub floor_point_m: [f64; 2],
+    /// Its frame rate, Hz, if the lab file gives one (`rate_hz`): a `files` camera without a
+    /// `timestamps.txt` plays at it, a `render` camera renders at it.
+    pub rate_hz: Option<f64>,
 }
 
 impl Camera {
@@ -302,6 +314,7 @@ impl Camera {
             footprint: model.footprint(),
             height_m: model.height_m,
             floor_point_m: model.floor_point_m,
+            rate_hz: None,
             source: CameraSource::Synthetic {
                 model,
                 pixel_noise_px,
@@ -395,6 +408,9 @@ pub struct Lab {
     pub markers: Vec<Marker>,
     /// Drones.
     pub drones: Vec<Drone>,
+    /// How `files` cameras replay their recordings, all on one clock (`[replay]`; the
+    /// command line can override it: `adis localize --replay-speed`).
+    pub replay: ReplayPacing,
 }
 
 fn addr(s: &str, what: &str) -> Result<SocketAddr, String> {
@@ -492,6 +508,24 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         fusion.max_residual_m = finite_pos(v, "[fusion] max_residual_m").map_err(invalid)?;
     }
 
+    let replay = match (raw.replay.speed, raw.replay.as_fast_as_possible) {
+        (Some(_), Some(true)) => {
+            return Err(invalid(
+                "[replay]: give speed or as_fast_as_possible = true, not both".into(),
+            ))
+        }
+        (_, Some(true)) => ReplayPacing::AsFastAsPossible,
+        (Some(v), _) => {
+            if !(v.is_finite() && v > 0.0 && v <= 1000.0) {
+                return Err(invalid(format!(
+                    "[replay] speed must be above 0 and at most 1000 (times real time), got {v}"
+                )));
+            }
+            ReplayPacing::Speed(v)
+        }
+        (None, _) => ReplayPacing::Speed(1.0),
+    };
+
     if raw.colours.is_empty() {
         return Err(invalid(
             "no [[colour]]: name at least one marker colour".into(),
@@ -564,6 +598,14 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
             }
         };
         let src = c.source.as_str();
+        if let Some(r) = c.rate_hz {
+            if !(r.is_finite() && r > 0.0 && r <= 240.0) {
+                return Err(invalid(format!(
+                    "{w}: rate_hz must be above 0 and at most 240, got {r}"
+                )));
+            }
+        }
+        let cam_rate_hz = c.rate_hz.unwrap_or(rate_hz);
         only(
             c.device.is_some() && src != "device",
             "device",
@@ -610,6 +652,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
                 size_px: c.size_px,
             };
             let mut cam = Camera::synthetic(c.id, model, c.pixel_noise_px);
+            cam.rate_hz = c.rate_hz;
             cam.source = match src {
                 "synthetic-depth" => CameraSource::SyntheticDepth {
                     model,
@@ -721,11 +764,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
                             let p = dir.join(f);
                             let paths = adis_vision::frame::image_paths(&p)
                                 .map_err(|m| invalid(format!("{w}: {m}")))?;
-                            SourceSpec::Files {
+                            let ts = p.join(TIMESTAMPS_FILE);
+                            let spec = SourceSpec::Files {
                                 paths,
                                 looped: c.looped,
-                                rate_hz,
-                            }
+                                rate_hz: cam_rate_hz,
+                                timestamps: (p.is_dir() && ts.is_file()).then_some(ts),
+                            };
+                            // A bad timestamps.txt is an error of the lab file (`--check`).
+                            adis_vision::live::recording_times(&spec)
+                                .map_err(|e| invalid(format!("{w}: files: {e}")))?;
+                            spec
                         }
                         _ => {
                             if !(c.marker_diameter_m.is_finite()
@@ -740,7 +789,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
                             SourceSpec::Render {
                                 markers: Vec::new(),
                                 seed: c.seed,
-                                rate_hz,
+                                rate_hz: cam_rate_hz,
                             }
                         }
                     };
@@ -758,6 +807,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
                 footprint,
                 height_m,
                 floor_point_m,
+                rate_hz: c.rate_hz,
             }
         };
         cameras.push(camera);
@@ -906,6 +956,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         cameras,
         markers,
         drones,
+        replay,
     })
 }
 

@@ -198,6 +198,7 @@ mod tests {
             cameras: Vec::new(),
             markers: Vec::new(),
             drones: vec![drone(1, vec![1, 2], 0.0), drone(2, vec![99], 0.0)],
+            replay: adis_vision::stamp::ReplayPacing::default(),
         };
         let markers: Vec<MarkerFix> = (1..=30)
             .map(|marker_id| MarkerFix {

@@ -5,7 +5,9 @@
 //! Decoding is sans-IO: [`decode_image`], [`yuyv_to_frame`] and [`mjpeg_to_frame`] take bytes;
 //! only [`ImageFiles`] and the V4L2 source touch the file system or a device.
 
+use super::stamp::CaptureStamp;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 /// An 8-bit RGB image, rows top to bottom, 3 bytes per pixel, no padding.
 /// Invariant: `rgb.len() == 3 * width_px * height_px`, both sides nonzero.
@@ -70,6 +72,15 @@ pub enum SourceError {
         what: String,
         /// Why.
         source: FrameError,
+    },
+    /// A recording's `timestamps.txt` cannot be used (malformed, a count mismatch, times that
+    /// go backwards): the source does not open.
+    #[error("{path}: {source}")]
+    Timestamps {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        source: super::stamp::TimestampsError,
     },
     /// The capture device could not be opened or configured, or stopped streaming.
     #[error("{device}: {reason}")]
@@ -235,6 +246,34 @@ pub trait FrameSource {
     fn take_depth(&mut self) -> Option<super::depth::DepthFrame> {
         None
     }
+    /// The source's own number of the frame the last call returned (file index in file-name
+    /// order, device sequence) and its capture time; `None`: the source knows neither (the
+    /// capture thread then counts frames and stamps them [`CaptureStamp::Arrival`]).
+    fn last_capture(&self) -> Option<(u64, CaptureStamp)> {
+        None
+    }
+    /// Whether the source replays a recording (its frames wait for their time on the shared
+    /// replay clock, [`super::replay`], instead of being paced by the source).
+    fn is_recording(&self) -> bool {
+        false
+    }
+    /// A recording's time of the frame the next call returns (`None` at its end, and for
+    /// sources that are not recordings).
+    fn next_recording_time(&self) -> Option<Duration> {
+        None
+    }
+}
+
+/// Reads and decodes one image file.
+pub fn read_image(path: &Path) -> Result<Frame, SourceError> {
+    let bytes = std::fs::read(path).map_err(|source| SourceError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    decode_image(&bytes).map_err(|source| SourceError::Frame {
+        what: path.display().to_string(),
+        source,
+    })
 }
 
 /// Image files (PNG, JPEG) read in order: a list of files, or every image in a directory
@@ -284,16 +323,7 @@ impl FrameSource for ImageFiles {
             return Ok(None);
         };
         self.next += 1;
-        let bytes = std::fs::read(&path).map_err(|source| SourceError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        decode_image(&bytes)
-            .map(Some)
-            .map_err(|source| SourceError::Frame {
-                what: path.display().to_string(),
-                source,
-            })
+        read_image(&path).map(Some)
     }
 
     fn next_name(&self) -> Option<String> {

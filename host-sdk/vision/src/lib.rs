@@ -24,7 +24,11 @@ pub mod frame;
 pub mod kinect;
 pub mod live;
 pub mod plot;
+pub mod queue;
+pub mod record;
+pub mod replay;
 pub mod scenes;
+pub mod stamp;
 pub mod synthetic;
 #[cfg(feature = "v4l")]
 pub mod v4l;

@@ -11,7 +11,9 @@ use super::camera::Camera;
 use super::depth::{DepthFiles, DepthFrame, DepthRenderer, DepthSource, KinectModel};
 use super::detect::{ColorModel, Detector, DetectorConfig, HsvRange};
 use super::floor::pixel_to_floor;
-use super::frame::{Frame, FrameSource, ImageFiles, SourceError};
+use super::frame::{read_image, Frame, FrameSource, SourceError};
+use super::replay::{ReplayClock, ReplayTurn};
+use super::stamp::{parse_timestamps, CaptureStamp, ReplayPacing, StampMapper, TIMESTAMPS_FILE};
 use super::synthetic::{Marker, Renderer, Rig, PINK_ALBEDO};
 use adis_common::rng::Rng;
 use std::collections::HashMap;
@@ -82,14 +84,19 @@ pub enum SourceSpec {
         /// Its path, e.g. `/dev/video0`.
         path: String,
     },
-    /// An image sequence, paced at `rate_hz`.
+    /// An image sequence (a recording), replayed on the shared replay clock
+    /// ([`super::replay`]) by its capture times: those of `timestamps`, or frame index x
+    /// 1 / `rate_hz`.
     Files {
         /// The images, in order.
         paths: Vec<PathBuf>,
         /// Start again after the last.
         looped: bool,
-        /// Frames per second.
+        /// Frames per second (the period of a recording without `timestamps.txt`).
         rate_hz: f64,
+        /// Its `timestamps.txt` (one capture time in seconds per image, [`parse_timestamps`]),
+        /// if it has one.
+        timestamps: Option<PathBuf>,
     },
     /// The synthetic ceiling camera (the vision module's renderer, with lens distortion,
     /// uneven light and sensor noise) over the simulated drones' markers, at `rate_hz`. It
@@ -113,7 +120,8 @@ pub enum SourceSpec {
         /// Frames per second.
         rate_hz: f64,
     },
-    /// Recorded RGB-D pairs (`NAME.png` next to `NAME.depth.png`, 16-bit mm), at `rate_hz`.
+    /// Recorded RGB-D pairs (`NAME.png` next to `NAME.depth.png`, 16-bit mm), replayed as
+    /// `Files` are: by the `timestamps.txt` of `dir` when it has one, else at `rate_hz`.
     DepthFiles {
         /// The directory.
         dir: PathBuf,
@@ -137,6 +145,15 @@ impl SourceSpec {
             SourceSpec::RenderDepth { .. }
                 | SourceSpec::DepthFiles { .. }
                 | SourceSpec::Kinect { .. }
+        )
+    }
+
+    /// Whether it replays a recording (`files`, `depth-files`): on the shared replay clock,
+    /// with backpressure instead of dropped frames.
+    pub fn is_replay(&self) -> bool {
+        matches!(
+            self,
+            SourceSpec::Files { .. } | SourceSpec::DepthFiles { .. }
         )
     }
 
@@ -280,17 +297,41 @@ impl FrameProcessor {
 /// ground-truth ports (docs/protocol/sim.md) every second.
 #[derive(Debug, Clone)]
 pub struct TruthFeed {
-    positions: Arc<Mutex<HashMap<SocketAddr, [f64; 3]>>>,
+    positions: Arc<Mutex<HashMap<SocketAddr, TruthSample>>>,
     stop: Arc<AtomicBool>,
+}
+
+/// One simulated drone's ground truth: where it was, and when in simulated time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthSample {
+    /// Position, world frame, m.
+    pub position_world_m: [f64; 3],
+    /// The simulator's time of the sample (`t_s`), if the datagram has a valid one.
+    pub sim_time: Option<Duration>,
 }
 
 /// The position of a simulator truth datagram (docs/protocol/sim.md).
 pub fn parse_truth(bytes: &[u8]) -> Option<[f64; 3]> {
+    parse_truth_sample(bytes).map(|s| s.position_world_m)
+}
+
+/// The position and simulated time (`t_s`) of a simulator truth datagram.
+pub fn parse_truth_sample(bytes: &[u8]) -> Option<TruthSample> {
     let v: serde_json::Value = serde_json::from_slice(bytes).ok()?;
     let p = v.get("position_world_m")?.as_array()?;
     let get = |i: usize| p.get(i).and_then(serde_json::Value::as_f64);
     let out = [get(0)?, get(1)?, get(2)?];
-    out.iter().all(|x| x.is_finite()).then_some(out)
+    if !out.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let sim_time = v
+        .get("t_s")
+        .and_then(serde_json::Value::as_f64)
+        .and_then(|t| Duration::try_from_secs_f64(t).ok());
+    Some(TruthSample {
+        position_world_m: out,
+        sim_time,
+    })
 }
 
 impl TruthFeed {
@@ -316,7 +357,7 @@ impl TruthFeed {
                         last_sub = Some(Instant::now());
                     }
                     if let Ok((n, from)) = sock.recv_from(&mut buf) {
-                        if let Some(p) = parse_truth(buf.get(..n).unwrap_or(&[])) {
+                        if let Some(p) = parse_truth_sample(buf.get(..n).unwrap_or(&[])) {
                             if let Ok(mut m) = positions.lock() {
                                 m.insert(from, p);
                             }
@@ -329,6 +370,11 @@ impl TruthFeed {
 
     /// The newest position of the drone at `addr`, if it has sent one.
     pub fn get(&self, addr: &SocketAddr) -> Option<[f64; 3]> {
+        self.sample(addr).map(|s| s.position_world_m)
+    }
+
+    /// The newest truth sample of the drone at `addr`, if it has sent one.
+    pub fn sample(&self, addr: &SocketAddr) -> Option<TruthSample> {
         self.positions.lock().ok()?.get(addr).copied()
     }
 }
@@ -355,6 +401,8 @@ pub struct RenderSource {
     rng: Rng,
     /// The markers of the last frame (ground truth), world frame, m.
     pub last_truth: Vec<Marker>,
+    frames: u64,
+    last: Option<(u64, CaptureStamp)>,
 }
 
 impl RenderSource {
@@ -386,6 +434,8 @@ impl RenderSource {
             albedo: colours.iter().map(MarkerColour::albedo_rgb).collect(),
             rng: Rng::new(seed),
             last_truth: Vec::new(),
+            frames: 0,
+            last: None,
         })
     }
 }
@@ -403,13 +453,24 @@ impl FrameSource for RenderSource {
         self.last_depth.take()
     }
 
+    fn last_capture(&self) -> Option<(u64, CaptureStamp)> {
+        self.last
+    }
+
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        // The frame's capture time is the simulated time of the newest truth it draws (no
+        // truth yet: no capture time, the arrival stands for it).
+        let mut newest: Option<Duration> = None;
         self.last_truth = self
             .markers
             .iter()
             .enumerate()
             .filter_map(|(k, m)| {
-                let p = self.truth.get(&m.truth)?;
+                let sample = self.truth.sample(&m.truth)?;
+                if let Some(t) = sample.sim_time {
+                    newest = Some(newest.map_or(t, |n| n.max(t)));
+                }
+                let p = sample.position_world_m;
                 Some(Marker {
                     id: k as u32,
                     x_m: p[0],
@@ -424,6 +485,11 @@ impl FrameSource for RenderSource {
                 })
             })
             .collect();
+        self.last = Some((
+            self.frames,
+            newest.map_or(CaptureStamp::Arrival, CaptureStamp::Simulated),
+        ));
+        self.frames += 1;
         let err = |source| SourceError::Frame {
             what: "render".into(),
             source,
@@ -461,40 +527,154 @@ impl FrameSource for RenderSource {
     }
 }
 
-/// An image sequence that can start again.
+/// The capture times of a recording of n frames, looped or not: frame k (from 0; a loop's
+/// pass p adds p x n) was captured at `times[k % n] + (k / n) x span`, where the span is the
+/// recording's length plus one period (so a looped recording's times go on increasing).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordingTimes {
+    times: Vec<Duration>,
+    span: Duration,
+    looped: bool,
+}
+
+impl RecordingTimes {
+    /// The times of one pass (non-decreasing), the period after the last frame, and whether
+    /// it loops.
+    pub fn new(times: Vec<Duration>, period: Duration, looped: bool) -> RecordingTimes {
+        let span = match (times.first(), times.last()) {
+            (Some(a), Some(b)) => b.saturating_sub(*a) + period,
+            _ => period,
+        };
+        RecordingTimes {
+            times,
+            span,
+            looped,
+        }
+    }
+
+    /// Frames in one pass.
+    pub fn len(&self) -> usize {
+        self.times.len()
+    }
+
+    /// Whether it has none.
+    pub fn is_empty(&self) -> bool {
+        self.times.is_empty()
+    }
+
+    /// The capture time of frame `k` (`None` past the end of a recording that does not loop).
+    pub fn time(&self, k: u64) -> Option<Duration> {
+        let n = self.times.len() as u64;
+        if n == 0 || (!self.looped && k >= n) {
+            return None;
+        }
+        let pass = u32::try_from(k / n).ok()?;
+        let t = *self.times.get(usize::try_from(k % n).ok()?)?;
+        t.checked_add(self.span.checked_mul(pass)?)
+    }
+}
+
+/// The period of a source at `rate_hz` (at least 0.01 Hz).
+fn period_of(rate_hz: f64) -> Duration {
+    Duration::from_secs_f64(1.0 / rate_hz.max(0.01))
+}
+
+/// The capture times of a `files` or `depth-files` recording: its `timestamps.txt`, or frame
+/// index x period.
+fn load_times(
+    timestamps: Option<&std::path::Path>,
+    images: usize,
+    rate_hz: f64,
+    looped: bool,
+) -> Result<RecordingTimes, SourceError> {
+    let period = period_of(rate_hz);
+    let times = match timestamps {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|source| SourceError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
+            parse_timestamps(&text, images).map_err(|source| SourceError::Timestamps {
+                path: path.to_path_buf(),
+                source,
+            })?
+        }
+        None => super::stamp::periodic_times(images, period),
+    };
+    // A looped recording's next pass starts one period after its last frame: the period of
+    // its timestamps (their mean spacing) when it has them.
+    let period = match (times.first(), times.last()) {
+        (Some(a), Some(b)) if times.len() > 1 && b > a => {
+            (*b - *a) / u32::try_from(times.len() - 1).unwrap_or(u32::MAX)
+        }
+        _ => period,
+    };
+    Ok(RecordingTimes::new(times, period, looped))
+}
+
+/// An image sequence replayed by its capture times, looping or not.
 #[derive(Debug)]
 struct FileLoop {
     paths: Vec<PathBuf>,
-    inner: ImageFiles,
-    looped: bool,
+    times: RecordingTimes,
+    next: u64,
+    last: Option<(u64, CaptureStamp)>,
 }
 
 impl FrameSource for FileLoop {
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        match self.inner.next_frame()? {
-            Some(f) => Ok(Some(f)),
-            None if self.looped && !self.paths.is_empty() => {
-                self.inner = ImageFiles::new(self.paths.clone());
-                self.inner.next_frame()
-            }
-            None => Ok(None),
-        }
+        let k = self.next;
+        let Some(t) = self.times.time(k) else {
+            return Ok(None);
+        };
+        let n = self.paths.len().max(1) as u64;
+        let Some(path) = usize::try_from(k % n).ok().and_then(|i| self.paths.get(i)) else {
+            return Ok(None);
+        };
+        self.next += 1;
+        self.last = Some((k, CaptureStamp::Recording(t)));
+        read_image(path).map(Some)
+    }
+    fn next_name(&self) -> Option<String> {
+        let n = self.paths.len().max(1) as u64;
+        self.times.time(self.next)?;
+        let i = usize::try_from(self.next % n).ok()?;
+        self.paths.get(i).map(|p| p.display().to_string())
+    }
+    fn last_capture(&self) -> Option<(u64, CaptureStamp)> {
+        self.last
+    }
+    fn is_recording(&self) -> bool {
+        true
+    }
+    fn next_recording_time(&self) -> Option<Duration> {
+        self.times.time(self.next)
     }
     fn describe(&self) -> String {
+        let first = self.times.time(0).unwrap_or_default();
+        let last = self
+            .times
+            .time(self.times.len().saturating_sub(1) as u64)
+            .unwrap_or_default();
         format!(
-            "{}{}",
-            self.inner.describe(),
-            if self.looped { ", looped" } else { "" }
+            "{} image files, {:.3} s to {:.3} s of recording{}",
+            self.paths.len(),
+            first.as_secs_f64(),
+            last.as_secs_f64(),
+            if self.times.looped { ", looped" } else { "" }
         )
     }
 }
 
 /// An RGB-D source as a frame source: the colour image is the frame, the depth waits for
-/// [`FrameSource::take_depth`]. Recorded pairs can loop.
+/// [`FrameSource::take_depth`]. Recorded pairs replay by their capture times and can loop.
 struct RgbdFrames {
     inner: Box<dyn DepthSource + Send>,
-    reopen: Option<PathBuf>,
+    /// Recorded pairs: the directory (to start again) and the capture times.
+    recording: Option<(PathBuf, RecordingTimes)>,
     depth: Option<DepthFrame>,
+    next: u64,
+    last: Option<(u64, CaptureStamp)>,
 }
 
 impl std::fmt::Debug for RgbdFrames {
@@ -505,12 +685,23 @@ impl std::fmt::Debug for RgbdFrames {
 
 impl FrameSource for RgbdFrames {
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        let mut f = self.inner.next_rgbd()?;
-        if f.is_none() {
-            if let Some(dir) = &self.reopen {
-                self.inner = Box::new(DepthFiles::sequence(dir)?);
-                f = self.inner.next_rgbd()?;
+        let k = self.next;
+        let stamp = match &self.recording {
+            Some((dir, times)) => {
+                let Some(t) = times.time(k) else {
+                    return Ok(None);
+                };
+                if k > 0 && k % (times.len().max(1) as u64) == 0 {
+                    self.inner = Box::new(DepthFiles::sequence(dir)?);
+                }
+                CaptureStamp::Recording(t)
             }
+            None => CaptureStamp::Arrival,
+        };
+        let f = self.inner.next_rgbd()?;
+        if f.is_some() {
+            self.next += 1;
+            self.last = Some((k, stamp));
         }
         Ok(f.map(|f| {
             self.depth = Some(f.depth);
@@ -521,7 +712,7 @@ impl FrameSource for RgbdFrames {
         format!(
             "{}{}",
             self.inner.describe(),
-            if self.reopen.is_some() {
+            if self.recording.as_ref().is_some_and(|r| r.1.looped) {
                 ", looped"
             } else {
                 ""
@@ -531,14 +722,25 @@ impl FrameSource for RgbdFrames {
     fn take_depth(&mut self) -> Option<DepthFrame> {
         self.depth.take()
     }
+    fn last_capture(&self) -> Option<(u64, CaptureStamp)> {
+        self.last
+    }
+    fn is_recording(&self) -> bool {
+        self.recording.is_some()
+    }
+    fn next_recording_time(&self) -> Option<Duration> {
+        self.recording.as_ref()?.1.time(self.next)
+    }
 }
 
 #[cfg(feature = "kinect")]
 fn open_kinect(index: u32) -> Result<Box<dyn FrameSource>, SourceError> {
     Ok(Box::new(RgbdFrames {
         inner: Box::new(super::kinect::Kinect::open(index)?),
-        reopen: None,
+        recording: None,
         depth: None,
+        next: 0,
+        last: None,
     }))
 }
 
@@ -554,17 +756,24 @@ fn open_kinect(index: u32) -> Result<Box<dyn FrameSource>, SourceError> {
 pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError> {
     match &cam.source {
         SourceSpec::Device { path } => open_device(path, &cam.calibration),
-        SourceSpec::Files { paths, looped, .. } => {
+        SourceSpec::Files {
+            paths,
+            looped,
+            rate_hz,
+            timestamps,
+        } => {
             if paths.is_empty() {
                 return Err(SourceError::Device {
                     device: "files".into(),
                     reason: "no image files".into(),
                 });
             }
+            let times = load_times(timestamps.as_deref(), paths.len(), *rate_hz, *looped)?;
             Ok(Box::new(FileLoop {
                 paths: paths.clone(),
-                inner: ImageFiles::new(paths.clone()),
-                looped: *looped,
+                times,
+                next: 0,
+                last: None,
             }))
         }
         SourceSpec::Render { markers, seed, .. }
@@ -589,7 +798,11 @@ pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError
                 Box::new(r)
             })
         }
-        SourceSpec::DepthFiles { dir, looped, .. } => {
+        SourceSpec::DepthFiles {
+            dir,
+            looped,
+            rate_hz,
+        } => {
             let files = DepthFiles::sequence(dir)?;
             if files.is_empty() {
                 return Err(SourceError::Device {
@@ -597,10 +810,19 @@ pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError
                     reason: "no RGB-D pairs (NAME.png next to NAME.depth.png)".into(),
                 });
             }
+            let ts = dir.join(TIMESTAMPS_FILE);
+            let times = load_times(
+                ts.is_file().then_some(ts.as_path()),
+                files.len(),
+                *rate_hz,
+                *looped,
+            )?;
             Ok(Box::new(RgbdFrames {
                 inner: Box::new(files),
-                reopen: looped.then(|| dir.clone()),
+                recording: Some((dir.clone(), times)),
                 depth: None,
+                next: 0,
+                last: None,
             }))
         }
         SourceSpec::Kinect { index } => open_kinect(*index),
@@ -627,9 +849,17 @@ fn open_device(path: &str, _calibration: &Camera) -> Result<Box<dyn FrameSource>
 pub struct CapturedFrame {
     /// Which camera (the caller's index).
     pub camera: usize,
-    /// Frame counter, from 0.
+    /// Frames this capture thread delivered before this one (from 0).
     pub frame_seq: u64,
-    /// When the frame arrived from its source (before detection).
+    /// The source's own number of the frame: file index in file-name order (plus the
+    /// recording's length per completed loop), the render's frame count; sources that number
+    /// nothing (V4L2 through `linuxvideo`, a Kinect): `frame_seq` plus the failed frames.
+    pub frame_index: u64,
+    /// When the camera took the frame, in its source's clock domain
+    /// ([`CaptureStamp`]: map it onto an `Instant` with [`CapturedFrame::capture_instant`]).
+    pub stamp: CaptureStamp,
+    /// When the frame arrived from its source (before detection): the arrival. For a replayed
+    /// recording, when the shared replay clock released it (its detection was done before).
     pub captured: Instant,
     /// Detection time (detect and pixel to floor), µs.
     pub detect_us: u32,
@@ -639,6 +869,13 @@ pub struct CapturedFrame {
     pub frame: Option<Arc<Frame>>,
     /// Its registered depth, if asked for and the source has it.
     pub depth: Option<Arc<DepthFrame>>,
+}
+
+impl CapturedFrame {
+    /// The capture time on the caller's `Instant` clock ([`StampMapper`]).
+    pub fn capture_instant(&self, mapper: &mut StampMapper) -> Instant {
+        mapper.capture_instant(self.stamp, self.captured)
+    }
 }
 
 /// What a capture thread reports.
@@ -660,10 +897,19 @@ pub enum CaptureEvent {
     },
 }
 
+/// How a capture thread runs ([`spawn_capture_with`]).
+#[derive(Debug, Default)]
+pub struct CaptureOptions {
+    /// Hand each frame (and its depth) on with its detections.
+    pub keep_frames: bool,
+    /// The replayed recording's place on the shared replay clock (`files`, `depth-files`);
+    /// `None`: a clock of its own at real speed (a lone camera).
+    pub replay: Option<ReplayTurn>,
+}
+
 /// Starts a thread that captures and processes `cam`'s frames and hands them to `out` (until
-/// `out` returns false or `stop` is set); files and renders are paced at their rate, devices
-/// by themselves. Returns once the source is open, with its description, or the reason it
-/// cannot be opened.
+/// `out` returns false or `stop` is set); recordings on a replay clock of their own at real
+/// speed, renders at their rate, devices by themselves ([`spawn_capture_with`]).
 pub fn spawn_capture(
     camera: usize,
     cam: LiveCamera,
@@ -671,7 +917,60 @@ pub fn spawn_capture(
     stop: Arc<AtomicBool>,
     out: impl Fn(CaptureEvent) -> bool + Send + 'static,
 ) -> Result<String, SourceError> {
+    spawn_capture_with(
+        camera,
+        cam,
+        CaptureOptions {
+            keep_frames,
+            replay: None,
+        },
+        stop,
+        out,
+    )
+}
+
+/// The shared replay clock of the replayed cameras among `cams` (`files`, `depth-files`),
+/// with each one's turn by position in `cams` (`None` for the other sources).
+pub fn replay_turns(
+    cams: &[&LiveCamera],
+    pacing: ReplayPacing,
+) -> (Arc<ReplayClock>, Vec<Option<ReplayTurn>>) {
+    let n = cams.iter().filter(|c| c.source.is_replay()).count();
+    let clock = ReplayClock::new(n, pacing);
+    let mut k = 0;
+    let turns = cams
+        .iter()
+        .map(|c| {
+            c.source.is_replay().then(|| {
+                k += 1;
+                clock.participant(k - 1)
+            })
+        })
+        .collect();
+    (clock, turns)
+}
+
+/// Starts a thread that captures and processes `cam`'s frames and hands them to `out` (until
+/// `out` returns false or `stop` is set). Returns once the source is open, with its
+/// description, or the reason it cannot be opened.
+///
+/// Renders are paced at their rate and devices by themselves: each frame goes to `out` as
+/// soon as it is detected. A recording (`files`, `depth-files`) prepares its next frame (read,
+/// detect), waits for its turn on the shared replay clock (`options.replay`), and only then
+/// hands it on: give such a camera an `out` that waits for room (backpressure) and every
+/// camera of the clock gets its frames to the consumer in capture-time order.
+pub fn spawn_capture_with(
+    camera: usize,
+    cam: LiveCamera,
+    options: CaptureOptions,
+    stop: Arc<AtomicBool>,
+    out: impl Fn(CaptureEvent) -> bool + Send + 'static,
+) -> Result<String, SourceError> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<Result<String, SourceError>>(1);
+    let CaptureOptions {
+        keep_frames,
+        replay,
+    } = options;
     let spawned = std::thread::Builder::new()
         .name(format!("camera-{camera}"))
         .spawn(move || {
@@ -685,10 +984,20 @@ pub fn spawn_capture(
                     return;
                 }
             };
+            // A recording waits for its turn on the shared replay clock (its own at real
+            // speed when it was given none); other sources pace themselves.
+            let replay = src.is_recording().then(|| {
+                replay
+                    .unwrap_or_else(|| ReplayClock::new(1, ReplayPacing::Speed(1.0)).participant(0))
+            });
+            if let Some(r) = &replay {
+                r.announce(src.next_recording_time());
+            }
             let period = cam
                 .source
                 .rate_hz()
-                .map(|r| Duration::from_secs_f64(1.0 / r.max(0.01)));
+                .filter(|_| replay.is_none())
+                .map(period_of);
             let mut proc = FrameProcessor::new(cam.calibration.clone(), &cam.colours);
             // Debug builds (the tests) take seconds to classify every colour: there the
             // tables fill as frames show colours, and only the first frames are slower.
@@ -697,6 +1006,7 @@ pub fn spawn_capture(
             }
             let mut next = Instant::now();
             let mut seq = 0u64;
+            let mut attempts = 0u64;
             while !stop.load(Ordering::Relaxed) {
                 if let Some(p) = period {
                     let now = Instant::now();
@@ -709,18 +1019,24 @@ pub fn spawn_capture(
                         next = Instant::now() + p;
                     }
                 }
-                let event = match src.next_frame() {
+                let result = src.next_frame();
+                let arrived = Instant::now();
+                attempts += 1;
+                let mut event = match result {
                     Ok(Some(frame)) => {
-                        let captured = Instant::now();
+                        let (frame_index, stamp) = src
+                            .last_capture()
+                            .unwrap_or((attempts - 1, CaptureStamp::Arrival));
                         let depth = src.take_depth().filter(|_| keep_frames).map(Arc::new);
                         match proc.process(&frame) {
                             Ok(detections) => {
-                                let detect_us = captured.elapsed().as_micros() as u32;
-                                seq += 1;
+                                let detect_us = arrived.elapsed().as_micros() as u32;
                                 CaptureEvent::Frame(CapturedFrame {
                                     camera,
-                                    frame_seq: seq - 1,
-                                    captured,
+                                    frame_seq: seq,
+                                    frame_index,
+                                    stamp,
+                                    captured: arrived,
                                     detect_us,
                                     detections,
                                     frame: keep_frames.then(|| Arc::new(frame)),
@@ -734,6 +1050,9 @@ pub fn spawn_capture(
                         }
                     }
                     Ok(None) => {
+                        if let Some(r) = &replay {
+                            r.announce(None);
+                        }
                         let _ = out(CaptureEvent::Ended { camera });
                         return;
                     }
@@ -742,14 +1061,31 @@ pub fn spawn_capture(
                             "{e}: {}",
                             std::error::Error::source(&e).map_or(String::new(), |s| s.to_string())
                         );
-                        if period.is_none() {
+                        if period.is_none() && replay.is_none() {
                             // A device error: do not spin.
                             std::thread::sleep(Duration::from_millis(200));
                         }
                         CaptureEvent::Failed { camera, error }
                     }
                 };
-                if !out(event) {
+                if let Some(r) = &replay {
+                    // Prepared: wait for the frame's time and for every earlier frame of the
+                    // other cameras; it arrives when it is released.
+                    if !r.wait_turn(&stop) {
+                        return;
+                    }
+                    if let CaptureEvent::Frame(f) = &mut event {
+                        f.captured = Instant::now();
+                    }
+                }
+                if matches!(event, CaptureEvent::Frame(_)) {
+                    seq += 1;
+                }
+                let delivered = out(event);
+                if let Some(r) = &replay {
+                    r.delivered(src.next_recording_time());
+                }
+                if !delivered {
                     return;
                 }
             }
@@ -766,6 +1102,29 @@ pub fn spawn_capture(
             reason: "its capture thread ended before opening".into(),
         })
     })
+}
+
+/// The capture times a recording source will replay (`files`, `depth-files`): checks its
+/// `timestamps.txt` as opening it does (for `--check`); `None` for other sources.
+pub fn recording_times(spec: &SourceSpec) -> Result<Option<RecordingTimes>, SourceError> {
+    match spec {
+        SourceSpec::Files {
+            paths,
+            looped,
+            rate_hz,
+            timestamps,
+        } => load_times(timestamps.as_deref(), paths.len(), *rate_hz, *looped).map(Some),
+        SourceSpec::DepthFiles {
+            dir,
+            looped,
+            rate_hz,
+        } => {
+            let n = DepthFiles::sequence(dir)?.len();
+            let ts = dir.join(TIMESTAMPS_FILE);
+            load_times(ts.is_file().then_some(ts.as_path()), n, *rate_hz, *looped).map(Some)
+        }
+        _ => Ok(None),
+    }
 }
 
 #[cfg(test)]

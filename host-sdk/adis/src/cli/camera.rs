@@ -24,11 +24,33 @@ pub struct CameraArgs {
     /// Only check the file and print what it describes.
     #[arg(long)]
     check: bool,
+    /// Replay speed of a `files` or `depth-files` source: times real time (1: as recorded),
+    /// or `max`: as fast as the machine allows, no frame lost.
+    #[arg(long, value_name = "X|max")]
+    replay_speed: Option<String>,
+    /// Record the camera's frames into DIR (PNG files and their capture times in
+    /// timestamps.txt): the folder replays as a `files` source.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
+}
+
+/// `--replay-speed`: a positive number (times real time) or `max`.
+pub fn parse_replay_speed(s: &str) -> Result<adis_vision::stamp::ReplayPacing> {
+    use adis_vision::stamp::ReplayPacing;
+    if s.eq_ignore_ascii_case("max") {
+        return Ok(ReplayPacing::AsFastAsPossible);
+    }
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 1000.0 => Ok(ReplayPacing::Speed(v)),
+        _ => anyhow::bail!(
+            "--replay-speed {s:?}: give a speed above 0 and at most 1000 (times real time), or max"
+        ),
+    }
 }
 
 pub fn node_status(s: &camnode::NodeStats) -> String {
     format!(
-        "camera: {:.1} fps, {} markers (frame {}), {} datagrams, link {}, capture to send p50 {} us p99 {} us{}{}",
+        "camera: {:.1} fps, {} markers (frame {}), {} datagrams, link {}, capture to send p50 {} us p99 {} us{}{}{}{}",
         s.rate_hz,
         s.last_detections,
         s.frames,
@@ -37,6 +59,13 @@ pub fn node_status(s: &camnode::NodeStats) -> String {
         s.capture_to_send_us[0],
         s.capture_to_send_us[1],
         s.view.map_or(String::new(), |v| format!(", view {v:?} ({} viewers)", s.viewers)),
+        if s.dropped > 0 { format!(", {} frames dropped (slow machine)", s.dropped) } else { String::new() },
+        s.record.as_ref().map_or(String::new(), |r| format!(
+            ", recorded {} frames{}{}",
+            r.written.iter().sum::<u64>(),
+            match r.dropped.iter().sum::<u64>() { 0 => String::new(), d => format!(", {d} dropped (disk too slow)") },
+            if r.errors > 0 { format!(", {} write errors (last: {})", r.errors, r.last_error.as_deref().unwrap_or("")) } else { String::new() }
+        )),
         s.last_camera_error
             .as_ref()
             .map_or(String::new(), |e| format!(", {} camera errors (last: {e})", s.camera_errors))
@@ -46,7 +75,11 @@ pub fn node_status(s: &camnode::NodeStats) -> String {
 /// `adis camera`.
 pub fn camera_cmd(a: &CameraArgs) -> Result<ExitCode> {
     use std::io::IsTerminal;
-    let cfg = camnode::load(&a.config)?;
+    let mut cfg = camnode::load(&a.config)?;
+    if let Some(s) = &a.replay_speed {
+        cfg.replay = parse_replay_speed(s)?;
+    }
+    cfg.record.clone_from(&a.record);
     anyhow::ensure!(
         a.status_every.is_finite() && a.status_every >= 0.0,
         "--status-every must be >= 0 seconds"
@@ -108,7 +141,19 @@ pub fn camera_cmd(a: &CameraArgs) -> Result<ExitCode> {
             eprintln!("{}", node_status(s));
         }
     };
-    let stats = node.run(until, every, &mut print)?;
+    let mut stats = node.run(until, every, &mut print)?;
+    if let Some(r) = node.finish_recording()? {
+        if let Some(dir) = &a.record {
+            eprintln!(
+                "camera: recorded {} frames into {} ({} dropped, {} write errors)",
+                r.written.iter().sum::<u64>(),
+                dir.display(),
+                r.dropped.iter().sum::<u64>(),
+                r.errors
+            );
+        }
+        stats.record = Some(r);
+    }
     if tty {
         eprintln!();
     }

@@ -36,6 +36,10 @@ pub struct LocalizeArgs {
     /// Record no flight log.
     #[arg(long)]
     no_log: bool,
+    /// Replay speed of the `files` cameras (overrides the lab file's `[replay]`): times real
+    /// time (1: as recorded), or `max`: as fast as the machine allows, no frame lost.
+    #[arg(long, value_name = "X|max")]
+    replay_speed: Option<String>,
 }
 
 pub fn status_line(s: &server::ServerStats, json: bool) -> String {
@@ -43,10 +47,11 @@ pub fn status_line(s: &server::ServerStats, json: bool) -> String {
         serde_json::to_string(s).unwrap_or_default()
     } else {
         format!(
-            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles{}{}{}",
+            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles{}{}{}{}",
             s.rate_hz, s.tracks, s.births, s.deaths, s.handovers, s.frames, s.detections, s.datagrams, s.latency_us[0], s.latency_us[1], s.late_cycles,
             if s.remote_rejected > 0 { format!(", {} camera node datagrams refused", s.remote_rejected) } else { String::new() },
             if s.telemetry + s.telemetry_rejected > 0 { format!(", drone telemetry {} ({} refused)", s.telemetry, s.telemetry_rejected) } else { String::new() },
+            if s.frames_dropped.iter().any(|&d| d > 0) { format!(", frames dropped per camera {:?} (server behind)", s.frames_dropped) } else { String::new() },
             s.last_camera_error.as_ref().map_or(String::new(), |e| format!(", last camera error: {e}"))
         )
     }
@@ -54,7 +59,10 @@ pub fn status_line(s: &server::ServerStats, json: bool) -> String {
 
 /// `adis localize`.
 pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
-    let lab = config::load(&a.config)?;
+    let mut lab = config::load(&a.config)?;
+    if let Some(v) = &a.replay_speed {
+        lab.replay = crate::cli::camera::parse_replay_speed(v)?;
+    }
     anyhow::ensure!(
         a.status_every.is_finite() && a.status_every >= 0.0,
         "--status-every must be >= 0 seconds"
