@@ -210,6 +210,13 @@ pub async fn run_logged(
         .cameras
         .iter()
         .any(|c| matches!(c.source, CameraSource::Local(_)));
+    // A lab of recordings only ends its run when they have all ended (two periods later, so
+    // the last frames still make their cycle).
+    let all_replays = lab
+        .cameras
+        .iter()
+        .all(|c| matches!(&c.source, CameraSource::Local(l) if l.source.is_replay()));
+    let mut replays_ended: Option<ServerTime> = None;
     // Remote camera nodes.
     let has_remote = lab
         .cameras
@@ -254,6 +261,11 @@ pub async fn run_logged(
     let mut rx = [0u8; 2048];
     let mut rx_node = [0u8; 2048];
     loop {
+        if replays_ended.is_some_and(|t| {
+            clock.now().saturating_since(t) > Duration::from_secs_f64(2.0 / lab.rate_hz)
+        }) {
+            break;
+        }
         tokio::select! {
             _ = stop.changed() => if *stop.borrow() { break; },
             r = truth_sock.recv_from(&mut rx) => {
@@ -280,6 +292,9 @@ pub async fn run_logged(
                 }
                 None => {
                     captures_open = false;
+                    if all_replays {
+                        replays_ended = Some(clock.now());
+                    }
                     continue;
                 }
             },

@@ -9,6 +9,9 @@
 //! subscribers = ["127.0.0.1:5575"]  # get every marker's fixes (controllers, dashboard)
 //! telemetry_listen = "0.0.0.0:5578" # optional: the drones' telemetry (their altitudes)
 //!
+//! [replay]                      # optional: how `files` cameras replay, all on one clock
+//! speed = 1.0                   # times real time; or as_fast_as_possible = true
+//!
 //! [[colour]]
 //! name = "pink"
 //! marker_height_m = 0.0         # markers of this colour are this high (0: drones, unknown)
@@ -23,6 +26,8 @@
 //! focal_px = 500.0
 //! size_px = [640, 480]
 //! pixel_noise_px = 0.3
+//! rate_hz = 30                  # optional: its frame rate (default [server] rate_hz); a
+//!                               # `files` camera without timestamps.txt plays at it
 //!
 //! [[marker]]
 //! id = 1

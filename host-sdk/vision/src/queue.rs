@@ -216,13 +216,18 @@ impl CaptureReceiver {
         }
     }
 
-    /// The oldest event, waiting up to `timeout` for one.
+    /// The oldest event, waiting up to `timeout` for one (`Empty` only once it has passed).
     pub fn recv_timeout(&self, timeout: Duration) -> TryRecv {
         let Ok(mut s) = self.0.state.lock() else {
             return TryRecv::Closed;
         };
-        if s.events.is_empty() && s.senders > 0 {
-            s = match self.0.ready.wait_timeout(s, timeout) {
+        let deadline = std::time::Instant::now() + timeout;
+        while s.events.is_empty() && s.senders > 0 {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            s = match self.0.ready.wait_timeout(s, left) {
                 Ok((g, _)) => g,
                 Err(_) => return TryRecv::Closed,
             };

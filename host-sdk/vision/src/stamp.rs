@@ -103,9 +103,10 @@ pub const MAX_CAPTURE_TIME_S: f64 = 365.0 * 86_400.0;
 
 /// Parses a `timestamps.txt`: one capture time in seconds per line (blank lines and `#`
 /// comments skipped), never going backwards; `images` is how many images it must describe.
+/// Plain decimals (`12.345678901`) are read exactly to the nanosecond (digits beyond are
+/// cut); other number forms (`1e-3`) through `f64`.
 pub fn parse_timestamps(text: &str, images: usize) -> Result<Vec<Duration>, TimestampsError> {
     let mut out: Vec<Duration> = Vec::new();
-    let mut previous: Option<f64> = None;
     for (k, raw) in text.lines().enumerate() {
         let line = k + 1;
         let s = raw.trim();
@@ -119,17 +120,21 @@ pub fn parse_timestamps(text: &str, images: usize) -> Result<Vec<Duration>, Time
         if !(value.is_finite() && (0.0..=MAX_CAPTURE_TIME_S).contains(&value)) {
             return Err(TimestampsError::OutOfRange { line, value });
         }
-        if let Some(p) = previous {
-            if value < p {
+        let t = match exact_decimal_seconds(s) {
+            Some(t) => t,
+            None => Duration::try_from_secs_f64(value.max(0.0))
+                .map_err(|_| TimestampsError::OutOfRange { line, value })?,
+        };
+        if let Some(p) = out.last() {
+            if t < *p {
                 return Err(TimestampsError::Backwards {
                     line,
                     value,
-                    previous: p,
+                    previous: p.as_secs_f64(),
                 });
             }
         }
-        previous = Some(value);
-        out.push(Duration::from_secs_f64(value));
+        out.push(t);
     }
     if out.len() != images {
         return Err(TimestampsError::CountMismatch {
@@ -138,6 +143,24 @@ pub fn parse_timestamps(text: &str, images: usize) -> Result<Vec<Duration>, Time
         });
     }
     Ok(out)
+}
+
+/// `DIGITS[.DIGITS]` (an optional leading `+`) as a duration, exactly to the nanosecond.
+fn exact_decimal_seconds(s: &str) -> Option<Duration> {
+    let s = s.strip_prefix('+').unwrap_or(s);
+    let (int, frac) = s.split_once('.').unwrap_or((s, ""));
+    if (int.is_empty() && frac.is_empty())
+        || !int.bytes().all(|b| b.is_ascii_digit())
+        || !frac.bytes().all(|b| b.is_ascii_digit())
+    {
+        return None;
+    }
+    let secs: u64 = if int.is_empty() { 0 } else { int.parse().ok()? };
+    let mut nanos: u32 = 0;
+    for (i, b) in frac.bytes().take(9).enumerate() {
+        nanos += u32::from(b - b'0') * 10u32.pow(8 - i as u32);
+    }
+    Some(Duration::new(secs, nanos))
 }
 
 /// Writes capture times as `timestamps.txt` reads them back exactly: seconds with nine
@@ -344,9 +367,17 @@ mod tests {
 
     #[test]
     fn a_timestamps_file_reads_and_round_trips() {
-        let t = parse_timestamps("# cam 1\n0\n0.0333\n\n0.0667\n", 3).unwrap();
+        let t = parse_timestamps("# cam 1\n0\n0.0333\n\n 0.0667 \n", 3).unwrap();
         assert_eq!(t.len(), 3);
-        assert_eq!(t[1], Duration::from_secs_f64(0.0333));
+        assert_eq!(t[1], Duration::from_micros(33_300));
+        assert_eq!(
+            parse_timestamps("1e-3\n.5\n+2.1234567891\n", 3).unwrap(),
+            vec![
+                Duration::from_millis(1),
+                Duration::from_millis(500),
+                Duration::new(2, 123_456_789)
+            ]
+        );
         let text: String = t.iter().map(|d| format_timestamp(*d) + "\n").collect();
         assert_eq!(parse_timestamps(&text, 3).unwrap(), t);
     }
@@ -381,8 +412,9 @@ mod tests {
             })
         );
         assert!(parse_timestamps("0\n1e300\n", 2).is_err());
-        // Equal times are allowed (two frames of one instant).
+        // Equal times are allowed (two frames of one instant); so is minus zero.
         assert!(parse_timestamps("0\n0\n", 2).is_ok());
+        assert_eq!(parse_timestamps("-0\n", 1).unwrap(), vec![Duration::ZERO]);
     }
 
     #[test]

@@ -33,20 +33,44 @@ pub struct RenderArgs {
     /// Also write the simulated camera's true calibration (a camera file) here.
     #[arg(long)]
     true_camera: Option<PathBuf>,
+    /// Render through this camera file's lens, hanging where its floor homography says
+    /// (default: the evaluation's camera, 4 m over the origin).
+    #[arg(long, value_name = "CAM.toml")]
+    camera: Option<PathBuf>,
+    /// Simulated time of the first frame, seconds (frame k is at START + k / rate): cameras
+    /// rendered with different starts are out of phase, as real ones are.
+    #[arg(long, default_value_t = 0.0)]
+    start_s: f64,
 }
 
 /// `adis render`: frames of the synthetic ceiling camera, for trying calibrate/locate without
 /// hardware.
 pub fn render_cmd(a: &RenderArgs) -> Result<ExitCode> {
     use adis_vision::synthetic::{MarkerFeed, SyntheticSource};
-    let setup = Setup::default();
-    let renderer = setup.renderer();
+    let renderer = match &a.camera {
+        None => Setup::default().renderer(),
+        Some(p) => {
+            let cal = adis_localize::config::load_calibration(p).map_err(anyhow::Error::msg)?;
+            let pose = cal.floor_pose().with_context(|| {
+                format!(
+                    "{}: its homography gives no camera pose above the floor",
+                    p.display()
+                )
+            })?;
+            adis_vision::synthetic::Renderer::lab(adis_vision::synthetic::Rig {
+                lens: cal.lens,
+                position_world_m: pose.position_world_m,
+                world_to_camera: pose.world_to_camera,
+            })
+        }
+    };
     let feed: Box<dyn FnMut(f64) -> Vec<Marker>> = match (&a.scenario, &a.pattern) {
         (Some(p), None) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("cannot read {}", p.display()))?;
             let mut sc = Scenario::from_toml(&text).with_context(|| p.display().to_string())?;
-            Box::new(move |t| sc.markers_at(t))
+            let start = a.start_s;
+            Box::new(move |t| sc.markers_at(start + t))
         }
         (None, Some(p)) => {
             let text = std::fs::read_to_string(p)
@@ -66,23 +90,39 @@ pub fn render_cmd(a: &RenderArgs) -> Result<ExitCode> {
         a.rate_hz.is_finite() && a.rate_hz > 0.0,
         "--rate-hz must be positive"
     );
+    anyhow::ensure!(
+        a.start_s.is_finite()
+            && (0.0..=adis_vision::stamp::MAX_CAPTURE_TIME_S).contains(&a.start_s),
+        "--start-s must be a time in seconds, 0 or more"
+    );
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let mut src =
         SyntheticSource::new(renderer, feed, a.seed, a.rate_hz, Some(u64::from(a.frames)));
     let mut k = 0;
+    // Each frame's simulated capture time: the folder replays as a `files` camera.
+    let mut times = String::new();
     while let Some(frame) = src.next_frame()? {
         let path = a.out.join(format!("frame_{k:04}.png"));
         std::fs::write(&path, frame_png(&frame)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
+        let t = std::time::Duration::from_secs_f64(a.start_s + f64::from(k) / a.rate_hz);
+        times.push_str(&adis_vision::stamp::format_timestamp(t));
+        times.push('\n');
         k += 1;
     }
+    let ts = a.out.join(adis_vision::stamp::TIMESTAMPS_FILE);
+    std::fs::write(&ts, times).with_context(|| format!("cannot write {}", ts.display()))?;
     if let Some(p) = &a.true_camera {
         let cam = Camera::new(renderer.rig.lens, renderer.rig.floor_homography(), None)?;
         std::fs::write(p, cam.to_toml())
             .with_context(|| format!("cannot write {}", p.display()))?;
     }
-    eprintln!("wrote {k} frame(s) to {}", a.out.display());
+    eprintln!(
+        "wrote {k} frame(s) and their capture times ({}) to {}",
+        adis_vision::stamp::TIMESTAMPS_FILE,
+        a.out.display()
+    );
     Ok(ExitCode::SUCCESS)
 }
 

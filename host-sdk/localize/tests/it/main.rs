@@ -2,4 +2,5 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 mod depth_parsers;
+mod lab_replay;
 mod localize_props;

@@ -1,6 +1,8 @@
-//! adis-vision's integration tests: detection, calibration, image and camera-file parsers.
+//! adis-vision's integration tests: detection, calibration, image and camera-file parsers,
+//! capture times and in-step replay.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 mod vision_calib;
 mod vision_detect;
 mod vision_parsers;
+mod vision_replay;
