@@ -14,6 +14,7 @@ mod fly_sil;
 mod house;
 mod localize_cli;
 mod localize_flying;
+mod localize_replay;
 mod localize_sil;
 mod localize_tracking;
 mod navdata_cli;

@@ -840,6 +840,7 @@ pub fn localization_server_with(
             markers: vec![3],
             marker_height_m: 0.0,
         }],
+        replay: Default::default(),
     };
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let server = std::thread::spawn(move || {

@@ -576,8 +576,9 @@ impl Node {
         &self.source
     }
 
-    /// Runs until `until` says stop (it is asked about every 100 ms and after each frame);
-    /// `status` gets the stats every `status_every`.
+    /// Runs until `until` says stop (it is asked about every 100 ms and after each frame)
+    /// or a recording (`files`, `depth-files` without `loop`) has ended and its last frame
+    /// is sent; `status` gets the stats every `status_every`.
     pub fn run(
         &mut self,
         mut until: impl FnMut() -> bool,
@@ -676,6 +677,10 @@ impl Node {
                 TryRecv::Empty => {}
                 TryRecv::Closed => {
                     stats.ended = true;
+                    if self.cfg.camera.source.is_replay() {
+                        // A recording that ended: the node's work is done.
+                        break;
+                    }
                     std::thread::sleep(Duration::from_millis(100));
                 }
             }

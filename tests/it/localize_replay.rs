@@ -1,0 +1,269 @@
+//! Recorded cameras end to end: frames rendered with `adis render` (which writes their
+//! timestamps.txt) replayed by `adis localize` as fast as possible, every frame used, the run
+//! ending with the recordings; and `adis camera --record` writing a folder that holds the
+//! same frames and capture times as the recording it replayed.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+use adis_tests::common;
+use adis_vision::frame::{image_paths, read_image};
+use adis_vision::stamp::{parse_timestamps, TIMESTAMPS_FILE};
+use navdata::link::{self, LinkKey, Message};
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const KEY: &str = "5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e5e";
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("adis-it-replay-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("lab.key"), format!("{KEY}\n")).unwrap();
+    let labs = common::repo_root().join("labs");
+    for f in ["sim-cam1.toml", "sim-cam2.toml", "replay-scenario.toml"] {
+        std::fs::copy(labs.join(f), d.join(f)).unwrap();
+    }
+    d
+}
+
+/// Runs `adis ARGS` to its end (killed after `limit`: a run that does not end fails).
+fn run(args: &[&str], limit: Duration) -> Output {
+    let mut child = Command::new(common::adis_bin())
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "adis {args:?} did not end in {limit:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+fn render(d: &Path, cam: &str, out: &str, frames: u32, rate_hz: f64, start_s: f64) {
+    let o = run(
+        &[
+            "render",
+            "--camera",
+            d.join(cam).to_str().unwrap(),
+            "--scenario",
+            d.join("replay-scenario.toml").to_str().unwrap(),
+            "--frames",
+            &frames.to_string(),
+            "--rate-hz",
+            &rate_hz.to_string(),
+            "--start-s",
+            &start_s.to_string(),
+            "--out",
+            d.join(out).to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn times(folder: &Path) -> Vec<Duration> {
+    let n = image_paths(folder).unwrap().len();
+    parse_timestamps(
+        &std::fs::read_to_string(folder.join(TIMESTAMPS_FILE)).unwrap(),
+        n,
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_recorded_lab_replays_every_frame_as_fast_as_possible_and_ends_with_it() {
+    let d = dir("lab");
+    render(&d, "sim-cam1.toml", "rec/cam1", 12, 30.0, 0.0);
+    render(&d, "sim-cam2.toml", "rec/cam2", 10, 25.0, 0.013);
+    // adis render wrote each frame's simulated time.
+    assert_eq!(times(&d.join("rec/cam2"))[1], Duration::from_millis(53));
+    let sub = UdpSocket::bind("127.0.72.1:0").unwrap();
+    sub.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    std::fs::write(
+        d.join("lab.toml"),
+        format!(
+            r#"[server]
+key_file = "lab.key"
+subscribers = ["{}"]
+[[colour]]
+name = "pink"
+[[camera]]
+id = 1
+source = "files"
+camera = "sim-cam1.toml"
+files = "rec/cam1"
+rate_hz = 30
+[[camera]]
+id = 2
+source = "files"
+camera = "sim-cam2.toml"
+files = "rec/cam2"
+rate_hz = 25
+[[marker]]
+id = 1
+colour = "pink"
+start_m = [-2.0, 0.3]
+[[marker]]
+id = 2
+colour = "pink"
+start_m = [2.2, -0.4]
+"#,
+            sub.local_addr().unwrap()
+        ),
+    )
+    .unwrap();
+    let lab = d.join("lab.toml");
+    let out = run(
+        &[
+            "localize",
+            "--config",
+            lab.to_str().unwrap(),
+            "--replay-speed",
+            "max",
+            "--json",
+            "--status-every",
+            "0",
+            "--no-log",
+        ],
+        Duration::from_secs(120),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // Every frame of both recordings reached the server; none was dropped (a replay waits).
+    assert_eq!(stats["frames"], serde_json::json!([12, 10]), "{stats}");
+    assert_eq!(
+        stats["frames_dropped"],
+        serde_json::json!([0, 0]),
+        "{stats}"
+    );
+    // The markers were tracked where the recording had them.
+    let mut rx = link::Receiver::<8>::new(LinkKey::from_hex(KEY).unwrap());
+    let mut seen = [0usize; 2];
+    let mut buf = [0u8; 2048];
+    while let Ok(n) = sub.recv(&mut buf) {
+        if let Ok((_, Message::PositionFix(f))) = rx.receive(&buf[..n]) {
+            for m in &f.markers {
+                let p = m.position_world_m;
+                match m.marker_id {
+                    1 => {
+                        assert!(
+                            (-2.05..-1.75).contains(&p[0]) && (p[1] - 0.3).abs() < 0.05,
+                            "{m:?}"
+                        );
+                        seen[0] += 1;
+                    }
+                    2 => {
+                        assert!(
+                            (2.0..2.25).contains(&p[0]) && (p[1] + 0.4).abs() < 0.05,
+                            "{m:?}"
+                        );
+                        seen[1] += 1;
+                    }
+                    other => panic!("marker {other}: {m:?}"),
+                }
+            }
+        }
+    }
+    assert!(
+        seen[0] > 0 && seen[1] > 0,
+        "fixes per marker {seen:?}; {err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_camera_node_records_the_frames_and_capture_times_it_replays() {
+    let d = dir("record");
+    render(&d, "sim-cam1.toml", "src", 8, 20.0, 0.5);
+    let node = d.join("node.toml");
+    // Nothing listens at the server's address: the node counts its send errors and goes on.
+    let port = UdpSocket::bind("127.0.72.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    std::fs::write(
+        &node,
+        format!(
+            "[node]\ncamera_id = 1\nkey_file = \"lab.key\"\nserver = \"127.0.72.1:{port}\"\n[camera]\nsource = \"files\"\ncamera = \"sim-cam1.toml\"\nfiles = \"src\"\n[[colour]]\nname = \"pink\"\n"
+        ),
+    )
+    .unwrap();
+    let rec = d.join("rec");
+    let out = run(
+        &[
+            "camera",
+            "--config",
+            node.to_str().unwrap(),
+            "--record",
+            rec.to_str().unwrap(),
+            "--replay-speed",
+            "max",
+            "--json",
+            "--status-every",
+            "0",
+        ],
+        Duration::from_secs(120),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(stats["frames"], 8, "{stats}");
+    assert_eq!(
+        stats["record"]["written"],
+        serde_json::json!([8]),
+        "{stats}"
+    );
+    assert_eq!(
+        stats["record"]["dropped"],
+        serde_json::json!([0]),
+        "{stats}"
+    );
+    // The same frames, at the same capture times from the recording's first frame.
+    let src = image_paths(&d.join("src")).unwrap();
+    let got = image_paths(&rec).unwrap();
+    assert_eq!(got.len(), 8);
+    for (a, b) in src.iter().zip(&got) {
+        assert_eq!(
+            read_image(a).unwrap(),
+            read_image(b).unwrap(),
+            "{}",
+            b.display()
+        );
+    }
+    let t_src = times(&d.join("src"));
+    let want: Vec<Duration> = t_src.iter().map(|t| *t - t_src[0]).collect();
+    assert_eq!(times(&rec), want);
+    assert_eq!(want[1], Duration::from_millis(50));
+    // Recording into it again is refused: it holds a recording.
+    let again = run(
+        &[
+            "camera",
+            "--config",
+            node.to_str().unwrap(),
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(!again.status.success());
+    assert!(
+        String::from_utf8_lossy(&again.stderr).contains("already holds a recording"),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
