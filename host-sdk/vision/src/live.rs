@@ -1143,6 +1143,128 @@ mod tests {
     }
 
     #[test]
+    fn truth_samples_carry_the_simulated_time() {
+        let s = parse_truth_sample(br#"{"t_s":2.54,"position_world_m":[1.0,2.0,0.5]}"#).unwrap();
+        assert_eq!(s.position_world_m, [1.0, 2.0, 0.5]);
+        assert_eq!(s.sim_time, Some(Duration::from_secs_f64(2.54)));
+        // No time, or one that is none: the position still counts, without a time.
+        for bad in [
+            br#"{"position_world_m":[1.0,2.0,0.5]}"#.as_slice(),
+            br#"{"t_s":-1,"position_world_m":[1.0,2.0,0.5]}"#,
+            br#"{"t_s":"x","position_world_m":[1.0,2.0,0.5]}"#,
+        ] {
+            assert_eq!(parse_truth_sample(bad).unwrap().sim_time, None);
+        }
+    }
+
+    #[test]
+    fn a_render_is_stamped_with_the_newest_truth_it_drew() {
+        let rig = Rig::ceiling(webcam_lens(), [0.0, 0.0, 3.0], 0.0, 0.0, 0.0);
+        let cal = Camera::new(rig.lens, rig.floor_homography(), None).unwrap();
+        let a: SocketAddr = "127.0.72.1:5560".parse().unwrap();
+        let b: SocketAddr = "127.0.72.2:5560".parse().unwrap();
+        let feed = TruthFeed {
+            positions: Arc::new(Mutex::new(HashMap::new())),
+            stop: Arc::new(AtomicBool::new(true)),
+        };
+        let colours = [MarkerColour {
+            name: "pink".into(),
+            hue_deg: None,
+        }];
+        let m = |truth| RenderMarker {
+            truth,
+            colour: 0,
+            diameter_m: 0.1,
+        };
+        let mut r = RenderSource::new(&cal, vec![m(a), m(b)], &colours, feed.clone(), 1).unwrap();
+        // No truth yet: no capture time.
+        r.next_frame().unwrap();
+        assert_eq!(r.last_capture(), Some((0, CaptureStamp::Arrival)));
+        let put = |addr, t_s: f64| {
+            feed.positions.lock().unwrap().insert(
+                addr,
+                TruthSample {
+                    position_world_m: [0.0, 0.0, 0.0],
+                    sim_time: Some(Duration::from_secs_f64(t_s)),
+                },
+            );
+        };
+        put(a, 4.20);
+        put(b, 4.21);
+        r.next_frame().unwrap();
+        assert_eq!(
+            r.last_capture(),
+            Some((1, CaptureStamp::Simulated(Duration::from_secs_f64(4.21))))
+        );
+    }
+
+    #[test]
+    fn a_looped_recording_goes_on_in_time() {
+        let t = RecordingTimes::new(
+            vec![
+                Duration::from_millis(10),
+                Duration::from_millis(40),
+                Duration::from_millis(70),
+            ],
+            Duration::from_millis(30),
+            true,
+        );
+        // The second pass starts one period after the last frame.
+        let got: Vec<Option<Duration>> = (0..7).map(|k| t.time(k)).collect();
+        let ms = |v: u64| Some(Duration::from_millis(v));
+        assert_eq!(
+            got,
+            vec![ms(10), ms(40), ms(70), ms(100), ms(130), ms(160), ms(190)]
+        );
+        let once = RecordingTimes::new(vec![Duration::ZERO], Duration::from_millis(30), false);
+        assert_eq!((once.time(0), once.time(1)), (Some(Duration::ZERO), None));
+    }
+
+    #[test]
+    fn recorded_depth_pairs_replay_by_their_timestamps() {
+        let d = std::env::temp_dir().join(format!("adis-depth-stamps-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        for k in 0..3 {
+            let rgb = Frame::filled(8, 6, [k * 40, 0, 0]).unwrap();
+            let depth = DepthFrame::from_mm(8, 6, vec![1000 + u16::from(k); 48]).unwrap();
+            std::fs::write(d.join(format!("p{k}.png")), rgb.to_png().unwrap()).unwrap();
+            std::fs::write(d.join(format!("p{k}.depth.png")), depth.to_png16().unwrap()).unwrap();
+        }
+        std::fs::write(d.join(TIMESTAMPS_FILE), "0.5\n0.55\n0.61\n").unwrap();
+        let rig = Rig::ceiling(webcam_lens(), [0.0, 0.0, 3.0], 0.0, 0.0, 0.0);
+        let cam = LiveCamera {
+            calibration: Camera::new(rig.lens, rig.floor_homography(), None).unwrap(),
+            source: SourceSpec::DepthFiles {
+                dir: d.clone(),
+                looped: true,
+                rate_hz: 30.0,
+            },
+            colours: Vec::new(),
+        };
+        let mut src = open_source(&cam).unwrap();
+        assert!(src.is_recording());
+        let mut stamps = Vec::new();
+        for _ in 0..4 {
+            src.next_frame().unwrap().unwrap();
+            assert!(src.take_depth().is_some());
+            stamps.push(src.last_capture().unwrap());
+        }
+        let r = |ms: u64| CaptureStamp::Recording(Duration::from_millis(ms));
+        // The loop's next pass: one mean spacing (55 ms) after the last frame.
+        assert_eq!(
+            stamps,
+            vec![(0, r(500)), (1, r(550)), (2, r(610)), (3, r(665))]
+        );
+        std::fs::write(d.join(TIMESTAMPS_FILE), "0.5\n").unwrap();
+        assert!(matches!(
+            open_source(&cam),
+            Err(SourceError::Timestamps { .. })
+        ));
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
     fn hue_albedo_keeps_the_hue() {
         for h in [0.0, 45.0, 120.0, 200.0, 300.0, 359.0] {
             let c = MarkerColour {
