@@ -1,7 +1,8 @@
 //! Recorded cameras end to end: frames rendered with `adis render` (which writes their
 //! timestamps.txt) replayed by `adis localize` as fast as possible, every frame used, the run
-//! ending with the recordings; and `adis camera --record` writing a folder that holds the
-//! same frames and capture times as the recording it replayed.
+//! ending with the recordings, and recording them again (`--record-frames`) with one origin;
+//! and `adis camera --record` writing a folder that holds the same frames and capture times
+//! as the recording it replayed.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 use adis_tests::common;
@@ -125,6 +126,7 @@ start_m = [2.2, -0.4]
     )
     .unwrap();
     let lab = d.join("lab.toml");
+    let recorded = d.join("again");
     let out = run(
         &[
             "localize",
@@ -136,6 +138,8 @@ start_m = [2.2, -0.4]
             "--status-every",
             "0",
             "--no-log",
+            "--record-frames",
+            recorded.to_str().unwrap(),
         ],
         Duration::from_secs(120),
     );
@@ -181,6 +185,36 @@ start_m = [2.2, -0.4]
         seen[0] > 0 && seen[1] > 0,
         "fixes per marker {seen:?}; {err}"
     );
+    // What the server recorded (--record-frames): every frame of both cameras, at the same
+    // times from one origin (camera 1's first frame, 0 s), so camera 2 stays 13 ms out of
+    // phase.
+    assert_eq!(
+        stats["record"]["written"],
+        serde_json::json!([12, 10]),
+        "{stats}"
+    );
+    assert_eq!(
+        stats["record"]["dropped"],
+        serde_json::json!([0, 0]),
+        "{stats}"
+    );
+    for (id, src) in [(1, "rec/cam1"), (2, "rec/cam2")] {
+        let got = recorded.join(format!("cam{id}"));
+        assert_eq!(times(&got), times(&d.join(src)), "camera {id}");
+        let (a, b) = (
+            image_paths(&d.join(src)).unwrap(),
+            image_paths(&got).unwrap(),
+        );
+        assert_eq!(a.len(), b.len());
+        for (a, b) in a.iter().zip(&b) {
+            assert_eq!(
+                read_image(a).unwrap(),
+                read_image(b).unwrap(),
+                "{}",
+                b.display()
+            );
+        }
+    }
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -24,6 +24,7 @@ use adis_vision::live::{
     replay_turns, spawn_capture_with, CaptureEvent, CaptureOptions, CapturedFrame,
 };
 use adis_vision::queue::{capture_queue, CaptureReceiver, TryRecv};
+use adis_vision::record::{FrameRecorder, RecordStatus};
 use adis_vision::stamp::StampMapper;
 use anyhow::{Context, Result};
 use navdata::link::{self, MarkerFix, Message, PositionFix};
@@ -82,7 +83,13 @@ pub struct ServerStats {
     /// Frames of live local cameras dropped before the server took them (it was behind),
     /// per camera in lab order; replayed recordings wait instead.
     pub frames_dropped: Vec<u64>,
+    /// Recording the local cameras' frames (`adis localize --record-frames`): frames written
+    /// and dropped (a slow disk) per local camera, write errors.
+    pub record: Option<RecordStatus>,
 }
+
+/// Frames waiting for the disk while recording (beyond: dropped and counted).
+pub const RECORD_QUEUE_FRAMES: usize = 64;
 
 /// Events waiting between the local cameras' capture threads and the server, per camera.
 pub const CAPTURE_QUEUE_PER_CAMERA: usize = 4;
@@ -129,10 +136,24 @@ impl Clock {
 /// hook. An error from it stops the server.
 pub async fn run_logged(
     lab: Lab,
+    stop: watch::Receiver<bool>,
+    status_every: Option<Duration>,
+    status: &(dyn Fn(&ServerStats) + Send + Sync),
+    on_fixes: &mut (dyn FnMut(u64, &[MarkerFix]) -> Result<()> + Send),
+) -> Result<ServerStats> {
+    run_recorded(lab, stop, status_every, status, on_fixes, None).await
+}
+
+/// [`run_logged`], also recording every local camera's frames into `record_frames`: a folder
+/// `cam<ID>` per camera with its PNG frames and `timestamps.txt`, one time origin for all
+/// (the earliest frame), so the folders replay in step as `files` cameras.
+pub async fn run_recorded(
+    lab: Lab,
     mut stop: watch::Receiver<bool>,
     status_every: Option<Duration>,
     status: &(dyn Fn(&ServerStats) + Send + Sync),
     on_fixes: &mut (dyn FnMut(u64, &[MarkerFix]) -> Result<()> + Send),
+    record_frames: Option<&std::path::Path>,
 ) -> Result<ServerStats> {
     // The epoch comes before the capture threads start: their first frames are not older.
     let clock = Clock {
@@ -177,19 +198,41 @@ pub async fn run_logged(
     // `capture_time(epoch, &mut StampMapper::for_replay(replay_clock), &frame)`.)
     let (_replay_clock, turns) = replay_turns(&locals, lab.replay);
     let mut turns = turns.into_iter();
+    let recorder = match record_frames {
+        Some(dir) => {
+            let dirs = lab
+                .cameras
+                .iter()
+                .filter(|c| matches!(c.source, CameraSource::Local(_)))
+                .map(|c| dir.join(format!("cam{}", c.id)))
+                .collect();
+            let r = FrameRecorder::start_live(dirs, RECORD_QUEUE_FRAMES)
+                .with_context(|| format!("cannot record the frames into {}", dir.display()))?;
+            Some(Arc::new(std::sync::Mutex::new(r)))
+        }
+        None => None,
+    };
+    let mut local_index = 0;
     for (ci, cam) in lab.cameras.iter().enumerate() {
         if let CameraSource::Local(live) = &cam.source {
             let tx = cap_tx.clone();
             let replay = live.source.is_replay();
+            let (rec, rk) = (recorder.clone(), local_index);
+            local_index += 1;
             let what = spawn_capture_with(
                 ci,
                 (**live).clone(),
                 CaptureOptions {
-                    keep_frames: false,
+                    keep_frames: recorder.is_some(),
                     replay: turns.next().flatten(),
                 },
                 capture_stop.clone(),
                 move |ev| {
+                    if let (Some(r), CaptureEvent::Frame(f)) = (&rec, &ev) {
+                        if let (Some(frame), Ok(mut r)) = (&f.frame, r.lock()) {
+                            r.offer(rk, f.frame_index, f.stamp, f.captured, frame.clone());
+                        }
+                    }
                     if replay {
                         tx.send_wait(ev)
                     } else {
@@ -381,12 +424,23 @@ pub async fn run_logged(
         stats.handovers = pipeline.tracker().handovers();
         copy_counts(&mut stats, &sched, &synthetic);
         stats.frames_dropped = dropped_per_camera(&cap_rx, lab.cameras.len());
+        stats.record = recorder
+            .as_ref()
+            .and_then(|r| r.lock().ok().map(|r| r.status()));
         if status_due.as_mut().is_some_and(|e| e.due(sent)) {
             status(&stats);
         }
     }
     copy_counts(&mut stats, &sched, &synthetic);
     stats.frames_dropped = dropped_per_camera(&cap_rx, lab.cameras.len());
+    if let Some(r) = &recorder {
+        // The cameras stop first: the recording ends with the run.
+        capture_stop.store(true, Ordering::Relaxed);
+        let mut r = r
+            .lock()
+            .map_err(|_| anyhow::anyhow!("the frame recorder's lock is poisoned"))?;
+        stats.record = Some(r.finish_in_place().context("cannot finish the recording")?);
+    }
     Ok(stats)
 }
 

@@ -261,6 +261,15 @@ impl FrameRecorder {
 
     /// Writes the queued frames, then each folder's `timestamps.txt`.
     pub fn finish(mut self) -> Result<RecordStatus, RecordError> {
+        self.finish_in_place()
+    }
+
+    /// [`FrameRecorder::finish`] through a shared handle (frames offered later are refused);
+    /// a second call writes nothing more.
+    pub fn finish_in_place(&mut self) -> Result<RecordStatus, RecordError> {
+        if self.tx.is_none() && self.thread.is_none() {
+            return Ok(self.status());
+        }
         self.tx = None;
         let written = match self.thread.take().map(|t| t.join()) {
             Some(Ok(w)) => w,

@@ -40,6 +40,10 @@ pub struct LocalizeArgs {
     /// time (1: as recorded), or `max`: as fast as the machine allows, no frame lost.
     #[arg(long, value_name = "X|max")]
     replay_speed: Option<String>,
+    /// Record every local camera's frames into DIR/cam<ID> (PNG files and timestamps.txt, one
+    /// time origin for all cameras): the folders replay in step as `files` cameras.
+    #[arg(long, value_name = "DIR")]
+    record_frames: Option<PathBuf>,
 }
 
 pub fn status_line(s: &server::ServerStats, json: bool) -> String {
@@ -47,10 +51,16 @@ pub fn status_line(s: &server::ServerStats, json: bool) -> String {
         serde_json::to_string(s).unwrap_or_default()
     } else {
         format!(
-            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles{}{}{}{}",
+            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, frame to datagram p50 {} us p99 {} us, {} late cycles{}{}{}{}{}",
             s.rate_hz, s.tracks, s.births, s.deaths, s.handovers, s.frames, s.detections, s.datagrams, s.latency_us[0], s.latency_us[1], s.late_cycles,
             if s.remote_rejected > 0 { format!(", {} camera node datagrams refused", s.remote_rejected) } else { String::new() },
             if s.telemetry + s.telemetry_rejected > 0 { format!(", drone telemetry {} ({} refused)", s.telemetry, s.telemetry_rejected) } else { String::new() },
+            s.record.as_ref().map_or(String::new(), |r| format!(
+                ", recorded frames per camera {:?}{}{}",
+                r.written,
+                if r.dropped.iter().any(|&d| d > 0) { format!(", {:?} dropped (disk too slow)", r.dropped) } else { String::new() },
+                if r.errors > 0 { format!(", {} write errors (last: {})", r.errors, r.last_error.as_deref().unwrap_or("")) } else { String::new() }
+            )),
             if s.frames_dropped.iter().any(|&d| d > 0) { format!(", frames dropped per camera {:?} (server behind)", s.frames_dropped) } else { String::new() },
             s.last_camera_error.as_ref().map_or(String::new(), |e| format!(", last camera error: {e}"))
         )
@@ -166,6 +176,19 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
     let json = a.json;
     let every = (a.status_every > 0.0).then(|| Duration::from_secs_f64(a.status_every));
     let duration = a.duration;
+    let record_frames = a.record_frames.clone();
+    if let Some(d) = &record_frames {
+        anyhow::ensure!(
+            lab.cameras
+                .iter()
+                .any(|c| matches!(c.source, config::CameraSource::Local(_))),
+            "--record-frames: the lab has no camera whose frames come to this server (device, files, render)"
+        );
+        eprintln!(
+            "localize: recording the local cameras' frames into {}/cam<ID>",
+            d.display()
+        );
+    }
     let log_ref = &mut log;
     let stats = rt.block_on(async move {
         let (tx, rx) = tokio::sync::watch::channel(false);
@@ -192,7 +215,15 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
             }
             Ok(())
         };
-        server::run_logged(lab, rx, every, &print, &mut on_fixes).await
+        server::run_recorded(
+            lab,
+            rx,
+            every,
+            &print,
+            &mut on_fixes,
+            record_frames.as_deref(),
+        )
+        .await
     });
     // The log is finished also when the run failed: what it recorded stays readable.
     if let (Some(l), Some(p)) = (log, &log_path) {
