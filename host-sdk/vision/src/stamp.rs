@@ -279,9 +279,11 @@ impl Default for ReplayPacing {
 ///   as fast as possible: `replay_start + t` (the recording's own timeline: the wall clock has
 ///   no relation to it, and consumers that order by capture time need only the order and the
 ///   spacing).
-/// - `Simulated`: the simulator's clock runs at its own speed from its own start: the offset
-///   is estimated as the smallest `arrival - t` seen so far (a frame cannot arrive before it
-///   was taken), so the mapping is the arrival of the least delayed frame.
+/// - `Simulated`: the simulator's clock runs from its own start: the offset is estimated as
+///   the smallest `arrival - t` seen so far (a frame cannot arrive before it was taken), so
+///   the mapping is the arrival of the least delayed frame. This holds for a simulator at real
+///   speed (`adis sim` without `--speed`); at another speed simulated seconds are not the
+///   caller's, and the simulated time itself is the one to order frames by.
 /// - `Arrival`: the arrival.
 #[derive(Debug, Clone)]
 pub struct StampMapper {
