@@ -13,7 +13,7 @@
 //! `queue_frames`; when the disk is slower than the cameras the queue is full and a frame is
 //! dropped and counted ([`RecordStatus::dropped`]), never buffered without limit. A dropped
 //! frame leaves no file and no line, so the folder stays consistent. `timestamps.txt` is
-//! written when the recording finishes ([`FrameRecorder::finish`]).
+//! written when the recording finishes ([`FrameRecorder::finish`], or when it is dropped).
 
 use super::frame::Frame;
 use super::stamp::{format_timestamp, CaptureStamp, ReplayPacing, StampMapper, TIMESTAMPS_FILE};
@@ -259,7 +259,7 @@ impl FrameRecorder {
         }
     }
 
-    /// Writes the queued frames, then each folder's `timestamps.txt`.
+    /// Writes the queued frames, then the `timestamps.txt` of each folder that got frames.
     pub fn finish(mut self) -> Result<RecordStatus, RecordError> {
         self.finish_in_place()
     }
@@ -278,6 +278,10 @@ impl FrameRecorder {
         };
         let times = recording_seconds(&written, self.dirs.len());
         for (dir, t) in self.dirs.iter().zip(&times) {
+            if t.is_empty() {
+                // No frame: the folder stays free for the next recording.
+                continue;
+            }
             let mut text = String::new();
             for d in t {
                 text.push_str(&format_timestamp(*d));
@@ -291,11 +295,10 @@ impl FrameRecorder {
 }
 
 impl Drop for FrameRecorder {
+    /// A recording dropped unfinished (its run failed) is finished: what was written stays
+    /// replayable.
     fn drop(&mut self) {
-        self.tx = None;
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        let _ = self.finish_in_place();
     }
 }
 

@@ -246,8 +246,13 @@ fn recording_then_replaying_gives_the_same_capture_times_and_frames() {
     let status = rec.finish().unwrap();
     assert_eq!(status.written, vec![5, 4]);
     assert_eq!(status.dropped, vec![0, 0]);
-    // A folder that holds a recording is not recorded over.
+    // A folder that holds a recording is not recorded over; one whose recording got no
+    // frame (a camera that did not open) stays free.
     assert!(FrameRecorder::start_live(vec![dirs[0].clone()], 4).is_err());
+    let unused = d.join("unused");
+    drop(FrameRecorder::start_live(vec![unused.clone()], 4).unwrap());
+    assert!(!unused.join(TIMESTAMPS_FILE).exists());
+    drop(FrameRecorder::start_live(vec![unused], 4).unwrap());
 
     // Replayed as files sources: the same frames, at the recording's times (origin: camera
     // 1's first frame).
