@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 pub const TIMESTAMPS_FILE: &str = "timestamps.txt";
 
 /// A frame's capture time in a named clock domain (the table of the module).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum CaptureStamp {
     /// `CLOCK_MONOTONIC` of this host: the kernel's time of the frame.
     Monotonic(Duration),
