@@ -19,7 +19,12 @@
 use adis_localize::config::{CameraSource, Lab};
 use adis_localize::schedule::{Every, ServerTime};
 use adis_localize::server_core::ServerCore;
-use adis_vision::live::{spawn_capture, CaptureEvent};
+use adis_vision::live::{
+    replay_turns, spawn_capture_with, CaptureEvent, CaptureOptions, CapturedFrame,
+};
+use adis_vision::queue::{capture_queue, CaptureReceiver, TryRecv};
+use adis_vision::record::FrameRecorder;
+use adis_vision::stamp::StampMapper;
 use anyhow::{Context, Result};
 use navdata::link::MarkerFix;
 use std::net::SocketAddr;
@@ -32,6 +37,19 @@ use tokio::sync::watch;
 pub use adis_localize::serve::{marker_fixes, ALTITUDE_FRESH};
 
 pub use adis_localize::server_core::ServerStats;
+
+/// Frames waiting for the disk while recording (beyond: dropped and counted).
+pub const RECORD_QUEUE_FRAMES: usize = 64;
+
+/// Events waiting between the local cameras' capture threads and the server, per camera.
+pub const CAPTURE_QUEUE_PER_CAMERA: usize = 4;
+
+/// The capture time of a local camera's frame on the server's clock whose epoch is `epoch`:
+/// its capture stamp mapped by `mapper` (the arrival is `f.captured`). What the
+/// capture-time scheduler takes as a frame's `captured` time.
+pub fn capture_time(epoch: Instant, mapper: &mut StampMapper, f: &CapturedFrame) -> ServerTime {
+    ServerTime::from_elapsed(f.capture_instant(mapper).saturating_duration_since(epoch))
+}
 
 /// Runs the server until `stop` turns true; `status` gets a line every `status_every`.
 pub async fn run(
@@ -68,10 +86,24 @@ impl Clock {
 /// hook. An error from it stops the server.
 pub async fn run_logged(
     lab: Lab,
+    stop: watch::Receiver<bool>,
+    status_every: Option<Duration>,
+    status: &(dyn Fn(&ServerStats) + Send + Sync),
+    on_fixes: &mut (dyn FnMut(u64, &[MarkerFix]) -> Result<()> + Send),
+) -> Result<ServerStats> {
+    run_recorded(lab, stop, status_every, status, on_fixes, None).await
+}
+
+/// [`run_logged`], also recording every local camera's frames into `record_frames`: a folder
+/// `cam<ID>` per camera with its PNG frames and `timestamps.txt`, one time origin for all
+/// (the earliest frame), so the folders replay in step as `files` cameras.
+pub async fn run_recorded(
+    lab: Lab,
     mut stop: watch::Receiver<bool>,
     status_every: Option<Duration>,
     status: &(dyn Fn(&ServerStats) + Send + Sync),
     on_fixes: &mut (dyn FnMut(u64, &[MarkerFix]) -> Result<()> + Send),
+    record_frames: Option<&std::path::Path>,
 ) -> Result<ServerStats> {
     // The epoch comes before the capture threads start: their first frames are not older.
     let clock = Clock {
@@ -96,16 +128,66 @@ pub async fn run_logged(
     // Local cameras: a capture thread each.
     let capture_stop = Arc::new(AtomicBool::new(false));
     let _stop_captures = StopOnDrop(capture_stop.clone());
-    let (cap_tx, mut cap_rx) = tokio::sync::mpsc::unbounded_channel::<CaptureEvent>();
+    // Bounded: replayed recordings wait for room, live cameras drop their oldest frame.
+    let cap_notify = Arc::new(tokio::sync::Notify::new());
+    let (cap_tx, cap_rx) = capture_queue(CAPTURE_QUEUE_PER_CAMERA * lab.cameras.len().max(1), {
+        let n = cap_notify.clone();
+        move || n.notify_one()
+    });
+    // Every replayed recording on one replay clock, in step by capture time.
+    let locals: Vec<&adis_vision::live::LiveCamera> = lab
+        .cameras
+        .iter()
+        .filter_map(|c| match &c.source {
+            CameraSource::Local(l) => Some(&**l),
+            _ => None,
+        })
+        .collect();
+    // (A capture-time scheduler maps the frames' stamps onto the server's clock with
+    // `capture_time(epoch, &mut StampMapper::for_replay(replay_clock), &frame)`.)
+    let (_replay_clock, turns) = replay_turns(&locals, lab.replay);
+    let mut turns = turns.into_iter();
+    let recorder = match record_frames {
+        Some(dir) => {
+            let dirs = lab
+                .cameras
+                .iter()
+                .filter(|c| matches!(c.source, CameraSource::Local(_)))
+                .map(|c| dir.join(format!("cam{}", c.id)))
+                .collect();
+            let r = FrameRecorder::start_live(dirs, RECORD_QUEUE_FRAMES)
+                .with_context(|| format!("cannot record the frames into {}", dir.display()))?;
+            Some(Arc::new(std::sync::Mutex::new(r)))
+        }
+        None => None,
+    };
+    let mut local_index = 0;
     for (ci, cam) in lab.cameras.iter().enumerate() {
         if let CameraSource::Local(live) = &cam.source {
             let tx = cap_tx.clone();
-            let what = spawn_capture(
+            let replay = live.source.is_replay();
+            let (rec, rk) = (recorder.clone(), local_index);
+            local_index += 1;
+            let what = spawn_capture_with(
                 ci,
                 (**live).clone(),
-                false,
+                CaptureOptions {
+                    keep_frames: recorder.is_some(),
+                    replay: turns.next().flatten(),
+                },
                 capture_stop.clone(),
-                move |ev| tx.send(ev).is_ok(),
+                move |ev| {
+                    if let (Some(r), CaptureEvent::Frame(f)) = (&rec, &ev) {
+                        if let (Some(frame), Ok(mut r)) = (&f.frame, r.lock()) {
+                            r.offer(rk, f.frame_index, f.stamp, f.captured, frame.clone());
+                        }
+                    }
+                    if replay {
+                        tx.send_wait(ev)
+                    } else {
+                        tx.send_latest(ev)
+                    }
+                },
             )
             .map_err(|e| {
                 let cause =
@@ -120,6 +202,15 @@ pub async fn run_logged(
         .cameras
         .iter()
         .any(|c| matches!(c.source, CameraSource::Local(_)));
+    // A lab of recordings only ends its run when they have all ended (two periods later, so
+    // the last frames still make their cycle).
+    let all_replays = lab
+        .cameras
+        .iter()
+        .all(|c| matches!(&c.source, CameraSource::Local(l) if l.source.is_replay()));
+    let mut replays_ended: Option<ServerTime> = None;
+    let rate_hz = lab.rate_hz;
+    let n_cameras = lab.cameras.len();
     // Remote camera nodes.
     let has_remote = lab
         .cameras
@@ -150,6 +241,11 @@ pub async fn run_logged(
     let mut rx = [0u8; 2048];
     let mut rx_node = [0u8; 2048];
     loop {
+        if replays_ended.is_some_and(|t| {
+            clock.now().saturating_since(t) > Duration::from_secs_f64(2.0 / rate_hz)
+        }) {
+            break;
+        }
         tokio::select! {
             _ = stop.changed() => if *stop.borrow() { break; },
             r = truth_sock.recv_from(&mut rx) => {
@@ -158,7 +254,7 @@ pub async fn run_logged(
                 }
                 continue;
             }
-            ev = cap_rx.recv(), if captures_open => match ev {
+            ev = next_capture(&cap_rx, &cap_notify), if captures_open => match ev {
                 Some(CaptureEvent::Frame(f)) => {
                     core.local_frame(f.camera, clock.at(f.captured), &f.detections);
                 }
@@ -172,6 +268,9 @@ pub async fn run_logged(
                 }
                 None => {
                     captures_open = false;
+                    if all_replays {
+                        replays_ended = Some(clock.now());
+                    }
                     continue;
                 }
             },
@@ -204,11 +303,47 @@ pub async fn run_logged(
         }
         let at = clock.now();
         core.cycle_sent(&out, &sent, at);
+        core.shell_counts(
+            dropped_per_camera(&cap_rx, n_cameras),
+            recorder
+                .as_ref()
+                .and_then(|r| r.lock().ok().map(|r| r.status())),
+        );
         if status_due.as_mut().is_some_and(|e| e.due(at)) {
             status(core.stats());
         }
     }
-    Ok(core.finish())
+    core.shell_counts(dropped_per_camera(&cap_rx, n_cameras), None);
+    let mut stats = core.finish();
+    if let Some(r) = &recorder {
+        // The cameras stop first: the recording ends with the run.
+        capture_stop.store(true, Ordering::Relaxed);
+        let mut r = r
+            .lock()
+            .map_err(|_| anyhow::anyhow!("the frame recorder's lock is poisoned"))?;
+        stats.record = Some(r.finish_in_place().context("cannot finish the recording")?);
+    } else {
+        stats.record = None;
+    }
+    Ok(stats)
+}
+
+/// The next event of the local cameras (`None`: every capture thread has ended).
+async fn next_capture(rx: &CaptureReceiver, notify: &tokio::sync::Notify) -> Option<CaptureEvent> {
+    loop {
+        match rx.try_recv() {
+            TryRecv::Event(e) => return Some(e),
+            TryRecv::Closed => return None,
+            TryRecv::Empty => notify.notified().await,
+        }
+    }
+}
+
+/// Frames dropped per camera, in lab order.
+fn dropped_per_camera(rx: &CaptureReceiver, cameras: usize) -> Vec<u64> {
+    let mut d = rx.dropped();
+    d.resize(cameras, 0);
+    d
 }
 
 /// Sets the flag when dropped (stops the capture threads however `run` ends).

@@ -60,6 +60,12 @@ pub struct ServerStats {
     pub telemetry: u64,
     /// Telemetry datagrams refused (bad MAC, replays, malformed, not telemetry).
     pub telemetry_rejected: u64,
+    /// Frames of live local cameras dropped before the server took them (it was behind),
+    /// per camera in lab order; replayed recordings wait instead.
+    pub frames_dropped: Vec<u64>,
+    /// Recording the local cameras' frames (`adis localize --record-frames`): frames written
+    /// and dropped (a slow disk) per local camera, write errors.
+    pub record: Option<adis_vision::record::RecordStatus>,
 }
 
 /// A datagram to send.
@@ -262,6 +268,17 @@ impl ServerCore {
         self.stats.deaths = d;
         self.stats.handovers = self.pipeline.tracker().handovers();
         self.copy_counts();
+    }
+
+    /// The IO shell's own counters: frames its capture queue dropped (per camera, lab order)
+    /// and the state of its frame recorder.
+    pub fn shell_counts(
+        &mut self,
+        frames_dropped: Vec<u64>,
+        record: Option<adis_vision::record::RecordStatus>,
+    ) {
+        self.stats.frames_dropped = frames_dropped;
+        self.stats.record = record;
     }
 
     /// The scheduler's and the synthetic cameras' counters into the stats.
