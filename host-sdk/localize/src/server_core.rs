@@ -65,7 +65,7 @@ pub struct ServerStats {
     pub remote_rejected: u64,
     /// Frames dropped per camera by the reorder buffer: beyond its bound, or captured before
     /// a frame already handled (they came later than the reorder window).
-    pub frames_dropped: Vec<u64>,
+    pub reorder_dropped: Vec<u64>,
     /// How long frames were held in the reorder buffer, microseconds: p50, p99, max.
     pub reorder_us: [u64; 3],
     /// Detections that started no track as a second view of a marker another camera saw at
@@ -79,6 +79,12 @@ pub struct ServerStats {
     pub telemetry: u64,
     /// Telemetry datagrams refused (bad MAC, replays, malformed, not telemetry).
     pub telemetry_rejected: u64,
+    /// Frames of live local cameras dropped before the server took them (it was behind),
+    /// per camera in lab order; replayed recordings wait instead.
+    pub frames_dropped: Vec<u64>,
+    /// Recording the local cameras' frames (`adis localize --record-frames`): frames written
+    /// and dropped (a slow disk) per local camera, write errors.
+    pub record: Option<adis_vision::record::RecordStatus>,
 }
 
 /// A datagram to send.
@@ -181,7 +187,7 @@ impl ServerCore {
                 detections: vec![0; n],
                 frames: vec![0; n],
                 camera_errors: vec![0; n],
-                frames_dropped: vec![0; n],
+                reorder_dropped: vec![0; n],
                 ..ServerStats::default()
             },
             lab,
@@ -415,6 +421,17 @@ impl ServerCore {
         self.copy_counts();
     }
 
+    /// The IO shell's own counters: frames its capture queue dropped (per camera, lab order)
+    /// and the state of its frame recorder.
+    pub fn shell_counts(
+        &mut self,
+        frames_dropped: Vec<u64>,
+        record: Option<adis_vision::record::RecordStatus>,
+    ) {
+        self.stats.frames_dropped = frames_dropped;
+        self.stats.record = record;
+    }
+
     /// The scheduler's and the synthetic cameras' counters into the stats.
     fn copy_counts(&mut self) {
         let s = self.sched.stats();
@@ -426,7 +443,7 @@ impl ServerCore {
         stats.rate_hz = s.rate_hz;
         stats.frames.clone_from(&s.frames);
         stats.reorder_us = s.held_us;
-        for (i, d) in stats.frames_dropped.iter_mut().enumerate() {
+        for (i, d) in stats.reorder_dropped.iter_mut().enumerate() {
             *d =
                 s.dropped.get(i).copied().unwrap_or(0) + s.late_frames.get(i).copied().unwrap_or(0);
         }
