@@ -21,10 +21,11 @@
 //! **Output ticks** lie on a grid of `1 / rate_hz` in capture time. A tick fires once every
 //! frame captured up to it is released (a frame captured after it is next, or the watermark
 //! is past it): the fixes it sends are the tracks' states after the frames up to the tick.
-//! Ticks with no frame between them collapse into one (a stall is not replayed as a burst);
-//! a tick fired more than 1.5 periods after the previous one is late. Synthetic cameras see
-//! on the server's clock at `rate_hz` ([`Action::Synthetic`]); their frames enter the buffer
-//! like any camera's, but are never awaited.
+//! Ticks with no frame between them collapse into the first tick after the next frame (a
+//! camera gap is not replayed as a burst of repeats); a tick fired more than 1.5 periods
+//! after the previous one, or collapsed, is late. Synthetic cameras see on the server's
+//! clock at `rate_hz`, on the same grid ([`Action::Synthetic`]); their frames enter the
+//! buffer like any camera's, but are never awaited.
 //!
 //! The latency figures: from the arrival of the newest frame a tick sends (synthetic
 //! cameras only: from the tick) to its last datagram, and the age of its oldest frame then
