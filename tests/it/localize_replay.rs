@@ -301,3 +301,109 @@ fn a_camera_node_records_the_frames_and_capture_times_it_replays() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The `/fixes` of a flight log, as JSON text, one per message (the log times, which are the
+/// wall clock's, left out).
+fn logged_fixes(path: &Path) -> Vec<String> {
+    let bytes = std::fs::read(path).unwrap();
+    adis_flightlog::read(&bytes)
+        .unwrap()
+        .into_iter()
+        .filter(|m| m.topic == adis_flightlog::topic::FIXES)
+        .map(|m| m.value.to_string())
+        .collect()
+}
+
+#[test]
+fn a_replay_gives_the_same_fixes_at_any_speed_and_under_load() {
+    let d = dir("same");
+    // Two cameras out of step: 30 fps, and 25 fps 13 ms later.
+    render(&d, "sim-cam1.toml", "rec/cam1", 45, 30.0, 0.0);
+    render(&d, "sim-cam2.toml", "rec/cam2", 38, 25.0, 0.013);
+    std::fs::write(
+        d.join("lab.toml"),
+        r#"[server]
+key_file = "lab.key"
+[[colour]]
+name = "pink"
+[[camera]]
+id = 1
+source = "files"
+camera = "sim-cam1.toml"
+files = "rec/cam1"
+rate_hz = 30
+[[camera]]
+id = 2
+source = "files"
+camera = "sim-cam2.toml"
+files = "rec/cam2"
+rate_hz = 25
+[[marker]]
+id = 1
+colour = "pink"
+start_m = [-2.0, 0.3]
+[[marker]]
+id = 2
+colour = "pink"
+start_m = [2.2, -0.4]
+"#,
+    )
+    .unwrap();
+    let lab = d.join("lab.toml");
+    let replay = |speed: &str, log: &str| {
+        let log = d.join(log);
+        let out = run(
+            &[
+                "localize",
+                "--config",
+                lab.to_str().unwrap(),
+                "--replay-speed",
+                speed,
+                "--json",
+                "--status-every",
+                "0",
+                "--log",
+                log.to_str().unwrap(),
+            ],
+            Duration::from_secs(120),
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        logged_fixes(&log)
+    };
+    let first = replay("max", "a.mcap");
+    assert!(first.len() >= 30, "{} fix messages", first.len());
+    // Each logged fix names the frame it came from.
+    assert!(first[10].contains("\"frame\""), "{}", first[10]);
+    // As fast as possible again while two threads keep both cores busy, then at real speed.
+    let busy = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let spinners: Vec<_> = (0..2)
+        .map(|_| {
+            let b = busy.clone();
+            std::thread::spawn(move || {
+                let t = Instant::now();
+                let mut x = 0u64;
+                while b.load(std::sync::atomic::Ordering::Relaxed)
+                    && t.elapsed() < Duration::from_secs(120)
+                {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                }
+                x
+            })
+        })
+        .collect();
+    let loaded = replay("max", "b.mcap");
+    busy.store(false, std::sync::atomic::Ordering::Relaxed);
+    for s in spinners {
+        s.join().unwrap();
+    }
+    let real_time = replay("1", "c.mcap");
+    assert_eq!(first.len(), loaded.len());
+    for (i, (a, b)) in first.iter().zip(&loaded).enumerate() {
+        assert_eq!(a, b, "fix message {i} differs under load");
+    }
+    assert_eq!(first, real_time, "at real speed");
+}

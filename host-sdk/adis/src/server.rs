@@ -42,6 +42,10 @@ pub use adis_localize::server_core::{FixSource, ServerStats};
 /// Frames waiting for the disk while recording (beyond: dropped and counted).
 pub const RECORD_QUEUE_FRAMES: usize = 64;
 
+/// How long a lab of recordings waits for its cameras' first frames (beyond: the server's
+/// clock starts at the server's start, as with live cameras).
+pub const REPLAY_START_WAIT: Duration = Duration::from_secs(60);
+
 /// Events waiting between the local cameras' capture threads and the server, per camera.
 pub const CAPTURE_QUEUE_PER_CAMERA: usize = 4;
 
@@ -112,7 +116,7 @@ pub async fn run_recorded(
     record_frames: Option<&std::path::Path>,
 ) -> Result<ServerStats> {
     // The epoch comes before the capture threads start: their first frames are not older.
-    let clock = Clock {
+    let mut clock = Clock {
         epoch: Instant::now(),
     };
     if let Some(c) = lab
@@ -152,7 +156,7 @@ pub async fn run_recorded(
     // The frames' capture stamps onto the server's clock (replayed recordings: by the shared
     // replay clock).
     let (replay_clock, turns) = replay_turns(&locals, lab.replay);
-    let mut stamps = StampMapper::for_replay(replay_clock);
+    let mut stamps = StampMapper::for_replay(replay_clock.clone());
     let mut turns = turns.into_iter();
     let recorder = match record_frames {
         Some(dir) => {
@@ -243,6 +247,21 @@ pub async fn run_recorded(
     let mut rx_tel = [0u8; 2048];
     // A restarted sender must not look like a replay: start from the wall clock.
     let first = navdata::link::wall_clock_first_seq();
+    // A lab of recordings only: the server's clock starts with the replay (when every camera
+    // has its first frame), so that the capture times, the ticks and hence the fixes are
+    // the same on every run, at any replay speed and under any load.
+    if all_replays && captures_open {
+        let waited = Instant::now();
+        while replay_clock.start().is_none() && waited.elapsed() < REPLAY_START_WAIT {
+            if *stop.borrow() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        if let Some(start) = replay_clock.start() {
+            clock = Clock { epoch: start };
+        }
+    }
     let mut core = ServerCore::new(lab, clock.now(), first);
     let mut status_due = status_every.map(|every| Every::starting(every, clock.now()));
     let mut rx = [0u8; 2048];
