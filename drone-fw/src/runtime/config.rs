@@ -229,7 +229,7 @@ impl Default for LimitsSection {
 }
 
 /// A validated configuration, addresses resolved.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Config {
     /// The core's part.
     pub core: CoreConfig,

@@ -22,6 +22,7 @@
 use crate::command::CommandResult;
 use crate::server::{self, ServerStats};
 use crate::viz::{self, Commander};
+use crate::vlab;
 use adis_localize::config as labcfg;
 use adis_sim::{net, SimDrone, SimParams, Truth};
 use anyhow::{bail, Context, Result};
@@ -211,12 +212,13 @@ fn random_key_hex() -> Result<String> {
     Ok(k.iter().map(|b| format!("{b:02x}")).collect())
 }
 
-/// Per-drone figures gathered by the monitor.
+/// Per-drone figures gathered by the monitor. Times are seconds on the monitor's clock: since
+/// the demo started (wall clock) or virtual time ([`run_virtual`]).
 #[derive(Debug, Clone, Default)]
 struct DroneFigures {
     fixes: u64,
-    first_fix: Option<Instant>,
-    last_fix: Option<Instant>,
+    first_fix_s: Option<f64>,
+    last_fix_s: Option<f64>,
     fix_err_sq: f64,
     fix_err_n: u64,
     est_err_sq: f64,
@@ -225,7 +227,7 @@ struct DroneFigures {
     phase: Option<FlightPhase>,
     failsafe: Option<link::Failsafe>,
     controller: String,
-    flying_since: Option<Instant>,
+    flying_since_s: Option<f64>,
     /// Truth positions inside the evaluation window.
     samples: Vec<[f64; 3]>,
     last_err_m: Option<f64>,
@@ -240,6 +242,111 @@ struct DroneFigures {
 struct Monitor {
     drones: HashMap<u16, DroneFigures>,
     window_open: bool,
+}
+
+impl Monitor {
+    /// A PositionFix the monitor's subscriber port got at `t_s`, judged against the truth.
+    fn on_fix(
+        &mut self,
+        t_s: f64,
+        f: &link::PositionFix,
+        truth_of: &dyn Fn(u16) -> Option<[f64; 3]>,
+    ) {
+        for mk in &f.markers {
+            let Some(t) = truth_of(mk.marker_id) else {
+                continue;
+            };
+            let fig = self.drones.entry(mk.marker_id).or_default();
+            fig.fixes += 1;
+            fig.first_fix_s.get_or_insert(t_s);
+            fig.last_fix_s = Some(t_s);
+            // Eq. 8 with the true height: what a perfect altimeter would make of it.
+            let (h, cap) = (t[2], f64::from(mk.camera_height_m));
+            if cap > 0.5 && t[2] > 0.2 {
+                let c = [
+                    f64::from(mk.camera_floor_point_m[0]),
+                    f64::from(mk.camera_floor_point_m[1]),
+                ];
+                let x1 = [
+                    f64::from(mk.position_world_m[0]),
+                    f64::from(mk.position_world_m[1]),
+                ];
+                let Ok(x2) = adis_common::height::correct(x1, h, cap, c) else {
+                    continue;
+                };
+                let e2 = (x2[0] - t[0]).powi(2) + (x2[1] - t[1]).powi(2);
+                fig.fix_err_sq += e2;
+                fig.fix_err_n += 1;
+            }
+        }
+    }
+
+    /// A drone's telemetry the monitor got at `t_s`, with that drone's true position.
+    fn on_telemetry(&mut self, t_s: f64, t: &link::Telemetry, truth: Option<[f64; 3]>) {
+        let judging = self.window_open;
+        let fig = self.drones.entry(t.drone_id).or_default();
+        if judging {
+            if t.failsafe != link::Failsafe::None
+                && fig.failsafes_in_window.last() != Some(&t.failsafe)
+            {
+                fig.failsafes_in_window.push(t.failsafe);
+            }
+            if t.phase != FlightPhase::Flying
+                && fig.flying_since_s.is_some()
+                && fig.left_flight.is_none()
+            {
+                fig.left_flight = Some(t.phase);
+            }
+        }
+        if t.phase == FlightPhase::Flying && fig.flying_since_s.is_none() {
+            fig.flying_since_s = Some(t_s);
+        }
+        if t.phase != FlightPhase::Flying {
+            fig.flying_since_s = None;
+        }
+        fig.phase = Some(t.phase);
+        fig.failsafe = Some(t.failsafe);
+        fig.controller = t.controller.to_string();
+        if t.fix_age_ms != u32::MAX {
+            fig.fix_age_ms.push(t.fix_age_ms);
+        }
+        let p = t.position_world_m;
+        if let (Some(tr), true) = (
+            truth,
+            p.iter().all(|v| v.is_finite()) && t.phase == FlightPhase::Flying,
+        ) {
+            let e2: f64 = (0..3).map(|i| (f64::from(p[i]) - tr[i]).powi(2)).sum();
+            fig.est_err_sq += e2;
+            fig.est_err_n += 1;
+        }
+    }
+
+    /// One ground-truth sample of drone `d` at `t_s` ([`MONITOR_HZ`]).
+    fn on_truth(&mut self, t_s: f64, d: &DemoDrone, p: [f64; 3]) {
+        let open = self.window_open;
+        let f = self.drones.entry(d.id).or_default();
+        f.max_altitude_m = f.max_altitude_m.max(p[2]);
+        // The goal's error now, for the status line.
+        f.last_err_m = Some(match d.goal {
+            Goal::Hover { .. } => (0..3)
+                .map(|i| (p[i] - d.setpoint_m[i]).powi(2))
+                .sum::<f64>()
+                .sqrt(),
+            Goal::Figure8 { .. } => {
+                figure8_distance([d.setpoint_m[0], d.setpoint_m[1]], [p[0], p[1]])
+            }
+        });
+        if open && f.flying_since_s.is_some_and(|s| t_s - s >= SETTLE_S) {
+            f.samples.push(p);
+        }
+    }
+
+    /// Whether every drone has reported its phase.
+    fn all_reporting(&self, drones: &[DemoDrone]) -> bool {
+        drones
+            .iter()
+            .all(|d| self.drones.get(&d.id).is_some_and(|f| f.phase.is_some()))
+    }
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -444,8 +551,8 @@ fn evaluate(d: &DemoDrone, f: &DroneFigures) -> DroneResult {
     DroneResult {
         id: d.id,
         controller: d.controller.to_string(),
-        fix_rate_hz: match (f.first_fix, f.last_fix) {
-            (Some(a), Some(b)) if b > a => (f.fixes - 1) as f64 / b.duration_since(a).as_secs_f64(),
+        fix_rate_hz: match (f.first_fix_s, f.last_fix_s) {
+            (Some(a), Some(b)) if b > a => (f.fixes - 1) as f64 / (b - a),
             _ => 0.0,
         },
         fix_error_rms_m: rms(f.fix_err_sq, f.fix_err_n),
@@ -484,22 +591,7 @@ pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<D
             bail!("--duration must be a number of seconds in (0, 86400], got {d}");
         }
     }
-    // The lab files.
-    std::fs::create_dir_all(&opts.workdir)
-        .with_context(|| format!("cannot create {}", opts.workdir.display()))?;
-    let wd = &opts.workdir;
-    std::fs::write(wd.join("lab.key"), random_key_hex()? + "\n")
-        .context("cannot write the lab key")?;
-    let lab_path = wd.join("lab.toml");
-    std::fs::write(&lab_path, lab_toml(net, &drones)).context("cannot write the lab file")?;
-    let lab = labcfg::load(&lab_path)?;
-    let mut fw_cfgs = Vec::new();
-    for (k, d) in drones.iter().enumerate() {
-        let p = wd.join(format!("drone-{}.toml", d.id));
-        std::fs::write(&p, fw_toml(net, k as u8, d))
-            .with_context(|| format!("cannot write {}", p.display()))?;
-        fw_cfgs.push(runtime::config::load(&p)?);
-    }
+    let (lab, fw_cfgs) = write_lab_files(&opts.workdir, net, &drones, &random_key_hex()?)?;
     let recorder = match &opts.log {
         Some(p) => {
             let mut meta = vec![("lab_toml", lab_toml(net, &drones))];
@@ -531,6 +623,39 @@ pub async fn run(opts: DemoOptions, mut stop: watch::Receiver<bool>) -> Result<D
     let mut report = result?;
     report.log = recorded;
     Ok(report)
+}
+
+/// Writes the demo's lab files into `wd` (the key, the lab file, one firmware configuration
+/// per drone) and loads them as `adis localize` and `adis-fw` would.
+fn write_lab_files(
+    wd: &Path,
+    net: Net,
+    drones: &[DemoDrone],
+    key_hex: &str,
+) -> Result<(labcfg::Lab, Vec<runtime::Config>)> {
+    std::fs::create_dir_all(wd).with_context(|| format!("cannot create {}", wd.display()))?;
+    std::fs::write(wd.join("lab.key"), format!("{key_hex}\n"))
+        .context("cannot write the lab key")?;
+    let lab_path = wd.join("lab.toml");
+    std::fs::write(&lab_path, lab_toml(net, drones)).context("cannot write the lab file")?;
+    let lab = labcfg::load(&lab_path)?;
+    let mut fw_cfgs = Vec::new();
+    for (k, d) in drones.iter().enumerate() {
+        let p = wd.join(format!("drone-{}.toml", d.id));
+        std::fs::write(&p, fw_toml(net, k as u8, d))
+            .with_context(|| format!("cannot write {}", p.display()))?;
+        fw_cfgs.push(runtime::config::load(&p)?);
+    }
+    Ok((lab, fw_cfgs))
+}
+
+/// The simulator's parameters of demo drone `k` (both modes).
+fn sim_params(k: usize, d: &DemoDrone) -> SimParams {
+    SimParams {
+        seed: 1 + k as u64,
+        start_position_world_m: d.start_m,
+        ..SimParams::default()
+    }
 }
 
 async fn run_lab(
@@ -599,12 +724,7 @@ async fn run_lab(
                 opts.net
             )
         })?;
-        let params = SimParams {
-            seed: 1 + k as u64,
-            start_position_world_m: d.start_m,
-            ..SimParams::default()
-        };
-        let drone = SimDrone::new(params);
+        let drone = SimDrone::new(sim_params(k, d));
         let (tx, rx) = watch::channel(drone.truth());
         truths.push(rx);
         sim_tasks.push(tokio::spawn(net::run_with_truth(
@@ -675,7 +795,9 @@ async fn run_lab(
     let _ = std::io::stdout().flush();
 
     let monitor = Arc::new(Mutex::new(Monitor::default()));
+    let epoch = Instant::now();
     let mon_task = tokio::spawn(monitor_link(
+        epoch,
         mon_fix,
         mon_tel,
         lab.key.clone(),
@@ -684,6 +806,7 @@ async fn run_lab(
         monitor.clone(),
     ));
     let sampler = tokio::spawn(sample_truth(
+        epoch,
         truths.clone(),
         drones.clone(),
         monitor.clone(),
@@ -771,12 +894,7 @@ async fn fly(
     // Wait for every drone's telemetry.
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
-        let ready = {
-            let m = lock(monitor);
-            drones
-                .iter()
-                .all(|d| m.drones.get(&d.id).is_some_and(|f| f.phase.is_some()))
-        };
+        let ready = lock(monitor).all_reporting(drones);
         if ready {
             break;
         }
@@ -825,7 +943,12 @@ async fn fly(
         if end.is_some_and(|e| Instant::now() >= e) {
             break;
         }
-        let line = status_line(drones, monitor, server_stats, started);
+        let line = status_line(
+            drones,
+            &lock(monitor),
+            &lock(server_stats),
+            started.elapsed().as_secs_f64(),
+        );
         if tty {
             print!("\r\x1b[2K{line}");
             let _ = std::io::stdout().flush();
@@ -837,15 +960,8 @@ async fn fly(
     Ok(())
 }
 
-fn status_line(
-    drones: &[DemoDrone],
-    monitor: &Mutex<Monitor>,
-    server_stats: &Mutex<ServerStats>,
-    started: Instant,
-) -> String {
-    let m = lock(monitor);
-    let s = lock(server_stats);
-    let mut parts = vec![format!("[{:4.0} s]", started.elapsed().as_secs_f64())];
+fn status_line(drones: &[DemoDrone], m: &Monitor, s: &ServerStats, elapsed_s: f64) -> String {
+    let mut parts = vec![format!("[{elapsed_s:4.0} s]")];
     for d in drones {
         let f = m.drones.get(&d.id);
         parts.push(format!(
@@ -873,6 +989,7 @@ fn status_line(
 
 /// Samples the ground truth of every drone at [`MONITOR_HZ`] into the evaluation window.
 async fn sample_truth(
+    epoch: Instant,
     truths: Vec<watch::Receiver<Truth>>,
     drones: Vec<DemoDrone>,
     monitor: Arc<Mutex<Monitor>>,
@@ -881,9 +998,8 @@ async fn sample_truth(
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / MONITOR_HZ));
     loop {
         tick.tick().await;
-        let now = Instant::now();
+        let now_s = epoch.elapsed().as_secs_f64();
         let mut m = lock(&monitor);
-        let open = m.window_open;
         for (t, d) in truths.iter().zip(&drones) {
             let truth = *t.borrow();
             let p = truth.position_world_m;
@@ -900,24 +1016,7 @@ async fn sample_truth(
                     }),
                 );
             }
-            let f = m.drones.entry(d.id).or_default();
-            f.max_altitude_m = f.max_altitude_m.max(p[2]);
-            // The goal's error now, for the status line.
-            f.last_err_m = Some(match d.goal {
-                Goal::Hover { .. } => (0..3)
-                    .map(|i| (p[i] - d.setpoint_m[i]).powi(2))
-                    .sum::<f64>()
-                    .sqrt(),
-                Goal::Figure8 { .. } => {
-                    figure8_distance([d.setpoint_m[0], d.setpoint_m[1]], [p[0], p[1]])
-                }
-            });
-            if open
-                && f.flying_since
-                    .is_some_and(|s| now.duration_since(s).as_secs_f64() >= SETTLE_S)
-            {
-                f.samples.push(p);
-            }
+            m.on_truth(now_s, d, p);
         }
     }
 }
@@ -925,6 +1024,7 @@ async fn sample_truth(
 /// The monitor: a subscriber of the server's fixes and a receiver of the drones' telemetry,
 /// compared with the ground truth.
 async fn monitor_link(
+    epoch: Instant,
     fixes: UdpSocket,
     telemetry: UdpSocket,
     key: link::LinkKey,
@@ -945,62 +1045,294 @@ async fn monitor_link(
             r = fixes.recv_from(&mut b1) => {
                 let Ok((n, _)) = r else { continue };
                 let Ok((_, Message::PositionFix(f))) = rx_fix.receive(b1.get(..n).unwrap_or(&[])) else { continue };
-                let mut m = lock(&monitor);
-                for mk in &f.markers {
-                    let Some(t) = truth_of(mk.marker_id) else { continue };
-                    let fig = m.drones.entry(mk.marker_id).or_default();
-                    fig.fixes += 1;
-                    let now = Instant::now();
-                    fig.first_fix.get_or_insert(now);
-                    fig.last_fix = Some(now);
-                    // Eq. 8 with the true height: what a perfect altimeter would make of it.
-                    let (h, cap) = (t[2], f64::from(mk.camera_height_m));
-                    if cap > 0.5 && t[2] > 0.2 {
-                        let c = [f64::from(mk.camera_floor_point_m[0]), f64::from(mk.camera_floor_point_m[1])];
-                        let x1 = [f64::from(mk.position_world_m[0]), f64::from(mk.position_world_m[1])];
-                        let Ok(x2) = adis_common::height::correct(x1, h, cap, c) else { continue };
-                        let e2 = (x2[0] - t[0]).powi(2) + (x2[1] - t[1]).powi(2);
-                        fig.fix_err_sq += e2;
-                        fig.fix_err_n += 1;
-                    }
-                }
+                lock(&monitor).on_fix(epoch.elapsed().as_secs_f64(), &f, &truth_of);
             }
             r = telemetry.recv_from(&mut b2) => {
                 let Ok((n, _)) = r else { continue };
                 let Ok((_, Message::Telemetry(t))) = rx_tel.receive(b2.get(..n).unwrap_or(&[])) else { continue };
                 let truth = truth_of(t.drone_id);
-                let mut m = lock(&monitor);
-                let judging = m.window_open;
-                let fig = m.drones.entry(t.drone_id).or_default();
-                if judging {
-                    if t.failsafe != link::Failsafe::None && fig.failsafes_in_window.last() != Some(&t.failsafe) {
-                        fig.failsafes_in_window.push(t.failsafe);
+                lock(&monitor).on_telemetry(epoch.elapsed().as_secs_f64(), &t, truth);
+            }
+        }
+    }
+}
+
+/// Options of a demo on the virtual clock ([`run_virtual`]).
+#[derive(Debug, Clone)]
+pub struct VirtualOptions {
+    /// The loopback block whose addresses the lab files name (nothing is bound).
+    pub net: u8,
+    /// Seconds of flight (virtual time), as `--duration`.
+    pub duration_s: f64,
+    /// Where the generated lab files go.
+    pub workdir: PathBuf,
+    /// Seconds of virtual time between status lines (None: none).
+    pub status_every_s: Option<f64>,
+    /// The network between the components.
+    pub network: vlab::NetParams,
+}
+
+/// The outcome of a demo on the virtual clock.
+#[derive(Debug, Clone)]
+pub struct VirtualReport {
+    /// The same report as a real-time demo's (durations in virtual seconds).
+    pub report: DemoReport,
+    /// Virtual seconds run, landing included.
+    pub virtual_s: f64,
+    /// Wall-clock seconds it took.
+    pub wall_s: f64,
+    /// The digest of every datagram exchanged ([`vlab::VirtualLab::digest`]).
+    pub digest: u64,
+    /// The network's counters.
+    pub net: vlab::NetCounters,
+}
+
+impl VirtualReport {
+    /// What `adis demo --virtual-clock` prints after the summary: the only line that differs
+    /// between two runs is the wall time.
+    pub fn clock_line(&self) -> String {
+        let n = &self.net;
+        format!(
+            "virtual clock: {:.1} s of lab time (landing included) in {:.2} s of wall time ({:.0}x); {} datagrams, {} lost, {} overflowed, {} to no one (the dashboard's ports); trace digest {:016x}\n",
+            self.virtual_s,
+            self.wall_s,
+            self.virtual_s / self.wall_s.max(1e-9),
+            n.sent,
+            n.lost,
+            n.overflow,
+            n.unrouted,
+            self.digest
+        )
+    }
+}
+
+/// The key of the virtual-clock demo: fixed, so that two runs exchange the very same bytes
+/// (nothing leaves the process; a real lab's key is random, as `adis demo`'s).
+pub const VIRTUAL_KEY_HEX: &str =
+    "ad15ad15ad15ad15ad15ad15ad15ad15ad15ad15ad15ad15ad15ad15ad15ad15";
+
+/// The host's addresses in the virtual demo: the command client (as the dashboard's) and
+/// the server's own socket.
+fn virtual_host_addrs(net: Net) -> (SocketAddr, SocketAddr) {
+    (Net::sa(net.host(), 5573), Net::sa(net.host(), 5579))
+}
+
+/// The demo lab of [`demo_drones`] and [`lab_toml`] as a virtual lab: the same lab file and
+/// firmware configurations, the simulated drones where the lab file's `truth` addresses
+/// point, the monitor's ports (fixes 5576, telemetry 5577) as the host's inbox. The
+/// dashboard's ports have no one: their datagrams are counted as unrouted.
+pub fn virtual_lab_config(
+    net: Net,
+    drones: &[DemoDrone],
+    lab: labcfg::Lab,
+    fw_cfgs: Vec<runtime::Config>,
+    network: vlab::NetParams,
+) -> vlab::VlabConfig {
+    let (cmd, server) = virtual_host_addrs(net);
+    vlab::VlabConfig {
+        drones: drones
+            .iter()
+            .zip(fw_cfgs)
+            .enumerate()
+            .map(|(k, (d, fw))| vlab::VlabDrone {
+                sim: sim_params(k, d),
+                sim_ip: net.sim(k as u8).into(),
+                fw,
+                // The firmwares boot a few ms apart, as threads started one after the other.
+                boot_at_us: 3_000 * k as u64,
+            })
+            .collect(),
+        lab,
+        net: network,
+        server_start_us: 1_000,
+        server_addr: server,
+        host_commands_addr: cmd,
+        host_listen: vec![Net::sa(net.host(), 5576), Net::sa(net.host(), 5577)],
+        host_sender_id: viz::DEFAULT_SENDER_ID,
+        policy: navdata::reliable::RetryPolicy::default(),
+    }
+}
+
+/// Runs virtual time forward by `us` in steps of the monitor's period, feeding the monitor
+/// what the host received and the ground truth at [`MONITOR_HZ`].
+fn feed_monitor(
+    lab: &mut vlab::VirtualLab,
+    drones: &[DemoDrone],
+    monitor: &mut Monitor,
+    rx: &mut (link::Receiver<4>, link::Receiver<8>),
+    until: vlab::VirtualTime,
+) -> Result<()> {
+    let step_us = (1e6 / MONITOR_HZ) as u64;
+    while lab.now() < until {
+        // Samples on the monitor's grid, whatever the steps of the caller.
+        let next =
+            vlab::VirtualTime::from_us((lab.now().as_us() / step_us + 1) * step_us).min(until);
+        lab.run_until(next)?;
+        let truths: Vec<[f64; 3]> = (0..lab.drone_count())
+            .map(|k| lab.truth(k).map_or([0.0; 3], |t| t.position_world_m))
+            .collect();
+        let truth_of = |id: u16| -> Option<[f64; 3]> {
+            let k = drones.iter().position(|d| d.id == id)?;
+            truths.get(k).copied()
+        };
+        for r in lab.take_inbox() {
+            let t_s = r.at.as_secs_f64();
+            match (r.to.port(), &mut *rx) {
+                (5576, (fix_rx, _)) => {
+                    if let Ok((_, Message::PositionFix(f))) = fix_rx.receive(&r.bytes) {
+                        monitor.on_fix(t_s, &f, &truth_of);
                     }
-                    if t.phase != FlightPhase::Flying && fig.flying_since.is_some() && fig.left_flight.is_none() {
-                        fig.left_flight = Some(t.phase);
+                }
+                (_, (_, tel_rx)) => {
+                    if let Ok((_, Message::Telemetry(t))) = tel_rx.receive(&r.bytes) {
+                        monitor.on_telemetry(t_s, &t, truth_of(t.drone_id));
                     }
                 }
-                if t.phase == FlightPhase::Flying && fig.flying_since.is_none() {
-                    fig.flying_since = Some(Instant::now());
-                }
-                if t.phase != FlightPhase::Flying {
-                    fig.flying_since = None;
-                }
-                fig.phase = Some(t.phase);
-                fig.failsafe = Some(t.failsafe);
-                fig.controller = t.controller.to_string();
-                if t.fix_age_ms != u32::MAX {
-                    fig.fix_age_ms.push(t.fix_age_ms);
-                }
-                let p = t.position_world_m;
-                if let (Some(tr), true) = (truth, p.iter().all(|v| v.is_finite()) && t.phase == FlightPhase::Flying) {
-                    let e2: f64 = (0..3).map(|i| (f64::from(p[i]) - tr[i]).powi(2)).sum();
-                    fig.est_err_sq += e2;
-                    fig.est_err_n += 1;
+            }
+        }
+        if next.as_us() % step_us == 0 {
+            for (k, d) in drones.iter().enumerate() {
+                if let Some(p) = truths.get(k) {
+                    monitor.on_truth(next.as_secs_f64(), d, *p);
                 }
             }
         }
     }
+    Ok(())
+}
+
+/// Sends `words` (the dashboard's command words) to drone `id` and runs the lab until the
+/// answer; `Busy` (the handshake with the drone not done yet) is retried every 200 ms for
+/// 10 s, as the real demo does.
+fn virtual_command(
+    lab: &mut vlab::VirtualLab,
+    drones: &[DemoDrone],
+    monitor: &mut Monitor,
+    rx: &mut (link::Receiver<4>, link::Receiver<8>),
+    id: u16,
+    words: &str,
+) -> Result<()> {
+    let action = drone_fw::console::parse_action(&words.split_whitespace().collect::<Vec<_>>())
+        .map_err(|e| anyhow::anyhow!("`{words}`: {e}"))?;
+    let busy_until = lab.now().plus_us(10_000_000);
+    loop {
+        let cid = lab.command(id, action.clone())?;
+        let outcome = loop {
+            let done = lab.take_outcomes().into_iter().find(|o| o.id == cid);
+            if let Some(o) = done {
+                break o;
+            }
+            let t = lab.now().plus_us(1_000);
+            feed_monitor(lab, drones, monitor, rx, t)?;
+        };
+        match outcome.result {
+            Some(navdata::link::AckResult::Ok) => return Ok(()),
+            Some(navdata::link::AckResult::Rejected(RejectReason::Busy))
+                if lab.now() < busy_until =>
+            {
+                let t = lab.now().plus_us(200_000);
+                feed_monitor(lab, drones, monitor, rx, t)?;
+            }
+            Some(r) => bail!("drone {id}: `{words}`: {}", CommandResult::from(r)),
+            None => bail!(
+                "drone {id}: `{words}`: no acknowledgement after {} attempts",
+                outcome.attempts
+            ),
+        }
+    }
+}
+
+/// The demo on the virtual clock: the same lab, drones, goals and summary as [`run`], with
+/// the simulator, the synthetic cameras, the server and the flight cores stepped by one
+/// virtual clock ([`vlab`]): no socket, no thread, no dashboard, no flight log; as fast as
+/// the machine allows, and identical on every run.
+pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
+    let wall = Instant::now();
+    let d = opts.duration_s;
+    if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+        bail!("--duration must be a number of seconds in (0, 86400], got {d}");
+    }
+    let net = Net(opts.net);
+    let drones = demo_drones();
+    let (lab, fw_cfgs) = write_lab_files(&opts.workdir, net, &drones, VIRTUAL_KEY_HEX)?;
+    let key = lab.key.clone();
+    let cfg = virtual_lab_config(net, &drones, lab, fw_cfgs, opts.network);
+    let mut lab = vlab::VirtualLab::new(cfg, &adis_controllers::registry())?;
+    let mut monitor = Monitor::default();
+    let mut rx = (
+        link::Receiver::<4>::new(key.clone()),
+        link::Receiver::<8>::new(key),
+    );
+    let vt = vlab::VirtualTime::from_secs_f64;
+    // As the real demo: the firmwares run 300 ms before anything is asked of them.
+    feed_monitor(&mut lab, &drones, &mut monitor, &mut rx, vt(0.3))?;
+    let started = lab.now();
+    let deadline = started.plus_us(10_000_000);
+    while !monitor.all_reporting(&drones) {
+        if lab.now() >= deadline {
+            bail!("no telemetry from every drone's firmware within 10 s (virtual)");
+        }
+        let t = lab.now().plus_us(50_000);
+        feed_monitor(&mut lab, &drones, &mut monitor, &mut rx, t)?;
+    }
+    for d in &drones {
+        let sp = d.setpoint_m;
+        for words in [
+            format!("setpoint {} {} {} 0", sp[0], sp[1], sp[2]),
+            format!("start {}", d.controller),
+            "takeoff".to_string(),
+        ] {
+            virtual_command(&mut lab, &drones, &mut monitor, &mut rx, d.id, &words)?;
+        }
+    }
+    println!("take-off: both drones, through the host's command path (acknowledged), on the virtual clock");
+    monitor.window_open = true;
+    let end = started.plus_us((d * 1e6) as u64);
+    while lab.now() < end {
+        let next = match opts.status_every_s {
+            Some(e) => lab.now().plus_us((e * 1e6) as u64).min(end),
+            None => end,
+        };
+        feed_monitor(&mut lab, &drones, &mut monitor, &mut rx, next)?;
+        if next < end {
+            let stats = lab.server_stats().cloned().unwrap_or_default();
+            let elapsed = next.as_secs_f64() - started.as_secs_f64();
+            println!("{}", status_line(&drones, &monitor, &stats, elapsed));
+        }
+    }
+    let run_s = lab.now().as_secs_f64() - started.as_secs_f64();
+    monitor.window_open = false;
+    // Land, then wait (at most 10 s) until both are down.
+    for d in &drones {
+        virtual_command(&mut lab, &drones, &mut monitor, &mut rx, d.id, "land")?;
+    }
+    let land_by = lab.now().plus_us(10_000_000);
+    while lab.now() < land_by
+        && (0..lab.drone_count())
+            .any(|k| lab.truth(k).is_some_and(|t| t.position_world_m[2] >= 0.05))
+    {
+        let t = lab.now().plus_us(100_000);
+        feed_monitor(&mut lab, &drones, &mut monitor, &mut rx, t)?;
+    }
+    let results = drones
+        .iter()
+        .map(|d| evaluate(d, &monitor.drones.get(&d.id).cloned().unwrap_or_default()))
+        .collect();
+    let virtual_s = lab.now().as_secs_f64();
+    let (digest, net_counters) = (lab.digest(), lab.net_counters());
+    let server = lab.finish_server().unwrap_or_default();
+    Ok(VirtualReport {
+        report: DemoReport {
+            drones: results,
+            server,
+            duration_s: run_s,
+            log: None,
+        },
+        virtual_s,
+        wall_s: wall.elapsed().as_secs_f64(),
+        digest,
+        net: net_counters,
+    })
 }
 
 /// The default place of the generated lab files.

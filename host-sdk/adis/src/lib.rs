@@ -23,3 +23,4 @@ pub mod http;
 pub mod navdata_tool;
 pub mod server;
 pub mod viz;
+pub mod vlab;

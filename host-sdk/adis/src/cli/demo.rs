@@ -38,6 +38,67 @@ pub struct DemoArgs {
     status_every: f64,
     #[command(flatten)]
     log: LogArgs,
+    /// Fly the same lab on a virtual clock: the simulator, the synthetic cameras, the
+    /// localization server and both flight cores stepped by one clock in discrete events, as
+    /// fast as the machine allows (a 60 s flight in a few seconds), identical on every run.
+    /// No dashboard, no sockets and no flight log in this mode; `--duration` defaults to 60.
+    /// Prints status lines in virtual time, the summary, and the wall time it took.
+    #[arg(long, conflicts_with_all = ["idle", "http", "log", "no_log"])]
+    virtual_clock: bool,
+    /// With --virtual-clock: the lab network's delay, ms (fixes, telemetry, commands, truth).
+    #[arg(long, default_value_t = 0.5, requires = "virtual_clock")]
+    net_delay_ms: f64,
+    /// With --virtual-clock: extra delay, uniform up to this many ms (reorders datagrams).
+    #[arg(long, default_value_t = 0.3, requires = "virtual_clock")]
+    net_jitter_ms: f64,
+    /// With --virtual-clock: fraction of the lab network's datagrams lost (0 to 1).
+    #[arg(long, default_value_t = 0.0, requires = "virtual_clock")]
+    net_loss: f64,
+    /// With --virtual-clock: the seed of the network's jitter and losses.
+    #[arg(long, default_value_t = 1, requires = "virtual_clock")]
+    net_seed: u64,
+}
+
+fn virtual_demo(a: &DemoArgs, workdir: PathBuf) -> Result<ExitCode> {
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&a.net_loss),
+        "--net-loss must be a fraction in [0, 1], got {}",
+        a.net_loss
+    );
+    for (name, v) in [
+        ("--net-delay-ms", a.net_delay_ms),
+        ("--net-jitter-ms", a.net_jitter_ms),
+    ] {
+        anyhow::ensure!(
+            v.is_finite() && (0.0..=10_000.0).contains(&v),
+            "{name} must be a number of milliseconds in [0, 10000], got {v}"
+        );
+    }
+    let mut network = adis::vlab::NetParams {
+        seed: a.net_seed,
+        ..adis::vlab::NetParams::default()
+    };
+    network.lab = adis::vlab::LinkProfile {
+        delay_us: (a.net_delay_ms * 1000.0) as u64,
+        jitter_us: (a.net_jitter_ms * 1000.0) as u64,
+        loss: a.net_loss,
+    };
+    let opts = demo::VirtualOptions {
+        net: a.net,
+        duration_s: a.duration.unwrap_or(60.0),
+        workdir,
+        status_every_s: Some(a.status_every),
+        network,
+    };
+    println!("ADIS demo on a virtual clock: 2 simulated drones, 4 ceiling cameras, the localization server, one flight core per drone; no dashboard");
+    let r = demo::run_virtual(&opts)?;
+    print!("{}", r.report.summary());
+    print!("{}", r.clock_line());
+    Ok(if r.report.passed() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }
 
 /// `adis demo`.
@@ -61,6 +122,13 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         Some(w) => (w.clone(), false),
         None => (demo::default_workdir(a.net), true),
     };
+    if a.virtual_clock {
+        let r = virtual_demo(a, workdir.clone());
+        if temporary && demo::is_demo_dir(&workdir) {
+            let _ = std::fs::remove_dir_all(&workdir);
+        }
+        return r;
+    }
     let opts = demo::DemoOptions {
         net: a.net,
         http: a.http,
