@@ -790,6 +790,28 @@ impl VirtualLab {
         Ok(id)
     }
 
+    /// [`VirtualLab::command`], then runs the lab until its outcome (at most `max_us`): the
+    /// drone's answer, or `None` if the host gave up (no ack within its policy's deadline) or
+    /// `max_us` passed. Other commands' outcomes stay for [`VirtualLab::take_outcomes`].
+    pub fn command_wait(
+        &mut self,
+        drone: u16,
+        action: Action,
+        max_us: u64,
+    ) -> Result<Option<AckResult>, VlabError> {
+        let id = self.command(drone, action)?;
+        let until = self.now.plus_us(max_us);
+        loop {
+            if let Some(i) = self.outcomes.iter().position(|o| o.id == id) {
+                return Ok(self.outcomes.remove(i).and_then(|o| o.result));
+            }
+            if self.now >= until {
+                return Ok(None);
+            }
+            self.run_until(self.now.plus_us(1_000).min(until))?;
+        }
+    }
+
     // ----- The event loop. -----
 
     /// The earliest thing due after now (or now).
@@ -1124,10 +1146,7 @@ impl VirtualLab {
         let mut busy = false;
         let now = v.as_us();
         for i in 0..self.clients.len() {
-            loop {
-                let Some(c) = self.clients.get_mut(i) else {
-                    break;
-                };
+            while let Some(c) = self.clients.get_mut(i) {
                 let (drone, to) = (c.drone, c.to);
                 match c.sender.poll(now) {
                     None => break,
@@ -1171,5 +1190,199 @@ impl VirtualLab {
                 at: v,
             });
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::demo::{self, Net};
+
+    /// The demo's lab, written into a fresh directory (the files are how a lab is loaded).
+    fn demo_lab(tag: &str, net: NetParams) -> VirtualLab {
+        let dir = std::env::temp_dir().join(format!("adis-vlab-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("lab.key"), demo::VIRTUAL_KEY_HEX).unwrap();
+        let n = Net(91);
+        let drones = demo::demo_drones();
+        let lab_path = dir.join("lab.toml");
+        std::fs::write(&lab_path, demo::lab_toml(n, &drones)).unwrap();
+        let lab = adis_localize::config::load(&lab_path).unwrap();
+        let fws = drones
+            .iter()
+            .enumerate()
+            .map(|(k, d)| {
+                drone_fw::runtime::config::parse(&demo::fw_toml(n, k as u8, d), &dir).unwrap()
+            })
+            .collect();
+        let cfg = demo::virtual_lab_config(n, &drones, lab, fws, net);
+        let lab = VirtualLab::new(cfg, &adis_controllers::registry()).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        lab
+    }
+
+    fn take_off(lab: &mut VirtualLab) {
+        lab.run_until(VirtualTime::from_ms(300)).unwrap();
+        for id in [1u16, 2] {
+            for a in [
+                Action::StartController {
+                    name: "hover".try_into().unwrap(),
+                },
+                Action::Takeoff,
+            ] {
+                // Busy until the firmware's navdata handshake is done.
+                let mut r = lab.command_wait(id, a.clone(), 2_000_000).unwrap();
+                while r == Some(AckResult::Rejected(link::RejectReason::Busy)) {
+                    lab.run_for_us(200_000).unwrap();
+                    r = lab.command_wait(id, a.clone(), 2_000_000).unwrap();
+                }
+                assert_eq!(r, Some(AckResult::Ok), "drone {id}: {a:?}");
+            }
+        }
+    }
+
+    /// What a run is, in numbers: everything delivered, the truths, the server's counters.
+    fn fingerprint(lab: &VirtualLab) -> (u64, Vec<[f64; 3]>, ServerStats, NetCounters) {
+        (
+            lab.digest(),
+            (0..lab.drone_count())
+                .map(|k| lab.truth(k).unwrap().position_world_m)
+                .collect(),
+            lab.server_stats().unwrap().clone(),
+            lab.net_counters(),
+        )
+    }
+
+    #[test]
+    fn same_configuration_same_bytes_and_another_seed_other_bytes() {
+        let net = NetParams {
+            lab: LinkProfile {
+                delay_us: 2_000,
+                jitter_us: 3_000,
+                loss: 0.05,
+            },
+            ..NetParams::default()
+        };
+        let run = |net| {
+            let mut lab = demo_lab("same", net);
+            take_off(&mut lab);
+            lab.run_until(VirtualTime::from_ms(8_000)).unwrap();
+            fingerprint(&lab)
+        };
+        let a = run(net);
+        assert_eq!(a, run(net), "two runs of one configuration differ");
+        let b = run(NetParams { seed: 2, ..net });
+        assert_ne!(a.0, b.0, "the network's seed changes nothing");
+        // Both flew: 8 s, 30 Hz cycles, airborne, datagrams lost at 5 %.
+        assert!(a.2.cycles >= 235, "{:?}", a.2);
+        assert!(a.1.iter().all(|p| p[2] > 0.8), "{:?}", a.1);
+        let lost = a.3.lost as f64 / a.3.sent as f64;
+        assert!(a.3.lost > 0 && lost < 0.05 + 0.02, "{:?}", a.3);
+    }
+
+    #[test]
+    fn clock_domains_map_virtual_time_to_each_components_clock() {
+        let mut lab = demo_lab("clocks", NetParams::default());
+        let v = VirtualTime::from_us(2_500);
+        // The demo boots drone 2's firmware 3 ms after drone 1's and starts the server at 1 ms.
+        assert_eq!(lab.fw_time(0, v), Some(2_500));
+        assert_eq!(lab.fw_time(1, v), None);
+        assert_eq!(lab.fw_time(1, VirtualTime::from_us(3_250)), Some(250));
+        assert_eq!(lab.server_time(v), Some(ServerTime::from_us(1_500)));
+        assert_eq!(lab.server_time(VirtualTime::from_us(999)), None);
+        assert_eq!(VirtualLab::sim_time_us(v), 2_500);
+        // A server deadline between two microseconds maps to the later one: the cycle is
+        // never asked for before it is due (the first version mapped it to the earlier one
+        // and spun there forever on the 33 333.33 us period).
+        let t = ServerTime::from_elapsed(std::time::Duration::from_nanos(33_333_333));
+        assert_eq!(
+            lab.virtual_of_server(t),
+            VirtualTime::from_us(1_000 + 33_334)
+        );
+        lab.run_until(VirtualTime::from_ms(1_000)).unwrap();
+        assert_eq!(lab.now(), VirtualTime::from_ms(1_000));
+        // 30 Hz from 1 ms on, the first a period after the start: 34.3, 67.7, ..., 967.7 ms.
+        assert_eq!(lab.server_cycles(), 29);
+        assert!(matches!(
+            lab.run_until(VirtualTime::from_ms(999)),
+            Err(VlabError::Backwards { .. })
+        ));
+    }
+
+    #[test]
+    fn lost_datagrams_are_retried_and_commands_applied_once() {
+        let net = NetParams {
+            lab: LinkProfile {
+                delay_us: 5_000,
+                jitter_us: 10_000,
+                loss: 0.3,
+            },
+            ..NetParams::default()
+        };
+        let mut lab = demo_lab("loss", net);
+        take_off(&mut lab);
+        // Two commands acknowledged per drone, each applied exactly once however often it
+        // was sent (a Busy answer is an applied command too: the deduplicator ran it).
+        let applied: u64 = (0..2).map(|k| lab.applied_commands(k)).sum();
+        let issued = u64::from(lab.next_command_id - 1);
+        assert!(issued >= 4, "{issued}");
+        assert_eq!(
+            applied, issued,
+            "a retried command applied twice, or one lost"
+        );
+        let c = lab.net_counters();
+        assert!(c.lost > 0, "{c:?}");
+        // Every datagram is accounted for.
+        let in_flight = lab.net.heap.len() as u64;
+        assert_eq!(
+            c.sent,
+            c.lost + c.overflow + c.delivered + c.unrouted + in_flight,
+            "{c:?}"
+        );
+    }
+
+    #[test]
+    fn queues_are_bounded_and_nothing_is_delivered_nowhere() {
+        // A 10 s delay and room for 4 datagrams per address: the rest overflow.
+        let net = NetParams {
+            lab: LinkProfile {
+                delay_us: 10_000_000,
+                jitter_us: 0,
+                loss: 0.0,
+            },
+            queue_capacity: 4,
+            ..NetParams::default()
+        };
+        let mut lab = demo_lab("bounded", net);
+        lab.run_until(VirtualTime::from_ms(2_000)).unwrap();
+        let c = lab.net_counters();
+        assert!(c.overflow > 100, "{c:?}");
+        assert!(lab.net.per_dest.values().all(|n| *n <= 4));
+        assert_eq!(c.unrouted, 0, "{c:?}");
+        // With the lab network cut, no command is ever answered: the host gives up.
+        let mut cut = demo_lab(
+            "cut",
+            NetParams {
+                lab: LinkProfile {
+                    loss: 1.0,
+                    ..LinkProfile::IDEAL
+                },
+                ..NetParams::default()
+            },
+        );
+        assert_eq!(
+            cut.command_wait(1, Action::Takeoff, 6_000_000).unwrap(),
+            None
+        );
+        assert!(matches!(
+            cut.command(9, Action::Takeoff),
+            Err(VlabError::NoDrone { drone: 9 })
+        ));
+        // The dashboard's ports have no one in the virtual demo: counted, not delivered.
+        let mut lab = demo_lab("unrouted", NetParams::default());
+        lab.run_until(VirtualTime::from_ms(2_000)).unwrap();
+        assert!(lab.net_counters().unrouted > 0);
+        assert!(!lab.take_inbox().is_empty());
     }
 }
