@@ -24,4 +24,5 @@ mod third_party_clients;
 mod vision_cli;
 mod vision_opencv;
 mod vision_sources;
+mod vclock_sil;
 mod viz_http;

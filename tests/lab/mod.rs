@@ -13,6 +13,7 @@
 )]
 
 pub mod scenarios;
+pub mod vclock;
 
 use crate::common::{poll_until, Lines, WAIT};
 use adis_common::rng::Rng;

@@ -184,6 +184,8 @@ pub struct NetCounters {
     pub overflow: u64,
     /// Datagrams to an address no component has.
     pub unrouted: u64,
+    /// Datagrams to an address cut off ([`VirtualLab::cut`]).
+    pub cut: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -213,6 +215,7 @@ struct Network {
     rng: Rng,
     heap: BinaryHeap<Reverse<InFlight>>,
     per_dest: HashMap<SocketAddr, usize>,
+    cut: Vec<SocketAddr>,
     seq: u64,
     counters: NetCounters,
     /// FNV-1a over every delivery (time, addresses, bytes): equal digests, equal runs.
@@ -246,6 +249,7 @@ impl Network {
             rng: Rng::new(params.seed),
             heap: BinaryHeap::new(),
             per_dest: HashMap::new(),
+            cut: Vec::new(),
             seq: 0,
             counters: NetCounters::default(),
             digest: FNV_OFFSET,
@@ -271,6 +275,10 @@ impl Network {
         let jitter = (self.rng.uniform() * (p.jitter_us as f64 + 1.0)) as u64;
         if lost {
             self.counters.lost += 1;
+            return;
+        }
+        if self.cut.contains(&to) {
+            self.counters.cut += 1;
             return;
         }
         let n = self.per_dest.entry(to).or_insert(0);
@@ -812,6 +820,26 @@ impl VirtualLab {
         }
     }
 
+    /// Cuts off (or reconnects) `addr`: datagrams sent to it from now on are dropped, as
+    /// through a pulled cable (those already in flight still arrive).
+    pub fn cut(&mut self, addr: SocketAddr, cut: bool) {
+        self.net.cut.retain(|a| *a != addr);
+        if cut {
+            self.net.cut.push(addr);
+        }
+    }
+
+    /// The two ends of drone `k`'s navdata: its drone's port 5554 and its firmware's socket
+    /// (cut both to cut the navdata link).
+    pub fn navdata_addrs(&self, k: usize) -> Option<[SocketAddr; 2]> {
+        Some([self.sims.get(k)?.navdata, self.fws.get(k)?.nav_addr])
+    }
+
+    /// Drone `k`'s firmware's fix address (`fixes_listen`).
+    pub fn fixes_addr(&self, k: usize) -> Option<SocketAddr> {
+        self.fws.get(k).map(|f| f.cfg.fixes_listen)
+    }
+
     // ----- The event loop. -----
 
     /// The earliest thing due after now (or now).
@@ -1337,7 +1365,7 @@ mod tests {
         let in_flight = lab.net.heap.len() as u64;
         assert_eq!(
             c.sent,
-            c.lost + c.overflow + c.delivered + c.unrouted + in_flight,
+            c.lost + c.cut + c.overflow + c.delivered + c.unrouted + in_flight,
             "{c:?}"
         );
     }

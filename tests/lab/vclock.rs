@@ -1,0 +1,393 @@
+//! The lab harness on the virtual clock ([`adis::vlab`]): one simulated drone, its flight
+//! core (the code of `adis-fw` and `adis fly`), a localization server with one synthetic
+//! ceiling camera, and the host's reliable commands, stepped by one clock. The same flights
+//! as the real-time [`super::Lab`] with the strict pass rules of their figures (RMS, sample
+//! and message counts, latencies): they are exact here, whatever the machine's load.
+//! Nothing is bound: the addresses are names (127.0.73.x).
+
+use adis::vlab::{LinkProfile, NetParams, VirtualLab, VirtualTime, VlabConfig, VlabDrone};
+use adis_sim::SimParams;
+use navdata::link::{self, AckResult, Action, Message, Telemetry};
+use std::net::SocketAddr;
+
+/// The harness's Wi-Fi profile ([`super::Wifi`]) as a virtual network segment.
+pub fn profile(w: super::Wifi) -> LinkProfile {
+    LinkProfile {
+        delay_us: (w.delay_ms * 1000.0) as u64,
+        jitter_us: (w.jitter_ms * 1000.0) as u64,
+        loss: w.loss,
+    }
+}
+
+/// One drone, its firmware, one camera, the server, the host.
+pub struct VLab {
+    pub lab: VirtualLab,
+    /// The ground truth at 100 Hz of simulated time since the start.
+    pub truth: Vec<[f64; 3]>,
+    /// The drone's telemetry as the host got it.
+    pub telemetry: Vec<Telemetry>,
+    tel_rx: link::Receiver<8>,
+    pub label: String,
+}
+
+const SAMPLE_US: u64 = 10_000;
+
+impl VLab {
+    /// Drone 7 (marker 3) from `sim`, its firmware configured with `extra_config` lines, the
+    /// firmware-to-drone link through `onboard` (loopback for `adis-fw`, Wi-Fi for `adis fly`).
+    pub fn start(tag: &str, sim: SimParams, extra_config: &str, onboard: LinkProfile) -> VLab {
+        let dir =
+            std::env::temp_dir().join(format!("adis-vclock-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("lab.key"), format!("{}\n", super::KEY_HEX)).unwrap();
+        let (sim_ip, fw_ip, host) = ("127.0.73.1", "127.0.73.2", "127.0.73.3");
+        let [sx, sy] = sim.start_position_world_m;
+        let lab_text = format!(
+            "[server]\nkey_file = \"lab.key\"\nrate_hz = 30\n\n[[colour]]\nname = \"pink\"\nhue_deg = 300\nmarker_height_m = 0.0\n\n\
+             [[camera]]\nid = 1\nsource = \"synthetic\"\nfloor_point_m = [0.0, 0.0]\nheight_m = 3.0\nyaw_deg = 0.0\nfocal_px = 250.0\nsize_px = [640, 480]\n\n\
+             [[marker]]\nid = 3\ncolour = \"pink\"\nstart_m = [{sx:.2}, {sy:.2}]\ntruth = \"{sim_ip}:5560\"\n\n\
+             [[drone]]\nid = 7\nfixes_to = \"{fw_ip}:5570\"\nmarkers = [3]\n"
+        );
+        let lab_path = dir.join("lab.toml");
+        std::fs::write(&lab_path, lab_text).unwrap();
+        let lab = adis_localize::config::load(&lab_path).unwrap();
+        let fw_text = format!(
+            "drone_id = 7\nmarker_ids = [3]\n{extra_config}\n[drone]\naddress = \"{sim_ip}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw_ip}:5570\"\ncommands_listen = \"{fw_ip}:5572\"\ntelemetry_to = [\"{host}:5571\"]\n[console]\nlisten = \"{fw_ip}:2323\"\n"
+        );
+        let fw = drone_fw::runtime::config::parse(&fw_text, &dir).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        let key = lab.key.clone();
+        let sa = |ip: &str, port: u16| SocketAddr::new(ip.parse().unwrap(), port);
+        let cfg = VlabConfig {
+            lab,
+            drones: vec![VlabDrone {
+                sim,
+                sim_ip: sim_ip.parse().unwrap(),
+                fw,
+                boot_at_us: 0,
+            }],
+            net: NetParams {
+                onboard,
+                ..NetParams::default()
+            },
+            server_start_us: 0,
+            server_addr: sa(host, 5579),
+            host_commands_addr: sa(host, 5573),
+            host_listen: vec![sa(host, 5571)],
+            host_sender_id: 0x8100,
+            policy: navdata::reliable::RetryPolicy::default(),
+        };
+        VLab {
+            lab: VirtualLab::new(cfg, &adis_controllers::registry()).unwrap(),
+            truth: Vec::new(),
+            telemetry: Vec::new(),
+            tel_rx: link::Receiver::new(key),
+            label: format!("virtual {tag}"),
+        }
+    }
+
+    /// Runs `secs` of virtual time: the truth sampled at 100 Hz, the telemetry collected.
+    pub fn run(&mut self, secs: f64) {
+        let end = self.lab.now().plus_us((secs * 1e6) as u64);
+        while self.lab.now() < end {
+            let next =
+                VirtualTime::from_us((self.lab.now().as_us() / SAMPLE_US + 1) * SAMPLE_US).min(end);
+            self.lab.run_until(next).unwrap();
+            if next.as_us() % SAMPLE_US == 0 {
+                self.truth
+                    .push(self.lab.truth(0).unwrap().position_world_m);
+            }
+            for r in self.lab.take_inbox() {
+                if let Ok((_, Message::Telemetry(t))) = self.tel_rx.receive(&r.bytes) {
+                    self.telemetry.push(t);
+                }
+            }
+        }
+    }
+
+    /// The simulated drone's control state now (as the harness's truth stream names it).
+    pub fn state(&self) -> &'static str {
+        self.lab.truth(0).unwrap().control_state
+    }
+
+    /// Sends `a` as `adis command` does and waits for the answer (6 s at most).
+    pub fn act(&mut self, a: Action) -> AckResult {
+        self.lab
+            .command_wait(7, a.clone(), 6_000_000)
+            .unwrap()
+            .unwrap_or_else(|| panic!("{a:?}: no acknowledgement"))
+    }
+
+    /// [`VLab::act`], retrying a `Busy` answer (the navdata handshake) for 5 s.
+    pub fn act_ok(&mut self, a: Action) {
+        let mut r = self.act(a.clone());
+        let until = self.lab.now().plus_us(5_000_000);
+        while r == AckResult::Rejected(link::RejectReason::Busy) && self.lab.now() < until {
+            self.run(0.2);
+            r = self.act(a.clone());
+        }
+        assert_eq!(r, AckResult::Ok, "{a:?}");
+    }
+
+    /// Runs until the drone's control state is `state`; the virtual seconds it took.
+    pub fn wait_for_state(&mut self, state: &str, secs: f64) -> f64 {
+        let t0 = self.lab.now();
+        let end = t0.plus_us((secs * 1e6) as u64);
+        while self.state() != state {
+            assert!(
+                self.lab.now() < end,
+                "not {state} after {secs} s: {}",
+                self.state()
+            );
+            self.run(0.001);
+        }
+        (self.lab.now().as_us() - t0.as_us()) as f64 * 1e-6
+    }
+
+    /// Runs until the last telemetry reports `f`; the virtual seconds it took.
+    pub fn wait_for_failsafe(&mut self, f: link::Failsafe, secs: f64) -> f64 {
+        let t0 = self.lab.now();
+        let end = t0.plus_us((secs * 1e6) as u64);
+        while self.telemetry.last().map(|t| t.failsafe) != Some(f) {
+            assert!(
+                self.lab.now() < end,
+                "telemetry never reported {f:?}: last {:?}",
+                self.telemetry.last().map(|t| t.failsafe)
+            );
+            self.run(0.001);
+        }
+        (self.lab.now().as_us() - t0.as_us()) as f64 * 1e-6
+    }
+
+    /// Runs until the firmware's telemetry reports `phase` (its own view of the drone, from
+    /// navdata, trails the simulator's state by a navdata period).
+    pub fn wait_for_phase(&mut self, phase: link::FlightPhase, secs: f64) {
+        let end = self.lab.now().plus_us((secs * 1e6) as u64);
+        while self.telemetry.last().map(|t| t.phase) != Some(phase) {
+            assert!(self.lab.now() < end, "the firmware never reported {phase:?}");
+            self.run(0.001);
+        }
+    }
+
+    /// Set-point, controller, take-off, then the drone hovering (8 s at most).
+    pub fn takeoff(&mut self, controller: &str, setpoint: [f32; 3]) {
+        self.run(0.3);
+        self.act_ok(Action::SetSetpoint {
+            position_world_m: setpoint,
+            yaw_rad: 0.0,
+        });
+        self.act_ok(Action::StartController {
+            name: controller.try_into().unwrap(),
+        });
+        self.act_ok(Action::Takeoff);
+        self.wait_for_state("HOVERING", 8.0);
+    }
+
+    /// The truth over the next `secs` (100 Hz samples).
+    pub fn record(&mut self, secs: f64) -> Vec<[f64; 3]> {
+        let start = self.truth.len();
+        self.run(secs);
+        self.truth.get(start..).unwrap_or(&[]).to_vec()
+    }
+}
+
+/// The pass rules of the flights, on the virtual clock: the figures the real-time
+/// scenarios ([`super::scenarios`]) asserted before they ran on a shared machine's clock.
+/// Each takes the firmware-to-drone segment: loopback (`adis-fw`) or Wi-Fi (`adis fly`).
+pub mod rules {
+    use super::super::{rms, Wifi};
+    use super::{profile, VLab};
+    use adis_sim::SimParams;
+    use navdata::link::{self, AckResult, Action};
+
+    fn start(tag: &str, sim: SimParams, extra: &str, wifi: Wifi) -> VLab {
+        VLab::start(tag, sim, extra, profile(wifi))
+    }
+
+    /// Hover: settle 6 s, then 60 s measured: RMS under 10 cm, every 100 Hz truth sample,
+    /// 10 Hz telemetry with the controller's debug values, the 30 Hz loop period.
+    pub fn hover(tag: &str, wifi: Wifi) {
+        hover_in(
+            tag,
+            wifi,
+            SimParams {
+                start_position_world_m: [0.4, 0.3],
+                ..SimParams::default()
+            },
+        );
+    }
+
+    /// [`hover`] with the simulator's parameters `sim` (wind, noise).
+    pub fn hover_in(tag: &str, wifi: Wifi, sim: SimParams) {
+        let mut lab = start(tag, sim, "", wifi);
+        lab.takeoff("hover", [0.0, 0.0, 1.0]);
+        lab.run(6.0);
+        let tel_before = lab.telemetry.len();
+        let samples = lab.record(60.0);
+        let e = rms(&samples, [0.0, 0.0, 1.0]);
+        eprintln!("{} hover: RMS {e:.4} m over {} samples (60 s)", lab.label, samples.len());
+        assert_eq!(samples.len(), 6000, "truth at 100 Hz");
+        assert!(e < 0.10, "RMS {e}");
+        // 10 Hz telemetry; over Wi-Fi 5 % of it is lost.
+        let tel = lab.telemetry.len() - tel_before;
+        let floor = if wifi.loss > 0.0 { 540 } else { 599 };
+        assert!((floor..=601).contains(&tel), "telemetry at 10 Hz: {tel} in 60 s");
+        let last = lab.telemetry.last().unwrap().clone();
+        assert_eq!(last.drone_id, 7);
+        assert_eq!(last.controller.as_str(), "hover");
+        assert_eq!(last.failsafe, link::Failsafe::None);
+        assert!(
+            last.debug.iter().any(|d| d.name == "err_x"),
+            "controller debug values reach the host"
+        );
+        // The deadline loop on a clock nobody else uses: the period is the tick, to the us.
+        assert!(
+            (33_000..=33_700).contains(&last.loop_period_us_p50),
+            "{}",
+            last.loop_period_us_p50
+        );
+        lab.act_ok(Action::Land);
+        lab.wait_for_state("LANDED", 8.0);
+    }
+
+    /// The PID controller started at boot: 10 s to reach the set-point, then 20 s measured:
+    /// RMS under 10 cm, the yaw set-point within 0.1 rad.
+    pub fn pid(tag: &str, wifi: Wifi) {
+        let mut lab = start(
+            tag,
+            SimParams {
+                start_position_world_m: [-0.5, 0.5],
+                ..SimParams::default()
+            },
+            "controller = \"pid\"",
+            wifi,
+        );
+        lab.run(0.3);
+        lab.act_ok(Action::SetSetpoint {
+            position_world_m: [0.5, -0.2, 1.2],
+            yaw_rad: 0.5,
+        });
+        lab.act_ok(Action::Takeoff);
+        lab.wait_for_state("HOVERING", 8.0);
+        lab.run(10.0);
+        let samples = lab.record(20.0);
+        let e = rms(&samples, [0.5, -0.2, 1.2]);
+        eprintln!("{} pid: RMS {e:.4} m", lab.label);
+        assert_eq!(samples.len(), 2000);
+        assert!(e < 0.10, "RMS {e}");
+        let yaw = lab.lab.truth(0).unwrap().yaw_rad;
+        assert!((yaw - 0.5).abs() < 0.1, "yaw set-point: {yaw}");
+    }
+
+    /// The figure-8: 3 s into the figure, then 24 s (two laps): at most 5 % of the samples
+    /// beyond 15 cm of the curve.
+    pub fn figure8(tag: &str, wifi: Wifi) {
+        let mut lab = start(tag, SimParams::default(), "", wifi);
+        lab.takeoff("figure8", [0.0, 0.0, 1.0]);
+        lab.run(3.0);
+        let samples = lab.record(24.0);
+        let path: Vec<[f32; 2]> = (0..2000)
+            .map(|i| adis_controllers::Figure8::reference([0.0, 0.0], 12.0, i as f32 * 0.006).0)
+            .collect();
+        let far = samples
+            .iter()
+            .filter(|p| {
+                path.iter()
+                    .map(|q| ((p[0] as f32 - q[0]).powi(2) + (p[1] as f32 - q[1]).powi(2)).sqrt())
+                    .fold(f32::INFINITY, f32::min)
+                    > 0.15
+            })
+            .count();
+        let frac = far as f64 / samples.len() as f64;
+        eprintln!(
+            "{} figure-8: {:.1} % of {} samples beyond 0.15 m",
+            lab.label,
+            100.0 * frac,
+            samples.len()
+        );
+        assert_eq!(samples.len(), 2400);
+        assert!(frac <= 0.05, "{frac}");
+    }
+
+    /// The waypoint mission: near each of its first four points (15 cm), then landed.
+    pub fn waypoints(tag: &str, wifi: Wifi) {
+        let mut lab = start(tag, SimParams::default(), "", wifi);
+        lab.takeoff("waypoints", [0.0, 0.0, 1.0]);
+        lab.wait_for_state("LANDED", 50.0);
+        for off in &adis_controllers::Waypoints::OFFSETS[..4] {
+            let near = lab.truth.iter().any(|p| {
+                ((p[0] as f32 - off[0]).powi(2) + (p[1] as f32 - off[1]).powi(2)).sqrt() < 0.15
+            });
+            assert!(near, "never near {off:?}");
+        }
+    }
+
+    /// Fixes stop: hover after 500 ms, land after 2 s (telemetry says so within its 100 ms);
+    /// then an emergency cuts the motors within 150 ms of the command.
+    pub fn failsafes_and_emergency(tag: &str, wifi: Wifi) {
+        let mut lab = start(tag, SimParams::default(), "", wifi);
+        lab.takeoff("hover", [0.0, 0.0, 1.0]);
+        lab.run(2.0);
+        let fixes = lab.lab.fixes_addr(0).unwrap();
+        lab.lab.cut(fixes, true);
+        let t = lab.wait_for_failsafe(link::Failsafe::FixStaleHover, 1.5);
+        assert!((0.5..0.7).contains(&t), "stale-fix hover after {t} s");
+        lab.wait_for_state("HOVERING", 0.5);
+        lab.wait_for_state("TRANS_LANDING", 3.0);
+        lab.wait_for_failsafe(link::Failsafe::FixLostLanding, 0.5);
+        lab.wait_for_state("LANDED", 6.0);
+        lab.wait_for_phase(link::FlightPhase::Landed, 1.0);
+        lab.lab.cut(fixes, false);
+        lab.act_ok(Action::Takeoff);
+        lab.wait_for_state("HOVERING", 8.0);
+        let t0 = lab.lab.now();
+        assert_eq!(lab.act(Action::Emergency), AckResult::Ok);
+        lab.wait_for_state("DEFAULT", 1.0);
+        let dt_ms = (lab.lab.now().as_us() - t0.as_us()) as f64 / 1000.0;
+        eprintln!("{} emergency: command to motors cut in {dt_ms:.1} ms", lab.label);
+        // The command's trip (and its ack's), then the next poll: the emergency goes out at
+        // once. Wi-Fi: 10-20 ms each way, an emergency sent 3 times at once.
+        assert!(dt_ms < 150.0, "{dt_ms} ms");
+    }
+
+    /// Navdata cut 0.6 s: re-requested, then back; cut for good: landed; battery below the
+    /// threshold: landed at 40-56 %.
+    pub fn navdata_and_battery_failsafes(tag: &str, wifi: Wifi) {
+        let mut lab = start(
+            tag,
+            SimParams {
+                battery_percent: 80.0,
+                battery_life_s: 90.0,
+                ..SimParams::default()
+            },
+            "[failsafe]\nbattery_land_percent = 55",
+            wifi,
+        );
+        lab.takeoff("hover", [0.0, 0.0, 1.0]);
+        lab.run(1.0);
+        let nav = lab.lab.navdata_addrs(0).unwrap();
+        let cut = |lab: &mut VLab, c: bool| nav.iter().for_each(|a| lab.lab.cut(*a, c));
+        cut(&mut lab, true);
+        lab.wait_for_failsafe(link::Failsafe::NavdataStaleRerequest, 1.0);
+        cut(&mut lab, false);
+        lab.wait_for_failsafe(link::Failsafe::None, 1.0);
+        let state = lab.state();
+        assert!(
+            state == "FLYING" || state == "HOVERING",
+            "still in the air under the controller: {state}"
+        );
+        cut(&mut lab, true);
+        lab.wait_for_state("TRANS_LANDING", 3.5);
+        lab.wait_for_state("LANDED", 6.0);
+        cut(&mut lab, false);
+        lab.wait_for_failsafe(link::Failsafe::NavdataLostLanding, 1.0);
+        lab.wait_for_phase(link::FlightPhase::Landed, 1.0);
+        lab.act_ok(Action::Takeoff);
+        lab.wait_for_state("HOVERING", 8.0);
+        lab.wait_for_failsafe(link::Failsafe::BatteryLowLanding, 30.0);
+        lab.wait_for_state("LANDED", 8.0);
+        let b = lab.lab.truth(0).unwrap().battery_percent;
+        assert!((40.0..56.0).contains(&b), "{b}");
+    }
+}
