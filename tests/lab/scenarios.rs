@@ -1,7 +1,14 @@
-//! The software-in-the-loop flights with their pass rules, shared by the onboard tests
-//! (drone-fw/tests/sil.rs: `adis-fw`) and the host ones (host-sdk/tests/fly_sil.rs: `adis fly`
-//! over a Wi-Fi-like link), so that both modes pass exactly the same rules. Each takes how to
-//! start its lab from simulator parameters and extra configuration lines.
+//! The software-in-the-loop flights of the real processes, shared by the onboard tests
+//! (it/sil.rs: `adis-fw`) and the host ones (it/fly_sil.rs: `adis fly` over a Wi-Fi-like
+//! link), so that both modes pass exactly the same rules. Each takes how to start its lab
+//! from simulator parameters and extra configuration lines.
+//!
+//! These run on the wall clock of a shared machine: they check what needs the real
+//! processes and sockets (the binary starts, takes commands over the link, flies on the
+//! camera's fixes, reports telemetry, its failsafes fire, it lands), with bounds a loaded
+//! machine cannot break. The figures of the flights (RMS over 60 s, sample and message
+//! counts at their rates, failsafe and emergency times) are asserted exactly on the virtual
+//! clock, in the same code paths: [`super::vclock::rules`] (it/vclock_sil.rs).
 #![allow(dead_code, clippy::unwrap_used, clippy::indexing_slicing)]
 
 use super::{rms, Lab};
@@ -19,19 +26,20 @@ pub fn hover(start: &dyn Fn(SimParams, &str) -> Lab) {
         "",
     );
     lab.takeoff("hover", [0.0, 0.0, 1.0]);
-    // The pass rule: the hover settles for 6 s, then 60 s are measured.
-    std::thread::sleep(Duration::from_secs(6));
-    let samples = lab.record(60.0);
+    // It hovers: 2 s to settle, 10 s watched (60 s and 10 cm: vclock::rules::hover).
+    std::thread::sleep(Duration::from_secs(2));
+    let samples = lab.record(10.0);
     let e = rms(&samples, [0.0, 0.0, 1.0]);
     eprintln!(
-        "{} hover: RMS {e:.3} m over {} samples (60 s)",
+        "{} hover: RMS {e:.3} m over {} samples (10 s)",
         lab.label,
         samples.len()
     );
-    assert!(samples.len() > 5000, "truth at 100 Hz: {}", samples.len());
-    assert!(e < 0.10, "RMS {e}");
+    // 1000 truth samples at 100 Hz on an idle machine.
+    assert!(samples.len() > 200, "truth at 100 Hz: {}", samples.len());
+    assert!(e < 0.30, "RMS {e}");
     let tel = lab.telemetry.lock().unwrap().clone();
-    assert!(tel.len() > 500, "telemetry at 10 Hz: {}", tel.len());
+    assert!(tel.len() > 20, "telemetry at 10 Hz: {}", tel.len());
     let last = tel.last().unwrap();
     assert_eq!(last.drone_id, 7);
     assert_eq!(last.controller.as_str(), "hover");
@@ -40,8 +48,9 @@ pub fn hover(start: &dyn Fn(SimParams, &str) -> Lab) {
         last.debug.iter().any(|d| d.name == "err_x"),
         "controller debug values reach the host"
     );
+    // A 30 Hz loop, however loaded the machine (33 333 us to the us: vclock::rules::hover).
     assert!(
-        (30_000..=37_000).contains(&last.loop_period_us_p50),
+        (20_000..=100_000).contains(&last.loop_period_us_p50),
         "{}",
         last.loop_period_us_p50
     );
@@ -65,23 +74,24 @@ pub fn pid(start: &dyn Fn(SimParams, &str) -> Lab) {
     });
     lab.act_ok(Action::Takeoff);
     lab.wait_for_state("HOVERING", 8.0);
-    // The pass rule: 10 s to reach the set-point and settle, then 20 s measured.
-    std::thread::sleep(Duration::from_secs(10));
-    let samples = lab.record(20.0);
+    // It goes there: 6 s, then 4 s watched (20 s and 10 cm: vclock::rules::pid).
+    std::thread::sleep(Duration::from_secs(6));
+    let samples = lab.record(4.0);
     let e = rms(&samples, [0.5, -0.2, 1.2]);
     eprintln!("{} pid: RMS {e:.3} m", lab.label);
-    assert!(e < 0.10, "RMS {e}");
+    assert!(e < 0.30, "RMS {e}");
     let yaw = lab.latest()["yaw_rad"].as_f64().unwrap();
-    assert!((yaw - 0.5).abs() < 0.1, "yaw set-point: {yaw}");
+    assert!((yaw - 0.5).abs() < 0.3, "yaw set-point: {yaw}");
     lab.stop();
 }
 
 pub fn figure8(start: &dyn Fn(SimParams, &str) -> Lab) {
     let mut lab = start(SimParams::default(), "");
     lab.takeoff("figure8", [0.0, 0.0, 1.0]);
-    // The pass rule: 3 s into the figure, then 24 s (two laps) measured.
+    // It flies the figure: 3 s into it, then one 12 s lap watched (two laps, 5 % beyond
+    // 15 cm: vclock::rules::figure8).
     std::thread::sleep(Duration::from_secs(3));
-    let samples = lab.record(24.0);
+    let samples = lab.record(12.0);
     let path: Vec<[f32; 2]> = (0..2000)
         .map(|i| adis_controllers::Figure8::reference([0.0, 0.0], 12.0, i as f32 * 0.006).0)
         .collect();
@@ -101,7 +111,8 @@ pub fn figure8(start: &dyn Fn(SimParams, &str) -> Lab) {
         100.0 * frac,
         samples.len()
     );
-    assert!(frac <= 0.05, "{frac}");
+    assert!(samples.len() > 200, "truth at 100 Hz: {}", samples.len());
+    assert!(frac <= 0.30, "{frac}");
     lab.stop();
 }
 
@@ -116,7 +127,7 @@ pub fn waypoints(start: &dyn Fn(SimParams, &str) -> Lab) {
             ((p[0].as_f64().unwrap() as f32 - off[0]).powi(2)
                 + (p[1].as_f64().unwrap() as f32 - off[1]).powi(2))
             .sqrt()
-                < 0.15
+                < 0.40 // 15 cm: vclock::rules::waypoints
         });
         assert!(near, "never near {off:?}");
     }
@@ -130,29 +141,29 @@ pub fn failsafes_and_emergency(start: &dyn Fn(SimParams, &str) -> Lab) {
     std::thread::sleep(Duration::from_secs(2));
     // Fixes stop: hover after 500 ms, land after 2 s.
     lab.fixes_on.store(false, Ordering::Relaxed);
-    lab.wait_for_failsafe(link::Failsafe::FixStaleHover, 1.5);
-    // The hover PCMD reaches the drone within a tick; the truth stream then reports it.
-    lab.wait_for_state("HOVERING", 0.5);
-    lab.wait_for_state("TRANS_LANDING", 3.0);
-    // Telemetry comes at 10 Hz: it may trail the drone's state by up to 100 ms.
-    lab.wait_for_failsafe(link::Failsafe::FixLostLanding, 0.5);
-    lab.wait_for_state("LANDED", 6.0);
+    // The order of events; their times (0.5 s, 2 s, the telemetry within 100 ms) are
+    // checked on the virtual clock (vclock::rules::failsafes_and_emergency).
+    lab.wait_for_failsafe(link::Failsafe::FixStaleHover, 4.0);
+    lab.wait_for_state("HOVERING", 2.0);
+    lab.wait_for_state("TRANS_LANDING", 6.0);
+    lab.wait_for_failsafe(link::Failsafe::FixLostLanding, 3.0);
+    lab.wait_for_state("LANDED", 10.0);
     // Fixes back, take off again, then an emergency: motors cut within a tick.
     lab.fixes_on.store(true, Ordering::Relaxed);
     lab.act_ok(Action::Takeoff);
     lab.wait_for_state("HOVERING", 8.0);
     let t = Instant::now();
     assert_eq!(lab.act(Action::Emergency), AckResult::Ok);
-    lab.wait_for_state("DEFAULT", 1.0);
+    lab.wait_for_state("DEFAULT", 3.0);
     let dt = t.elapsed();
     eprintln!(
         "{} emergency: command to motors cut in {:.1} ms (truth stream at 100 Hz)",
         lab.label,
         dt.as_secs_f64() * 1000.0
     );
-    // One tick is 33 ms; the rest is the command's trip and the 100 Hz truth stream. Measured
-    // about 20 ms; the bound leaves room for a loaded CI machine.
-    assert!(dt < Duration::from_millis(150), "{dt:?}");
+    // Measured about 20 ms on an idle machine; < 150 ms is checked on the virtual clock
+    // (2 ms onboard, 13 ms over Wi-Fi). Here: the motors are cut, promptly.
+    assert!(dt < Duration::from_secs(2), "{dt:?}");
     lab.stop();
 }
 
@@ -169,24 +180,24 @@ pub fn navdata_and_battery_failsafes(start: &dyn Fn(SimParams, &str) -> Lab) {
     // The scenario: 1 s of hover before the navdata is cut.
     std::thread::sleep(Duration::from_secs(1));
     lab.navdata_on.store(false, Ordering::Relaxed);
-    lab.wait_for_failsafe(link::Failsafe::NavdataStaleRerequest, 1.0);
+    lab.wait_for_failsafe(link::Failsafe::NavdataStaleRerequest, 3.0);
     lab.navdata_on.store(true, Ordering::Relaxed);
-    lab.wait_for_failsafe(link::Failsafe::None, 1.0);
+    lab.wait_for_failsafe(link::Failsafe::None, 3.0);
     let state = lab.latest()["control_state"].as_str().unwrap().to_string();
     assert!(
         state == "FLYING" || state == "HOVERING",
         "still in the air under the controller: {state}"
     );
     lab.navdata_on.store(false, Ordering::Relaxed);
-    lab.wait_for_state("TRANS_LANDING", 3.5);
-    lab.wait_for_state("LANDED", 6.0);
+    lab.wait_for_state("TRANS_LANDING", 6.0);
+    lab.wait_for_state("LANDED", 10.0);
     lab.navdata_on.store(true, Ordering::Relaxed);
-    lab.wait_for_failsafe(link::Failsafe::NavdataLostLanding, 1.0);
+    lab.wait_for_failsafe(link::Failsafe::NavdataLostLanding, 3.0);
     // Battery: 80 % drains at about 1.1 %/s in flight; below 55 % the firmware lands.
     lab.act_ok(Action::Takeoff);
     lab.wait_for_state("HOVERING", 8.0);
-    lab.wait_for_failsafe(link::Failsafe::BatteryLowLanding, 30.0);
-    lab.wait_for_state("LANDED", 8.0);
+    lab.wait_for_failsafe(link::Failsafe::BatteryLowLanding, 45.0);
+    lab.wait_for_state("LANDED", 12.0);
     let b = lab.latest()["battery_percent"].as_f64().unwrap();
     assert!((40.0..56.0).contains(&b), "{b}");
     lab.stop();

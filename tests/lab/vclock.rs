@@ -36,8 +36,7 @@ impl VLab {
     /// Drone 7 (marker 3) from `sim`, its firmware configured with `extra_config` lines, the
     /// firmware-to-drone link through `onboard` (loopback for `adis-fw`, Wi-Fi for `adis fly`).
     pub fn start(tag: &str, sim: SimParams, extra_config: &str, onboard: LinkProfile) -> VLab {
-        let dir =
-            std::env::temp_dir().join(format!("adis-vclock-{tag}-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("adis-vclock-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         std::fs::write(dir.join("lab.key"), format!("{}\n", super::KEY_HEX)).unwrap();
@@ -95,8 +94,7 @@ impl VLab {
                 VirtualTime::from_us((self.lab.now().as_us() / SAMPLE_US + 1) * SAMPLE_US).min(end);
             self.lab.run_until(next).unwrap();
             if next.as_us() % SAMPLE_US == 0 {
-                self.truth
-                    .push(self.lab.truth(0).unwrap().position_world_m);
+                self.truth.push(self.lab.truth(0).unwrap().position_world_m);
             }
             for r in self.lab.take_inbox() {
                 if let Ok((_, Message::Telemetry(t))) = self.tel_rx.receive(&r.bytes) {
@@ -165,7 +163,10 @@ impl VLab {
     pub fn wait_for_phase(&mut self, phase: link::FlightPhase, secs: f64) {
         let end = self.lab.now().plus_us((secs * 1e6) as u64);
         while self.telemetry.last().map(|t| t.phase) != Some(phase) {
-            assert!(self.lab.now() < end, "the firmware never reported {phase:?}");
+            assert!(
+                self.lab.now() < end,
+                "the firmware never reported {phase:?}"
+            );
             self.run(0.001);
         }
     }
@@ -226,13 +227,20 @@ pub mod rules {
         let tel_before = lab.telemetry.len();
         let samples = lab.record(60.0);
         let e = rms(&samples, [0.0, 0.0, 1.0]);
-        eprintln!("{} hover: RMS {e:.4} m over {} samples (60 s)", lab.label, samples.len());
+        eprintln!(
+            "{} hover: RMS {e:.4} m over {} samples (60 s)",
+            lab.label,
+            samples.len()
+        );
         assert_eq!(samples.len(), 6000, "truth at 100 Hz");
         assert!(e < 0.10, "RMS {e}");
         // 10 Hz telemetry; over Wi-Fi 5 % of it is lost.
         let tel = lab.telemetry.len() - tel_before;
         let floor = if wifi.loss > 0.0 { 540 } else { 599 };
-        assert!((floor..=601).contains(&tel), "telemetry at 10 Hz: {tel} in 60 s");
+        assert!(
+            (floor..=601).contains(&tel),
+            "telemetry at 10 Hz: {tel} in 60 s"
+        );
         let last = lab.telemetry.last().unwrap().clone();
         assert_eq!(last.drone_id, 7);
         assert_eq!(last.controller.as_str(), "hover");
@@ -345,7 +353,10 @@ pub mod rules {
         assert_eq!(lab.act(Action::Emergency), AckResult::Ok);
         lab.wait_for_state("DEFAULT", 1.0);
         let dt_ms = (lab.lab.now().as_us() - t0.as_us()) as f64 / 1000.0;
-        eprintln!("{} emergency: command to motors cut in {dt_ms:.1} ms", lab.label);
+        eprintln!(
+            "{} emergency: command to motors cut in {dt_ms:.1} ms",
+            lab.label
+        );
         // The command's trip (and its ack's), then the next poll: the emergency goes out at
         // once. Wi-Fi: 10-20 ms each way, an emergency sent 3 times at once.
         assert!(dt_ms < 150.0, "{dt_ms} ms");

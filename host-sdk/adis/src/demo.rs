@@ -1300,7 +1300,7 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
             println!("{}", status_line(&drones, &monitor, &stats, elapsed));
         }
     }
-    let run_s = lab.now().as_secs_f64() - started.as_secs_f64();
+    let run_s = (lab.now().as_us() - started.as_us()) as f64 * 1e-6;
     monitor.window_open = false;
     // Land, then wait (at most 10 s) until both are down.
     for d in &drones {
