@@ -21,6 +21,7 @@ mod node_crosscheck;
 mod sil;
 mod sim_net;
 mod third_party_clients;
+mod vclock_localize;
 mod vclock_sil;
 mod vision_cli;
 mod vision_opencv;

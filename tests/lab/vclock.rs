@@ -19,7 +19,32 @@ pub fn profile(w: super::Wifi) -> LinkProfile {
     }
 }
 
-/// One drone, its firmware, one camera, the server, the host.
+/// What the server sees and who listens, besides the drone.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// Synthetic ceiling cameras: floor point and height, m (looking straight down, 640x480).
+    pub cameras: Vec<([f64; 2], f64)>,
+    /// Their focal length, px.
+    pub focal_px: f64,
+    /// The server takes the drone's telemetry (its altitude) on 127.0.73.3:5578.
+    pub telemetry_listen: bool,
+}
+
+impl Scene {
+    /// One camera 3 m over the origin, wide enough for the figure-8 (250 px focal length).
+    pub fn one_camera() -> Scene {
+        Scene {
+            cameras: vec![([0.0, 0.0], 3.0)],
+            focal_px: 250.0,
+            telemetry_listen: false,
+        }
+    }
+}
+
+/// The host's subscriber port: every fix of the server ([`VLab::subscriber_fixes`]).
+pub const SUBSCRIBER: &str = "127.0.73.3:5576";
+
+/// One drone, its firmware, the cameras, the server, the host.
 pub struct VLab {
     pub lab: VirtualLab,
     /// The ground truth at 100 Hz of simulated time since the start.
@@ -27,6 +52,8 @@ pub struct VLab {
     /// The drone's telemetry as the host got it.
     pub telemetry: Vec<Telemetry>,
     tel_rx: link::Receiver<8>,
+    /// Fix datagrams the host's subscriber port got (every fix of the server).
+    pub subscriber_fixes: u64,
     pub label: String,
 }
 
@@ -36,23 +63,51 @@ impl VLab {
     /// Drone 7 (marker 3) from `sim`, its firmware configured with `extra_config` lines, the
     /// firmware-to-drone link through `onboard` (loopback for `adis-fw`, Wi-Fi for `adis fly`).
     pub fn start(tag: &str, sim: SimParams, extra_config: &str, onboard: LinkProfile) -> VLab {
+        Self::start_in(tag, sim, extra_config, onboard, &Scene::one_camera())
+    }
+
+    /// [`VLab::start`] with the cameras and listeners of `scene`.
+    pub fn start_in(
+        tag: &str,
+        sim: SimParams,
+        extra_config: &str,
+        onboard: LinkProfile,
+        scene: &Scene,
+    ) -> VLab {
         let dir = std::env::temp_dir().join(format!("adis-vclock-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         std::fs::write(dir.join("lab.key"), format!("{}\n", super::KEY_HEX)).unwrap();
         let (sim_ip, fw_ip, host) = ("127.0.73.1", "127.0.73.2", "127.0.73.3");
         let [sx, sy] = sim.start_position_world_m;
+        let mut cams = String::new();
+        for (i, ([x, y], h)) in scene.cameras.iter().enumerate() {
+            cams.push_str(&format!(
+                "\n[[camera]]\nid = {}\nsource = \"synthetic\"\nfloor_point_m = [{x:.3}, {y:.3}]\nheight_m = {h:.3}\nyaw_deg = 0.0\nfocal_px = {:.1}\nsize_px = [640, 480]\n",
+                i + 1,
+                scene.focal_px
+            ));
+        }
+        let telemetry_listen = if scene.telemetry_listen {
+            format!("telemetry_listen = \"{host}:5578\"\n")
+        } else {
+            String::new()
+        };
         let lab_text = format!(
-            "[server]\nkey_file = \"lab.key\"\nrate_hz = 30\n\n[[colour]]\nname = \"pink\"\nhue_deg = 300\nmarker_height_m = 0.0\n\n\
-             [[camera]]\nid = 1\nsource = \"synthetic\"\nfloor_point_m = [0.0, 0.0]\nheight_m = 3.0\nyaw_deg = 0.0\nfocal_px = 250.0\nsize_px = [640, 480]\n\n\
+            "[server]\nkey_file = \"lab.key\"\nrate_hz = 30\nsubscribers = [\"{SUBSCRIBER}\"]\n{telemetry_listen}\n[[colour]]\nname = \"pink\"\nhue_deg = 300\nmarker_height_m = 0.0\n{cams}\n\
              [[marker]]\nid = 3\ncolour = \"pink\"\nstart_m = [{sx:.2}, {sy:.2}]\ntruth = \"{sim_ip}:5560\"\n\n\
              [[drone]]\nid = 7\nfixes_to = \"{fw_ip}:5570\"\nmarkers = [3]\n"
         );
         let lab_path = dir.join("lab.toml");
         std::fs::write(&lab_path, lab_text).unwrap();
         let lab = adis_localize::config::load(&lab_path).unwrap();
+        let more_telemetry = if scene.telemetry_listen {
+            format!(", \"{host}:5578\"")
+        } else {
+            String::new()
+        };
         let fw_text = format!(
-            "drone_id = 7\nmarker_ids = [3]\n{extra_config}\n[drone]\naddress = \"{sim_ip}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw_ip}:5570\"\ncommands_listen = \"{fw_ip}:5572\"\ntelemetry_to = [\"{host}:5571\"]\n[console]\nlisten = \"{fw_ip}:2323\"\n"
+            "drone_id = 7\nmarker_ids = [3]\n{extra_config}\n[drone]\naddress = \"{sim_ip}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw_ip}:5570\"\ncommands_listen = \"{fw_ip}:5572\"\ntelemetry_to = [\"{host}:5571\"{more_telemetry}]\n[console]\nlisten = \"{fw_ip}:2323\"\n"
         );
         let fw = drone_fw::runtime::config::parse(&fw_text, &dir).unwrap();
         let _ = std::fs::remove_dir_all(&dir);
@@ -73,7 +128,7 @@ impl VLab {
             server_start_us: 0,
             server_addr: sa(host, 5579),
             host_commands_addr: sa(host, 5573),
-            host_listen: vec![sa(host, 5571)],
+            host_listen: vec![sa(host, 5571), SUBSCRIBER.parse().unwrap()],
             host_sender_id: 0x8100,
             policy: navdata::reliable::RetryPolicy::default(),
         };
@@ -82,6 +137,7 @@ impl VLab {
             truth: Vec::new(),
             telemetry: Vec::new(),
             tel_rx: link::Receiver::new(key),
+            subscriber_fixes: 0,
             label: format!("virtual {tag}"),
         }
     }
@@ -97,7 +153,9 @@ impl VLab {
                 self.truth.push(self.lab.truth(0).unwrap().position_world_m);
             }
             for r in self.lab.take_inbox() {
-                if let Ok((_, Message::Telemetry(t))) = self.tel_rx.receive(&r.bytes) {
+                if r.to.port() == 5576 {
+                    self.subscriber_fixes += 1;
+                } else if let Ok((_, Message::Telemetry(t))) = self.tel_rx.receive(&r.bytes) {
                     self.telemetry.push(t);
                 }
             }
@@ -400,5 +458,156 @@ pub mod rules {
         lab.wait_for_state("LANDED", 8.0);
         let b = lab.lab.truth(0).unwrap().battery_percent;
         assert!((40.0..56.0).contains(&b), "{b}");
+    }
+    fn hover_start(at: [f64; 2]) -> SimParams {
+        SimParams {
+            start_position_world_m: at,
+            ..SimParams::default()
+        }
+    }
+
+    /// The server's fixes through 20 % loss on their way to the drone (it/localize_sil.rs's
+    /// flight): 5 s to settle, 20 s measured: hover within 10 cm, the server sending 30 fixes
+    /// a second to the drone and to a subscriber, 21-27 a second reaching the drone, one
+    /// track, no failsafe.
+    pub fn localize_hover_through_loss(tag: &str) {
+        let scene = super::Scene {
+            cameras: vec![([0.5, -0.5], 3.0)],
+            focal_px: 500.0,
+            telemetry_listen: false,
+        };
+        let mut lab = VLab::start_in(
+            tag,
+            hover_start([0.0, 0.0]),
+            "",
+            profile(Wifi::NONE),
+            &scene,
+        );
+        let fixes = lab.lab.fixes_addr(0).unwrap();
+        lab.lab.set_loss(fixes, Some(0.2));
+        lab.takeoff("hover", [0.0, 0.0, 1.0]);
+        lab.run(5.0);
+        let datagrams = |lab: &VLab| lab.lab.server_stats().unwrap().datagrams;
+        let used = |lab: &VLab| lab.lab.core(0).unwrap().counters().fixes;
+        let (d0, u0, s0, tel0) = (
+            datagrams(&lab),
+            used(&lab),
+            lab.subscriber_fixes,
+            lab.telemetry.len(),
+        );
+        let samples = lab.record(20.0);
+        let e = rms(&samples, [0.0, 0.0, 1.0]);
+        // Each cycle: one datagram to the drone, one to the subscriber.
+        let sent_rate = (datagrams(&lab) - d0) as f64 / 2.0 / 20.0;
+        let drone_rate = (used(&lab) - u0) as f64 / 20.0;
+        let sub_rate = (lab.subscriber_fixes - s0) as f64 / 20.0;
+        let stats = lab.lab.server_stats().unwrap().clone();
+        eprintln!(
+            "{}: to the drone {sent_rate:.2}/s sent, {drone_rate:.2}/s through the 20 % loss; subscriber {sub_rate:.2}/s; hover RMS {e:.4} m over 20 s",
+            lab.label
+        );
+        assert!(e < 0.10, "hover RMS {e}");
+        assert!(
+            (29.9..=30.1).contains(&sent_rate),
+            "server to drone {sent_rate}/s"
+        );
+        assert!(
+            (21.0..=27.0).contains(&drone_rate),
+            "through the loss {drone_rate}/s"
+        );
+        assert!((29.9..=30.1).contains(&sub_rate), "subscriber {sub_rate}/s");
+        assert!(stats.births == 1 && stats.deaths == 0, "{stats:?}");
+        assert!(
+            lab.telemetry[tel0..]
+                .iter()
+                .all(|t| t.failsafe == link::Failsafe::None),
+            "a failsafe fired"
+        );
+    }
+
+    /// From one camera's view to the next (2.4 m apart, 3 m up), the server correcting the
+    /// parallax with the drone's telemetry (it/localize_sil.rs's crossing): 4 s of hover,
+    /// the set-point under the next camera, 10 s to cross, 5 s measured: within 10 cm, one
+    /// track, no fix older than 150 ms, no failsafe.
+    pub fn localize_camera_to_camera(tag: &str) {
+        let scene = super::Scene {
+            cameras: vec![([0.0, 0.0], 3.0), ([2.4, 0.0], 3.0)],
+            focal_px: 500.0,
+            telemetry_listen: true,
+        };
+        let mut lab = VLab::start_in(
+            tag,
+            hover_start([0.0, 0.0]),
+            "",
+            profile(Wifi::NONE),
+            &scene,
+        );
+        lab.takeoff("hover", [0.0, 0.0, 1.0]);
+        lab.run(4.0);
+        let from = lab.telemetry.len();
+        lab.act_ok(Action::SetSetpoint {
+            position_world_m: [2.4, 0.0, 1.0],
+            yaw_rad: 0.0,
+        });
+        lab.run(10.0);
+        let samples = lab.record(5.0);
+        let e = rms(&samples, [2.4, 0.0, 1.0]);
+        let tel = lab.telemetry[from..].to_vec();
+        let stats = lab.lab.server_stats().unwrap().clone();
+        let worst_age = tel
+            .iter()
+            .map(|t| t.fix_age_ms)
+            .filter(|a| *a != u32::MAX)
+            .max()
+            .unwrap_or(u32::MAX);
+        let max_x = tel
+            .iter()
+            .map(|t| t.position_world_m[0])
+            .fold(f32::MIN, f32::max);
+        eprintln!(
+            "{}: RMS {e:.4} m at the new set-point; worst fix age {worst_age} ms; births {} deaths {} handovers {}, {} telemetry datagrams",
+            lab.label, stats.births, stats.deaths, stats.handovers, stats.telemetry
+        );
+        assert!(max_x > 2.2, "the drone did not cross: x up to {max_x}");
+        assert!(e < 0.10, "RMS {e} m at (2.4, 0, 1)");
+        assert!(
+            tel.iter().all(|t| t.failsafe == link::Failsafe::None),
+            "a failsafe fired"
+        );
+        assert!(worst_age < 150, "a fix gap of {worst_age} ms");
+        assert!(stats.telemetry > 100, "{stats:?}");
+        assert_eq!(
+            (stats.births, stats.deaths, stats.handovers),
+            (1, 0, 0),
+            "one track: {stats:?}"
+        );
+    }
+
+    /// `adis localize` over a landed drone for 3 s (it/localize_cli.rs and flightlog_cli.rs
+    /// count its cycles and fixes): 30 cycles a second from the start, every one with the
+    /// marker's fix once its track is confirmed, one track, its fixes where the drone sits.
+    pub fn localize_counts(tag: &str) {
+        let mut lab = VLab::start(tag, hover_start([0.0, 0.0]), "", profile(Wifi::NONE));
+        // 3 s, and 10 ms for the last cycle's datagrams to arrive (no cycle before 3033 ms).
+        lab.run(3.01);
+        let stats = lab.lab.server_stats().unwrap().clone();
+        eprintln!(
+            "{}: {stats:?}; {} fixes to the subscriber",
+            lab.label, lab.subscriber_fixes
+        );
+        // The first cycle a period after the start: 33.3 ms, ..., 3000 ms.
+        assert_eq!(stats.cycles, 90, "{stats:?}");
+        assert_eq!(stats.late_cycles, 0);
+        assert!((29.9..=30.1).contains(&stats.rate_hz), "{stats:?}");
+        // The track is confirmed within its first cycles; from then on every cycle's fix.
+        assert!(
+            (85..=90).contains(&lab.subscriber_fixes),
+            "{}",
+            lab.subscriber_fixes
+        );
+        assert_eq!(stats.datagrams, 2 * lab.subscriber_fixes, "{stats:?}");
+        assert_eq!((stats.births, stats.deaths), (1, 0), "{stats:?}");
+        let used = lab.lab.core(0).unwrap().counters().fixes;
+        assert_eq!(used, lab.subscriber_fixes, "every fix reached the firmware");
     }
 }

@@ -216,6 +216,8 @@ struct Network {
     heap: BinaryHeap<Reverse<InFlight>>,
     per_dest: HashMap<SocketAddr, usize>,
     cut: Vec<SocketAddr>,
+    /// Per-destination loss rates that replace their segment's (a lossy relay in front).
+    lossy: Vec<(SocketAddr, f64)>,
     seq: u64,
     counters: NetCounters,
     /// FNV-1a over every delivery (time, addresses, bytes): equal digests, equal runs.
@@ -250,6 +252,7 @@ impl Network {
             heap: BinaryHeap::new(),
             per_dest: HashMap::new(),
             cut: Vec::new(),
+            lossy: Vec::new(),
             seq: 0,
             counters: NetCounters::default(),
             digest: FNV_OFFSET,
@@ -265,10 +268,13 @@ impl Network {
         bytes: &[u8],
     ) {
         self.counters.sent += 1;
-        let p = match segment {
+        let mut p = match segment {
             Segment::Onboard => self.params.onboard,
             Segment::Lab => self.params.lab,
         };
+        if let Some((_, l)) = self.lossy.iter().find(|(a, _)| *a == to) {
+            p.loss = *l;
+        }
         // Draw both numbers whatever happens, so one datagram's fate does not shift the
         // draws of the others.
         let lost = self.rng.uniform() < p.loss;
@@ -826,6 +832,15 @@ impl VirtualLab {
         self.net.cut.retain(|a| *a != addr);
         if cut {
             self.net.cut.push(addr);
+        }
+    }
+
+    /// Datagrams sent to `addr` from now on are lost at `loss` (in `[0, 1]`) instead of their
+    /// segment's rate, as through a lossy relay in front of it; `None` restores the segment's.
+    pub fn set_loss(&mut self, addr: SocketAddr, loss: Option<f64>) {
+        self.net.lossy.retain(|(a, _)| *a != addr);
+        if let Some(l) = loss {
+            self.net.lossy.push((addr, l.clamp(0.0, 1.0)));
         }
     }
 
