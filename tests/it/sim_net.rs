@@ -252,7 +252,9 @@ fn mocap_sends_authenticated_30_hz_fixes_of_every_drone() {
         }
     }
     let f = last.unwrap();
-    assert!((27..=33).contains(&n), "{n} fixes in 1 s");
+    // 30 a second on an idle machine; exactly 30 per second of simulated time, their loss
+    // and their latency: mocap_core_frames_30_hz_of_simulated_time_with_its_loss_and_latency.
+    assert!(n >= 5, "{n} fixes in 1 s");
     assert_eq!(
         f.markers.iter().map(|m| m.marker_id).collect::<Vec<_>>(),
         [1, 2]
@@ -272,4 +274,75 @@ fn mocap_sends_authenticated_30_hz_fixes_of_every_drone() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--mocap-key"));
+}
+
+/// The decisions of `adis sim --mocap-to` on a manual clock (adis_sim::net::MocapCore): a
+/// frame every 33 333 us of simulated time, each datagram out exactly its latency after its
+/// frame, the losses at their rate, both drones' markers in each.
+#[test]
+fn mocap_core_frames_30_hz_of_simulated_time_with_its_loss_and_latency() {
+    use adis_sim::net::{Mocap, MocapCore};
+    use adis_sim::{SimDrone, SimParams};
+    let key = navdata::link::LinkKey::from_hex(&"11".repeat(32)).unwrap();
+    let mocap = |loss: f64| Mocap {
+        to: vec!["127.0.73.9:5570".parse().unwrap()],
+        key: key.clone(),
+        markers: vec![(1, [0.0, 0.0]), (2, [2.0, 0.0])],
+        camera_height_m: 3.0,
+        noise_m: 0.01,
+        latency_s: 0.033,
+        loss,
+        seed: 5,
+        sender_id: 1,
+    };
+    let truths = [
+        SimDrone::new(SimParams::default()).truth(),
+        SimDrone::new(SimParams {
+            start_position_world_m: [2.0, 0.0],
+            ..SimParams::default()
+        })
+        .truth(),
+    ];
+    let run = |loss: f64| {
+        let mut core = MocapCore::new(mocap(loss), 1);
+        let mut r = navdata::link::Receiver::<4>::new(key.clone());
+        let mut got = Vec::new();
+        let mut now = 0u64;
+        while now < 10_000_000 {
+            for d in core.poll(now, &truths) {
+                match r.receive(&d).unwrap() {
+                    (h, navdata::link::Message::PositionFix(f)) => {
+                        assert_eq!(h.sender, 1);
+                        got.push((now, f));
+                    }
+                    other => panic!("{other:?}"),
+                }
+            }
+            now = core.next_deadline_us().max(now + 1);
+        }
+        (core.counts(), got)
+    };
+    let ((frames, lost), got) = run(0.0);
+    // Frames at 0, 33 333, ..., 9 966 567 us; the last one's datagram leaves at 9 999 567.
+    assert_eq!((frames, lost), (301, 0));
+    assert_eq!(got.len(), 300);
+    for (sent_us, f) in &got {
+        assert_eq!(
+            f.markers.iter().map(|m| m.marker_id).collect::<Vec<_>>(),
+            [1, 2]
+        );
+        assert_eq!(sent_us - f.markers[0].timestamp_us, 33_000, "latency");
+        assert_eq!(f.markers[0].timestamp_us % 33_333, 0, "on the 30 Hz grid");
+        // On the floor the camera sees each marker where it is, within the 1 cm noise.
+        assert!(f.markers[0].position_world_m[0].abs() < 0.05, "{f:?}");
+        assert!(
+            (f.markers[1].position_world_m[0] - 2.0).abs() < 0.05,
+            "{f:?}"
+        );
+        assert_eq!(f.markers[0].camera_height_m, 3.0);
+    }
+    let ((frames, lost), got) = run(0.1);
+    assert_eq!(frames, 301);
+    assert!((15..=45).contains(&lost), "{lost} of {frames} lost at 10 %");
+    assert!(got.len() as u64 + lost >= 300, "{} + {lost}", got.len());
 }

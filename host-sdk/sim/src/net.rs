@@ -318,52 +318,82 @@ pub struct Mocap {
     pub sender_id: u16,
 }
 
-/// Sends 30 Hz fixes (simulated time) from the drones' `truths` (in the order of
-/// [`Mocap::markers`]) until `stop`: each marker is seen where the floor homography of a camera
-/// at `camera_height_m` puts it (eq. 8 in reverse), with noise, latency and loss, so the
-/// firmware's height correction is exercised.
-pub async fn mocap(
+/// Frames of [`Mocap`] in flight (its latency) at most; older ones are dropped.
+pub const MOCAP_QUEUE: usize = 64;
+
+/// The decisions of [`mocap`], sans-IO: a frame every 33 333 us of simulated time, the noise,
+/// the losses, the latency queue and the sealing. [`mocap`] drives it from its clock and
+/// sockets; a test drives it on a manual clock.
+#[derive(Debug)]
+pub struct MocapCore {
     m: Mocap,
-    clock: Clock,
-    truths: Vec<watch::Receiver<super::Truth>>,
-    mut stop: watch::Receiver<bool>,
-) -> Result<()> {
-    use navdata::link::{self, MarkerFix, Message, PositionFix};
-    let sock = UdpSocket::bind("0.0.0.0:0").await?;
-    let mut rng = adis_common::rng::Rng::new(m.seed);
-    // A restarted sender must not look like a replay: start from the wall clock.
-    let first = navdata::link::wall_clock_first_seq();
-    let mut sender = link::Sender::new(m.sender_id, first);
-    let mut queue: std::collections::VecDeque<(u64, Vec<u8>)> = std::collections::VecDeque::new();
-    let mut next_frame = 0u64;
-    let latency_us = (m.latency_s * 1e6) as u64;
-    loop {
-        let now = clock.now_us();
-        let due = queue
-            .front()
-            .map_or(next_frame, |(d, _)| (*d).min(next_frame));
-        tokio::select! {
-            _ = stop.changed() => if *stop.borrow() { return Ok(()); },
-            _ = tokio::time::sleep_until(clock.instant_of(due.max(now))) => {}
+    rng: adis_common::rng::Rng,
+    sender: navdata::link::Sender,
+    queue: std::collections::VecDeque<(u64, Vec<u8>)>,
+    next_frame_us: u64,
+    latency_us: u64,
+    frames: u64,
+    lost: u64,
+}
+
+impl MocapCore {
+    /// Period of the frames, simulated us (30 Hz).
+    pub const FRAME_US: u64 = 33_333;
+
+    /// A camera system whose first frame is at simulated time 0, sealing from `first_seq`.
+    pub fn new(m: Mocap, first_seq: u32) -> MocapCore {
+        MocapCore {
+            rng: adis_common::rng::Rng::new(m.seed),
+            sender: navdata::link::Sender::new(m.sender_id, first_seq),
+            queue: std::collections::VecDeque::new(),
+            next_frame_us: 0,
+            latency_us: (m.latency_s.max(0.0) * 1e6) as u64,
+            frames: 0,
+            lost: 0,
+            m,
         }
-        let now = clock.now_us();
-        if now >= next_frame {
-            next_frame += 33_333;
+    }
+
+    /// Where the datagrams go.
+    pub fn destinations(&self) -> &[SocketAddr] {
+        &self.m.to
+    }
+
+    /// When [`MocapCore::poll`] has something to do next, simulated us.
+    pub fn next_deadline_us(&self) -> u64 {
+        self.queue
+            .front()
+            .map_or(self.next_frame_us, |(d, _)| (*d).min(self.next_frame_us))
+    }
+
+    /// Frames taken so far, and how many of them were lost.
+    pub fn counts(&self) -> (u64, u64) {
+        (self.frames, self.lost)
+    }
+
+    /// At simulated time `now_us`, with the drones' true states (in the order of
+    /// [`Mocap::markers`]): takes the frames due, and returns the sealed datagrams whose
+    /// latency has passed, to be sent to every destination.
+    pub fn poll(&mut self, now_us: u64, truths: &[super::Truth]) -> Vec<Vec<u8>> {
+        use navdata::link::{self, MarkerFix, Message, PositionFix};
+        while now_us >= self.next_frame_us {
+            let t_frame = self.next_frame_us;
+            self.next_frame_us += Self::FRAME_US;
+            self.frames += 1;
             let mut markers = heapless::Vec::new();
-            for (rx, (id, c)) in truths.iter().zip(&m.markers) {
-                let t = *rx.borrow();
+            for (t, (id, c)) in truths.iter().zip(&self.m.markers) {
                 let [x, y, z] = t.position_world_m;
-                let h = f64::from(m.camera_height_m);
+                let h = f64::from(self.m.camera_height_m);
                 let floor = [f64::from(c[0]), f64::from(c[1])];
                 // A marker within 5 cm of the camera is seen as if 5 cm below it.
                 let p = adis_common::height::apparent([x, y], z.min(h - 0.05), h, floor)
                     .unwrap_or([x, y]);
                 let _ = markers.push(MarkerFix {
                     marker_id: *id,
-                    timestamp_us: now,
+                    timestamp_us: t_frame,
                     position_world_m: [
-                        (p[0] + rng.gauss(m.noise_m)) as f32,
-                        (p[1] + rng.gauss(m.noise_m)) as f32,
+                        (p[0] + self.rng.gauss(self.m.noise_m)) as f32,
+                        (p[1] + self.rng.gauss(self.m.noise_m)) as f32,
                         0.0,
                     ],
                     velocity_world_m_s: [
@@ -373,27 +403,62 @@ pub async fn mocap(
                     ],
                     quality: 1.0,
                     camera_id: 0,
-                    camera_height_m: m.camera_height_m,
+                    camera_height_m: self.m.camera_height_m,
                     camera_floor_point_m: *c,
                 });
             }
-            if rng.uniform() >= m.loss {
-                let mut d = vec![0u8; link::MAX_DATAGRAM];
-                if let Ok(n) = sender.seal(
-                    &m.key,
-                    &Message::PositionFix(PositionFix { markers }),
-                    &mut d,
-                ) {
-                    d.truncate(n);
-                    queue.push_back((now + latency_us, d));
+            if self.rng.uniform() < self.m.loss {
+                self.lost += 1;
+                continue;
+            }
+            let mut d = vec![0u8; link::MAX_DATAGRAM];
+            if let Ok(n) = self.sender.seal(
+                &self.m.key,
+                &Message::PositionFix(PositionFix { markers }),
+                &mut d,
+            ) {
+                d.truncate(n);
+                if self.queue.len() >= MOCAP_QUEUE {
+                    self.queue.pop_front();
                 }
+                self.queue.push_back((t_frame + self.latency_us, d));
             }
         }
-        while queue.front().is_some_and(|(d, _)| *d <= now) {
-            if let Some((_, d)) = queue.pop_front() {
-                for to in &m.to {
-                    let _ = sock.send_to(&d, to).await;
-                }
+        let mut due = Vec::new();
+        while self.queue.front().is_some_and(|(d, _)| *d <= now_us) {
+            if let Some((_, d)) = self.queue.pop_front() {
+                due.push(d);
+            }
+        }
+        due
+    }
+}
+
+/// Sends 30 Hz fixes (simulated time) from the drones' `truths` (in the order of
+/// [`Mocap::markers`]) until `stop`: each marker is seen where the floor homography of a camera
+/// at `camera_height_m` puts it (eq. 8 in reverse), with noise, latency and loss, so the
+/// firmware's height correction is exercised ([`MocapCore`] decides, this sends).
+pub async fn mocap(
+    m: Mocap,
+    clock: Clock,
+    truths: Vec<watch::Receiver<super::Truth>>,
+    mut stop: watch::Receiver<bool>,
+) -> Result<()> {
+    let sock = UdpSocket::bind("0.0.0.0:0").await?;
+    // A restarted sender must not look like a replay: start from the wall clock.
+    let mut core = MocapCore::new(m, navdata::link::wall_clock_first_seq());
+    loop {
+        let now = clock.now_us();
+        let due = core.next_deadline_us();
+        tokio::select! {
+            _ = stop.changed() => if *stop.borrow() { return Ok(()); },
+            _ = tokio::time::sleep_until(clock.instant_of(due.max(now))) => {}
+        }
+        let now = clock.now_us();
+        let t: Vec<super::Truth> = truths.iter().map(|rx| *rx.borrow()).collect();
+        for d in core.poll(now, &t) {
+            for to in core.destinations() {
+                let _ = sock.send_to(&d, to).await;
             }
         }
     }
