@@ -171,6 +171,22 @@ fn bad_options_are_refused() {
             "cannot create the flight log",
         ),
         (&["--log", "x.mcap", "--no-log"][..], "--no-log"),
+        // The virtual clock: no dashboard, no flight log, no idle lab; its network's options
+        // only with it, and in range.
+        (&["--virtual-clock", "--idle"][..], "--idle"),
+        (&["--virtual-clock", "--log", "x.mcap"][..], "--log"),
+        (&["--virtual-clock", "--http", "127.0.0.1:0"][..], "--http"),
+        (&["--net-loss", "0.1"][..], "--virtual-clock"),
+        (&["--virtual-clock", "--net-loss", "1.5"][..], "--net-loss"),
+        (
+            &["--virtual-clock", "--net-delay-ms", "-1"][..],
+            "--net-delay-ms",
+        ),
+        (
+            &["--virtual-clock", "--net-jitter-ms", "nan"][..],
+            "--net-jitter-ms",
+        ),
+        (&["--virtual-clock", "--duration", "0"][..], "--duration"),
     ] {
         let out = Command::new(adis_tests::common::adis_bin())
             .arg("demo")

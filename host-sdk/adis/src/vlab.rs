@@ -418,8 +418,8 @@ pub enum VlabError {
 pub const HOST_INBOX: usize = 8192;
 /// Rounds at one instant before [`VlabError::Livelock`].
 pub const MAX_ROUNDS_PER_INSTANT: u32 = 10_000;
-/// The firmware's tick as the runtime's loop sees it: a ground-truth sample is sent every
-/// this many us of simulated time (adis_sim::net).
+/// A simulated drone sends its ground truth to each subscriber every this many us of
+/// simulated time, as `adis_sim::net` does.
 pub use adis_sim::net::TRUTH_PERIOD_US;
 
 /// A datagram that reached one of the host's addresses.

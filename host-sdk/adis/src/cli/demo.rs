@@ -46,13 +46,28 @@ pub struct DemoArgs {
     #[arg(long, conflicts_with_all = ["idle", "http", "log", "no_log"])]
     virtual_clock: bool,
     /// With --virtual-clock: the lab network's delay, ms (fixes, telemetry, commands, truth).
-    #[arg(long, default_value_t = 0.5, requires = "virtual_clock")]
+    #[arg(
+        long,
+        default_value_t = 0.5,
+        requires = "virtual_clock",
+        allow_negative_numbers = true
+    )]
     net_delay_ms: f64,
     /// With --virtual-clock: extra delay, uniform up to this many ms (reorders datagrams).
-    #[arg(long, default_value_t = 0.3, requires = "virtual_clock")]
+    #[arg(
+        long,
+        default_value_t = 0.3,
+        requires = "virtual_clock",
+        allow_negative_numbers = true
+    )]
     net_jitter_ms: f64,
     /// With --virtual-clock: fraction of the lab network's datagrams lost (0 to 1).
-    #[arg(long, default_value_t = 0.0, requires = "virtual_clock")]
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        requires = "virtual_clock",
+        allow_negative_numbers = true
+    )]
     net_loss: f64,
     /// With --virtual-clock: the seed of the network's jitter and losses.
     #[arg(long, default_value_t = 1, requires = "virtual_clock")]
