@@ -193,7 +193,7 @@ markers = [4]
     );
     // 3 s of 30 Hz cycles (90, a fix in each once the track is confirmed, exactly:
     // vclock_localize); a loaded machine runs fewer.
-    assert!(n >= 20, "{n} fixes");
+    assert!(n >= 10, "{n} fixes");
     assert!(n as u64 <= stats["cycles"].as_u64().unwrap(), "{n} {stats}");
     assert!(msgs.iter().all(|m| m.0 == "/fixes"));
     assert!(

@@ -281,7 +281,7 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
     let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     // 90 cycles in 3 s on an idle machine (exactly: vclock_localize::virtual_localize_runs_
     // 30_cycles_a_second_with_a_fix_in_each); a loaded one runs fewer.
-    assert!(stats["cycles"].as_u64().unwrap() >= 20, "{stats}");
+    assert!(stats["cycles"].as_u64().unwrap() >= 10, "{stats}");
     assert_eq!(stats["births"].as_u64(), Some(1), "{stats}");
     assert_eq!(
         (
@@ -293,7 +293,7 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
     );
     // Fixes once the track is confirmed (30 a second: vclock_localize), for marker 4, where
     // the drone is (landed at the origin, under the camera).
-    assert!(fixes.len() >= 20, "{} fixes", fixes.len());
+    assert!(fixes.len() >= 10, "{} fixes", fixes.len());
     for (_, f) in &fixes {
         assert_eq!(f.markers.len(), 1);
         let m = &f.markers[0];

@@ -107,12 +107,10 @@ fn three_drones_on_aliases_with_ground_truth() {
             w[1]
         );
     }
+    // Every 10 ms on an idle machine (15 ms median seen at load 12): the exact period is
+    // checked on the virtual clock (the_truth_stream_is_100_hz_of_simulated_time).
     steps.sort_by(f64::total_cmp);
-    assert!(
-        (steps[25] - 0.01).abs() < 1e-6,
-        "median step {} s",
-        steps[25]
-    );
+    assert!(steps[25] <= 0.05 + 1e-6, "median step {} s", steps[25]);
     let log = sim.stop();
     assert!(
         log.contains("drone 2: navdata udp 127.0.0.33:5554"),

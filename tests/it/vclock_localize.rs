@@ -20,3 +20,28 @@ fn virtual_a_drone_flies_from_one_camera_to_the_next_on_the_servers_fixes() {
 fn virtual_localize_runs_30_cycles_a_second_with_a_fix_in_each() {
     rules::localize_counts("loc-counts");
 }
+
+/// The simulator's ground truth to a subscriber (the server's `sub`): one sample every 10 ms
+/// of simulated time, for as long as the run (sim_net's real-time test asserted a 10 ms
+/// median step on the wall clock).
+#[test]
+fn virtual_the_truth_stream_is_100_hz_of_simulated_time() {
+    let mut lab = adis_tests::lab::vclock::VLab::start(
+        "truth",
+        adis_sim::SimParams::default(),
+        "",
+        adis::vlab::LinkProfile::IDEAL,
+    );
+    let server = lab.lab.server_addr();
+    lab.run(1.0);
+    let at_1_s = lab.lab.delivered_to(server);
+    lab.run(2.0);
+    let in_2_s = lab.lab.delivered_to(server) - at_1_s;
+    // The server subscribes at its first cycle and again every second; the drone sends on
+    // its 10 ms grid: 200 samples in 2 s, one either way for where the window cuts the grid.
+    assert!(
+        (199..=201).contains(&in_2_s),
+        "{in_2_s} truth samples in 2 s"
+    );
+    assert_eq!(lab.lab.server().unwrap().stats().births, 1);
+}

@@ -215,6 +215,7 @@ struct Network {
     rng: Rng,
     heap: BinaryHeap<Reverse<InFlight>>,
     per_dest: HashMap<SocketAddr, usize>,
+    delivered_to: HashMap<SocketAddr, u64>,
     cut: Vec<SocketAddr>,
     /// Per-destination loss rates that replace their segment's (a lossy relay in front).
     lossy: Vec<(SocketAddr, f64)>,
@@ -251,6 +252,7 @@ impl Network {
             rng: Rng::new(params.seed),
             heap: BinaryHeap::new(),
             per_dest: HashMap::new(),
+            delivered_to: HashMap::new(),
             cut: Vec::new(),
             lossy: Vec::new(),
             seq: 0,
@@ -315,6 +317,7 @@ impl Network {
         if let Some(n) = self.per_dest.get_mut(&d.to) {
             *n = n.saturating_sub(1);
         }
+        *self.delivered_to.entry(d.to).or_insert(0) += 1;
         let mut h = fnv(self.digest, &d.at.as_us().to_le_bytes());
         h = fnv(h, &addr_bytes(&d.from));
         h = fnv(h, &addr_bytes(&d.to));
@@ -763,6 +766,16 @@ impl VirtualLab {
     /// The network's counters.
     pub fn net_counters(&self) -> NetCounters {
         self.net.counters
+    }
+
+    /// Datagrams that arrived at `addr` so far (whether anyone has it or not).
+    pub fn delivered_to(&self, addr: SocketAddr) -> u64 {
+        self.net.delivered_to.get(&addr).copied().unwrap_or(0)
+    }
+
+    /// The address the server sends from and gets the ground truth at.
+    pub fn server_addr(&self) -> SocketAddr {
+        self.server_addr
     }
 
     /// A digest of every datagram delivered so far (time, addresses, bytes): two runs with
