@@ -398,7 +398,9 @@ pub mod rules {
         let fixes = lab.lab.fixes_addr(0).unwrap();
         lab.lab.cut(fixes, true);
         let t = lab.wait_for_failsafe(link::Failsafe::FixStaleHover, 1.5);
-        assert!((0.5..0.7).contains(&t), "stale-fix hover after {t} s");
+        // 500 ms after the last fix, which was taken up to a cycle (33 ms) before the cut and
+        // may be dated by its capture or by its arrival (the firmware's choice).
+        assert!((0.45..0.7).contains(&t), "stale-fix hover after {t} s");
         lab.wait_for_state("HOVERING", 0.5);
         lab.wait_for_state("TRANS_LANDING", 3.0);
         lab.wait_for_failsafe(link::Failsafe::FixLostLanding, 0.5);
