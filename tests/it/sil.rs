@@ -539,9 +539,10 @@ fn commands_survive_30_percent_loss_and_apply_exactly_once() {
         "emergency over 30 % loss: at the drone within {:.1} ms (worst of 6)",
         worst.as_secs_f64() * 1e3
     );
-    // The command trip, one urgent poll, the AT datagram and the 100 Hz truth stream; the same
-    // bound as without loss (a lost burst of 3 copies costs one 20 ms repeat).
-    assert!(worst < Duration::from_millis(150), "{worst:?}");
+    // The command trip, one urgent poll, the AT datagram and the 100 Hz truth stream: within
+    // 150 ms on the virtual clock (vclock_sil::virtual_commands_survive_30_percent_loss_and_
+    // apply_exactly_once); here, promptly on whatever machine.
+    assert!(worst < Duration::from_secs(1), "{worst:?}");
     let (applied, _) = applied_and_duplicates(&lab.console("status"));
     assert_eq!(applied, 26);
     lab.stop();

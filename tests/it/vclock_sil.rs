@@ -58,6 +58,11 @@ fn virtual_navdata_and_battery_failsafes() {
     rules::navdata_and_battery_failsafes("fly-navdata", Wifi::LAB);
 }
 
+#[test]
+fn virtual_commands_survive_30_percent_loss_and_apply_exactly_once() {
+    rules::commands_through_loss("fw-commands");
+}
+
 /// The rules can fail: in a 2.5 m/s wind with 1.5 m/s gusts the hover controller drifts
 /// beyond its 10 cm.
 #[test]

@@ -175,6 +175,19 @@ impl VLab {
             .unwrap_or_else(|| panic!("{a:?}: no acknowledgement"))
     }
 
+    /// Sends `a` and waits for its outcome (6 s at most): the answer and the datagrams sent.
+    pub fn act_outcome(&mut self, a: Action) -> adis::vlab::CommandOutcome {
+        let id = self.lab.command(7, a.clone()).unwrap();
+        let until = self.lab.now().plus_us(6_000_000);
+        loop {
+            if let Some(o) = self.lab.take_outcomes().into_iter().find(|o| o.id == id) {
+                return o;
+            }
+            assert!(self.lab.now() < until, "{a:?}: no outcome");
+            self.run(0.001);
+        }
+    }
+
     /// [`VLab::act`], retrying a `Busy` answer (the navdata handshake) for 5 s.
     pub fn act_ok(&mut self, a: Action) {
         let mut r = self.act(a.clone());
@@ -611,5 +624,55 @@ pub mod rules {
         assert_eq!((stats.births, stats.deaths), (1, 0), "{stats:?}");
         let used = lab.lab.core(0).unwrap().counters().fixes;
         assert_eq!(used, lab.subscriber_fixes, "every fix reached the firmware");
+    }
+    /// Reliable commands through 30 % loss each way (it/sil.rs's command test): 20 set-points
+    /// each acknowledged and applied exactly once, some of them retried; 6 emergencies on the
+    /// ground, each toggling the drone's emergency state once (a copy applied twice would
+    /// toggle it back), each at the drone within 150 ms.
+    pub fn commands_through_loss(tag: &str) {
+        let mut lab = start(tag, SimParams::default(), "", Wifi::NONE);
+        lab.run(1.0);
+        let to_drone = "127.0.73.2:5572".parse().unwrap();
+        let to_host = "127.0.73.3:5573".parse().unwrap();
+        lab.lab.set_loss(to_drone, Some(0.3));
+        lab.lab.set_loss(to_host, Some(0.3));
+        let mut retried = 0;
+        for i in 0..20 {
+            let o = lab.act_outcome(Action::SetSetpoint {
+                position_world_m: [0.1 * i as f32, -0.05 * i as f32, 1.0 + 0.01 * i as f32],
+                yaw_rad: 0.0,
+            });
+            assert_eq!(o.result, Some(AckResult::Ok), "{o:?}");
+            retried += usize::from(o.attempts > 1);
+        }
+        assert_eq!(
+            lab.lab.applied_commands(0),
+            20,
+            "each command applied exactly once"
+        );
+        assert!(retried > 0, "the loss exercised the retries");
+        let mut worst_ms = 0.0f64;
+        for k in 0..6 {
+            let want = if k % 2 == 0 { "DEFAULT" } else { "LANDED" };
+            let id = lab.lab.command(7, Action::Emergency).unwrap();
+            let at_drone_ms = lab.wait_for_state(want, 1.0) * 1000.0;
+            worst_ms = worst_ms.max(at_drone_ms);
+            // Its ack, through the loss too.
+            let until = lab.lab.now().plus_us(2_000_000);
+            let o = loop {
+                if let Some(o) = lab.lab.take_outcomes().into_iter().find(|o| o.id == id) {
+                    break o;
+                }
+                assert!(lab.lab.now() < until, "emergency {k}: no ack");
+                lab.run(0.001);
+            };
+            assert_eq!(o.result, Some(AckResult::Ok), "{o:?}");
+            // No late copy toggles it back.
+            lab.run(0.3);
+            assert_eq!(lab.state(), want, "emergency {k}");
+        }
+        eprintln!("{}: emergency over 30 % loss at the drone within {worst_ms:.1} ms (worst of 6), {retried} of 20 set-points retried", lab.label);
+        assert!(worst_ms < 150.0, "{worst_ms} ms");
+        assert_eq!(lab.lab.applied_commands(0), 26);
     }
 }
