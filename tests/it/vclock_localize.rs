@@ -11,6 +11,13 @@ fn virtual_hover_on_the_servers_fixes_through_20_percent_loss() {
     rules::localize_hover_through_loss("loc-loss");
 }
 
+/// The rule can fail: through 50 % loss, 15 fixes a second reach the drone, not 21-27.
+#[test]
+#[should_panic(expected = "through the loss")]
+fn virtual_the_loss_rule_fails_a_lossier_path() {
+    rules::localize_hover_through("loc-loss50", 0.5);
+}
+
 #[test]
 fn virtual_a_drone_flies_from_one_camera_to_the_next_on_the_servers_fixes() {
     rules::localize_camera_to_camera("loc-cross");

@@ -486,6 +486,12 @@ pub mod rules {
     /// a second to the drone and to a subscriber, 21-27 a second reaching the drone, one
     /// track, no failsafe.
     pub fn localize_hover_through_loss(tag: &str) {
+        localize_hover_through(tag, 0.2);
+    }
+
+    /// [`localize_hover_through_loss`] with `loss` on the way to the drone (its rules are
+    /// those of 20 %).
+    pub fn localize_hover_through(tag: &str, loss: f64) {
         let scene = super::Scene {
             cameras: vec![([0.5, -0.5], 3.0)],
             focal_px: 500.0,
@@ -499,7 +505,7 @@ pub mod rules {
             &scene,
         );
         let fixes = lab.lab.fixes_addr(0).unwrap();
-        lab.lab.set_loss(fixes, Some(0.2));
+        lab.lab.set_loss(fixes, Some(loss));
         lab.takeoff("hover", [0.0, 0.0, 1.0]);
         lab.run(5.0);
         let datagrams = |lab: &VLab| lab.lab.server_stats().unwrap().datagrams;
