@@ -82,22 +82,13 @@ fn times(folder: &Path) -> Vec<Duration> {
     .unwrap()
 }
 
-#[test]
-fn a_recorded_lab_replays_every_frame_as_fast_as_possible_and_ends_with_it() {
-    let d = dir("lab");
-    render(&d, "sim-cam1.toml", "rec/cam1", 12, 30.0, 0.0);
-    render(&d, "sim-cam2.toml", "rec/cam2", 10, 25.0, 0.013);
-    // adis render wrote each frame's simulated time.
-    assert_eq!(times(&d.join("rec/cam2"))[1], Duration::from_millis(53));
-    let sub = UdpSocket::bind("127.0.72.1:0").unwrap();
-    sub.set_read_timeout(Some(Duration::from_millis(50)))
-        .unwrap();
-    std::fs::write(
-        d.join("lab.toml"),
-        format!(
-            r#"[server]
+/// The lab of the two recordings `rec/cam1` (30 fps) and `rec/cam2` (25 fps), with `server`
+/// lines added to its `[server]` table.
+fn replay_lab_toml(server: &str) -> String {
+    format!(
+        r#"[server]
+{server}
 key_file = "lab.key"
-subscribers = ["{}"]
 [[colour]]
 name = "pink"
 [[camera]]
@@ -120,9 +111,26 @@ start_m = [-2.0, 0.3]
 id = 2
 colour = "pink"
 start_m = [2.2, -0.4]
-"#,
+"#
+    )
+}
+
+#[test]
+fn a_recorded_lab_replays_every_frame_as_fast_as_possible_and_ends_with_it() {
+    let d = dir("lab");
+    render(&d, "sim-cam1.toml", "rec/cam1", 12, 30.0, 0.0);
+    render(&d, "sim-cam2.toml", "rec/cam2", 10, 25.0, 0.013);
+    // adis render wrote each frame's simulated time.
+    assert_eq!(times(&d.join("rec/cam2"))[1], Duration::from_millis(53));
+    let sub = UdpSocket::bind("127.0.72.1:0").unwrap();
+    sub.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    std::fs::write(
+        d.join("lab.toml"),
+        replay_lab_toml(&format!(
+            "subscribers = [\"{}\"]",
             sub.local_addr().unwrap()
-        ),
+        )),
     )
     .unwrap();
     let lab = d.join("lab.toml");
@@ -320,35 +328,7 @@ fn a_replay_gives_the_same_fixes_at_any_speed_and_under_load() {
     // Two cameras out of step: 30 fps, and 25 fps 13 ms later.
     render(&d, "sim-cam1.toml", "rec/cam1", 45, 30.0, 0.0);
     render(&d, "sim-cam2.toml", "rec/cam2", 38, 25.0, 0.013);
-    std::fs::write(
-        d.join("lab.toml"),
-        r#"[server]
-key_file = "lab.key"
-[[colour]]
-name = "pink"
-[[camera]]
-id = 1
-source = "files"
-camera = "sim-cam1.toml"
-files = "rec/cam1"
-rate_hz = 30
-[[camera]]
-id = 2
-source = "files"
-camera = "sim-cam2.toml"
-files = "rec/cam2"
-rate_hz = 25
-[[marker]]
-id = 1
-colour = "pink"
-start_m = [-2.0, 0.3]
-[[marker]]
-id = 2
-colour = "pink"
-start_m = [2.2, -0.4]
-"#,
-    )
-    .unwrap();
+    std::fs::write(d.join("lab.toml"), replay_lab_toml("")).unwrap();
     let lab = d.join("lab.toml");
     let replay = |speed: &str, log: &str| {
         let log = d.join(log);
