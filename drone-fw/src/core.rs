@@ -187,6 +187,10 @@ pub struct FlightCore {
     stream_period_error_us: i64,
     /// Intervals that went into it (the lock waits for 8).
     stream_intervals: u32,
+    /// The smoothed time the next fix is expected (core time, us): the stream's phase.
+    stream_next_us: Option<i64>,
+    /// Running mean of how far arrivals fall from that expectation, us (their jitter).
+    stream_jitter_us: i64,
     want_fly: bool,
     emergency_since: Option<(Micros, bool)>,
     trim: bool,
@@ -245,6 +249,8 @@ impl FlightCore {
             last_fix_arrival_us: None,
             stream_period_error_us: 0,
             stream_intervals: 0,
+            stream_next_us: None,
+            stream_jitter_us: 0,
             want_fly: false,
             emergency_since: None,
             trim: false,
@@ -433,7 +439,8 @@ impl FlightCore {
         }
     }
 
-    /// Moves the next tick towards `fix_lock_after_us` after a fix that arrived at `now`, by
+    /// Moves the next tick towards `fix_lock_after_us` (plus the stream's jitter) after the
+    /// fix stream's expected arrival, for a fix that arrived at `now`, by
     /// at most a period / [`PHASE_SLEW_DIVISOR`], once per tick, the shorter way round (a fix
     /// just after a tick delays the next one a little rather than pulling it a period early).
     ///
@@ -464,6 +471,23 @@ impl FlightCore {
             }
         }
         self.last_fix_arrival_us = Some(now);
+        // The stream's phase: where this fix was expected (the previous expectation moved by
+        // whole periods to the nearest), smoothed over about 8 fixes, so one late or early
+        // arrival does not drag the tick; and the arrivals' spread around it.
+        let a = now as i64;
+        // The stream's own period (a 30.3 Hz camera is not the loop's 30 Hz).
+        let tp = (t + self.stream_period_error_us).max(1);
+        let expected = match self.stream_next_us {
+            Some(p) => {
+                let k = (a - p + tp / 2).div_euclid(tp);
+                let p = p + k * tp;
+                let dev = a - p;
+                self.stream_jitter_us += (dev.abs() - self.stream_jitter_us) / 8;
+                p + dev / 8
+            }
+            None => a,
+        };
+        self.stream_next_us = Some(expected + tp);
         if !self.cfg.fix_phase_lock
             || self.locked_deadline == Some(d)
             || d <= now
@@ -473,7 +497,10 @@ impl FlightCore {
             return;
         }
         let slew = t / PHASE_SLEW_DIVISOR as i64;
-        let mut err = (d - now) as i64 - self.cfg.fix_lock_after_us as i64;
+        // The tick runs `fix_lock_after_us` plus twice the arrivals' spread after the
+        // expected arrival (at most a quarter period): a fix a little late still makes it.
+        let lead = (self.cfg.fix_lock_after_us as i64 + 2 * self.stream_jitter_us).min(t / 4);
+        let mut err = (d as i64 - (expected + lead)).rem_euclid(t);
         if err > t / 2 {
             err -= t;
         }

@@ -193,12 +193,20 @@ fn main() {
         .into_iter()
         .map(|r| std::thread::spawn(move || fly(r, hover_s, probes, f8_s)))
         .collect();
-    let figures: Vec<Figures> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+    // A run that fails (its panic message is above) is a row that says so; the others stand.
+    let figures: Vec<Option<Figures>> = handles.into_iter().map(|h| h.join().ok()).collect();
     println!(
         "\n| | hover RMS ({hover_s:.0} s) | worst horizontal error | figure-8 beyond 15 cm | figure-8 RMS to the curve | fix-to-command min | p50 | mean | p95 | max | probes answered |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
-    for f in &figures {
+    for (i, f) in figures.iter().enumerate() {
+        let Some(f) = f else {
+            println!(
+                "| run {} | did not fly (see its error above) | | | | | | | | | |",
+                i + 1
+            );
+            continue;
+        };
         let l = &f.latencies_ms;
         println!(
             "| {} | {:.1} cm ({} samples) | {:.1} cm | {:.1} % | {:.1} cm | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {} of {} |",

@@ -531,7 +531,11 @@ impl Lab {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        panic!("not {state} after {secs} s: {}", self.latest());
+        panic!(
+            "{}: not {state} after {secs} s: {}",
+            self.label,
+            self.latest()
+        );
     }
 
     pub fn wait_for_failsafe(&self, f: link::Failsafe, secs: f64) {
