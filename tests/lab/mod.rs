@@ -516,6 +516,12 @@ impl Lab {
     /// that lasts one tick, as HOVERING between take-off and the controller's first command,
     /// is not missed by a slow poll).
     pub fn wait_for_state(&self, state: &str, secs: f64) {
+        self.wait_for_states(&[state], secs);
+    }
+
+    /// Waits until the drone is in one of `states` (see [`Lab::wait_for_state`]).
+    pub fn wait_for_states(&self, states: &[&str], secs: f64) {
+        let state = states.join(" or ");
         let t = Instant::now();
         let mut seen = self.truth.lock().unwrap().len().saturating_sub(1);
         while t.elapsed().as_secs_f64() < secs {
@@ -523,7 +529,7 @@ impl Lab {
                 let truth = self.truth.lock().unwrap();
                 if truth[seen.min(truth.len())..]
                     .iter()
-                    .any(|v| v["control_state"] == state)
+                    .any(|v| states.iter().any(|s| v["control_state"] == *s))
                 {
                     return;
                 }
@@ -567,7 +573,9 @@ impl Lab {
             name: controller.try_into().unwrap(),
         });
         self.act_ok(Action::Takeoff);
-        self.wait_for_state("HOVERING", 8.0);
+        // Up: HOVERING lasts from the take-off height to the controller's first command, a
+        // few ms when the tick follows the fixes (the 100 Hz truth can miss it), then FLYING.
+        self.wait_for_states(&["HOVERING", "FLYING"], 8.0);
     }
 
     /// The ground truth's positions over the next `secs` (the measuring window of a flight).
