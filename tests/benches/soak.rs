@@ -54,7 +54,7 @@ fn main() {
         yaw_rad: 0.0,
     });
     lab.act_ok(Action::Takeoff);
-    lab.wait_for_state("HOVERING", 8.0);
+    lab.wait_for_states(&["HOVERING", "FLYING"], 8.0);
     std::thread::sleep(Duration::from_secs(5));
     let pid = lab.fw.id();
     let rss0 = rss_kb(pid);

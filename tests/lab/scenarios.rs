@@ -74,8 +74,8 @@ pub fn pid(start: &dyn Fn(SimParams, &str) -> Lab) {
         yaw_rad: 0.5,
     });
     lab.act_ok(Action::Takeoff);
-    lab.wait_for_state("HOVERING", 8.0);
-    // It goes there: 6 s, then 4 s watched (20 s and 10 cm: vclock::rules::pid).
+    lab.wait_for_states(&["HOVERING", "FLYING"], 8.0); // up (HOVERING can last a few ms)
+                                                       // It goes there: 6 s, then 4 s watched (20 s and 10 cm: vclock::rules::pid).
     std::thread::sleep(Duration::from_secs(6));
     let samples = lab.record(4.0);
     let e = rms(&samples, [0.5, -0.2, 1.2]);
@@ -152,7 +152,7 @@ pub fn failsafes_and_emergency(start: &dyn Fn(SimParams, &str) -> Lab) {
     // Fixes back, take off again, then an emergency: motors cut within a tick.
     lab.fixes_on.store(true, Ordering::Relaxed);
     lab.act_ok(Action::Takeoff);
-    lab.wait_for_state("HOVERING", 8.0);
+    lab.wait_for_states(&["HOVERING", "FLYING"], 8.0); // up (HOVERING can last a few ms)
     let t = Instant::now();
     assert_eq!(lab.act(Action::Emergency), AckResult::Ok);
     lab.wait_for_state("DEFAULT", 3.0);
@@ -196,7 +196,7 @@ pub fn navdata_and_battery_failsafes(start: &dyn Fn(SimParams, &str) -> Lab) {
     lab.wait_for_failsafe(link::Failsafe::NavdataLostLanding, 3.0);
     // Battery: 80 % drains at about 1.1 %/s in flight; below 55 % the firmware lands.
     lab.act_ok(Action::Takeoff);
-    lab.wait_for_state("HOVERING", 8.0);
+    lab.wait_for_states(&["HOVERING", "FLYING"], 8.0); // up (HOVERING can last a few ms)
     lab.wait_for_failsafe(link::Failsafe::BatteryLowLanding, 45.0);
     lab.wait_for_state("LANDED", 12.0);
     let b = lab.latest()["battery_percent"].as_f64().unwrap();
