@@ -1,32 +1,38 @@
 //! The ADIS link: authenticated datagrams between the localization server, the drones and the
-//! host tools (docs/protocol/link.md describes every byte).
+//! host tools (docs/protocol/link.md describes every byte, and the threat model).
 //!
-//! Every datagram is a fixed 12-byte header, a [postcard]-encoded [`Message`] and a 16-byte
-//! MAC (BLAKE3 keyed hash with the 32-byte lab key, truncated):
+//! Every datagram is a fixed 34-byte header, a [postcard]-encoded [`Message`] and a 16-byte
+//! MAC (BLAKE3 keyed hash with a key derived from the 32-byte lab key, truncated):
 //!
 //! ```text
 //! offset size field
 //! 0      4    magic "ADIS"
-//! 4      1    version (1)
+//! 4      1    version (2)
 //! 5      1    message kind (1 PositionFix, 2 Telemetry, 3 Command, 4 CommandAck,
-//!             5 CameraDetections)
+//!             5 CameraDetections, 6 Hello, 7 Welcome, 8 Refused)
 //! 6      2    sender id (u16 LE)
-//! 8      4    sequence number (u32 LE), per sender, increasing
-//! 12     n    postcard payload: the Message, its variant index (kind - 1) first
-//! 12+n   16   MAC: BLAKE3 keyed hash over bytes 0..12+n, first 16 bytes
+//! 8      2    receiver id (u16 LE; ANY_RECEIVER 0xffff in a Hello only)
+//! 10     8    epoch (u64 LE): the receiver's boot epoch the session was granted in
+//! 18     8    grant (u64 LE): the receiver's number of the session
+//! 26     8    sequence number (u64 LE), per session, from 1
+//! 34     n    postcard payload: the Message, its variant index (kind - 1) first
+//! 34+n   16   MAC: BLAKE3 keyed hash over bytes 0..34+n, first 16 bytes
 //! ```
 //!
-//! * [`seal`] (or [`Sender::seal`]) builds a datagram into a caller buffer; a buffer of
-//!   [`MAX_DATAGRAM`] bytes holds every message (all capacities are bounded).
+//! * [`seal`] builds a datagram into a caller buffer; a buffer of [`MAX_DATAGRAM`] bytes holds
+//!   every message (all capacities are bounded).
 //! * [`open`] checks length, magic, version and the MAC (in constant time, before anything of
 //!   the payload is looked at), then decodes strictly: the header's kind must match the
 //!   payload's variant, no byte may follow the message, and the encoding must be the canonical
 //!   one [`seal`] produces, so `seal(open(d)) == d` for every accepted datagram `d`.
-//! * [`ReplayGuard`] then accepts each (sender, sequence number) at most once, with an
-//!   IPsec-style 64-entry window for reordering. [`Receiver`] does both and counts outcomes.
+//! * [`session::Endpoint`] holds the sessions: every datagram travels in a session the
+//!   receiver granted (a `Hello`/`Welcome` round trip), so it is accepted by exactly that
+//!   receiver, in its current run, at most once.
 //!
 //! Nothing is encrypted: positions and commands are authenticated, not secret.
 //! Everything here is `no_std`, allocation-free and never panics.
+
+pub mod session;
 
 use core::fmt;
 
@@ -35,9 +41,10 @@ use serde::{Deserialize, Serialize};
 /// The 4 bytes every ADIS link datagram starts with.
 pub const MAGIC: [u8; 4] = *b"ADIS";
 /// The protocol version this module speaks (byte 4).
-pub const VERSION: u8 = 1;
-/// Length of the fixed header (magic, version, kind, sender, sequence number).
-pub const HEADER_LEN: usize = 12;
+pub const VERSION: u8 = 2;
+/// Length of the fixed header (magic, version, kind, sender, receiver, epoch, grant, sequence
+/// number).
+pub const HEADER_LEN: usize = 34;
 /// Length of the truncated MAC that ends every datagram.
 pub const MAC_LEN: usize = 16;
 /// Largest datagram, in bytes: fits an Ethernet MTU with IPv4/IPv6 and UDP headers to spare.
@@ -46,9 +53,12 @@ pub const MAX_DATAGRAM: usize = 1400;
 pub const MAX_PAYLOAD: usize = MAX_DATAGRAM - HEADER_LEN - MAC_LEN;
 /// Smallest datagram any message seals to (an empty [`PositionFix`]: a 2-byte payload).
 pub const MIN_DATAGRAM: usize = HEADER_LEN + 2 + MAC_LEN;
-/// Width of the replay window: sequence numbers up to this many below a sender's newest
+/// Width of the replay window: sequence numbers up to this many below a session's newest
 /// may still arrive (once each).
-pub const REPLAY_WINDOW: u32 = 64;
+pub const REPLAY_WINDOW: u64 = 64;
+/// The receiver id of a `Hello` sent to an address whose party's id the sender does not know
+/// (a subscriber, a telemetry destination): whoever receives it answers with its own id.
+pub const ANY_RECEIVER: u16 = 0xffff;
 
 /// Default UDP port of [`PositionFix`] datagrams (localization server to drones and controllers).
 pub const POSITION_PORT: u16 = 5570;
@@ -104,7 +114,7 @@ pub enum LinkError {
         found: [u8; 4],
     },
     /// The version byte is not [`VERSION`].
-    #[error("link protocol version {found}, this build speaks version 1")]
+    #[error("link protocol version {found}, this build speaks version 2")]
     BadVersion {
         /// The version byte found at offset 4.
         found: u8,
@@ -154,19 +164,13 @@ pub enum LinkError {
         /// Bytes available.
         got: usize,
     },
-    /// The sender has used sequence number `u32::MAX`: it must not send again with this key.
-    #[error("sender {sender} has used its last sequence number")]
-    SequenceExhausted {
-        /// The sender id.
-        sender: u16,
-    },
-    /// This (sender, sequence number) was accepted before.
+    /// This (session, sequence number) was accepted before.
     #[error("replayed datagram: sender {sender}, sequence number {seq} already seen")]
     Replay {
         /// The sender id.
         sender: u16,
         /// The repeated sequence number.
-        seq: u32,
+        seq: u64,
     },
     /// The sequence number is older than the replay window allows.
     #[error("stale datagram: sender {sender}, sequence number {seq}, newest seen {newest}")]
@@ -174,17 +178,49 @@ pub enum LinkError {
         /// The sender id.
         sender: u16,
         /// The sequence number received.
-        seq: u32,
-        /// The newest sequence number accepted from this sender.
-        newest: u32,
+        seq: u64,
+        /// The newest sequence number accepted in this session.
+        newest: u64,
     },
-    /// The replay guard already tracks as many senders as it can hold.
-    #[error("sender {sender} is new, but the replay guard already tracks {max} senders")]
-    TooManySenders {
-        /// The new sender id.
+    /// The datagram names another receiver: it was meant for someone else.
+    #[error("datagram from sender {sender} is for receiver {receiver}, not this one ({me})")]
+    WrongReceiver {
+        /// The sender id.
         sender: u16,
-        /// The guard's capacity.
-        max: usize,
+        /// The receiver it names.
+        receiver: u16,
+        /// This receiver's id.
+        me: u16,
+    },
+    /// The datagram's session is not one this receiver holds: granted before it restarted
+    /// (another epoch), replaced by a newer session of the same sender, or forgotten.
+    #[error(
+        "sender {sender}: no such session here ({reason:?}, epoch {epoch:016x}, grant {grant})"
+    )]
+    UnknownSession {
+        /// The sender id.
+        sender: u16,
+        /// The epoch the datagram names.
+        epoch: u64,
+        /// The grant the datagram names.
+        grant: u64,
+        /// Why.
+        reason: RefuseReason,
+    },
+    /// A `Welcome`, `Refused` or `CommandAck` that answers nothing this endpoint sent (a
+    /// replay, a late duplicate, or an answer for an earlier run of this program).
+    #[error("unexpected {kind:?} from sender {sender}: it answers nothing pending here")]
+    UnexpectedReply {
+        /// The sender id.
+        sender: u16,
+        /// Its kind.
+        kind: Kind,
+    },
+    /// A session's sequence numbers are used up (after 2^64 - 1 datagrams: never in practice).
+    #[error("session to receiver {receiver} has used its last sequence number")]
+    SequenceExhausted {
+        /// The receiver id.
+        receiver: u16,
     },
     /// A key file does not hold 64 hex digits once whitespace is trimmed.
     #[error("link key must be 64 hex digits, found {len} characters")]
@@ -471,6 +507,40 @@ pub struct CameraDetections {
     pub detections: heapless::Vec<FloorDetection, MAX_DETECTIONS>,
 }
 
+/// Kind 6: asks the receiver for a session (sent before the first datagram to a receiver, and
+/// again whenever the receiver refuses the session).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Hello {
+    /// A fresh random number of the sender's: the `Welcome` repeats it.
+    pub nonce: u64,
+}
+
+/// Kind 7: the receiver grants a session; the header's `epoch` and `grant` name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Welcome {
+    /// The nonce of the `Hello` answered.
+    pub nonce: u64,
+}
+
+/// Why a receiver refused a datagram's session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum RefuseReason {
+    /// The session was granted in another epoch: the receiver has restarted since.
+    OtherEpoch,
+    /// The sender has a newer session here: this one is over.
+    Superseded,
+    /// The receiver no longer holds (or never granted) the session.
+    Forgotten,
+}
+
+/// Kind 8: the receiver does not hold the session a datagram came in (the header's `epoch`,
+/// `grant` and `seq` echo that datagram's); the sender asks for a new one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Refused {
+    /// Why.
+    pub reason: RefuseReason,
+}
+
 /// The kind byte of a datagram (offset 5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
@@ -485,6 +555,12 @@ pub enum Kind {
     CommandAck = 4,
     /// [`CameraDetections`].
     CameraDetections = 5,
+    /// [`Hello`].
+    Hello = 6,
+    /// [`Welcome`].
+    Welcome = 7,
+    /// [`Refused`].
+    Refused = 8,
 }
 
 impl Kind {
@@ -496,6 +572,9 @@ impl Kind {
             3 => Some(Self::Command),
             4 => Some(Self::CommandAck),
             5 => Some(Self::CameraDetections),
+            6 => Some(Self::Hello),
+            7 => Some(Self::Welcome),
+            8 => Some(Self::Refused),
             _ => None,
         }
     }
@@ -521,6 +600,12 @@ pub enum Message {
     CommandAck(CommandAck),
     /// Kind 5.
     CameraDetections(CameraDetections),
+    /// Kind 6.
+    Hello(Hello),
+    /// Kind 7.
+    Welcome(Welcome),
+    /// Kind 8.
+    Refused(Refused),
 }
 
 impl Message {
@@ -532,6 +617,9 @@ impl Message {
             Self::Command(_) => Kind::Command,
             Self::CommandAck(_) => Kind::CommandAck,
             Self::CameraDetections(_) => Kind::CameraDetections,
+            Self::Hello(_) => Kind::Hello,
+            Self::Welcome(_) => Kind::Welcome,
+            Self::Refused(_) => Kind::Refused,
         }
     }
 
@@ -579,14 +667,36 @@ impl From<CameraDetections> for Message {
 
 /// The 32-byte pre-shared lab key.
 ///
-/// Its `Debug` shows a 32-bit fingerprint ([`LinkKey::fingerprint`]), never the key.
+/// Its `Debug` shows a 32-bit fingerprint ([`LinkKey::fingerprint`]), never the key. Datagram
+/// MACs use a key derived from it ([`LinkKey::mac_key`]), so the lab key itself also keys
+/// other things (the console's challenge) without one use helping an attack on another.
 #[derive(Clone)]
-pub struct LinkKey([u8; 32]);
+pub struct LinkKey {
+    lab: [u8; 32],
+    mac: [u8; 32],
+}
+
+/// The BLAKE3 `derive_key` context of the datagram MAC key.
+pub const MAC_KEY_CONTEXT: &str = "ADIS link v2 datagram MAC";
 
 impl LinkKey {
     /// A key from its 32 bytes.
-    pub const fn from_bytes(bytes: [u8; 32]) -> Self {
-        Self(bytes)
+    pub fn from_bytes(bytes: [u8; 32]) -> Self {
+        Self {
+            lab: bytes,
+            mac: blake3::derive_key(MAC_KEY_CONTEXT, &bytes),
+        }
+    }
+
+    /// The 32 bytes of the lab key (to derive other keys from it).
+    pub fn lab_bytes(&self) -> &[u8; 32] {
+        &self.lab
+    }
+
+    /// The key of the datagram MAC: BLAKE3 `derive_key` with context [`MAC_KEY_CONTEXT`] of
+    /// the lab key.
+    pub fn mac_key(&self) -> &[u8; 32] {
+        &self.mac
     }
 
     /// A key from the lab key file format: 64 hex digits (either case), surrounding whitespace
@@ -612,14 +722,14 @@ impl LinkKey {
             let lo = hex_value(lo).ok_or(LinkError::BadKeyDigit { offset: at + 1 })?;
             *byte = (hi << 4) | lo;
         }
-        Ok(Self(key))
+        Ok(Self::from_bytes(key))
     }
 
     /// A 32-bit fingerprint of the key (BLAKE3 `derive_key` with context
     /// `"ADIS link v1 key fingerprint"`, first 4 bytes, big-endian): tells two keys apart in
     /// logs without revealing them.
     pub fn fingerprint(&self) -> u32 {
-        let d = blake3::derive_key("ADIS link v1 key fingerprint", &self.0);
+        let d = blake3::derive_key("ADIS link v1 key fingerprint", &self.lab);
         let (first, _) = d.split_first_chunk::<4>().unwrap_or((&[0; 4], &[]));
         u32::from_be_bytes(*first)
     }
@@ -640,14 +750,14 @@ fn hex_value(c: u8) -> Option<u8> {
     }
 }
 
-/// The MAC of `authenticated` (bytes `0..12+n` of a datagram): the BLAKE3 keyed hash with
-/// `key`, truncated to its first [`MAC_LEN`] bytes.
+/// The MAC of `authenticated` (bytes `0..34+n` of a datagram): the BLAKE3 keyed hash with
+/// the key's [`LinkKey::mac_key`], truncated to its first [`MAC_LEN`] bytes.
 pub fn mac(key: &LinkKey, authenticated: &[u8]) -> [u8; MAC_LEN] {
     mac_parts(key, &[], authenticated)
 }
 
 fn mac_parts(key: &LinkKey, header: &[u8], payload: &[u8]) -> [u8; MAC_LEN] {
-    let mut hasher = blake3::Hasher::new_keyed(&key.0);
+    let mut hasher = blake3::Hasher::new_keyed(&key.mac);
     hasher.update(header);
     hasher.update(payload);
     let mut out = [0u8; MAC_LEN];
@@ -668,7 +778,7 @@ fn macs_equal(a: &[u8; MAC_LEN], b: &[u8; MAC_LEN]) -> bool {
 // Sealing and opening
 // ---------------------------------------------------------------------------
 
-/// The header of an accepted datagram.
+/// A datagram's header.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct Header {
     /// Protocol version ([`VERSION`]).
@@ -677,39 +787,88 @@ pub struct Header {
     pub kind: Kind,
     /// Sender id.
     pub sender: u16,
-    /// Sequence number of the datagram, per sender.
-    pub seq: u32,
+    /// Receiver id ([`ANY_RECEIVER`] only in a `Hello` to a party of unknown id).
+    pub receiver: u16,
+    /// The receiver's epoch (a random number of each run of it) the session was granted in;
+    /// 0 in a `Hello`.
+    pub epoch: u64,
+    /// The receiver's number of the session (from 1, per epoch); 0 in a `Hello`.
+    pub grant: u64,
+    /// Sequence number of the datagram in its session, from 1; 0 in a `Hello` and a
+    /// `Welcome`. A `Refused` and a `CommandAck` repeat the one of the datagram they answer.
+    pub seq: u64,
 }
 
 impl Header {
-    /// Its 12 bytes on the wire.
+    /// A header of `kind` with these fields and the current [`VERSION`].
+    pub const fn new(
+        kind: Kind,
+        sender: u16,
+        receiver: u16,
+        epoch: u64,
+        grant: u64,
+        seq: u64,
+    ) -> Self {
+        Self {
+            version: VERSION,
+            kind,
+            sender,
+            receiver,
+            epoch,
+            grant,
+            seq,
+        }
+    }
+
+    /// Its 34 bytes on the wire.
     pub fn to_bytes(&self) -> [u8; HEADER_LEN] {
-        let [m0, m1, m2, m3] = MAGIC;
-        let [s0, s1] = self.sender.to_le_bytes();
-        let [q0, q1, q2, q3] = self.seq.to_le_bytes();
-        [
-            m0,
-            m1,
-            m2,
-            m3,
-            self.version,
-            self.kind.byte(),
-            s0,
-            s1,
-            q0,
-            q1,
-            q2,
-            q3,
-        ]
+        let mut b = [0u8; HEADER_LEN];
+        let parts: [&[u8]; 8] = [
+            &MAGIC,
+            &[self.version, self.kind.byte()],
+            &self.sender.to_le_bytes(),
+            &self.receiver.to_le_bytes(),
+            &self.epoch.to_le_bytes(),
+            &self.grant.to_le_bytes(),
+            &self.seq.to_le_bytes(),
+            &[],
+        ];
+        let mut at = 0;
+        for p in parts {
+            for (dst, src) in b.iter_mut().skip(at).zip(p) {
+                *dst = *src;
+            }
+            at += p.len();
+        }
+        b
+    }
+
+    /// The receiver id of a datagram, read without checking anything (to route datagrams of a
+    /// shared socket to their receiver before its MAC is checked there).
+    pub fn peek_receiver(datagram: &[u8]) -> Option<u16> {
+        match datagram.get(8..10) {
+            Some(&[a, b]) => Some(u16::from_le_bytes([a, b])),
+            _ => None,
+        }
     }
 }
 
-/// Builds the datagram of `msg` from `sender` with sequence number `seq` into `out`, and
-/// returns its length. A buffer of [`MAX_DATAGRAM`] bytes is always large enough.
+fn u64_at(b: &[u8; HEADER_LEN], at: usize) -> u64 {
+    let mut v = [0u8; 8];
+    for (d, s) in v.iter_mut().zip(b.iter().skip(at)) {
+        *d = *s;
+    }
+    u64::from_le_bytes(v)
+}
+
+/// Builds the datagram of `msg` with `header` (its `kind` and `version` are taken from `msg`
+/// and [`VERSION`]) into `out`, and returns its length. A buffer of [`MAX_DATAGRAM`] bytes is
+/// always large enough.
+///
+/// This is the bare datagram layer: [`session::Endpoint`] chooses the header.
 pub fn seal(
     key: &LinkKey,
-    sender: u16,
-    seq: u32,
+    header: &Header,
     msg: &Message,
     out: &mut [u8],
 ) -> Result<usize, LinkError> {
@@ -744,8 +903,7 @@ pub fn seal(
     *head = Header {
         version: VERSION,
         kind: msg.kind(),
-        sender,
-        seq,
+        ..*header
     }
     .to_bytes();
     let (payload, tail) = rest.split_at_mut_checked(n).ok_or_else(too_small)?;
@@ -762,8 +920,8 @@ pub fn seal(
 /// time; nothing of the payload is decoded before it passes), kind byte, then a strict decode:
 /// the payload must hold exactly one message, of the header's kind, canonically encoded.
 ///
-/// This does not check for replays: pass the header to [`ReplayGuard::check`] (or use
-/// [`Receiver`]).
+/// This checks neither the receiver, the session nor replays: [`session::Endpoint::receive`]
+/// does.
 pub fn open(key: &LinkKey, datagram: &[u8]) -> Result<(Header, Message), LinkError> {
     let got = datagram.len();
     if got < MIN_DATAGRAM {
@@ -786,7 +944,7 @@ pub fn open(key: &LinkKey, datagram: &[u8]) -> Result<(Header, Message), LinkErr
         .split_first_chunk::<HEADER_LEN>()
         .ok_or(truncated)?;
     let (payload, tag) = rest.split_last_chunk::<MAC_LEN>().ok_or(truncated)?;
-    let [m0, m1, m2, m3, version, kind, s0, s1, q0, q1, q2, q3] = *head;
+    let [m0, m1, m2, m3, version, kind, s0, s1, r0, r1, ..] = *head;
     if [m0, m1, m2, m3] != MAGIC {
         return Err(LinkError::BadMagic {
             found: [m0, m1, m2, m3],
@@ -796,7 +954,6 @@ pub fn open(key: &LinkKey, datagram: &[u8]) -> Result<(Header, Message), LinkErr
         return Err(LinkError::BadVersion { found: version });
     }
     let sender = u16::from_le_bytes([s0, s1]);
-    let seq = u32::from_le_bytes([q0, q1, q2, q3]);
     if !macs_equal(&mac_parts(key, head, payload), tag) {
         return Err(LinkError::BadMac { sender });
     }
@@ -825,260 +982,13 @@ pub fn open(key: &LinkKey, datagram: &[u8]) -> Result<(Header, Message), LinkErr
             version,
             kind,
             sender,
-            seq,
+            receiver: u16::from_le_bytes([r0, r1]),
+            epoch: u64_at(head, 10),
+            grant: u64_at(head, 18),
+            seq: u64_at(head, 26),
         },
         msg,
     ))
-}
-
-/// A sender id with its next sequence number.
-///
-/// One sender id, one `Sender`: every datagram from an id (of any kind) takes the next number
-/// of the same counter, since receivers keep one replay window per id.
-///
-/// Receivers accept each sequence number once, and nothing more than [`REPLAY_WINDOW`] below
-/// the newest: a sender that restarts must start above every number it used before with the
-/// same key (persist the last one, or derive the first from a clock), or receivers reject it
-/// as [`LinkError::Stale`] until they forget it ([`ReplayGuard::forget`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub struct Sender {
-    id: u16,
-    next: Option<u32>,
-}
-
-impl Sender {
-    /// Sender `id`, whose first datagram gets sequence number `first_seq`.
-    pub const fn new(id: u16, first_seq: u32) -> Self {
-        Self {
-            id,
-            next: Some(first_seq),
-        }
-    }
-
-    /// The sender id.
-    pub const fn id(&self) -> u16 {
-        self.id
-    }
-
-    /// The sequence number the next datagram gets (`None` once `u32::MAX` was used).
-    pub const fn next_seq(&self) -> Option<u32> {
-        self.next
-    }
-
-    /// Seals `msg` with the next sequence number into `out` (see [`seal`]); the number is used
-    /// up only if sealing succeeds.
-    pub fn seal(
-        &mut self,
-        key: &LinkKey,
-        msg: &Message,
-        out: &mut [u8],
-    ) -> Result<usize, LinkError> {
-        let seq = self
-            .next
-            .ok_or(LinkError::SequenceExhausted { sender: self.id })?;
-        let n = seal(key, self.id, seq, msg, out)?;
-        self.next = seq.checked_add(1);
-        Ok(n)
-    }
-}
-
-// ---------------------------------------------------------------------------
-// Replay protection
-// ---------------------------------------------------------------------------
-
-/// One sender's newest sequence number and which of the 63 before it were seen.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Window {
-    sender: u16,
-    newest: u32,
-    /// Bit `i` set: `newest - i` was accepted.
-    seen: u64,
-}
-
-impl Window {
-    fn check(&mut self, seq: u32) -> Result<(), LinkError> {
-        if seq > self.newest {
-            let ahead = seq - self.newest;
-            self.seen = self.seen.checked_shl(ahead).unwrap_or(0) | 1;
-            self.newest = seq;
-            return Ok(());
-        }
-        let age = self.newest - seq;
-        let bit = match 1u64.checked_shl(age) {
-            Some(bit) if age < REPLAY_WINDOW => bit,
-            _ => {
-                return Err(LinkError::Stale {
-                    sender: self.sender,
-                    seq,
-                    newest: self.newest,
-                })
-            }
-        };
-        if self.seen & bit != 0 {
-            return Err(LinkError::Replay {
-                sender: self.sender,
-                seq,
-            });
-        }
-        self.seen |= bit;
-        Ok(())
-    }
-}
-
-/// Accepts each (sender, sequence number) at most once, for up to `N` senders.
-///
-/// Per sender it keeps the newest sequence number and a 64-entry sliding window (as IPsec
-/// does, RFC 4303 section 3.4.3): a number above the newest is accepted and becomes the newest;
-/// one of the 63 below it is accepted once ([`LinkError::Replay`] after); anything older is
-/// [`LinkError::Stale`]. The first datagram of a sender is accepted whatever its number.
-///
-/// Only call [`ReplayGuard::check`] for datagrams whose MAC was verified ([`open`] succeeded):
-/// otherwise anyone could advance a sender's window and have its real datagrams rejected.
-// Not Clone: two copies of one guard would each accept the same datagram once.
-#[derive(Debug, Default)]
-pub struct ReplayGuard<const N: usize> {
-    windows: heapless::Vec<Window, N>,
-}
-
-impl<const N: usize> ReplayGuard<N> {
-    /// A guard that has seen nothing.
-    pub const fn new() -> Self {
-        Self {
-            windows: heapless::Vec::new(),
-        }
-    }
-
-    /// Accepts `(sender, seq)` and records it, or says why not.
-    pub fn check(&mut self, sender: u16, seq: u32) -> Result<(), LinkError> {
-        if let Some(w) = self.windows.iter_mut().find(|w| w.sender == sender) {
-            return w.check(seq);
-        }
-        self.windows
-            .push(Window {
-                sender,
-                newest: seq,
-                seen: 1,
-            })
-            .map_err(|_| LinkError::TooManySenders { sender, max: N })
-    }
-
-    /// The newest sequence number accepted from `sender`, if any.
-    pub fn newest(&self, sender: u16) -> Option<u32> {
-        self.windows
-            .iter()
-            .find(|w| w.sender == sender)
-            .map(|w| w.newest)
-    }
-
-    /// Forgets `sender` (after it restarted with lower numbers, on an operator's say-so);
-    /// its next datagram is accepted as a first one. Returns whether it was tracked.
-    pub fn forget(&mut self, sender: u16) -> bool {
-        match self.windows.iter().position(|w| w.sender == sender) {
-            Some(i) => {
-                self.windows.swap_remove(i);
-                true
-            }
-            None => false,
-        }
-    }
-
-    /// How many senders are tracked.
-    pub fn len(&self) -> usize {
-        self.windows.len()
-    }
-
-    /// Whether no sender is tracked.
-    pub fn is_empty(&self) -> bool {
-        self.windows.is_empty()
-    }
-}
-
-/// Counts of datagram outcomes, for a receiver's statistics.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub struct Counters {
-    /// Datagrams accepted.
-    pub accepted: u64,
-    /// Rejected for a bad MAC (wrong key or damage).
-    pub bad_mac: u64,
-    /// Rejected as replays.
-    pub replayed: u64,
-    /// Rejected as older than the replay window.
-    pub stale: u64,
-    /// Rejected because the replay guard was full.
-    pub too_many_senders: u64,
-    /// Rejected for anything else: length, magic, version, kind, payload.
-    pub malformed: u64,
-}
-
-impl Counters {
-    /// Counts one outcome.
-    pub fn record<T>(&mut self, outcome: &Result<T, LinkError>) {
-        let c = match outcome {
-            Ok(_) => &mut self.accepted,
-            Err(LinkError::BadMac { .. }) => &mut self.bad_mac,
-            Err(LinkError::Replay { .. }) => &mut self.replayed,
-            Err(LinkError::Stale { .. }) => &mut self.stale,
-            Err(LinkError::TooManySenders { .. }) => &mut self.too_many_senders,
-            Err(_) => &mut self.malformed,
-        };
-        *c = c.saturating_add(1);
-    }
-
-    /// All datagrams counted.
-    pub fn total(&self) -> u64 {
-        self.accepted
-            .saturating_add(self.bad_mac)
-            .saturating_add(self.replayed)
-            .saturating_add(self.stale)
-            .saturating_add(self.too_many_senders)
-            .saturating_add(self.malformed)
-    }
-}
-
-/// [`open`], then [`ReplayGuard::check`], counting every outcome.
-#[derive(Debug)]
-pub struct Receiver<const N: usize> {
-    key: LinkKey,
-    guard: ReplayGuard<N>,
-    counters: Counters,
-}
-
-impl<const N: usize> Receiver<N> {
-    /// A receiver with `key` that has seen nothing.
-    pub const fn new(key: LinkKey) -> Self {
-        Self {
-            key,
-            guard: ReplayGuard::new(),
-            counters: Counters {
-                accepted: 0,
-                bad_mac: 0,
-                replayed: 0,
-                stale: 0,
-                too_many_senders: 0,
-                malformed: 0,
-            },
-        }
-    }
-
-    /// Checks, decodes and de-duplicates one datagram.
-    pub fn receive(&mut self, datagram: &[u8]) -> Result<(Header, Message), LinkError> {
-        let outcome = open(&self.key, datagram).and_then(|(header, msg)| {
-            self.guard.check(header.sender, header.seq)?;
-            Ok((header, msg))
-        });
-        self.counters.record(&outcome);
-        outcome
-    }
-
-    /// The outcomes so far.
-    pub fn counters(&self) -> &Counters {
-        &self.counters
-    }
-
-    /// The replay guard (to [`ReplayGuard::forget`] a sender).
-    pub fn guard_mut(&mut self) -> &mut ReplayGuard<N> {
-        &mut self.guard
-    }
 }
 
 /// Why a lab key file gave no key ([`LinkKey::from_file`]).
@@ -1141,18 +1051,14 @@ impl LinkKey {
     }
 }
 
-/// The first link sequence number of a host sender that keeps no state: from the wall clock,
-/// 32 per second since 2023-11-14, so a receiver that outlives a restarted sender does not
-/// take its new datagrams for replays (docs/protocol/link.md).
+/// 32 bytes from the operating system's random source (`/dev/urandom`): the seed of a
+/// [`session::Endpoint`] (its epoch and its `Hello` nonces).
 #[cfg(feature = "std")]
-pub fn wall_clock_first_seq() -> u32 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(1, |d| {
-            (d.as_secs().wrapping_sub(1_700_000_000) as u32)
-                .wrapping_mul(32)
-                .max(1)
-        })
+pub fn os_seed() -> std::io::Result<[u8; 32]> {
+    use std::io::Read;
+    let mut seed = [0u8; 32];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut seed)?;
+    Ok(seed)
 }
 
 #[cfg(test)]
@@ -1193,7 +1099,7 @@ mod tests {
         Message::PositionFix(PositionFix { markers })
     }
 
-    const VECTOR_HEX: &str = "41444953010101002a000000000107c0843d0000c03f000010c0000000000000003f00000000000000be0000603f02000040400000803f000000409f3f9cac2620b77b2d6f7f7da492558e";
+    const VECTOR_HEX: &str = "41444953020101000700080706050403020103000000000000002a00000000000000000107c0843d0000c03f000010c0000000000000003f00000000000000be0000603f02000040400000803f00000040b03289cdcb777fecc96ea3fcf4cfebec";
 
     fn full_fix() -> Message {
         let mut markers = heapless::Vec::new();
@@ -1291,6 +1197,11 @@ mod tests {
 
     fn samples() -> Vec<Message> {
         let mut v = std::vec![
+            Message::Hello(Hello { nonce: u64::MAX }),
+            Message::Welcome(Welcome { nonce: 0 }),
+            Message::Refused(Refused {
+                reason: RefuseReason::Superseded
+            }),
             Message::PositionFix(PositionFix::default()),
             vector_fix(),
             full_fix(),
@@ -1326,10 +1237,26 @@ mod tests {
         v
     }
 
+    /// The header the tests seal with (its kind is the message's).
+    fn test_header() -> Header {
+        Header::new(
+            Kind::PositionFix,
+            0x0102,
+            0x0a0b,
+            0x1112_1314_1516_1718,
+            0x2122_2324_2526_2728,
+            0x3132_3334_3536_3738,
+        )
+    }
+
     fn sealed(msg: &Message) -> Vec<u8> {
         let mut out = [0u8; MAX_DATAGRAM];
-        let n = seal(&key(), 0x0102, 0x0304_0506, msg, &mut out).unwrap();
+        let n = seal(&key(), &test_header(), msg, &mut out).unwrap();
         out[..n].to_vec()
+    }
+
+    fn vector_header() -> Header {
+        Header::new(Kind::PositionFix, 1, 7, 0x0102_0304_0506_0708, 3, 42)
     }
 
     /// Rewrites the MAC of a (modified) datagram so that only the decoder can reject it.
@@ -1341,7 +1268,8 @@ mod tests {
 
     /// A datagram with `payload` and a valid MAC.
     fn forge(kind: u8, payload: &[u8]) -> Vec<u8> {
-        let mut d = std::vec![b'A', b'D', b'I', b'S', VERSION, kind, 9, 0, 1, 0, 0, 0];
+        let mut d = test_header().to_bytes().to_vec();
+        d[5] = kind;
         d.extend_from_slice(payload);
         d.extend_from_slice(&[0; MAC_LEN]);
         remac(&mut d);
@@ -1363,8 +1291,13 @@ mod tests {
         }));
         assert_eq!(
             d[..HEADER_LEN],
-            [b'A', b'D', b'I', b'S', 1, 4, 0x02, 0x01, 0x06, 0x05, 0x04, 0x03]
+            [
+                b'A', b'D', b'I', b'S', 2, 4, 0x02, 0x01, 0x0b, 0x0a, 0x18, 0x17, 0x16, 0x15, 0x14,
+                0x13, 0x12, 0x11, 0x28, 0x27, 0x26, 0x25, 0x24, 0x23, 0x22, 0x21, 0x38, 0x37, 0x36,
+                0x35, 0x34, 0x33, 0x32, 0x31
+            ]
         );
+        assert_eq!(Header::peek_receiver(&d), Some(0x0a0b));
         // Payload: variant index 3 (kind - 1), id 5, AckResult::Ok.
         assert_eq!(d[HEADER_LEN..d.len() - MAC_LEN], [3, 5, 0]);
         assert_eq!(d.len(), HEADER_LEN + 3 + MAC_LEN);
@@ -1379,6 +1312,14 @@ mod tests {
                 3,
             ),
             (Message::CameraDetections(CameraDetections::default()), 5),
+            (Message::Hello(Hello { nonce: 1 }), 6),
+            (Message::Welcome(Welcome { nonce: 1 }), 7),
+            (
+                Message::Refused(Refused {
+                    reason: RefuseReason::OtherEpoch,
+                }),
+                8,
+            ),
         ] {
             let d = sealed(&msg);
             assert_eq!(d[5], kind);
@@ -1400,10 +1341,8 @@ mod tests {
             assert_eq!(
                 h,
                 Header {
-                    version: VERSION,
                     kind: msg.kind(),
-                    sender: 0x0102,
-                    seq: 0x0304_0506
+                    ..test_header()
                 }
             );
             assert!(bits_eq(&msg, &back), "{msg:?} came back as {back:?}");
@@ -1508,7 +1447,7 @@ mod tests {
                         4 => assert_eq!(
                             e,
                             LinkError::BadVersion {
-                                found: 1 ^ (1 << bit)
+                                found: 2 ^ (1 << bit)
                             }
                         ),
                         _ => assert!(matches!(e, LinkError::BadMac { .. }), "{i}: {e}"),
@@ -1585,7 +1524,7 @@ mod tests {
                 payload: 4
             })
         );
-        for kind in [0u8, 6, 255] {
+        for kind in [0u8, 9, 255] {
             let mut d = sealed(&vector_fix());
             d[5] = kind;
             remac(&mut d);
@@ -1609,8 +1548,8 @@ mod tests {
             Err(LinkError::Malformed { fault, .. }) => fault,
             other => panic!("{payload:?}: {other:?}"),
         };
-        // Message variant 5 does not exist; AckResult variant 2 neither; RejectReason 6 neither.
-        assert_eq!(malformed(4, &[5, 0]), DecodeFault::Invalid);
+        // Message variant 8 does not exist; AckResult variant 2 neither; RejectReason 6 neither.
+        assert_eq!(malformed(4, &[8, 0]), DecodeFault::Invalid);
         // 65 detections are over the capacity of 64.
         let mut over = std::vec![4u8, 1, 0, 0, 0, 65];
         over.resize(over.len() + 65 * 17, 0);
@@ -1648,11 +1587,11 @@ mod tests {
         let msg = vector_fix();
         let need = msg.sealed_len();
         let mut buf = std::vec![0u8; need];
-        assert_eq!(seal(&key(), 1, 42, &msg, &mut buf), Ok(need));
+        assert_eq!(seal(&key(), &vector_header(), &msg, &mut buf), Ok(need));
         for n in 0..need {
             let mut small = std::vec![0u8; n];
             assert_eq!(
-                seal(&key(), 1, 42, &msg, &mut small),
+                seal(&key(), &vector_header(), &msg, &mut small),
                 Err(LinkError::BufferTooSmall {
                     needed: need,
                     got: n
@@ -1665,7 +1604,8 @@ mod tests {
     fn mac_known_answer() {
         let d = sealed(&full_telemetry());
         let n = d.len() - MAC_LEN;
-        let mut keyed = blake3::Hasher::new_keyed(&core::array::from_fn(|i| i as u8));
+        let lab: [u8; 32] = core::array::from_fn(|i| i as u8);
+        let mut keyed = blake3::Hasher::new_keyed(&blake3::derive_key(MAC_KEY_CONTEXT, &lab));
         keyed.update(&d[..n]);
         let full = keyed.finalize();
         assert_eq!(d[n..], full.as_bytes()[..MAC_LEN]);
@@ -1675,96 +1615,9 @@ mod tests {
     #[test]
     fn documented_test_vector() {
         let mut out = [0u8; MAX_DATAGRAM];
-        let n = seal(&key(), 1, 42, &vector_fix(), &mut out).unwrap();
+        let n = seal(&key(), &vector_header(), &vector_fix(), &mut out).unwrap();
         let hex: String = out[..n].iter().map(|b| format!("{b:02x}")).collect();
         assert_eq!(hex, VECTOR_HEX);
-    }
-
-    #[test]
-    fn replay_guard_rules() {
-        let mut g = ReplayGuard::<2>::new();
-        assert!(g.is_empty());
-        assert_eq!(g.check(7, 100), Ok(()));
-        assert_eq!(
-            g.check(7, 100),
-            Err(LinkError::Replay {
-                sender: 7,
-                seq: 100
-            })
-        );
-        assert_eq!(g.check(7, 101), Ok(()));
-        // Reordering within the window: 38..=99 arrive late, once each.
-        for seq in (38..100).rev() {
-            assert_eq!(g.check(7, seq), Ok(()), "{seq}");
-            assert_eq!(g.check(7, seq), Err(LinkError::Replay { sender: 7, seq }));
-        }
-        assert_eq!(
-            g.check(7, 37),
-            Err(LinkError::Stale {
-                sender: 7,
-                seq: 37,
-                newest: 101
-            })
-        );
-        assert_eq!(g.newest(7), Some(101));
-        // A jump beyond the window forgets everything below it.
-        assert_eq!(g.check(7, 1000), Ok(()));
-        assert_eq!(g.check(7, 937), Ok(()));
-        assert!(matches!(g.check(7, 936), Err(LinkError::Stale { .. })));
-        assert!(matches!(g.check(7, 101), Err(LinkError::Stale { .. })));
-        // A jump of exactly 63 keeps the old newest in the window.
-        assert_eq!(g.check(7, 1063), Ok(()));
-        assert_eq!(
-            g.check(7, 1000),
-            Err(LinkError::Replay {
-                sender: 7,
-                seq: 1000
-            })
-        );
-        assert_eq!(
-            g.check(7, 999),
-            Err(LinkError::Stale {
-                sender: 7,
-                seq: 999,
-                newest: 1063
-            })
-        );
-        // Senders are independent; the third one does not fit.
-        assert_eq!(g.check(8, 100), Ok(()));
-        assert!(matches!(
-            g.check(8, 1),
-            Err(LinkError::Stale { sender: 8, .. })
-        ));
-        assert_eq!(g.newest(7), Some(1063));
-        assert_eq!(
-            g.check(9, 0),
-            Err(LinkError::TooManySenders { sender: 9, max: 2 })
-        );
-        assert_eq!(g.len(), 2);
-        assert!(g.forget(8));
-        assert!(!g.forget(8));
-        assert_eq!(g.check(9, 0), Ok(()));
-        assert_eq!(g.check(9, 0), Err(LinkError::Replay { sender: 9, seq: 0 }));
-        // The ends of the number range.
-        assert_eq!(g.check(9, u32::MAX), Ok(()));
-        assert_eq!(
-            g.check(9, u32::MAX),
-            Err(LinkError::Replay {
-                sender: 9,
-                seq: u32::MAX
-            })
-        );
-        assert_eq!(g.check(9, u32::MAX - 63), Ok(()));
-        assert!(matches!(
-            g.check(9, u32::MAX - 64),
-            Err(LinkError::Stale { .. })
-        ));
-        assert!(matches!(g.check(9, 0), Err(LinkError::Stale { .. })));
-        let mut none = ReplayGuard::<0>::new();
-        assert_eq!(
-            none.check(1, 1),
-            Err(LinkError::TooManySenders { sender: 1, max: 0 })
-        );
     }
 
     #[test]
@@ -1804,7 +1657,7 @@ mod tests {
     fn link_key_from_hex() {
         let hex = "000102030405060708090a0b0c0d0e0f101112131415161718191A1B1C1D1E1F";
         let k = LinkKey::from_hex(&format!("  {hex}\n")).unwrap();
-        assert_eq!(k.0, key().0);
+        assert_eq!(k.lab_bytes(), key().lab_bytes());
         assert!(matches!(
             LinkKey::from_hex(" \n"),
             Err(LinkError::BadKeyLength { len: 0 })
@@ -1843,94 +1696,11 @@ mod tests {
             shown,
             format!("LinkKey(fingerprint {:08x})", k.fingerprint())
         );
-        let hex: String = k.0.iter().map(|b| format!("{b:02x}")).collect();
+        let hex: String = k.lab_bytes().iter().map(|b| format!("{b:02x}")).collect();
         for w in 0..=(64 - 8) {
             assert!(!shown.contains(&hex[w..w + 8]), "{shown}");
         }
         assert_ne!(LinkKey::from_bytes([0; 32]).fingerprint(), k.fingerprint());
-    }
-
-    #[test]
-    fn sender_counts_up_and_stops() {
-        let mut s = Sender::new(3, u32::MAX - 1);
-        let mut out = [0u8; MAX_DATAGRAM];
-        let msg = vector_fix();
-        let n = s.seal(&key(), &msg, &mut out).unwrap();
-        assert_eq!(open(&key(), &out[..n]).unwrap().0.seq, u32::MAX - 1);
-        assert_eq!(
-            s.seal(&key(), &msg, &mut [0u8; 8]).map(|_| ()),
-            Err(LinkError::BufferTooSmall {
-                needed: msg.sealed_len(),
-                got: 8
-            })
-        );
-        assert_eq!(s.next_seq(), Some(u32::MAX));
-        let n = s.seal(&key(), &msg, &mut out).unwrap();
-        assert_eq!(
-            open(&key(), &out[..n]).unwrap().0,
-            Header {
-                version: 1,
-                kind: Kind::PositionFix,
-                sender: 3,
-                seq: u32::MAX
-            }
-        );
-        assert_eq!(s.next_seq(), None);
-        assert_eq!(
-            s.seal(&key(), &msg, &mut out),
-            Err(LinkError::SequenceExhausted { sender: 3 })
-        );
-        assert_eq!(s.id(), 3);
-    }
-
-    #[test]
-    fn receiver_counts_every_outcome() {
-        let mut rx = Receiver::<1>::new(key());
-        let mut tx = Sender::new(5, 10);
-        let mut out = [0u8; MAX_DATAGRAM];
-        let n = tx.seal(&key(), &vector_fix(), &mut out).unwrap();
-        let first = out[..n].to_vec();
-        assert!(rx.receive(&first).is_ok());
-        assert_eq!(
-            rx.receive(&first),
-            Err(LinkError::Replay { sender: 5, seq: 10 })
-        );
-        let mut damaged = first.clone();
-        damaged[20] ^= 1;
-        assert!(matches!(
-            rx.receive(&damaged),
-            Err(LinkError::BadMac { .. })
-        ));
-        assert!(matches!(
-            rx.receive(&first[..4]),
-            Err(LinkError::Truncated { .. })
-        ));
-        for _ in 0..70 {
-            tx.seal(&key(), &vector_fix(), &mut out).unwrap();
-            rx.receive(&out[..n]).unwrap();
-        }
-        assert!(matches!(rx.receive(&first), Err(LinkError::Stale { .. })));
-        let n = Sender::new(6, 0)
-            .seal(&key(), &vector_fix(), &mut out)
-            .unwrap();
-        assert!(matches!(
-            rx.receive(&out[..n]),
-            Err(LinkError::TooManySenders { .. })
-        ));
-        assert_eq!(
-            *rx.counters(),
-            Counters {
-                accepted: 71,
-                bad_mac: 1,
-                replayed: 1,
-                stale: 1,
-                too_many_senders: 1,
-                malformed: 1
-            }
-        );
-        assert_eq!(rx.counters().total(), 76);
-        assert!(rx.guard_mut().forget(5));
-        assert!(rx.receive(&first).is_ok());
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! of it is refused.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use navdata::link::{self, Kind, LinkKey, MAC_LEN, MAGIC, MAX_DATAGRAM, MAX_PAYLOAD, VERSION};
+use navdata::link::{self, Header, Kind, LinkKey, HEADER_LEN, MAC_LEN, MAX_DATAGRAM, MAX_PAYLOAD};
 
 fuzz_target!(|data: &[u8]| {
     let Some((&kind_byte, payload)) = data.split_first() else {
@@ -15,14 +15,11 @@ fuzz_target!(|data: &[u8]| {
     let key = LinkKey::from_bytes([0x5a; 32]);
     // Kind chosen by the first byte; the payload gets the matching variant index so that the
     // fuzzer rarely wastes inputs on a kind mismatch.
-    let kind = Kind::from_byte(kind_byte % 5 + 1).unwrap();
+    let kind = Kind::from_byte(kind_byte % 8 + 1).unwrap();
     let mut d = [0u8; MAX_DATAGRAM];
-    d[..4].copy_from_slice(&MAGIC);
-    d[4] = VERSION;
-    d[5] = kind.byte();
-    d[6..8].copy_from_slice(&0x1234u16.to_le_bytes());
-    d[8..12].copy_from_slice(&77u32.to_le_bytes());
-    let mut n = 12;
+    let header = Header::new(kind, 0x1234, 0x0bcd, 0x1111, 5, 77);
+    d[..HEADER_LEN].copy_from_slice(&header.to_bytes());
+    let mut n = HEADER_LEN;
     if kind_byte < 128 {
         d[n] = kind.byte() - 1;
         n += 1;
@@ -39,13 +36,13 @@ fuzz_target!(|data: &[u8]| {
     };
     assert_eq!(header.kind, kind);
     let mut out = [0u8; MAX_DATAGRAM];
-    let len = link::seal(&key, header.sender, header.seq, &msg, &mut out).expect("re-seal");
+    let len = link::seal(&key, &header, &msg, &mut out).expect("re-seal");
     assert!(len <= MAX_DATAGRAM);
     assert_eq!(len, msg.sealed_len());
     assert_eq!(&out[..len], datagram, "seal(open(d)) != d for {msg:?}");
     let (_, again) = link::open(&key, &out[..len]).expect("re-open");
     let mut twice = [0u8; MAX_DATAGRAM];
-    let len2 = link::seal(&key, header.sender, header.seq, &again, &mut twice).expect("seal");
+    let len2 = link::seal(&key, &header, &again, &mut twice).expect("seal");
     assert_eq!(&twice[..len2], &out[..len]);
     // One changed byte, anywhere, is refused.
     let i = usize::from(kind_byte) * 7 % len;

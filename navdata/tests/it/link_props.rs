@@ -7,13 +7,15 @@
     clippy::expect_used
 )]
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashSet;
+use std::net::SocketAddr;
 
+use navdata::link::session::{Delivery, Endpoint, Sent};
 use navdata::link::{
     mac, open, seal, AckResult, Action, CameraDetections, Command, CommandAck, DebugValue,
-    Failsafe, FlightPhase, FloorDetection, Kind, LinkError, LinkKey, MarkerFix, Message,
-    PositionFix, RejectReason, ReplayGuard, Telemetry, HEADER_LEN, MAC_LEN, MAGIC, MAX_DATAGRAM,
-    MAX_DETECTIONS, MAX_PAYLOAD, REPLAY_WINDOW, VERSION,
+    Failsafe, FlightPhase, FloorDetection, Header, Hello, Kind, LinkError, LinkKey, MarkerFix,
+    Message, PositionFix, RefuseReason, Refused, RejectReason, Telemetry, Welcome, HEADER_LEN,
+    MAC_LEN, MAGIC, MAX_DATAGRAM, MAX_DETECTIONS, MAX_PAYLOAD, REPLAY_WINDOW, VERSION,
 };
 use proptest::prelude::*;
 
@@ -242,22 +244,34 @@ fn message(f: BoxedStrategy<f32>) -> impl Strategy<Value = Message> {
             prop_oneof![Just(AckResult::Ok), reason().prop_map(AckResult::Rejected)]
         )
             .prop_map(|(id, result)| Message::CommandAck(CommandAck { id, result })),
+        any::<u64>().prop_map(|nonce| Message::Hello(Hello { nonce })),
+        any::<u64>().prop_map(|nonce| Message::Welcome(Welcome { nonce })),
+        prop_oneof![
+            Just(RefuseReason::OtherEpoch),
+            Just(RefuseReason::Superseded),
+            Just(RefuseReason::Forgotten)
+        ]
+        .prop_map(|reason| Message::Refused(Refused { reason })),
     ]
 }
 
-fn sealed(msg: &Message, sender: u16, seq: u32) -> Vec<u8> {
+/// The header of the tests and the documented vector, but for sender and sequence number:
+/// receiver 7, epoch 0x0102030405060708, grant 3.
+fn header(sender: u16, seq: u64) -> Header {
+    Header::new(Kind::PositionFix, sender, 7, 0x0102_0304_0506_0708, 3, seq)
+}
+
+fn sealed(msg: &Message, sender: u16, seq: u64) -> Vec<u8> {
     let mut out = [0u8; MAX_DATAGRAM];
-    let n = seal(&key(), sender, seq, msg, &mut out).unwrap();
+    let n = seal(&key(), &header(sender, seq), msg, &mut out).unwrap();
     out[..n].to_vec()
 }
 
 /// A datagram with a valid header and MAC around any payload.
-fn forged(kind: u8, sender: u16, seq: u32, payload: &[u8]) -> Vec<u8> {
-    let mut d = MAGIC.to_vec();
-    d.push(VERSION);
-    d.push(kind);
-    d.extend_from_slice(&sender.to_le_bytes());
-    d.extend_from_slice(&seq.to_le_bytes());
+fn forged(kind: u8, sender: u16, seq: u64, payload: &[u8]) -> Vec<u8> {
+    let mut d = header(sender, seq).to_bytes().to_vec();
+    d[5] = kind;
+    assert_eq!(d[..5], [MAGIC[0], MAGIC[1], MAGIC[2], MAGIC[3], VERSION]);
     d.extend_from_slice(payload);
     let m = mac(&key(), &d);
     d.extend_from_slice(&m);
@@ -279,9 +293,9 @@ proptest! {
 
     #[test]
     fn authenticated_garbage_never_panics_and_what_opens_reseals(
-        kind in 0u8..7,
+        kind in 0u8..10,
         sender in any::<u16>(),
-        seq in any::<u32>(),
+        seq in any::<u64>(),
         payload in proptest::collection::vec(any::<u8>(), 0..=MAX_PAYLOAD),
     ) {
         let d = forged(kind, sender, seq, &payload);
@@ -314,7 +328,7 @@ proptest! {
     fn any_message_round_trips_bit_for_bit(
         msg in message(any_f32()),
         sender in any::<u16>(),
-        seq in any::<u32>(),
+        seq in any::<u64>(),
     ) {
         let d = sealed(&msg, sender, seq);
         prop_assert!(d.len() <= MAX_DATAGRAM);
@@ -333,7 +347,7 @@ proptest! {
     }
 
     #[test]
-    fn finite_messages_round_trip_equal(msg in message(finite_f32()), seq in any::<u32>()) {
+    fn finite_messages_round_trip_equal(msg in message(finite_f32()), seq in any::<u64>()) {
         let (_, back) = open(&key(), &sealed(&msg, 1, seq)).unwrap();
         prop_assert_eq!(back, msg);
     }
@@ -370,49 +384,145 @@ proptest! {
 
     #[test]
     fn a_shuffled_window_is_accepted_exactly_once(
-        base in 0u32..=(u32::MAX - 63),
-        order in Just((0u32..64).collect::<Vec<_>>()).prop_shuffle(),
-        repeats in proptest::collection::vec(0u32..64, 1..32),
+        skip in 0u64..500,
+        order in Just((0u64..64).collect::<Vec<_>>()).prop_shuffle(),
+        repeats in proptest::collection::vec(0u64..64, 1..32),
     ) {
-        let mut g = ReplayGuard::<4>::new();
+        let (mut tx, mut rx, to) = pair();
+        for i in 0..skip {
+            let _ = send(&mut tx, to, i);
+        }
+        let window: Vec<Vec<u8>> = (0..64).map(|i| send(&mut tx, to, skip + i)).collect();
         for &i in &order {
-            prop_assert_eq!(g.check(9, base + i), Ok(()));
+            prop_assert!(matches!(receive(&mut rx, &window[i as usize]), Ok(Delivery::Data(..))));
         }
         for &i in order.iter().chain(&repeats) {
-            prop_assert_eq!(g.check(9, base + i), Err(LinkError::Replay { sender: 9, seq: base + i }));
+            let r = receive(&mut rx, &window[i as usize]);
+            prop_assert!(matches!(r, Err(LinkError::Replay { sender: 1, .. })), "{:?}", r);
         }
-        if base > 0 {
-            prop_assert_eq!(
-                g.check(9, base - 1),
-                Err(LinkError::Stale { sender: 9, seq: base - 1, newest: base + 63 })
-            );
-        }
-        prop_assert_eq!(g.newest(9), Some(base + 63));
+        let newer = send(&mut tx, to, 1_000);
+        prop_assert!(receive(&mut rx, &newer).is_ok());
+        let r = receive(&mut rx, &window[0]);
+        prop_assert!(matches!(r, Err(LinkError::Stale { sender: 1, .. })), "{:?}", r);
+        prop_assert_eq!(REPLAY_WINDOW, 64);
     }
 
+    /// Any interleaving of datagrams of two sender runs (the second a restart), duplicated,
+    /// reordered and of a receiver restart: nothing is accepted twice, nothing of the first run
+    /// after the second was accepted, nothing from before the receiver restarted.
     #[test]
-    fn replay_guard_matches_a_model(
-        events in proptest::collection::vec((0u16..5, 0u32..300), 0..400),
+    fn sessions_match_a_model(
+        events in proptest::collection::vec((0u8..4, any::<prop::sample::Index>()), 0..300),
     ) {
-        let mut g = ReplayGuard::<4>::new();
-        let mut seen: HashSet<(u16, u32)> = HashSet::new();
-        let mut newest: HashMap<u16, u32> = HashMap::new();
-        for (sender, seq) in events {
-            let expected = match newest.get(&sender) {
-                None if newest.len() == 4 => Err(LinkError::TooManySenders { sender, max: 4 }),
-                None => Ok(()),
-                Some(&n) if seq + REPLAY_WINDOW <= n => Err(LinkError::Stale { sender, seq, newest: n }),
-                Some(_) if seen.contains(&(sender, seq)) => Err(LinkError::Replay { sender, seq }),
-                Some(_) => Ok(()),
-            };
-            if expected.is_ok() {
-                seen.insert((sender, seq));
-                let n = newest.entry(sender).or_insert(seq);
-                *n = (*n).max(seq);
+        let key = key();
+        let to: SocketAddr = "127.0.0.1:5570".parse().unwrap();
+        let mut rx = Endpoint::<4, 4>::new(key.clone(), 7, [0xaa; 32]);
+        let mut runs = vec![
+            Endpoint::<4, 4>::new(key.clone(), 1, [1; 32]),
+            Endpoint::<4, 4>::new(key.clone(), 1, [2; 32]),
+        ];
+        // Every data datagram sealed so far, with (run, receiver run, seq).
+        let mut sent: Vec<(Vec<u8>, usize, u32, u64)> = Vec::new();
+        let mut accepted: HashSet<(usize, u32, u64)> = HashSet::new();
+        let mut rx_run = 0u32;
+        // Receiver runs in which a datagram of the sender's second run was accepted.
+        let mut restarted_seen: HashSet<u32> = HashSet::new();
+        // The first run is dead once the second has sent anything.
+        let mut second_started = false;
+        let mut epochs = vec![rx.epoch()];
+        let mut now = 0u64;
+        for (what, pick) in events {
+            now += 1_000;
+            match what {
+                // A run sends (handshaking through if needed).
+                0 | 1 => {
+                    let run = if what == 1 || second_started { 1 } else { 0 };
+                    second_started |= run == 1;
+                    let tx = &mut runs[run];
+                    let mut out = [0u8; MAX_DATAGRAM];
+                    let msg = Message::PositionFix(PositionFix::default());
+                    match tx.send(to, 7, &msg, now, &mut out).unwrap() {
+                        Sent::Data(n) => {
+                            let h = open(&key, &out[..n]).unwrap().0;
+                            // The receiver run whose session it was sealed in.
+                            let made_in = epochs.iter().position(|e| *e == h.epoch).unwrap() as u32;
+                            sent.push((out[..n].to_vec(), run, made_in, h.seq));
+                        }
+                        Sent::Hello(n) => {
+                            let mut ans = [0u8; MAX_DATAGRAM];
+                            let r = rx.receive(&out[..n], now, &mut ans);
+                            if let Some(a) = r.answer {
+                                let _ = tx.receive(&ans[..a], now, &mut out);
+                            }
+                        }
+                        Sent::Waiting => {}
+                    }
+                }
+                // A recorded datagram is delivered (again, or late).
+                2 if !sent.is_empty() => {
+                    let (d, run, made_in, seq) = sent[pick.index(sent.len())].clone();
+                    let mut ans = [0u8; MAX_DATAGRAM];
+                    let r = rx.receive(&d, now, &mut ans);
+                    let fresh = !accepted.contains(&(run, made_in, seq));
+                    let allowed = fresh
+                        && made_in == rx_run
+                        && (run == 1 || !restarted_seen.contains(&rx_run));
+                    if let Ok(Delivery::Data(..)) = r.outcome {
+                        prop_assert!(allowed, "accepted run {} seq {} (fresh {}, receiver run {} of {})", run, seq, fresh, made_in, rx_run);
+                        accepted.insert((run, made_in, seq));
+                        if run == 1 {
+                            restarted_seen.insert(rx_run);
+                        }
+                    } else {
+                        // Refused only for a reason: seen, another receiver run, superseded, or
+                        // too far behind the window.
+                        let behind = sent.iter().filter(|(_, r2, m2, s2)| *r2 == run && *m2 == made_in && *s2 > seq + 63).count() > 0;
+                        prop_assert!(!allowed || behind, "refused a fresh datagram: run {} seq {}: {:?}", run, seq, r.outcome);
+                    }
+                    if let Some(a) = r.answer {
+                        let mut out = [0u8; MAX_DATAGRAM];
+                        let _ = runs[run].receive(&ans[..a], now, &mut out);
+                    }
+                }
+                // The receiver restarts.
+                3 => {
+                    rx_run += 1;
+                    let mut seed = [0u8; 32];
+                    seed[..4].copy_from_slice(&rx_run.to_le_bytes());
+                    rx = Endpoint::new(key.clone(), 7, seed);
+                    epochs.push(rx.epoch());
+                }
+                _ => {}
             }
-            prop_assert_eq!(g.check(sender, seq), expected);
         }
     }
+}
+
+fn pair() -> (Endpoint<4, 4>, Endpoint<4, 4>, SocketAddr) {
+    let to: SocketAddr = "127.0.0.1:5570".parse().unwrap();
+    let mut tx = Endpoint::new(key(), 1, [1; 32]);
+    let mut rx = Endpoint::new(key(), 7, [2; 32]);
+    let mut out = [0u8; MAX_DATAGRAM];
+    let mut ans = [0u8; MAX_DATAGRAM];
+    let msg = Message::PositionFix(PositionFix::default());
+    let n = tx.send(to, 7, &msg, 0, &mut out).unwrap().len().unwrap();
+    let a = rx.receive(&out[..n], 0, &mut ans).answer.unwrap();
+    assert!(tx.receive(&ans[..a], 0, &mut out).outcome.is_ok());
+    (tx, rx, to)
+}
+
+fn send(tx: &mut Endpoint<4, 4>, to: SocketAddr, now: u64) -> Vec<u8> {
+    let mut out = [0u8; MAX_DATAGRAM];
+    let msg = Message::PositionFix(PositionFix::default());
+    match tx.send(to, 7, &msg, now, &mut out).unwrap() {
+        Sent::Data(n) => out[..n].to_vec(),
+        other => panic!("{other:?}"),
+    }
+}
+
+fn receive(rx: &mut Endpoint<4, 4>, d: &[u8]) -> Result<Delivery, LinkError> {
+    let mut ans = [0u8; MAX_DATAGRAM];
+    rx.receive(d, 0, &mut ans).outcome
 }
 
 /// The datagram given in docs/protocol/link.md is what `seal` builds, and its MAC is the
@@ -455,17 +565,24 @@ fn documented_test_vector() {
     assert_eq!(sealed(&msg, 1, 42), datagram);
 
     let n = datagram.len() - MAC_LEN;
-    let mut h = blake3::Hasher::new_keyed(&core::array::from_fn(|i| i as u8));
+    let lab: [u8; 32] = core::array::from_fn(|i| i as u8);
+    let mut h = blake3::Hasher::new_keyed(&blake3::derive_key("ADIS link v2 datagram MAC", &lab));
     h.update(&datagram[..n]);
     assert_eq!(datagram[n..], h.finalize().as_bytes()[..MAC_LEN]);
     assert_eq!(
         datagram[..HEADER_LEN],
-        *b"ADIS\x01\x01\x01\x00\x2a\x00\x00\x00"
+        *b"ADIS\x02\x01\x01\x00\x07\x00\x08\x07\x06\x05\x04\x03\x02\x01\x03\0\0\0\0\0\0\0\x2a\0\0\0\0\0\0\0"
     );
     let (header, back) = open(&key(), &datagram).unwrap();
     assert_eq!(
-        (header.kind, header.sender, header.seq),
-        (Kind::PositionFix, 1, 42)
+        (
+            header.kind,
+            header.sender,
+            header.receiver,
+            header.grant,
+            header.seq
+        ),
+        (Kind::PositionFix, 1, 7, 3, 42)
     );
     assert_eq!(back, msg);
 
