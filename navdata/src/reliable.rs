@@ -270,15 +270,18 @@ impl<const N: usize> CommandSender<N> {
     }
 }
 
-/// The receiving end: the last `N` (sender, command id) pairs applied and their results, so
-/// that a command retried because its ack was lost is acknowledged again but applied once.
+/// The receiving end: the last `N` (sender, session, command id) triples applied and their
+/// results, so that a command retried because its ack was lost is acknowledged again but
+/// applied once. The session is the link session's grant (`link::Header::grant`): a restarted
+/// sender, whose ids start again, has a new session, so its first commands are not taken for
+/// retries of the previous run's.
 ///
 /// The window is a ring: an id is forgotten after `N` newer commands (from any sender). With
 /// the default policy a sender retries for 5 s, so `N` must exceed the commands all senders
 /// can issue in 5 s; the firmware keeps 64.
 #[derive(Debug, Clone)]
 pub struct Deduplicator<const N: usize> {
-    seen: heapless::Deque<(u16, u32, AckResult), N>,
+    seen: heapless::Deque<(u16, u64, u32, AckResult), N>,
     duplicates: u64,
 }
 
@@ -297,10 +300,16 @@ impl<const N: usize> Deduplicator<N> {
         }
     }
 
-    /// Applies the command `id` from `sender` with `apply`, unless it was applied before; either
-    /// way returns the result to acknowledge.
-    pub fn apply(&mut self, sender: u16, id: u32, apply: impl FnOnce() -> AckResult) -> AckResult {
-        if let Some(r) = self.lookup(sender, id) {
+    /// Applies the command `id` of `sender`'s `session` with `apply`, unless it was applied
+    /// before; either way returns the result to acknowledge.
+    pub fn apply(
+        &mut self,
+        sender: u16,
+        session: u64,
+        id: u32,
+        apply: impl FnOnce() -> AckResult,
+    ) -> AckResult {
+        if let Some(r) = self.lookup(sender, session, id) {
             self.duplicates = self.duplicates.saturating_add(1);
             return r;
         }
@@ -308,16 +317,16 @@ impl<const N: usize> Deduplicator<N> {
         if self.seen.is_full() {
             let _ = self.seen.pop_front();
         }
-        let _ = self.seen.push_back((sender, id, r));
+        let _ = self.seen.push_back((sender, session, id, r));
         r
     }
 
-    /// The result of command `id` from `sender`, if it is in the window.
-    pub fn lookup(&self, sender: u16, id: u32) -> Option<AckResult> {
+    /// The result of command `id` of `sender`'s `session`, if it is in the window.
+    pub fn lookup(&self, sender: u16, session: u64, id: u32) -> Option<AckResult> {
         self.seen
             .iter()
-            .find(|(s, i, _)| *s == sender && *i == id)
-            .map(|e| e.2)
+            .find(|(s, g, i, _)| *s == sender && *g == session && *i == id)
+            .map(|e| e.3)
     }
 
     /// Commands answered from the window instead of being applied again.
@@ -446,10 +455,10 @@ mod tests {
 
     #[test]
     fn deduplicator_applies_once_per_sender_and_id() {
-        let mut d = Deduplicator::<2>::new();
+        let mut d = Deduplicator::<3>::new();
         let mut applied = 0;
         for _ in 0..3 {
-            let r = d.apply(1, 5, || {
+            let r = d.apply(1, 9, 5, || {
                 applied += 1;
                 AckResult::Ok
             });
@@ -457,14 +466,20 @@ mod tests {
         }
         assert_eq!((applied, d.duplicates()), (1, 2));
         // Same id from another sender is another command.
-        d.apply(2, 5, || {
+        d.apply(2, 9, 5, || {
             applied += 1;
             AckResult::Ok
         });
         assert_eq!(applied, 2);
-        // The window holds 2: a third command evicts the first.
-        d.apply(1, 6, || AckResult::Ok);
-        assert_eq!(d.lookup(1, 5), None);
-        assert_eq!(d.lookup(2, 5), Some(AckResult::Ok));
+        // Same id in another session of the same sender (it restarted): another command.
+        d.apply(1, 10, 5, || {
+            applied += 1;
+            AckResult::Ok
+        });
+        assert_eq!(applied, 3);
+        // The window holds 3: a fourth command evicts the first.
+        d.apply(1, 9, 6, || AckResult::Ok);
+        assert_eq!(d.lookup(1, 9, 5), None);
+        assert_eq!(d.lookup(2, 9, 5), Some(AckResult::Ok));
     }
 }

@@ -145,13 +145,6 @@ pub struct LinkSection {
     /// Where telemetry goes (none: no telemetry).
     #[serde(default)]
     pub telemetry_to: Vec<String>,
-    /// File keeping the reserved link sequence numbers across restarts (relative to the config).
-    #[serde(default = "default_seq_file")]
-    pub seq_file: PathBuf,
-}
-
-fn default_seq_file() -> PathBuf {
-    "adis-fw.seq".into()
 }
 
 fn default_fixes() -> String {
@@ -256,8 +249,6 @@ pub struct Config {
     pub key: navdata::link::LinkKey,
     /// Controller to start at boot.
     pub controller: Option<String>,
-    /// Sequence reservation file.
-    pub seq_file: PathBuf,
     /// Who runs this drone, for the log lines (`adis-fw`, `adis fly`).
     pub label: String,
     /// The console's first line.
@@ -429,11 +420,6 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         console_listen: addr(&f.console.listen, "console.listen")?,
         key,
         controller: f.controller,
-        seq_file: if f.link.seq_file.is_absolute() {
-            f.link.seq_file.clone()
-        } else {
-            base.join(&f.link.seq_file)
-        },
         label: "adis-fw".into(),
         console_banner: ONBOARD_BANNER.into(),
     })
@@ -473,7 +459,6 @@ mod tests {
         std::fs::write(d.join("c.toml"), cfg("", "")).unwrap();
         let c = load(&d.join("c.toml")).unwrap();
         assert_eq!(c.core.drone_id, 1);
-        assert_eq!(c.seq_file, d.join("adis-fw.seq"));
     }
 
     #[test]

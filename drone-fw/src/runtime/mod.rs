@@ -7,16 +7,23 @@
 //! Threads, per drone: one per input socket (navdata, commands) and per console client feed a
 //! channel; the drone's loop thread owns its [`FlightCore`], waits on the channel until the next
 //! deadline and sends what the core asks. Drones that listen for position fixes on the same
-//! address share one socket and one reader, which hands every datagram to each of them (a
-//! `PositionFix` carries the markers of every drone; each core keeps its own).
+//! address share one socket and one reader, which hands each datagram to the drone it names
+//! (the link's receiver id).
 //!
-//! Commands from the link are deduplicated by (sender, id) ([`navdata::reliable::Deduplicator`]):
-//! a command retried because its ack was lost is acknowledged again with the first result and
-//! applied once.
+//! Each drone is one party of the link ([`navdata::link::session::Endpoint`], seeded from the
+//! operating system at every start: a new epoch, so nothing sent to an earlier run is taken).
+//! The readers check each datagram's MAC before it is queued, and the queue to the drone's loop
+//! is bounded ([`QUEUE_CAP`]; what does not fit is dropped and counted): a flood cannot grow
+//! the firmware's memory. Telemetry and command acknowledgements leave from the command socket,
+//! where the receivers' answers (`Welcome`, `Refused`) come back.
+//!
+//! Commands from the link are deduplicated by (sender, session, id)
+//! ([`navdata::reliable::Deduplicator`]): a command retried because its ack was lost is
+//! acknowledged again with the first result and applied once.
 //!
 //! This module is `std` code for the binaries; as every ADIS library, it reports typed errors
-//! ([`RuntimeError`], [`SeqFileError`], [`config::ConfigError`]) and leaves `anyhow` to the
-//! binaries (docs/decisions.md).
+//! ([`RuntimeError`], [`config::ConfigError`]) and leaves `anyhow` to the binaries
+//! (docs/decisions.md).
 
 pub mod config;
 
@@ -24,13 +31,14 @@ use crate::console::{self, ConsoleCommand, TelnetDecoder};
 use crate::core::{FlightCore, Micros};
 use crate::registry::Registry;
 pub use config::Config;
-use navdata::link::{self, AckResult, Action, Message};
+use navdata::link::session::{Delivery, Endpoint};
+use navdata::link::{self, AckResult, Action, Message, ANY_RECEIVER};
 use navdata::reliable::Deduplicator;
 use navdata::Navdata;
 use std::collections::HashMap;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -43,10 +51,9 @@ pub enum Socket {
     Navdata,
     /// The UDP socket sending AT commands to program.elf (ephemeral).
     At,
-    /// The UDP socket where link commands arrive (`link.commands_listen`).
+    /// The UDP socket where link commands and the answers to telemetry arrive
+    /// (`link.commands_listen`); telemetry and acknowledgements leave from it.
     Commands,
-    /// The UDP socket sending telemetry (ephemeral).
-    Telemetry,
     /// The telnet console's TCP listener (`console.listen`).
     Console,
     /// The UDP socket where position fixes arrive (`link.fixes_listen`), shared by the drones
@@ -60,7 +67,6 @@ impl std::fmt::Display for Socket {
             Socket::Navdata => "navdata",
             Socket::At => "AT",
             Socket::Commands => "commands",
-            Socket::Telemetry => "telemetry",
             Socket::Console => "the console",
             Socket::Fixes => "fixes",
         })
@@ -137,54 +143,14 @@ pub enum RuntimeError {
         /// The drone.
         drone: u16,
     },
-    /// A drone's loop could not reserve its link sequence numbers.
-    #[error("drone {drone}: cannot reserve link sequence numbers")]
-    Sequence {
+    /// The operating system gave no random seed for the drone's link endpoint.
+    #[error("drone {drone}: cannot read /dev/urandom for the link's epoch")]
+    Entropy {
         /// The drone.
         drone: u16,
-        /// What is wrong with its sequence file (`link.seq_file`).
-        #[source]
-        source: SeqFileError,
-    },
-}
-
-/// What can go wrong with a sequence reservation file ([`reserve_sequence`]). The message
-/// names the file; the operating system's or the parser's reason is the `source()`.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum SeqFileError {
-    /// The file exists but cannot be read.
-    #[error("cannot read {}", path.display())]
-    Read {
-        /// The sequence file.
-        path: std::path::PathBuf,
         /// The operating system's reason.
         #[source]
         source: std::io::Error,
-    },
-    /// The file does not hold a sequence number (a decimal `u32`).
-    #[error("{}: not a sequence number", path.display())]
-    Parse {
-        /// The sequence file.
-        path: std::path::PathBuf,
-        /// The parser's reason.
-        #[source]
-        source: std::num::ParseIntError,
-    },
-    /// The new reservation cannot be written.
-    #[error("cannot write {}", path.display())]
-    Write {
-        /// The sequence file.
-        path: std::path::PathBuf,
-        /// The operating system's reason.
-        #[source]
-        source: std::io::Error,
-    },
-    /// Every sequence number was reserved: the key must change before this sender sends again.
-    #[error("link sequence numbers exhausted in {}: rotate the lab key", path.display())]
-    Exhausted {
-        /// The sequence file.
-        path: std::path::PathBuf,
     },
 }
 
@@ -200,9 +166,50 @@ fn thread_error(thread: &str) -> impl FnOnce(std::io::Error) -> RuntimeError + '
 /// Commands remembered for deduplication (see [`Deduplicator`]).
 pub const COMMAND_WINDOW: usize = 64;
 
+/// Datagrams and navdata packets queued to a drone's loop at most (what does not fit is dropped
+/// and counted: `status` shows it).
+pub const QUEUE_CAP: usize = 256;
+
+/// Senders a drone's link endpoint holds sessions for (the least recently heard is forgotten
+/// for a new one, which then always gets in).
+pub const LINK_SENDERS: usize = 32;
+/// Destinations a drone's link endpoint holds sessions with (its telemetry destinations and
+/// the localization server's answers).
+pub const LINK_DESTINATIONS: usize = 16;
+
+/// A drone's link party.
+type DroneEndpoint = Endpoint<LINK_SENDERS, LINK_DESTINATIONS>;
+
+/// The bound on a drone's queue, shared by its readers and its loop.
+#[derive(Debug, Default)]
+struct Queue {
+    /// Events queued and not yet taken.
+    queued: AtomicUsize,
+    /// Events dropped because the queue was full.
+    dropped: AtomicU64,
+    /// Datagrams dropped by the readers for a bad MAC (or anything else `link::open` refuses).
+    unauthenticated: AtomicU64,
+}
+
+impl Queue {
+    /// Queues `ev` unless the queue is full (then counts it). False once the loop is gone.
+    fn offer(&self, tx: &Sender<Event>, ev: Event) -> bool {
+        if self.queued.fetch_add(1, Ordering::AcqRel) >= QUEUE_CAP {
+            self.queued.fetch_sub(1, Ordering::AcqRel);
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return true;
+        }
+        tx.send(ev).is_ok()
+    }
+
+    fn taken(&self) {
+        self.queued.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
 enum Event {
     Navdata(Vec<u8>),
-    Fix(Arc<[u8]>),
+    Fix(Vec<u8>, SocketAddr),
     Command(Vec<u8>, SocketAddr),
     Console(String, Sender<String>),
     Subscribe(Sender<String>),
@@ -306,7 +313,6 @@ struct Bound {
     nav: UdpSocket,
     at: UdpSocket,
     commands: UdpSocket,
-    telemetry: UdpSocket,
     console: TcpListener,
 }
 
@@ -340,7 +346,6 @@ fn bind(cfg: Config, registry: Registry, now: Micros) -> Result<Bound> {
     let nav = udp(Socket::Navdata, ephemeral)?;
     let at = udp(Socket::At, ephemeral)?;
     let commands = udp(Socket::Commands, cfg.commands_listen)?;
-    let telemetry = udp(Socket::Telemetry, ephemeral)?;
     let console = TcpListener::bind(cfg.console_listen).map_err(|source| RuntimeError::Bind {
         drone: Some(id),
         socket: Socket::Console,
@@ -360,7 +365,6 @@ fn bind(cfg: Config, registry: Registry, now: Micros) -> Result<Bound> {
         nav,
         at,
         commands,
-        telemetry,
         console,
     })
 }
@@ -390,8 +394,10 @@ pub fn run_tapped(
         bound.push(bind(cfg, registry.clone(), now())?);
     }
     let mut fix_sockets: HashMap<SocketAddr, UdpSocket> = HashMap::new();
+    let mut keys: HashMap<SocketAddr, link::LinkKey> = HashMap::new();
     for b in &bound {
         let a = b.cfg.fixes_listen;
+        keys.entry(a).or_insert_with(|| b.cfg.key.clone());
         if let std::collections::hash_map::Entry::Vacant(e) = fix_sockets.entry(a) {
             e.insert(UdpSocket::bind(a).map_err(|source| RuntimeError::Bind {
                 drone: None,
@@ -401,7 +407,17 @@ pub fn run_tapped(
             })?);
         }
     }
-    let mut fix_routes: HashMap<SocketAddr, Vec<Sender<Event>>> = HashMap::new();
+    let mut fix_routes: HashMap<SocketAddr, HashMap<u16, (Sender<Event>, Arc<Queue>)>> =
+        HashMap::new();
+    let mut fix_replies: HashMap<SocketAddr, UdpSocket> = HashMap::new();
+    for (a, s) in &fix_sockets {
+        let c = s.try_clone().map_err(|source| RuntimeError::Socket {
+            drone: None,
+            socket: Socket::Fixes,
+            source,
+        })?;
+        fix_replies.insert(*a, c);
+    }
     let mut loops = Vec::new();
     for b in bound {
         let Bound {
@@ -410,7 +426,6 @@ pub fn run_tapped(
             nav,
             at,
             commands,
-            telemetry,
             console: listener,
         } = b;
         eprintln!(
@@ -419,11 +434,14 @@ pub fn run_tapped(
             cfg.fixes_listen, cfg.commands_listen, cfg.console_listen
         );
         let id = cfg.core.drone_id;
+        let seed = link::os_seed().map_err(|source| RuntimeError::Entropy { drone: id, source })?;
+        let endpoint = DroneEndpoint::new(cfg.key.clone(), id, seed);
+        let queue = Arc::new(Queue::default());
         let (tx, rx) = mpsc::channel::<Event>();
-        let routes = fix_routes.entry(cfg.fixes_listen).or_default();
-        // The first drone on a fix socket shows its fixes to the tap; the others get the same.
-        let tap_fixes = routes.is_empty();
-        routes.push(tx.clone());
+        fix_routes
+            .entry(cfg.fixes_listen)
+            .or_default()
+            .insert(id, (tx.clone(), queue.clone()));
         let second_handle = |s: &UdpSocket, socket| {
             s.try_clone().map_err(|source| RuntimeError::Socket {
                 drone: Some(id),
@@ -431,22 +449,37 @@ pub fn run_tapped(
                 source,
             })
         };
-        let t = tx.clone();
+        let (t, q) = (tx.clone(), queue.clone());
         spawn_udp_reader(
             format!("navdata-{id}"),
             (Some(id), Socket::Navdata),
             second_handle(&nav, Socket::Navdata)?,
             stop.clone(),
-            move |d, _| t.send(Event::Navdata(d.to_vec())).is_ok(),
+            move |d, _| q.offer(&t, Event::Navdata(d.to_vec())),
         )?;
-        let t = tx.clone();
+        let (t, q, key) = (tx.clone(), queue.clone(), cfg.key.clone());
         spawn_udp_reader(
             format!("commands-{id}"),
             (Some(id), Socket::Commands),
             second_handle(&commands, Socket::Commands)?,
             stop.clone(),
-            move |d, from| t.send(Event::Command(d.to_vec(), from)).is_ok(),
+            move |d, from| {
+                if link::open(&key, d).is_err() {
+                    q.unauthenticated.fetch_add(1, Ordering::Relaxed);
+                    return true;
+                }
+                q.offer(&t, Event::Command(d.to_vec(), from))
+            },
         )?;
+        let fix_reply = fix_replies
+            .get(&cfg.fixes_listen)
+            .map(|s| s.try_clone())
+            .transpose()
+            .map_err(|source| RuntimeError::Socket {
+                drone: Some(id),
+                socket: Socket::Fixes,
+                source,
+            })?;
         let (ctx, st) = (tx.clone(), stop.clone());
         let banner = cfg.console_banner.clone();
         let name = format!("console-{id}");
@@ -477,14 +510,17 @@ pub fn run_tapped(
                 let sockets = Sockets {
                     nav,
                     at,
-                    telemetry,
                     commands,
+                    fixes: fix_reply,
                 };
-                let taps = Taps {
-                    tap,
-                    fixes: tap_fixes,
+                let taps = Taps { tap };
+                let mut link = Link {
+                    endpoint,
+                    queue,
+                    dedup: Deduplicator::new(),
+                    applied_commands: 0,
                 };
-                main_loop(&mut core, &rx, &now, &cfg, &sockets, &stop, &taps)
+                main_loop(&mut core, &rx, &now, &cfg, &sockets, &stop, &taps, &mut link)
             })
             .map_err(thread_error(&name))?;
         loops.push((id, handle));
@@ -492,20 +528,32 @@ pub fn run_tapped(
     for (addr, sock) in fix_sockets {
         let routes = fix_routes.remove(&addr).unwrap_or_default();
         let (name, what) = (format!("fixes-{addr}"), (None, Socket::Fixes));
-        spawn_udp_reader(name, what, sock, stop.clone(), move |d, _| {
-            let shared: Arc<[u8]> = Arc::from(d);
-            // A drone whose loop ended drops out; the reader ends with the last one.
-            let mut any = false;
-            for r in &routes {
-                any |= r.send(Event::Fix(shared.clone())).is_ok();
+        // The first drone's key on this socket: the drones of one runtime are of one lab.
+        let key = keys.get(&addr).cloned();
+        spawn_udp_reader(name, what, sock, stop.clone(), move |d, from| {
+            // Route by the receiver the datagram names (a Hello to whoever listens goes to the
+            // only drone here, if there is one); its MAC is checked before it is queued.
+            let to = match link::Header::peek_receiver(d) {
+                Some(ANY_RECEIVER) if routes.len() == 1 => routes.values().next(),
+                Some(r) => routes.get(&r),
+                None => None,
+            };
+            let Some((tx, q)) = to else {
+                return true;
+            };
+            if key.as_ref().is_none_or(|k| link::open(k, d).is_err()) {
+                q.unauthenticated.fetch_add(1, Ordering::Relaxed);
+                return true;
             }
-            any
+            // A drone whose loop ended drops out; the reader goes on for the others.
+            let _ = q.offer(tx, Event::Fix(d.to_vec(), from));
+            true
         })?;
     }
     let mut result = Ok(());
     for (id, h) in loops {
         let r = match h.join() {
-            Ok(r) => r.map_err(|source| RuntimeError::Sequence { drone: id, source }),
+            Ok(r) => r,
             Err(_) => Err(RuntimeError::Panicked { drone: id }),
         };
         if result.is_ok() {
@@ -529,15 +577,15 @@ fn names(core: &FlightCore) -> String {
 struct Sockets {
     nav: UdpSocket,
     at: UdpSocket,
-    telemetry: UdpSocket,
+    /// Commands in, telemetry and acknowledgements out, answers to telemetry in.
     commands: UdpSocket,
+    /// The (shared) fix socket, to answer the localization server's `Hello`s.
+    fixes: Option<UdpSocket>,
 }
 
 /// A drone loop's view of the [`Tap`].
 struct Taps {
     tap: Option<Tap>,
-    /// Whether this loop shows its fixes (see [`run_tapped`]).
-    fixes: bool,
 }
 
 impl Taps {
@@ -547,21 +595,56 @@ impl Taps {
         }
     }
 
-    /// A message just sealed by `sender` (whose sequence number it used).
-    fn sent(&self, sender: &link::Sender, m: &Message) {
+    /// A message just sealed into `datagram`.
+    fn sent(&self, datagram: &[u8], m: &Message) {
         if let Some(t) = &self.tap {
-            let seq = sender.next_seq().map_or(u32::MAX, |n| n.wrapping_sub(1));
-            let h = link::Header {
-                version: link::VERSION,
-                kind: m.kind(),
-                sender: sender.id(),
-                seq,
-            };
-            t(&h, m);
+            if let Some(h) = header_of(datagram) {
+                t(&h, m);
+            }
         }
     }
 }
 
+/// The header of a datagram this runtime sealed (the MAC is not checked: it is ours).
+fn header_of(datagram: &[u8]) -> Option<link::Header> {
+    let b: &[u8; link::HEADER_LEN] = datagram.get(..link::HEADER_LEN)?.try_into().ok()?;
+    let kind = link::Kind::from_byte(b[5])?;
+    let u64_at = |at: usize| -> Option<u64> {
+        Some(u64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?))
+    };
+    Some(link::Header::new(
+        kind,
+        u16::from_le_bytes([b[6], b[7]]),
+        u16::from_le_bytes([b[8], b[9]]),
+        u64_at(10)?,
+        u64_at(18)?,
+        u64_at(26)?,
+    ))
+}
+
+/// A drone loop's link state: its endpoint, its queue's counters, the command window.
+struct Link {
+    endpoint: DroneEndpoint,
+    queue: Arc<Queue>,
+    dedup: Deduplicator<COMMAND_WINDOW>,
+    applied_commands: u64,
+}
+
+impl Link {
+    fn stats(&self) -> String {
+        let c = self.endpoint.counters();
+        let q = &self.queue;
+        format!(
+            "link: {} accepted, {} bad MAC, {} replayed, {} stale, {} for another receiver, {} of unknown sessions, {} unexpected answers, {} malformed; sessions: {} granted, {} opened, {} joined, {} refused ({} answers rate-limited, {} senders forgotten); queue: {} dropped full, {} dropped unauthenticated; commands: {} applied, {} retries answered from the window",
+            c.accepted, c.bad_mac, c.replayed, c.stale, c.wrong_receiver, c.unknown_session, c.unexpected_reply, c.malformed,
+            c.sessions_granted, c.sessions_opened, c.sessions_joined, c.refusals_sent, c.replies_limited, c.evicted,
+            q.dropped.load(Ordering::Relaxed), q.unauthenticated.load(Ordering::Relaxed),
+            self.applied_commands, self.dedup.duplicates()
+        )
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn main_loop(
     core: &mut FlightCore,
     rx: &Receiver<Event>,
@@ -570,23 +653,18 @@ fn main_loop(
     sockets: &Sockets,
     stop: &Stop,
     taps: &Taps,
-) -> Result<(), SeqFileError> {
+    link: &mut Link,
+) -> Result<()> {
     let Sockets {
         nav,
         at,
-        telemetry,
         commands: cmd_sock,
+        fixes: fix_sock,
     } = sockets;
-    let mut fix_rx = link::Receiver::<16>::new(cfg.key.clone());
-    let mut cmd_rx = link::Receiver::<16>::new(cfg.key.clone());
-    let mut dedup = Deduplicator::<COMMAND_WINDOW>::new();
-    let first_seq = reserve_sequence(&cfg.seq_file, SEQ_BLOCK)?;
-    let mut tele_tx = link::Sender::new(cfg.core.drone_id, first_seq);
     let mut subscribers: Vec<Sender<String>> = Vec::new();
     let mut last_log = 0u64;
     let mut buf = vec![0u8; link::MAX_DATAGRAM];
     let mut land_by: Option<Micros> = None;
-    let mut applied_commands = 0u64;
     loop {
         if stop.requested() {
             let t = now();
@@ -605,48 +683,60 @@ fn main_loop(
         match rx.recv_timeout(wait) {
             Ok(ev) => match ev {
                 Event::Navdata(b) => {
+                    link.queue.taken();
                     if let Ok(n) = Navdata::parse(&b) {
                         core.on_navdata(now(), &n);
                     }
                 }
-                Event::Fix(b) => {
-                    if let Ok((h, msg)) = fix_rx.receive(&b) {
-                        if let Message::PositionFix(f) = &msg {
+                Event::Fix(b, from) => {
+                    link.queue.taken();
+                    let r = link.endpoint.receive(&b, now(), &mut buf);
+                    if let (Some(n), Some(s)) = (r.answer, fix_sock) {
+                        let _ = s.send_to(buf.get(..n).unwrap_or(&[]), from);
+                    }
+                    if let Ok(Delivery::Data(h, msg @ Message::PositionFix(_))) = &r.outcome {
+                        if let Message::PositionFix(f) = msg {
                             let t = now();
                             for m in &f.markers {
                                 core.on_fix(t, m);
                             }
-                            if taps.fixes {
-                                taps.received(&h, &msg);
-                            }
                         }
+                        taps.received(h, msg);
                     }
                 }
                 Event::Command(b, from) => {
-                    if let Ok((h, msg)) = cmd_rx.receive(&b) {
-                        if let Message::Command(c) = &msg {
-                            taps.received(&h, &msg);
+                    link.queue.taken();
+                    let r = link.endpoint.receive(&b, now(), &mut buf);
+                    if let Some(n) = r.answer {
+                        let _ = cmd_sock.send_to(buf.get(..n).unwrap_or(&[]), from);
+                    }
+                    if let Ok(Delivery::Data(h, msg @ Message::Command(_))) = &r.outcome {
+                        if let Message::Command(c) = msg {
+                            taps.received(h, msg);
                             let mut applied = false;
-                            let result = dedup.apply(h.sender, c.id, || {
+                            let Link {
+                                dedup,
+                                applied_commands,
+                                endpoint,
+                                ..
+                            } = &mut *link;
+                            let result = dedup.apply(h.sender, h.grant, c.id, || {
                                 applied = true;
-                                applied_commands += 1;
+                                *applied_commands += 1;
                                 core.on_action(now(), &c.action)
                             });
                             urgent = applied && matches!(c.action, Action::Emergency);
                             let ack = Message::CommandAck(link::CommandAck { id: c.id, result });
-                            if let Ok(n) = tele_tx.seal(&cfg.key, &ack, &mut buf) {
-                                let _ = cmd_sock.send_to(buf.get(..n).unwrap_or(&[]), from);
-                                taps.sent(&tele_tx, &ack);
+                            if let Ok(n) = endpoint.answer(h, &ack, &mut buf) {
+                                let d = buf.get(..n).unwrap_or(&[]);
+                                let _ = cmd_sock.send_to(d, from);
+                                taps.sent(d, &ack);
                             }
                         }
                     }
                 }
                 Event::Console(line, reply) => {
-                    let (f, c) = (fix_rx.counters(), cmd_rx.counters());
-                    let link_stats = format!(
-                        "link fixes: {} accepted, {} bad MAC, {} replayed, {} stale, {} malformed; commands: {} accepted, {applied_commands} applied, {} retries answered from the window, {} bad MAC, {} replayed, {} stale, {} malformed",
-                        f.accepted, f.bad_mac, f.replayed, f.stale, f.malformed, c.accepted, dedup.duplicates(), c.bad_mac, c.replayed, c.stale, c.malformed
-                    );
+                    let link_stats = link.stats();
                     let (text, is_emergency) = console_command(core, now(), &line, &link_stats);
                     urgent = is_emergency;
                     let _ = reply.send(text);
@@ -667,11 +757,16 @@ fn main_loop(
             }
             if let Some(tel) = out.telemetry {
                 let msg = Message::Telemetry(tel);
-                if let Ok(n) = tele_tx.seal(&cfg.key, &msg, &mut buf) {
-                    for to in &cfg.telemetry_to {
-                        let _ = telemetry.send_to(buf.get(..n).unwrap_or(&[]), to);
+                for to in &cfg.telemetry_to {
+                    if let Ok(sent) = link.endpoint.send(*to, ANY_RECEIVER, &msg, t, &mut buf) {
+                        if let Some(n) = sent.len() {
+                            let d = buf.get(..n).unwrap_or(&[]);
+                            let _ = cmd_sock.send_to(d, to);
+                            if matches!(sent, navdata::link::session::Sent::Data(_)) {
+                                taps.sent(d, &msg);
+                            }
+                        }
                     }
-                    taps.sent(&tele_tx, &msg);
                 }
             }
             if !subscribers.is_empty() && t.saturating_sub(last_log) >= 500_000 {
@@ -681,38 +776,6 @@ fn main_loop(
             }
         }
     }
-}
-
-/// Sequence numbers are reserved in blocks persisted in `path`, so that after a restart the
-/// firmware's datagrams are never taken for replays (the drone has no real-time clock).
-pub const SEQ_BLOCK: u32 = 1_000_000;
-
-/// Reserves `block` link sequence numbers in `path` (created if missing) and returns the first:
-/// the numbers above everything reserved there before. `adis command` uses it too.
-pub fn reserve_sequence(path: &std::path::Path, block: u32) -> Result<u32, SeqFileError> {
-    let last: u32 = match std::fs::read_to_string(path) {
-        Ok(t) => t.trim().parse().map_err(|source| SeqFileError::Parse {
-            path: path.to_path_buf(),
-            source,
-        })?,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
-        Err(source) => {
-            return Err(SeqFileError::Read {
-                path: path.to_path_buf(),
-                source,
-            })
-        }
-    };
-    let first = last.checked_add(1).ok_or_else(|| SeqFileError::Exhausted {
-        path: path.to_path_buf(),
-    })?;
-    let reserved = first.saturating_add(block);
-    std::fs::write(path, format!("{reserved}\n")).map_err(|source| SeqFileError::Write {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    // Starting at the end of the previous reservation is safe whether or not it was used up.
-    Ok(first)
 }
 
 fn status_line(core: &FlightCore, t: Micros) -> String {
@@ -892,27 +955,6 @@ mod tests {
         let d = std::env::temp_dir().join(format!("drone-fw-rt-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&d).unwrap();
         d
-    }
-
-    #[test]
-    fn sequence_file_errors() {
-        let d = dir("seq");
-        let p = d.join("a.seq");
-        let _ = std::fs::remove_file(&p);
-        assert_eq!(reserve_sequence(&p, 10).unwrap(), 1);
-        assert_eq!(reserve_sequence(&p, 10).unwrap(), 12);
-        std::fs::write(&p, "twelve\n").unwrap();
-        let e = reserve_sequence(&p, 10).unwrap_err();
-        assert!(matches!(e, SeqFileError::Parse { .. }), "{e:?}");
-        assert!(chain(&e).contains("a.seq: not a sequence number: invalid digit"));
-        std::fs::write(&p, format!("{}\n", u32::MAX)).unwrap();
-        let e = reserve_sequence(&p, 10).unwrap_err();
-        assert!(matches!(e, SeqFileError::Exhausted { .. }), "{e:?}");
-        assert!(e.to_string().contains("exhausted") && e.to_string().contains("a.seq"));
-        // A directory can be neither read nor written as a file.
-        let e = reserve_sequence(&d, 10).unwrap_err();
-        assert!(matches!(e, SeqFileError::Read { .. }), "{e:?}");
-        assert!(chain(&e).starts_with(&format!("cannot read {}: ", d.display())));
     }
 
     fn config(d: &std::path::Path, extra_top: &str, link_extra: &str) -> Config {

@@ -432,6 +432,9 @@ pub struct NodeStats {
     pub datagrams: u64,
     /// Sends that failed.
     pub send_errors: u64,
+    /// Frames not sent while the node asked the server for a link session (its first frame,
+    /// and the first after the server restarted).
+    pub unsent: u64,
     /// The link's state: "ok", or why sending fails.
     pub link: String,
     /// Frames that failed (capture, decode, wrong size).
@@ -594,9 +597,18 @@ impl Node {
         .context("cannot open the node's UDP socket")?;
         sock.connect(self.cfg.server)
             .with_context(|| format!("cannot address the server {}", self.cfg.server))?;
-        let mut sender =
-            link::Sender::new(self.cfg.sender_id, navdata::link::wall_clock_first_seq());
+        sock.set_nonblocking(true)
+            .context("cannot set up the node's UDP socket")?;
+        // A new run of this node's link party: it asks the server for a session with its
+        // first frame, and the server's answer comes back on this socket.
+        let mut endpoint: navdata::link::session::Endpoint<2, 2> = navdata::link::session::Endpoint::new(
+            self.cfg.key.clone(),
+            self.cfg.sender_id,
+            navdata::link::os_seed().context("reading /dev/urandom for the link")?,
+        );
         let mut buf = [0u8; link::MAX_DATAGRAM];
+        let mut answer_buf = [0u8; link::MAX_DATAGRAM];
+        let mut rx_buf = [0u8; 2048];
         let start = Instant::now();
         let mut stats = NodeStats {
             link: "no frame sent yet".into(),
@@ -629,13 +641,27 @@ impl Node {
                         capture_to_send_us: captured.elapsed().as_micros() as u32,
                         detections,
                     });
-                    match sender.seal(&self.cfg.key, &msg, &mut buf) {
-                        Ok(n) => match sock.send(buf.get(..n).unwrap_or(&[])) {
-                            Ok(_) => {
+                    // The server's answers (its Welcome, a Refused after it restarted).
+                    while let Ok(n) = sock.recv(&mut rx_buf) {
+                        let now = start.elapsed().as_micros() as u64;
+                        let r = endpoint.receive(rx_buf.get(..n).unwrap_or(&[]), now, &mut answer_buf);
+                        if let Some(a) = r.answer {
+                            let _ = sock.send(answer_buf.get(..a).unwrap_or(&[]));
+                        }
+                    }
+                    let now = start.elapsed().as_micros() as u64;
+                    let to = self.cfg.server;
+                    match endpoint.send(to, link::ANY_RECEIVER, &msg, now, &mut buf) {
+                        Ok(sent) => match sent.len().map(|n| sock.send(buf.get(..n).unwrap_or(&[]))) {
+                            Some(Ok(_)) if matches!(sent, navdata::link::session::Sent::Data(_)) => {
                                 stats.datagrams += 1;
                                 stats.link = format!("ok, to {}", self.cfg.server);
                             }
-                            Err(e) => {
+                            Some(Ok(_)) | None => {
+                                stats.unsent += 1;
+                                stats.link = format!("asking {} for a link session", self.cfg.server);
+                            }
+                            Some(Err(e)) => {
                                 stats.send_errors += 1;
                                 stats.link = format!("cannot reach {}: {e}", self.cfg.server);
                             }

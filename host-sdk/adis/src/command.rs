@@ -3,20 +3,18 @@
 //! acknowledged or a deadline; an emergency goes out as several copies at once and never
 //! waits.
 //!
-//! Each invocation is a new process, so its link sequence numbers come from a small state file
-//! (a block of [`SEQ_BLOCK`] per invocation, as the firmware reserves its own): the drone never
-//! takes a new invocation's datagrams for replays. The command id is the first sequence number
-//! of the block, so ids never repeat for a sender either, and the drone's deduplication window
-//! applies a retried command once.
+//! Each invocation is a new run of its link sender: it asks the drone for a session (one round
+//! trip), and the drone takes nothing of an earlier invocation. The command id is 1: ids are
+//! per session, and the drone's deduplication window (keyed by sender, session and id)
+//! applies a retried command once. Its first copy waits for the session; an emergency's
+//! copies go out the moment the `Welcome` is in.
 
 use anyhow::{bail, Context, Result};
+use navdata::link::session::Sent;
 use navdata::link::{self, AckResult, Action, LinkKey, Message};
 use navdata::reliable::{Acked, CommandSender, Poll, RetryPolicy};
 use std::net::{SocketAddr, UdpSocket};
-use std::time::{Duration, Instant};
-
-/// Sequence numbers reserved per invocation.
-pub const SEQ_BLOCK: u32 = 1000;
+use std::time::Duration;
 
 /// The words of a command (`takeoff`, `start NAME`, `setpoint X Y Z [YAW]`...): the one
 /// grammar of the console, `adis command` and the dashboard ([`drone_fw::console::parse_action`]).
@@ -34,37 +32,50 @@ pub enum Outcome {
     },
 }
 
-/// Sends `action` to `to` as sender `sender_id`, the first sequence number being `first_seq`
-/// (also the command id), until acknowledged or the policy's deadline.
+/// Sends `action` to the drone `receiver` (its id, or [`link::ANY_RECEIVER`]: whichever
+/// drone answers at `to`) as sender `sender_id`, until acknowledged or the policy's deadline.
 pub fn send(
     to: SocketAddr,
+    receiver: u16,
     key: &LinkKey,
     sender_id: u16,
-    first_seq: u32,
     action: Action,
     policy: RetryPolicy,
 ) -> Result<Outcome> {
     let bind = if to.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" };
     let sock = UdpSocket::bind(bind).context("command socket")?;
-    let mut link_tx = link::Sender::new(sender_id, first_seq);
-    let mut link_rx = link::Receiver::<4>::new(key.clone());
+    let mut link = crate::link_io::LinkSocket::new(sock, key, sender_id)
+        .context("the link endpoint (reading /dev/urandom)")?;
     let mut tx = CommandSender::<1>::new(policy);
-    let start = Instant::now();
-    let now = || start.elapsed().as_micros() as u64;
-    let id = first_seq;
-    tx.submit(now(), link::Command { id, action })
+    let now0 = link.now_us();
+    tx.submit(now0, link::Command { id: 1, action })
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut out = vec![0u8; link::MAX_DATAGRAM];
-    let mut buf = vec![0u8; 2048];
+    // The session first: a Hello every 25 ms until the Welcome, within the deadline.
+    let join_by = Duration::from_micros(policy.deadline_us.max(policy.emergency_deadline_us));
+    let hello = Message::Command(link::Command { id: 0, action: Action::Land });
+    let start = std::time::Instant::now();
+    while link.endpoint.session(to, receiver).is_none() {
+        if start.elapsed() >= join_by {
+            return Ok(Outcome::TimedOut { attempts: 0 });
+        }
+        // Only a Hello goes out while there is no session (the message is never sent).
+        let mut out = vec![0u8; link::MAX_DATAGRAM];
+        let now = link.now_us();
+        if let Ok(sent @ (Sent::Hello(_) | Sent::Waiting)) =
+            link.endpoint.send(to, receiver, &hello, now, &mut out)
+        {
+            if let Some(n) = sent.len() {
+                let _ = link.socket.send_to(out.get(..n).unwrap_or(&[]), to);
+            }
+        }
+        let _ = link.recv(Duration::from_millis(5))?;
+    }
     loop {
-        while let Some(p) = tx.poll(now()) {
+        while let Some(p) = tx.poll(link.now_us()) {
             match p {
                 Poll::Send(c) => {
-                    let n = link_tx
-                        .seal(key, &Message::Command(c), &mut out)
-                        .map_err(|e| anyhow::anyhow!("sealing the command: {e}"))?;
                     // A send error (no route yet) counts as a lost datagram: the retry follows.
-                    let _ = sock.send_to(out.get(..n).unwrap_or(&[]), to);
+                    let _ = link.send(to, receiver, &Message::Command(c));
                 }
                 Poll::TimedOut { attempts, .. } => return Ok(Outcome::TimedOut { attempts }),
             }
@@ -72,13 +83,10 @@ pub fn send(
         let Some(wake) = tx.next_wakeup() else {
             bail!("command sender idle without an outcome");
         };
-        let wait = wake.saturating_sub(now()).max(1_000);
-        sock.set_read_timeout(Some(Duration::from_micros(wait)))?;
-        if let Ok((n, _)) = sock.recv_from(&mut buf) {
-            if let Ok((_, Message::CommandAck(a))) = link_rx.receive(buf.get(..n).unwrap_or(&[])) {
-                if let Some(done) = tx.on_ack(now(), &a) {
-                    return Ok(Outcome::Acked(done));
-                }
+        let wait = wake.saturating_sub(link.now_us()).max(1_000);
+        if let Some((_, Message::CommandAck(a), _)) = link.recv(Duration::from_micros(wait))? {
+            if let Some(done) = tx.on_ack(link.now_us(), &a) {
+                return Ok(Outcome::Acked(done));
             }
         }
     }

@@ -28,6 +28,7 @@ use adis_sim::{net, SimDrone, SimParams, Truth};
 use anyhow::{bail, Context, Result};
 use drone_fw::runtime;
 use navdata::link::RejectReason;
+use navdata::link::session::Delivery;
 use navdata::link::{self, FlightPhase, Message};
 use std::collections::HashMap;
 use std::io::Write;
@@ -567,6 +568,9 @@ fn evaluate(d: &DemoDrone, f: &DroneFigures) -> DroneResult {
 
 /// Truth samples per second in the evaluation.
 const MONITOR_HZ: f64 = 50.0;
+
+/// The demo monitor's link party id (a host tool's).
+const MONITOR_SENDER_ID: u16 = 0x8100;
 /// Seconds after take-off (phase Flying) before the evaluation starts.
 const SETTLE_S: f64 = 4.0;
 
@@ -1032,10 +1036,14 @@ async fn monitor_link(
     drones: Vec<DemoDrone>,
     monitor: Arc<Mutex<Monitor>>,
 ) {
-    let mut rx_fix = link::Receiver::<4>::new(key.clone());
-    let mut rx_tel = link::Receiver::<8>::new(key);
+    // The monitor's link party (a subscriber and a telemetry destination).
+    let Ok(mut endpoint) = crate::link_io::endpoint(&key, MONITOR_SENDER_ID) else {
+        eprintln!("demo: cannot read /dev/urandom for the monitor's link");
+        return;
+    };
     let mut b1 = vec![0u8; 2048];
     let mut b2 = vec![0u8; 2048];
+    let mut answer = vec![0u8; link::MAX_DATAGRAM];
     let truth_of = |id: u16| -> Option<[f64; 3]> {
         let k = drones.iter().position(|d| d.id == id)?;
         truths.get(k).map(|t| t.borrow().position_world_m)
@@ -1043,13 +1051,21 @@ async fn monitor_link(
     loop {
         tokio::select! {
             r = fixes.recv_from(&mut b1) => {
-                let Ok((n, _)) = r else { continue };
-                let Ok((_, Message::PositionFix(f))) = rx_fix.receive(b1.get(..n).unwrap_or(&[])) else { continue };
+                let Ok((n, from)) = r else { continue };
+                let got = endpoint.receive(b1.get(..n).unwrap_or(&[]), epoch.elapsed().as_micros() as u64, &mut answer);
+                if let Some(a) = got.answer {
+                    let _ = fixes.send_to(answer.get(..a).unwrap_or(&[]), from).await;
+                }
+                let Ok(Delivery::Data(_, Message::PositionFix(f))) = got.outcome else { continue };
                 lock(&monitor).on_fix(epoch.elapsed().as_secs_f64(), &f, &truth_of);
             }
             r = telemetry.recv_from(&mut b2) => {
-                let Ok((n, _)) = r else { continue };
-                let Ok((_, Message::Telemetry(t))) = rx_tel.receive(b2.get(..n).unwrap_or(&[])) else { continue };
+                let Ok((n, from)) = r else { continue };
+                let got = endpoint.receive(b2.get(..n).unwrap_or(&[]), epoch.elapsed().as_micros() as u64, &mut answer);
+                if let Some(a) = got.answer {
+                    let _ = telemetry.send_to(answer.get(..a).unwrap_or(&[]), from).await;
+                }
+                let Ok(Delivery::Data(_, Message::Telemetry(t))) = got.outcome else { continue };
                 let truth = truth_of(t.drone_id);
                 lock(&monitor).on_telemetry(epoch.elapsed().as_secs_f64(), &t, truth);
             }
@@ -1159,7 +1175,6 @@ fn feed_monitor(
     lab: &mut vlab::VirtualLab,
     drones: &[DemoDrone],
     monitor: &mut Monitor,
-    rx: &mut (link::Receiver<4>, link::Receiver<8>),
     until: vlab::VirtualTime,
 ) -> Result<()> {
     let step_us = (1e6 / MONITOR_HZ) as u64;
@@ -1177,17 +1192,10 @@ fn feed_monitor(
         };
         for r in lab.take_inbox() {
             let t_s = r.at.as_secs_f64();
-            match (r.to.port(), &mut *rx) {
-                (5576, (fix_rx, _)) => {
-                    if let Ok((_, Message::PositionFix(f))) = fix_rx.receive(&r.bytes) {
-                        monitor.on_fix(t_s, &f, &truth_of);
-                    }
-                }
-                (_, (_, tel_rx)) => {
-                    if let Ok((_, Message::Telemetry(t))) = tel_rx.receive(&r.bytes) {
-                        monitor.on_telemetry(t_s, &t, truth_of(t.drone_id));
-                    }
-                }
+            match &r.message {
+                Message::PositionFix(f) => monitor.on_fix(t_s, f, &truth_of),
+                Message::Telemetry(t) => monitor.on_telemetry(t_s, t, truth_of(t.drone_id)),
+                _ => {}
             }
         }
         if next.as_us() % step_us == 0 {
@@ -1208,7 +1216,6 @@ fn virtual_command(
     lab: &mut vlab::VirtualLab,
     drones: &[DemoDrone],
     monitor: &mut Monitor,
-    rx: &mut (link::Receiver<4>, link::Receiver<8>),
     id: u16,
     words: &str,
 ) -> Result<()> {
@@ -1223,7 +1230,7 @@ fn virtual_command(
                 break o;
             }
             let t = lab.now().plus_us(1_000);
-            feed_monitor(lab, drones, monitor, rx, t)?;
+            feed_monitor(lab, drones, monitor, t)?;
         };
         match outcome.result {
             Some(navdata::link::AckResult::Ok) => return Ok(()),
@@ -1231,7 +1238,7 @@ fn virtual_command(
                 if lab.now() < busy_until =>
             {
                 let t = lab.now().plus_us(200_000);
-                feed_monitor(lab, drones, monitor, rx, t)?;
+                feed_monitor(lab, drones, monitor, t)?;
             }
             Some(r) => bail!("drone {id}: `{words}`: {}", CommandResult::from(r)),
             None => bail!(
@@ -1255,17 +1262,12 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
     let net = Net(opts.net);
     let drones = demo_drones();
     let (lab, fw_cfgs) = write_lab_files(&opts.workdir, net, &drones, VIRTUAL_KEY_HEX)?;
-    let key = lab.key.clone();
     let cfg = virtual_lab_config(net, &drones, lab, fw_cfgs, opts.network);
     let mut lab = vlab::VirtualLab::new(cfg, &adis_controllers::registry())?;
     let mut monitor = Monitor::default();
-    let mut rx = (
-        link::Receiver::<4>::new(key.clone()),
-        link::Receiver::<8>::new(key),
-    );
     let vt = vlab::VirtualTime::from_secs_f64;
     // As the real demo: the firmwares run 300 ms before anything is asked of them.
-    feed_monitor(&mut lab, &drones, &mut monitor, &mut rx, vt(0.3))?;
+    feed_monitor(&mut lab, &drones, &mut monitor, vt(0.3))?;
     let started = lab.now();
     let deadline = started.plus_us(10_000_000);
     while !monitor.all_reporting(&drones) {
@@ -1273,7 +1275,7 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
             bail!("no telemetry from every drone's firmware within 10 s (virtual)");
         }
         let t = lab.now().plus_us(50_000);
-        feed_monitor(&mut lab, &drones, &mut monitor, &mut rx, t)?;
+        feed_monitor(&mut lab, &drones, &mut monitor, t)?;
     }
     for d in &drones {
         let sp = d.setpoint_m;
@@ -1282,7 +1284,7 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
             format!("start {}", d.controller),
             "takeoff".to_string(),
         ] {
-            virtual_command(&mut lab, &drones, &mut monitor, &mut rx, d.id, &words)?;
+            virtual_command(&mut lab, &drones, &mut monitor, d.id, &words)?;
         }
     }
     println!("take-off: both drones, through the host's command path (acknowledged), on the virtual clock");
@@ -1293,7 +1295,7 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
             Some(e) => lab.now().plus_us((e * 1e6) as u64).min(end),
             None => end,
         };
-        feed_monitor(&mut lab, &drones, &mut monitor, &mut rx, next)?;
+        feed_monitor(&mut lab, &drones, &mut monitor, next)?;
         if next < end {
             let stats = lab.server_stats().cloned().unwrap_or_default();
             let elapsed = next.as_secs_f64() - started.as_secs_f64();
@@ -1304,7 +1306,7 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
     monitor.window_open = false;
     // Land, then wait (at most 10 s) until both are down.
     for d in &drones {
-        virtual_command(&mut lab, &drones, &mut monitor, &mut rx, d.id, "land")?;
+        virtual_command(&mut lab, &drones, &mut monitor, d.id, "land")?;
     }
     let land_by = lab.now().plus_us(10_000_000);
     while lab.now() < land_by
@@ -1312,7 +1314,7 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
             .any(|k| lab.truth(k).is_some_and(|t| t.position_world_m[2] >= 0.05))
     {
         let t = lab.now().plus_us(100_000);
-        feed_monitor(&mut lab, &drones, &mut monitor, &mut rx, t)?;
+        feed_monitor(&mut lab, &drones, &mut monitor, t)?;
     }
     let results = drones
         .iter()

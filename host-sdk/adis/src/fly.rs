@@ -21,8 +21,7 @@
 //!
 //! Drone `k` (from 0) of a list gets, unless its entry says otherwise, id `k + 1`, markers
 //! `[id]` (what `adis sim --mocap-to` sends: its drone `k` carries marker `k + 1`), the console
-//! and command ports of the file (or the defaults 2323 and 5572) plus `k`, and the sequence
-//! file `adis-fly-ID.seq` next to the configuration.
+//! and command ports of the file (or the defaults 2323 and 5572) plus `k`.
 
 use anyhow::{bail, Context, Result};
 use drone_fw::runtime::Config;
@@ -61,7 +60,6 @@ const ENTRY_KEYS: &[&str] = &[
     "controller",
     "console_listen",
     "commands_listen",
-    "seq_file",
 ];
 
 fn table<'a>(t: &'a mut Table, key: &str) -> Result<&'a mut Table> {
@@ -222,18 +220,6 @@ pub fn configs(o: &FlyOptions) -> Result<Vec<Config>> {
         };
         let link = table(&mut t, "link")?;
         link.insert("commands_listen".into(), Value::String(commands));
-        let seq = match e.get("seq_file") {
-            Some(v) => v.clone(),
-            None if single && link.contains_key("seq_file") => link
-                .get("seq_file")
-                .cloned()
-                .unwrap_or(Value::String(String::new())),
-            None => Value::String(format!(
-                "adis-fly-{}.seq",
-                id.as_integer().map_or("x".to_string(), |i| i.to_string())
-            )),
-        };
-        link.insert("seq_file".into(), seq);
         if let Some(key) = &o.key {
             link.insert(
                 "key_file".into(),
@@ -272,12 +258,7 @@ fn check_fleet(cfgs: &[Config]) -> Result<()> {
     let mut registry = drone_fw::registry::Registry::new();
     adis_controllers::register_all(&mut registry);
     let names: Vec<&str> = registry.list().map(|(n, _)| n).collect();
-    let (mut ids, mut markers, mut ports, mut seqs) = (
-        HashSet::new(),
-        HashSet::new(),
-        HashSet::new(),
-        HashSet::new(),
-    );
+    let (mut ids, mut markers, mut ports) = (HashSet::new(), HashSet::new(), HashSet::new());
     for c in cfgs {
         let id = c.core.drone_id;
         if let Some(ctl) = c.controller.as_deref().filter(|n| !names.contains(n)) {
@@ -302,12 +283,6 @@ fn check_fleet(cfgs: &[Config]) -> Result<()> {
                 bail!("drone {id}: its {what} address {a} is taken by another drone");
             }
         }
-        if !seqs.insert(c.seq_file.clone()) {
-            bail!(
-                "drone {id}: its sequence file {} is another drone's",
-                c.seq_file.display()
-            );
-        }
     }
     Ok(())
 }
@@ -315,7 +290,7 @@ fn check_fleet(cfgs: &[Config]) -> Result<()> {
 /// One line per drone, for `adis fly --check-config` and the start-up log.
 pub fn describe(c: &Config) -> String {
     format!(
-        "drone {} markers {:?} at {} (navdata {}, AT {}), controller {}, fixes on {}, commands on {}, console on {}, sequence file {}",
+        "drone {} markers {:?} at {} (navdata {}, AT {}), controller {}, fixes on {}, commands on {}, console on {}",
         c.core.drone_id,
         c.core.marker_ids,
         c.at_addr.ip(),
@@ -325,6 +300,5 @@ pub fn describe(c: &Config) -> String {
         c.fixes_listen,
         c.commands_listen,
         c.console_listen,
-        c.seq_file.display()
     )
 }

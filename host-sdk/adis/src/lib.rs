@@ -20,6 +20,7 @@ pub mod command;
 pub mod demo;
 pub mod fly;
 pub mod http;
+pub mod link_io;
 pub mod navdata_tool;
 pub mod server;
 pub mod viz;

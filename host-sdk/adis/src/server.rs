@@ -245,8 +245,8 @@ pub async fn run_recorded(
         None => None,
     };
     let mut rx_tel = [0u8; 2048];
-    // A restarted sender must not look like a replay: start from the wall clock.
-    let first = navdata::link::wall_clock_first_seq();
+    // A new run of the server's link party: nothing of an earlier run is taken by anyone.
+    let link_seed = navdata::link::os_seed().context("reading /dev/urandom for the link")?;
     // A lab of recordings only: the server's clock starts with the replay (when every camera
     // has its first frame), so that the capture times, the ticks and hence the fixes are
     // the same on every run, at any replay speed and under any load.
@@ -262,10 +262,11 @@ pub async fn run_recorded(
             clock = Clock { epoch: start };
         }
     }
-    let mut core = ServerCore::new(lab, clock.now(), first);
+    let mut core = ServerCore::new(lab, clock.now(), link_seed);
     let mut status_due = status_every.map(|every| Every::starting(every, clock.now()));
     let mut rx = [0u8; 2048];
     let mut rx_node = [0u8; 2048];
+    let mut rx_fix = [0u8; 2048];
     loop {
         if replays_ended.is_some_and(|t| {
             clock.now().saturating_since(t) > Duration::from_secs_f64(2.0 / rate_hz)
@@ -308,16 +309,30 @@ pub async fn run_recorded(
                     continue;
                 }
             },
-            r = recv_opt(telemetry_sock.as_ref(), &mut rx_tel) => {
+            r = sock.recv_from(&mut rx_fix) => {
+                // The drones' and subscribers' answers to the fixes' Hellos.
                 if let Ok((n, _)) = r {
-                    core.telemetry_datagram(clock.now(), rx_tel.get(..n).unwrap_or(&[]));
+                    core.fix_answer(clock.now(), rx_fix.get(..n).unwrap_or(&[]));
+                }
+                continue;
+            }
+            r = recv_opt(telemetry_sock.as_ref(), &mut rx_tel) => {
+                if let Ok((n, from)) = r {
+                    let got = core.telemetry_datagram(clock.now(), rx_tel.get(..n).unwrap_or(&[]));
+                    if let (Some(a), Some(t)) = (got.answer, telemetry_sock.as_ref()) {
+                        let _ = t.send_to(&a, from).await;
+                    }
                 }
                 continue;
             }
             r = recv_opt(remote_sock.as_ref(), &mut rx_node) => {
                 let arrived = clock.now();
-                let Ok((n, _from)) = r else { continue };
-                if !core.node_datagram(arrived, rx_node.get(..n).unwrap_or(&[])) {
+                let Ok((n, from)) = r else { continue };
+                let got = core.node_datagram(arrived, rx_node.get(..n).unwrap_or(&[]));
+                if let (Some(a), Some(s)) = (&got.answer, remote_sock.as_ref()) {
+                    let _ = s.send_to(a, from).await;
+                }
+                if !got.accepted {
                     continue;
                 }
             }

@@ -45,6 +45,7 @@ use adis_sim::{SimDrone, SimParams, Truth};
 use drone_fw::core::{FlightCore, Micros};
 use drone_fw::registry::Registry;
 use drone_fw::runtime::{Config as FwConfig, COMMAND_WINDOW};
+use navdata::link::session::{Delivery, Endpoint};
 use navdata::link::{self, AckResult, Action, Message};
 use navdata::reliable::{CommandSender, Deduplicator, Poll, RetryPolicy};
 use navdata::Navdata;
@@ -425,8 +426,9 @@ pub const MAX_ROUNDS_PER_INSTANT: u32 = 10_000;
 /// simulated time, as `adis_sim::net` does.
 pub use adis_sim::net::TRUTH_PERIOD_US;
 
-/// A datagram that reached one of the host's addresses.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// A link message that reached one of the host's addresses and its link endpoint took (the
+/// handshakes are answered there and not listed).
+#[derive(Debug, Clone, PartialEq)]
 pub struct Received {
     /// When.
     pub at: VirtualTime,
@@ -434,8 +436,26 @@ pub struct Received {
     pub from: SocketAddr,
     /// To (one of [`VlabConfig::host_listen`]).
     pub to: SocketAddr,
-    /// The bytes.
-    pub bytes: Vec<u8>,
+    /// The datagram's header.
+    pub header: link::Header,
+    /// The message.
+    pub message: Message,
+}
+
+/// A firmware's link party, as the runtime's.
+type FwEndpoint = Endpoint<{ drone_fw::runtime::LINK_SENDERS }, { drone_fw::runtime::LINK_DESTINATIONS }>;
+
+/// The seed of a party's link endpoint in the virtual lab: deterministic (the same run
+/// twice), distinct per party and per start.
+fn vlab_seed(what: &str, id: u16, start_us: u64) -> [u8; 32] {
+    let mut seed = [0u8; 32];
+    for (i, chunk) in seed.chunks_mut(8).enumerate() {
+        let mut h = fnv(0xcbf2_9ce4_8422_2325 ^ i as u64, what.as_bytes());
+        h = fnv(h, &id.to_le_bytes());
+        h = fnv(h, &start_us.to_le_bytes());
+        chunk.copy_from_slice(&h.to_le_bytes());
+    }
+    seed
 }
 
 /// A command's outcome at the host.
@@ -472,14 +492,12 @@ struct FwNode {
     boot_at_us: u64,
     core: Option<FlightCore>,
     registry: Registry,
-    fix_rx: link::Receiver<16>,
-    cmd_rx: link::Receiver<16>,
+    /// Its link party, made at boot.
+    endpoint: Option<FwEndpoint>,
     dedup: Deduplicator<COMMAND_WINDOW>,
-    tele_tx: link::Sender,
-    /// The firmware's own sockets (ephemeral in the runtime): navdata, AT, telemetry.
+    /// The firmware's own sockets (ephemeral in the runtime): navdata, AT.
     nav_addr: SocketAddr,
     at_addr: SocketAddr,
-    tele_addr: SocketAddr,
     urgent: bool,
     applied_commands: u64,
 }
@@ -531,9 +549,7 @@ pub struct VirtualLab {
     ports: HashMap<SocketAddr, Port>,
     fix_routes: HashMap<SocketAddr, Vec<usize>>,
     host_addr: SocketAddr,
-    host_tx: link::Sender,
-    host_rx: link::Receiver<32>,
-    key: link::LinkKey,
+    host: Endpoint<64, 64>,
     clients: Vec<HostClient>,
     next_command_id: u32,
     outcomes: VecDeque<CommandOutcome>,
@@ -583,11 +599,11 @@ impl VirtualLab {
             claim(node.truth, Port::SimTruth(k), "a drone's ground truth")?;
             sims.push(node);
             let id = d.fw.core.drone_id;
-            // The runtime's sockets to program.elf and for telemetry are ephemeral: here the
-            // firmware's fix address with ports of their own.
+            // The runtime's sockets to program.elf are ephemeral: here the firmware's fix
+            // address with ports of their own.
             let ip = d.fw.fixes_listen.ip();
-            let (nav_addr, at_addr, tele_addr) = (sa(ip, 40554), sa(ip, 40556), sa(ip, 40571));
-            // Nothing arrives at the AT and telemetry sockets: they only send.
+            let (nav_addr, at_addr) = (sa(ip, 40554), sa(ip, 40556));
+            // Nothing arrives at the AT socket: it only sends.
             claim(nav_addr, Port::FwNavdata(k), "a firmware's navdata socket")?;
             claim(d.fw.fixes_listen, Port::FwFixes, "a firmware's fixes")?;
             claim(
@@ -612,13 +628,10 @@ impl VirtualLab {
                 boot_at_us: d.boot_at_us,
                 core: None,
                 registry: registry.clone(),
-                fix_rx: link::Receiver::new(d.fw.key.clone()),
-                cmd_rx: link::Receiver::new(d.fw.key.clone()),
+                endpoint: None,
                 dedup: Deduplicator::new(),
-                tele_tx: link::Sender::new(id, 1),
                 nav_addr,
                 at_addr,
-                tele_addr,
                 urgent: false,
                 applied_commands: 0,
             });
@@ -656,9 +669,11 @@ impl VirtualLab {
             ports,
             fix_routes,
             host_addr: cfg.host_commands_addr,
-            host_tx: link::Sender::new(cfg.host_sender_id, 1),
-            host_rx: link::Receiver::new(cfg.lab.key.clone()),
-            key: cfg.lab.key.clone(),
+            host: Endpoint::new(
+                cfg.lab.key.clone(),
+                cfg.host_sender_id,
+                vlab_seed("host", cfg.host_sender_id, 0),
+            ),
             clients,
             next_command_id: 1,
             outcomes: VecDeque::new(),
@@ -990,34 +1005,64 @@ impl VirtualLab {
             }
             Port::FwNavdata(k) => self.fw_navdata(k, v, &d.bytes),
             Port::FwFixes => {
+                // The runtime's fix reader: to the drone the datagram names (a Hello to
+                // whoever listens: the only drone on the address, if one).
                 let routes = self.fix_routes.get(&d.to).cloned().unwrap_or_default();
-                for k in routes {
-                    self.fw_fix(k, v, &d.bytes);
+                let k = match link::Header::peek_receiver(&d.bytes) {
+                    Some(link::ANY_RECEIVER) if routes.len() == 1 => routes.first().copied(),
+                    Some(r) => routes
+                        .iter()
+                        .copied()
+                        .find(|k| self.fws.get(*k).is_some_and(|f| f.id == r)),
+                    None => None,
+                };
+                if let Some(k) = k {
+                    self.fw_fix(k, v, &d.bytes, d.from, d.to);
                 }
             }
             Port::FwCommands(k) => self.fw_command(k, v, &d.bytes, d.from),
             Port::ServerTelemetry => {
                 if let (Some(t), Some(s)) = (self.server_time(v), self.server.as_mut()) {
-                    s.telemetry_datagram(t, &d.bytes);
+                    let got = s.telemetry_datagram(t, &d.bytes);
+                    if let Some(a) = got.answer {
+                        self.net.send(v, Segment::Lab, d.to, d.from, &a);
+                    }
                 }
             }
             Port::ServerTruth => {
-                if let Some(s) = self.server.as_mut() {
-                    s.truth_datagram(d.from, &d.bytes);
+                if let (Some(t), Some(s)) = (self.server_time(v), self.server.as_mut()) {
+                    // The fixes leave from this address: the link's answers come back here
+                    // beside the simulated drones' ground truth (JSON).
+                    if d.bytes.starts_with(&link::MAGIC) {
+                        s.fix_answer(t, &d.bytes);
+                    } else {
+                        s.truth_datagram(d.from, &d.bytes);
+                    }
                 }
             }
-            Port::HostCommands => self.host_ack(v, &d.bytes),
-            Port::HostInbox => {
-                if self.inbox.len() >= HOST_INBOX {
-                    self.inbox.pop_front();
-                    self.inbox_dropped += 1;
+            Port::HostCommands | Port::HostInbox => {
+                let r = self.host.receive(&d.bytes, v.as_us(), &mut self.buf);
+                if let Some(n) = r.answer {
+                    let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
+                    self.net.send(v, Segment::Lab, d.to, d.from, &b);
                 }
-                self.inbox.push_back(Received {
-                    at: v,
-                    from: d.from,
-                    to: d.to,
-                    bytes: d.bytes,
-                });
+                match r.outcome {
+                    Ok(Delivery::Reply(h, Message::CommandAck(ack))) => self.host_ack(v, &h, &ack),
+                    Ok(Delivery::Data(header, message)) if port == Port::HostInbox => {
+                        if self.inbox.len() >= HOST_INBOX {
+                            self.inbox.pop_front();
+                            self.inbox_dropped += 1;
+                        }
+                        self.inbox.push_back(Received {
+                            at: v,
+                            from: d.from,
+                            to: d.to,
+                            header,
+                            message,
+                        });
+                    }
+                    _ => {}
+                }
             }
         }
     }
@@ -1069,11 +1114,18 @@ impl VirtualLab {
         }
     }
 
-    fn fw_fix(&mut self, k: usize, v: VirtualTime, bytes: &[u8]) {
+    fn fw_fix(&mut self, k: usize, v: VirtualTime, bytes: &[u8], from: SocketAddr, to: SocketAddr) {
         let Some(t) = self.fw_time(k, v) else { return };
         let Some(f) = self.fws.get_mut(k) else { return };
-        let Some(core) = f.core.as_mut() else { return };
-        if let Ok((_, Message::PositionFix(fix))) = f.fix_rx.receive(bytes) {
+        let (Some(core), Some(ep)) = (f.core.as_mut(), f.endpoint.as_mut()) else {
+            return;
+        };
+        let r = ep.receive(bytes, t, &mut self.buf);
+        if let Some(n) = r.answer {
+            let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
+            self.net.send(v, Segment::Lab, to, from, &b);
+        }
+        if let Ok(Delivery::Data(_, Message::PositionFix(fix))) = r.outcome {
             for m in &fix.markers {
                 core.on_fix(t, m);
             }
@@ -1083,23 +1135,30 @@ impl VirtualLab {
     fn fw_command(&mut self, k: usize, v: VirtualTime, bytes: &[u8], from: SocketAddr) {
         let Some(t) = self.fw_time(k, v) else { return };
         let Some(f) = self.fws.get_mut(k) else { return };
-        let Some(core) = f.core.as_mut() else { return };
-        let Ok((h, Message::Command(c))) = f.cmd_rx.receive(bytes) else {
+        let (Some(core), Some(ep)) = (f.core.as_mut(), f.endpoint.as_mut()) else {
+            return;
+        };
+        let here = f.cfg.commands_listen;
+        let r = ep.receive(bytes, t, &mut self.buf);
+        if let Some(n) = r.answer {
+            let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
+            self.net.send(v, Segment::Lab, here, from, &b);
+        }
+        let Ok(Delivery::Data(h, Message::Command(c))) = r.outcome else {
             return;
         };
         let mut applied = false;
         let applied_count = &mut f.applied_commands;
-        let result = f.dedup.apply(h.sender, c.id, || {
+        let result = f.dedup.apply(h.sender, h.grant, c.id, || {
             applied = true;
             *applied_count += 1;
             core.on_action(t, &c.action)
         });
         f.urgent |= applied && matches!(c.action, Action::Emergency);
         let ack = Message::CommandAck(link::CommandAck { id: c.id, result });
-        let from_addr = f.cfg.commands_listen;
-        if let Ok(n) = f.tele_tx.seal(&f.cfg.key, &ack, &mut self.buf) {
+        if let Ok(n) = ep.answer(&h, &ack, &mut self.buf) {
             let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
-            self.net.send(v, Segment::Lab, from_addr, from, &b);
+            self.net.send(v, Segment::Lab, here, from, &b);
         }
     }
 
@@ -1122,6 +1181,11 @@ impl VirtualLab {
                     }
                 }
                 f.core = Some(core);
+                f.endpoint = Some(Endpoint::new(
+                    f.cfg.key.clone(),
+                    f.id,
+                    vlab_seed("fw", f.id, f.boot_at_us),
+                ));
                 busy = true;
             }
             let Some(core) = f.core.as_mut() else {
@@ -1150,12 +1214,15 @@ impl VirtualLab {
                     out.at.as_bytes().to_vec(),
                 ));
             }
-            if let Some(tel) = out.telemetry {
+            if let (Some(tel), Some(ep)) = (out.telemetry, f.endpoint.as_mut()) {
+                // From the command socket, as the runtime: the answers come back there.
                 let msg = Message::Telemetry(tel);
-                if let Ok(n) = f.tele_tx.seal(&f.cfg.key, &msg, &mut self.buf) {
-                    let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
-                    for to in &f.cfg.telemetry_to {
-                        sends.push((Segment::Lab, f.tele_addr, *to, b.clone()));
+                for to in &f.cfg.telemetry_to {
+                    if let Ok(sent) = ep.send(*to, link::ANY_RECEIVER, &msg, t, &mut self.buf) {
+                        if let Some(n) = sent.len() {
+                            let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
+                            sends.push((Segment::Lab, f.cfg.commands_listen, *to, b));
+                        }
                     }
                 }
             }
@@ -1176,7 +1243,8 @@ impl VirtualLab {
             let Some(lab) = self.pending_server.take() else {
                 return false;
             };
-            self.server = Some(ServerCore::new(lab, t, 1));
+            let seed = vlab_seed("server", lab.sender_id, self.server_start_us);
+            self.server = Some(ServerCore::new(lab, t, seed));
             busy = true;
         }
         let from = self.server_addr;
@@ -1209,9 +1277,13 @@ impl VirtualLab {
                     Some(Poll::Send(cmd)) => {
                         busy = true;
                         let msg = Message::Command(cmd);
-                        if let Ok(n) = self.host_tx.seal(&self.key, &msg, &mut self.buf) {
-                            let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
-                            self.net.send(v, Segment::Lab, self.host_addr, to, &b);
+                        // In the drone's session, or the Hello that asks for it (the
+                        // command's retry then goes in the session).
+                        if let Ok(sent) = self.host.send(to, drone, &msg, now, &mut self.buf) {
+                            if let Some(n) = sent.len() {
+                                let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
+                                self.net.send(v, Segment::Lab, self.host_addr, to, &b);
+                            }
                         }
                     }
                     Some(Poll::TimedOut { id, attempts }) => {
@@ -1230,14 +1302,11 @@ impl VirtualLab {
         busy
     }
 
-    fn host_ack(&mut self, v: VirtualTime, bytes: &[u8]) {
-        let Ok((h, Message::CommandAck(ack))) = self.host_rx.receive(bytes) else {
-            return;
-        };
+    fn host_ack(&mut self, v: VirtualTime, h: &link::Header, ack: &link::CommandAck) {
         let Some(c) = self.clients.iter_mut().find(|c| c.drone == h.sender) else {
             return;
         };
-        if let Some(done) = c.sender.on_ack(v.as_us(), &ack) {
+        if let Some(done) = c.sender.on_ack(v.as_us(), ack) {
             self.outcomes.push_back(CommandOutcome {
                 drone: c.drone,
                 id: done.id,

@@ -198,7 +198,8 @@ impl<W: Write + Seek> FlightLog<W> {
         Ok(())
     }
 
-    /// Writes a link message on its topic, with the datagram's sender and sequence number.
+    /// Writes a link message on its topic, with the datagram's sender, receiver and sequence
+    /// number (the link's handshakes are not written).
     pub fn record_link(
         &mut self,
         log_time_ns: u64,
@@ -231,6 +232,8 @@ impl<W: Write + Seek> FlightLog<W> {
                 &schema::CAMERA_DETECTIONS,
                 serde_json::to_value(d),
             ),
+            // The link's handshakes are not flight data.
+            Message::Hello(_) | Message::Welcome(_) | Message::Refused(_) => return Ok(()),
         };
         let mut body = body.map_err(|source| LogError::Encode {
             topic: topic.clone(),
@@ -238,6 +241,7 @@ impl<W: Write + Seek> FlightLog<W> {
         })?;
         if let serde_json::Value::Object(m) = &mut body {
             m.insert("sender".into(), header.sender.into());
+            m.insert("receiver".into(), header.receiver.into());
             m.insert("seq".into(), header.seq.into());
         }
         self.record(log_time_ns, &topic, schema, &body)
@@ -507,12 +511,7 @@ mod tests {
             &[("program", "test".into())],
         )
         .unwrap();
-        let h = |kind, seq| Header {
-            version: 1,
-            kind,
-            sender: 7,
-            seq,
-        };
+        let h = |kind, seq| Header::new(kind, 7, 1, 1, 1, seq);
         let mut fix = PositionFix::default();
         fix.markers
             .push(MarkerFix {
@@ -583,12 +582,7 @@ mod tests {
                 time_us: k,
                 ..Telemetry::default()
             };
-            let h = Header {
-                version: 1,
-                kind: Kind::Telemetry,
-                sender: 1,
-                seq: k as u32,
-            };
+            let h = Header::new(Kind::Telemetry, 1, 0x8000, 1, 1, k);
             log.record_link(k, &h, &Message::Telemetry(t)).unwrap();
         }
         // SIGKILL: no finish, no Drop.

@@ -294,13 +294,8 @@ mod tests {
     use navdata::link::{self, Kind};
     use std::io::Cursor;
 
-    fn header(kind: Kind, seq: u32) -> Header {
-        Header {
-            version: link::VERSION,
-            kind,
-            sender: 3,
-            seq,
-        }
+    fn header(kind: Kind, seq: u64) -> Header {
+        Header::new(kind, 3, 0x8000, 1, 1, seq)
     }
 
     #[test]
@@ -316,7 +311,7 @@ mod tests {
                         id: k * 1000 + i,
                         action: link::Action::Takeoff,
                     });
-                    tap.link(&header(Kind::Command, k * 1000 + i), &c);
+                    tap.link(&header(Kind::Command, u64::from(k * 1000 + i)), &c);
                 }
             }));
         }

@@ -1,6 +1,6 @@
 //! The JSON Schemas of the logged messages (schema encoding `jsonschema`): what Foxglove uses
 //! to offer the fields in its plot and table panels. They describe the JSON that serde makes of
-//! the link messages (docs/protocol/link.md), plus `sender` and `seq` from the datagram header.
+//! the link messages (docs/protocol/link.md), plus `sender`, `receiver` and `seq` from the datagram header.
 
 /// A named JSON Schema.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -15,7 +15,7 @@ pub struct Schema {
 pub const POSITION_FIX: Schema = Schema {
     name: "adis.PositionFix",
     json_schema: r#"{"title":"adis.PositionFix","description":"Tracked markers of one localization cycle (ADIS link kind 1)","type":"object","properties":{
-"sender":{"type":"integer"},"seq":{"type":"integer"},
+"sender":{"type":"integer"},"receiver":{"type":"integer"},"seq":{"type":"integer"},
 "markers":{"type":"array","items":{"type":"object","properties":{
 "marker_id":{"type":"integer"},"timestamp_us":{"type":"integer","description":"capture time of the fix's newest measurement, us on the server's clock (since it started)"},
 "position_world_m":{"type":"array","items":{"type":["number","null"]},"minItems":3,"maxItems":3},
@@ -29,7 +29,7 @@ pub const POSITION_FIX: Schema = Schema {
 pub const TELEMETRY: Schema = Schema {
     name: "adis.Telemetry",
     json_schema: r#"{"title":"adis.Telemetry","description":"A drone's onboard state (ADIS link kind 2)","type":"object","properties":{
-"sender":{"type":"integer"},"seq":{"type":"integer"},"drone_id":{"type":"integer"},"time_us":{"type":"integer"},
+"sender":{"type":"integer"},"receiver":{"type":"integer"},"seq":{"type":"integer"},"drone_id":{"type":"integer"},"time_us":{"type":"integer"},
 "phase":{"type":"string"},"failsafe":{"type":"string"},"controller":{"type":"string"},
 "position_world_m":{"type":"array","items":{"type":["number","null"]}},
 "velocity_world_m_s":{"type":"array","items":{"type":["number","null"]}},
@@ -44,21 +44,21 @@ pub const TELEMETRY: Schema = Schema {
 pub const COMMAND: Schema = Schema {
     name: "adis.Command",
     json_schema: r#"{"title":"adis.Command","description":"A command to a drone's onboard controller (ADIS link kind 3); action is a string (Takeoff, Land, Emergency, StopController, Trim) or an object (StartController, SetSetpoint, SetParam)","type":"object","properties":{
-"sender":{"type":"integer"},"seq":{"type":"integer"},"id":{"type":"integer"},"action":{"type":["string","object"]}}}"#,
+"sender":{"type":"integer"},"receiver":{"type":"integer"},"seq":{"type":"integer"},"id":{"type":"integer"},"action":{"type":["string","object"]}}}"#,
 };
 
 /// `adis.CommandAck` on /command_acks.
 pub const COMMAND_ACK: Schema = Schema {
     name: "adis.CommandAck",
     json_schema: r#"{"title":"adis.CommandAck","description":"A drone's answer to a command (ADIS link kind 4)","type":"object","properties":{
-"sender":{"type":"integer"},"seq":{"type":"integer"},"id":{"type":"integer"},"result":{"type":["string","object"]}}}"#,
+"sender":{"type":"integer"},"receiver":{"type":"integer"},"seq":{"type":"integer"},"id":{"type":"integer"},"result":{"type":["string","object"]}}}"#,
 };
 
 /// `adis.CameraDetections` on /camera_detections.
 pub const CAMERA_DETECTIONS: Schema = Schema {
     name: "adis.CameraDetections",
     json_schema: r#"{"title":"adis.CameraDetections","description":"One frame's marker detections of a remote camera node (ADIS link kind 5; floor points in metres, pixels)","type":"object","properties":{
-"sender":{"type":"integer"},"seq":{"type":"integer"},"camera_id":{"type":"integer"},"detections":{"type":"array"}}}"#,
+"sender":{"type":"integer"},"receiver":{"type":"integer"},"seq":{"type":"integer"},"camera_id":{"type":"integer"},"detections":{"type":"array"}}}"#,
 };
 
 /// `adis.GroundTruth` on /truth/drone-ID: the simulator's true state (simulated labs only).

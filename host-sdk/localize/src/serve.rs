@@ -99,6 +99,9 @@ impl Altitudes {
 pub struct Outgoing {
     /// The destination.
     pub to: SocketAddr,
+    /// Its link receiver id: the drone's id, or `navdata::link::ANY_RECEIVER` for a
+    /// subscriber (whoever listens there).
+    pub receiver: u16,
     /// The fixes, at most [`MAX_MARKERS`].
     pub markers: heapless::Vec<MarkerFix, MAX_MARKERS>,
 }
@@ -107,13 +110,17 @@ pub struct Outgoing {
 /// the fixes of its own markers (nothing if none), then each subscriber all of them.
 pub fn route(lab: &Lab, markers: &[MarkerFix]) -> Vec<Outgoing> {
     let mut out = Vec::new();
-    let mut chunks = |to: SocketAddr, mine: &[MarkerFix]| {
+    let mut chunks = |to: SocketAddr, receiver: u16, mine: &[MarkerFix]| {
         for chunk in mine.chunks(MAX_MARKERS) {
             let mut v = heapless::Vec::new();
             for m in chunk {
                 let _ = v.push(*m);
             }
-            out.push(Outgoing { to, markers: v });
+            out.push(Outgoing {
+                to,
+                receiver,
+                markers: v,
+            });
         }
     };
     for d in &lab.drones {
@@ -122,10 +129,10 @@ pub fn route(lab: &Lab, markers: &[MarkerFix]) -> Vec<Outgoing> {
             .filter(|m| d.markers.contains(&m.marker_id))
             .cloned()
             .collect();
-        chunks(d.fixes_to, &mine);
+        chunks(d.fixes_to, d.id, &mine);
     }
     for s in &lab.subscribers {
-        chunks(*s, markers);
+        chunks(*s, navdata::link::ANY_RECEIVER, markers);
     }
     out
 }

@@ -96,7 +96,23 @@ pub struct Datagram {
     pub bytes: Vec<u8>,
     /// The marker fixes in it.
     pub markers: u64,
+    /// A `Hello` asking the destination for a link session (its fixes were not sent).
+    pub hello: bool,
 }
+
+/// What the server's link made of a datagram that arrived.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct LinkIn {
+    /// It was what the port takes (detections, telemetry) and was used.
+    pub accepted: bool,
+    /// An answer (a `Welcome`, a `Refused`) to send back to where it came from.
+    pub answer: Option<Vec<u8>>,
+}
+
+/// Senders the server's link endpoint holds sessions for (camera nodes, drones' telemetry).
+pub const LINK_SENDERS: usize = 64;
+/// Destinations the server's link endpoint holds sessions with (drones, subscribers).
+pub const LINK_DESTINATIONS: usize = 128;
 
 /// Where a fix came from: its newest measurement's frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -138,9 +154,7 @@ pub struct ServerCore {
     sched: Scheduler,
     truth: TruthTable,
     altitudes: Altitudes,
-    sender: link::Sender,
-    node_rx: link::Receiver<32>,
-    telemetry_rx: link::Receiver<32>,
+    link: link::session::Endpoint<LINK_SENDERS, LINK_DESTINATIONS>,
     stats: ServerStats,
     /// Lab indices of the synthetic cameras (one in-step set).
     synthetic_cameras: Vec<usize>,
@@ -152,10 +166,9 @@ pub struct ServerCore {
 }
 
 impl ServerCore {
-    /// The core of `lab`'s server started at `now`, sealing its fixes from sequence number
-    /// `first_seq` on (a restarted server must not look like a replay: see
-    /// `navdata::link::wall_clock_first_seq`).
-    pub fn new(lab: Lab, now: ServerTime, first_seq: u32) -> ServerCore {
+    /// The core of `lab`'s server started at `now`; `link_seed` seeds its link endpoint (a
+    /// new run each time: `navdata::link::os_seed`, so nothing of an earlier run is taken).
+    pub fn new(lab: Lab, now: ServerTime, link_seed: [u8; 32]) -> ServerCore {
         let n = lab.cameras.len();
         let synthetic_cameras = lab
             .cameras
@@ -180,9 +193,7 @@ impl ServerCore {
             sched: Scheduler::for_lab(&lab, now),
             truth: TruthTable::for_lab(&lab),
             altitudes: Altitudes::new(),
-            sender: link::Sender::new(lab.sender_id, first_seq),
-            node_rx: link::Receiver::new(lab.key.clone()),
-            telemetry_rx: link::Receiver::new(lab.key.clone()),
+            link: link::session::Endpoint::new(lab.key.clone(), lab.sender_id, link_seed),
             stats: ServerStats {
                 detections: vec![0; n],
                 frames: vec![0; n],
@@ -249,30 +260,67 @@ impl ServerCore {
         self.sched.camera_ended(camera);
     }
 
-    /// A datagram on the camera-node port, arrived at `arrived`: false if refused (counted).
-    pub fn node_datagram(&mut self, arrived: ServerTime, bytes: &[u8]) -> bool {
-        let ok = match self.node_rx.receive(bytes) {
-            Ok((_, Message::CameraDetections(d))) => self.sched.remote_frame(arrived, &d).is_ok(),
-            _ => false,
+    /// One datagram through the link endpoint: the message if it is data, and the answer.
+    fn link_in(&mut self, now: ServerTime, bytes: &[u8]) -> (Option<Message>, LinkIn) {
+        let mut out = vec![0u8; link::MAX_DATAGRAM];
+        let r = self.link.receive(bytes, now.as_us(), &mut out);
+        let answer = r.answer.map(|n| out.get(..n).unwrap_or(&[]).to_vec());
+        let msg = match r.outcome {
+            Ok(link::session::Delivery::Data(_, m)) => Some(m),
+            _ => None,
         };
-        if !ok {
-            self.stats.remote_rejected += 1;
-        }
-        ok
+        (
+            msg,
+            LinkIn {
+                accepted: false,
+                answer,
+            },
+        )
     }
 
-    /// A datagram on the telemetry port, arrived at `now`: false if refused (counted).
-    pub fn telemetry_datagram(&mut self, now: ServerTime, bytes: &[u8]) -> bool {
-        let ok = match self.telemetry_rx.receive(bytes) {
-            Ok((_, Message::Telemetry(t))) => self.altitudes.telemetry(now, &t),
+    /// Whether `bytes` is one of the link's handshakes (a Hello, Welcome or Refused), by its
+    /// unauthenticated kind byte: those are not counted as refused data.
+    fn handshake(bytes: &[u8]) -> bool {
+        matches!(bytes.get(5), Some(6..=8))
+    }
+
+    /// A datagram on the camera-node port, arrived at `arrived`; refused ones are counted.
+    pub fn node_datagram(&mut self, arrived: ServerTime, bytes: &[u8]) -> LinkIn {
+        let (msg, mut r) = self.link_in(arrived, bytes);
+        r.accepted = match msg {
+            Some(Message::CameraDetections(d)) => self.sched.remote_frame(arrived, &d).is_ok(),
             _ => false,
         };
-        if ok {
+        if !r.accepted && !Self::handshake(bytes) {
+            self.stats.remote_rejected += 1;
+        }
+        r
+    }
+
+    /// A datagram on the telemetry port, arrived at `now`; refused ones are counted.
+    pub fn telemetry_datagram(&mut self, now: ServerTime, bytes: &[u8]) -> LinkIn {
+        let (msg, mut r) = self.link_in(now, bytes);
+        r.accepted = match msg {
+            Some(Message::Telemetry(t)) => self.altitudes.telemetry(now, &t),
+            _ => false,
+        };
+        if r.accepted {
             self.stats.telemetry += 1;
-        } else {
+        } else if !Self::handshake(bytes) {
             self.stats.telemetry_rejected += 1;
         }
-        ok
+        r
+    }
+
+    /// A datagram back on the socket the fixes leave from (the drones' and subscribers'
+    /// `Welcome`s and `Refused`s), arrived at `now`.
+    pub fn fix_answer(&mut self, now: ServerTime, bytes: &[u8]) {
+        let _ = self.link_in(now, bytes);
+    }
+
+    /// The link's counters.
+    pub fn link_counters(&self) -> &link::session::Counters {
+        self.link.counters()
     }
 
     /// A datagram on the ground-truth socket from a simulated drone.
@@ -387,12 +435,19 @@ impl ServerCore {
             let msg = Message::PositionFix(PositionFix {
                 markers: out.markers,
             });
-            if let Ok(n) = self.sender.seal(&self.lab.key, &msg, &mut buf) {
-                datagrams.push(Datagram {
-                    to: out.to,
-                    bytes: buf.get(..n).unwrap_or(&[]).to_vec(),
-                    markers: n_markers,
-                });
+            if let Ok(sent) = self
+                .link
+                .send(out.to, out.receiver, &msg, now.as_us(), &mut buf)
+            {
+                if let Some(n) = sent.len() {
+                    let hello = !matches!(sent, link::session::Sent::Data(_));
+                    datagrams.push(Datagram {
+                        to: out.to,
+                        bytes: buf.get(..n).unwrap_or(&[]).to_vec(),
+                        markers: if hello { 0 } else { n_markers },
+                        hello,
+                    });
+                }
             }
         }
         self.stats.tracks = fixes.len();
@@ -408,7 +463,7 @@ impl ServerCore {
     /// `out`'s datagrams left at `now`; `sent` of them were sent (the others failed).
     pub fn cycle_sent(&mut self, out: &CycleOutput, sent: &[bool], now: ServerTime) {
         for (d, ok) in out.datagrams.iter().zip(sent) {
-            if *ok {
+            if *ok && !d.hello {
                 self.stats.datagrams += 1;
                 self.stats.fixes += d.markers;
             }
@@ -504,9 +559,30 @@ start_m = [-1.0, 0.0]
         crate::config::parse(text, &here).expect("the test lab")
     }
 
+    type Node = link::session::Endpoint<2, 2>;
+
+    fn server_addr() -> SocketAddr {
+        "127.0.71.1:5576".parse().unwrap()
+    }
+
+    /// `node` gets a link session from `core` (its Hello, the core's Welcome).
+    fn join(core: &mut ServerCore, node: &mut Node, now: ServerTime) {
+        let mut buf = vec![0u8; link::MAX_DATAGRAM];
+        let msg = Message::CameraDetections(CameraDetections::default());
+        let sent = node
+            .send(server_addr(), 1, &msg, now.as_us(), &mut buf)
+            .unwrap();
+        assert!(matches!(sent, link::session::Sent::Hello(_)));
+        let n = sent.len().unwrap();
+        let r = core.node_datagram(now, &buf[..n]);
+        assert!(!r.accepted);
+        let welcome = r.answer.expect("a Welcome");
+        let mut out = vec![0u8; link::MAX_DATAGRAM];
+        assert!(node.receive(&welcome, now.as_us(), &mut out).outcome.is_ok());
+    }
+
     fn datagram(
-        sender: &mut link::Sender,
-        key: &navdata::link::LinkKey,
+        sender: &mut Node,
         camera_id: u16,
         frame_seq: u32,
         x: Option<f64>,
@@ -528,8 +604,9 @@ start_m = [-1.0, 0.0]
             detections,
         });
         let mut buf = vec![0u8; link::MAX_DATAGRAM];
-        let n = sender.seal(key, &msg, &mut buf).expect("sealed");
-        buf.truncate(n);
+        let sent = sender.send(server_addr(), 1, &msg, 0, &mut buf).expect("sealed");
+        assert!(matches!(sent, link::session::Sent::Data(_)), "{sent:?}");
+        buf.truncate(sent.len().unwrap());
         buf
     }
 
@@ -540,8 +617,14 @@ start_m = [-1.0, 0.0]
     fn unsynchronized_nodes_give_fixes_at_the_lab_rate_stamped_with_their_frames() {
         let lab = lab();
         let key = lab.key.clone();
-        let mut core = ServerCore::new(lab, ServerTime::ZERO, 1);
-        let mut nodes = [link::Sender::new(11, 1), link::Sender::new(12, 1)];
+        let mut core = ServerCore::new(lab, ServerTime::ZERO, [1; 32]);
+        let mut nodes = [
+            Node::new(key.clone(), 11, [11; 32]),
+            Node::new(key.clone(), 12, [12; 32]),
+        ];
+        for n in &mut nodes {
+            join(&mut core, n, ServerTime::ZERO);
+        }
         // (arrival µs, camera, frame): camera 1 every 33 333 µs from 5 ms, camera 2 every
         // 50 000 µs from 21 ms; each arrives 3 ms after its capture.
         let mut events: Vec<(u64, usize, u32)> = Vec::new();
@@ -560,9 +643,9 @@ start_m = [-1.0, 0.0]
             let seen = if cam == 0 { x <= 1.0 } else { x >= 0.0 };
             let x = seen.then_some(x);
             let id = u16::try_from(cam + 1).unwrap();
-            let bytes = datagram(&mut nodes[cam], &key, id, k, x, 3_000);
+            let bytes = datagram(&mut nodes[cam], id, k, x, 3_000);
             let now = ServerTime::from_us(arrived_us);
-            assert!(core.node_datagram(now, &bytes));
+            assert!(core.node_datagram(now, &bytes).accepted);
             while let Some(out) = core.poll(now) {
                 core.cycle_sent(&out, &vec![true; out.datagrams.len()], now);
                 outs.push(out);

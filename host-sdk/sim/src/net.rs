@@ -298,7 +298,9 @@ pub async fn run_with_truth(
 /// for all the drones (as a localization server sends them), sealed on the ADIS link.
 #[derive(Debug, Clone)]
 pub struct Mocap {
-    /// Where to send the fixes (the drones' firmware, controllers).
+    /// Where to send the fixes (the drones' firmware, controllers). Each address gets one
+    /// datagram per drone per frame, addressed to link receiver id = the drone's marker id
+    /// (the lab's convention: drone `k` has id and marker `k + 1`).
     pub to: Vec<SocketAddr>,
     /// The lab key.
     pub key: navdata::link::LinkKey,
@@ -320,6 +322,8 @@ pub struct Mocap {
 
 /// Frames of [`Mocap`] in flight (its latency) at most; older ones are dropped.
 pub const MOCAP_QUEUE: usize = 64;
+/// (address, drone) pairs [`Mocap`] holds link sessions with at most.
+pub const MOCAP_DESTINATIONS: usize = 64;
 
 /// The decisions of [`mocap`], sans-IO: a frame every 33 333 us of simulated time, the noise,
 /// the losses, the latency queue and the sealing. [`mocap`] drives it from its clock and
@@ -328,8 +332,8 @@ pub const MOCAP_QUEUE: usize = 64;
 pub struct MocapCore {
     m: Mocap,
     rng: adis_common::rng::Rng,
-    sender: navdata::link::Sender,
-    queue: std::collections::VecDeque<(u64, Vec<u8>)>,
+    endpoint: navdata::link::session::Endpoint<4, MOCAP_DESTINATIONS>,
+    queue: std::collections::VecDeque<(u64, navdata::link::Message)>,
     next_frame_us: u64,
     latency_us: u64,
     frames: u64,
@@ -340,11 +344,12 @@ impl MocapCore {
     /// Period of the frames, simulated us (30 Hz).
     pub const FRAME_US: u64 = 33_333;
 
-    /// A camera system whose first frame is at simulated time 0, sealing from `first_seq`.
-    pub fn new(m: Mocap, first_seq: u32) -> MocapCore {
+    /// A camera system whose first frame is at simulated time 0; `link_seed` seeds its link
+    /// endpoint (a new run each time: `navdata::link::os_seed`).
+    pub fn new(m: Mocap, link_seed: [u8; 32]) -> MocapCore {
         MocapCore {
             rng: adis_common::rng::Rng::new(m.seed),
-            sender: navdata::link::Sender::new(m.sender_id, first_seq),
+            endpoint: navdata::link::session::Endpoint::new(m.key.clone(), m.sender_id, link_seed),
             queue: std::collections::VecDeque::new(),
             next_frame_us: 0,
             latency_us: (m.latency_s.max(0.0) * 1e6) as u64,
@@ -371,10 +376,23 @@ impl MocapCore {
         (self.frames, self.lost)
     }
 
+    /// A datagram that came back to the camera system's socket (the drones' `Welcome`s and
+    /// `Refused`s) at simulated time `now_us`.
+    pub fn receive(&mut self, datagram: &[u8], now_us: u64) {
+        let mut out = [0u8; navdata::link::MAX_DATAGRAM];
+        let _ = self.endpoint.receive(datagram, now_us, &mut out);
+    }
+
+    /// The link counters of the camera system.
+    pub fn link_counters(&self) -> navdata::link::session::Counters {
+        *self.endpoint.counters()
+    }
+
     /// At simulated time `now_us`, with the drones' true states (in the order of
-    /// [`Mocap::markers`]): takes the frames due, and returns the sealed datagrams whose
-    /// latency has passed, to be sent to every destination.
-    pub fn poll(&mut self, now_us: u64, truths: &[super::Truth]) -> Vec<Vec<u8>> {
+    /// [`Mocap::markers`]): takes the frames due, and returns the datagrams whose latency has
+    /// passed, sealed for each destination and drone (or the `Hello`s that ask for sessions),
+    /// with where each goes.
+    pub fn poll(&mut self, now_us: u64, truths: &[super::Truth]) -> Vec<(SocketAddr, Vec<u8>)> {
         use navdata::link::{self, MarkerFix, Message, PositionFix};
         while now_us >= self.next_frame_us {
             let t_frame = self.next_frame_us;
@@ -411,23 +429,28 @@ impl MocapCore {
                 self.lost += 1;
                 continue;
             }
-            let mut d = vec![0u8; link::MAX_DATAGRAM];
-            if let Ok(n) = self.sender.seal(
-                &self.m.key,
-                &Message::PositionFix(PositionFix { markers }),
-                &mut d,
-            ) {
-                d.truncate(n);
-                if self.queue.len() >= MOCAP_QUEUE {
-                    self.queue.pop_front();
-                }
-                self.queue.push_back((t_frame + self.latency_us, d));
+            if self.queue.len() >= MOCAP_QUEUE {
+                self.queue.pop_front();
             }
+            self.queue.push_back((
+                t_frame + self.latency_us,
+                Message::PositionFix(PositionFix { markers }),
+            ));
         }
         let mut due = Vec::new();
+        let mut d = [0u8; link::MAX_DATAGRAM];
         while self.queue.front().is_some_and(|(d, _)| *d <= now_us) {
-            if let Some((_, d)) = self.queue.pop_front() {
-                due.push(d);
+            let Some((_, msg)) = self.queue.pop_front() else {
+                break;
+            };
+            for to in &self.m.to {
+                for (drone, _) in &self.m.markers {
+                    if let Ok(sent) = self.endpoint.send(*to, *drone, &msg, now_us, &mut d) {
+                        if let Some(n) = sent.len() {
+                            due.push((*to, d.get(..n).unwrap_or(&[]).to_vec()));
+                        }
+                    }
+                }
             }
         }
         due
@@ -445,21 +468,25 @@ pub async fn mocap(
     mut stop: watch::Receiver<bool>,
 ) -> Result<()> {
     let sock = UdpSocket::bind("0.0.0.0:0").await?;
-    // A restarted sender must not look like a replay: start from the wall clock.
-    let mut core = MocapCore::new(m, navdata::link::wall_clock_first_seq());
+    let mut core = MocapCore::new(m, navdata::link::os_seed()?);
+    let mut buf = vec![0u8; 2048];
     loop {
         let now = clock.now_us();
         let due = core.next_deadline_us();
         tokio::select! {
             _ = stop.changed() => if *stop.borrow() { return Ok(()); },
             _ = tokio::time::sleep_until(clock.instant_of(due.max(now))) => {}
+            r = sock.recv_from(&mut buf) => {
+                if let Ok((n, _)) = r {
+                    core.receive(buf.get(..n).unwrap_or(&[]), clock.now_us());
+                }
+                continue;
+            }
         }
         let now = clock.now_us();
         let t: Vec<super::Truth> = truths.iter().map(|rx| *rx.borrow()).collect();
-        for d in core.poll(now, &t) {
-            for to in core.destinations() {
-                let _ = sock.send_to(&d, to).await;
-            }
+        for (to, d) in core.poll(now, &t) {
+            let _ = sock.send_to(&d, to).await;
         }
     }
 }

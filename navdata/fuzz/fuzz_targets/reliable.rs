@@ -33,7 +33,7 @@ fuzz_target!(|data: &[u8]| {
                         Poll::Send(c) => {
                             assert!(pending[c.id as usize].is_some());
                             let before = applied[c.id as usize];
-                            let r = rx.apply(1, c.id, || {
+                            let r = rx.apply(1, 1, c.id, || {
                                 applied[c.id as usize] += 1;
                                 AckResult::Ok
                             });
@@ -67,9 +67,9 @@ fuzz_target!(|data: &[u8]| {
             _ => {
                 // A duplicate delivery of a recently applied id is answered, not applied.
                 let id = u32::from(b);
-                if rx.lookup(1, id).is_some() {
+                if rx.lookup(1, 1, id).is_some() {
                     let before = applied[usize::from(b)];
-                    rx.apply(1, id, || {
+                    rx.apply(1, 1, id, || {
                         applied[usize::from(b)] += 1;
                         AckResult::Ok
                     });

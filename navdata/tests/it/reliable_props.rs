@@ -123,7 +123,7 @@ fn simulate(
                 } else {
                     AckResult::Ok
                 };
-                let r = rx.apply(0x8000, c.id, || {
+                let r = rx.apply(0x8000, 1, c.id, || {
                     let e = out.applied.entry(c.id).or_insert((0, result));
                     e.0 += 1;
                     result

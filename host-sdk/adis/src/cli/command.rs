@@ -1,7 +1,7 @@
 //! `adis command`: one reliable command to a drone ([`adis::command`]).
 
 use adis::navdata_tool::capture;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -16,26 +16,16 @@ pub struct CommandArgs {
     /// This tool's link sender id (0x8000 and up are host tools).
     #[arg(long, default_value_t = 0x8001)]
     sender_id: u16,
-    /// State file of the link sequence numbers (default $XDG_STATE_HOME/adis or
-    /// ~/.local/state/adis, command-SENDER.seq).
+    /// The drone's id: the command is sealed for that drone only, and refused by any other
+    /// (default: whichever drone answers at --drone).
     #[arg(long)]
-    seq_file: Option<PathBuf>,
+    drone_id: Option<u16>,
     /// Give up after this many seconds without an acknowledgement.
     #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
     timeout: f64,
     /// takeoff | land | emergency | start NAME | stop | setpoint X Y Z [YAW] | param NAME VALUE | trim
     #[arg(required = true, trailing_var_arg = true, allow_hyphen_values = true)]
     words: Vec<String>,
-}
-
-pub fn default_seq_file(sender: u16) -> Result<PathBuf> {
-    let dir = match (std::env::var_os("XDG_STATE_HOME"), std::env::var_os("HOME")) {
-        (Some(x), _) if !x.is_empty() => PathBuf::from(x).join("adis"),
-        (_, Some(h)) if !h.is_empty() => PathBuf::from(h).join(".local/state/adis"),
-        _ => anyhow::bail!("neither XDG_STATE_HOME nor HOME is set: give --seq-file FILE"),
-    };
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    Ok(dir.join(format!("command-{sender:04x}.seq")))
 }
 
 pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
@@ -48,11 +38,6 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
     );
     let to = capture::resolve(&a.drone, navdata::link::COMMAND_PORT)?;
     let key = navdata::link::LinkKey::from_file(&a.key)?;
-    let seq_file = match a.seq_file {
-        Some(p) => p,
-        None => default_seq_file(a.sender_id)?,
-    };
-    let first = drone_fw::runtime::reserve_sequence(&seq_file, command::SEQ_BLOCK)?;
     let timeout_us = (a.timeout * 1e6) as u64;
     let mut policy = navdata::reliable::RetryPolicy {
         deadline_us: timeout_us,
@@ -62,7 +47,8 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
     let what = a.words.join(" ");
     let copies = policy.emergency_copies;
     let emergency = matches!(action, navdata::link::Action::Emergency);
-    match command::send(to, &key, a.sender_id, first, action, policy)? {
+    let receiver = a.drone_id.unwrap_or(navdata::link::ANY_RECEIVER);
+    match command::send(to, receiver, &key, a.sender_id, action, policy)? {
         Outcome::Acked(done) => {
             println!(
                 "{what}: {} (acknowledged after {:.1} ms, {} datagram(s){})",

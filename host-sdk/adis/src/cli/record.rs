@@ -3,6 +3,7 @@
 use super::{close_log, log_path, open_log, shutdown_signal};
 use adis_flightlog::{self as flightlog};
 use anyhow::{Context, Result};
+use navdata::link::session::Delivery;
 use navdata::link::{self, LinkKey};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -28,6 +29,9 @@ pub struct RecordArgs {
     /// Seconds between status lines (0: none).
     #[arg(long, default_value_t = 5.0)]
     status_every: f64,
+    /// This recorder's link party id (the senders address their sessions to it).
+    #[arg(long, default_value_t = 0x8200)]
+    sender_id: u16,
 }
 
 /// `adis record`.
@@ -51,11 +55,11 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
     rt.block_on(async {
         let mut socks = Vec::new();
         for l in &a.listen {
-            socks.push(
+            socks.push(std::sync::Arc::new(
                 tokio::net::UdpSocket::bind(l)
                     .await
                     .with_context(|| format!("cannot listen on {l}"))?,
-            );
+            ));
         }
         let mut log = open_log(&path, "record")?;
         eprintln!(
@@ -67,13 +71,13 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
                 .join(", "),
             path.display()
         );
-        let (tx, mut rx) = tokio::sync::mpsc::channel::<Vec<u8>>(1024);
-        for s in socks {
-            let tx = tx.clone();
+        let (tx, mut rx) = tokio::sync::mpsc::channel::<(usize, SocketAddr, Vec<u8>)>(1024);
+        for (i, s) in socks.iter().enumerate() {
+            let (tx, s) = (tx.clone(), s.clone());
             tokio::spawn(async move {
                 let mut buf = vec![0u8; 2048];
-                while let Ok(n) = s.recv(&mut buf).await {
-                    if tx.send(buf.get(..n).unwrap_or(&[]).to_vec()).await.is_err() {
+                while let Ok((n, from)) = s.recv_from(&mut buf).await {
+                    if tx.send((i, from, buf.get(..n).unwrap_or(&[]).to_vec())).await.is_err() {
                         break;
                     }
                 }
@@ -90,16 +94,27 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
             }
         };
         tokio::pin!(sleep_until);
-        let mut receiver = link::Receiver::<32>::new(key);
+        // The recorder is a link party: the senders ask it for sessions.
+        let mut receiver = adis::link_io::endpoint(&key, a.sender_id)
+            .context("reading /dev/urandom for the link")?;
+        let start = Instant::now();
+        let mut answer = vec![0u8; link::MAX_DATAGRAM];
         let mut rejected = 0u64;
         let mut last_status = Instant::now();
         loop {
             tokio::select! {
                 _ = &mut sleep_until => break,
                 d = rx.recv() => {
-                    let Some(d) = d else { break };
-                    match receiver.receive(&d) {
-                        Ok((h, m)) => log.record_link(flightlog::now_ns(), &h, &m)?,
+                    let Some((i, from, d)) = d else { break };
+                    let got = receiver.receive(&d, start.elapsed().as_micros() as u64, &mut answer);
+                    if let (Some(n), Some(s)) = (got.answer, socks.get(i)) {
+                        let _ = s.send_to(answer.get(..n).unwrap_or(&[]), from).await;
+                    }
+                    match got.outcome {
+                        Ok(Delivery::Data(h, m)) | Ok(Delivery::Reply(h, m)) => {
+                            log.record_link(flightlog::now_ns(), &h, &m)?
+                        }
+                        Ok(Delivery::Control(_)) => {}
                         Err(_) => rejected += 1,
                     }
                 }

@@ -21,6 +21,7 @@ use crate::http;
 use adis_flightlog::Tap;
 use adis_localize::config::Lab;
 use anyhow::{Context, Result};
+use navdata::link::session::Delivery;
 use navdata::link::{self, Action, LinkKey, Message, Telemetry};
 use navdata::reliable::{CommandSender, Poll, RetryPolicy};
 use serde::Serialize;
@@ -390,6 +391,7 @@ impl Viz {
             fixes,
             telemetry,
             cfg.key.clone(),
+            cfg.sender_id,
             live.clone(),
             cfg.tap.clone(),
         ));
@@ -606,21 +608,32 @@ async fn receive_link(
     fixes: UdpSocket,
     telemetry: UdpSocket,
     key: LinkKey,
+    sender_id: u16,
     live: Arc<Mutex<Live>>,
     tap: Tap,
 ) {
-    let mut rx_fix = link::Receiver::<8>::new(key.clone());
-    let mut rx_tel = link::Receiver::<32>::new(key);
+    // One link party for both sockets: the server's and the drones' sessions with us.
+    let Ok(mut endpoint) = crate::link_io::endpoint(&key, sender_id) else {
+        eprintln!("viz: cannot read /dev/urandom for the link: no fixes or telemetry");
+        return;
+    };
+    let start = Instant::now();
     let mut b1 = vec![0u8; 2048];
     let mut b2 = vec![0u8; 2048];
+    let mut answer = vec![0u8; link::MAX_DATAGRAM];
     loop {
         tokio::select! {
             r = fixes.recv_from(&mut b1) => {
-                let Ok((n, _)) = r else { continue };
+                let Ok((n, from)) = r else { continue };
                 let now = Instant::now();
+                let got = endpoint.receive(b1.get(..n).unwrap_or(&[]), start.elapsed().as_micros() as u64, &mut answer);
+                if let Some(a) = got.answer {
+                    let _ = fixes.send_to(answer.get(..a).unwrap_or(&[]), from).await;
+                }
                 let mut l = lock(&live);
-                match rx_fix.receive(b1.get(..n).unwrap_or(&[])) {
-                    Ok((h, Message::PositionFix(f))) => {
+                match got.outcome {
+                    Ok(Delivery::Control(_)) => {}
+                    Ok(Delivery::Data(h, Message::PositionFix(f))) => {
                         l.counters.fix_datagrams += 1;
                         if tap.is_recording() {
                             tap.link_owned(&h, Message::PositionFix(f.clone()));
@@ -640,11 +653,16 @@ async fn receive_link(
                 }
             }
             r = telemetry.recv_from(&mut b2) => {
-                let Ok((n, _)) = r else { continue };
+                let Ok((n, from)) = r else { continue };
                 let now = Instant::now();
+                let got = endpoint.receive(b2.get(..n).unwrap_or(&[]), start.elapsed().as_micros() as u64, &mut answer);
+                if let Some(a) = got.answer {
+                    let _ = telemetry.send_to(answer.get(..a).unwrap_or(&[]), from).await;
+                }
                 let mut l = lock(&live);
-                match rx_tel.receive(b2.get(..n).unwrap_or(&[])) {
-                    Ok((h, Message::Telemetry(t))) => {
+                match got.outcome {
+                    Ok(Delivery::Control(_)) => {}
+                    Ok(Delivery::Data(h, Message::Telemetry(t))) => {
                         l.counters.telemetry_datagrams += 1;
                         if tap.is_recording() {
                             tap.link_owned(&h, Message::Telemetry(t.clone()));
@@ -693,12 +711,13 @@ async fn command_loop(
     live: Arc<Mutex<Live>>,
     mut stop: watch::Receiver<bool>,
 ) {
-    // Sequence numbers and command ids from the wall clock: a restarted dashboard is not taken
-    // for a replay, and its command ids do not repeat those the drones remember.
-    let first = navdata::link::wall_clock_first_seq();
-    let mut link_tx = link::Sender::new(cfg.sender_id, first);
-    let mut next_id = first;
-    let mut link_rx = link::Receiver::<16>::new(cfg.key.clone());
+    // A new link party at each start: the drones take nothing of an earlier run, and command
+    // ids are per session (the drones deduplicate by sender, session and id).
+    let Ok(mut endpoint) = crate::link_io::endpoint(&cfg.key, cfg.sender_id) else {
+        eprintln!("viz: cannot read /dev/urandom for the link: no commands");
+        return;
+    };
+    let mut next_id = 1u32;
     let mut tx = CommandSender::<16>::new(cfg.policy);
     let start = Instant::now();
     let now = || start.elapsed().as_micros() as u64;
@@ -713,20 +732,18 @@ async fn command_loop(
                     let Some(f) = inflight.get(&c.id) else {
                         continue;
                     };
-                    let seq = link_tx.next_seq();
                     let msg = Message::Command(c.clone());
-                    if let Ok(n) = link_tx.seal(&cfg.key, &msg, &mut out) {
-                        let _ = sock.send_to(out.get(..n).unwrap_or(&[]), f.to).await;
-                        if let Some(seq) = seq {
-                            cfg.tap.link(
-                                &link::Header {
-                                    version: link::VERSION,
-                                    kind: msg.kind(),
-                                    sender: cfg.sender_id,
-                                    seq,
-                                },
-                                &msg,
-                            );
+                    // In the drone's session, or the Hello that asks for one (the command's
+                    // retry 50 ms later then goes in it).
+                    if let Ok(sent) = endpoint.send(f.to, f.drone, &msg, now(), &mut out) {
+                        if let Some(n) = sent.len() {
+                            let d = out.get(..n).unwrap_or(&[]);
+                            let _ = sock.send_to(d, f.to).await;
+                            if let (navdata::link::session::Sent::Data(_), Ok((h, _))) =
+                                (sent, link::open(&cfg.key, d))
+                            {
+                                cfg.tap.link(&h, &msg);
+                            }
                         }
                     }
                     let mut l = lock(&live);
@@ -790,8 +807,12 @@ async fn command_loop(
                 }
             }
             r = sock.recv_from(&mut buf) => {
-                let Ok((n, _)) = r else { continue };
-                if let Ok((h, Message::CommandAck(a))) = link_rx.receive(buf.get(..n).unwrap_or(&[])) {
+                let Ok((n, from)) = r else { continue };
+                let got = endpoint.receive(buf.get(..n).unwrap_or(&[]), now(), &mut out);
+                if let Some(a) = got.answer {
+                    let _ = sock.send_to(out.get(..a).unwrap_or(&[]), from).await;
+                }
+                if let Ok(Delivery::Reply(h, Message::CommandAck(a))) = got.outcome {
                     cfg.tap.link_owned(&h, Message::CommandAck(a));
                     if let Some(done) = tx.on_ack(now(), &a) {
                         if let Some(mut f) = inflight.remove(&done.id) {

@@ -13,12 +13,7 @@ fn a_log(n: u64) -> Vec<u8> {
     )
     .unwrap();
     for k in 0..n {
-        let h = Header {
-            version: 1,
-            kind: Kind::Telemetry,
-            sender: 1,
-            seq: k as u32,
-        };
+        let h = Header::new(Kind::Telemetry, 1, 0x8000, 1, 1, k);
         let t = Telemetry {
             drone_id: 2,
             time_us: k,
