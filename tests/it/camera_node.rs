@@ -87,10 +87,9 @@ fn fixes_of_frames_until(
     limit: Duration,
     distinct_frames: bool,
 ) -> Vec<link::PositionFix> {
-    let mut rx = link::Receiver::<8>::new(LinkKey::from_hex(KEY).unwrap());
+    let mut rx = adis::link_io::endpoint(&LinkKey::from_hex(KEY).unwrap(), 0x8006).unwrap();
     let mut out: Vec<link::PositionFix> = Vec::new();
     let mut times = std::collections::BTreeSet::new();
-    let mut buf = [0u8; 2048];
     let t0 = Instant::now();
     let count = |out: &Vec<link::PositionFix>, times: &std::collections::BTreeSet<u64>| {
         if distinct_frames {
@@ -100,11 +99,9 @@ fn fixes_of_frames_until(
         }
     };
     while count(&out, &times) < n && t0.elapsed() < limit {
-        if let Ok(len) = sock.recv(&mut buf) {
-            if let Ok((_, Message::PositionFix(f))) = rx.receive(&buf[..len]) {
-                times.extend(f.markers.iter().map(|m| m.timestamp_us));
-                out.push(f);
-            }
+        if let Some((_, Message::PositionFix(f), _)) = adis::link_io::receive_on(sock, &mut rx) {
+            times.extend(f.markers.iter().map(|m| m.timestamp_us));
+            out.push(f);
         }
     }
     out

@@ -306,14 +306,17 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
         t.contains("record: listening on")
     });
     let key = LinkKey::from_hex(KEY).unwrap();
-    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let mut drone = link::Sender::new(3, 1);
-    let mut server = link::Sender::new(0, 1);
-    let mut buf = [0u8; link::MAX_DATAGRAM];
-    let mut send = |s: &mut link::Sender, m: &Message, port: u16, key: &LinkKey| {
-        let n = s.seal(key, m, &mut buf).unwrap();
-        tx.send_to(&buf[..n], ("127.0.0.1", port)).unwrap();
-        buf[..n].to_vec()
+    // Each sender is a link party asking the recorder for a session (its first message waits
+    // for the Welcome).
+    let party = |id: u16| {
+        adis::link_io::LinkSocket::new(UdpSocket::bind("127.0.0.1:0").unwrap(), &key, id).unwrap()
+    };
+    let (mut drone, mut server) = (party(3), party(1));
+    let send = |s: &mut adis::link_io::LinkSocket, m: &Message, port: u16, _: &LinkKey| {
+        let to = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+        s.send_when_joined(to, link::ANY_RECEIVER, m, Duration::from_secs(5))
+            .unwrap();
+        s.last_sent().to_vec()
     };
     // 60 telemetry messages of drone 3 flying a circle 0.1 m off its set-point, then 5 landed.
     for k in 0..60 {
@@ -355,8 +358,8 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
         send(&mut drone, &Message::Telemetry(t), tele_port, &key);
         std::thread::sleep(Duration::from_millis(10));
     }
-    let mut host = link::Sender::new(50, 1);
-    send(
+    let mut host = party(50);
+    let cmd = send(
         &mut host,
         &Message::Command(LinkCommand {
             id: 7,
@@ -365,33 +368,34 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
         tele_port,
         &key,
     );
-    let ack = send(
-        &mut drone,
-        &Message::CommandAck(CommandAck {
-            id: 7,
-            result: AckResult::Ok,
-        }),
-        tele_port,
-        &key,
-    );
-    // Rejected: a wrong key (3 times) and a replay.
+    // Rejected: a wrong key (3 times), a replay, and an ack the recorder asked nothing for.
     let wrong = LinkKey::from_hex(&KEY.replace('6', "7")).unwrap();
-    let mut intruder = link::Sender::new(9, 1);
-    for _ in 0..3 {
-        send(
-            &mut intruder,
-            &Message::Command(LinkCommand {
-                id: 1,
-                action: Action::Emergency,
-            }),
-            tele_port,
-            &wrong,
-        );
+    let mut out = [0u8; link::MAX_DATAGRAM];
+    for k in 0..3 {
+        let h = link::Header::new(link::Kind::Command, 9, 0x8200, 1, 1, k + 1);
+        let msg = Message::Command(LinkCommand {
+            id: 1,
+            action: Action::Emergency,
+        });
+        let n = link::seal(&wrong, &h, &msg, &mut out).unwrap();
+        host.socket
+            .send_to(&out[..n], ("127.0.0.1", tele_port))
+            .unwrap();
     }
-    tx.send_to(&ack, ("127.0.0.1", tele_port)).unwrap();
+    host.socket.send_to(&cmd, ("127.0.0.1", tele_port)).unwrap();
+    let ack = Message::CommandAck(CommandAck {
+        id: 7,
+        result: AckResult::Ok,
+    });
+    let h = link::Header::new(link::Kind::CommandAck, 3, 0x8200, 1, 1, 1);
+    let n = link::seal(&key, &h, &ack, &mut out).unwrap();
+    drone
+        .socket
+        .send_to(&out[..n], ("127.0.0.1", tele_port))
+        .unwrap();
     // Until the recorder has taken in all 76 datagrams: a status line with every count.
     said.wait_for(
-        "adis record to take in the 76 datagrams",
+        "adis record to take in the 76 datagrams (and the handshakes)",
         common::WAIT,
         |t| {
             t.lines().any(|l| {
@@ -399,8 +403,7 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
                     "\"/telemetry/drone-3\": 65",
                     "\"/fixes\": 5",
                     "\"/commands\": 1",
-                    "\"/command_acks\": 1",
-                    "}, 4 datagrams rejected",
+                    "}, 5 datagrams rejected",
                 ]
                 .iter()
                 .all(|w| l.contains(w))
@@ -421,7 +424,7 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
     // The summary at the end (the status lines say it too, after the counts).
     assert!(
         err.lines()
-            .any(|l| l.starts_with("record: 4 datagrams rejected")),
+            .any(|l| l.starts_with("record: 5 datagrams rejected")),
         "{err}"
     );
     assert!(
@@ -433,25 +436,19 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
     assert_eq!(count("/telemetry/drone-3"), 65, "{err}");
     assert_eq!(count("/fixes"), 5);
     assert_eq!(count("/commands"), 1);
-    assert_eq!(count("/command_acks"), 1);
-    assert_eq!(msgs.len(), 72);
+    assert_eq!(count("/command_acks"), 0);
+    assert_eq!(msgs.len(), 71);
     assert!(msgs.windows(2).all(|w| w[1].1 >= w[0].1));
     let cmd = msgs.iter().find(|m| m.0 == "/commands").unwrap();
     assert_eq!(cmd.2["action"], "Takeoff");
     assert_eq!(cmd.2["sender"], 50);
-    let ack = msgs.iter().find(|m| m.0 == "/command_acks").unwrap();
     assert_eq!(
-        (ack.2["id"].as_u64(), ack.2["sender"].as_u64()),
-        (Some(7), Some(3))
+        cmd.2["receiver"], 0x8200,
+        "the recorder's id, bound under the MAC"
     );
 
     if let Some(py) = python_counts(&log) {
-        for (t, n) in [
-            ("/telemetry/drone-3", 65),
-            ("/fixes", 5),
-            ("/commands", 1),
-            ("/command_acks", 1),
-        ] {
+        for (t, n) in [("/telemetry/drone-3", 65), ("/fixes", 5), ("/commands", 1)] {
             assert_eq!(py["topics"][t]["count"], n, "{t}: {py}");
             assert_eq!(py["topics"][t]["all_json"], true);
             assert_eq!(py["topics"][t]["time_increasing"], true);
@@ -461,7 +458,7 @@ fn record_logs_telemetry_fixes_and_commands_and_plot_measures_the_error() {
             "adis.Telemetry"
         );
         assert_eq!(py["metadata"]["adis"]["program"], "record");
-        assert_eq!(py["statistics_message_count"], 72, "the summary is written");
+        assert_eq!(py["statistics_message_count"], 71, "the summary is written");
     }
 
     let plots = dir.join("plots");

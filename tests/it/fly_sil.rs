@@ -404,17 +404,14 @@ fn two_drones_from_one_adis_fly_process() {
     }
     // Both drones' telemetry, each with its own id, from the one process.
     let keyv = LinkKey::from_hex(lab::KEY_HEX).unwrap();
-    let mut rx = link::Receiver::<4>::new(keyv);
+    let mut rx = adis::link_io::endpoint(&keyv, 0x8008).unwrap();
     let mut ids = std::collections::BTreeSet::new();
-    let mut b = [0u8; 2048];
     let t = Instant::now();
     while ids.len() < 2 && t.elapsed() < Duration::from_secs(3) {
-        if let Ok(n) = tele.recv(&mut b) {
-            if let Ok((h, Message::Telemetry(tm))) = rx.receive(&b[..n]) {
-                assert_eq!(h.sender, tm.drone_id);
-                assert_eq!(tm.controller.as_str(), "hover");
-                ids.insert(tm.drone_id);
-            }
+        if let Some((h, Message::Telemetry(tm), _)) = adis::link_io::receive_on(&tele, &mut rx) {
+            assert_eq!(h.sender, tm.drone_id);
+            assert_eq!(tm.controller.as_str(), "hover");
+            ids.insert(tm.drone_id);
         }
     }
     assert_eq!(ids.into_iter().collect::<Vec<_>>(), [1, 2]);

@@ -219,12 +219,12 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let mut receiver = link::Receiver::<4>::new(LinkKey::from_hex(KEY).unwrap());
+    let key = LinkKey::from_hex(KEY).unwrap();
+    let mut receiver = adis::link_io::endpoint(&key, 0x8009).unwrap();
     let mut fixes = Vec::new();
     let t0 = Instant::now();
-    let mut buf = [0u8; 2048];
     let tele = UdpSocket::bind("127.0.5.10:0").unwrap();
-    let mut tele_tx = link::Sender::new(1, 1);
+    let mut tele_tx = adis::link_io::LinkSocket::new(tele, &key, 1).unwrap();
     let mut sent_telemetry = 0;
     let telemetry_listen = "127.0.5.9:5578".parse().unwrap();
     let mut listening = false;
@@ -244,35 +244,33 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
                 ..link::Telemetry::default()
             };
             let mut out = [0u8; link::MAX_DATAGRAM];
-            let n = tele_tx
-                .seal(
-                    &LinkKey::from_hex(KEY).unwrap(),
+            tele_tx
+                .send_when_joined(
+                    telemetry_listen,
+                    link::ANY_RECEIVER,
                     &Message::Telemetry(t.clone()),
+                    Duration::from_secs(5),
+                )
+                .unwrap();
+            if sent_telemetry < 3 {
+                // A forgery: another key.
+                let h = link::Header::new(link::Kind::Telemetry, 1, 1, 1, 1, 900 + sent_telemetry);
+                let n = link::seal(
+                    &LinkKey::from_bytes([1; 32]),
+                    &h,
+                    &Message::Telemetry(t),
                     &mut out,
                 )
                 .unwrap();
-            tele.send_to(&out[..n], "127.0.5.9:5578").unwrap();
-            if sent_telemetry < 3 {
-                // A forgery: another key.
-                let n = link::Sender::new(1, 900 + sent_telemetry)
-                    .seal(
-                        &LinkKey::from_bytes([1; 32]),
-                        &Message::Telemetry(t),
-                        &mut out,
-                    )
-                    .unwrap();
-                tele.send_to(&out[..n], "127.0.5.9:5578").unwrap();
+                tele_tx.socket.send_to(&out[..n], telemetry_listen).unwrap();
             }
             sent_telemetry += 1;
         }
-        match rx.recv(&mut buf) {
-            Ok(n) => {
-                if let Ok((_, Message::PositionFix(f))) = receiver.receive(&buf[..n]) {
-                    fixes.push((Instant::now(), f));
-                }
-            }
-            Err(_) if !running => break,
-            Err(_) => {}
+        match adis::link_io::receive_on(&rx, &mut receiver) {
+            Some((_, Message::PositionFix(f), _)) => fixes.push((Instant::now(), f)),
+            Some(_) => {}
+            None if !running => break,
+            None => {}
         }
     }
     let out = child.wait_with_output().unwrap();

@@ -8,7 +8,7 @@
 use adis_tests::common;
 use adis_vision::frame::{image_paths, read_image};
 use adis_vision::stamp::{parse_timestamps, TIMESTAMPS_FILE};
-use navdata::link::{self, LinkKey, Message};
+use navdata::link::{LinkKey, Message};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -123,14 +123,11 @@ fn a_recorded_lab_replays_every_frame_as_fast_as_possible_and_ends_with_it() {
     // adis render wrote each frame's simulated time.
     assert_eq!(times(&d.join("rec/cam2"))[1], Duration::from_millis(53));
     let sub = UdpSocket::bind("127.0.72.1:0").unwrap();
-    sub.set_read_timeout(Some(Duration::from_millis(50)))
-        .unwrap();
+    let sub_addr = sub.local_addr().unwrap();
+    let sub = adis_tests::lab::LinkListener::spawn(sub, &LinkKey::from_hex(KEY).unwrap(), 0x8005);
     std::fs::write(
         d.join("lab.toml"),
-        replay_lab_toml(&format!(
-            "subscribers = [\"{}\"]",
-            sub.local_addr().unwrap()
-        )),
+        replay_lab_toml(&format!("subscribers = [\"{sub_addr}\"]")),
     )
     .unwrap();
     let lab = d.join("lab.toml");
@@ -162,11 +159,9 @@ fn a_recorded_lab_replays_every_frame_as_fast_as_possible_and_ends_with_it() {
         "{stats}"
     );
     // The markers were tracked where the recording had them.
-    let mut rx = link::Receiver::<8>::new(LinkKey::from_hex(KEY).unwrap());
     let mut seen = [0usize; 2];
-    let mut buf = [0u8; 2048];
-    while let Ok(n) = sub.recv(&mut buf) {
-        if let Ok((_, Message::PositionFix(f))) = rx.receive(&buf[..n]) {
+    for (_, m) in sub.stop() {
+        if let Message::PositionFix(f) = m {
             for m in &f.markers {
                 let p = m.position_world_m;
                 match m.marker_id {

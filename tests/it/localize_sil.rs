@@ -76,13 +76,10 @@ fn hover_on_the_servers_fixes_through_20_percent_loss() {
         let (count, stop) = (sub_count.clone(), stop.clone());
         let key = LinkKey::from_hex(lab::KEY_HEX).unwrap();
         std::thread::spawn(move || {
-            let mut rx = link::Receiver::<4>::new(key);
-            let mut buf = [0u8; 2048];
+            let mut rx = adis::link_io::endpoint(&key, 0x8007).unwrap();
             while !stop.load(Ordering::Relaxed) {
-                if let Ok(k) = sub.recv(&mut buf) {
-                    if rx.receive(&buf[..k]).is_ok() {
-                        count.fetch_add(1, Ordering::Relaxed);
-                    }
+                if adis::link_io::receive_on(&sub, &mut rx).is_some() {
+                    count.fetch_add(1, Ordering::Relaxed);
                 }
             }
         });

@@ -487,11 +487,16 @@ fn commands_survive_30_percent_loss_and_apply_exactly_once() {
     let relay = lab::lossy_relay("127.0.3.101:5572", lab.commands_addr(), lossy, 101);
     let key = LinkKey::from_hex(lab::KEY_HEX).unwrap();
     lab.wait_for_link(30.0);
-    let mut seq = 1_000u32;
-    let mut send = |action: Action| {
-        let r =
-            adis::command::send(relay, &key, 0x8002, seq, action, RetryPolicy::default()).unwrap();
-        seq += 1000;
+    let send = |action: Action| {
+        let r = adis::command::send(
+            relay,
+            link::ANY_RECEIVER,
+            &key,
+            0x8002,
+            action,
+            RetryPolicy::default(),
+        )
+        .unwrap();
         match r {
             Outcome::Acked(a) => {
                 assert_eq!(a.result, AckResult::Ok);

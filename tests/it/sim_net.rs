@@ -229,25 +229,43 @@ fn mocap_sends_authenticated_30_hz_fixes_of_every_drone() {
         key_path.to_str().unwrap(),
     ]);
     let key = navdata::link::LinkKey::from_hex(&key_hex).unwrap();
-    let mut r = navdata::link::Receiver::<4>::new(key);
+    // The two drones' link parties on this one socket: each datagram names its drone.
+    let mut parties = [
+        adis::link_io::endpoint(&key, 1).unwrap(),
+        adis::link_io::endpoint(&key, 2).unwrap(),
+    ];
     let mut buf = [0u8; 2048];
-    // Drop what queued up before the count starts.
-    rx.set_nonblocking(true).unwrap();
-    while rx.recv(&mut buf).is_ok() {}
-    rx.set_nonblocking(false).unwrap();
-    let start = Instant::now();
-    let mut n = 0;
-    let mut last = None;
-    while start.elapsed() < Duration::from_secs(1) {
-        let k = rx.recv(&mut buf).unwrap();
-        match r.receive(&buf[..k]).unwrap() {
-            (h, navdata::link::Message::PositionFix(f)) => {
+    let mut answer = [0u8; navdata::link::MAX_DATAGRAM];
+    let mut receive = |count: bool, n: &mut u32, last: &mut Option<navdata::link::PositionFix>| {
+        let (k, from) = rx.recv_from(&mut buf).unwrap();
+        let to = navdata::link::Header::peek_receiver(&buf[..k]).unwrap();
+        let ep = &mut parties[usize::from(to) - 1];
+        let r = ep.receive(&buf[..k], adis::link_io::process_us(), &mut answer);
+        if let Some(a) = r.answer {
+            rx.send_to(&answer[..a], from).unwrap();
+        }
+        match r.outcome.unwrap() {
+            navdata::link::session::Delivery::Data(h, navdata::link::Message::PositionFix(f)) => {
                 assert_eq!(h.sender, 1);
-                n += 1;
-                last = Some(f);
+                assert_eq!(h.receiver, to);
+                if count && to == 1 {
+                    *n += 1;
+                }
+                *last = Some(f);
             }
+            navdata::link::session::Delivery::Control(navdata::link::Kind::Hello) => {}
             other => panic!("{other:?}"),
         }
+    };
+    let (mut n, mut last) = (0, None);
+    // The sessions first (a Hello each), then the count.
+    let start = Instant::now();
+    while last.is_none() && start.elapsed() < Duration::from_secs(2) {
+        receive(false, &mut n, &mut last);
+    }
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(1) {
+        receive(true, &mut n, &mut last);
     }
     let f = last.unwrap();
     // 30 a second on an idle machine; exactly 30 per second of simulated time, their loss
@@ -302,17 +320,32 @@ fn mocap_core_frames_30_hz_of_simulated_time_with_its_loss_and_latency() {
         .truth(),
     ];
     let run = |loss: f64| {
-        let mut core = MocapCore::new(mocap(loss), 1);
-        let mut r = navdata::link::Receiver::<4>::new(key.clone());
+        let mut core = MocapCore::new(mocap(loss), [5; 32]);
+        // The two drones' link parties (each datagram names its drone).
+        let mut drones: Vec<navdata::link::session::Endpoint<4, 4>> = (1..=2)
+            .map(|id| navdata::link::session::Endpoint::new(key.clone(), id, [id as u8; 32]))
+            .collect();
+        let mut answer = [0u8; navdata::link::MAX_DATAGRAM];
         let mut got = Vec::new();
         let mut now = 0u64;
         while now < 10_000_000 {
-            for d in core.poll(now, &truths) {
-                match r.receive(&d).unwrap() {
-                    (h, navdata::link::Message::PositionFix(f)) => {
+            for (_, d) in core.poll(now, &truths) {
+                let to = navdata::link::Header::peek_receiver(&d).unwrap();
+                let r = drones[usize::from(to) - 1].receive(&d, now, &mut answer);
+                if let Some(a) = r.answer {
+                    core.receive(&answer[..a], now);
+                }
+                match r.outcome.unwrap() {
+                    navdata::link::session::Delivery::Data(
+                        h,
+                        navdata::link::Message::PositionFix(f),
+                    ) => {
                         assert_eq!(h.sender, 1);
-                        got.push((now, f));
+                        if to == 1 {
+                            got.push((now, f));
+                        }
                     }
+                    navdata::link::session::Delivery::Control(navdata::link::Kind::Hello) => {}
                     other => panic!("{other:?}"),
                 }
             }
@@ -323,7 +356,8 @@ fn mocap_core_frames_30_hz_of_simulated_time_with_its_loss_and_latency() {
     let ((frames, lost), got) = run(0.0);
     // Frames at 0, 33 333, ..., 9 966 567 us; the last one's datagram leaves at 9 999 567.
     assert_eq!((frames, lost), (301, 0));
-    assert_eq!(got.len(), 300);
+    // The first frame's datagram to each drone was the Hello that asked for its session.
+    assert_eq!(got.len(), 299);
     for (sent_us, f) in &got {
         assert_eq!(
             f.markers.iter().map(|m| m.marker_id).collect::<Vec<_>>(),
@@ -342,5 +376,5 @@ fn mocap_core_frames_30_hz_of_simulated_time_with_its_loss_and_latency() {
     let ((frames, lost), got) = run(0.1);
     assert_eq!(frames, 301);
     assert!((15..=45).contains(&lost), "{lost} of {frames} lost at 10 %");
-    assert!(got.len() as u64 + lost >= 300, "{} + {lost}", got.len());
+    assert!(got.len() as u64 + lost >= 299, "{} + {lost}", got.len());
 }

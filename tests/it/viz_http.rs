@@ -28,8 +28,8 @@ fn fake_drone(drop: u32, answer: bool) -> (SocketAddr, Arc<Mutex<Vec<link::Comma
     let seen = Arc::new(Mutex::new(Vec::new()));
     let s2 = seen.clone();
     std::thread::spawn(move || {
-        let mut rx = link::Receiver::<8>::new(key());
-        let mut tx = link::Sender::new(1, 1);
+        // The drone's link party (id 1): it grants the dashboard its session.
+        let mut ep = adis::link_io::endpoint(&key(), 1).unwrap();
         let mut buf = [0u8; 2048];
         let mut out = [0u8; link::MAX_DATAGRAM];
         let dropped = AtomicU32::new(0);
@@ -37,7 +37,12 @@ fn fake_drone(drop: u32, answer: bool) -> (SocketAddr, Arc<Mutex<Vec<link::Comma
             let Ok((n, from)) = sock.recv_from(&mut buf) else {
                 return;
             };
-            let Ok((_, Message::Command(c))) = rx.receive(&buf[..n]) else {
+            let r = ep.receive(&buf[..n], adis::link_io::process_us(), &mut out);
+            if let Some(a) = r.answer {
+                sock.send_to(&out[..a], from).unwrap();
+            }
+            let Ok(navdata::link::session::Delivery::Data(h, Message::Command(c))) = r.outcome
+            else {
                 continue;
             };
             s2.lock().unwrap().push(c.clone());
@@ -52,9 +57,9 @@ fn fake_drone(drop: u32, answer: bool) -> (SocketAddr, Arc<Mutex<Vec<link::Comma
                 link::Action::Land => AckResult::Rejected(link::RejectReason::NotFlying),
                 _ => AckResult::Ok,
             };
-            let n = tx
-                .seal(
-                    &key(),
+            let n = ep
+                .answer(
+                    &h,
                     &Message::CommandAck(CommandAck { id: c.id, result }),
                     &mut out,
                 )
@@ -386,8 +391,13 @@ fn telemetry_and_fixes_show_forgeries_do_not() {
         }],
         rec.tap(),
     );
+    // The drone (id 1) and the server (id 1 too: another run, another socket), link parties
+    // that ask the dashboard for sessions.
+    let mut drone =
+        adis::link_io::LinkSocket::new(UdpSocket::bind("127.0.0.1:0").unwrap(), &key(), 1).unwrap();
+    let mut server =
+        adis::link_io::LinkSocket::new(UdpSocket::bind("127.0.0.1:0").unwrap(), &key(), 1).unwrap();
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let mut tx = link::Sender::new(1, 100);
     let mut out = [0u8; link::MAX_DATAGRAM];
     let t = Telemetry {
         drone_id: 1,
@@ -396,24 +406,28 @@ fn telemetry_and_fixes_show_forgeries_do_not() {
         phase: link::FlightPhase::Flying,
         ..Telemetry::default()
     };
-    let n = tx
-        .seal(&key(), &Message::Telemetry(t.clone()), &mut out)
+    drone
+        .send_when_joined(
+            r.telemetry,
+            link::ANY_RECEIVER,
+            &Message::Telemetry(t.clone()),
+            Duration::from_secs(5),
+        )
         .unwrap();
-    sock.send_to(&out[..n], r.telemetry).unwrap();
     // The same datagram again is a replay; one under another key is a forgery.
-    sock.send_to(&out[..n], r.telemetry).unwrap();
-    let mut forged_tx = link::Sender::new(1, 500);
+    sock.send_to(drone.last_sent(), r.telemetry).unwrap();
     let forged = Telemetry {
         altitude_m: 9.0,
         ..t
     };
-    let m = forged_tx
-        .seal(
-            &LinkKey::from_bytes([8; 32]),
-            &Message::Telemetry(forged),
-            &mut out,
-        )
-        .unwrap();
+    let h = link::Header::new(link::Kind::Telemetry, 1, viz::DEFAULT_SENDER_ID, 1, 1, 500);
+    let m = link::seal(
+        &LinkKey::from_bytes([8; 32]),
+        &h,
+        &Message::Telemetry(forged),
+        &mut out,
+    )
+    .unwrap();
     sock.send_to(&out[..m], r.telemetry).unwrap();
     sock.send_to(b"garbage", r.fixes).unwrap();
     let mut markers = heapless::Vec::new();
@@ -429,15 +443,14 @@ fn telemetry_and_fixes_show_forgeries_do_not() {
             camera_floor_point_m: [0.0, 0.0],
         })
         .unwrap();
-    let mut ftx = link::Sender::new(1, 900);
-    let n = ftx
-        .seal(
-            &key(),
+    server
+        .send_when_joined(
+            r.fixes,
+            link::ANY_RECEIVER,
             &Message::PositionFix(link::PositionFix { markers }),
-            &mut out,
+            Duration::from_secs(5),
         )
         .unwrap();
-    sock.send_to(&out[..n], r.fixes).unwrap();
     // Until the dashboard has taken in the five datagrams (their counts are checked below).
     let mut s = serde_json::Value::Null;
     adis_tests::common::poll_until(adis_tests::common::WAIT, || {
@@ -514,15 +527,22 @@ fn the_controller_list_comes_from_each_drones_telemetry() {
             commands_to: a2,
         },
     ]);
-    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut out = [0u8; link::MAX_DATAGRAM];
     let names = |ns: &[&str]| ns.iter().map(|n| (*n).try_into().unwrap()).collect();
-    let send = |tx: &mut link::Sender, k: &LinkKey, t: Telemetry, out: &mut [u8]| {
-        let n = tx.seal(k, &Message::Telemetry(t), out).unwrap();
-        sock.send_to(&out[..n], r.telemetry).unwrap();
+    let send = |tx: &mut adis::link_io::LinkSocket, _: &LinkKey, t: Telemetry, _: &mut [u8]| {
+        tx.send_when_joined(
+            r.telemetry,
+            link::ANY_RECEIVER,
+            &Message::Telemetry(t),
+            Duration::from_secs(5),
+        )
+        .unwrap();
     };
-    let mut tx1 = link::Sender::new(1, 100);
-    let mut tx2 = link::Sender::new(2, 100);
+    let party = |id: u16| {
+        adis::link_io::LinkSocket::new(UdpSocket::bind("127.0.0.1:0").unwrap(), &key(), id).unwrap()
+    };
+    let mut tx1 = party(1);
+    let mut tx2 = party(2);
     send(
         &mut tx1,
         &key(),
@@ -553,16 +573,20 @@ fn the_controller_list_comes_from_each_drones_telemetry() {
         },
         &mut out,
     );
-    send(
-        &mut link::Sender::new(1, 900),
+    let evil = Telemetry {
+        drone_id: 1,
+        controllers: names(&["evil"]),
+        ..Telemetry::default()
+    };
+    let h = link::Header::new(link::Kind::Telemetry, 1, viz::DEFAULT_SENDER_ID, 1, 1, 900);
+    let n = link::seal(
         &LinkKey::from_bytes([8; 32]),
-        Telemetry {
-            drone_id: 1,
-            controllers: names(&["evil"]),
-            ..Telemetry::default()
-        },
+        &h,
+        &Message::Telemetry(evil),
         &mut out,
-    );
+    )
+    .unwrap();
+    tx1.socket.send_to(&out[..n], r.telemetry).unwrap();
     let t0 = std::time::Instant::now();
     loop {
         let (_, state) = get(r.http, "/api/state");

@@ -92,8 +92,7 @@ pub struct Lab {
     pub truth: Arc<Mutex<Vec<Value>>>,
     sim_stop: tokio::sync::watch::Sender<bool>,
     key: LinkKey,
-    cmd: UdpSocket,
-    sender: link::Sender,
+    cmd: adis::link_io::LinkSocket,
     next_id: u32,
     pub telemetry: Arc<Mutex<Vec<link::Telemetry>>>,
     dir: std::path::PathBuf,
@@ -223,13 +222,13 @@ impl Lab {
             tele.set_read_timeout(Some(Duration::from_millis(200)))
                 .unwrap();
             std::thread::spawn(move || {
-                let mut rx = link::Receiver::<4>::new(key);
-                let mut buf = [0u8; 2048];
+                // A telemetry destination is a link party: the firmware asks it for a session.
+                let mut rx = adis::link_io::LinkSocket::new(tele, &key, 0x8001).unwrap();
                 while !stop.load(Ordering::Relaxed) {
-                    if let Ok(n) = tele.recv(&mut buf) {
-                        if let Ok((_, Message::Telemetry(t))) = rx.receive(&buf[..n]) {
-                            telemetry.lock().unwrap().push(t);
-                        }
+                    if let Ok(Some((_, Message::Telemetry(t), _))) =
+                        rx.recv(Duration::from_millis(200))
+                    {
+                        telemetry.lock().unwrap().push(t);
                     }
                 }
             });
@@ -254,7 +253,11 @@ impl Lab {
                     .unwrap();
                 sub.send_to(b"truth", (sim_ip, 5560)).unwrap();
                 let out = UdpSocket::bind("127.0.0.1:0").unwrap();
-                let mut sender = link::Sender::new(1, 1);
+                out.set_nonblocking(true).unwrap();
+                let fw_fixes_addr: std::net::SocketAddr = fw_fixes.parse().unwrap();
+                // The camera is the localization server's link party (id 1).
+                let mut sender = adis::link_io::endpoint(&key, 1).unwrap();
+                let mut answers = [0u8; link::MAX_DATAGRAM];
                 let mut rng = Rng::new(u64::from(n));
                 let mut queue: VecDeque<(Instant, Vec<u8>, bool)> = VecDeque::new();
                 // Frames on a 30 Hz grid, stamped with their capture time on the camera's
@@ -265,6 +268,11 @@ impl Lab {
                 let mut latest: Option<Value> = None;
                 let mut buf = [0u8; 2048];
                 while !stop.load(Ordering::Relaxed) {
+                    // The firmware's answers to the camera's Hellos.
+                    while let Ok(k) = out.recv(&mut buf) {
+                        let now_us = epoch.elapsed().as_micros() as u64;
+                        let _ = sender.receive(&buf[..k], now_us, &mut answers);
+                    }
                     if let Ok(k) = sub.recv(&mut buf) {
                         let v: Value = serde_json::from_slice(&buf[..k]).unwrap();
                         truth.lock().unwrap().push(v.clone());
@@ -323,19 +331,23 @@ impl Lab {
                                     camera_floor_point_m: CAM_XY,
                                 });
                                 let mut d = vec![0u8; link::MAX_DATAGRAM];
-                                let len = sender
-                                    .seal(
-                                        &key,
+                                let sent = sender
+                                    .send(
+                                        fw_fixes_addr,
+                                        link::ANY_RECEIVER,
                                         &Message::PositionFix(PositionFix { markers }),
+                                        captured_us,
                                         &mut d,
                                     )
                                     .unwrap();
-                                d.truncate(len);
-                                queue.push_back((
-                                    Instant::now() + Duration::from_millis(33),
-                                    d,
-                                    first_probe,
-                                ));
+                                if let Some(len) = sent.len() {
+                                    d.truncate(len);
+                                    queue.push_back((
+                                        Instant::now() + Duration::from_millis(33),
+                                        d,
+                                        first_probe,
+                                    ));
+                                }
                             }
                         }
                     }
@@ -383,8 +395,8 @@ impl Lab {
             truth,
             sim_stop,
             key,
-            cmd,
-            sender: link::Sender::new(0x8000, 1),
+            cmd: adis::link_io::LinkSocket::new(cmd, &LinkKey::from_hex(KEY_HEX).unwrap(), 0x8000)
+                .unwrap(),
             next_id: 1,
             telemetry,
             dir,
@@ -405,27 +417,17 @@ impl Lab {
     pub fn act(&mut self, action: Action) -> AckResult {
         let id = self.next_id;
         self.next_id += 1;
-        let mut d = vec![0u8; link::MAX_DATAGRAM];
-        let mut rx = link::Receiver::<2>::new(self.key.clone());
         let deadline = Instant::now() + Duration::from_secs(5);
+        let to: std::net::SocketAddr = format!("{}:5572", self.fw_ip).parse().unwrap();
+        let msg = Message::Command(link::Command {
+            id,
+            action: action.clone(),
+        });
         while Instant::now() < deadline {
-            let n = self
-                .sender
-                .seal(
-                    &self.key,
-                    &Message::Command(link::Command {
-                        id,
-                        action: action.clone(),
-                    }),
-                    &mut d,
-                )
-                .unwrap();
-            self.cmd
-                .send_to(&d[..n], format!("{}:5572", self.fw_ip))
-                .unwrap();
-            let mut buf = [0u8; 2048];
-            while let Ok(k) = self.cmd.recv(&mut buf) {
-                if let Ok((_, Message::CommandAck(a))) = rx.receive(&buf[..k]) {
+            // In the firmware's session (a Hello first, answered within the wait below).
+            let _ = self.cmd.send(to, link::ANY_RECEIVER, &msg).unwrap();
+            while let Ok(Some((_, m, _))) = self.cmd.recv(Duration::from_millis(100)) {
+                if let Message::CommandAck(a) = m {
                     if a.id == id {
                         return a.result;
                     }
@@ -889,4 +891,67 @@ pub fn localization_server_with(
             .unwrap()
     });
     (server, stop_tx)
+}
+
+/// A link party on `sock` in a thread of its own (a subscriber of the server's fixes, a
+/// telemetry destination): it answers the handshakes as they come and keeps every message.
+pub struct LinkListener {
+    messages: Arc<Mutex<Vec<(link::Header, Message)>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl LinkListener {
+    /// Listens on `sock` as party `id` of the lab `key`.
+    pub fn spawn(sock: UdpSocket, key: &LinkKey, id: u16) -> LinkListener {
+        let messages = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        sock.set_read_timeout(Some(Duration::from_millis(20)))
+            .unwrap();
+        let mut ep = adis::link_io::endpoint(key, id).unwrap();
+        let (m, s) = (messages.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            while !s.load(Ordering::Relaxed) {
+                if let Some((h, msg, _)) = adis::link_io::receive_on(&sock, &mut ep) {
+                    m.lock().unwrap().push((h, msg));
+                }
+            }
+        });
+        LinkListener {
+            messages,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// The messages so far.
+    pub fn messages(&self) -> Vec<(link::Header, Message)> {
+        self.messages.lock().unwrap().clone()
+    }
+
+    /// The position fixes so far.
+    pub fn fixes(&self) -> Vec<PositionFix> {
+        self.messages()
+            .into_iter()
+            .filter_map(|(_, m)| match m {
+                Message::PositionFix(f) => Some(f),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Stops listening; the messages.
+    pub fn stop(mut self) -> Vec<(link::Header, Message)> {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        self.messages()
+    }
+}
+
+impl Drop for LinkListener {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
 }

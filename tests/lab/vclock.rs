@@ -51,7 +51,6 @@ pub struct VLab {
     pub truth: Vec<[f64; 3]>,
     /// The drone's telemetry as the host got it.
     pub telemetry: Vec<Telemetry>,
-    tel_rx: link::Receiver<8>,
     /// Fix datagrams the host's subscriber port got (every fix of the server).
     pub subscriber_fixes: u64,
     pub label: String,
@@ -111,7 +110,6 @@ impl VLab {
         );
         let fw = drone_fw::runtime::config::parse(&fw_text, &dir).unwrap();
         let _ = std::fs::remove_dir_all(&dir);
-        let key = lab.key.clone();
         let sa = |ip: &str, port: u16| SocketAddr::new(ip.parse().unwrap(), port);
         let cfg = VlabConfig {
             lab,
@@ -136,7 +134,6 @@ impl VLab {
             lab: VirtualLab::new(cfg, &adis_controllers::registry()).unwrap(),
             truth: Vec::new(),
             telemetry: Vec::new(),
-            tel_rx: link::Receiver::new(key),
             subscriber_fixes: 0,
             label: format!("virtual {tag}"),
         }
@@ -153,10 +150,10 @@ impl VLab {
                 self.truth.push(self.lab.truth(0).unwrap().position_world_m);
             }
             for r in self.lab.take_inbox() {
-                if r.to.port() == 5576 {
-                    self.subscriber_fixes += 1;
-                } else if let Ok((_, Message::Telemetry(t))) = self.tel_rx.receive(&r.bytes) {
-                    self.telemetry.push(t);
+                match r.message {
+                    Message::PositionFix(_) if r.to.port() == 5576 => self.subscriber_fixes += 1,
+                    Message::Telemetry(t) => self.telemetry.push(t),
+                    _ => {}
                 }
             }
         }

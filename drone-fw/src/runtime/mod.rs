@@ -520,7 +520,9 @@ pub fn run_tapped(
                     dedup: Deduplicator::new(),
                     applied_commands: 0,
                 };
-                main_loop(&mut core, &rx, &now, &cfg, &sockets, &stop, &taps, &mut link)
+                main_loop(
+                    &mut core, &rx, &now, &cfg, &sockets, &stop, &taps, &mut link,
+                )
             })
             .map_err(thread_error(&name))?;
         loops.push((id, handle));

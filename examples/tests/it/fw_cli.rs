@@ -30,6 +30,10 @@ fn check(cfg: &str, d: &Path) -> (bool, String) {
     )
 }
 
+/// The firmware's link counts after the Hello, one fix and its replay (the wrong-key datagram
+/// and the garbage never reach the loop: the reader drops them).
+const LINK_COUNTS: &str = "link: 2 accepted, 0 bad MAC, 1 replayed, 0 stale";
+
 const GOOD: &str = "drone_id = 1\nmarker_ids = [1]\n[link]\nkey_file = \"lab.key\"\n";
 
 #[test]
@@ -108,31 +112,35 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
     assert_eq!(&b[..n], &[1, 0, 0, 0]);
     assert!(from.port() != 5554 && from.port() != 5556);
     // Unauthenticated, replayed and malformed datagrams are counted and dropped.
-    use navdata::link::{self, LinkKey, Message, PositionFix};
+    use navdata::link::session::{Endpoint, Sent};
+    use navdata::link::{self, Header, Kind, LinkKey, Message, PositionFix};
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    tx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     let mut d = vec![0u8; link::MAX_DATAGRAM];
     let wrong = LinkKey::from_hex(&"ab".repeat(32)).unwrap();
-    let n = link::seal(
-        &wrong,
-        1,
-        1,
-        &Message::PositionFix(PositionFix::default()),
-        &mut d,
-    )
-    .unwrap();
+    let fix = Message::PositionFix(PositionFix::default());
+    let h = Header::new(Kind::PositionFix, 1, 1, 1, 1, 1);
+    let n = link::seal(&wrong, &h, &fix, &mut d).unwrap();
     tx.send_to(&d[..n], "127.0.2.2:5570").unwrap();
+    // The server's link party: a Hello, the firmware's Welcome, then a fix in the session.
     let right = LinkKey::from_hex(KEY).unwrap();
-    let n = link::seal(
-        &right,
-        1,
-        5,
-        &Message::PositionFix(PositionFix::default()),
-        &mut d,
-    )
-    .unwrap();
-    tx.send_to(&d[..n], "127.0.2.2:5570").unwrap();
-    tx.send_to(&d[..n], "127.0.2.2:5570").unwrap();
-    tx.send_to(b"hello", "127.0.2.2:5570").unwrap();
+    let mut server = Endpoint::<2, 2>::new(right, 1, [9; 32]);
+    let fw_fixes: std::net::SocketAddr = "127.0.2.2:5570".parse().unwrap();
+    let sent = server.send(fw_fixes, 1, &fix, 0, &mut d).unwrap();
+    assert!(matches!(sent, Sent::Hello(_)));
+    tx.send_to(&d[..sent.len().unwrap()], fw_fixes).unwrap();
+    let mut welcome = [0u8; 2048];
+    let k = tx.recv(&mut welcome).unwrap();
+    let mut out = vec![0u8; link::MAX_DATAGRAM];
+    assert!(server.receive(&welcome[..k], 1, &mut out).outcome.is_ok());
+    let sent = server.send(fw_fixes, 1, &fix, 2, &mut d).unwrap();
+    let n = match sent {
+        Sent::Data(n) => n,
+        other => panic!("{other:?}"),
+    };
+    tx.send_to(&d[..n], fw_fixes).unwrap();
+    tx.send_to(&d[..n], fw_fixes).unwrap();
+    tx.send_to(b"hello", fw_fixes).unwrap();
     let session = |lines: &'static [u8]| {
         std::thread::spawn(move || {
             let mut s = TcpStream::connect("127.0.2.2:2323").unwrap();
@@ -148,7 +156,7 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
     while !session(b"status\r\nquit\r\n")
         .join()
         .unwrap()
-        .contains("link fixes: 1 accepted, 1 bad MAC, 1 replayed, 0 stale, 1 malformed")
+        .contains(LINK_COUNTS)
         && t0.elapsed() < Duration::from_secs(30)
     {
         std::thread::sleep(Duration::from_millis(10));
@@ -163,8 +171,9 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
     let c = session(junk);
     let (a, b2, c) = (a.join().unwrap(), b2.join().unwrap(), c.join().unwrap());
     assert!(a.contains("link Waiting"), "{a}");
+    assert!(a.contains(LINK_COUNTS), "{a}");
     assert!(
-        a.contains("link fixes: 1 accepted, 1 bad MAC, 1 replayed, 0 stale, 1 malformed"),
+        a.contains("queue: 0 dropped full, 2 dropped unauthenticated"),
         "{a}"
     );
     assert!(b2.contains("figure8"), "{b2}");

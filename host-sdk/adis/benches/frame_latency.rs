@@ -16,7 +16,7 @@ use adis_localize::geometry::Polygon;
 use adis_localize::tracker::TrackerParams;
 use adis_vision::live::{FrameProcessor, LiveCamera, MarkerColour, SourceSpec};
 use adis_vision::synthetic::{webcam_lens, Marker as Disc, Renderer, Rig};
-use navdata::link::{self, LinkKey, Message};
+use navdata::link::{LinkKey, Message};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -83,11 +83,14 @@ fn main() -> anyhow::Result<()> {
     {
         let (received, worst, key) = (received.clone(), worst_err_mm.clone(), key.clone());
         std::thread::spawn(move || {
-            let mut rx = link::Receiver::<4>::new(key);
-            let mut buf = [0u8; 2048];
+            let Ok(mut rx) = adis::link_io::endpoint(&key, 0x8300) else {
+                return;
+            };
             loop {
-                if let Ok(n) = sub.recv(&mut buf) {
-                    if let Ok((_, Message::PositionFix(f))) = rx.receive(&buf[..n]) {
+                {
+                    if let Some((_, Message::PositionFix(f), _)) =
+                        adis::link_io::receive_on(&sub, &mut rx)
+                    {
                         received.fetch_add(1, Ordering::Relaxed);
                         for m in &f.markers {
                             let p = [

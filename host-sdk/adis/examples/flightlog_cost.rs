@@ -30,12 +30,7 @@ fn main() {
                 })
                 .unwrap();
         }
-        let h = Header {
-            version: 1,
-            kind: Kind::PositionFix,
-            sender: 1,
-            seq: k as u32,
-        };
+        let h = Header::new(Kind::PositionFix, 1, 7, 1, 1, k);
         let t0 = Instant::now();
         log.record_link(k * 33_333_333, &h, &Message::PositionFix(f))
             .unwrap();
@@ -57,12 +52,7 @@ fn main() {
                 })
                 .unwrap();
         }
-        let h = Header {
-            version: 1,
-            kind: Kind::Telemetry,
-            sender: 7,
-            seq: k as u32,
-        };
+        let h = Header::new(Kind::Telemetry, 7, 0x8100, 1, 1, k);
         let t0 = Instant::now();
         log.record_link(k * 33_333_333 + 1, &h, &Message::Telemetry(t))
             .unwrap();

@@ -601,11 +601,12 @@ impl Node {
             .context("cannot set up the node's UDP socket")?;
         // A new run of this node's link party: it asks the server for a session with its
         // first frame, and the server's answer comes back on this socket.
-        let mut endpoint: navdata::link::session::Endpoint<2, 2> = navdata::link::session::Endpoint::new(
-            self.cfg.key.clone(),
-            self.cfg.sender_id,
-            navdata::link::os_seed().context("reading /dev/urandom for the link")?,
-        );
+        let mut endpoint: navdata::link::session::Endpoint<2, 2> =
+            navdata::link::session::Endpoint::new(
+                self.cfg.key.clone(),
+                self.cfg.sender_id,
+                navdata::link::os_seed().context("reading /dev/urandom for the link")?,
+            );
         let mut buf = [0u8; link::MAX_DATAGRAM];
         let mut answer_buf = [0u8; link::MAX_DATAGRAM];
         let mut rx_buf = [0u8; 2048];
@@ -644,7 +645,8 @@ impl Node {
                     // The server's answers (its Welcome, a Refused after it restarted).
                     while let Ok(n) = sock.recv(&mut rx_buf) {
                         let now = start.elapsed().as_micros() as u64;
-                        let r = endpoint.receive(rx_buf.get(..n).unwrap_or(&[]), now, &mut answer_buf);
+                        let r =
+                            endpoint.receive(rx_buf.get(..n).unwrap_or(&[]), now, &mut answer_buf);
                         if let Some(a) = r.answer {
                             let _ = sock.send(answer_buf.get(..a).unwrap_or(&[]));
                         }
@@ -652,20 +654,25 @@ impl Node {
                     let now = start.elapsed().as_micros() as u64;
                     let to = self.cfg.server;
                     match endpoint.send(to, link::ANY_RECEIVER, &msg, now, &mut buf) {
-                        Ok(sent) => match sent.len().map(|n| sock.send(buf.get(..n).unwrap_or(&[]))) {
-                            Some(Ok(_)) if matches!(sent, navdata::link::session::Sent::Data(_)) => {
-                                stats.datagrams += 1;
-                                stats.link = format!("ok, to {}", self.cfg.server);
+                        Ok(sent) => {
+                            match sent.len().map(|n| sock.send(buf.get(..n).unwrap_or(&[]))) {
+                                Some(Ok(_))
+                                    if matches!(sent, navdata::link::session::Sent::Data(_)) =>
+                                {
+                                    stats.datagrams += 1;
+                                    stats.link = format!("ok, to {}", self.cfg.server);
+                                }
+                                Some(Ok(_)) | None => {
+                                    stats.unsent += 1;
+                                    stats.link =
+                                        format!("asking {} for a link session", self.cfg.server);
+                                }
+                                Some(Err(e)) => {
+                                    stats.send_errors += 1;
+                                    stats.link = format!("cannot reach {}: {e}", self.cfg.server);
+                                }
                             }
-                            Some(Ok(_)) | None => {
-                                stats.unsent += 1;
-                                stats.link = format!("asking {} for a link session", self.cfg.server);
-                            }
-                            Some(Err(e)) => {
-                                stats.send_errors += 1;
-                                stats.link = format!("cannot reach {}: {e}", self.cfg.server);
-                            }
-                        },
+                        }
                         Err(e) => {
                             stats.send_errors += 1;
                             stats.link = format!("cannot seal: {e}");

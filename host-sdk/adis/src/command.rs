@@ -52,7 +52,10 @@ pub fn send(
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     // The session first: a Hello every 25 ms until the Welcome, within the deadline.
     let join_by = Duration::from_micros(policy.deadline_us.max(policy.emergency_deadline_us));
-    let hello = Message::Command(link::Command { id: 0, action: Action::Land });
+    let hello = Message::Command(link::Command {
+        id: 0,
+        action: Action::Land,
+    });
     let start = std::time::Instant::now();
     while link.endpoint.session(to, receiver).is_none() {
         if start.elapsed() >= join_by {

@@ -27,8 +27,8 @@ use adis_localize::config as labcfg;
 use adis_sim::{net, SimDrone, SimParams, Truth};
 use anyhow::{bail, Context, Result};
 use drone_fw::runtime;
-use navdata::link::RejectReason;
 use navdata::link::session::Delivery;
+use navdata::link::RejectReason;
 use navdata::link::{self, FlightPhase, Message};
 use std::collections::HashMap;
 use std::io::Write;
@@ -570,7 +570,7 @@ fn evaluate(d: &DemoDrone, f: &DroneFigures) -> DroneResult {
 const MONITOR_HZ: f64 = 50.0;
 
 /// The demo monitor's link party id (a host tool's).
-const MONITOR_SENDER_ID: u16 = 0x8100;
+const MONITOR_SENDER_ID: u16 = 0x8101;
 /// Seconds after take-off (phase Flying) before the evaluation starts.
 const SETTLE_S: f64 = 4.0;
 

@@ -31,6 +31,7 @@ pub struct LinkSocket {
     start: Instant,
     buf: Vec<u8>,
     out: Vec<u8>,
+    last: Vec<u8>,
 }
 
 impl LinkSocket {
@@ -42,6 +43,7 @@ impl LinkSocket {
             start: Instant::now(),
             buf: vec![0u8; 2048],
             out: vec![0u8; MAX_DATAGRAM],
+            last: Vec::new(),
         })
     }
 
@@ -64,9 +66,16 @@ impl LinkSocket {
             .send(to, receiver, msg, now, &mut self.out)
             .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
         if let Some(n) = sent.len() {
-            self.socket.send_to(self.out.get(..n).unwrap_or(&[]), to)?;
+            let d = self.out.get(..n).unwrap_or(&[]);
+            self.socket.send_to(d, to)?;
+            self.last = d.to_vec();
         }
         Ok(sent)
+    }
+
+    /// The last datagram [`LinkSocket::send`] sent (to replay it in a test).
+    pub fn last_sent(&self) -> &[u8] {
+        &self.last
     }
 
     /// Sends `msg` once a session with `receiver` at `to` is open, asking for one first
@@ -128,9 +137,36 @@ impl LinkSocket {
                 let _ = self.socket.send_to(self.out.get(..a).unwrap_or(&[]), from);
             }
             match r.outcome {
-                Ok(Delivery::Data(h, m)) | Ok(Delivery::Reply(h, m)) => return Ok(Some((h, m, from))),
+                Ok(Delivery::Data(h, m)) | Ok(Delivery::Reply(h, m)) => {
+                    return Ok(Some((h, m, from)))
+                }
                 _ => {}
             }
         }
+    }
+}
+
+/// Microseconds on a process-wide monotonic clock (for endpoints without one of their own).
+pub fn process_us() -> u64 {
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    START.get_or_init(Instant::now).elapsed().as_micros() as u64
+}
+
+/// One datagram from `sock` (within its read timeout) through `endpoint`: its handshake
+/// answered on `sock`, and the message if it was data or an answer.
+pub fn receive_on(
+    sock: &UdpSocket,
+    endpoint: &mut HostEndpoint,
+) -> Option<(Header, Message, SocketAddr)> {
+    let mut buf = [0u8; 2048];
+    let (n, from) = sock.recv_from(&mut buf).ok()?;
+    let mut out = [0u8; MAX_DATAGRAM];
+    let r = endpoint.receive(buf.get(..n).unwrap_or(&[]), process_us(), &mut out);
+    if let Some(a) = r.answer {
+        let _ = sock.send_to(out.get(..a).unwrap_or(&[]), from);
+    }
+    match r.outcome {
+        Ok(Delivery::Data(h, m)) | Ok(Delivery::Reply(h, m)) => Some((h, m, from)),
+        _ => None,
     }
 }

@@ -443,7 +443,8 @@ pub struct Received {
 }
 
 /// A firmware's link party, as the runtime's.
-type FwEndpoint = Endpoint<{ drone_fw::runtime::LINK_SENDERS }, { drone_fw::runtime::LINK_DESTINATIONS }>;
+type FwEndpoint =
+    Endpoint<{ drone_fw::runtime::LINK_SENDERS }, { drone_fw::runtime::LINK_DESTINATIONS }>;
 
 /// The seed of a party's link endpoint in the virtual lab: deterministic (the same run
 /// twice), distinct per party and per start.

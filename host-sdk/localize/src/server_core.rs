@@ -578,7 +578,10 @@ start_m = [-1.0, 0.0]
         assert!(!r.accepted);
         let welcome = r.answer.expect("a Welcome");
         let mut out = vec![0u8; link::MAX_DATAGRAM];
-        assert!(node.receive(&welcome, now.as_us(), &mut out).outcome.is_ok());
+        assert!(node
+            .receive(&welcome, now.as_us(), &mut out)
+            .outcome
+            .is_ok());
     }
 
     fn datagram(
@@ -604,7 +607,9 @@ start_m = [-1.0, 0.0]
             detections,
         });
         let mut buf = vec![0u8; link::MAX_DATAGRAM];
-        let sent = sender.send(server_addr(), 1, &msg, 0, &mut buf).expect("sealed");
+        let sent = sender
+            .send(server_addr(), 1, &msg, 0, &mut buf)
+            .expect("sealed");
         assert!(matches!(sent, link::session::Sent::Data(_)), "{sent:?}");
         buf.truncate(sent.len().unwrap());
         buf

@@ -77,7 +77,11 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
             tokio::spawn(async move {
                 let mut buf = vec![0u8; 2048];
                 while let Ok((n, from)) = s.recv_from(&mut buf).await {
-                    if tx.send((i, from, buf.get(..n).unwrap_or(&[]).to_vec())).await.is_err() {
+                    if tx
+                        .send((i, from, buf.get(..n).unwrap_or(&[]).to_vec()))
+                        .await
+                        .is_err()
+                    {
                         break;
                     }
                 }
