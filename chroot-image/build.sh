@@ -81,7 +81,6 @@ marker_height_m = {float(drone.get('marker_height_m', 0.0))}
 address = "127.0.0.1"
 [link]
 key_file = "lab.key"
-seq_file = "/var/adis/adis-fw.seq"
 telemetry_to = ["{net['host']}:5571"]
 [console]
 listen = "0.0.0.0:2323"

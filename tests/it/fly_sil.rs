@@ -247,8 +247,6 @@ fn adis_command(dir: &std::path::Path, to: &str, words: &[&str]) -> (bool, Strin
     let out = Command::new(adis())
         .args(["command", "--drone", to, "--key"])
         .arg(dir.join("lab.key"))
-        .arg("--seq-file")
-        .arg(dir.join("command.seq"))
         .args(words)
         .output()
         .unwrap();
@@ -677,8 +675,6 @@ fn fly_and_command_refuse_bad_input_clearly() {
         "127.0.6.250",
         "--key",
         &key,
-        "--seq-file",
-        "c.seq",
         "--timeout",
         "0.3",
         "land",

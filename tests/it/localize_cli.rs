@@ -220,7 +220,8 @@ fn tracks_a_simulated_drone_and_streams_its_fixes() {
         .spawn()
         .unwrap();
     let key = LinkKey::from_hex(KEY).unwrap();
-    let mut receiver = adis::link_io::endpoint(&key, 0x8009).unwrap();
+    // The drone's fix socket: its link party has the drone's id.
+    let mut receiver = adis::link_io::endpoint(&key, 1).unwrap();
     let mut fixes = Vec::new();
     let t0 = Instant::now();
     let tele = UdpSocket::bind("127.0.5.10:0").unwrap();

@@ -22,14 +22,14 @@ fn key() -> LinkKey {
 
 /// A fake drone firmware on a UDP socket: acks each command after dropping the first `drop`
 /// datagrams of it; records every command datagram.
-fn fake_drone(drop: u32, answer: bool) -> (SocketAddr, Arc<Mutex<Vec<link::Command>>>) {
+fn fake_drone(id: u16, drop: u32, answer: bool) -> (SocketAddr, Arc<Mutex<Vec<link::Command>>>) {
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     let addr = sock.local_addr().unwrap();
     let seen = Arc::new(Mutex::new(Vec::new()));
     let s2 = seen.clone();
     std::thread::spawn(move || {
-        // The drone's link party (id 1): it grants the dashboard its session.
-        let mut ep = adis::link_io::endpoint(&key(), 1).unwrap();
+        // The drone's link party: it grants the dashboard its session.
+        let mut ep = adis::link_io::endpoint(&key(), id).unwrap();
         let mut buf = [0u8; 2048];
         let mut out = [0u8; link::MAX_DATAGRAM];
         let dropped = AtomicU32::new(0);
@@ -179,7 +179,7 @@ fn get(addr: SocketAddr, path: &str) -> (u16, String) {
 
 #[test]
 fn bad_requests_get_a_status_and_a_reason() {
-    let (cmd, seen) = fake_drone(0, true);
+    let (cmd, seen) = fake_drone(1, 0, true);
     let r = start(vec![DroneEntry {
         id: 1,
         markers: vec![1],
@@ -275,8 +275,8 @@ fn bad_requests_get_a_status_and_a_reason() {
 #[test]
 fn commands_are_retried_until_acked_and_emergencies_are_redundant() {
     // Drone 1 loses the first two datagrams; drone 2 never answers.
-    let (a1, seen1) = fake_drone(2, true);
-    let (a2, seen2) = fake_drone(0, false);
+    let (a1, seen1) = fake_drone(1, 2, true);
+    let (a2, seen2) = fake_drone(2, 0, false);
     let rec = memory_log();
     let r = start_tapped(
         vec![
@@ -293,6 +293,15 @@ fn commands_are_retried_until_acked_and_emergencies_are_redundant() {
         ],
         rec.tap(),
     );
+    // The dashboard opens each drone's link session before anyone commands.
+    assert!(adis_tests::common::poll_until(
+        adis_tests::common::WAIT,
+        || {
+            let (_, state) = get(r.http, "/api/state");
+            let s: serde_json::Value = serde_json::from_str(&state).unwrap();
+            s["counters"]["command_sessions"] == 2
+        }
+    ));
     let (s, v) = post(r.http, r#"{"drone": 1, "command": "takeoff"}"#);
     assert_eq!(s, 200, "{v}");
     assert_eq!(v["result"], "ok");
@@ -381,7 +390,7 @@ fn commands_are_retried_until_acked_and_emergencies_are_redundant() {
 
 #[test]
 fn telemetry_and_fixes_show_forgeries_do_not() {
-    let (a1, _) = fake_drone(0, true);
+    let (a1, _) = fake_drone(1, 0, true);
     let rec = memory_log();
     let r = start_tapped(
         vec![DroneEntry {
@@ -504,7 +513,8 @@ fn telemetry_and_fixes_show_forgeries_do_not() {
     assert_eq!(tel.value["altitude_m"], 0.8f32 as f64);
     assert_eq!(
         (tel.value["sender"].as_u64(), tel.value["seq"].as_u64()),
-        (Some(1), Some(100))
+        (Some(1), Some(1)),
+        "the first datagram of the drone's session"
     );
 }
 
@@ -513,8 +523,8 @@ fn telemetry_and_fixes_show_forgeries_do_not() {
 /// a forged list is ignored.
 #[test]
 fn the_controller_list_comes_from_each_drones_telemetry() {
-    let (a1, _) = fake_drone(0, true);
-    let (a2, _) = fake_drone(0, true);
+    let (a1, _) = fake_drone(1, 0, true);
+    let (a2, _) = fake_drone(2, 0, true);
     let r = start(vec![
         DroneEntry {
             id: 1,

@@ -55,9 +55,11 @@ fn virtual_demo_meets_every_flight_goal_identically_twice() {
         "{s:?} over {} s",
         a.virtual_s
     );
-    assert_eq!(s.datagrams % 4, 0, "{s:?}");
-    assert!(s.cycles - s.datagrams / 4 <= 5, "{s:?}");
-    assert_eq!(2 * s.fixes, 3 * s.datagrams, "{s:?}");
+    // Three destinations answer (the two firmwares and the monitor); the dashboard's fix port
+    // has no one in the virtual lab, so it gets the server's Hellos, never a fix.
+    assert_eq!(s.datagrams % 3, 0, "{s:?}");
+    assert!(s.cycles - s.datagrams / 3 <= 5, "{s:?}");
+    assert_eq!(3 * s.fixes, 4 * s.datagrams, "{s:?}");
     assert_eq!(s.births, 2, "{s:?}");
     assert_eq!(s.handovers, 0, "{s:?}");
     assert_eq!(a.net.lost + a.net.overflow, 0, "{:?}", a.net);

@@ -10,8 +10,11 @@
 //! address share one socket and one reader, which hands each datagram to the drone it names
 //! (the link's receiver id).
 //!
-//! Each drone is one party of the link ([`navdata::link::session::Endpoint`], seeded from the
-//! operating system at every start: a new epoch, so nothing sent to an earlier run is taken).
+//! Each drone's sockets are link parties ([`navdata::link::session::Endpoint`]s, one per socket
+//! it receives on, seeded from the operating system at every start: a new epoch, so nothing
+//! sent to an earlier run is taken): its fix socket's, which grants the localization server its
+//! session, and its command socket's, which grants the commanders theirs and asks the telemetry
+//! destinations for its own.
 //! The readers check each datagram's MAC before it is queued, and the queue to the drone's loop
 //! is bounded ([`QUEUE_CAP`]; what does not fit is dropped and counted): a flood cannot grow
 //! the firmware's memory. Telemetry and command acknowledgements leave from the command socket,
@@ -434,8 +437,9 @@ pub fn run_tapped(
             cfg.fixes_listen, cfg.commands_listen, cfg.console_listen
         );
         let id = cfg.core.drone_id;
-        let seed = link::os_seed().map_err(|source| RuntimeError::Entropy { drone: id, source })?;
-        let endpoint = DroneEndpoint::new(cfg.key.clone(), id, seed);
+        let seed = || link::os_seed().map_err(|source| RuntimeError::Entropy { drone: id, source });
+        let endpoint = DroneEndpoint::new(cfg.key.clone(), id, seed()?);
+        let fix_endpoint = DroneEndpoint::new(cfg.key.clone(), id, seed()?);
         let queue = Arc::new(Queue::default());
         let (tx, rx) = mpsc::channel::<Event>();
         fix_routes
@@ -516,6 +520,7 @@ pub fn run_tapped(
                 let taps = Taps { tap };
                 let mut link = Link {
                     endpoint,
+                    fix_endpoint,
                     queue,
                     dedup: Deduplicator::new(),
                     applied_commands: 0,
@@ -624,9 +629,12 @@ fn header_of(datagram: &[u8]) -> Option<link::Header> {
     ))
 }
 
-/// A drone loop's link state: its endpoint, its queue's counters, the command window.
+/// A drone loop's link state: its endpoints, its queue's counters, the command window.
 struct Link {
+    /// The command socket's party (commands in, telemetry out).
     endpoint: DroneEndpoint,
+    /// The fix socket's party.
+    fix_endpoint: DroneEndpoint,
     queue: Arc<Queue>,
     dedup: Deduplicator<COMMAND_WINDOW>,
     applied_commands: u64,
@@ -634,12 +642,18 @@ struct Link {
 
 impl Link {
     fn stats(&self) -> String {
-        let c = self.endpoint.counters();
+        let line = |what: &str, c: &navdata::link::session::Counters| {
+            format!(
+                "link {what}: {} accepted, {} bad MAC, {} replayed, {} stale, {} for another receiver, {} of unknown sessions, {} unexpected answers, {} malformed; sessions {} granted, {} opened, {} joined, {} refused, {} answers rate-limited, {} senders forgotten",
+                c.accepted, c.bad_mac, c.replayed, c.stale, c.wrong_receiver, c.unknown_session, c.unexpected_reply, c.malformed,
+                c.sessions_granted, c.sessions_opened, c.sessions_joined, c.refusals_sent, c.replies_limited, c.evicted,
+            )
+        };
         let q = &self.queue;
         format!(
-            "link: {} accepted, {} bad MAC, {} replayed, {} stale, {} for another receiver, {} of unknown sessions, {} unexpected answers, {} malformed; sessions: {} granted, {} opened, {} joined, {} refused ({} answers rate-limited, {} senders forgotten); queue: {} dropped full, {} dropped unauthenticated; commands: {} applied, {} retries answered from the window",
-            c.accepted, c.bad_mac, c.replayed, c.stale, c.wrong_receiver, c.unknown_session, c.unexpected_reply, c.malformed,
-            c.sessions_granted, c.sessions_opened, c.sessions_joined, c.refusals_sent, c.replies_limited, c.evicted,
+            "{}\n{}\nqueue: {} dropped full, {} dropped unauthenticated; commands: {} applied, {} retries answered from the window",
+            line("fixes", self.fix_endpoint.counters()),
+            line("commands", self.endpoint.counters()),
             q.dropped.load(Ordering::Relaxed), q.unauthenticated.load(Ordering::Relaxed),
             self.applied_commands, self.dedup.duplicates()
         )
@@ -692,7 +706,7 @@ fn main_loop(
                 }
                 Event::Fix(b, from) => {
                     link.queue.taken();
-                    let r = link.endpoint.receive(&b, now(), &mut buf);
+                    let r = link.fix_endpoint.receive(&b, now(), &mut buf);
                     if let (Some(n), Some(s)) = (r.answer, fix_sock) {
                         let _ = s.send_to(buf.get(..n).unwrap_or(&[]), from);
                     }

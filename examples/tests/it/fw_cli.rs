@@ -32,7 +32,7 @@ fn check(cfg: &str, d: &Path) -> (bool, String) {
 
 /// The firmware's link counts after the Hello, one fix and its replay (the wrong-key datagram
 /// and the garbage never reach the loop: the reader drops them).
-const LINK_COUNTS: &str = "link: 2 accepted, 0 bad MAC, 1 replayed, 0 stale";
+const LINK_COUNTS: &str = "link fixes: 2 accepted, 0 bad MAC, 1 replayed, 0 stale";
 
 const GOOD: &str = "drone_id = 1\nmarker_ids = [1]\n[link]\nkey_file = \"lab.key\"\n";
 

@@ -87,11 +87,7 @@ fn image_holds_the_chroot_with_the_right_modes() {
     );
     let dir = std::env::temp_dir().join(format!("adis-img-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(
-        dir.join("adis-fw.toml"),
-        text.replace("/var/adis/adis-fw.seq", "adis-fw.seq"),
-    )
-    .unwrap();
+    std::fs::write(dir.join("adis-fw.toml"), text).unwrap();
     let key = Command::new("debugfs")
         .args(["-R", "cat /etc/adis/lab.key"])
         .arg(&img)

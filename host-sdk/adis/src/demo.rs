@@ -198,7 +198,7 @@ pub fn fw_toml(net: Net, k: u8, d: &DemoDrone) -> String {
     let fw = net.fw(d.id);
     let host = net.host();
     format!(
-        "drone_id = {id}\nmarker_ids = [{id}]\nmarker_height_m = 0.0\n\n[drone]\naddress = \"{sim}\"\n\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw}:5570\"\ncommands_listen = \"{fw}:5572\"\ntelemetry_to = [\"{host}:5571\", \"{host}:5577\", \"{host}:5578\"]\nseq_file = \"drone-{id}.seq\"\n\n[console]\nlisten = \"{fw}:2323\"\n",
+        "drone_id = {id}\nmarker_ids = [{id}]\nmarker_height_m = 0.0\n\n[drone]\naddress = \"{sim}\"\n\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw}:5570\"\ncommands_listen = \"{fw}:5572\"\ntelemetry_to = [\"{host}:5571\", \"{host}:5577\", \"{host}:5578\"]\n\n[console]\nlisten = \"{fw}:2323\"\n",
         id = d.id,
         sim = net.sim(k),
     )
@@ -1037,7 +1037,10 @@ async fn monitor_link(
     monitor: Arc<Mutex<Monitor>>,
 ) {
     // The monitor's link party (a subscriber and a telemetry destination).
-    let Ok(mut endpoint) = crate::link_io::endpoint(&key, MONITOR_SENDER_ID) else {
+    let (Ok(mut fix_ep), Ok(mut tel_ep)) = (
+        crate::link_io::endpoint(&key, MONITOR_SENDER_ID),
+        crate::link_io::endpoint(&key, MONITOR_SENDER_ID),
+    ) else {
         eprintln!("demo: cannot read /dev/urandom for the monitor's link");
         return;
     };
@@ -1052,7 +1055,7 @@ async fn monitor_link(
         tokio::select! {
             r = fixes.recv_from(&mut b1) => {
                 let Ok((n, from)) = r else { continue };
-                let got = endpoint.receive(b1.get(..n).unwrap_or(&[]), epoch.elapsed().as_micros() as u64, &mut answer);
+                let got = fix_ep.receive(b1.get(..n).unwrap_or(&[]), epoch.elapsed().as_micros() as u64, &mut answer);
                 if let Some(a) = got.answer {
                     let _ = fixes.send_to(answer.get(..a).unwrap_or(&[]), from).await;
                 }
@@ -1061,7 +1064,7 @@ async fn monitor_link(
             }
             r = telemetry.recv_from(&mut b2) => {
                 let Ok((n, from)) = r else { continue };
-                let got = endpoint.receive(b2.get(..n).unwrap_or(&[]), epoch.elapsed().as_micros() as u64, &mut answer);
+                let got = tel_ep.receive(b2.get(..n).unwrap_or(&[]), epoch.elapsed().as_micros() as u64, &mut answer);
                 if let Some(a) = got.answer {
                     let _ = telemetry.send_to(answer.get(..a).unwrap_or(&[]), from).await;
                 }

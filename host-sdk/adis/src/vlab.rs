@@ -493,8 +493,10 @@ struct FwNode {
     boot_at_us: u64,
     core: Option<FlightCore>,
     registry: Registry,
-    /// Its link party, made at boot.
+    /// Its command socket's link party, made at boot.
     endpoint: Option<FwEndpoint>,
+    /// Its fix socket's link party, made at boot.
+    fix_endpoint: Option<FwEndpoint>,
     dedup: Deduplicator<COMMAND_WINDOW>,
     /// The firmware's own sockets (ephemeral in the runtime): navdata, AT.
     nav_addr: SocketAddr,
@@ -550,7 +552,9 @@ pub struct VirtualLab {
     ports: HashMap<SocketAddr, Port>,
     fix_routes: HashMap<SocketAddr, Vec<usize>>,
     host_addr: SocketAddr,
+    /// The host's link parties: its command socket's, then one per inbox address.
     host: Endpoint<64, 64>,
+    host_inboxes: HashMap<SocketAddr, Endpoint<64, 64>>,
     clients: Vec<HostClient>,
     next_command_id: u32,
     outcomes: VecDeque<CommandOutcome>,
@@ -630,6 +634,7 @@ impl VirtualLab {
                 core: None,
                 registry: registry.clone(),
                 endpoint: None,
+                fix_endpoint: None,
                 dedup: Deduplicator::new(),
                 nav_addr,
                 at_addr,
@@ -675,6 +680,17 @@ impl VirtualLab {
                 cfg.host_sender_id,
                 vlab_seed("host", cfg.host_sender_id, 0),
             ),
+            host_inboxes: cfg
+                .host_listen
+                .iter()
+                .map(|a| {
+                    let seed = vlab_seed(&format!("host inbox {a}"), cfg.host_sender_id, 0);
+                    (
+                        *a,
+                        Endpoint::new(cfg.lab.key.clone(), cfg.host_sender_id, seed),
+                    )
+                })
+                .collect(),
             clients,
             next_command_id: 1,
             outcomes: VecDeque::new(),
@@ -1042,7 +1058,14 @@ impl VirtualLab {
                 }
             }
             Port::HostCommands | Port::HostInbox => {
-                let r = self.host.receive(&d.bytes, v.as_us(), &mut self.buf);
+                let ep = match port {
+                    Port::HostInbox => self.host_inboxes.get_mut(&d.to),
+                    _ => None,
+                };
+                let r = match ep {
+                    Some(ep) => ep.receive(&d.bytes, v.as_us(), &mut self.buf),
+                    None => self.host.receive(&d.bytes, v.as_us(), &mut self.buf),
+                };
                 if let Some(n) = r.answer {
                     let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
                     self.net.send(v, Segment::Lab, d.to, d.from, &b);
@@ -1118,7 +1141,7 @@ impl VirtualLab {
     fn fw_fix(&mut self, k: usize, v: VirtualTime, bytes: &[u8], from: SocketAddr, to: SocketAddr) {
         let Some(t) = self.fw_time(k, v) else { return };
         let Some(f) = self.fws.get_mut(k) else { return };
-        let (Some(core), Some(ep)) = (f.core.as_mut(), f.endpoint.as_mut()) else {
+        let (Some(core), Some(ep)) = (f.core.as_mut(), f.fix_endpoint.as_mut()) else {
             return;
         };
         let r = ep.receive(bytes, t, &mut self.buf);
@@ -1185,7 +1208,12 @@ impl VirtualLab {
                 f.endpoint = Some(Endpoint::new(
                     f.cfg.key.clone(),
                     f.id,
-                    vlab_seed("fw", f.id, f.boot_at_us),
+                    vlab_seed("fw commands", f.id, f.boot_at_us),
+                ));
+                f.fix_endpoint = Some(Endpoint::new(
+                    f.cfg.key.clone(),
+                    f.id,
+                    vlab_seed("fw fixes", f.id, f.boot_at_us),
                 ));
                 busy = true;
             }

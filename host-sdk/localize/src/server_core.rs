@@ -109,6 +109,23 @@ pub struct LinkIn {
     pub answer: Option<Vec<u8>>,
 }
 
+/// The server's sockets that are link parties.
+#[derive(Debug, Clone, Copy)]
+enum Port {
+    Fixes,
+    Nodes,
+    Telemetry,
+}
+
+/// The seed of the server's `k`-th link party, from the run's seed.
+fn derive_seed(seed: &[u8; 32], k: u8) -> [u8; 32] {
+    let mut s = *seed;
+    s[31] ^= k.wrapping_mul(0x5b).wrapping_add(k);
+    // Distinct seeds: the endpoints hash them (BLAKE3 keyed by the seed), so one flipped byte
+    // gives unrelated epochs and nonces.
+    s
+}
+
 /// Senders the server's link endpoint holds sessions for (camera nodes, drones' telemetry).
 pub const LINK_SENDERS: usize = 64;
 /// Destinations the server's link endpoint holds sessions with (drones, subscribers).
@@ -154,7 +171,11 @@ pub struct ServerCore {
     sched: Scheduler,
     truth: TruthTable,
     altitudes: Altitudes,
+    /// The link parties of the server's sockets: the one its fixes leave from (and their
+    /// answers come back to), its camera-node port's and its telemetry port's.
     link: link::session::Endpoint<LINK_SENDERS, LINK_DESTINATIONS>,
+    node_link: link::session::Endpoint<LINK_SENDERS, 1>,
+    telemetry_link: link::session::Endpoint<LINK_SENDERS, 1>,
     stats: ServerStats,
     /// Lab indices of the synthetic cameras (one in-step set).
     synthetic_cameras: Vec<usize>,
@@ -193,7 +214,21 @@ impl ServerCore {
             sched: Scheduler::for_lab(&lab, now),
             truth: TruthTable::for_lab(&lab),
             altitudes: Altitudes::new(),
-            link: link::session::Endpoint::new(lab.key.clone(), lab.sender_id, link_seed),
+            link: link::session::Endpoint::new(
+                lab.key.clone(),
+                lab.sender_id,
+                derive_seed(&link_seed, 0),
+            ),
+            node_link: link::session::Endpoint::new(
+                lab.key.clone(),
+                lab.sender_id,
+                derive_seed(&link_seed, 1),
+            ),
+            telemetry_link: link::session::Endpoint::new(
+                lab.key.clone(),
+                lab.sender_id,
+                derive_seed(&link_seed, 2),
+            ),
             stats: ServerStats {
                 detections: vec![0; n],
                 frames: vec![0; n],
@@ -260,10 +295,15 @@ impl ServerCore {
         self.sched.camera_ended(camera);
     }
 
-    /// One datagram through the link endpoint: the message if it is data, and the answer.
-    fn link_in(&mut self, now: ServerTime, bytes: &[u8]) -> (Option<Message>, LinkIn) {
+    /// One datagram through the link party of `port`: the message if it is data, and the
+    /// answer.
+    fn link_in(&mut self, port: Port, now: ServerTime, bytes: &[u8]) -> (Option<Message>, LinkIn) {
         let mut out = vec![0u8; link::MAX_DATAGRAM];
-        let r = self.link.receive(bytes, now.as_us(), &mut out);
+        let r = match port {
+            Port::Fixes => self.link.receive(bytes, now.as_us(), &mut out),
+            Port::Nodes => self.node_link.receive(bytes, now.as_us(), &mut out),
+            Port::Telemetry => self.telemetry_link.receive(bytes, now.as_us(), &mut out),
+        };
         let answer = r.answer.map(|n| out.get(..n).unwrap_or(&[]).to_vec());
         let msg = match r.outcome {
             Ok(link::session::Delivery::Data(_, m)) => Some(m),
@@ -286,7 +326,7 @@ impl ServerCore {
 
     /// A datagram on the camera-node port, arrived at `arrived`; refused ones are counted.
     pub fn node_datagram(&mut self, arrived: ServerTime, bytes: &[u8]) -> LinkIn {
-        let (msg, mut r) = self.link_in(arrived, bytes);
+        let (msg, mut r) = self.link_in(Port::Nodes, arrived, bytes);
         r.accepted = match msg {
             Some(Message::CameraDetections(d)) => self.sched.remote_frame(arrived, &d).is_ok(),
             _ => false,
@@ -299,7 +339,7 @@ impl ServerCore {
 
     /// A datagram on the telemetry port, arrived at `now`; refused ones are counted.
     pub fn telemetry_datagram(&mut self, now: ServerTime, bytes: &[u8]) -> LinkIn {
-        let (msg, mut r) = self.link_in(now, bytes);
+        let (msg, mut r) = self.link_in(Port::Telemetry, now, bytes);
         r.accepted = match msg {
             Some(Message::Telemetry(t)) => self.altitudes.telemetry(now, &t),
             _ => false,
@@ -315,12 +355,16 @@ impl ServerCore {
     /// A datagram back on the socket the fixes leave from (the drones' and subscribers'
     /// `Welcome`s and `Refused`s), arrived at `now`.
     pub fn fix_answer(&mut self, now: ServerTime, bytes: &[u8]) {
-        let _ = self.link_in(now, bytes);
+        let _ = self.link_in(Port::Fixes, now, bytes);
     }
 
-    /// The link's counters.
-    pub fn link_counters(&self) -> &link::session::Counters {
-        self.link.counters()
+    /// The link counters of the fix socket's, the node port's and the telemetry port's parties.
+    pub fn link_counters(&self) -> [&link::session::Counters; 3] {
+        [
+            self.link.counters(),
+            self.node_link.counters(),
+            self.telemetry_link.counters(),
+        ]
     }
 
     /// A datagram on the ground-truth socket from a simulated drone.

@@ -385,6 +385,42 @@ impl<const IN: usize, const OUT: usize> Endpoint<IN, OUT> {
         Ok(Sent::Hello(n))
     }
 
+    /// Asks the party at `to` (`receiver`) for a session ahead of the first message (a
+    /// commander opens its sessions before anyone commands): the `Hello` to send, if there is
+    /// no session and none was asked for within [`HELLO_RETRY_US`].
+    pub fn join(
+        &mut self,
+        to: SocketAddr,
+        receiver: u16,
+        now_us: u64,
+        out: &mut [u8],
+    ) -> Result<Option<usize>, LinkError> {
+        let i = self.outbound_slot(to, receiver, now_us);
+        let fresh_needed = self
+            .outbound
+            .get(i)
+            .is_some_and(|o| o.session.is_none() && o.hello.is_none());
+        let fresh = if fresh_needed { self.nonce() } else { 0 };
+        let me = self.id;
+        let Some(o) = self.outbound.get_mut(i) else {
+            return Ok(None);
+        };
+        o.last_us = now_us;
+        if o.session.is_some() {
+            return Ok(None);
+        }
+        let (nonce, last) = match o.hello {
+            Some((nonce, last)) => (nonce, Some(last)),
+            None => (fresh, None),
+        };
+        if last.is_some_and(|l| now_us < l.saturating_add(HELLO_RETRY_US)) {
+            return Ok(None);
+        }
+        o.hello = Some((nonce, now_us));
+        let h = Header::new(Kind::Hello, me, o.receiver, 0, 0, 0);
+        seal(&self.key, &h, &Message::Hello(Hello { nonce }), out).map(Some)
+    }
+
     /// Seals `msg` (a `CommandAck`) as the answer to the datagram of `request`: to its sender,
     /// repeating its epoch, grant and sequence number.
     pub fn answer(

@@ -98,9 +98,14 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
             }
         };
         tokio::pin!(sleep_until);
-        // The recorder is a link party: the senders ask it for sessions.
-        let mut receiver = adis::link_io::endpoint(&key, a.sender_id)
-            .context("reading /dev/urandom for the link")?;
+        // Each socket is a link party: the senders ask it for sessions.
+        let mut parties = Vec::new();
+        for _ in &socks {
+            parties.push(
+                adis::link_io::endpoint(&key, a.sender_id)
+                    .context("reading /dev/urandom for the link")?,
+            );
+        }
         let start = Instant::now();
         let mut answer = vec![0u8; link::MAX_DATAGRAM];
         let mut rejected = 0u64;
@@ -110,6 +115,7 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
                 _ = &mut sleep_until => break,
                 d = rx.recv() => {
                     let Some((i, from, d)) = d else { break };
+                    let Some(receiver) = parties.get_mut(i) else { continue };
                     let got = receiver.receive(&d, start.elapsed().as_micros() as u64, &mut answer);
                     if let (Some(n), Some(s)) = (got.answer, socks.get(i)) {
                         let _ = s.send_to(answer.get(..n).unwrap_or(&[]), from).await;

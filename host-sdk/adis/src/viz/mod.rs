@@ -215,6 +215,9 @@ pub struct VizCounters {
     pub refused: u64,
     /// Event streams open now.
     pub event_streams: u64,
+    /// Drones whose command link session is open (the dashboard asks each for one at start,
+    /// and again whenever one is lost: a command then goes at once).
+    pub command_sessions: u64,
 }
 
 #[derive(Debug)]
@@ -612,8 +615,12 @@ async fn receive_link(
     live: Arc<Mutex<Live>>,
     tap: Tap,
 ) {
-    // One link party for both sockets: the server's and the drones' sessions with us.
-    let Ok(mut endpoint) = crate::link_io::endpoint(&key, sender_id) else {
+    // A link party per socket: the server's session with the fix socket, the drones' with
+    // the telemetry socket.
+    let (Ok(mut fix_ep), Ok(mut tel_ep)) = (
+        crate::link_io::endpoint(&key, sender_id),
+        crate::link_io::endpoint(&key, sender_id),
+    ) else {
         eprintln!("viz: cannot read /dev/urandom for the link: no fixes or telemetry");
         return;
     };
@@ -626,7 +633,7 @@ async fn receive_link(
             r = fixes.recv_from(&mut b1) => {
                 let Ok((n, from)) = r else { continue };
                 let now = Instant::now();
-                let got = endpoint.receive(b1.get(..n).unwrap_or(&[]), start.elapsed().as_micros() as u64, &mut answer);
+                let got = fix_ep.receive(b1.get(..n).unwrap_or(&[]), start.elapsed().as_micros() as u64, &mut answer);
                 if let Some(a) = got.answer {
                     let _ = fixes.send_to(answer.get(..a).unwrap_or(&[]), from).await;
                 }
@@ -655,7 +662,7 @@ async fn receive_link(
             r = telemetry.recv_from(&mut b2) => {
                 let Ok((n, from)) = r else { continue };
                 let now = Instant::now();
-                let got = endpoint.receive(b2.get(..n).unwrap_or(&[]), start.elapsed().as_micros() as u64, &mut answer);
+                let got = tel_ep.receive(b2.get(..n).unwrap_or(&[]), start.elapsed().as_micros() as u64, &mut answer);
                 if let Some(a) = got.answer {
                     let _ = telemetry.send_to(answer.get(..a).unwrap_or(&[]), from).await;
                 }
@@ -719,6 +726,8 @@ async fn command_loop(
     };
     let mut next_id = 1u32;
     let mut tx = CommandSender::<16>::new(cfg.policy);
+    // Every drone's session is opened ahead of the first command (and again when lost).
+    let mut join_tick = tokio::time::interval(Duration::from_millis(100));
     let start = Instant::now();
     let now = || start.elapsed().as_micros() as u64;
     let mut inflight: HashMap<u32, InFlight> = HashMap::new();
@@ -781,6 +790,17 @@ async fn command_loop(
         tokio::select! {
             _ = stop.changed() => if *stop.borrow() { return; },
             _ = tokio::time::sleep(wait) => {}
+            _ = join_tick.tick() => {
+                let mut open = 0;
+                for d in &cfg.layout.drones {
+                    if endpoint.session(d.commands_to, d.id).is_some() {
+                        open += 1;
+                    } else if let Ok(Some(n)) = endpoint.join(d.commands_to, d.id, now(), &mut out) {
+                        let _ = sock.send_to(out.get(..n).unwrap_or(&[]), d.commands_to).await;
+                    }
+                }
+                lock(&live).counters.command_sessions = open;
+            }
             r = requests.recv() => {
                 let Some(req) = r else { return };
                 let Some(to) = cfg.layout.drones.iter().find(|d| d.id == req.drone).map(|d| d.commands_to) else {
