@@ -538,13 +538,13 @@ pub fn run_tapped(
         // The first drone's key on this socket: the drones of one runtime are of one lab.
         let key = keys.get(&addr).cloned();
         spawn_udp_reader(name, what, sock, stop.clone(), move |d, from| {
-            // Route by the receiver the datagram names (a Hello to whoever listens goes to the
-            // only drone here, if there is one); its MAC is checked before it is queued.
-            let to = match link::Header::peek_receiver(d) {
-                Some(ANY_RECEIVER) if routes.len() == 1 => routes.values().next(),
-                Some(r) => routes.get(&r),
-                None => None,
-            };
+            // Route by the receiver the datagram names; on a socket of one drone everything
+            // goes to it (a Hello to whoever listens, garbage to be counted); its MAC is
+            // checked before it is queued.
+            let only = if routes.len() == 1 { routes.values().next() } else { None };
+            let to = link::Header::peek_receiver(d)
+                .and_then(|r| routes.get(&r))
+                .or(only);
             let Some((tx, q)) = to else {
                 return true;
             };

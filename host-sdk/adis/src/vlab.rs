@@ -1022,17 +1022,18 @@ impl VirtualLab {
             }
             Port::FwNavdata(k) => self.fw_navdata(k, v, &d.bytes),
             Port::FwFixes => {
-                // The runtime's fix reader: to the drone the datagram names (a Hello to
-                // whoever listens: the only drone on the address, if one).
+                // The runtime's fix reader: to the drone the datagram names (on an address of
+                // one drone, everything to it).
                 let routes = self.fix_routes.get(&d.to).cloned().unwrap_or_default();
-                let k = match link::Header::peek_receiver(&d.bytes) {
-                    Some(link::ANY_RECEIVER) if routes.len() == 1 => routes.first().copied(),
-                    Some(r) => routes
-                        .iter()
-                        .copied()
-                        .find(|k| self.fws.get(*k).is_some_and(|f| f.id == r)),
-                    None => None,
-                };
+                let only = if routes.len() == 1 { routes.first().copied() } else { None };
+                let k = link::Header::peek_receiver(&d.bytes)
+                    .and_then(|r| {
+                        routes
+                            .iter()
+                            .copied()
+                            .find(|k| self.fws.get(*k).is_some_and(|f| f.id == r))
+                    })
+                    .or(only);
                 if let Some(k) = k {
                     self.fw_fix(k, v, &d.bytes, d.from, d.to);
                 }
