@@ -623,6 +623,13 @@ impl LinkKey {
         let (first, _) = d.split_first_chunk::<4>().unwrap_or((&[0; 4], &[]));
         u32::from_be_bytes(*first)
     }
+
+    /// A key for another purpose, derived from this one with BLAKE3 `derive_key(context, key)`
+    /// (the console's is `"ADIS console v1"`): it reveals nothing of the lab key and differs
+    /// from the link's MAC key, so a secret of one use never serves another.
+    pub fn derive_key(&self, context: &str) -> [u8; 32] {
+        blake3::derive_key(context, &self.0)
+    }
 }
 
 impl fmt::Debug for LinkKey {

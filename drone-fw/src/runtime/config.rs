@@ -161,18 +161,32 @@ fn default_commands() -> String {
     "0.0.0.0:5572".into()
 }
 
-/// The console.
+/// The console (docs/security.md, `## Console`).
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ConsoleSection {
-    /// Listen address.
+    /// Listen address. The default, `0.0.0.0:2323`, is every interface: on the drone, its
+    /// Wi-Fi (the console is reached over the lab network, after a login from the lab key).
     pub listen: String,
+    /// Connections at once (1-64); the next is told `busy` and closed.
+    pub max_clients: usize,
+    /// Time from connecting to the login, ms.
+    pub auth_timeout_ms: u64,
+    /// Time without a line before a logged-in client is closed, ms.
+    pub idle_timeout_ms: u64,
 }
+
+/// The default console address: every interface, port 2323.
+pub const DEFAULT_CONSOLE_LISTEN: &str = "0.0.0.0:2323";
 
 impl Default for ConsoleSection {
     fn default() -> Self {
+        let l = crate::console::ConsoleLimits::default();
         ConsoleSection {
-            listen: "0.0.0.0:2323".into(),
+            listen: DEFAULT_CONSOLE_LISTEN.into(),
+            max_clients: l.max_clients,
+            auth_timeout_ms: l.auth_timeout_us / 1000,
+            idle_timeout_ms: l.idle_timeout_us / 1000,
         }
     }
 }
@@ -252,6 +266,8 @@ pub struct Config {
     pub telemetry_to: Vec<SocketAddr>,
     /// Console listen address.
     pub console_listen: SocketAddr,
+    /// Console connection cap and deadlines.
+    pub console_limits: crate::console::ConsoleLimits,
     /// The lab key.
     pub key: navdata::link::LinkKey,
     /// Controller to start at boot.
@@ -384,6 +400,31 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         vz_max_m_s: positive(f.limits.vz_max_m_s, "limits.vz_max_m_s")?,
         yaw_rate_max_rad_s: positive(f.limits.yaw_rate_max_rad_s, "limits.yaw_rate_max_rad_s")?,
     };
+    let c = &f.console;
+    if !(1..=64).contains(&c.max_clients) {
+        return Err(ConfigError::Invalid {
+            key: "console.max_clients",
+            rule: "be 1-64",
+            got: c.max_clients.to_string(),
+        });
+    }
+    // A day at most: longer is a typo, and the µs stay far from overflowing.
+    let ms = |v: u64, key: &'static str| {
+        if (1..=86_400_000).contains(&v) {
+            Ok(v * 1000)
+        } else {
+            Err(ConfigError::Invalid {
+                key,
+                rule: "be 1 to 86400000 ms",
+                got: v.to_string(),
+            })
+        }
+    };
+    let console_limits = crate::console::ConsoleLimits {
+        max_clients: c.max_clients,
+        auth_timeout_us: ms(c.auth_timeout_ms, "console.auth_timeout_ms")?,
+        idle_timeout_us: ms(c.idle_timeout_ms, "console.idle_timeout_ms")?,
+    };
     let key_path = if f.link.key_file.is_absolute() {
         f.link.key_file.clone()
     } else {
@@ -427,6 +468,7 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
             .map(|t| addr(t, "link.telemetry_to"))
             .collect::<Result<_>>()?,
         console_listen: addr(&f.console.listen, "console.listen")?,
+        console_limits,
         key,
         controller: f.controller,
         seq_file: if f.link.seq_file.is_absolute() {
@@ -523,6 +565,9 @@ mod tests {
             ("[failsafe]\nfix_hover_ms = 3000", "failsafe must have 0 < fix_hover_ms < fix_land_ms, got fix_hover_ms = 3000, fix_land_ms = 2000"),
             ("[failsafe]\nnavdata_rerequest_ms = 0", "failsafe must have 0 < navdata_rerequest_ms < navdata_land_ms"),
             ("[failsafe]\nbattery_land_percent = 101", "failsafe.battery_land_percent must be 0-100, got 101"),
+            ("[console]\nmax_clients = 0", "console.max_clients must be 1-64, got 0"),
+            ("[console]\nidle_timeout_ms = 0", "console.idle_timeout_ms must be 1 to 86400000 ms, got 0"),
+            ("[console]\nauth_timeout_ms = 18446744073709552", "console.auth_timeout_ms must be 1 to 86400000 ms"),
         ] {
             let e = parse(&cfg("", "").replace("[link]", &format!("{top}\n[link]")), &d).unwrap_err();
             assert!(matches!(e, ConfigError::Invalid { .. }), "{e:?}");

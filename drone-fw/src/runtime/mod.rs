@@ -20,7 +20,9 @@
 
 pub mod config;
 
-use crate::console::{self, ConsoleCommand, TelnetDecoder};
+use crate::console::{
+    self, ConsoleCommand, ConsoleKey, Input, Session, Step, TelnetDecoder, Throttle,
+};
 use crate::core::{FlightCore, Micros};
 use crate::registry::Registry;
 pub use config::Config;
@@ -30,9 +32,9 @@ use navdata::Navdata;
 use std::collections::HashMap;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// A socket of a drone's runtime, as [`RuntimeError`] names it.
@@ -447,26 +449,7 @@ pub fn run_tapped(
             stop.clone(),
             move |d, from| t.send(Event::Command(d.to_vec(), from)).is_ok(),
         )?;
-        let (ctx, st) = (tx.clone(), stop.clone());
-        let banner = cfg.console_banner.clone();
-        let name = format!("console-{id}");
-        std::thread::Builder::new()
-            .name(name.clone())
-            .spawn(move || {
-                while !st.finished() {
-                    match listener.accept() {
-                        Ok((conn, _)) => {
-                            let (tx, banner) = (ctx.clone(), banner.clone());
-                            let _ = conn.set_nonblocking(false);
-                            let _ = std::thread::Builder::new()
-                                .name(format!("console-client-{id}"))
-                                .spawn(move || console_client(conn, tx, &banner));
-                        }
-                        Err(_) => std::thread::sleep(Duration::from_millis(50)),
-                    }
-                }
-            })
-            .map_err(thread_error(&name))?;
+        spawn_console(listener, &cfg, tx.clone(), stop.clone())?;
         drop(tx);
         let stop = stop.clone();
         let tap = tap.clone();
@@ -777,99 +760,226 @@ fn console_command(
         }
         ConsoleCommand::Action(a @ Action::Emergency) => return (act(core, a), true),
         ConsoleCommand::Action(a) => act(core, a),
-        ConsoleCommand::Log | ConsoleCommand::Quit => String::new(),
+        ConsoleCommand::Log | ConsoleCommand::Quit | ConsoleCommand::Auth(_) => String::new(),
     };
     (text, false)
 }
 
-fn console_client(conn: TcpStream, tx: Sender<Event>, banner: &str) {
-    console_session(&conn, tx, banner);
-    let _ = conn.shutdown(std::net::Shutdown::Both);
+/// The console's accept loop: at most `console_limits.max_clients` connections at once (the
+/// next is told `busy` and closed), each in a thread of its own (two while its `log` feed is
+/// on), sharing one [`Throttle`] of wrong answers.
+fn spawn_console(listener: TcpListener, cfg: &Config, tx: Sender<Event>, stop: Stop) -> Result<()> {
+    let id = cfg.core.drone_id;
+    let name = format!("console-{id}");
+    let ctx = Arc::new(ConsoleContext {
+        key: ConsoleKey::new(&cfg.key),
+        drone_id: id,
+        banner: cfg.console_banner.clone(),
+        limits: cfg.console_limits,
+        throttle: Mutex::new(Throttle::default()),
+        start: Instant::now(),
+    });
+    let active = Arc::new(AtomicUsize::new(0));
+    std::thread::Builder::new()
+        .name(name.clone())
+        .spawn(move || {
+            while !stop.finished() {
+                let conn = match listener.accept() {
+                    Ok((conn, _)) => conn,
+                    Err(_) => {
+                        std::thread::sleep(Duration::from_millis(50));
+                        continue;
+                    }
+                };
+                let _ = conn.set_nonblocking(false);
+                let _ = conn.set_write_timeout(Some(Duration::from_secs(5)));
+                if active.load(Ordering::SeqCst) >= ctx.limits.max_clients {
+                    let mut c = &conn;
+                    let _ = c.write_all(b"busy\r\n");
+                    let _ = conn.shutdown(std::net::Shutdown::Both);
+                    continue;
+                }
+                active.fetch_add(1, Ordering::SeqCst);
+                let slot = Slot(active.clone());
+                let (tx, ctx, stop) = (tx.clone(), ctx.clone(), stop.clone());
+                // A thread that cannot start frees its slot (the closure and its guard drop).
+                let _ = std::thread::Builder::new()
+                    .name(format!("console-client-{id}"))
+                    .spawn(move || {
+                        let _slot = slot;
+                        console_session(&conn, &tx, &ctx, &stop);
+                        let _ = conn.shutdown(std::net::Shutdown::Both);
+                    });
+            }
+        })
+        .map_err(thread_error(&name))?;
+    Ok(())
 }
 
-fn console_session(conn: &TcpStream, tx: Sender<Event>, banner: &str) {
+/// What a console's connections share.
+struct ConsoleContext {
+    key: ConsoleKey,
+    drone_id: u16,
+    banner: String,
+    limits: console::ConsoleLimits,
+    throttle: Mutex<Throttle>,
+    /// The sessions' clock.
+    start: Instant,
+}
+
+impl ConsoleContext {
+    fn now(&self) -> Micros {
+        self.start.elapsed().as_micros() as Micros
+    }
+}
+
+/// A connection's place under the cap, given back when its thread ends.
+struct Slot(Arc<AtomicUsize>);
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// A fresh nonce from the operating system's RNG (`/dev/urandom`: the drone's 2.6.32 kernel
+/// has no `getrandom` call).
+fn fresh_nonce() -> std::io::Result<[u8; console::NONCE_LEN]> {
+    let mut n = [0u8; console::NONCE_LEN];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut n)?;
+    Ok(n)
+}
+
+fn console_session(conn: &TcpStream, tx: &Sender<Event>, ctx: &ConsoleContext, stop: &Stop) {
     let mut conn = conn;
     let _ = conn.set_nodelay(true);
     let mut w = match conn.try_clone() {
         Ok(w) => w,
         Err(_) => return,
     };
+    let nonce = match fresh_nonce() {
+        Ok(n) => n,
+        Err(e) => {
+            let _ =
+                w.write_all(format!("error: no random challenge ({e}): closing\r\n").as_bytes());
+            return;
+        }
+    };
+    let mut session = Session::new(ctx.key.clone(), ctx.drone_id, nonce, ctx.limits, ctx.now());
     let _ = w.write_all(&console::GREETING_NEGOTIATION);
-    let _ = w.write_all(format!("{banner}\r\nadis> ").as_bytes());
+    let _ = w.write_all(session.greeting(&ctx.banner).as_bytes());
     let mut dec = TelnetDecoder::default();
     let mut buf = [0u8; 1024];
+    // The log feed: a thread writing the 2 Hz status lines while `logging`, until `alive` is
+    // cleared (joined before the connection's slot is given back).
+    let logging = Arc::new(AtomicBool::new(false));
+    let alive = Arc::new(AtomicBool::new(true));
     let mut log_feed: Option<std::thread::JoinHandle<()>> = None;
-    let (stop_tx, _) = mpsc::channel::<()>();
-    let _ = stop_tx;
-    let logging = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    loop {
+    let close = |w: &mut TcpStream, text: &str| {
+        let _ = w.write_all(format!("{text}\r\n").as_bytes());
+    };
+    'session: while !stop.finished() {
+        let now = ctx.now();
+        if let Some(why) = session.expired(now) {
+            close(&mut w, &why);
+            break;
+        }
+        // Wake up by the deadline, and at least once a second to see `stop`.
+        let wait = session
+            .deadline()
+            .saturating_sub(now)
+            .clamp(1_000, 1_000_000);
+        let _ = conn.set_read_timeout(Some(Duration::from_micros(wait)));
         let n = match conn.read(&mut buf) {
-            Ok(0) | Err(_) => break,
+            Ok(0) => break,
             Ok(n) => n,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
+                ) =>
+            {
+                continue
+            }
+            Err(_) => break,
         };
         let out = dec.feed(buf.get(..n).unwrap_or(&[]));
         if !out.reply.is_empty() {
             let _ = w.write_all(&out.reply);
         }
-        if out.overlong {
-            let _ = w.write_all(b"error: line too long (512 bytes at most)\r\n");
-        }
-        for line in out.lines {
-            match console::parse(&line) {
-                Ok(ConsoleCommand::Quit) => {
-                    let _ = w.write_all(b"bye\r\n");
-                    // The log feed holds a clone of the stream: close it for everyone.
-                    let _ = conn.shutdown(std::net::Shutdown::Both);
-                    return;
+        for input in &out.lines {
+            let step = {
+                let mut th = ctx.throttle.lock().unwrap_or_else(|p| p.into_inner());
+                session.on_input(ctx.now(), input, &mut th)
+            };
+            let reply = match step {
+                Step::Close(text) => {
+                    close(&mut w, &text);
+                    break 'session;
                 }
-                Ok(ConsoleCommand::Log) => {
-                    let on = !logging.load(std::sync::atomic::Ordering::Relaxed);
-                    logging.store(on, std::sync::atomic::Ordering::Relaxed);
+                Step::Reply(text) => text,
+                Step::Run(ConsoleCommand::Log) => {
+                    let on = !logging.load(Ordering::Relaxed);
+                    logging.store(on, Ordering::Relaxed);
                     if on && log_feed.is_none() {
                         let (stx, srx) = mpsc::channel::<String>();
                         if tx.send(Event::Subscribe(stx)).is_err() {
-                            return;
+                            break 'session;
                         }
-                        let mut w2 = match w.try_clone() {
-                            Ok(w) => w,
-                            Err(_) => return,
+                        let Ok(mut w2) = w.try_clone() else {
+                            break 'session;
                         };
-                        let flag = logging.clone();
-                        log_feed = Some(std::thread::spawn(move || {
-                            for l in srx {
-                                if flag.load(std::sync::atomic::Ordering::Relaxed)
-                                    && w2.write_all(format!("[log] {l}\r\n").as_bytes()).is_err()
-                                {
-                                    return;
+                        let (flag, alive) = (logging.clone(), alive.clone());
+                        log_feed = std::thread::Builder::new()
+                            .name(format!("console-log-{}", ctx.drone_id))
+                            .spawn(move || {
+                                for l in srx {
+                                    if !alive.load(Ordering::Relaxed) {
+                                        return;
+                                    }
+                                    if flag.load(Ordering::Relaxed)
+                                        && w2
+                                            .write_all(format!("[log] {l}\r\n").as_bytes())
+                                            .is_err()
+                                    {
+                                        return;
+                                    }
                                 }
-                            }
-                        }));
+                            })
+                            .ok();
                     }
-                    let _ = w.write_all(if on {
-                        b"log on\r\nadis> " as &[u8]
-                    } else {
-                        b"log off\r\nadis> "
-                    });
-                    continue;
+                    if on { "log on" } else { "log off" }.to_string()
                 }
-                _ => {}
-            }
-            let (rtx, rrx) = mpsc::channel();
-            if tx.send(Event::Console(line, rtx)).is_err() {
-                return;
-            }
-            let reply = rrx
-                .recv_timeout(Duration::from_secs(2))
-                .unwrap_or_else(|_| "error: the flight core did not answer".into());
+                Step::Run(_) => {
+                    let Input::Line(line) = input else {
+                        continue;
+                    };
+                    let (rtx, rrx) = mpsc::channel();
+                    if tx.send(Event::Console(line.clone(), rtx)).is_err() {
+                        break 'session;
+                    }
+                    rrx.recv_timeout(Duration::from_secs(2))
+                        .unwrap_or_else(|_| "error: the flight core did not answer".into())
+                }
+            };
             let mut text = reply.replace('\n', "\r\n");
             if !text.is_empty() {
                 text.push_str("\r\n");
             }
-            text.push_str("adis> ");
+            text.push_str(session.prompt());
             if w.write_all(text.as_bytes()).is_err() {
-                return;
+                break 'session;
             }
         }
+    }
+    // The log feed holds a clone of the stream: close it for everyone, then wait for the
+    // feed (it ends at its next line, within half a second).
+    alive.store(false, Ordering::Relaxed);
+    let _ = conn.shutdown(std::net::Shutdown::Both);
+    if let Some(h) = log_feed {
+        let _ = h.join();
     }
 }
 

@@ -13,16 +13,18 @@
 //! key_file = "lab.key"
 //! telemetry_to = ["127.0.0.1:5571"]
 //! [[drones]]
-//! address = "192.168.1.11"    # drone 1: id 1, marker 1, console on :2323, commands on :5572
+//! address = "192.168.1.11"    # drone 1: id 1, marker 1, console on 127.0.0.1:2323, commands on :5572
 //! [[drones]]
-//! address = "192.168.1.12"    # drone 2: id 2, marker 2, console on :2324, commands on :5573
+//! address = "192.168.1.12"    # drone 2: id 2, marker 2, console on 127.0.0.1:2324, commands on :5573
 //! marker_ids = [7]
 //! ```
 //!
 //! Drone `k` (from 0) of a list gets, unless its entry says otherwise, id `k + 1`, markers
 //! `[id]` (what `adis sim --mocap-to` sends: its drone `k` carries marker `k + 1`), the console
-//! and command ports of the file (or the defaults 2323 and 5572) plus `k`, and the sequence
-//! file `adis-fly-ID.seq` next to the configuration.
+//! and command ports of the file (or the defaults 127.0.0.1:2323, this computer only, and
+//! 0.0.0.0:5572) plus `k`, and the sequence file `adis-fly-ID.seq` next to the configuration.
+//! `[console] listen = "0.0.0.0:2323"` opens the consoles to other computers (they log in
+//! from the lab key, as on the drone: docs/security.md).
 
 use anyhow::{bail, Context, Result};
 use drone_fw::runtime::Config;
@@ -204,7 +206,8 @@ pub fn configs(o: &FlyOptions) -> Result<Vec<Config>> {
             None => {
                 let b = match get(&base, "console", "listen") {
                     Some(v) => str_of(v, "console.listen")?,
-                    None => "0.0.0.0:2323".into(),
+                    // On a host computer the console stays on it unless configured.
+                    None => "127.0.0.1:2323".into(),
                 };
                 shifted(&b, k, "console.listen")?
             }
