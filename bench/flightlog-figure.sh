@@ -37,7 +37,11 @@ sleep 0.5
 (cd "$work" && exec "$bin/adis-fw" --config fw.toml > fw.out 2> fw.log) & pids+=($!)
 sleep 1.5
 exec 3<>/dev/tcp/127.0.9.2/2323
-printf 'goto 0 0 1\nstart figure8\ntakeoff\n' >&3
+# The console's login: its greeting's second line is the challenge, answered from the lab key.
+read -r -t 5 _banner <&3; read -r -t 5 challenge <&3
+nonce=$(sed -n 's/^challenge: drone [0-9]* nonce \([0-9a-f]*\).*/\1/p' <<<"$challenge")
+answer=$("$bin/adis" console --answer "$nonce" --drone 7 --key "$work/lab.key")
+printf 'auth %s\ngoto 0 0 1\nstart figure8\ntakeoff\n' "$answer" >&3
 sleep "$secs"
 printf 'land\n' >&3
 sleep 4

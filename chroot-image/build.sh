@@ -84,6 +84,8 @@ key_file = "lab.key"
 seq_file = "/var/adis/adis-fw.seq"
 telemetry_to = ["{net['host']}:5571"]
 [console]
+# Every interface: the console is reached over the lab Wi-Fi, after a login from the lab key
+# (docs/security.md, "Console"; adis console DRONE --key lab.key).
 listen = "0.0.0.0:2323"
 """)
 open(f"{root}/etc/adis/lab.key", "w").write(key + "\n")

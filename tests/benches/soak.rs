@@ -11,7 +11,6 @@ use adis_tests::lab;
 
 use adis_sim::SimParams;
 use navdata::link::Action;
-use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
 fn rss_kb(pid: u32) -> u64 {
@@ -26,14 +25,9 @@ fn rss_kb(pid: u32) -> u64 {
 }
 
 fn console(ip: &str, cmd: &str) -> String {
-    let mut s = std::net::TcpStream::connect((ip, 2323)).unwrap();
-    s.set_read_timeout(Some(Duration::from_millis(500)))
-        .unwrap();
-    s.write_all(format!("{cmd}\r\nquit\r\n").as_bytes())
-        .unwrap();
-    let mut out = Vec::new();
-    let _ = s.read_to_end(&mut out);
-    String::from_utf8_lossy(&out).into_owned()
+    let s = std::net::TcpStream::connect((ip, 2323)).unwrap();
+    let key = navdata::link::LinkKey::from_hex(lab::KEY_HEX).unwrap();
+    lab::console_session(s, &key, cmd)
 }
 
 fn main() {

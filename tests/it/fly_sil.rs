@@ -261,18 +261,14 @@ fn adis_command(dir: &std::path::Path, to: &str, words: &[&str]) -> (bool, Strin
 /// Waits until the console on `addr` answers and its `status` says `link Streaming` (the flight
 /// core runs, its navdata handshake is done); panics after [`WAIT`].
 fn wait_for_streaming(addr: &str) {
-    use std::io::{Read, Write};
     let addr: std::net::SocketAddr = addr.parse().unwrap();
+    let key = navdata::link::LinkKey::from_hex(lab::KEY_HEX).unwrap();
     let mut said = String::new();
     let ok = common::poll_until(WAIT, || {
-        let Ok(mut s) = std::net::TcpStream::connect(addr) else {
+        let Ok(s) = std::net::TcpStream::connect(addr) else {
             return false;
         };
-        s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
-        let _ = s.write_all(b"status\r\nquit\r\n");
-        let mut out = Vec::new();
-        let _ = s.read_to_end(&mut out);
-        said = String::from_utf8_lossy(&out).into_owned();
+        said = lab::console_session(s, &key, "status");
         said.contains("link Streaming")
     });
     assert!(
@@ -633,7 +629,7 @@ fn fly_and_command_refuse_bad_input_clearly() {
     ]);
     assert_eq!(ok.0, Some(0), "{}", ok.1);
     assert!(
-        ok.1.contains("drone 2 markers [2]") && ok.1.contains("console on 0.0.0.0:2324"),
+        ok.1.contains("drone 2 markers [2]") && ok.1.contains("console on 127.0.0.1:2324"),
         "{}",
         ok.1
     );
@@ -657,7 +653,7 @@ fn fly_and_command_refuse_bad_input_clearly() {
         (vec!["fly".into(), "--drone".into(), "127.0.0.1".into(), "--key".into(), "/nonexistent.key".into(), "--check-config".into()], "cannot read the lab key"),
         (vec!["fly".into(), "--config".into(), two.clone(), "--drone".into(), "127.0.0.3".into(), "--check-config".into()], "give them in one place"),
         (vec!["fly".into(), "--config".into(), cfg("dup.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddress = \"127.0.0.1\"\n[[drones]]\naddress = \"127.0.0.2\"\ndrone_id = 1\n"), "--check-config".into()], "two drones have the id 1"),
-        (vec!["fly".into(), "--config".into(), cfg("port.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddress = \"127.0.0.1\"\n[[drones]]\naddress = \"127.0.0.2\"\nconsole_listen = \"0.0.0.0:2323\"\n"), "--check-config".into()], "taken by another drone"),
+        (vec!["fly".into(), "--config".into(), cfg("port.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddress = \"127.0.0.1\"\n[[drones]]\naddress = \"127.0.0.2\"\nconsole_listen = \"127.0.0.1:2323\"\n"), "--check-config".into()], "taken by another drone"),
         (vec!["fly".into(), "--config".into(), cfg("key.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddres = \"127.0.0.1\"\n"), "--check-config".into()], "unknown key `addres`"),
         (vec!["fly".into(), "--config".into(), cfg("bad.toml", "[link]\nkey_file = \"lab.key\"\n[[drones]]\naddress = \"127.0.0.1\"\ndrone_id = -4\n"), "--check-config".into()], "drone_id"),
         (vec!["fly".into(), "--config".into(), cfg("fs.toml", "[link]\nkey_file = \"lab.key\"\n[failsafe]\nfix_hover_ms = 5000\n"), "--check-config".into()], "fix_hover_ms < fix_land_ms"),

@@ -2,6 +2,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 mod camera_node;
+mod console_cli;
 mod core_sim;
 mod dashboard_browser;
 mod demo_cli;

@@ -87,6 +87,29 @@ fn console_with_a_real_telnet_client() {
         input.flush().unwrap();
         common::poll_until(common::WAIT, || text().contains(answer));
     };
+    // The login, as a user on plain telnet does it: the greeting's challenge, its answer from
+    // `adis console --answer`, typed as `auth ANSWER`. Nothing runs before it.
+    common::wait_until("the console's challenge", common::WAIT, || {
+        text().contains("challenge: drone 7 nonce ")
+    });
+    let (drone, nonce) = drone_fw::console::parse_challenge(&text()).unwrap();
+    let nonce = drone_fw::console::to_hex(&nonce);
+    say("goto 0.5 0 1.0", "error: not logged in");
+    let answer = Proc::new(common::adis_bin())
+        .args([
+            "console",
+            "--answer",
+            &nonce,
+            "--drone",
+            &drone.to_string(),
+            "--key",
+        ])
+        .arg(lab.key_file())
+        .output()
+        .unwrap();
+    assert!(answer.status.success(), "{answer:?}");
+    let answer = String::from_utf8(answer.stdout).unwrap();
+    say(&format!("auth {}", answer.trim()), "logged in to drone 7");
     say("help", "goto X Y Z [YAW]");
     say("controllers", "figure8");
     say("start nosuch", "refused: UnknownController");
@@ -121,6 +144,9 @@ fn console_with_a_real_telnet_client() {
     eprintln!("{text}");
     for needle in [
         "ADIS onboard console",
+        "challenge: drone 7 nonce ",
+        "error: not logged in: nothing was done",
+        "logged in to drone 7",
         "goto X Y Z [YAW]",
         "figure8",
         "refused: UnknownController",
@@ -299,9 +325,22 @@ fn arm_binary_flies_with_only_the_drones_2_6_32_system_calls() {
         let mut seen = String::new();
         if let Ok(mut c) = std::net::TcpStream::connect((lab.fw_ip.as_str(), 2323)) {
             c.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-            c.write_all(b"status\r\n").unwrap();
             let mut reader = BufReader::new(c.try_clone().unwrap());
             // Bytes, not a String: the console starts with telnet negotiation (0xff...).
+            while !seen.contains("login> ") {
+                let mut line = Vec::new();
+                if reader.read_until(b' ', &mut line).unwrap_or(0) == 0 {
+                    break;
+                }
+                seen.push_str(&String::from_utf8_lossy(&line));
+            }
+            if let Some((drone, nonce)) = drone_fw::console::parse_challenge(&seen) {
+                let key =
+                    drone_fw::console::ConsoleKey::new(&LinkKey::from_hex(lab::KEY_HEX).unwrap());
+                let auth = drone_fw::console::to_hex(&key.answer(drone, &nonce));
+                c.write_all(format!("auth {auth}\r\nstatus\r\n").as_bytes())
+                    .unwrap();
+            }
             while !seen.contains("loop: ") {
                 let mut line = Vec::new();
                 if reader.read_until(b'\n', &mut line).unwrap_or(0) == 0 {

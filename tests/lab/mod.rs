@@ -29,6 +29,34 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 pub const KEY_HEX: &str = "000102030405060708090a0b0c0d0e0f101112131415161718191a1b1c1d1e1f";
+
+/// On a console connection: reads the greeting, logs in with `key` (the answer to its
+/// challenge), sends `lines` and `quit`, and returns everything the console said (its
+/// telnet negotiation included) once it closes.
+pub fn console_session(mut s: std::net::TcpStream, key: &LinkKey, lines: &str) -> String {
+    use drone_fw::console;
+    use std::io::Write;
+    s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    let challenge = loop {
+        let text = String::from_utf8_lossy(&out).into_owned();
+        if text.contains(console::LOGIN_PROMPT) {
+            if let Some(c) = console::parse_challenge(&text) {
+                break c;
+            }
+        }
+        match s.read(&mut buf) {
+            Ok(n) if n > 0 => out.extend_from_slice(&buf[..n]),
+            _ => panic!("no login challenge from the console: {text:?}"),
+        }
+    };
+    let answer = console::ConsoleKey::new(key).answer(challenge.0, &challenge.1);
+    s.write_all(format!("auth {}\r\n{lines}\r\nquit\r\n", console::to_hex(&answer)).as_bytes())
+        .unwrap();
+    let _ = s.read_to_end(&mut out);
+    String::from_utf8_lossy(&out).into_owned()
+}
 const CAM_H: f32 = 3.0;
 const CAM_XY: [f32; 2] = [0.5, -0.5];
 
@@ -480,9 +508,9 @@ impl Lab {
         format!("{}:5572", self.fw_ip).parse().unwrap()
     }
 
-    /// Sends `lines` to the console (a plain TCP client) and returns everything it answered.
+    /// Sends `lines` to the console (a plain TCP client, logged in from the lab key) and
+    /// returns everything it answered.
     pub fn console(&self, lines: &str) -> String {
-        use std::io::Write;
         // `adis fly` names its console address before it binds it: connect once it listens.
         let addr = format!("{}:2323", self.fw_ip);
         let mut conn = None;
@@ -494,13 +522,12 @@ impl Lab {
                 conn.is_some()
             },
         );
-        let mut s = conn.unwrap();
-        s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
-        s.write_all(format!("{lines}\r\nquit\r\n").as_bytes())
-            .unwrap();
-        let mut out = Vec::new();
-        let _ = s.read_to_end(&mut out);
-        String::from_utf8_lossy(&out).into_owned()
+        console_session(conn.unwrap(), &self.key, lines)
+    }
+
+    /// The lab key file.
+    pub fn key_file(&self) -> std::path::PathBuf {
+        self.dir.join("lab.key")
     }
 
     pub fn latest(&self) -> Value {

@@ -133,12 +133,27 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
     tx.send_to(&d[..n], "127.0.2.2:5570").unwrap();
     tx.send_to(&d[..n], "127.0.2.2:5570").unwrap();
     tx.send_to(b"hello", "127.0.2.2:5570").unwrap();
+    // A session: the login (the answer to the greeting's challenge), then `lines`.
     let session = |lines: &'static [u8]| {
         std::thread::spawn(move || {
+            use drone_fw::console;
             let mut s = TcpStream::connect("127.0.2.2:2323").unwrap();
             s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
-            s.write_all(lines).unwrap();
             let mut out = Vec::new();
+            let mut b = [0u8; 1024];
+            let (drone, nonce) = loop {
+                let n = s.read(&mut b).unwrap();
+                assert!(n > 0, "{}", String::from_utf8_lossy(&out));
+                out.extend_from_slice(&b[..n]);
+                let text = String::from_utf8_lossy(&out);
+                if text.contains(console::LOGIN_PROMPT) {
+                    break console::parse_challenge(&text).unwrap();
+                }
+            };
+            let key = console::ConsoleKey::new(&LinkKey::from_hex(KEY).unwrap());
+            let auth = format!("auth {}\r\n", console::to_hex(&key.answer(drone, &nonce)));
+            s.write_all(auth.as_bytes()).unwrap();
+            s.write_all(lines).unwrap();
             let _ = s.read_to_end(&mut out);
             String::from_utf8_lossy(&out).into_owned()
         })
@@ -168,7 +183,12 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
         "{a}"
     );
     assert!(b2.contains("figure8"), "{b2}");
-    assert!(c.contains("line too long") && c.contains("bye"), "{c}");
+    assert!(
+        c.contains("line too long (512 bytes at most): nothing of it was run")
+            && c.contains("link Waiting")
+            && c.contains("bye"),
+        "{c}"
+    );
     assert!(fw.try_wait().unwrap().is_none(), "adis-fw survived");
     let _ = fw.kill();
     let _ = fw.wait();

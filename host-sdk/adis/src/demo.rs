@@ -785,10 +785,11 @@ async fn run_lab(
     );
     for (k, d) in drones.iter().enumerate() {
         println!(
-            "drone {}: simulator {}, firmware console telnet {} 2323, controller {}",
+            "drone {}: simulator {}, firmware console: adis console {} --key {}, controller {}",
             d.id,
             net.sim(k as u8),
             net.fw(d.id),
+            wd.join("lab.key").display(),
             d.controller
         );
     }

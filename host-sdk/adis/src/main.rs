@@ -31,6 +31,9 @@ enum Top {
     /// Send one command to a drone's controller over the ADIS link, retried until acknowledged
     /// (an emergency: several copies at once, never waiting).
     Command(cli::command::CommandArgs),
+    /// The onboard console of a drone (adis-fw, or adis fly's), logged in from the lab key;
+    /// or, with --answer, the login answer to type into plain telnet.
+    Console(cli::console::ConsoleArgs),
     /// Calibrate a ceiling camera: lens distortion and floor homography from a marker pattern.
     Calibrate(Box<cli::calibrate::CalibrateArgs>),
     /// Find the markers in images (or webcam frames) and print their floor positions.
@@ -100,6 +103,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Sim(args) => cli::sim::sim_cmd(args),
         Top::Fly(args) => cli::fly::fly_cmd(args),
         Top::Command(args) => cli::command::command_cmd(args),
+        Top::Console(args) => cli::console::console_cmd(args),
         Top::Calibrate(args) => cli::calibrate::calibrate_cmd(&args),
         Top::Locate {
             camera,

@@ -3,6 +3,7 @@
 pub mod calibrate;
 pub mod camera;
 pub mod command;
+pub mod console;
 pub mod demo;
 pub mod discover;
 pub mod eval;
