@@ -400,7 +400,7 @@ fn two_drones_from_one_adis_fly_process() {
     }
     // Both drones' telemetry, each with its own id, from the one process.
     let keyv = LinkKey::from_hex(lab::KEY_HEX).unwrap();
-    let mut rx = link::Receiver::<4>::new(keyv);
+    let mut rx = link::Receiver::<4>::new(keyv.clone());
     let mut ids = std::collections::BTreeSet::new();
     let mut b = [0u8; 2048];
     let t = Instant::now();
@@ -416,13 +416,8 @@ fn two_drones_from_one_adis_fly_process() {
     assert_eq!(ids.into_iter().collect::<Vec<_>>(), [1, 2]);
     // Each drone has its own console.
     let console = |port: u16| {
-        use std::io::{Read, Write};
-        let mut s = std::net::TcpStream::connect(("127.0.6.100", port)).unwrap();
-        s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
-        s.write_all(b"status\r\nquit\r\n").unwrap();
-        let mut out = Vec::new();
-        let _ = s.read_to_end(&mut out);
-        String::from_utf8_lossy(&out).into_owned()
+        let s = std::net::TcpStream::connect(("127.0.6.100", port)).unwrap();
+        lab::console_session(s, &keyv, "status")
     };
     let c2 = console(2324);
     assert!(
