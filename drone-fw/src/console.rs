@@ -637,7 +637,7 @@ impl Session {
                 let expected = self.key.answer(self.drone_id, &self.nonce);
                 // Not hex, or not 32 digits: compared as all zeros, a wrong answer all the same.
                 let given = from_hex::<ANSWER_LEN>(hex).unwrap_or([0; ANSWER_LEN]);
-                if answers_equal(&given, &expected) && hex.len() == 2 * ANSWER_LEN {
+                if answers_equal(&given, &expected) {
                     self.authenticated = true;
                     self.failures = 0;
                     throttle.succeed();

@@ -516,6 +516,23 @@ mod tests {
         let c = load(&d.join("c.toml")).unwrap();
         assert_eq!(c.core.drone_id, 1);
         assert_eq!(c.seq_file, d.join("adis-fw.seq"));
+        // The console: every interface (the drone's Wi-Fi), the default limits.
+        assert_eq!(c.console_listen, "0.0.0.0:2323".parse().unwrap());
+        assert_eq!(c.console_limits, crate::console::ConsoleLimits::default());
+        let text = cfg("", "").replace(
+            "[link]",
+            "[console]\nlisten = \"127.0.0.1:2400\"\nmax_clients = 2\nauth_timeout_ms = 300\nidle_timeout_ms = 600\n[link]",
+        );
+        let c = parse(&text, &d).unwrap();
+        assert_eq!(c.console_listen, "127.0.0.1:2400".parse().unwrap());
+        assert_eq!(
+            c.console_limits,
+            crate::console::ConsoleLimits {
+                max_clients: 2,
+                auth_timeout_us: 300_000,
+                idle_timeout_us: 600_000
+            }
+        );
     }
 
     #[test]

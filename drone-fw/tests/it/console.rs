@@ -354,29 +354,47 @@ fn console_overlong_lines_and_extra_words_run_nothing() {
     assert_untouched(&fw.addr);
 }
 
-/// Debian's telnet (or BusyBox's, as on the drone) logs in with the answer a user would get
-/// from `adis console --answer`, then runs commands.
+/// Debian's telnet logs in with the answer a user would get from `adis console --answer`,
+/// then runs commands.
 #[test]
 fn console_with_a_real_telnet_client() {
+    let found = std::process::Command::new("telnet")
+        .arg("-?")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok();
+    with_telnet(found, &["telnet"], 6);
+}
+
+/// The same with BusyBox's telnet, the client on the drone itself.
+#[test]
+fn console_with_busybox_telnet() {
+    let found = std::process::Command::new("busybox")
+        .arg("--list")
+        .output()
+        .is_ok_and(|o| {
+            String::from_utf8_lossy(&o.stdout)
+                .lines()
+                .any(|l| l == "telnet")
+        });
+    with_telnet(found, &["busybox", "telnet"], 8);
+}
+
+fn with_telnet(found: bool, client: &[&str], n: u8) {
     use std::process::{Command, Stdio};
-    let Some(telnet) = ["telnet"].into_iter().find(|t| {
-        Command::new(t)
-            .arg("-?")
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok()
-    }) else {
+    if !found {
         assert!(
             std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "telnet missing (scripts/setup.sh installs it)"
+            "{client:?} missing (scripts/setup.sh installs telnet)"
         );
-        eprintln!("SKIPPED: telnet missing");
+        eprintln!("SKIPPED: {client:?} missing");
         return;
-    };
-    let fw = start(6, "");
+    }
+    let fw = start(n, "");
     let (ip, port) = fw.addr.split_once(':').unwrap();
-    let mut p = Command::new(telnet)
+    let mut p = Command::new(client[0])
+        .args(&client[1..])
         .args([ip, port])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -404,7 +422,7 @@ fn console_with_a_real_telnet_client() {
         while !text().contains(needle) {
             assert!(
                 t0.elapsed() < Duration::from_secs(10),
-                "no {needle:?} in {}",
+                "{client:?}: no {needle:?} in {}",
                 text()
             );
             std::thread::sleep(Duration::from_millis(20));
@@ -417,10 +435,12 @@ fn console_with_a_real_telnet_client() {
     wait("error: not logged in");
     writeln!(input, "auth {}", to_hex(&key.answer(drone, &nonce))).unwrap();
     wait("logged in to drone 7");
+    writeln!(input, "goto 0.5 0.5 1.5").unwrap();
     writeln!(input, "status").unwrap();
-    wait("link Waiting");
+    wait("set-point [0.5, 0.5, 1.5]");
     writeln!(input, "quit").unwrap();
     wait("bye");
+    let _ = p.kill();
     let _ = p.wait();
     drop(fw);
 }
