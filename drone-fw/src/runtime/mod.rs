@@ -4,8 +4,9 @@
 //! over Wi-Fi (the paper's external-computer architectures, its figures 1 and 2). Only the
 //! addresses differ: see docs/host-control.md.
 //!
-//! Threads, per drone: one per input socket (navdata, commands) and per console client feed a
-//! channel; the drone's loop thread owns its [`FlightCore`], waits on the channel until the next
+//! Threads, per drone: one per input socket (navdata, commands) and per console client (at most
+//! `console.max_clients`, each logged in from the lab key before it may act: [`console::Session`])
+//! feed a channel; the drone's loop thread owns its [`FlightCore`], waits on the channel until the next
 //! deadline and sends what the core asks. Drones that listen for position fixes on the same
 //! address share one socket and one reader, which hands every datagram to each of them (a
 //! `PositionFix` carries the markers of every drone; each core keeps its own).
