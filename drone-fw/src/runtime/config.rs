@@ -395,11 +395,6 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
             got: fs.battery_land_percent.to_string(),
         });
     }
-    let limits = Limits {
-        euler_angle_max_rad: positive(f.limits.euler_angle_max_rad, "limits.euler_angle_max_rad")?,
-        vz_max_m_s: positive(f.limits.vz_max_m_s, "limits.vz_max_m_s")?,
-        yaw_rate_max_rad_s: positive(f.limits.yaw_rate_max_rad_s, "limits.yaw_rate_max_rad_s")?,
-    };
     let c = &f.console;
     if !(1..=64).contains(&c.max_clients) {
         return Err(ConfigError::Invalid {
@@ -424,6 +419,11 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         max_clients: c.max_clients,
         auth_timeout_us: ms(c.auth_timeout_ms, "console.auth_timeout_ms")?,
         idle_timeout_us: ms(c.idle_timeout_ms, "console.idle_timeout_ms")?,
+    };
+    let limits = Limits {
+        euler_angle_max_rad: positive(f.limits.euler_angle_max_rad, "limits.euler_angle_max_rad")?,
+        vz_max_m_s: positive(f.limits.vz_max_m_s, "limits.vz_max_m_s")?,
+        yaw_rate_max_rad_s: positive(f.limits.yaw_rate_max_rad_s, "limits.yaw_rate_max_rad_s")?,
     };
     let key_path = if f.link.key_file.is_absolute() {
         f.link.key_file.clone()
@@ -577,14 +577,14 @@ mod tests {
         assert!(chain(&e).starts_with("link.commands_listen: \"nowhere\" is not HOST:PORT: "));
 
         for (top, want) in [
+            ("[console]\nmax_clients = 0", "console.max_clients must be 1-64, got 0"),
+            ("[console]\nidle_timeout_ms = 0", "console.idle_timeout_ms must be 1 to 86400000 ms, got 0"),
+            ("[console]\nauth_timeout_ms = 18446744073709552", "console.auth_timeout_ms must be 1 to 86400000 ms"),
             ("[limits]\nvz_max_m_s = -1", "limits.vz_max_m_s must be a positive number, got -1"),
             ("marker_height_m = nan", "marker_height_m must be a finite number, got NaN"),
             ("[failsafe]\nfix_hover_ms = 3000", "failsafe must have 0 < fix_hover_ms < fix_land_ms, got fix_hover_ms = 3000, fix_land_ms = 2000"),
             ("[failsafe]\nnavdata_rerequest_ms = 0", "failsafe must have 0 < navdata_rerequest_ms < navdata_land_ms"),
             ("[failsafe]\nbattery_land_percent = 101", "failsafe.battery_land_percent must be 0-100, got 101"),
-            ("[console]\nmax_clients = 0", "console.max_clients must be 1-64, got 0"),
-            ("[console]\nidle_timeout_ms = 0", "console.idle_timeout_ms must be 1 to 86400000 ms, got 0"),
-            ("[console]\nauth_timeout_ms = 18446744073709552", "console.auth_timeout_ms must be 1 to 86400000 ms"),
         ] {
             let e = parse(&cfg("", "").replace("[link]", &format!("{top}\n[link]")), &d).unwrap_err();
             assert!(matches!(e, ConfigError::Invalid { .. }), "{e:?}");
