@@ -94,7 +94,8 @@ pub fn console_cmd(a: ConsoleArgs) -> Result<ExitCode> {
     out.flush()?;
 
     // The relay: the console's output to stdout, in a thread; stdin's lines to the console.
-    // At the end of stdin, `quit`; the output goes on until the console closes.
+    // At the end of stdin, `quit`; the output goes on until the console closes, which ends
+    // this process (also while it waits for a line of stdin: `quit`, an idle timeout).
     let printer = std::thread::spawn(move || {
         let mut out = std::io::stdout();
         while let Some(chunk) = rd.next_chunk() {
@@ -106,6 +107,8 @@ pub fn console_cmd(a: ConsoleArgs) -> Result<ExitCode> {
             }
             let _ = out.flush();
         }
+        let _ = out.flush();
+        std::process::exit(0);
     });
     for line in std::io::stdin().lock().lines() {
         let line = line.context("cannot read stdin")?;
