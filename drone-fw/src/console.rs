@@ -774,7 +774,6 @@ mod tests {
 
     #[test]
     fn the_console_key_is_derived_and_the_answer_binds_drone_and_nonce() {
-        let lab = LinkKey::from_bytes([0xab; 32]);
         // Not the lab key itself (the link's MAC key), and a known derivation.
         assert_ne!(key().0, [0xab; 32]);
         assert_eq!(key().0, blake3::derive_key("ADIS console v1", &[0xab; 32]));
@@ -784,7 +783,6 @@ mod tests {
         assert_ne!(a, key().answer(7, &[8; NONCE_LEN]), "another nonce");
         let other = ConsoleKey::new(&LinkKey::from_bytes([0xac; 32]));
         assert_ne!(a, other.answer(7, &NONCE), "another lab key");
-        let _ = lab;
         // The challenge line reads back.
         let g = session(0).greeting("ADIS onboard console");
         assert_eq!(parse_challenge(&g), Some((7, NONCE)));
