@@ -83,6 +83,8 @@ address = "127.0.0.1"
 key_file = "lab.key"
 telemetry_to = ["{net['host']}:5571"]
 [console]
+# Every interface: the console is reached over the lab Wi-Fi, after a login from the lab key
+# (docs/security.md, "Console"; adis console DRONE --key lab.key).
 listen = "0.0.0.0:2323"
 """)
 open(f"{root}/etc/adis/lab.key", "w").write(key + "\n")

@@ -154,18 +154,32 @@ fn default_commands() -> String {
     "0.0.0.0:5572".into()
 }
 
-/// The console.
+/// The console (docs/security.md, `## Console`).
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ConsoleSection {
-    /// Listen address.
+    /// Listen address. The default, `0.0.0.0:2323`, is every interface: on the drone, its
+    /// Wi-Fi (the console is reached over the lab network, after a login from the lab key).
     pub listen: String,
+    /// Connections at once (1-64); the next is told `busy` and closed.
+    pub max_clients: usize,
+    /// Time from connecting to the login, ms.
+    pub auth_timeout_ms: u64,
+    /// Time without a line before a logged-in client is closed, ms.
+    pub idle_timeout_ms: u64,
 }
+
+/// The default console address: every interface, port 2323.
+pub const DEFAULT_CONSOLE_LISTEN: &str = "0.0.0.0:2323";
 
 impl Default for ConsoleSection {
     fn default() -> Self {
+        let l = crate::console::ConsoleLimits::default();
         ConsoleSection {
-            listen: "0.0.0.0:2323".into(),
+            listen: DEFAULT_CONSOLE_LISTEN.into(),
+            max_clients: l.max_clients,
+            auth_timeout_ms: l.auth_timeout_us / 1000,
+            idle_timeout_ms: l.idle_timeout_us / 1000,
         }
     }
 }
@@ -245,6 +259,8 @@ pub struct Config {
     pub telemetry_to: Vec<SocketAddr>,
     /// Console listen address.
     pub console_listen: SocketAddr,
+    /// Console connection cap and deadlines.
+    pub console_limits: crate::console::ConsoleLimits,
     /// The lab key.
     pub key: navdata::link::LinkKey,
     /// Controller to start at boot.
@@ -370,6 +386,31 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
             got: fs.battery_land_percent.to_string(),
         });
     }
+    let c = &f.console;
+    if !(1..=64).contains(&c.max_clients) {
+        return Err(ConfigError::Invalid {
+            key: "console.max_clients",
+            rule: "be 1-64",
+            got: c.max_clients.to_string(),
+        });
+    }
+    // A day at most: longer is a typo, and the µs stay far from overflowing.
+    let ms = |v: u64, key: &'static str| {
+        if (1..=86_400_000).contains(&v) {
+            Ok(v * 1000)
+        } else {
+            Err(ConfigError::Invalid {
+                key,
+                rule: "be 1 to 86400000 ms",
+                got: v.to_string(),
+            })
+        }
+    };
+    let console_limits = crate::console::ConsoleLimits {
+        max_clients: c.max_clients,
+        auth_timeout_us: ms(c.auth_timeout_ms, "console.auth_timeout_ms")?,
+        idle_timeout_us: ms(c.idle_timeout_ms, "console.idle_timeout_ms")?,
+    };
     let limits = Limits {
         euler_angle_max_rad: positive(f.limits.euler_angle_max_rad, "limits.euler_angle_max_rad")?,
         vz_max_m_s: positive(f.limits.vz_max_m_s, "limits.vz_max_m_s")?,
@@ -418,6 +459,7 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
             .map(|t| addr(t, "link.telemetry_to"))
             .collect::<Result<_>>()?,
         console_listen: addr(&f.console.listen, "console.listen")?,
+        console_limits,
         key,
         controller: f.controller,
         label: "adis-fw".into(),
@@ -459,6 +501,23 @@ mod tests {
         std::fs::write(d.join("c.toml"), cfg("", "")).unwrap();
         let c = load(&d.join("c.toml")).unwrap();
         assert_eq!(c.core.drone_id, 1);
+        // The console: every interface (the drone's Wi-Fi), the default limits.
+        assert_eq!(c.console_listen, "0.0.0.0:2323".parse().unwrap());
+        assert_eq!(c.console_limits, crate::console::ConsoleLimits::default());
+        let text = cfg("", "").replace(
+            "[link]",
+            "[console]\nlisten = \"127.0.0.1:2400\"\nmax_clients = 2\nauth_timeout_ms = 300\nidle_timeout_ms = 600\n[link]",
+        );
+        let c = parse(&text, &d).unwrap();
+        assert_eq!(c.console_listen, "127.0.0.1:2400".parse().unwrap());
+        assert_eq!(
+            c.console_limits,
+            crate::console::ConsoleLimits {
+                max_clients: 2,
+                auth_timeout_us: 300_000,
+                idle_timeout_us: 600_000
+            }
+        );
     }
 
     #[test]
@@ -503,6 +562,9 @@ mod tests {
         assert!(chain(&e).starts_with("link.commands_listen: \"nowhere\" is not HOST:PORT: "));
 
         for (top, want) in [
+            ("[console]\nmax_clients = 0", "console.max_clients must be 1-64, got 0"),
+            ("[console]\nidle_timeout_ms = 0", "console.idle_timeout_ms must be 1 to 86400000 ms, got 0"),
+            ("[console]\nauth_timeout_ms = 18446744073709552", "console.auth_timeout_ms must be 1 to 86400000 ms"),
             ("[limits]\nvz_max_m_s = -1", "limits.vz_max_m_s must be a positive number, got -1"),
             ("marker_height_m = nan", "marker_height_m must be a finite number, got NaN"),
             ("[failsafe]\nfix_hover_ms = 3000", "failsafe must have 0 < fix_hover_ms < fix_land_ms, got fix_hover_ms = 3000, fix_land_ms = 2000"),
