@@ -7,7 +7,9 @@
 //! - [`angle`]: wrapping angles to (-pi, pi];
 //! - [`rng`]: the deterministic random numbers of the simulator and of the vision RANSAC;
 //! - [`histogram`]: fixed-width latency histograms with quantiles;
-//! - [`trajectory`]: the reference figure-8 the controllers fly and the lab judges.
+//! - [`trajectory`]: the reference figure-8 the controllers fly and the lab judges;
+//! - [`units`]: the one parser of durations, periods, rates and speed factors, bounded
+//!   (every flag and file field; `serde` feature: their `Deserialize`).
 //!
 //! With the `std` feature (the host crates) floating-point functions come from `std`; without
 //! it from `libm`: both give the same values on one machine, so seeded runs replay exactly.
@@ -29,6 +31,7 @@ pub mod height;
 pub mod histogram;
 pub mod rng;
 pub mod trajectory;
+pub mod units;
 
 /// The few floating-point functions used here, from `std` or from `libm`.
 mod math {
