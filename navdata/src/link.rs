@@ -1102,14 +1102,37 @@ pub enum KeyFileError {
         /// What is wrong with its text.
         error: LinkError,
     },
+    /// Not a regular file (a directory, a FIFO, a device such as `/dev/urandom`): never read.
+    #[error("lab key {}: not a regular file ({kind}): give a file of 64 hex digits", path.display())]
+    NotAFile {
+        /// The key file.
+        path: std::path::PathBuf,
+        /// What it is.
+        kind: &'static str,
+    },
+    /// Longer than [`MAX_KEY_FILE_BYTES`]: not a key file (read no further).
+    #[error("lab key {}: more than {max} bytes: not a key file (64 hex digits expected)", path.display())]
+    TooLarge {
+        /// The key file.
+        path: std::path::PathBuf,
+        /// The limit, bytes.
+        max: usize,
+    },
 }
+
+/// The most a lab key file may hold: 64 hex digits and generous whitespace.
+#[cfg(feature = "std")]
+pub const MAX_KEY_FILE_BYTES: usize = 256;
 
 #[cfg(feature = "std")]
 impl KeyFileError {
     /// The key file.
     pub fn path(&self) -> &std::path::Path {
         match self {
-            KeyFileError::Read { path, .. } | KeyFileError::Invalid { path, .. } => path,
+            KeyFileError::Read { path, .. }
+            | KeyFileError::Invalid { path, .. }
+            | KeyFileError::NotAFile { path, .. }
+            | KeyFileError::TooLarge { path, .. } => path,
         }
     }
 
@@ -1121,6 +1144,12 @@ impl KeyFileError {
             KeyFileError::Invalid { error, .. } => {
                 std::format!("{error} (64 hex digits expected)")
             }
+            KeyFileError::NotAFile { kind, .. } => {
+                std::format!("not a regular file ({kind}): give a file of 64 hex digits")
+            }
+            KeyFileError::TooLarge { max, .. } => {
+                std::format!("more than {max} bytes: not a key file (64 hex digits expected)")
+            }
         }
     }
 }
@@ -1129,15 +1158,114 @@ impl KeyFileError {
 impl LinkKey {
     /// The key in a lab key file (64 hex digits, surrounding whitespace allowed): the one
     /// loader every ADIS program uses.
+    ///
+    /// Never blocks and reads at most [`MAX_KEY_FILE_BYTES`] (+1, to tell a longer file): a
+    /// path that is not a regular file (a directory, a FIFO, `/dev/urandom`, a socket) is
+    /// refused before it is read ([`KeyFileError::NotAFile`]; on Linux it is opened
+    /// `O_NONBLOCK`, so a FIFO swapped in after the check cannot block either), a longer file
+    /// is [`KeyFileError::TooLarge`]. A key file readable by group or others (mode `& 0o044`)
+    /// is loaded with a warning on stderr naming the file and `chmod 600` (refusing it would
+    /// stop labs whose key a shared account reads on purpose; docs/security.md).
     pub fn from_file(path: &std::path::Path) -> Result<LinkKey, KeyFileError> {
-        let text = std::fs::read_to_string(path).map_err(|error| KeyFileError::Read {
+        use std::io::Read;
+        let read_err = |error| KeyFileError::Read {
+            path: path.to_path_buf(),
+            error,
+        };
+        let not_a_file = |t: std::fs::FileType| {
+            #[cfg(unix)]
+            use std::os::unix::fs::FileTypeExt;
+            let kind = if t.is_dir() {
+                "a directory"
+            } else {
+                #[cfg(unix)]
+                {
+                    if t.is_fifo() {
+                        "a FIFO"
+                    } else if t.is_char_device() {
+                        "a character device"
+                    } else if t.is_block_device() {
+                        "a block device"
+                    } else if t.is_socket() {
+                        "a socket"
+                    } else {
+                        "not a file"
+                    }
+                }
+                #[cfg(not(unix))]
+                "not a file"
+            };
+            KeyFileError::NotAFile {
+                path: path.to_path_buf(),
+                kind,
+            }
+        };
+        // Before opening: opening a FIFO for reading blocks until a writer comes.
+        let before = std::fs::metadata(path).map_err(read_err)?;
+        if !before.file_type().is_file() {
+            return Err(not_a_file(before.file_type()));
+        }
+        let mut open = std::fs::OpenOptions::new();
+        open.read(true);
+        // O_NONBLOCK, where its value is the generic one (x86, ARM, RISC-V): no wait on a
+        // FIFO that replaced the file since the check; no effect on a regular file.
+        #[cfg(all(
+            target_os = "linux",
+            any(
+                target_arch = "x86",
+                target_arch = "x86_64",
+                target_arch = "arm",
+                target_arch = "aarch64",
+                target_arch = "riscv64"
+            )
+        ))]
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            open.custom_flags(0o4000);
+        }
+        let f = open.open(path).map_err(read_err)?;
+        let meta = f.metadata().map_err(read_err)?;
+        if !meta.file_type().is_file() {
+            return Err(not_a_file(meta.file_type()));
+        }
+        let mut bytes = std::vec::Vec::with_capacity(MAX_KEY_FILE_BYTES + 1);
+        f.take(MAX_KEY_FILE_BYTES as u64 + 1)
+            .read_to_end(&mut bytes)
+            .map_err(read_err)?;
+        if bytes.len() > MAX_KEY_FILE_BYTES {
+            return Err(KeyFileError::TooLarge {
+                path: path.to_path_buf(),
+                max: MAX_KEY_FILE_BYTES,
+            });
+        }
+        let text = std::string::String::from_utf8(bytes).map_err(|_| {
+            read_err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                "stream did not contain valid UTF-8",
+            ))
+        })?;
+        let key = LinkKey::from_hex(&text).map_err(|error| KeyFileError::Invalid {
             path: path.to_path_buf(),
             error,
         })?;
-        LinkKey::from_hex(&text).map_err(|error| KeyFileError::Invalid {
-            path: path.to_path_buf(),
-            error,
-        })
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = meta.permissions().mode() & 0o777;
+            if mode & 0o044 != 0 {
+                std::eprintln!(
+                    "warning: the lab key {} is readable by {} (mode {mode:03o}): chmod 600 {}",
+                    path.display(),
+                    if mode & 0o004 != 0 {
+                        "every user"
+                    } else {
+                        "its group"
+                    },
+                    path.display()
+                );
+            }
+        }
+        Ok(key)
     }
 }
 

@@ -100,7 +100,12 @@ fn bad_lab_files_get_clear_errors() {
         ),
         (
             base.replace("[server]\n", "[server]\nrate_hz = 0\n"),
-            "rate_hz must be a positive number",
+            "[server] rate_hz must be above 0",
+        ),
+        (
+            // Passed --check once, then panicked converting its period (1e300 s).
+            base.replace("[server]\n", "[server]\nrate_hz = 1e-300\n"),
+            "[server] rate_hz must be at least",
         ),
         (
             base.replace("[server]\n", "[server]\ntelemetry_listen = \"drones\"\n"),

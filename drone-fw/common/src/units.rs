@@ -52,18 +52,32 @@ pub enum UnitError {
     TooSmall(f64, f64, &'static str),
 }
 
+/// A number as people write it: `1e20` rather than twenty-one digits.
+struct Num(f64);
+
+impl fmt::Display for Num {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let a = if self.0 < 0.0 { -self.0 } else { self.0 };
+        if a != 0.0 && !(1e-3..1e9).contains(&a) {
+            write!(f, "{:e}", self.0)
+        } else {
+            write!(f, "{}", self.0)
+        }
+    }
+}
+
 impl fmt::Display for UnitError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             UnitError::NotANumber => write!(f, "not a number"),
             UnitError::NotFinite => write!(f, "must be a finite number"),
-            UnitError::Negative(v) => write!(f, "must not be negative, got {v}"),
+            UnitError::Negative(v) => write!(f, "must not be negative, got {}", Num(v)),
             UnitError::Zero => write!(f, "must be above 0"),
             UnitError::TooLarge(v, max, unit) => {
-                write!(f, "must be at most {max} {unit}, got {v}")
+                write!(f, "must be at most {} {unit}, got {}", Num(max), Num(v))
             }
             UnitError::TooSmall(v, min, unit) => {
-                write!(f, "must be at least {min} {unit}, got {v}")
+                write!(f, "must be at least {} {unit}, got {}", Num(min), Num(v))
             }
         }
     }

@@ -2,6 +2,7 @@
 
 use crate::controller::Limits;
 use crate::core::CoreConfig;
+use adis_common::units::Millis;
 use navdata::link::KeyFileError;
 use serde::Deserialize;
 use std::net::{SocketAddr, ToSocketAddrs};
@@ -342,6 +343,19 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
     finite(f.marker_height_m, "marker_height_m")?;
     finite(f.yaw_offset_rad, "yaw_offset_rad")?;
     let fs = &f.failsafe;
+    // Each time at most a year (`adis_common::units::Millis`): microseconds cannot wrap.
+    let ms = |v: u64, key: &'static str| {
+        Millis::new(v).map_err(|_| ConfigError::Invalid {
+            key,
+            rule: "be at most 31536000000 ms (one year)",
+            got: v.to_string(),
+        })
+    };
+    let fix_hover = ms(fs.fix_hover_ms, "failsafe.fix_hover_ms")?;
+    let fix_land = ms(fs.fix_land_ms, "failsafe.fix_land_ms")?;
+    let navdata_rerequest = ms(fs.navdata_rerequest_ms, "failsafe.navdata_rerequest_ms")?;
+    let navdata_land = ms(fs.navdata_land_ms, "failsafe.navdata_land_ms")?;
+    let fix_max_delay = ms(fs.fix_max_delay_ms, "failsafe.fix_max_delay_ms")?;
     if !(fs.fix_hover_ms > 0 && fs.fix_hover_ms < fs.fix_land_ms) {
         return Err(ConfigError::Invalid {
             key: "failsafe",
@@ -397,12 +411,12 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         yaw_offset_rad: f.yaw_offset_rad,
         limits,
         full_navdata: f.drone.full_navdata,
-        fix_hover_after_us: fs.fix_hover_ms * 1000,
-        fix_land_after_us: fs.fix_land_ms * 1000,
-        navdata_rerequest_after_us: fs.navdata_rerequest_ms * 1000,
-        navdata_land_after_us: fs.navdata_land_ms * 1000,
+        fix_hover_after_us: fix_hover.as_micros(),
+        fix_land_after_us: fix_land.as_micros(),
+        navdata_rerequest_after_us: navdata_rerequest.as_micros(),
+        navdata_land_after_us: navdata_land.as_micros(),
         battery_land_percent: fs.battery_land_percent,
-        fix_max_delay_us: fs.fix_max_delay_ms.saturating_mul(1000),
+        fix_max_delay_us: fix_max_delay.as_micros(),
         fix_phase_lock: fs.fix_phase_lock,
         ..CoreConfig::default()
     };
@@ -522,6 +536,10 @@ mod tests {
             ("marker_height_m = nan", "marker_height_m must be a finite number, got NaN"),
             ("[failsafe]\nfix_hover_ms = 3000", "failsafe must have 0 < fix_hover_ms < fix_land_ms, got fix_hover_ms = 3000, fix_land_ms = 2000"),
             ("[failsafe]\nnavdata_rerequest_ms = 0", "failsafe must have 0 < navdata_rerequest_ms < navdata_land_ms"),
+            // Was accepted, and fix_land_ms * 1000 wrapped to 384 us: the drone landed 2.3 s
+            // after take-off.
+            ("[failsafe]\nfix_land_ms = 18446744073709552", "failsafe.fix_land_ms must be at most 31536000000 ms (one year), got 18446744073709552"),
+            ("[failsafe]\nnavdata_land_ms = 31536000001", "failsafe.navdata_land_ms must be at most"),
             ("[failsafe]\nbattery_land_percent = 101", "failsafe.battery_land_percent must be 0-100, got 101"),
         ] {
             let e = parse(&cfg("", "").replace("[link]", &format!("{top}\n[link]")), &d).unwrap_err();

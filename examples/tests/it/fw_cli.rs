@@ -173,3 +173,104 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
     let _ = fw.kill();
     let _ = fw.wait();
 }
+
+/// `--check-config` of `cfg`, killed after 10 s: (exited in time and succeeded, output).
+fn check_within_10s(cfg: &str, d: &Path) -> (Option<bool>, String) {
+    std::fs::write(d.join("c.toml"), cfg).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_adis-fw"))
+        .arg("--check-config")
+        .arg(d.join("c.toml"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s.success());
+        }
+        if t0.elapsed() > Duration::from_secs(10) {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut msg = String::new();
+    if let Some(mut e) = child.stderr.take() {
+        let _ = e.read_to_string(&mut msg);
+    }
+    (status, msg)
+}
+
+/// `key_file = "/dev/urandom"` hung `--check-config` (the loader read the whole "file"); a
+/// FIFO blocked it waiting for a writer; a directory got the OS's "Is a directory". All are
+/// refused at once, naming the file; a key readable by others loads with a warning.
+#[test]
+fn special_key_files_are_refused_without_blocking() {
+    let d = dir("special-keys");
+    let fifo = d.join("fifo.key");
+    let _ = std::fs::remove_file(&fifo);
+    let have_fifo = Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success());
+    let mut keys = vec![("/dev/urandom".to_string(), "a character device")];
+    keys.push((d.display().to_string(), "a directory"));
+    if have_fifo {
+        keys.push((fifo.display().to_string(), "a FIFO"));
+    }
+    for (key, kind) in keys {
+        let cfg = GOOD.replace("\"lab.key\"", &format!("{key:?}"));
+        let (status, msg) = check_within_10s(&cfg, &d);
+        assert_eq!(
+            status,
+            Some(false),
+            "{key}: still running after 10 s, or accepted: {msg}"
+        );
+        assert!(
+            msg.contains("not a regular file") && msg.contains(kind) && msg.contains(&key),
+            "{key}: {msg}"
+        );
+    }
+    // Mode 0644: loads, with a warning that says how to fix it.
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(d.join("lab.key"), std::fs::Permissions::from_mode(0o644)).unwrap();
+    let (status, msg) = check_within_10s(GOOD, &d);
+    assert_eq!(status, Some(true), "{msg}");
+    assert!(
+        msg.contains("readable by every user") && msg.contains("chmod 600"),
+        "{msg}"
+    );
+    std::fs::set_permissions(d.join("lab.key"), std::fs::Permissions::from_mode(0o600)).unwrap();
+    let (status, msg) = check_within_10s(GOOD, &d);
+    assert_eq!(status, Some(true), "{msg}");
+    assert!(!msg.contains("warning"), "{msg}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `fix_land_ms = 18446744073709552` passed `--check-config` and `* 1000` wrapped it to
+/// 384 us (the drone landed 2.3 s after take-off): every failsafe time above one year is
+/// refused with its key.
+#[test]
+fn failsafe_times_beyond_a_year_are_refused() {
+    let d = dir("failsafe-bounds");
+    for key in [
+        "fix_hover_ms",
+        "fix_land_ms",
+        "navdata_rerequest_ms",
+        "navdata_land_ms",
+        "fix_max_delay_ms",
+    ] {
+        for v in ["18446744073709552", "31536000001"] {
+            let cfg = format!("{GOOD}[failsafe]\n{key} = {v}\n");
+            let (status, msg) = check_within_10s(&cfg, &d);
+            assert_eq!(status, Some(false), "{key} = {v} accepted: {msg}");
+            assert!(
+                msg.contains(&format!("failsafe.{key} must be at most 31536000000 ms")),
+                "{key} = {v}: {msg}"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}

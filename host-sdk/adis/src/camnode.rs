@@ -170,11 +170,8 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
             link::CAMERA_PORT
         ))
     })?;
-    if !(n.rate_hz.is_finite() && n.rate_hz > 0.0 && n.rate_hz <= 240.0) {
-        return Err(invalid(format!(
-            "[node] rate_hz must be in 0..240, got {}",
-            n.rate_hz
-        )));
+    if let Err(e) = adis_common::units::Hertz::at_most(n.rate_hz, 240.0) {
+        return Err(invalid(format!("[node] rate_hz {e}")));
     }
     let http = n
         .http

@@ -634,16 +634,21 @@ fn write_lab_files(
     key_hex: &str,
 ) -> Result<(labcfg::Lab, Vec<runtime::Config>)> {
     std::fs::create_dir_all(wd).with_context(|| format!("cannot create {}", wd.display()))?;
-    std::fs::write(wd.join("lab.key"), format!("{key_hex}\n"))
-        .context("cannot write the lab key")?;
+    // The key 0600, the others 0644; none written through a symlink found in `wd`.
+    write_new_file(
+        &wd.join("lab.key"),
+        format!("{key_hex}\n").as_bytes(),
+        0o600,
+    )
+    .context("cannot write the lab key")?;
     let lab_path = wd.join("lab.toml");
-    std::fs::write(&lab_path, lab_toml(net, drones)).context("cannot write the lab file")?;
+    write_new_file(&lab_path, lab_toml(net, drones).as_bytes(), 0o644)
+        .context("cannot write the lab file")?;
     let lab = labcfg::load(&lab_path)?;
     let mut fw_cfgs = Vec::new();
     for (k, d) in drones.iter().enumerate() {
         let p = wd.join(format!("drone-{}.toml", d.id));
-        std::fs::write(&p, fw_toml(net, k as u8, d))
-            .with_context(|| format!("cannot write {}", p.display()))?;
+        write_new_file(&p, fw_toml(net, k as u8, d).as_bytes(), 0o644)?;
         fw_cfgs.push(runtime::config::load(&p)?);
     }
     Ok((lab, fw_cfgs))
@@ -1335,9 +1340,71 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
     })
 }
 
-/// The default place of the generated lab files.
-pub fn default_workdir(net: u8) -> PathBuf {
-    std::env::temp_dir().join(format!("adis-demo-{net}-{}", std::process::id()))
+/// The default place of the generated lab files: a fresh private directory under the
+/// temporary directory ([`private_temp_dir`]), `adis-demo-NET-RANDOM`.
+pub fn default_workdir(net: u8) -> Result<PathBuf> {
+    private_temp_dir(&std::env::temp_dir(), &format!("adis-demo-{net}-"))
+}
+
+/// Creates a new directory `PREFIX` + 16 random hex digits in `parent`, mode 0700, and
+/// returns it. `mkdir` creates it or fails: a name that exists (a directory, a file or a
+/// symlink planted by another user) is never reused nor followed; another random name is
+/// tried, 16 times at most. The names come from `/dev/urandom`: another user cannot guess
+/// them to plant one first.
+pub fn private_temp_dir(parent: &Path, prefix: &str) -> Result<PathBuf> {
+    use std::io::Read;
+    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+    let mut urandom =
+        std::fs::File::open("/dev/urandom").context("cannot open /dev/urandom for a name")?;
+    let mut last = None;
+    for _ in 0..16 {
+        let mut r = [0u8; 8];
+        urandom
+            .read_exact(&mut r)
+            .context("cannot read /dev/urandom for a name")?;
+        let name: String = r.iter().map(|b| format!("{b:02x}")).collect();
+        let dir = parent.join(format!("{prefix}{name}"));
+        match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+            Ok(()) => {
+                // Ours (mkdir made it; in a sticky /tmp nobody else can rename it away):
+                // its mode exactly 0700 whatever the umask.
+                std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700))
+                    .with_context(|| format!("cannot restrict {}", dir.display()))?;
+                return Ok(dir);
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(dir),
+            Err(e) => return Err(e).with_context(|| format!("cannot create {}", dir.display())),
+        }
+    }
+    anyhow::bail!(
+        "cannot create a fresh directory in {} (last tried {:?}: exists)",
+        parent.display(),
+        last
+    )
+}
+
+/// Writes `bytes` to `path` as a new file of mode `mode` (0600 for keys): an existing entry
+/// (file or symlink) is removed first, never followed, and the file is created with
+/// `O_EXCL` (which refuses a symlink planted in between).
+pub fn write_new_file(path: &Path, bytes: &[u8], mode: u32) -> Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+    match std::fs::remove_file(path) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e).with_context(|| format!("cannot replace {}", path.display())),
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(mode)
+        .open(path)
+        .with_context(|| format!("cannot create {}", path.display()))?;
+    // The mode given to open is masked by the umask: set it exactly (only ever narrower here).
+    f.set_permissions(std::fs::Permissions::from_mode(mode))
+        .with_context(|| format!("cannot set the mode of {}", path.display()))?;
+    f.write_all(bytes)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Whether `dir` looks like a demo's work directory (for cleaning it up).

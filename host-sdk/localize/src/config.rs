@@ -432,6 +432,17 @@ fn finite_pos(v: f64, what: &str) -> Result<f64, String> {
     }
 }
 
+/// The highest rate of a lab (its output rate, a camera's frame rate), Hz.
+pub const MAX_LAB_RATE_HZ: f64 = 240.0;
+
+/// A rate of the lab file: the bounded parser of `adis_common::units` (finite, at least one
+/// per year, so the period converts without overflow) and at most [`MAX_LAB_RATE_HZ`].
+fn lab_rate(v: f64, what: &str) -> Result<f64, String> {
+    adis_common::units::Hertz::at_most(v, MAX_LAB_RATE_HZ)
+        .map(|h| h.get())
+        .map_err(|e| format!("{what} {e}"))
+}
+
 /// Parses a lab file's text; `dir` resolves the key file (tests pass the text directly).
 pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
     let raw: RawLab = toml::from_str(text).map_err(|e| ConfigError::Syntax {
@@ -443,10 +454,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         message,
     };
     let dir = path.parent().unwrap_or(Path::new("."));
-    let rate_hz = finite_pos(raw.server.rate_hz, "[server] rate_hz").map_err(invalid)?;
-    if rate_hz > 240.0 {
-        return Err(invalid(format!("[server] rate_hz {rate_hz} is above 240")));
-    }
+    let rate_hz = lab_rate(raw.server.rate_hz, "[server] rate_hz").map_err(invalid)?;
     let subscribers = raw
         .server
         .subscribers
@@ -527,12 +535,9 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         }
         (_, Some(true)) => ReplayPacing::AsFastAsPossible,
         (Some(v), _) => {
-            if !(v.is_finite() && v > 0.0 && v <= 1000.0) {
-                return Err(invalid(format!(
-                    "[replay] speed must be above 0 and at most 1000 (times real time), got {v}"
-                )));
-            }
-            ReplayPacing::Speed(v)
+            let v = adis_common::units::Speed::new(v)
+                .map_err(|e| invalid(format!("[replay] speed {e}")))?;
+            ReplayPacing::Speed(v.get())
         }
         (None, _) => ReplayPacing::Speed(1.0),
     };
@@ -610,11 +615,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         };
         let src = c.source.as_str();
         if let Some(r) = c.rate_hz {
-            if !(r.is_finite() && r > 0.0 && r <= 240.0) {
-                return Err(invalid(format!(
-                    "{w}: rate_hz must be above 0 and at most 240, got {r}"
-                )));
-            }
+            lab_rate(r, &format!("{w}: rate_hz")).map_err(invalid)?;
         }
         let cam_rate_hz = c.rate_hz.unwrap_or(rate_hz);
         only(

@@ -360,12 +360,12 @@ impl Scheduler {
     /// the [`REORDER_WINDOW`].
     pub fn new(rate_hz: f64, cameras: Vec<ScheduledCamera>, now: ServerTime) -> Scheduler {
         let n = cameras.len();
-        let rate_hz = if rate_hz.is_finite() && rate_hz > 0.0 {
-            rate_hz
-        } else {
-            30.0
-        };
-        let period = Duration::from_secs_f64(1.0 / rate_hz);
+        // A rate out of `adis_common::units::Hertz`'s range (the lab file refuses it) ticks
+        // at 30 Hz: the period converts without panicking.
+        let rate = adis_common::units::Hertz::new(rate_hz)
+            .or_else(|_| adis_common::units::Hertz::new(30.0))
+            .ok();
+        let period = rate.map_or(Duration::from_millis(33), |r| r.period());
         let remote = cameras
             .iter()
             .enumerate()

@@ -62,11 +62,9 @@ impl Clock {
     pub fn new(speed: f64) -> Self {
         Clock {
             start: Instant::now(),
-            speed: if speed.is_finite() && speed > 0.0 {
-                speed
-            } else {
-                1.0
-            },
+            // The bounded factor of `adis_common::units::Speed` (1 if out of range): the
+            // instants below stay within a few years of the start.
+            speed: adis_common::units::Speed::new(speed).map_or(1.0, |s| s.get()),
         }
     }
 
@@ -77,7 +75,11 @@ impl Clock {
 
     /// The wall-clock instant at which simulated time reaches `t_us`.
     pub fn instant_of(&self, t_us: u64) -> Instant {
-        self.start + Duration::from_secs_f64(t_us as f64 * 1e-6 / self.speed)
+        // Past a year of wall-clock time: a year (no simulation waits that long).
+        let wall = Duration::try_from_secs_f64(t_us as f64 * 1e-6 / self.speed)
+            .unwrap_or(Duration::MAX)
+            .min(adis_common::units::Seconds::MAX.duration());
+        self.start + wall
     }
 }
 

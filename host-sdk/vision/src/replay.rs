@@ -117,7 +117,7 @@ impl ReplaySequencer {
     pub fn due(&self, t: Duration) -> Option<Duration> {
         let start = self.start?;
         Some(match self.pacing {
-            ReplayPacing::Speed(v) if v.is_finite() && v > 0.0 => {
+            ReplayPacing::Speed(v) if adis_common::units::Speed::new(v).is_ok() => {
                 start + Duration::from_secs_f64(t.as_secs_f64() / v)
             }
             _ => start,

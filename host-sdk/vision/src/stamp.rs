@@ -99,7 +99,7 @@ pub enum TimestampsError {
 }
 
 /// The largest capture time accepted, s (a year: anything beyond is a unit mistake).
-pub const MAX_CAPTURE_TIME_S: f64 = 365.0 * 86_400.0;
+pub const MAX_CAPTURE_TIME_S: f64 = adis_common::units::MAX_SECONDS;
 
 /// Parses a `timestamps.txt`: one capture time in seconds per line (blank lines and `#`
 /// comments skipped), never going backwards; `images` is how many images it must describe.
@@ -342,7 +342,7 @@ impl StampMapper {
             {
                 None => arrived,
                 Some(s) => match self.pacing {
-                    ReplayPacing::Speed(v) if v.is_finite() && v > 0.0 => {
+                    ReplayPacing::Speed(v) if adis_common::units::Speed::new(v).is_ok() => {
                         s + Duration::from_secs_f64(t.as_secs_f64() / v)
                     }
                     _ => s + t,

@@ -3,6 +3,7 @@
 
 mod at_props;
 mod fixtures;
+mod key_file;
 mod link_props;
 mod navdata_props;
 mod reliable_props;

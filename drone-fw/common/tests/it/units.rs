@@ -68,3 +68,24 @@ proptest! {
         }
     }
 }
+
+/// The `Deserialize` impls (feature `serde`): a number in range, else the parser's message.
+#[cfg(feature = "serde")]
+#[test]
+fn deserialize_refuses_what_from_str_refuses() {
+    use serde::de::{value::Error, Deserialize, IntoDeserializer};
+    let f = |v: f64| Seconds::deserialize(IntoDeserializer::<Error>::into_deserializer(v));
+    assert_eq!(f(1.5).unwrap().get(), 1.5);
+    let e = f(1e20).unwrap_err().to_string();
+    assert_eq!(e, "must be at most 31536000 s (one year), got 1e20");
+    let h = |v: f64| Hertz::deserialize(IntoDeserializer::<Error>::into_deserializer(v));
+    assert!(h(1e-300)
+        .unwrap_err()
+        .to_string()
+        .starts_with("must be at least"));
+    let m = |v: u64| Millis::deserialize(IntoDeserializer::<Error>::into_deserializer(v));
+    assert!(m(18_446_744_073_709_552).is_err());
+    assert_eq!(m(500).unwrap().as_micros(), 500_000);
+    let s = |v: f64| Speed::deserialize(IntoDeserializer::<Error>::into_deserializer(v));
+    assert!(s(0.0).is_err());
+}

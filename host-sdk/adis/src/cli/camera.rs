@@ -1,10 +1,10 @@
 //! `adis camera`: a remote camera node ([`adis::camnode`]).
 
 use adis::camnode;
+use adis_common::units::Seconds;
 use anyhow::Result;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 /// Options of `adis camera`.
 #[derive(clap::Args, Debug)]
@@ -12,12 +12,12 @@ pub struct CameraArgs {
     /// The camera node file (see docs/camera-node.md).
     #[arg(long)]
     config: PathBuf,
-    /// Stop after this many seconds (default: run until Ctrl-C).
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Seconds between status refreshes (0: none).
-    #[arg(long, default_value_t = 0.5)]
-    status_every: f64,
+    /// Stop after this many seconds, at most a year (default: run until Ctrl-C or SIGTERM).
+    #[arg(long, value_parser = super::positive_seconds)]
+    duration: Option<Seconds>,
+    /// Seconds between status refreshes (0: none; at most a year).
+    #[arg(long, default_value = "0.5")]
+    status_every: Seconds,
     /// Status lines and the final summary as JSON.
     #[arg(long)]
     json: bool,
@@ -40,10 +40,10 @@ pub fn parse_replay_speed(s: &str) -> Result<adis_vision::stamp::ReplayPacing> {
     if s.eq_ignore_ascii_case("max") {
         return Ok(ReplayPacing::AsFastAsPossible);
     }
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 && v <= 1000.0 => Ok(ReplayPacing::Speed(v)),
-        _ => anyhow::bail!(
-            "--replay-speed {s:?}: give a speed above 0 and at most 1000 (times real time), or max"
+    match s.parse::<adis_common::units::Speed>() {
+        Ok(v) => Ok(ReplayPacing::Speed(v.get())),
+        Err(e) => anyhow::bail!(
+            "--replay-speed {s:?}: give a speed from 0.001 to 1000 (times real time), or max ({e})"
         ),
     }
 }
@@ -80,16 +80,6 @@ pub fn camera_cmd(a: &CameraArgs) -> Result<ExitCode> {
         cfg.replay = parse_replay_speed(s)?;
     }
     cfg.record.clone_from(&a.record);
-    anyhow::ensure!(
-        a.status_every.is_finite() && a.status_every >= 0.0,
-        "--status-every must be >= 0 seconds"
-    );
-    if let Some(d) = a.duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds"
-        );
-    }
     eprintln!(
         "camera {}: to {} as link sender {}, {} colours",
         cfg.camera_id,
@@ -116,21 +106,21 @@ pub fn camera_cmd(a: &CameraArgs) -> Result<ExitCode> {
                     .build()
                 {
                     rt.block_on(async {
-                        let _ = tokio::signal::ctrl_c().await;
+                        super::Shutdown::listen().recv().await;
                     });
                     stop.store(true, std::sync::atomic::Ordering::Relaxed);
                 }
             });
     }
     let t0 = std::time::Instant::now();
-    let duration = a.duration.map(Duration::from_secs_f64);
+    let duration = a.duration.map(Seconds::duration);
     let until = || {
         stop.load(std::sync::atomic::Ordering::Relaxed)
             || duration.is_some_and(|d| t0.elapsed() >= d)
     };
     let json = a.json;
     let tty = std::io::stderr().is_terminal() && !json;
-    let every = (a.status_every > 0.0).then(|| Duration::from_secs_f64(a.status_every));
+    let every = a.status_every.nonzero();
     let mut print = |s: &camnode::NodeStats| {
         if json {
             eprintln!("{}", serde_json::to_string(s).unwrap_or_default());

@@ -20,9 +20,9 @@ pub struct CommandArgs {
     /// ~/.local/state/adis, command-SENDER.seq).
     #[arg(long)]
     seq_file: Option<PathBuf>,
-    /// Give up after this many seconds without an acknowledgement.
-    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
-    timeout: f64,
+    /// Give up after this many seconds without an acknowledgement (above 0, at most 3600).
+    #[arg(long, default_value = "5", allow_negative_numbers = true, value_parser = crate::cli::positive_seconds)]
+    timeout: adis_common::units::Seconds,
     /// takeoff | land | emergency | start NAME | stop | setpoint X Y Z [YAW] | param NAME VALUE | trim
     #[arg(required = true, trailing_var_arg = true, allow_hyphen_values = true)]
     words: Vec<String>,
@@ -42,9 +42,9 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
     use adis::command::{self, Outcome};
     let action = command::parse_action(&a.words).map_err(|e| anyhow::anyhow!(e))?;
     anyhow::ensure!(
-        a.timeout.is_finite() && a.timeout > 0.0 && a.timeout <= 3600.0,
+        a.timeout.get() <= 3600.0,
         "--timeout must be a number of seconds in (0, 3600], got {}",
-        a.timeout
+        a.timeout.get()
     );
     let to = capture::resolve(&a.drone, navdata::link::COMMAND_PORT)?;
     let key = navdata::link::LinkKey::from_file(&a.key)?;
@@ -53,7 +53,7 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
         None => default_seq_file(a.sender_id)?,
     };
     let first = drone_fw::runtime::reserve_sequence(&seq_file, command::SEQ_BLOCK)?;
-    let timeout_us = (a.timeout * 1e6) as u64;
+    let timeout_us = a.timeout.as_micros();
     let mut policy = navdata::reliable::RetryPolicy {
         deadline_us: timeout_us,
         ..Default::default()
@@ -84,7 +84,7 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
         Outcome::TimedOut { attempts } => {
             eprintln!(
                 "{what}: no acknowledgement from {to} within {} s after {attempts} datagram(s): it may or may not have been applied",
-                if emergency { policy.emergency_deadline_us as f64 / 1e6 } else { a.timeout }
+                if emergency { policy.emergency_deadline_us as f64 / 1e6 } else { a.timeout.get() }
             );
             Ok(ExitCode::from(3))
         }

@@ -33,9 +33,9 @@ pub struct DemoArgs {
     /// at the end).
     #[arg(long)]
     workdir: Option<PathBuf>,
-    /// Seconds between status lines when not on a terminal.
-    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
-    status_every: f64,
+    /// Seconds between status lines when not on a terminal (above 0, at most a year).
+    #[arg(long, default_value = "5", allow_negative_numbers = true, value_parser = crate::cli::positive_seconds)]
+    status_every: adis_common::units::Seconds,
     #[command(flatten)]
     log: LogArgs,
     /// Fly the same lab on a virtual clock: the simulator, the synthetic cameras, the
@@ -102,7 +102,7 @@ fn virtual_demo(a: &DemoArgs, workdir: PathBuf) -> Result<ExitCode> {
         net: a.net,
         duration_s: a.duration.unwrap_or(60.0),
         workdir,
-        status_every_s: Some(a.status_every),
+        status_every_s: Some(a.status_every.get()),
         network,
     };
     println!("ADIS demo on a virtual clock: 2 simulated drones, 4 ceiling cameras, the localization server, one flight core per drone; no dashboard");
@@ -123,10 +123,6 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         "--net must be 1 to 254 (127.N.0.0/16), got {}",
         a.net
     );
-    anyhow::ensure!(
-        a.status_every.is_finite() && a.status_every > 0.0,
-        "--status-every must be a positive number of seconds"
-    );
     if let Some(d) = a.duration {
         anyhow::ensure!(
             d.is_finite() && d > 0.0 && d <= 86_400.0,
@@ -135,7 +131,7 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
     }
     let (workdir, temporary) = match &a.workdir {
         Some(w) => (w.clone(), false),
-        None => (demo::default_workdir(a.net), true),
+        None => (demo::default_workdir(a.net)?, true),
     };
     if a.virtual_clock {
         let r = virtual_demo(a, workdir.clone());
@@ -151,7 +147,7 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         idle: a.idle,
         headless: a.headless,
         workdir: workdir.clone(),
-        status_every_s: a.status_every,
+        status_every_s: a.status_every.get(),
         log: a.log.path("demo"),
     };
     let headless = a.headless || !std::io::IsTerminal::is_terminal(&std::io::stdout());
@@ -163,9 +159,8 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
     let r = runtime()?.block_on(async move {
         let (tx, rx) = tokio::sync::watch::channel(false);
         tokio::spawn(async move {
-            if tokio::signal::ctrl_c().await.is_ok() {
-                let _ = tx.send(true);
-            }
+            crate::cli::shutdown_signal().await;
+            let _ = tx.send(true);
         });
         demo::run(opts, rx).await
     });

@@ -4,7 +4,6 @@ use adis_discover::{self as discover, range::AddrRange, registry, sweep};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 /// Options of `adis discover`.
 #[derive(clap::Args, Debug)]
@@ -17,9 +16,9 @@ pub struct DiscoverArgs {
     /// Default: the registry's `range`, else the /24 around each reserved address.
     #[arg(long)]
     range: Vec<String>,
-    /// Seconds to wait for the answers.
-    #[arg(long, default_value_t = 2.0)]
-    timeout: f64,
+    /// Seconds to wait for the answers (above 0, at most 60).
+    #[arg(long, default_value = "2", value_parser = crate::cli::positive_seconds)]
+    timeout: adis_common::units::Seconds,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -38,9 +37,9 @@ pub struct DiscoverArgs {
 /// `adis discover`.
 pub fn discover_cmd(a: &DiscoverArgs) -> Result<ExitCode> {
     anyhow::ensure!(
-        a.timeout.is_finite() && a.timeout > 0.0 && a.timeout <= 60.0,
+        a.timeout.get() <= 60.0,
         "--timeout must be a number of seconds in (0, 60], got {}",
-        a.timeout
+        a.timeout.get()
     );
     let reg = match &a.registry {
         Some(p) => {
@@ -74,14 +73,9 @@ pub fn discover_cmd(a: &DiscoverArgs) -> Result<ExitCode> {
                 .map(ToString::to_string)
                 .collect::<Vec<_>>()
                 .join(", "),
-            a.timeout
+            a.timeout.get()
         );
-        let s = sweep::sweep(
-            &ranges,
-            Duration::from_secs_f64(a.timeout),
-            &a.arp,
-            a.keep_cache,
-        )?;
+        let s = sweep::sweep(&ranges, a.timeout.duration(), &a.arp, a.keep_cache)?;
         if let sweep::Cleared::Failed(why) = &s.cleared {
             eprintln!(
                 "discover: could not clear the cached entries ({why}; needs root): a device that left in the last minute may still show as online"

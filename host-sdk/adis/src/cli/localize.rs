@@ -1,11 +1,11 @@
 //! `adis localize`: the localization server ([`adis::server`]).
 
 use adis::server;
+use adis_common::units::Seconds;
 use adis_localize::config;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 /// Options of `adis localize`.
 #[derive(clap::Args, Debug)]
@@ -13,12 +13,13 @@ pub struct LocalizeArgs {
     /// The lab file (see docs/localization.md).
     #[arg(long)]
     config: PathBuf,
-    /// Stop after this many seconds (default: run until Ctrl-C).
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Seconds between status lines (0: none).
-    #[arg(long, default_value_t = 1.0)]
-    status_every: f64,
+    /// Stop after this many seconds, at most a year (default: run until Ctrl-C; Ctrl-C or
+    /// SIGTERM also ends a timed run, with its summary and its log finished).
+    #[arg(long, value_parser = crate::cli::positive_seconds)]
+    duration: Option<Seconds>,
+    /// Seconds between status lines (0: none; at most a year).
+    #[arg(long, default_value = "1")]
+    status_every: Seconds,
     /// Status lines and the final summary as JSON.
     #[arg(long)]
     json: bool,
@@ -75,20 +76,10 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
         lab.replay = crate::cli::camera::parse_replay_speed(v)?;
     }
     anyhow::ensure!(
-        a.status_every.is_finite() && a.status_every >= 0.0,
-        "--status-every must be >= 0 seconds"
-    );
-    anyhow::ensure!(
         a.flight_height_m.is_finite() && (0.0..10.0).contains(&a.flight_height_m),
         "--flight-height-m must be 0..10 m, got {}",
         a.flight_height_m
     );
-    if let Some(d) = a.duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds"
-        );
-    }
     let pipeline = adis_localize::pipeline::Pipeline::for_lab(&lab);
     eprintln!(
         "localize: {} cameras, {} overlap zones, {} markers, {} drones, {} subscribers, {} Hz",
@@ -149,6 +140,16 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
     if a.check {
         return Ok(ExitCode::SUCCESS);
     }
+    // The runtime and the signal handlers before the log: from its creation on, Ctrl-C or
+    // SIGTERM end the run and the log is finished.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the runtime")?;
+    let mut signals = {
+        let _in_rt = rt.enter();
+        crate::cli::Shutdown::listen()
+    };
     let log_path = crate::cli::log_path("localize", a.log.as_deref(), a.no_log);
     let mut log = match &log_path {
         Some(p) => {
@@ -170,12 +171,8 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
         None => None,
     };
     let sender = lab.sender_id;
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("cannot start the runtime")?;
     let json = a.json;
-    let every = (a.status_every > 0.0).then(|| Duration::from_secs_f64(a.status_every));
+    let every = a.status_every.nonzero();
     let duration = a.duration;
     let record_frames = a.record_frames.clone();
     if let Some(d) = &record_frames {
@@ -197,10 +194,10 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
             // Ctrl-C (or SIGTERM) ends a run, also one with a --duration.
             match duration {
                 Some(d) => tokio::select! {
-                    _ = tokio::time::sleep(Duration::from_secs_f64(d)) => {}
-                    _ = crate::cli::shutdown_signal() => {}
+                    _ = tokio::time::sleep(d.duration()) => {}
+                    _ = signals.recv() => {}
                 },
-                None => crate::cli::shutdown_signal().await,
+                None => signals.recv().await,
             }
             let _ = tx.send(true);
         });

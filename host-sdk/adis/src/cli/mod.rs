@@ -62,6 +62,58 @@ pub async fn shutdown_signal() {
     let _ = tokio::signal::ctrl_c().await;
 }
 
+/// `--duration`, `--timeout` and every flag in seconds that must be above zero: the bounded
+/// parser of `adis_common::units` (finite, above 0, at most one year).
+pub fn positive_seconds(s: &str) -> std::result::Result<adis_common::units::Seconds, String> {
+    let v: adis_common::units::Seconds = s.parse().map_err(|e| format!("{e}"))?;
+    if v.is_zero() {
+        return Err(adis_common::units::UnitError::Zero.to_string());
+    }
+    Ok(v)
+}
+
+/// Ctrl-C (SIGINT) and SIGTERM, listened to from the moment this is made (call it before
+/// creating a flight log: a signal before it kills the process, a signal after it ends the
+/// run and the log is finished). Needs a tokio runtime's context.
+#[derive(Debug)]
+pub struct Shutdown {
+    #[cfg(unix)]
+    signals: Option<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)>,
+}
+
+impl Shutdown {
+    /// Installs the handlers now (inside `rt.enter()` or a runtime).
+    pub fn listen() -> Shutdown {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, SignalKind};
+            let signals = match (
+                signal(SignalKind::interrupt()),
+                signal(SignalKind::terminate()),
+            ) {
+                (Ok(i), Ok(t)) => Some((i, t)),
+                _ => None,
+            };
+            Shutdown { signals }
+        }
+        #[cfg(not(unix))]
+        Shutdown {}
+    }
+
+    /// Resolves on the first signal.
+    pub async fn recv(&mut self) {
+        #[cfg(unix)]
+        if let Some((i, t)) = &mut self.signals {
+            tokio::select! {
+                _ = i.recv() => {}
+                _ = t.recv() => {}
+            }
+            return;
+        }
+        shutdown_signal().await
+    }
+}
+
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

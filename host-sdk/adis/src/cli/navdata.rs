@@ -6,7 +6,6 @@ use clap::Subcommand;
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 #[derive(Subcommand, Debug)]
 pub enum NavdataCmd {
@@ -36,9 +35,9 @@ pub enum NavdataCmd {
         /// Stop after N packets (default: until interrupted).
         #[arg(long)]
         count: Option<u64>,
-        /// Give up after this many seconds without navdata.
-        #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
-        timeout: f64,
+        /// Give up after this many seconds without navdata (above 0, at most a year).
+        #[arg(long, default_value = "5", allow_negative_numbers = true, value_parser = crate::cli::positive_seconds)]
+        timeout: adis_common::units::Seconds,
     },
 }
 
@@ -110,15 +109,12 @@ pub fn capture_cmd(cmd: NavdataCmd) -> Result<ExitCode> {
     let navdata_addr = capture::resolve(&drone, navdata::NAVDATA_PORT)?;
     let mut at_addr = navdata_addr;
     at_addr.set_port(at_port);
-    if !(timeout.is_finite() && timeout > 0.0) {
-        anyhow::bail!("--timeout must be a positive number of seconds, got {timeout}");
-    }
     let cfg = capture::CaptureConfig {
         navdata_addr,
         at_addr,
         full,
         count,
-        silence_timeout: Duration::from_secs_f64(timeout),
+        silence_timeout: timeout.duration(),
     };
     let file =
         std::fs::File::create(&out).with_context(|| format!("cannot create {}", out.display()))?;

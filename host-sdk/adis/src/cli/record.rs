@@ -1,13 +1,14 @@
 //! `adis record`: the lab's link traffic into an MCAP flight log.
 
-use super::{close_log, log_path, open_log, shutdown_signal};
+use super::{close_log, log_path, open_log};
+use adis_common::units::Seconds;
 use adis_flightlog::{self as flightlog};
 use anyhow::{Context, Result};
 use navdata::link::{self, LinkKey};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// Options of `adis record`.
 #[derive(clap::Args, Debug)]
@@ -22,26 +23,17 @@ pub struct RecordArgs {
     /// The log file (default: logs/record-DATE-TIME.mcap).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Stop after this many seconds (default: until Ctrl-C).
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Seconds between status lines (0: none).
-    #[arg(long, default_value_t = 5.0)]
-    status_every: f64,
+    /// Stop after this many seconds, at most a year (default: until Ctrl-C; Ctrl-C or SIGTERM
+    /// also ends a timed run, the log finished).
+    #[arg(long, value_parser = super::positive_seconds)]
+    duration: Option<Seconds>,
+    /// Seconds between status lines (0: none; at most a year).
+    #[arg(long, default_value = "5")]
+    status_every: Seconds,
 }
 
 /// `adis record`.
 pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
-    if let Some(d) = a.duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds"
-        );
-    }
-    anyhow::ensure!(
-        a.status_every.is_finite() && a.status_every >= 0.0,
-        "--status-every must be >= 0 seconds"
-    );
     let key = LinkKey::from_file(&a.key)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -49,6 +41,7 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
         .context("cannot start the runtime")?;
     let path = log_path("record", a.out.as_deref(), false).unwrap_or_default();
     rt.block_on(async {
+        let mut signals = super::Shutdown::listen();
         let mut socks = Vec::new();
         for l in &a.listen {
             socks.push(
@@ -80,13 +73,14 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
             });
         }
         drop(tx);
-        let deadline = a
-            .duration
-            .map(|d| Instant::now() + Duration::from_secs_f64(d));
+        let deadline = a.duration.map(|d| Instant::now() + d.duration());
         let sleep_until = async move {
             match deadline {
-                Some(d) => tokio::time::sleep_until(d.into()).await,
-                None => shutdown_signal().await,
+                Some(d) => tokio::select! {
+                    _ = tokio::time::sleep_until(d.into()) => {}
+                    _ = signals.recv() => {}
+                },
+                None => signals.recv().await,
             }
         };
         tokio::pin!(sleep_until);
@@ -104,7 +98,10 @@ pub fn record_cmd(a: &RecordArgs) -> Result<ExitCode> {
                     }
                 }
             }
-            if a.status_every > 0.0 && last_status.elapsed().as_secs_f64() >= a.status_every {
+            if a.status_every
+                .nonzero()
+                .is_some_and(|e| last_status.elapsed() >= e)
+            {
                 last_status = Instant::now();
                 eprintln!(
                     "record: {:?}, {rejected} datagrams rejected (bad key, damaged or replayed)",

@@ -24,9 +24,9 @@ pub struct RenderArgs {
     /// Frames.
     #[arg(long, default_value_t = 1)]
     frames: u32,
-    /// Frame rate, Hz (for moving markers).
-    #[arg(long, default_value_t = 30.0)]
-    rate_hz: f64,
+    /// Frame rate, Hz (for moving markers; one per year to 1 MHz).
+    #[arg(long, default_value = "30")]
+    rate_hz: adis_common::units::Hertz,
     /// Noise seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -87,18 +87,19 @@ pub fn render_cmd(a: &RenderArgs) -> Result<ExitCode> {
         _ => bail!("give --scenario FILE or --pattern FILE"),
     };
     anyhow::ensure!(
-        a.rate_hz.is_finite() && a.rate_hz > 0.0,
-        "--rate-hz must be positive"
-    );
-    anyhow::ensure!(
         a.start_s.is_finite()
             && (0.0..=adis_vision::stamp::MAX_CAPTURE_TIME_S).contains(&a.start_s),
         "--start-s must be a time in seconds, 0 or more"
     );
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let mut src =
-        SyntheticSource::new(renderer, feed, a.seed, a.rate_hz, Some(u64::from(a.frames)));
+    let mut src = SyntheticSource::new(
+        renderer,
+        feed,
+        a.seed,
+        a.rate_hz.get(),
+        Some(u64::from(a.frames)),
+    );
     let mut k = 0;
     // Each frame's simulated capture time: the folder replays as a `files` camera.
     let mut times = String::new();
@@ -106,7 +107,9 @@ pub fn render_cmd(a: &RenderArgs) -> Result<ExitCode> {
         let path = a.out.join(format!("frame_{k:04}.png"));
         std::fs::write(&path, frame_png(&frame)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
-        let t = std::time::Duration::from_secs_f64(a.start_s + f64::from(k) / a.rate_hz);
+        let t = adis_common::units::Seconds::new(a.start_s + f64::from(k) / a.rate_hz.get())
+            .map_err(|e| anyhow::anyhow!("frame {k}'s time (--start-s + k / --rate-hz) {e}"))?
+            .duration();
         times.push_str(&adis_vision::stamp::format_timestamp(t));
         times.push('\n');
         k += 1;

@@ -22,9 +22,9 @@ pub struct SimArgs {
     /// Seed of every noise source (drone k uses seed + k).
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Time warp: simulated seconds per wall-clock second.
-    #[arg(long, default_value_t = 1.0)]
-    speed: f64,
+    /// Time warp: simulated seconds per wall-clock second (0.001 to 1000).
+    #[arg(long, default_value = "1")]
+    speed: adis_common::units::Speed,
     /// Battery charge at start, percent.
     #[arg(long, default_value_t = 100.0)]
     battery: f64,
@@ -37,12 +37,13 @@ pub struct SimArgs {
     /// Start positions: drone k at (k * SPACING, 0) m.
     #[arg(long, default_value_t = 1.5)]
     spacing: f64,
-    /// Stop after this many simulated seconds (default: until Ctrl-C).
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Print a status line per drone every this many wall-clock seconds (0: never).
-    #[arg(long, default_value_t = 5.0)]
-    status_every: f64,
+    /// Stop after this many simulated seconds, at most a year (default: until Ctrl-C).
+    #[arg(long, value_parser = super::positive_seconds)]
+    duration: Option<adis_common::units::Seconds>,
+    /// Print a status line per drone every this many wall-clock seconds (0: never; at most a
+    /// year).
+    #[arg(long, default_value = "5")]
+    status_every: adis_common::units::Seconds,
     /// Stand in for the localization system: send 30 Hz position fixes of each drone's marker
     /// (drone k carries marker k + 1) to this address on the ADIS link (repeatable).
     #[arg(long = "mocap-to")]
@@ -53,7 +54,7 @@ pub struct SimArgs {
     /// Position noise of the fixes, m (standard deviation).
     #[arg(long, default_value_t = 0.01)]
     mocap_noise: f64,
-    /// Latency of the fixes, ms.
+    /// Latency of the fixes, ms (at most 10000).
     #[arg(long, default_value_t = 33.0)]
     mocap_latency_ms: f64,
     /// Fraction of fix datagrams lost.
@@ -83,11 +84,6 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
     use std::sync::Arc;
     anyhow::ensure!(a.drones >= 1, "--drones must be at least 1");
     anyhow::ensure!(
-        a.speed.is_finite() && a.speed > 0.0,
-        "--speed must be a positive number, got {}",
-        a.speed
-    );
-    anyhow::ensure!(
         (0.0..=100.0).contains(&a.battery),
         "--battery must be 0-100 %, got {}",
         a.battery
@@ -97,12 +93,6 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
         "--gusts must be >= 0, got {}",
         a.gusts
     );
-    if let Some(d) = a.duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds, got {d}"
-        );
-    }
     let mocap_key = match (&a.mocap_key, a.mocap_to.is_empty()) {
         (_, true) => None,
         (None, false) => anyhow::bail!("--mocap-to needs --mocap-key FILE (the lab key)"),
@@ -113,8 +103,8 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
         "--mocap-noise must be >= 0"
     );
     anyhow::ensure!(
-        a.mocap_latency_ms.is_finite() && a.mocap_latency_ms >= 0.0,
-        "--mocap-latency-ms must be >= 0"
+        a.mocap_latency_ms.is_finite() && (0.0..=10_000.0).contains(&a.mocap_latency_ms),
+        "--mocap-latency-ms must be 0 to 10000"
     );
     anyhow::ensure!(
         (0.0..1.0).contains(&a.mocap_loss),
@@ -128,7 +118,7 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
         .enable_all()
         .build()?;
     rt.block_on(async move {
-        let clock = net::Clock::new(a.speed);
+        let clock = net::Clock::new(a.speed.get());
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let log: Arc<dyn Fn(String) + Send + Sync> = Arc::new(|l| eprintln!("{l}"));
         let mut tasks = Vec::new();
@@ -200,9 +190,9 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
                 let _ = net::mocap(m, clock, mocap_truths, stop_m).await;
             });
         }
-        eprintln!("simulating {} drone(s) at {}x real time; Ctrl-C stops", a.drones, a.speed);
-        let status = a.status_every;
-        let end_us = a.duration.map(|d| (d * 1e6) as u64);
+        eprintln!("simulating {} drone(s) at {} real time; Ctrl-C stops", a.drones, a.speed);
+        let status = a.status_every.nonzero();
+        let end_us = a.duration.map(adis_common::units::Seconds::as_micros);
         let mut tick = tokio::time::interval(std::time::Duration::from_millis(100));
         let mut last_status = std::time::Instant::now();
         loop {
@@ -213,7 +203,7 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
             if end_us.is_some_and(|e| clock.now_us() >= e) {
                 break;
             }
-            if status > 0.0 && last_status.elapsed().as_secs_f64() >= status {
+            if status.is_some_and(|e| last_status.elapsed() >= e) {
                 eprintln!("[{:8.3} s] running", clock.now_us() as f64 * 1e-6);
                 last_status = std::time::Instant::now();
             }

@@ -68,15 +68,25 @@ fn replay_pacing_and_camera_rates_come_from_the_lab_file() {
         (
             "[replay]\nspeed = nan",
             "",
-            "[replay] speed must be above 0",
+            "[replay] speed must be a finite number",
+        ),
+        (
+            "[replay]\nspeed = 1e-300",
+            "",
+            "[replay] speed must be at least 0.001",
         ),
         (
             "[replay]\nspeed = 2\nas_fast_as_possible = true",
             "",
             "not both",
         ),
-        ("", "rate_hz = -1", "camera 1: rate_hz must be above 0"),
-        ("", "rate_hz = 1000", "camera 1: rate_hz must be above 0"),
+        ("", "rate_hz = -1", "camera 1: rate_hz must not be negative"),
+        (
+            "",
+            "rate_hz = 1000",
+            "camera 1: rate_hz must be at most 240 Hz",
+        ),
+        ("", "rate_hz = 1e-300", "camera 1: rate_hz must be at least"),
     ] {
         let e = invalid(lab(&d, replay, extra));
         assert!(e.contains(want), "{replay:?} {extra:?}: {e}");
