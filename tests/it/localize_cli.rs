@@ -134,7 +134,10 @@ fn bad_lab_files_get_clear_errors() {
     assert!(!ok && err.contains("link key"), "{err}");
     let p = lab(&dir, &base);
     let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--duration=-3"]);
-    assert!(!ok && err.contains("--duration must be"), "{err}");
+    assert!(
+        !ok && err.contains("'--duration <DURATION>': must not be negative"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -12,6 +12,7 @@ mod discover_netns;
 mod flightlog_cli;
 mod fly_sil;
 mod house;
+mod inputs;
 mod localize_cli;
 mod localize_flying;
 mod localize_replay;

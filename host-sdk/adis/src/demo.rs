@@ -1416,6 +1416,39 @@ pub fn is_demo_dir(dir: &Path) -> bool {
 mod tests {
     use super::*;
 
+    /// Fresh, 0700, a random name each time, whatever the umask-free default of the parent;
+    /// files replace a planted symlink instead of writing through it.
+    #[test]
+    fn private_dirs_are_fresh_and_files_never_follow_symlinks() {
+        use std::os::unix::fs::PermissionsExt;
+        let parent = std::env::temp_dir().join(format!("adis-private-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&parent);
+        std::fs::create_dir_all(&parent).unwrap();
+        let a = private_temp_dir(&parent, "adis-demo-93-").unwrap();
+        let b = private_temp_dir(&parent, "adis-demo-93-").unwrap();
+        assert_ne!(a, b);
+        for d in [&a, &b] {
+            let m = std::fs::symlink_metadata(d).unwrap();
+            assert!(m.file_type().is_dir());
+            assert_eq!(m.permissions().mode() & 0o777, 0o700, "{}", d.display());
+            let name = d.file_name().unwrap().to_string_lossy().to_string();
+            assert_eq!(name.len(), "adis-demo-93-".len() + 16, "{name}");
+        }
+        let victim = parent.join("victim");
+        std::fs::write(&victim, "keep").unwrap();
+        let key = a.join("lab.key");
+        std::os::unix::fs::symlink(&victim, &key).unwrap();
+        write_new_file(&key, b"00\n", 0o600).unwrap();
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "keep");
+        let m = std::fs::symlink_metadata(&key).unwrap();
+        assert!(m.file_type().is_file());
+        assert_eq!(m.permissions().mode() & 0o777, 0o600);
+        // Again over the file it wrote: replaced, still 0600.
+        write_new_file(&key, b"11\n", 0o600).unwrap();
+        assert_eq!(std::fs::read_to_string(&key).unwrap(), "11\n");
+        let _ = std::fs::remove_dir_all(&parent);
+    }
+
     #[test]
     fn generated_files_parse_and_overlap() {
         let dir = std::env::temp_dir().join(format!("adis-demo-test-{}", std::process::id()));

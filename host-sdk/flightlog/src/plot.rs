@@ -37,10 +37,21 @@ pub struct Series {
     pub fix_rate_hz: BTreeMap<u16, BTreeMap<u64, u32>>,
     /// Log duration, s.
     pub duration_s: f64,
+    /// Fixes and telemetry samples left out: a position beyond [`MAX_PLOT_POSITION_M`] (a
+    /// damaged or hostile log; drawing it would take time in proportion to the value).
+    pub skipped: u64,
     /// Markers whose fixes were corrected for their drone's altitude (eq. 8, as the drone
     /// does), with that drone's id: the log's `/carriers` says which drone carries which
     /// marker, its telemetry gives the altitude. The others are plotted as sent.
     pub corrected: BTreeMap<u16, u16>,
+}
+
+/// The largest coordinate plotted, m: 10 km, far beyond any lab; a sample with a coordinate
+/// beyond it is skipped and counted ([`Series::skipped`]).
+pub const MAX_PLOT_POSITION_M: f64 = 10_000.0;
+
+fn plottable(v: f64) -> bool {
+    v.is_finite() && v.abs() <= MAX_PLOT_POSITION_M
 }
 
 fn num(v: &serde_json::Value) -> Option<f64> {
@@ -129,6 +140,10 @@ impl Series {
                         }
                         _ => (x, y),
                     };
+                    if !(plottable(x) && plottable(y)) {
+                        s.skipped += 1;
+                        continue;
+                    }
                     s.markers.entry(id).or_default().push([ts, x, y]);
                     *s.fix_rate_hz
                         .entry(id)
@@ -154,6 +169,10 @@ impl Series {
                         (Some(x), Some(y)) => ([x, y, sp[2]], true),
                         _ => (sp, false),
                     };
+                    if !p.iter().chain(&target).all(|v| plottable(*v)) {
+                        s.skipped += 1;
+                        continue;
+                    }
                     let flying = m.value["phase"] == "Flying";
                     s.drones
                         .entry(id)
@@ -163,6 +182,25 @@ impl Series {
                 }
             }
         }
+        s
+    }
+
+    /// The series without the samples whose positions are not [`plottable`] (counted in
+    /// `skipped`).
+    fn plottable(&self) -> Series {
+        let mut s = self.clone();
+        for v in s.markers.values_mut() {
+            let n = v.len();
+            v.retain(|p| plottable(p[1]) && plottable(p[2]));
+            s.skipped += (n - v.len()) as u64;
+        }
+        s.markers.retain(|_, v| !v.is_empty());
+        for v in s.drones.values_mut() {
+            let n = v.len();
+            v.retain(|d| d.1.iter().chain(&d.2).all(|x| plottable(*x)));
+            s.skipped += (n - v.len()) as u64;
+        }
+        s.drones.retain(|_, v| !v.is_empty());
         s
     }
 
@@ -286,6 +324,9 @@ fn bounds(vals: impl Iterator<Item = f64>, min_span: f64) -> (f64, f64) {
 
 /// Draws the figures into `out_dir`; returns the files written.
 pub fn draw(series: &Series, out_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    // A series built by hand may hold what `from_log` skips: drawn without it.
+    let clean = series.plottable();
+    let series = &clean;
     if series.markers.is_empty() && series.drones.is_empty() {
         return Err(PlotError::Empty);
     }
@@ -710,5 +751,61 @@ mod tests {
             draw(&Series::default(), &dir),
             Err(PlotError::Empty)
         ));
+    }
+
+    /// A fix or telemetry position of 1e300 m (or 1e20, or -1e308 beside 1e308) made `adis
+    /// plot` loop for ever: the samples beyond [`MAX_PLOT_POSITION_M`] are skipped and
+    /// counted, the figures drawn from the others in bounded time.
+    #[test]
+    fn absurd_positions_are_skipped_and_draw() {
+        let tel = |t: u64, x: f64| Logged {
+            topic: "/telemetry/drone-3".into(),
+            log_time_ns: t,
+            value: serde_json::json!({"position_world_m": [x, 0.0, 1.0], "setpoint_world_m": [0.0, x, 1.0]}),
+        };
+        let msgs = vec![
+            fix(0, 1, 0.0),
+            fix(1_000, 1, 1e300),
+            fix(2_000, 1, 1.0),
+            fix(3_000, 2, 1e20),
+            fix(4_000, 2, -1e308),
+            fix(5_000, 2, 1e308),
+            tel(6_000, 1e300),
+            tel(7_000, 0.5),
+        ];
+        let s = Series::from_log(&msgs);
+        assert_eq!(s.skipped, 5);
+        assert_eq!(s.markers[&1].len(), 2);
+        assert!(!s.markers.contains_key(&2));
+        assert_eq!(s.drones[&3].len(), 1);
+        // On a thread, given 60 s (the debug build draws three figures in about 1 s).
+        let (tx, rx) = std::sync::mpsc::channel();
+        let dir = std::env::temp_dir().join(format!("adis-plot-huge-{}", std::process::id()));
+        let d = dir.clone();
+        std::thread::spawn(move || {
+            let _ = tx.send(draw(&s, &d).map(|f| f.len()));
+        });
+        let files = rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("draw did not finish in 60 s")
+            .unwrap();
+        assert_eq!(files, 3);
+        // The same values drawn directly (a Series built by hand) stay bounded too.
+        let mut s = Series::default();
+        s.markers.insert(
+            9,
+            vec![[0.0, 1e300, 0.0], [1.0, -1e300, 1e300], [2.0, 0.5, 0.5]],
+        );
+        let (tx, rx) = std::sync::mpsc::channel();
+        let d = dir.clone();
+        std::thread::spawn(move || {
+            let _ = tx.send(draw(&s, &d).map(|f| f.len()));
+        });
+        let files = rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("draw did not finish in 60 s")
+            .unwrap();
+        assert_eq!(files, 1);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -31,11 +31,19 @@ pub fn plot_cmd(a: &PlotArgs) -> Result<ExitCode> {
             .map_or("log".into(), |s| s.to_string_lossy().to_string());
         a.log.with_file_name(format!("{stem}-plots"))
     });
+    if series.skipped > 0 {
+        eprintln!(
+            "plot: {} samples skipped: a position beyond {} m (a damaged log?)",
+            series.skipped,
+            plot::MAX_PLOT_POSITION_M
+        );
+    }
     let files = plot::draw(&series, &out).with_context(|| format!("{}", a.log.display()))?;
     let summary = serde_json::json!({
         "log": a.log.display().to_string(),
         "messages": msgs.len(),
         "duration_s": series.duration_s,
+        "skipped": series.skipped,
         "markers": series.markers.iter().map(|(id, v)| (id.to_string(), serde_json::json!(v.len()))).collect::<serde_json::Map<_, _>>(),
         "mean_fix_rate_hz": series.mean_fix_rate_hz().iter().map(|(id, r)| (id.to_string(), serde_json::json!(r))).collect::<serde_json::Map<_, _>>(),
         "drones": series.drones.iter().map(|(id, v)| (id.to_string(), serde_json::json!(v.len()))).collect::<serde_json::Map<_, _>>(),
