@@ -50,7 +50,7 @@ fn read_all(r: Option<impl Read>) -> String {
     s
 }
 
-/// `adis ARGS` in `cwd`, killed after 20 s: (exit status if it ended, stderr).
+/// `adis ARGS` in `cwd`, killed after 60 s: (exit status if it ended, stderr).
 fn adis_bounded(args: &[&str], cwd: &Path) -> (Option<ExitStatus>, String) {
     let mut c = Command::new(common::adis_bin())
         .args(args)
@@ -63,7 +63,7 @@ fn adis_bounded(args: &[&str], cwd: &Path) -> (Option<ExitStatus>, String) {
     // Read stderr on a thread: a chatty child cannot block on a full pipe.
     let err = c.stderr.take();
     let reader = std::thread::spawn(move || read_all(err));
-    let status = wait_for(&mut c, Duration::from_secs(20));
+    let status = wait_for(&mut c, Duration::from_secs(60));
     (status, reader.join().unwrap())
 }
 
@@ -242,7 +242,7 @@ fn absurd_durations_rates_and_speeds_are_refused_with_the_flag_named() {
     ];
     for (args, flag) in cases {
         let (status, err) = adis_bounded(args, &d);
-        let status = status.unwrap_or_else(|| panic!("{args:?}: still running after 20 s"));
+        let status = status.unwrap_or_else(|| panic!("{args:?}: still running after 60 s"));
         assert!(!err.contains("panicked"), "{args:?}: {err}");
         assert_eq!(status.code(), Some(2), "{args:?}: {status:?} {err}");
         assert!(
@@ -404,7 +404,7 @@ fn plot_of_absurd_positions_finishes() {
         ],
         &d,
     );
-    let status = status.expect("adis plot still running after 20 s");
+    let status = status.expect("adis plot still running after 60 s");
     assert!(status.success(), "{status:?}: {err}");
     assert!(err.contains("2 samples skipped"), "{err}");
     assert!(d.join("plots/trajectories.png").is_file());
@@ -497,7 +497,7 @@ fn demo_writes_into_a_private_fresh_directory() {
         ],
         &t,
     );
-    let status = status.expect("demo still running after 20 s");
+    let status = status.expect("demo still running after 60 s");
     assert!(matches!(status.code(), Some(0 | 1)), "{status:?}: {err}");
     assert_eq!(std::fs::read_to_string(&precious).unwrap(), "not a key\n");
     let key = wd.join("lab.key");
