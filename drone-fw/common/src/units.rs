@@ -50,6 +50,8 @@ pub enum UnitError {
     TooLarge(f64, f64, &'static str),
     /// Above zero but below the lower bound (the value, the bound, the unit).
     TooSmall(f64, f64, &'static str),
+    /// A fraction where a whole number is expected ([`Millis`]).
+    NotWhole(f64),
 }
 
 /// A number as people write it: `1e20` rather than twenty-one digits.
@@ -79,6 +81,7 @@ impl fmt::Display for UnitError {
             UnitError::TooSmall(v, min, unit) => {
                 write!(f, "must be at least {} {unit}, got {}", Num(min), Num(v))
             }
+            UnitError::NotWhole(v) => write!(f, "must be a whole number, got {}", Num(v)),
         }
     }
 }
@@ -228,7 +231,7 @@ impl core::str::FromStr for Millis {
                 if v > MAX_MILLIS as f64 {
                     Err(UnitError::TooLarge(v, MAX_MILLIS as f64, "ms (one year)"))
                 } else {
-                    Err(UnitError::NotANumber)
+                    Err(UnitError::NotWhole(v))
                 }
             }
         }
@@ -435,5 +438,7 @@ mod tests {
             assert!(bad.parse::<Speed>().is_err(), "{bad}");
         }
         assert_eq!("2".parse::<Speed>().unwrap().get(), 2.0);
+        assert_eq!("1.5".parse::<Millis>(), Err(UnitError::NotWhole(1.5)));
+        assert_eq!("-3".parse::<Millis>(), Err(UnitError::Negative(-3.0)));
     }
 }
