@@ -100,7 +100,12 @@ fn bad_lab_files_get_clear_errors() {
         ),
         (
             base.replace("[server]\n", "[server]\nrate_hz = 0\n"),
-            "rate_hz must be a positive number",
+            "[server] rate_hz must be above 0",
+        ),
+        (
+            // Passed --check once, then panicked converting its period (1e300 s).
+            base.replace("[server]\n", "[server]\nrate_hz = 1e-300\n"),
+            "[server] rate_hz must be at least",
         ),
         (
             base.replace("[server]\n", "[server]\ntelemetry_listen = \"drones\"\n"),
@@ -129,7 +134,10 @@ fn bad_lab_files_get_clear_errors() {
     assert!(!ok && err.contains("link key"), "{err}");
     let p = lab(&dir, &base);
     let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--duration=-3"]);
-    assert!(!ok && err.contains("--duration must be"), "{err}");
+    assert!(
+        !ok && err.contains("'--duration <DURATION>': must not be negative"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

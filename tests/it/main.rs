@@ -13,6 +13,7 @@ mod discover_netns;
 mod flightlog_cli;
 mod fly_sil;
 mod house;
+mod inputs;
 mod link_attacks;
 mod localize_cli;
 mod localize_flying;
