@@ -13,7 +13,7 @@ use adis_vision::synthetic::{webcam_lens, Marker, Renderer, Rig};
 use adis_vision::Camera;
 use navdata::link::{self, LinkKey, Message};
 use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{TcpStream, UdpSocket};
+use std::net::{SocketAddr, TcpStream, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -341,7 +341,7 @@ fn http(port: u16, method: &str, path: &str) -> (u16, Vec<u8>) {
     s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
     write!(
         s,
-        "{method} {path} HTTP/1.1\r\nHost: x\r\nContent-Length: 0\r\n\r\n"
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Length: 0\r\n\r\n"
     )
     .unwrap();
     let mut all = Vec::new();
@@ -951,6 +951,262 @@ fn the_web_view_is_bounded_against_malformed_and_idle_clients() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
+    let _ = child.kill();
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+// The web view against hostile clients (issue 17), on 127.0.92.0/24.
+
+/// One request with extra header lines (each ending in CRLF) to `addr`: status and body.
+fn http_with(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    host: &str,
+    extra: &str,
+) -> (u16, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {host}\r\n{extra}Content-Length: 0\r\n\r\n"
+    )
+    .unwrap();
+    let mut all = Vec::new();
+    let _ = s.read_to_end(&mut all);
+    let text_end = all
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .unwrap_or_else(|| panic!("no answer: {:?}", String::from_utf8_lossy(&all)));
+    let head = String::from_utf8_lossy(&all[..text_end]).to_string();
+    let code = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+    (code, all[text_end + 4..].to_vec())
+}
+
+/// `adis camera` with a web view on `ip` playing two looping frames (15 Hz), extra
+/// arguments after the node's; returns once the view serves a frame.
+fn web_view_node(
+    name: &str,
+    ip: &str,
+    extra: &[&str],
+) -> (PathBuf, std::process::Child, SocketAddr) {
+    let d = dir(name);
+    let rig = Rig::ceiling(webcam_lens(), [0.0, 0.0, 3.0], 0.0, 0.0, 0.0);
+    camera_and_frames(&d, "cam.toml", rig, &[[0.0, 0.0]], 2);
+    let addr = std::net::TcpListener::bind((ip, 0))
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    let node = d.join("node.toml");
+    std::fs::write(
+        &node,
+        format!(
+            "[node]\ncamera_id = 3\nkey_file = \"lab.key\"\nserver = \"{ip}:{}\"\nhttp = \"{addr}\"\nrate_hz = 15\n[camera]\nsource = \"files\"\ncamera = \"cam.toml\"\nfiles = \"frames\"\nloop = true\n[[colour]]\nname = \"pink\"\n",
+            free_udp_port()
+        ),
+    )
+    .unwrap();
+    let mut args = vec![
+        "camera",
+        "--config",
+        node.to_str().unwrap(),
+        "--duration",
+        "60",
+    ];
+    args.extend_from_slice(extra);
+    if !extra.contains(&"--status-every") {
+        args.extend_from_slice(&["--status-every", "0"]);
+    }
+    let child = adis(&args);
+    let t0 = Instant::now();
+    let host = addr.to_string();
+    while !(TcpStream::connect(addr).is_ok()
+        && http_with(addr, "GET", "/frame.jpg", &host, "").0 == 200)
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no frame from the web view"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    (d, child, addr)
+}
+
+/// The resident memory of process `pid`, bytes (/proc/PID/status VmRSS).
+fn vm_rss(pid: u32) -> u64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let line = s.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
+    let kb: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+    kb * 1024
+}
+
+/// A 256 MiB request line, streamed (never allocated here): the node answers 431 once its
+/// head limit is passed and its memory stays flat (the issue's run grew it to 281 MB).
+#[test]
+fn a_256_mib_request_line_gets_431_and_the_nodes_memory_stays_bounded() {
+    let (d, mut child, addr) = web_view_node("hugeline", "127.0.92.10", &[]);
+    let pid = child.id();
+    let base = vm_rss(pid);
+    let s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let mut w = s.try_clone().unwrap();
+    w.set_write_timeout(Some(Duration::from_secs(30))).unwrap();
+    const LINE: u64 = 256 << 20;
+    let writer = std::thread::spawn(move || {
+        let chunk = vec![b'a'; 64 << 10];
+        let mut sent = 0u64;
+        if w.write_all(b"GET /").is_ok() {
+            while sent < LINE {
+                match w.write(&chunk) {
+                    Ok(n) => sent += n as u64,
+                    Err(_) => break,
+                }
+            }
+        }
+        sent
+    });
+    let mut r = s;
+    let reader = std::thread::spawn(move || {
+        let mut all = Vec::new();
+        let _ = r.read_to_end(&mut all);
+        all
+    });
+    let mut peak = base;
+    let t0 = Instant::now();
+    while !(writer.is_finished() && reader.is_finished()) {
+        assert!(t0.elapsed() < Duration::from_secs(60), "still streaming");
+        peak = peak.max(vm_rss(pid));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let sent = writer.join().unwrap();
+    let answer = reader.join().unwrap();
+    let text = String::from_utf8_lossy(&answer);
+    assert!(
+        text.starts_with("HTTP/1.1 431"),
+        "{sent} bytes sent: {text:?}"
+    );
+    assert!(
+        peak < base + (32 << 20),
+        "memory grew from {base} to {peak} bytes ({sent} bytes sent)"
+    );
+    let host = addr.to_string();
+    assert_eq!(http_with(addr, "GET", "/view", &host, "").0, 200);
+    let _ = child.kill();
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Changing the view is POST only, from the node's own page (Origin) and for one of its own
+/// names (Host): a GET, another site's page, or a rebound name change nothing.
+#[test]
+fn the_view_changes_by_post_from_its_own_page_only() {
+    let (d, mut child, addr) = web_view_node("postonly", "127.0.92.11", &[]);
+    let host = addr.to_string();
+    let view = || http_with(addr, "GET", "/view", &host, "").1;
+    for path in ["/view/next", "/view/segmentation", "/view/rgb"] {
+        assert_eq!(http_with(addr, "GET", path, &host, "").0, 405, "{path}");
+    }
+    assert_eq!(view(), b"rgb");
+    let evil = "Origin: http://evil.example\r\n";
+    assert_eq!(
+        http_with(addr, "POST", "/view/segmentation", &host, evil).0,
+        403
+    );
+    assert_eq!(view(), b"rgb");
+    let rebound = format!("evil.example:{}", addr.port());
+    let origin = format!("Origin: http://{rebound}\r\n");
+    assert_eq!(
+        http_with(addr, "POST", "/view/segmentation", &rebound, &origin).0,
+        421
+    );
+    assert_eq!(http_with(addr, "GET", "/stream", &rebound, "").0, 421);
+    assert_eq!(view(), b"rgb");
+    let own = format!("Origin: http://{host}\r\n");
+    assert_eq!(
+        http_with(addr, "POST", "/view/segmentation", &host, &own),
+        (200, b"segmentation".to_vec())
+    );
+    assert_eq!(view(), b"segmentation");
+    let _ = child.kill();
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Twenty viewers and one that never reads: every frame is encoded once whatever the number
+/// of viewers (the node's counts), and the one that does not read is disconnected.
+#[test]
+fn viewers_share_one_encoding_and_a_viewer_that_does_not_read_is_dropped() {
+    let (d, mut child, addr) = web_view_node(
+        "viewers",
+        "127.0.92.12",
+        &["--json", "--status-every", "0.2"],
+    );
+    let stderr = child.stderr.take().unwrap();
+    let (tx, stats) = std::sync::mpsc::channel::<serde_json::Value>();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines() {
+            let Ok(line) = line else { return };
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
+                if tx.send(v).is_err() {
+                    return;
+                }
+            }
+        }
+    });
+    let host = addr.to_string();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut readers = Vec::new();
+    for _ in 0..20 {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        write!(s, "GET /stream HTTP/1.1\r\nHost: {host}\r\n\r\n").unwrap();
+        let stop = stop.clone();
+        readers.push(std::thread::spawn(move || {
+            let mut buf = vec![0u8; 64 << 10];
+            let mut total = 0usize;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                match s.read(&mut buf) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => total += n,
+                }
+            }
+            total
+        }));
+    }
+    let mut silent = TcpStream::connect(addr).unwrap();
+    write!(silent, "GET /stream HTTP/1.1\r\nHost: {host}\r\n\r\n").unwrap();
+    // Wait until the node counts 21 viewers, then until it has dropped the silent one.
+    let t0 = Instant::now();
+    let mut first: Option<serde_json::Value> = None;
+    let mut last;
+    loop {
+        assert!(t0.elapsed() < Duration::from_secs(40), "no drop: {first:?}");
+        last = stats.recv_timeout(Duration::from_secs(5)).expect("stats");
+        let viewers = last["viewers"].as_u64().unwrap();
+        if first.is_none() && viewers == 21 {
+            first = Some(last.clone());
+        } else if first.is_some() && viewers == 20 {
+            break;
+        }
+    }
+    let first = first.unwrap();
+    let frames = last["frames"].as_u64().unwrap() - first["frames"].as_u64().unwrap();
+    let encoded = last["jpeg_encoded"]
+        .as_u64()
+        .expect("jpeg_encoded in the stats")
+        - first["jpeg_encoded"].as_u64().unwrap();
+    assert!(frames >= 5, "{frames} frames");
+    assert!(
+        encoded <= frames + 1,
+        "{encoded} encodings for {frames} frames"
+    );
+    assert!(last["viewers_dropped"].as_u64().unwrap() >= 1, "{last}");
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for r in readers {
+        assert!(r.join().unwrap() > 0);
+    }
+    drop(silent);
     let _ = child.kill();
     let _ = child.wait();
     let _ = std::fs::remove_dir_all(&d);

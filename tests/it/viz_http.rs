@@ -23,7 +23,15 @@ fn key() -> LinkKey {
 /// A fake drone firmware on a UDP socket: acks each command after dropping the first `drop`
 /// datagrams of it; records every command datagram.
 fn fake_drone(drop: u32, answer: bool) -> (SocketAddr, Arc<Mutex<Vec<link::Command>>>) {
-    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    fake_drone_at("127.0.0.1", drop, answer)
+}
+
+fn fake_drone_at(
+    ip: &str,
+    drop: u32,
+    answer: bool,
+) -> (SocketAddr, Arc<Mutex<Vec<link::Command>>>) {
+    let sock = UdpSocket::bind((ip, 0)).unwrap();
     let addr = sock.local_addr().unwrap();
     let seen = Arc::new(Mutex::new(Vec::new()));
     let s2 = seen.clone();
@@ -91,21 +99,20 @@ fn finish(
 }
 
 fn start_tapped(drones: Vec<DroneEntry>, tap: Tap) -> Running {
+    start_at("127.0.0.1", drones, tap)
+}
+
+fn start_at(ip: &str, drones: Vec<DroneEntry>, tap: Tap) -> Running {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .unwrap();
     // Free ports for the link sockets.
-    let free = || {
-        UdpSocket::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-    };
+    let free = || UdpSocket::bind((ip, 0)).unwrap().local_addr().unwrap();
     let (telemetry, fixes) = (free(), free());
     let cfg = VizConfig {
-        http: "127.0.0.1:0".parse().unwrap(),
+        http: SocketAddr::new(ip.parse().unwrap(), 0),
         fixes_listen: fixes,
         telemetry_listen: telemetry,
         key: key(),
@@ -155,7 +162,7 @@ fn raw(addr: SocketAddr, bytes: &[u8]) -> (u16, String) {
 
 fn post(addr: SocketAddr, body: &str) -> (u16, serde_json::Value) {
     let req = format!(
-        "POST /api/command HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        "POST /api/command HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
         body.len()
     );
     let (s, b) = raw(addr, req.as_bytes());
@@ -168,7 +175,7 @@ fn post(addr: SocketAddr, body: &str) -> (u16, serde_json::Value) {
 fn get(addr: SocketAddr, path: &str) -> (u16, String) {
     raw(
         addr,
-        format!("GET {path} HTTP/1.1\r\nHost: x\r\n\r\n").as_bytes(),
+        format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\n\r\n").as_bytes(),
     )
 }
 
@@ -580,5 +587,202 @@ fn the_controller_list_comes_from_each_drones_telemetry() {
     }
     let (_, layout) = get(r.http, "/api/layout");
     assert!(!layout.contains("controllers"), "{layout}");
+    let _ = r.stop.send(true);
+}
+
+// The HTTP server's limits against hostile clients (issue 17): a request for another host
+// name, heads and bodies far over the limits, a head sent a byte at a time, and every slot
+// held by clients that never read or never finish. These run on 127.0.92.0/24.
+
+/// Sends `bytes` whole (errors ignored: a server may stop reading), then reads the answer:
+/// (status, body); status 0 when the connection was reset before an answer.
+fn send_all_then_read(addr: SocketAddr, bytes: &[u8]) -> (u16, String) {
+    let (status, body, _) = send_all_then_read_to_end(addr, bytes);
+    (status, body)
+}
+
+/// [`send_all_then_read`], and how the sending and the answer ended: `Ok` when every byte was
+/// sent, and at a clean end of stream; the error (a reset) otherwise.
+fn send_all_then_read_to_end(addr: SocketAddr, bytes: &[u8]) -> (u16, String, std::io::Result<()>) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(15))).unwrap();
+    s.set_write_timeout(Some(Duration::from_secs(15))).unwrap();
+    let sent = s.write_all(bytes);
+    let _ = s.shutdown(std::net::Shutdown::Write);
+    let mut out = Vec::new();
+    let end = sent.and(s.read_to_end(&mut out).map(|_| ()));
+    let text = String::from_utf8_lossy(&out).to_string();
+    let status = text
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let body = text.split("\r\n\r\n").nth(1).unwrap_or("").to_string();
+    (status, body, end)
+}
+
+fn one_drone_at(ip: &str) -> (Running, Arc<Mutex<Vec<link::Command>>>) {
+    let (cmd, seen) = fake_drone_at(ip, 0, true);
+    let r = start_at(
+        ip,
+        vec![DroneEntry {
+            id: 1,
+            markers: vec![1],
+            commands_to: cmd,
+        }],
+        Tap::none(),
+    );
+    (r, seen)
+}
+
+fn command_request(host: &str, origin: Option<&str>, body: &str) -> Vec<u8> {
+    format!(
+        "POST /api/command HTTP/1.1\r\nHost: {host}\r\n{}Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        origin.map_or(String::new(), |o| format!("Origin: {o}\r\n")),
+        body.len()
+    )
+    .into_bytes()
+}
+
+/// DNS rebinding: a page of evil.example whose name the attacker's DNS server then points at
+/// the dashboard. The browser sends `Host: evil.example:PORT` and a matching `Origin`, so the
+/// same-origin check passes; the Host allow-list refuses it (421), reads included.
+#[test]
+fn a_dns_rebinding_request_is_refused() {
+    let (r, seen) = one_drone_at("127.0.92.1");
+    let port = r.http.port();
+    let evil = format!("evil.example:{port}");
+    let origin = format!("http://{evil}");
+    let body = r#"{"drone": 1, "command": "takeoff"}"#;
+    let (s, b) = send_all_then_read(r.http, &command_request(&evil, Some(&origin), body));
+    assert_eq!(s, 421, "{b}");
+    assert!(b.contains("evil.example"), "{b}");
+    for path in ["/api/state", "/events", "/"] {
+        let req = format!("GET {path} HTTP/1.1\r\nHost: {evil}\r\n\r\n");
+        assert_eq!(send_all_then_read(r.http, req.as_bytes()).0, 421, "{path}");
+    }
+    assert!(seen.lock().unwrap().is_empty(), "a rebound command flew");
+    // The dashboard's own address and localhost names pass.
+    let own = r.http.to_string();
+    let (s, b) = send_all_then_read(
+        r.http,
+        &command_request(&own, Some(&format!("http://{own}")), body),
+    );
+    assert_eq!(s, 200, "{b}");
+    let local = format!("localhost:{port}");
+    let (s, b) = send_all_then_read(
+        r.http,
+        &command_request(&local, Some(&format!("http://{local}")), body),
+    );
+    assert_eq!(s, 200, "{b}");
+    assert_eq!(seen.lock().unwrap().len(), 2);
+    let _ = r.stop.send(true);
+}
+
+/// A head and a body far over the limits, sent whole as curl or a browser would: the client
+/// sends them to the end, reads 431 and 413 and the connection ends cleanly, not with a reset
+/// (a server that closes with unread bytes resets the connection: a client still sending,
+/// like curl, reports "connection reset" instead of the answer).
+#[test]
+fn oversized_heads_and_bodies_are_answered_431_and_413_not_reset() {
+    let (r, seen) = one_drone_at("127.0.92.2");
+    let host = r.http.to_string();
+    let mut head = format!("GET /api/state HTTP/1.1\r\nHost: {host}\r\nX-Big: ").into_bytes();
+    head.resize(head.len() + (16 << 20), b'a');
+    head.extend_from_slice(b"\r\n\r\n");
+    let (s, b, end) = send_all_then_read_to_end(r.http, &head);
+    assert_eq!(s, 431, "{b}");
+    assert!(end.is_ok(), "431 then {end:?}");
+    let mut post = format!(
+        "POST /api/command HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+        16 << 20
+    )
+    .into_bytes();
+    post.resize(post.len() + (16 << 20), b' ');
+    let (s, b, end) = send_all_then_read_to_end(r.http, &post);
+    assert_eq!(s, 413, "{b}");
+    assert!(end.is_ok(), "413 then {end:?}");
+    assert!(seen.lock().unwrap().is_empty());
+    assert_eq!(get(r.http, "/api/layout").0, 200);
+    let _ = r.stop.send(true);
+}
+
+/// Slowloris: a head sent a byte every 200 ms never completes; the server closes it with 408
+/// once the head deadline (5 s) has passed, not at the client's pace.
+#[test]
+fn a_head_sent_a_byte_at_a_time_gets_408_at_the_head_deadline() {
+    let (r, _) = one_drone_at("127.0.92.3");
+    let mut s = TcpStream::connect(r.http).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let t0 = std::time::Instant::now();
+    s.write_all(format!("GET /api/state HTTP/1.1\r\nHost: {}\r\nX-Slow: ", r.http).as_bytes())
+        .unwrap();
+    let mut w = s.try_clone().unwrap();
+    let trickle = std::thread::spawn(move || {
+        let mut sent = 0u32;
+        // 100 bytes at most (20 s): the test is bounded whatever the server does.
+        while sent < 100 && w.write_all(b"a").is_ok() {
+            sent += 1;
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        sent
+    });
+    let mut out = Vec::new();
+    let _ = s.read_to_end(&mut out);
+    let took = t0.elapsed();
+    let text = String::from_utf8_lossy(&out);
+    assert!(text.starts_with("HTTP/1.1 408"), "{text:?}");
+    assert!(
+        took >= Duration::from_secs(4) && took < Duration::from_secs(8),
+        "closed after {took:?}"
+    );
+    drop(s);
+    let sent = trickle.join().unwrap();
+    assert!(sent < 60, "{sent} bytes trickled");
+    let _ = r.stop.send(true);
+}
+
+/// Every slot taken: 80 /events streams that never read and 200 connections that never end
+/// their head (more than every cap). An emergency is still answered, and acknowledged.
+#[test]
+fn an_emergency_is_answered_with_every_slot_held_by_silent_clients() {
+    let (r, seen) = one_drone_at("127.0.92.4");
+    let host = r.http.to_string();
+    let mut held = Vec::new();
+    for _ in 0..80 {
+        let mut s = TcpStream::connect(r.http).unwrap();
+        s.write_all(format!("GET /events HTTP/1.1\r\nHost: {host}\r\n\r\n").as_bytes())
+            .unwrap();
+        held.push(s);
+    }
+    for _ in 0..200 {
+        let mut s = TcpStream::connect(r.http).unwrap();
+        s.write_all(b"GET /api/state HTTP/1.1\r\n").unwrap();
+        held.push(s);
+    }
+    // Let the server accept them all.
+    std::thread::sleep(Duration::from_millis(300));
+    let t0 = std::time::Instant::now();
+    let (s, b) = send_all_then_read(
+        r.http,
+        &command_request(&host, None, r#"{"drone": 1, "command": "emergency"}"#),
+    );
+    let took = t0.elapsed();
+    assert_eq!(s, 200, "{b}");
+    let v: serde_json::Value = serde_json::from_str(&b).unwrap();
+    assert_eq!(v["result"], "ok", "{v}");
+    assert!(took < Duration::from_secs(3), "answered after {took:?}");
+    assert!(seen
+        .lock()
+        .unwrap()
+        .iter()
+        .any(|c| c.action == link::Action::Emergency));
+    // Reads too, and the streams stay within their cap.
+    let (s, state) = get(r.http, "/api/state");
+    assert_eq!(s, 200);
+    let state: serde_json::Value = serde_json::from_str(&state).unwrap();
+    let streams = state["counters"]["event_streams"].as_u64().unwrap();
+    assert!((1..=32).contains(&streams), "{streams} streams");
+    drop(held);
     let _ = r.stop.send(true);
 }
