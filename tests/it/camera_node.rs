@@ -466,7 +466,11 @@ name = "pink"
 
     let mut s = TcpStream::connect(("127.0.0.1", http_port)).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    write!(s, "GET /stream HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET /stream HTTP/1.1\r\nHost: 127.0.0.1:{http_port}\r\n\r\n"
+    )
+    .unwrap();
     let mut r = BufReader::new(s);
     let mut status = String::new();
     r.read_line(&mut status).unwrap();
@@ -607,7 +611,11 @@ fn the_depth_view_shows_the_depth_map_coloured_by_distance() {
     // The stream says which view each frame is.
     let mut s = TcpStream::connect(("127.0.0.1", http_port)).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    write!(s, "GET /stream HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET /stream HTTP/1.1\r\nHost: 127.0.0.1:{http_port}\r\n\r\n"
+    )
+    .unwrap();
     let mut r = BufReader::new(s);
     let (view, _) = next_part(&mut r);
     assert_eq!(view, "depth");
@@ -897,8 +905,8 @@ colour = "pink"
 }
 
 /// The web view is the dashboard's HTTP: a malformed request gets a status and a reason, and
-/// idle clients cannot take every thread (a connection over the cap is answered 503 at once),
-/// while the view keeps answering once they leave.
+/// idle clients cannot take every slot (the oldest one that has not sent its request makes
+/// room for a new one).
 #[test]
 fn the_web_view_is_bounded_against_malformed_and_idle_clients() {
     let d = dir("webview-bounds");
@@ -927,30 +935,16 @@ fn the_web_view_is_bounded_against_malformed_and_idle_clients() {
     assert!(raw(b"\xff\xfe\r\n\r\n").starts_with("HTTP/1.1 400"));
     let big = format!("GET / HTTP/1.1\r\nX: {}\r\n\r\n", "a".repeat(20_000));
     assert!(raw(big.as_bytes()).starts_with("HTTP/1.1 431"));
-    // Idle clients up to the cap, each holding a connection (and a thread) open.
-    let idle: Vec<TcpStream> = (0..adis::camnode::MAX_VIEW_CONNECTIONS)
+    // Idle clients beyond the cap, each holding a connection open without a request: the
+    // oldest make room for new ones, and the view keeps answering.
+    let idle: Vec<TcpStream> = (0..adis::http::MAX_CONNECTIONS + 16)
         .map(|_| TcpStream::connect(("127.0.0.1", http_port)).unwrap())
         .collect();
-    // The node counts them once it has accepted them: poll until one more is refused.
-    let t0 = Instant::now();
-    loop {
-        let (code, body) = http(http_port, "GET", "/view");
-        if code == 503 {
-            assert_eq!(body, b"too many connections");
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(5), "no cap: {code}");
-        std::thread::sleep(Duration::from_millis(20));
+    std::thread::sleep(Duration::from_millis(200));
+    for _ in 0..3 {
+        assert_eq!(http(http_port, "GET", "/view"), (200, b"rgb".to_vec()));
     }
     drop(idle);
-    let t0 = Instant::now();
-    while http(http_port, "GET", "/view").0 != 200 {
-        assert!(
-            t0.elapsed() < Duration::from_secs(5),
-            "the view did not recover"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
     let _ = child.kill();
     let _ = child.wait();
     let _ = std::fs::remove_dir_all(&d);

@@ -127,6 +127,7 @@ fn start_at(ip: &str, drones: Vec<DroneEntry>, tap: Tap) -> Running {
             deadline_us: 1_500_000,
             ..RetryPolicy::default()
         },
+        allowed_hosts: vec!["dashboard.lab".into()],
         tap,
     };
     let (stop, rx) = tokio::sync::watch::channel(false);
@@ -216,13 +217,28 @@ fn bad_requests_get_a_status_and_a_reason() {
             415,
         ),
         (
-            b"POST /api/command HTTP/1.1\r\nHost: 127.0.0.1:1\r\nOrigin: http://evil.example\r\nContent-Type: application/json\r\nContent-Length: 34\r\n\r\n{\"drone\": 1, \"command\": \"takeoff\"}".to_vec(),
+            b"POST /api/command HTTP/1.1\r\nOrigin: http://evil.example\r\nContent-Type: application/json\r\nContent-Length: 34\r\n\r\n{\"drone\": 1, \"command\": \"takeoff\"}".to_vec(),
             403,
         ),
         // No blank line: the connection closes mid-head.
         (b"GET / HTTP/1.1\r\nHost: x".to_vec(), 400),
+        // No Host (HTTP/1.1 requires one), another host's name, another port.
+        (b"GET /api/state HTTP/1.1\r\nHost:\r\n\r\n".to_vec(), 400),
+        (b"GET /api/state HTTP/1.1\r\nHost: evil.example\r\n\r\n".to_vec(), 421),
+        (b"GET /api/state HTTP/1.1\r\nHost: 127.0.0.1:1\r\n\r\n".to_vec(), 421),
     ];
     for (req, want) in cases {
+        // Each request names the dashboard in its Host (one without is 400), after its
+        // request line.
+        let req = match req.windows(2).position(|w| w == b"\r\n") {
+            Some(i) if !String::from_utf8_lossy(&req).contains("Host:") => {
+                let mut with = req[..i + 2].to_vec();
+                with.extend_from_slice(format!("Host: {}\r\n", r.http).as_bytes());
+                with.extend_from_slice(&req[i + 2..]);
+                with
+            }
+            _ => req,
+        };
         let (status, body) = raw(r.http, &req);
         assert_eq!(
             status,
@@ -464,7 +480,7 @@ fn telemetry_and_fixes_show_forgeries_do_not() {
     assert_eq!(s["counters"]["refused"], 3);
     // The event stream carries the same snapshot.
     let mut es = TcpStream::connect(r.http).unwrap();
-    es.write_all(b"GET /events HTTP/1.1\r\nHost: x\r\n\r\n")
+    es.write_all(format!("GET /events HTTP/1.1\r\nHost: {}\r\n\r\n", r.http).as_bytes())
         .unwrap();
     es.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     let mut got = Vec::new();

@@ -37,10 +37,9 @@ use adis_vision::stamp::{ReplayPacing, StampMapper, TIMESTAMPS_FILE};
 use adis_vision::Frame;
 use navdata::link::{self, CameraDetections, FloorDetection, LinkKey, Message, MAX_DETECTIONS};
 use serde::Deserialize;
-use std::io::Write;
-use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -69,6 +68,8 @@ struct RawNodeSection {
     http: Option<String>,
     #[serde(default = "default_quality")]
     jpeg_quality: u8,
+    #[serde(default)]
+    allowed_hosts: Vec<String>,
 }
 
 fn default_rate() -> f64 {
@@ -133,6 +134,9 @@ pub struct NodeConfig {
     pub http: Option<SocketAddr>,
     /// JPEG quality of the web view, 1..=100.
     pub jpeg_quality: u8,
+    /// Host names the web view answers for besides its addresses and localhost (`[node]
+    /// allowed_hosts`; any other `Host` is refused, 421: DNS rebinding).
+    pub allowed_hosts: Vec<String>,
     /// The camera.
     pub camera: LiveCamera,
     /// How a `files` or `depth-files` source replays (`adis camera --replay-speed`; default
@@ -359,6 +363,7 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
         rate_hz: n.rate_hz,
         http,
         jpeg_quality: n.jpeg_quality,
+        allowed_hosts: n.allowed_hosts.clone(),
         camera: LiveCamera {
             calibration,
             source,
@@ -440,8 +445,13 @@ pub struct NodeStats {
     pub last_camera_error: Option<String>,
     /// Capture to send time (detection included), µs: p50 and p99 of the last 256 frames.
     pub capture_to_send_us: [u32; 2],
-    /// Web view clients connected now.
+    /// Web view streams (`/stream`) open now.
     pub viewers: usize,
+    /// Viewers disconnected because they did not read (a stalled write).
+    pub viewers_dropped: u64,
+    /// Frames encoded as JPEG for the web view: once per frame at most whatever the number of
+    /// viewers, at most [`VIEW_RATE_HZ`] a second, none while nobody watches.
+    pub jpeg_encoded: u64,
     /// What the web view shows.
     pub view: Option<View>,
     /// Whether the source ended (a finite image sequence).
@@ -456,13 +466,27 @@ pub struct NodeStats {
 /// The newest frame: its number (from 1), the image and its depth.
 type Latest = (u64, Option<Arc<Frame>>, Option<Arc<DepthFrame>>);
 
-/// State shared with the web server.
+/// JPEG encodings a second at most for the web view (a 30 Hz camera's viewers see 15).
+pub const VIEW_RATE_HZ: f64 = 15.0;
+
+/// How long a `GET /frame.jpg` keeps the encoder going after it (nobody streaming).
+const FRAME_WANTED: Duration = Duration::from_secs(2);
+
+/// State shared with the web server and the view's encoder.
 #[derive(Debug)]
 struct Shared {
     latest: Mutex<Latest>,
+    /// Signalled when `latest` changes.
+    fresh: std::sync::Condvar,
     view: AtomicU8,
-    viewers: Mutex<usize>,
     depth_available: bool,
+    /// Frames encoded for the view.
+    jpeg_encoded: AtomicU64,
+    /// Until when (ms since `start`) someone asked for `/frame.jpg`.
+    wanted_until_ms: AtomicU64,
+    start: Instant,
+    /// The web server's counters (viewers).
+    http: Arc<http::ServerStats>,
 }
 
 /// A running camera node.
@@ -485,9 +509,13 @@ impl Node {
         let stop = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(Shared {
             latest: Mutex::new((0, None, None)),
+            fresh: std::sync::Condvar::new(),
             view: AtomicU8::new(0),
-            viewers: Mutex::new(0),
             depth_available: cfg.camera.source.has_depth(),
+            jpeg_encoded: AtomicU64::new(0),
+            wanted_until_ms: AtomicU64::new(0),
+            start: Instant::now(),
+            http: Arc::new(http::ServerStats::default()),
         });
         let http_addr = match cfg.http {
             Some(a) => {
@@ -496,10 +524,22 @@ impl Node {
                 let bound = l.local_addr().context("web view address")?;
                 l.set_nonblocking(true).context("web view socket")?;
                 let seg = FrameProcessor::new(cfg.camera.calibration.clone(), &cfg.camera.colours);
-                let (shared, stop, q) = (shared.clone(), stop.clone(), cfg.jpeg_quality);
+                let (jpeg_tx, jpeg_rx) = tokio::sync::watch::channel(None);
+                let (parts_tx, parts_rx) = tokio::sync::watch::channel(None);
+                let (sh, st, q) = (shared.clone(), stop.clone(), cfg.jpeg_quality);
+                std::thread::Builder::new()
+                    .name("camera-jpeg".into())
+                    .spawn(move || encode_loop(&sh, &st, &seg, q, &jpeg_tx, &parts_tx))
+                    .context("cannot start the web view's encoder")?;
+                let view = WebView {
+                    shared: shared.clone(),
+                    jpeg: jpeg_rx,
+                    parts: parts_rx,
+                };
+                let (stop, names) = (stop.clone(), cfg.allowed_hosts.clone());
                 std::thread::Builder::new()
                     .name("camera-http".into())
-                    .spawn(move || http_loop(l, shared, stop, seg, q))
+                    .spawn(move || http_thread(l, &names, view, &stop))
                     .context("cannot start the web view thread")?;
                 Some(bound)
             }
@@ -667,6 +707,7 @@ impl Node {
                         if let Ok(mut l) = self.shared.latest.lock() {
                             *l = (f.frame_seq + 1, Some(frame), f.depth);
                         }
+                        self.shared.fresh.notify_all();
                     }
                 }
                 TryRecv::Event(CaptureEvent::Failed { error, .. }) => {
@@ -704,7 +745,9 @@ impl Node {
                     .unwrap_or(0)
             };
             stats.capture_to_send_us = [q(0.5), q(0.99)];
-            stats.viewers = self.shared.viewers.lock().map_or(0, |v| *v);
+            stats.viewers = self.shared.http.streams();
+            stats.viewers_dropped = self.shared.http.streams_dropped.load(Ordering::Relaxed);
+            stats.jpeg_encoded = self.shared.jpeg_encoded.load(Ordering::Relaxed);
             stats.view = self
                 .http_addr
                 .map(|_| View::from_u8(self.shared.view.load(Ordering::Relaxed)));
@@ -743,59 +786,6 @@ fetch('/view').then(function (r) { return r.text(); })
 </body></html>
 "#;
 
-/// Simultaneous web-view connections (streams included): one more is answered 503.
-pub const MAX_VIEW_CONNECTIONS: usize = 16;
-
-/// Answers 503 to a connection over the cap, from the accepting thread: what the client sent
-/// within 50 ms is read first (closing with unread bytes would reset the connection before
-/// the client read the answer), so a flood costs at most 50 ms per connection, and no thread.
-fn refuse_busy(mut stream: TcpStream) {
-    let _ = stream.set_nonblocking(false);
-    let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
-    let mut reader = http::RequestReader::new();
-    let mut chunk = [0u8; 2048];
-    while let Ok(n @ 1..) = std::io::Read::read(&mut stream, &mut chunk) {
-        if !matches!(reader.feed(chunk.get(..n).unwrap_or(&[])), Ok(None)) {
-            break;
-        }
-    }
-    let _ = http::blocking::respond(&mut stream, 503, "text/plain", b"too many connections");
-    let _ = stream.shutdown(std::net::Shutdown::Write);
-}
-
-fn http_loop(
-    listener: TcpListener,
-    shared: Arc<Shared>,
-    stop: Arc<AtomicBool>,
-    seg: FrameProcessor,
-    quality: u8,
-) {
-    let open = Arc::new(std::sync::atomic::AtomicUsize::new(0));
-    while !stop.load(Ordering::Relaxed) {
-        match listener.accept() {
-            Ok((stream, _)) => {
-                if open.fetch_add(1, Ordering::SeqCst) >= MAX_VIEW_CONNECTIONS {
-                    open.fetch_sub(1, Ordering::SeqCst);
-                    refuse_busy(stream);
-                    continue;
-                }
-                let (shared, stop, seg, count) =
-                    (shared.clone(), stop.clone(), seg.clone(), open.clone());
-                let spawned = std::thread::Builder::new()
-                    .name("camera-http-conn".into())
-                    .spawn(move || {
-                        let _ = serve(stream, &shared, &stop, &seg, quality);
-                        count.fetch_sub(1, Ordering::SeqCst);
-                    });
-                if spawned.is_err() {
-                    open.fetch_sub(1, Ordering::SeqCst);
-                }
-            }
-            Err(_) => std::thread::sleep(Duration::from_millis(20)),
-        }
-    }
-}
-
 /// The depth map's colour scale: a Kinect v1 reads from 0.8 m (blue) to 4 m (red).
 pub const DEPTH_VIEW_RANGE_M: (f64, f64) = (0.8, 4.0);
 
@@ -832,122 +822,170 @@ pub fn encode_jpeg(frame: &Frame, quality: u8) -> Option<Vec<u8>> {
     Some(out)
 }
 
-fn respond(s: &mut TcpStream, status: u16, ctype: &str, body: &[u8]) -> std::io::Result<()> {
-    http::blocking::respond(s, status, ctype, body)
+/// The view's newest JPEG: the frame (its number) and the view it shows, and the bytes.
+type Encoded = Option<(u64, View, Arc<Vec<u8>>)>;
+
+/// What the web server's handler holds: the node's state and the encoder's latest output.
+#[derive(Debug, Clone)]
+struct WebView {
+    shared: Arc<Shared>,
+    /// The newest JPEG, the frame and the view it is of.
+    jpeg: tokio::sync::watch::Receiver<Encoded>,
+    /// The same as a multipart part of `/stream`.
+    parts: tokio::sync::watch::Receiver<Option<Arc<Vec<u8>>>>,
 }
 
-fn serve(
-    mut stream: TcpStream,
+/// The view's encoder: the newest frame, once, in the current view, while someone watches
+/// (a stream, or a `/frame.jpg` within [`FRAME_WANTED`]), at most [`VIEW_RATE_HZ`] a second.
+/// Every viewer sends the same bytes: viewers cost the detector nothing.
+fn encode_loop(
     shared: &Shared,
     stop: &AtomicBool,
     seg: &FrameProcessor,
     quality: u8,
-) -> std::io::Result<()> {
-    stream.set_nonblocking(false)?;
-    let req = match http::blocking::read_request(&mut stream) {
-        Ok(r) => r,
-        Err(refusal) => {
-            return respond(
-                &mut stream,
-                refusal.status,
-                "text/plain",
-                refusal.reason.as_bytes(),
+    jpeg: &tokio::sync::watch::Sender<Encoded>,
+    parts: &tokio::sync::watch::Sender<Option<Arc<Vec<u8>>>>,
+) {
+    let mut done = 0u64;
+    let mut last: Option<Instant> = None;
+    let period = Duration::from_secs_f64(1.0 / VIEW_RATE_HZ);
+    while !stop.load(Ordering::Relaxed) {
+        let (seq, frame, depth) = {
+            let Ok(l) = shared.latest.lock() else { return };
+            let Ok((l, _)) = shared
+                .fresh
+                .wait_timeout_while(l, Duration::from_millis(100), |l| l.0 == done)
+            else {
+                return;
+            };
+            (l.0, l.1.clone(), l.2.clone())
+        };
+        let now_ms = shared.start.elapsed().as_millis() as u64;
+        let wanted =
+            shared.http.streams() > 0 || now_ms < shared.wanted_until_ms.load(Ordering::Relaxed);
+        let Some(frame) = frame.filter(|_| seq != done && wanted) else {
+            continue;
+        };
+        if last.is_some_and(|t| t.elapsed() < period) {
+            // Too soon: wait for a later frame (this one is skipped).
+            std::thread::sleep(period.saturating_sub(last.map_or(Duration::ZERO, |t| t.elapsed())));
+            continue;
+        }
+        done = seq;
+        last = Some(Instant::now());
+        let view = View::from_u8(shared.view.load(Ordering::Relaxed));
+        let Some(bytes) = render_view(&frame, depth.as_deref(), view, seg, quality) else {
+            continue;
+        };
+        shared.jpeg_encoded.fetch_add(1, Ordering::Relaxed);
+        let mut part = format!(
+            "--frame\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\nX-View: {}\r\n\r\n",
+            bytes.len(),
+            view.name()
+        )
+        .into_bytes();
+        part.extend_from_slice(&bytes);
+        part.extend_from_slice(b"\r\n");
+        jpeg.send_replace(Some((seq, view, Arc::new(bytes))));
+        parts.send_replace(Some(Arc::new(part)));
+    }
+}
+
+/// The web server's thread: [`http::Server`] on a one-thread runtime until `stop`.
+fn http_thread(listener: TcpListener, names: &[String], view: WebView, stop: &AtomicBool) {
+    let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    else {
+        return;
+    };
+    rt.block_on(async {
+        let Ok(listener) = tokio::net::TcpListener::from_std(listener) else {
+            return;
+        };
+        let mut server = http::Server::new(&listener, names, http::ErrorStyle::Text);
+        server.stats = view.shared.http.clone();
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let watch_stop = async {
+            while !stop.load(Ordering::Relaxed) {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            let _ = stop_tx.send(true);
+        };
+        let serve = server.serve(listener, stop_rx, move |req| answer(req, view.clone()));
+        tokio::join!(watch_stop, serve);
+    });
+}
+
+/// Answers one request of the web view (size, time and Host already checked). State changes
+/// are POST only, and refused from another site's page (`Origin`).
+async fn answer(req: http::Request, view: WebView) -> http::Reply {
+    use http::Reply;
+    let shared = &view.shared;
+    let current = || View::from_u8(shared.view.load(Ordering::Relaxed));
+    let set = |v: View| {
+        shared.view.store(v as u8, Ordering::Relaxed);
+        Reply::text(200, v.name().as_bytes().to_vec())
+    };
+    match (req.method.as_str(), req.path.as_str()) {
+        ("GET", "/") => Reply::Full {
+            status: 200,
+            content_type: "text/html; charset=utf-8",
+            body: PAGE.as_bytes().to_vec(),
+        },
+        ("GET", "/view") => Reply::text(200, current().name().as_bytes().to_vec()),
+        ("POST", "/view/next" | "/view/rgb" | "/view/segmentation" | "/view/depth")
+            if req.cross_origin() =>
+        {
+            Reply::text(
+                403,
+                b"view changes from another site's page are refused".to_vec(),
             )
         }
-    };
-    let (method, path) = (req.method.as_str(), req.path.as_str());
-    let current = || View::from_u8(shared.view.load(Ordering::Relaxed));
-    let set = |v: View| shared.view.store(v as u8, Ordering::Relaxed);
-    match (method, path) {
-        ("GET", "/") => respond(
-            &mut stream,
-            200,
-            "text/html; charset=utf-8",
-            PAGE.as_bytes(),
+        ("POST", "/view/next") => set(current().next(shared.depth_available)),
+        ("POST", "/view/rgb") => set(View::Rgb),
+        ("POST", "/view/segmentation") => set(View::Segmentation),
+        ("POST", "/view/depth") if shared.depth_available => set(View::Depth),
+        ("POST", "/view/depth") => Reply::text(409, b"this camera has no depth".to_vec()),
+        (_, "/view/next" | "/view/rgb" | "/view/segmentation" | "/view/depth") => Reply::text(
+            405,
+            format!(
+                "{} not allowed on {}: the view changes by POST",
+                req.method, req.path
+            )
+            .into_bytes(),
         ),
-        ("GET", "/view") => respond(&mut stream, 200, "text/plain", current().name().as_bytes()),
-        ("POST" | "GET", "/view/next") => {
-            let v = current().next(shared.depth_available);
-            set(v);
-            respond(&mut stream, 200, "text/plain", v.name().as_bytes())
-        }
-        ("POST" | "GET", "/view/rgb") => {
-            set(View::Rgb);
-            respond(&mut stream, 200, "text/plain", b"rgb")
-        }
-        ("POST" | "GET", "/view/segmentation") => {
-            set(View::Segmentation);
-            respond(&mut stream, 200, "text/plain", b"segmentation")
-        }
-        ("POST" | "GET", "/view/depth") => {
-            if shared.depth_available {
-                set(View::Depth);
-                respond(&mut stream, 200, "text/plain", b"depth")
-            } else {
-                respond(&mut stream, 409, "text/plain", b"this camera has no depth")
-            }
-        }
         ("GET", "/frame.jpg") => {
-            let (frame, depth) = shared
-                .latest
-                .lock()
-                .map(|l| (l.1.clone(), l.2.clone()))
-                .unwrap_or((None, None));
-            match frame.and_then(|f| render_view(&f, depth.as_deref(), current(), seg, quality)) {
-                Some(j) => respond(&mut stream, 200, "image/jpeg", &j),
-                None => respond(&mut stream, 503, "text/plain", b"no frame yet"),
+            let until = shared.start.elapsed() + FRAME_WANTED;
+            shared
+                .wanted_until_ms
+                .store(until.as_millis() as u64, Ordering::Relaxed);
+            // The newest frame in the current view.
+            let (newest, shown) = (shared.latest.lock().map_or(0, |l| l.0), current());
+            let mut rx = view.jpeg.clone();
+            let fresh = |v: &Encoded| {
+                v.as_ref()
+                    .is_some_and(|(s, w, _)| *s >= newest && *w == shown)
+            };
+            if !fresh(&rx.borrow_and_update()) {
+                let _ = tokio::time::timeout(FRAME_WANTED, rx.wait_for(|v| fresh(v))).await;
+            }
+            let jpeg = rx.borrow().as_ref().map(|(_, _, j)| j.clone());
+            match jpeg {
+                Some(j) => Reply::Full {
+                    status: 200,
+                    content_type: "image/jpeg",
+                    body: j.to_vec(),
+                },
+                None => Reply::text(503, b"no frame yet".to_vec()),
             }
         }
-        ("GET", "/stream") => {
-            stream.write_all(
-                http::streaming_head("multipart/x-mixed-replace; boundary=frame").as_bytes(),
-            )?;
-            if let Ok(mut v) = shared.viewers.lock() {
-                *v += 1;
-            }
-            let r = stream_frames(&mut stream, shared, stop, seg, quality);
-            if let Ok(mut v) = shared.viewers.lock() {
-                *v = v.saturating_sub(1);
-            }
-            r
-        }
-        _ => respond(&mut stream, 404, "text/plain", b"not found"),
+        ("GET", "/stream") => Reply::Stream {
+            content_type: "multipart/x-mixed-replace; boundary=frame",
+            chunks: view.parts.clone(),
+        },
+        _ => Reply::text(404, b"not found".to_vec()),
     }
-}
-
-fn stream_frames(
-    stream: &mut TcpStream,
-    shared: &Shared,
-    stop: &AtomicBool,
-    seg: &FrameProcessor,
-    quality: u8,
-) -> std::io::Result<()> {
-    let mut sent = 0u64;
-    while !stop.load(Ordering::Relaxed) {
-        let (seq, frame, depth) = shared
-            .latest
-            .lock()
-            .map(|l| (l.0, l.1.clone(), l.2.clone()))
-            .unwrap_or((0, None, None));
-        let Some(frame) = frame.filter(|_| seq != sent) else {
-            std::thread::sleep(Duration::from_millis(5));
-            continue;
-        };
-        sent = seq;
-        let view = View::from_u8(shared.view.load(Ordering::Relaxed));
-        let Some(jpeg) = render_view(&frame, depth.as_deref(), view, seg, quality) else {
-            continue;
-        };
-        write!(
-            stream,
-            "--frame\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\nX-View: {}\r\n\r\n",
-            jpeg.len(),
-            view.name()
-        )?;
-        stream.write_all(&jpeg)?;
-        stream.write_all(b"\r\n")?;
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -688,6 +688,7 @@ async fn run_lab(
         sender_id: viz::DEFAULT_SENDER_ID,
         layout,
         policy: navdata::reliable::RetryPolicy::default(),
+        allowed_hosts: Vec::new(),
         tap: tap.clone(),
     };
     let dash = viz::bind(vcfg).await.context(

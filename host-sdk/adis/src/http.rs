@@ -1,20 +1,53 @@
-//! The smallest HTTP/1.1 ADIS's web pages need (the dashboard and the camera node's view): one
-//! request per connection (`Connection: close`), a bounded head and body, a deadline for the
-//! whole request, and every malformed request answered with a status and a one-line reason,
-//! never a panic. The parsing is sans-IO ([`RequestReader`]); [`read_request`]/[`respond`] run
-//! it over tokio TCP, [`blocking`] over `std::net`. Live data goes out as Server-Sent Events
-//! (dashboard) or an MJPEG multipart stream (camera node) on a connection kept open.
+//! The one HTTP/1.1 server of ADIS's web pages: the dashboard (`adis viz`) and the camera
+//! node's view (`adis camera`), docs/security.md "HTTP servers".
+//!
+//! - **Sans-IO**: [`parse_head`], [`RequestReader`] (a request assembled from bytes as they
+//!   come, bounded by [`MAX_HEAD`] and [`MAX_BODY`]) and [`HostAllow`] (the Host allow-list)
+//!   are pure functions of bytes, property-tested and fuzzed (`host-sdk/fuzz`, `http_head`).
+//! - **The shell**, [`serve`]: one request per connection (`Connection: close`), at most
+//!   [`MAX_CONNECTIONS`] at once, [`HEAD_TIMEOUT`] to send a request (then 408), a deadline on
+//!   every write; a connection that has not sent its head yet is the first to go when a new
+//!   one needs its slot, so silent clients cannot lock out a command. Live data ([`Reply::Stream`]:
+//!   Server-Sent Events, MJPEG) is a latest-value broadcast, at most [`MAX_STREAMS`] streams:
+//!   the producer publishes each chunk once, every viewer writes the newest, and a viewer whose
+//!   write stalls for [`STREAM_WRITE_TIMEOUT`] is disconnected (the producer never waits).
+//! - An error answer is followed by a lingering close (the rest of what the client sends is
+//!   read and dropped, for [`LINGER`] at most), so a client still sending reads the 413 or
+//!   431 instead of a connection reset.
 
+use std::net::IpAddr;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpStream;
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{oneshot, watch};
 
-/// Largest request head (request line and headers), bytes.
-pub const MAX_HEAD: usize = 16 * 1024;
-/// Largest request body, bytes.
+/// Largest request head (request line and headers), bytes: more is answered 431.
+pub const MAX_HEAD: usize = 8 * 1024;
+/// Largest request body, bytes: more is answered 413.
 pub const MAX_BODY: usize = 8 * 1024;
-/// How long a client may take to send its request.
-pub const READ_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a client may take to send its whole request (head and body): then 408.
+pub const HEAD_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long writing a whole answer may take.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long writing one chunk of a stream (an event, a frame) may take: a viewer that does
+/// not read for that long is disconnected.
+pub const STREAM_WRITE_TIMEOUT: Duration = Duration::from_secs(2);
+/// The kernel send buffer of a stream's socket, bytes: small, so that a viewer that does
+/// not read stalls the writes soon (a second or two of MJPEG) instead of after megabytes.
+pub const STREAM_SEND_BUFFER: usize = 64 * 1024;
+/// Connections at once, streams included.
+pub const MAX_CONNECTIONS: usize = 64;
+/// Streams at once (a part of [`MAX_CONNECTIONS`]: the rest is for short requests).
+pub const MAX_STREAMS: usize = 32;
+/// After an answer, how long the server reads and drops what the client still sends
+/// before closing (a close with unread bytes would reset the connection).
+pub const LINGER: Duration = Duration::from_secs(2);
+/// ... and how many bytes at most.
+pub const LINGER_BYTES: u64 = 64 << 20;
+/// Answers 503 being written at once when every slot is busy (beyond: closed unanswered).
+const MAX_REFUSING: usize = 64;
 
 /// A parsed request.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -215,11 +248,469 @@ impl RequestReader {
     }
 }
 
-/// Reads one request from `stream` (bounded in size, and in time by [`READ_TIMEOUT`]).
+fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
+    hay.windows(needle.len()).position(|w| w == needle)
+}
+
+fn status_text(status: u16) -> &'static str {
+    match status {
+        200 => "OK",
+        400 => "Bad Request",
+        403 => "Forbidden",
+        404 => "Not Found",
+        405 => "Method Not Allowed",
+        408 => "Request Timeout",
+        409 => "Conflict",
+        411 => "Length Required",
+        413 => "Content Too Large",
+        415 => "Unsupported Media Type",
+        421 => "Misdirected Request",
+        431 => "Request Header Fields Too Large",
+        503 => "Service Unavailable",
+        504 => "Gateway Timeout",
+        505 => "HTTP Version Not Supported",
+        _ => "Error",
+    }
+}
+
+/// The head of a whole response of `body_len` bytes (the connection closes after it).
+pub fn response_head(status: u16, content_type: &str, body_len: usize) -> String {
+    format!(
+        "HTTP/1.1 {status} {}\r\nContent-Type: {content_type}\r\nContent-Length: {body_len}\r\nCache-Control: no-store\r\nX-Content-Type-Options: nosniff\r\nConnection: close\r\n\r\n",
+        status_text(status),
+    )
+}
+
+/// The head of a response whose body streams until the connection closes (no length).
+pub fn streaming_head(content_type: &str) -> String {
+    format!(
+        "HTTP/1.1 200 OK\r\nContent-Type: {content_type}\r\nCache-Control: no-store\r\nX-Content-Type-Options: nosniff\r\nConnection: close\r\n\r\n"
+    )
+}
+
+/// A JSON error body `{"error": reason}`.
+pub fn error_json(reason: &str) -> Vec<u8> {
+    serde_json::json!({ "error": reason })
+        .to_string()
+        .into_bytes()
+}
+
+/// One Server-Sent Event (`data:` line; `json` has no newline), as a stream chunk.
+pub fn sse_event(json: &str) -> Vec<u8> {
+    let mut msg = String::with_capacity(json.len() + 8);
+    msg.push_str("data: ");
+    msg.push_str(json);
+    msg.push_str("\n\n");
+    msg.into_bytes()
+}
+
+/// The names a server answers for (sans-IO): a request whose `Host` names anything else is
+/// refused with 421 (Misdirected Request), which is what defeats DNS rebinding (a page of
+/// `evil.example` whose name the attacker then points at the server: the browser still sends
+/// `Host: evil.example`, and the page's `Origin` matches it).
+///
+/// Allowed: `localhost`, `127.0.0.1`, `[::1]`, the address the connection arrived on (so a
+/// server bound to `0.0.0.0` answers for each of its own addresses, and only those), and the
+/// configured names; each with the server's port (none means 80). A request without `Host`
+/// is 400, as HTTP/1.1 requires.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HostAllow {
+    port: u16,
+    names: Vec<String>,
+}
+
+impl HostAllow {
+    /// The allow-list of a server on `port`, with extra host names (`lab-pc.local`).
+    pub fn new(port: u16, names: &[String]) -> HostAllow {
+        let mut all: Vec<String> = ["localhost", "127.0.0.1", "[::1]"]
+            .iter()
+            .map(|s| (*s).to_string())
+            .collect();
+        all.extend(names.iter().map(|n| normalize(n)));
+        HostAllow { port, names: all }
+    }
+
+    /// Whether a request with this `Host` header, arrived on `local` (the address the client
+    /// connected to), is for this server.
+    pub fn check(&self, host: Option<&str>, local: IpAddr) -> Result<(), Refusal> {
+        let Some(host) = host else {
+            return Err(refuse(400, "no Host header"));
+        };
+        let (name, port) = split_host(host)
+            .ok_or_else(|| refuse(400, format!("bad Host {:?}", truncate(host, 80))))?;
+        let name = normalize(name);
+        let local_name = match local {
+            IpAddr::V4(a) => a.to_string(),
+            IpAddr::V6(a) => match a.to_ipv4_mapped() {
+                Some(v4) => v4.to_string(),
+                None => format!("[{a}]"),
+            },
+        };
+        if port != self.port || !(self.names.contains(&name) || name == local_name) {
+            return Err(refuse(
+                421,
+                format!(
+                    "this server does not answer for {:?}: use its address (port {}) or a name from its allow-list",
+                    truncate(host, 80),
+                    self.port
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn normalize(name: &str) -> String {
+    name.trim().trim_end_matches('.').to_ascii_lowercase()
+}
+
+/// `name[:port]` or `[v6][:port]`: the name and the port (80 if none).
+fn split_host(host: &str) -> Option<(&str, u16)> {
+    let host = host.trim();
+    let (name, port) = if host.starts_with('[') {
+        let close = host.find(']')?;
+        let (n, rest) = host.split_at(close + 1);
+        match rest {
+            "" => (n, None),
+            r => (n, Some(r.strip_prefix(':')?)),
+        }
+    } else {
+        match host.rsplit_once(':') {
+            Some((n, p)) => (n, Some(p)),
+            None => (host, None),
+        }
+    };
+    if name.is_empty() || name.contains(['/', '@', ' ', ',']) {
+        return None;
+    }
+    let port = match port {
+        None => 80,
+        Some(p) if !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()) => p.parse().ok()?,
+        Some(_) => return None,
+    };
+    Some((name, port))
+}
+
+/// What a server's handler answers.
+#[derive(Debug)]
+pub enum Reply {
+    /// A whole response.
+    Full {
+        /// HTTP status.
+        status: u16,
+        /// Its `Content-Type`.
+        content_type: &'static str,
+        /// The body.
+        body: Vec<u8>,
+    },
+    /// A stream of chunks until the client leaves or the server stops: each value the
+    /// receiver sees (`None`: nothing yet) is written whole; values published while a write
+    /// was under way are skipped (the viewer gets the newest).
+    Stream {
+        /// Its `Content-Type`.
+        content_type: &'static str,
+        /// The producer's latest chunk.
+        chunks: watch::Receiver<Option<Arc<Vec<u8>>>>,
+    },
+}
+
+impl Reply {
+    /// A JSON answer.
+    pub fn json(status: u16, body: impl Into<Vec<u8>>) -> Reply {
+        Reply::Full {
+            status,
+            content_type: "application/json",
+            body: body.into(),
+        }
+    }
+    /// A JSON error `{"error": reason}`.
+    pub fn json_error(status: u16, reason: &str) -> Reply {
+        Reply::json(status, error_json(reason))
+    }
+    /// A text answer.
+    pub fn text(status: u16, body: impl Into<Vec<u8>>) -> Reply {
+        Reply::Full {
+            status,
+            content_type: "text/plain; charset=utf-8",
+            body: body.into(),
+        }
+    }
+}
+
+/// How a server answers refusals of its own (malformed requests, Host, busy): JSON
+/// `{"error": ...}` (the dashboard) or plain text (the camera node).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorStyle {
+    /// `{"error": REASON}`.
+    Json,
+    /// `REASON`.
+    Text,
+}
+
+impl ErrorStyle {
+    fn reply(self, status: u16, reason: &str) -> Reply {
+        match self {
+            ErrorStyle::Json => Reply::json_error(status, reason),
+            ErrorStyle::Text => Reply::text(status, reason.as_bytes().to_vec()),
+        }
+    }
+}
+
+/// What a server has seen, for its status.
+#[derive(Debug, Default)]
+pub struct ServerStats {
+    /// Connections open now.
+    pub connections: AtomicUsize,
+    /// Streams open now.
+    pub streams: AtomicUsize,
+    /// Streams closed because the viewer did not read.
+    pub streams_dropped: AtomicU64,
+    /// Connections that had not sent their head, closed to make room for a new one.
+    pub evicted: AtomicU64,
+    /// Connections answered 503 (every slot busy with a request or a stream).
+    pub refused_busy: AtomicU64,
+}
+
+impl ServerStats {
+    /// Streams open now.
+    pub fn streams(&self) -> usize {
+        self.streams.load(Ordering::Relaxed)
+    }
+}
+
+/// The connection slots: which are still reading their head (the ones that may be evicted),
+/// oldest first.
+#[derive(Debug, Default)]
+struct Slots {
+    next: u64,
+    /// id (in accept order) -> whether it may be evicted now (reading its head, or lingering
+    /// after its answer), and its eviction signal.
+    open: std::collections::BTreeMap<u64, (bool, Option<oneshot::Sender<()>>)>,
+}
+
+fn set_evictable(slots: &Mutex<Slots>, id: u64, evictable: bool) {
+    if let Some(e) = lock(slots).open.get_mut(&id) {
+        e.0 = evictable;
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// A server: its allow-list, error style and counters.
+#[derive(Debug, Clone)]
+pub struct Server {
+    /// The Host allow-list.
+    pub allow: HostAllow,
+    /// How its own refusals are written.
+    pub errors: ErrorStyle,
+    /// Its counters.
+    pub stats: Arc<ServerStats>,
+}
+
+impl Server {
+    /// A server on `listener`'s port answering for `names` besides its addresses.
+    pub fn new(listener: &TcpListener, names: &[String], errors: ErrorStyle) -> Server {
+        let port = listener.local_addr().map_or(0, |a| a.port());
+        Server {
+            allow: HostAllow::new(port, names),
+            errors,
+            stats: Arc::new(ServerStats::default()),
+        }
+    }
+
+    /// Accepts and serves connections until `stop` turns true: each request's Host is
+    /// checked, then `handler` answers it.
+    pub async fn serve<H, F>(
+        self,
+        listener: TcpListener,
+        mut stop: watch::Receiver<bool>,
+        handler: H,
+    ) where
+        H: Fn(Request) -> F + Clone + Send + Sync + 'static,
+        F: std::future::Future<Output = Reply> + Send + 'static,
+    {
+        let slots = Arc::new(Mutex::new(Slots::default()));
+        let refusing = Arc::new(AtomicUsize::new(0));
+        loop {
+            let stream = tokio::select! {
+                _ = stop.changed() => if *stop.borrow() { return } else { continue },
+                r = listener.accept() => match r {
+                    Ok((s, _)) => s,
+                    // Out of descriptors or the like: wait, do not spin.
+                    Err(_) => { tokio::time::sleep(Duration::from_millis(20)).await; continue }
+                },
+            };
+            let admitted = {
+                let mut sl = lock(&slots);
+                if sl.open.len() >= MAX_CONNECTIONS {
+                    // Make room: the oldest connection still reading its head goes.
+                    let oldest = sl.open.iter().find(|(_, e)| e.0).map(|(id, _)| *id);
+                    if let Some(id) = oldest {
+                        if let Some((_, Some(tx))) = sl.open.remove(&id) {
+                            let _ = tx.send(());
+                        }
+                        self.stats.evicted.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                if sl.open.len() < MAX_CONNECTIONS {
+                    let id = sl.next;
+                    sl.next += 1;
+                    let (tx, rx) = oneshot::channel();
+                    sl.open.insert(id, (true, Some(tx)));
+                    Some((id, rx))
+                } else {
+                    None
+                }
+            };
+            let Some((id, evict)) = admitted else {
+                self.stats.refused_busy.fetch_add(1, Ordering::Relaxed);
+                if refusing.fetch_add(1, Ordering::SeqCst) < MAX_REFUSING {
+                    let (errors, refusing) = (self.errors, refusing.clone());
+                    tokio::spawn(async move {
+                        let mut s = stream;
+                        let _ = tokio::time::timeout(
+                            Duration::from_millis(500),
+                            write_reply(&mut s, errors.reply(503, "too many connections")),
+                        )
+                        .await;
+                        linger(&mut s, Duration::from_millis(200)).await;
+                        refusing.fetch_sub(1, Ordering::SeqCst);
+                    });
+                } else {
+                    refusing.fetch_sub(1, Ordering::SeqCst);
+                }
+                continue;
+            };
+            self.stats.connections.fetch_add(1, Ordering::Relaxed);
+            let (server, handler, slots, stop) =
+                (self.clone(), handler.clone(), slots.clone(), stop.clone());
+            tokio::spawn(async move {
+                let mut stream = stream;
+                // Evicted: closed without an answer (it never sent a request). The signal's
+                // sender dropped (the request is in) is no eviction.
+                let evicted = async move {
+                    if evict.await.is_err() {
+                        std::future::pending::<()>().await;
+                    }
+                };
+                tokio::select! {
+                    _ = server.connection(&mut stream, id, &slots, handler, stop) => {}
+                    _ = evicted => {}
+                }
+                lock(&slots).open.remove(&id);
+                server.stats.connections.fetch_sub(1, Ordering::Relaxed);
+            });
+        }
+    }
+
+    async fn connection<H, F>(
+        &self,
+        stream: &mut TcpStream,
+        id: u64,
+        slots: &Mutex<Slots>,
+        handler: H,
+        stop: watch::Receiver<bool>,
+    ) where
+        H: Fn(Request) -> F,
+        F: std::future::Future<Output = Reply>,
+    {
+        let read = read_request(stream).await;
+        // From here on the connection is not evicted: it has a request to answer.
+        set_evictable(slots, id, false);
+        let local = stream.local_addr().map(|a| a.ip());
+        let reply = match read {
+            Err(refusal) => self.errors.reply(refusal.status, &refusal.reason),
+            Ok(req) => match local {
+                Err(_) => return,
+                Ok(ip) => match self.allow.check(req.host.as_deref(), ip) {
+                    Err(refusal) => self.errors.reply(refusal.status, &refusal.reason),
+                    Ok(()) => handler(req).await,
+                },
+            },
+        };
+        match reply {
+            Reply::Full { .. } => {
+                let answered =
+                    tokio::time::timeout(WRITE_TIMEOUT, write_reply(stream, reply)).await;
+                if matches!(answered, Ok(Ok(()))) {
+                    // Evictable again while it lingers.
+                    set_evictable(slots, id, true);
+                    linger(stream, LINGER).await;
+                }
+            }
+            Reply::Stream {
+                content_type,
+                chunks,
+            } => {
+                if self.stats.streams.fetch_add(1, Ordering::SeqCst) >= MAX_STREAMS {
+                    self.stats.streams.fetch_sub(1, Ordering::SeqCst);
+                    let busy = self
+                        .errors
+                        .reply(503, &format!("too many streams ({MAX_STREAMS} at once)"));
+                    let _ = tokio::time::timeout(WRITE_TIMEOUT, write_reply(stream, busy)).await;
+                    set_evictable(slots, id, true);
+                    linger(stream, LINGER).await;
+                    return;
+                }
+                let dropped = self.stream(stream, content_type, chunks, stop).await;
+                if dropped {
+                    self.stats.streams_dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                self.stats.streams.fetch_sub(1, Ordering::SeqCst);
+            }
+        }
+    }
+
+    /// Writes a stream; whether the viewer was dropped for not reading.
+    async fn stream(
+        &self,
+        stream: &mut TcpStream,
+        content_type: &str,
+        mut chunks: watch::Receiver<Option<Arc<Vec<u8>>>>,
+        mut stop: watch::Receiver<bool>,
+    ) -> bool {
+        let _ = socket2::SockRef::from(&*stream).set_send_buffer_size(STREAM_SEND_BUFFER);
+        let head = streaming_head(content_type);
+        let mut next = chunks.borrow_and_update().clone();
+        match tokio::time::timeout(STREAM_WRITE_TIMEOUT, stream.write_all(head.as_bytes())).await {
+            Ok(Ok(())) => {}
+            Ok(Err(_)) => return false,
+            Err(_) => return true,
+        }
+        let (mut rd, mut wr) = stream.split();
+        let mut sink = [0u8; 512];
+        loop {
+            if let Some(chunk) = next.take() {
+                let write = tokio::time::timeout(STREAM_WRITE_TIMEOUT, wr.write_all(&chunk));
+                tokio::select! {
+                    r = write => match r {
+                        Ok(Ok(())) => {}
+                        Ok(Err(_)) => return false,
+                        Err(_) => return true,
+                    },
+                    _ = stop.changed() => if *stop.borrow() { return false },
+                }
+            }
+            tokio::select! {
+                r = chunks.changed() => {
+                    if r.is_err() { return false }
+                    next = chunks.borrow_and_update().clone();
+                }
+                // The viewer left (or sent more than it should): end.
+                r = rd.read(&mut sink) => if !matches!(r, Ok(n) if n > 0) { return false },
+                _ = stop.changed() => if *stop.borrow() { return false },
+            }
+        }
+    }
+}
+
+/// Reads one request from `stream`: bounded in size, and in time by [`HEAD_TIMEOUT`].
 pub async fn read_request(stream: &mut TcpStream) -> Result<Request, Refusal> {
     let mut reader = RequestReader::new();
     let mut chunk = [0u8; 2048];
-    let deadline = tokio::time::Instant::now() + READ_TIMEOUT;
+    let deadline = tokio::time::Instant::now() + HEAD_TIMEOUT;
     loop {
         let n = match tokio::time::timeout_at(deadline, stream.read(&mut chunk)).await {
             Err(_) => return Err(reader.incomplete(false)),
@@ -233,134 +724,36 @@ pub async fn read_request(stream: &mut TcpStream) -> Result<Request, Refusal> {
     }
 }
 
-fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
-    hay.windows(needle.len()).position(|w| w == needle)
-}
-
-fn status_text(status: u16) -> &'static str {
-    match status {
-        200 => "OK",
-        400 => "Bad Request",
-        403 => "Forbidden",
-        404 => "Not Found",
-        405 => "Method Not Allowed",
-        408 => "Request Timeout",
-        411 => "Length Required",
-        413 => "Content Too Large",
-        409 => "Conflict",
-        415 => "Unsupported Media Type",
-        431 => "Request Header Fields Too Large",
-        503 => "Service Unavailable",
-        504 => "Gateway Timeout",
-        505 => "HTTP Version Not Supported",
-        _ => "Error",
+async fn write_reply(stream: &mut TcpStream, reply: Reply) -> std::io::Result<()> {
+    if let Reply::Full {
+        status,
+        content_type,
+        body,
+    } = reply
+    {
+        let head = response_head(status, content_type, body.len());
+        stream.write_all(head.as_bytes()).await?;
+        stream.write_all(&body).await?;
+        stream.flush().await?;
     }
+    Ok(())
 }
 
-/// The head of a whole response of `body_len` bytes (the connection closes after it).
-pub fn response_head(status: u16, content_type: &str, body_len: usize) -> String {
-    format!(
-        "HTTP/1.1 {status} {}\r\nContent-Type: {content_type}\r\nContent-Length: {body_len}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
-        status_text(status),
-    )
-}
-
-/// The head of a response whose body streams until the connection closes (no length).
-pub fn streaming_head(content_type: &str) -> String {
-    format!(
-        "HTTP/1.1 200 OK\r\nContent-Type: {content_type}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n"
-    )
-}
-
-/// Writes a whole response and closes the exchange.
-pub async fn respond(
-    stream: &mut TcpStream,
-    status: u16,
-    content_type: &str,
-    body: &[u8],
-) -> std::io::Result<()> {
-    let head = response_head(status, content_type, body.len());
-    stream.write_all(head.as_bytes()).await?;
-    stream.write_all(body).await?;
-    stream.flush().await
-}
-
-/// A JSON error body `{"error": reason}`.
-pub fn error_json(reason: &str) -> Vec<u8> {
-    serde_json::json!({ "error": reason })
-        .to_string()
-        .into_bytes()
-}
-
-/// Starts a Server-Sent Events stream.
-pub async fn start_events(stream: &mut TcpStream) -> std::io::Result<()> {
-    stream
-        .write_all(
-            b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-store\r\nConnection: keep-alive\r\n\r\n",
-        )
-        .await
-}
-
-/// Sends one event (`data:` lines; `json` has no newline).
-pub async fn send_event(stream: &mut TcpStream, json: &str) -> std::io::Result<()> {
-    let mut msg = String::with_capacity(json.len() + 8);
-    msg.push_str("data: ");
-    msg.push_str(json);
-    msg.push_str("\n\n");
-    stream.write_all(msg.as_bytes()).await
-}
-
-/// The same exchange over blocking `std::net` sockets (the camera node's threads).
-pub mod blocking {
-    use super::{refuse, Refusal, Request, RequestReader, READ_TIMEOUT};
-    use std::io::{Read, Write};
-    use std::net::TcpStream;
-    use std::time::Instant;
-
-    /// Reads one request (bounded in size, and in time by [`READ_TIMEOUT`]).
-    pub fn read_request(stream: &mut TcpStream) -> Result<Request, Refusal> {
-        let mut reader = RequestReader::new();
-        let mut chunk = [0u8; 2048];
-        let deadline = Instant::now() + READ_TIMEOUT;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Err(reader.incomplete(false));
-            }
-            stream
-                .set_read_timeout(Some(left))
-                .map_err(|e| refuse(400, format!("socket: {e}")))?;
-            let n = match stream.read(&mut chunk) {
-                Ok(0) => return Err(reader.incomplete(true)),
-                Ok(n) => n,
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) =>
-                {
-                    return Err(reader.incomplete(false))
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                Err(e) => return Err(refuse(400, format!("read error: {e}"))),
-            };
-            if let Some(req) = reader.feed(chunk.get(..n).unwrap_or(&[]))? {
-                return Ok(req);
+/// Ends the exchange without a reset: the answer is followed by a FIN, then what the client
+/// still sends is read and dropped until it closes, `time` passes or [`LINGER_BYTES`] came.
+async fn linger(stream: &mut TcpStream, time: Duration) {
+    let _ = stream.shutdown().await;
+    let mut sink = [0u8; 8192];
+    let mut left = LINGER_BYTES;
+    let _ = tokio::time::timeout(time, async {
+        while left > 0 {
+            match stream.read(&mut sink).await {
+                Ok(0) | Err(_) => break,
+                Ok(n) => left = left.saturating_sub(n as u64),
             }
         }
-    }
-
-    /// Writes a whole response.
-    pub fn respond(
-        stream: &mut TcpStream,
-        status: u16,
-        content_type: &str,
-        body: &[u8],
-    ) -> std::io::Result<()> {
-        stream.write_all(super::response_head(status, content_type, body.len()).as_bytes())?;
-        stream.write_all(body)?;
-        stream.flush()
-    }
+    })
+    .await;
 }
 
 #[cfg(test)]

@@ -30,6 +30,10 @@ pub struct VizArgs {
     /// This dashboard's link sender id (0x8000 and up are host tools).
     #[arg(long, default_value_t = viz::DEFAULT_SENDER_ID)]
     sender_id: u16,
+    /// A host name the page is opened by (repeatable), besides the server's addresses and
+    /// localhost: any other `Host` is refused (421; docs/security.md, DNS rebinding).
+    #[arg(long = "allow-host", value_name = "NAME")]
+    allow_hosts: Vec<String>,
     #[command(flatten)]
     log: LogArgs,
 }
@@ -118,6 +122,7 @@ pub fn viz_cmd(a: &VizArgs) -> Result<ExitCode> {
         sender_id: a.sender_id,
         layout: viz::layout_of(&lab, &commands, &title),
         policy: navdata::reliable::RetryPolicy::default(),
+        allowed_hosts: a.allow_hosts.clone(),
         tap,
     };
     let result = runtime()?.block_on(async {

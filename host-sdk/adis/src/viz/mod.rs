@@ -13,8 +13,9 @@
 //!   [`navdata::reliable::CommandSender`]: retried until acknowledged, an emergency as several
 //!   copies at once. The answer waits for the acknowledgement (or the sender's deadline).
 //!
-//! HTTP is hand-rolled over tokio TCP ([`http`]): one request per connection, bounded sizes
-//! and times, no dependency beyond what the host already has (docs/decisions.md).
+//! HTTP is the one server of [`http`] (shared with the camera node): one request per
+//! connection, bounded sizes, times and connections, a Host allow-list; `/events` is a
+//! latest-value broadcast that drops viewers who do not read (docs/security.md).
 
 use crate::command::CommandResult;
 use crate::http;
@@ -28,8 +29,8 @@ use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tokio::net::{TcpListener, TcpStream, UdpSocket};
-use tokio::sync::{mpsc, oneshot, watch, Semaphore};
+use tokio::net::{TcpListener, UdpSocket};
+use tokio::sync::{mpsc, oneshot, watch};
 
 /// The page.
 pub const INDEX_HTML: &str = include_str!("index.html");
@@ -42,9 +43,6 @@ pub const EVENT_RATE_HZ: f64 = 15.0;
 
 /// A marker not refreshed for this long leaves the map.
 const MARKER_TIMEOUT: Duration = Duration::from_millis(1500);
-
-/// Simultaneous HTTP connections (event streams included).
-const MAX_CONNECTIONS: usize = 64;
 
 /// Commands remembered for the page's command log.
 const COMMAND_LOG: usize = 30;
@@ -157,6 +155,9 @@ pub struct VizConfig {
     pub layout: Layout,
     /// Retries and deadlines of commands.
     pub policy: RetryPolicy,
+    /// Host names the web server answers for besides its addresses and localhost
+    /// (`adis viz --allow-host`; any other `Host` is refused, 421: DNS rebinding).
+    pub allowed_hosts: Vec<String>,
     /// The flight log: every fix and telemetry message received, every command datagram sent
     /// (retries included, each with its own sequence number) and every answer
     /// ([`Tap::none`]: no log).
@@ -373,7 +374,7 @@ impl Viz {
     }
 
     /// Serves until `stop` turns true.
-    pub async fn run(self, mut stop: watch::Receiver<bool>) -> Result<()> {
+    pub async fn run(self, stop: watch::Receiver<bool>) -> Result<()> {
         let Viz {
             cfg,
             http,
@@ -400,33 +401,25 @@ impl Viz {
             live.clone(),
             stop.clone(),
         ));
-        let slots = Arc::new(Semaphore::new(MAX_CONNECTIONS));
-        loop {
-            tokio::select! {
-                _ = stop.changed() => if *stop.borrow() { break; },
-                r = http.accept() => {
-                    let Ok((stream, _)) = r else { continue };
-                    let Ok(permit) = slots.clone().try_acquire_owned() else {
-                        let mut s = stream;
-                        tokio::spawn(async move {
-                            let _ = http::respond(&mut s, 503, "application/json", &http::error_json("too many connections")).await;
-                        });
-                        continue;
-                    };
-                    let ctx = Ctx {
-                        live: live.clone(),
-                        layout_json: layout_json.clone(),
-                        drone_ids: drone_ids.clone(),
-                        cmd_tx: cmd_tx.clone(),
-                        stop: stop.clone(),
-                    };
-                    tokio::spawn(async move {
-                        let _ = handle(stream, ctx).await;
-                        drop(permit);
-                    });
-                }
-            }
-        }
+        let server = http::Server::new(&http, &cfg.allowed_hosts, http::ErrorStyle::Json);
+        let (events_tx, events_rx) = watch::channel(None);
+        let events_task = tokio::spawn(publish_events(
+            events_tx,
+            live.clone(),
+            server.stats.clone(),
+        ));
+        let ctx = Ctx {
+            live: live.clone(),
+            layout_json: layout_json.clone(),
+            drone_ids: drone_ids.clone(),
+            cmd_tx: cmd_tx.clone(),
+            events: events_rx,
+            stats: server.stats.clone(),
+        };
+        server
+            .serve(http, stop.clone(), move |req| handle(req, ctx.clone()))
+            .await;
+        events_task.abort();
         rx_task.abort();
         let _ = cmd_task.await;
         Ok(())
@@ -439,7 +432,9 @@ struct Ctx {
     layout_json: Arc<String>,
     drone_ids: Arc<Vec<u16>>,
     cmd_tx: mpsc::Sender<CommandRequest>,
-    stop: watch::Receiver<bool>,
+    /// The latest `/events` chunk.
+    events: watch::Receiver<Option<Arc<Vec<u8>>>>,
+    stats: Arc<http::ServerStats>,
 }
 
 fn lock(live: &Mutex<Live>) -> std::sync::MutexGuard<'_, Live> {
@@ -447,99 +442,63 @@ fn lock(live: &Mutex<Live>) -> std::sync::MutexGuard<'_, Live> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-async fn handle(mut stream: TcpStream, ctx: Ctx) -> std::io::Result<()> {
-    let req = match http::read_request(&mut stream).await {
-        Ok(r) => r,
-        Err(refusal) => {
-            return http::respond(
-                &mut stream,
-                refusal.status,
-                "application/json",
-                &http::error_json(&refusal.reason),
-            )
-            .await;
-        }
-    };
-    const JSON: &str = "application/json";
+fn snapshot(live: &Mutex<Live>, stats: &http::ServerStats) -> serde_json::Value {
+    let mut l = lock(live);
+    l.counters.event_streams = stats.streams() as u64;
+    l.snapshot()
+}
+
+/// Answers one request (the server has checked its size, time and Host).
+async fn handle(req: http::Request, ctx: Ctx) -> http::Reply {
+    use http::Reply;
     match (req.method.as_str(), req.path.as_str()) {
-        ("GET", "/" | "/index.html") => {
-            http::respond(
-                &mut stream,
-                200,
-                "text/html; charset=utf-8",
-                INDEX_HTML.as_bytes(),
-            )
-            .await
-        }
-        ("GET", "/api/layout") => {
-            http::respond(&mut stream, 200, JSON, ctx.layout_json.as_bytes()).await
-        }
-        ("GET", "/api/state") => {
-            let body = lock(&ctx.live).snapshot().to_string();
-            http::respond(&mut stream, 200, JSON, body.as_bytes()).await
-        }
-        ("GET", "/events") => events(stream, ctx).await,
+        ("GET", "/" | "/index.html") => Reply::Full {
+            status: 200,
+            content_type: "text/html; charset=utf-8",
+            body: INDEX_HTML.as_bytes().to_vec(),
+        },
+        ("GET", "/api/layout") => Reply::json(200, ctx.layout_json.as_bytes().to_vec()),
+        ("GET", "/api/state") => Reply::json(
+            200,
+            snapshot(&ctx.live, &ctx.stats).to_string().into_bytes(),
+        ),
+        ("GET", "/events") => Reply::Stream {
+            content_type: "text/event-stream",
+            chunks: ctx.events.clone(),
+        },
         ("POST", "/api/command") if req.cross_origin() => {
-            http::respond(
-                &mut stream,
-                403,
-                JSON,
-                &http::error_json("commands from another site's page are refused"),
-            )
-            .await
+            Reply::json_error(403, "commands from another site's page are refused")
         }
         ("POST", "/api/command") if !req.is_json() => {
-            http::respond(
-                &mut stream,
-                415,
-                JSON,
-                &http::error_json("send the command as Content-Type: application/json"),
-            )
-            .await
+            Reply::json_error(415, "send the command as Content-Type: application/json")
         }
         ("POST", "/api/command") => {
             let (status, body) = command_request(&req.body, &ctx).await;
-            http::respond(&mut stream, status, JSON, body.to_string().as_bytes()).await
+            Reply::json(status, body.to_string().into_bytes())
         }
         (_, "/" | "/index.html" | "/api/layout" | "/api/state" | "/events" | "/api/command") => {
-            http::respond(
-                &mut stream,
-                405,
-                JSON,
-                &http::error_json(&format!("{} not allowed on {}", req.method, req.path)),
-            )
-            .await
+            Reply::json_error(405, &format!("{} not allowed on {}", req.method, req.path))
         }
-        _ => {
-            http::respond(
-                &mut stream,
-                404,
-                JSON,
-                &http::error_json(&format!("no such page: {}", req.path)),
-            )
-            .await
-        }
+        _ => Reply::json_error(404, &format!("no such page: {}", req.path)),
     }
 }
 
-async fn events(mut stream: TcpStream, mut ctx: Ctx) -> std::io::Result<()> {
-    http::start_events(&mut stream).await?;
-    lock(&ctx.live).counters.event_streams += 1;
+/// The `/events` producer: the snapshot, [`EVENT_RATE_HZ`] times a second while someone
+/// watches, serialized once for every stream.
+async fn publish_events(
+    tx: watch::Sender<Option<Arc<Vec<u8>>>>,
+    live: Arc<Mutex<Live>>,
+    stats: Arc<http::ServerStats>,
+) {
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / EVENT_RATE_HZ));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let r = loop {
-        tokio::select! {
-            _ = ctx.stop.changed() => if *ctx.stop.borrow() { break Ok(()); },
-            _ = tick.tick() => {}
+    loop {
+        tick.tick().await;
+        if tx.receiver_count() > 1 {
+            let json = snapshot(&live, &stats).to_string();
+            tx.send_replace(Some(Arc::new(http::sse_event(&json))));
         }
-        let json = lock(&ctx.live).snapshot().to_string();
-        if let Err(e) = http::send_event(&mut stream, &json).await {
-            break Err(e);
-        }
-    };
-    let mut l = lock(&ctx.live);
-    l.counters.event_streams = l.counters.event_streams.saturating_sub(1);
-    r
+    }
 }
 
 /// The body of `POST /api/command`: `{"drone": ID, "command": "WORDS"}`.
