@@ -223,6 +223,9 @@ impl RequestReader {
                 }
                 return Ok(None);
             };
+            if end > MAX_HEAD {
+                return Err(refuse(431, format!("request head over {MAX_HEAD} bytes")));
+            }
             let (req, length) = parse_head(self.buf.get(..end).unwrap_or(&[]))?;
             self.head = Some((req, length, end + 4));
         }
@@ -821,11 +824,89 @@ mod tests {
         let mut r = RequestReader::new();
         let e = r.feed(&vec![b'a'; MAX_HEAD + 1]).unwrap_err();
         assert_eq!(e.status, 431);
+        // A head over the limit that ends within the same read is refused as well.
+        let mut long = format!("GET / HTTP/1.1\r\nX: {}", "a".repeat(MAX_HEAD)).into_bytes();
+        long.extend_from_slice(b"\r\n\r\n");
+        assert_eq!(RequestReader::new().feed(&long).unwrap_err().status, 431);
         let mut r = RequestReader::new();
         assert_eq!(r.feed(b"GET / HTTP/2\r\n\r\n").unwrap_err().status, 505);
     }
 
+    #[test]
+    fn the_host_allow_list_takes_own_names_and_refuses_others_with_421() {
+        let allow = HostAllow::new(8750, &["Dashboard.Lab.".to_string()]);
+        let lan: IpAddr = "192.168.50.10".parse().unwrap();
+        for ok in [
+            "127.0.0.1:8750",
+            "localhost:8750",
+            "LOCALHOST:8750",
+            "[::1]:8750",
+            "192.168.50.10:8750",
+            "dashboard.lab:8750",
+            "dashboard.lab.:8750",
+        ] {
+            assert_eq!(allow.check(Some(ok), lan), Ok(()), "{ok}");
+        }
+        for (bad, status) in [
+            ("evil.example:8750", 421),
+            ("evil.example", 421),
+            ("localhost", 421), // port 80
+            ("127.0.0.1:8751", 421),
+            ("192.168.50.11:8750", 421), // not the address the request came to
+            ("localhost.evil.example:8750", 421),
+            ("", 400),
+            (":8750", 400),
+            ("localhost:", 400),
+            ("localhost:87x0", 400),
+            ("localhost:99999", 400),
+            ("[::1", 400),
+            ("[::1]x", 400),
+            ("user@localhost:8750", 400),
+        ] {
+            let e = allow.check(Some(bad), lan).unwrap_err();
+            assert_eq!(e.status, status, "{bad:?}: {e:?}");
+        }
+        assert_eq!(allow.check(None, lan).unwrap_err().status, 400);
+        // Port 80 when the Host has none; an IPv4-mapped local address is its IPv4 form.
+        let on80 = HostAllow::new(80, &[]);
+        assert_eq!(on80.check(Some("localhost"), lan), Ok(()));
+        let mapped: IpAddr = "::ffff:10.0.0.2".parse().unwrap();
+        assert_eq!(on80.check(Some("10.0.0.2"), mapped), Ok(()));
+        let v6: IpAddr = "fd00::5".parse().unwrap();
+        assert_eq!(on80.check(Some("[fd00::5]"), v6), Ok(()));
+    }
+
     proptest::proptest! {
+        /// Any Host value is answered (never a panic), and what passes names an allowed host
+        /// on the server's port.
+        #[test]
+        fn any_host_is_answered(host in "[a-zA-Z0-9.:\\[\\]@/-]{0,40}") {
+            let allow = HostAllow::new(8750, &["cam.lab".to_string()]);
+            let local: IpAddr = "10.1.2.3".parse().unwrap();
+            if allow.check(Some(&host), local).is_ok() {
+                let (name, port) = split_host(&host).unwrap();
+                proptest::prop_assert_eq!(port, 8750);
+                let name = normalize(name);
+                proptest::prop_assert!(
+                    ["localhost", "127.0.0.1", "[::1]", "10.1.2.3", "cam.lab"].contains(&name.as_str()),
+                    "{}", name
+                );
+            }
+        }
+
+        /// A well-formed head parses to its parts, whatever its method, path and Host.
+        #[test]
+        fn well_formed_heads_parse_to_their_parts(
+            method in "[A-Z]{1,7}",
+            path in "/[a-zA-Z0-9/._-]{0,30}",
+            host in "[a-z0-9.-]{1,20}(:[0-9]{1,5})?",
+            len in 0usize..=MAX_BODY,
+        ) {
+            let head = format!("{method} {path}?q=1 HTTP/1.1\r\nHost: {host}\r\nContent-Length: {len}\r\n");
+            let (r, n) = parse_head(head.as_bytes()).unwrap();
+            proptest::prop_assert_eq!((r.method, r.path, r.host, n), (method, path, Some(host), len));
+        }
+
         #[test]
         fn any_bytes_in_any_pieces_are_answered(
             bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..600),
