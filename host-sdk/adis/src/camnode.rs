@@ -846,32 +846,45 @@ fn encode_loop(
     jpeg: &tokio::sync::watch::Sender<Encoded>,
     parts: &tokio::sync::watch::Sender<Option<Arc<Vec<u8>>>>,
 ) {
-    let mut done = 0u64;
+    let mut seen = 0u64;
     let mut last: Option<Instant> = None;
     let period = Duration::from_secs_f64(1.0 / VIEW_RATE_HZ);
+    let newest = || {
+        shared
+            .latest
+            .lock()
+            .map(|l| (l.0, l.1.clone(), l.2.clone()))
+            .ok()
+    };
     while !stop.load(Ordering::Relaxed) {
-        let (seq, frame, depth) = {
+        // Wait for a frame not seen yet.
+        {
             let Ok(l) = shared.latest.lock() else { return };
             let Ok((l, _)) = shared
                 .fresh
-                .wait_timeout_while(l, Duration::from_millis(100), |l| l.0 == done)
+                .wait_timeout_while(l, Duration::from_millis(100), |l| l.0 == seen)
             else {
                 return;
             };
-            (l.0, l.1.clone(), l.2.clone())
-        };
+            seen = l.0;
+        }
         let now_ms = shared.start.elapsed().as_millis() as u64;
         let wanted =
             shared.http.streams() > 0 || now_ms < shared.wanted_until_ms.load(Ordering::Relaxed);
-        let Some(frame) = frame.filter(|_| seq != done && wanted) else {
-            continue;
-        };
-        if last.is_some_and(|t| t.elapsed() < period) {
-            // Too soon: wait for a later frame (this one is skipped).
-            std::thread::sleep(period.saturating_sub(last.map_or(Duration::ZERO, |t| t.elapsed())));
+        if !wanted {
             continue;
         }
-        done = seq;
+        // Too soon after the last encoding: wait, then take the newest frame.
+        if let Some(t) = last {
+            let left = period.saturating_sub(t.elapsed());
+            if !left.is_zero() {
+                std::thread::sleep(left);
+            }
+        }
+        let Some((seq, Some(frame), depth)) = newest() else {
+            continue;
+        };
+        seen = seq;
         last = Some(Instant::now());
         let view = View::from_u8(shared.view.load(Ordering::Relaxed));
         let Some(bytes) = render_view(&frame, depth.as_deref(), view, seg, quality) else {
