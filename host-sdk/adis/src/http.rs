@@ -538,7 +538,8 @@ impl Server {
         let refusing = Arc::new(AtomicUsize::new(0));
         loop {
             let stream = tokio::select! {
-                _ = stop.changed() => if *stop.borrow() { return } else { continue },
+                // A stop sender gone is a stop too (no spinning on its error).
+                r = stop.changed() => if r.is_err() || *stop.borrow() { return } else { continue },
                 r = listener.accept() => match r {
                     Ok((s, _)) => s,
                     // Out of descriptors or the like: wait, do not spin.
@@ -693,7 +694,7 @@ impl Server {
                         Ok(Err(_)) => return false,
                         Err(_) => return true,
                     },
-                    _ = stop.changed() => if *stop.borrow() { return false },
+                    r = stop.changed() => if r.is_err() || *stop.borrow() { return false },
                 }
             }
             tokio::select! {
@@ -701,9 +702,9 @@ impl Server {
                     if r.is_err() { return false }
                     next = chunks.borrow_and_update().clone();
                 }
-                // The viewer left (or sent more than it should): end.
+                // The viewer left: end (bytes it sends are dropped).
                 r = rd.read(&mut sink) => if !matches!(r, Ok(n) if n > 0) { return false },
-                _ = stop.changed() => if *stop.borrow() { return false },
+                r = stop.changed() => if r.is_err() || *stop.borrow() { return false },
             }
         }
     }
@@ -874,6 +875,86 @@ mod tests {
         assert_eq!(on80.check(Some("10.0.0.2"), mapped), Ok(()));
         let v6: IpAddr = "fd00::5".parse().unwrap();
         assert_eq!(on80.check(Some("[fd00::5]"), v6), Ok(()));
+    }
+
+    /// The server itself, on 127.0.92.30: a stream viewer that never reads is dropped (and
+    /// counted) while one that reads keeps its stream and the producer never waits; silent
+    /// connections beyond the cap are evicted for new ones, which are answered.
+    #[test]
+    fn a_viewer_that_does_not_read_is_dropped_and_silent_connections_make_room() {
+        use std::io::{Read, Write};
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        let (tx, rx) = watch::channel::<Option<Arc<Vec<u8>>>>(None);
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let (addr, stats) = rt.block_on(async {
+            let l = TcpListener::bind("127.0.92.30:0").await.unwrap();
+            let addr = l.local_addr().unwrap();
+            let server = Server::new(&l, &[], ErrorStyle::Text);
+            let stats = server.stats.clone();
+            tokio::spawn(server.serve(l, stop_rx, move |req: Request| {
+                let rx = rx.clone();
+                async move {
+                    match req.path.as_str() {
+                        "/stream" => Reply::Stream {
+                            content_type: "application/octet-stream",
+                            chunks: rx,
+                        },
+                        _ => Reply::text(200, b"ok".to_vec()),
+                    }
+                }
+            }));
+            (addr, stats)
+        });
+        // The producer: 64 KiB chunks at 200 a second (publishing never waits).
+        let producer = std::thread::spawn(move || {
+            let chunk = Arc::new(vec![b'x'; 64 << 10]);
+            let mut sent = 0u32;
+            while sent < 3000 && !tx.is_closed() {
+                tx.send_replace(Some(chunk.clone()));
+                sent += 1;
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            sent
+        });
+        let request = |path: &str| {
+            let mut s = std::net::TcpStream::connect(addr).unwrap();
+            write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\n\r\n").unwrap();
+            s
+        };
+        let _silent = request("/stream");
+        let mut reader = request("/stream");
+        reader
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let t0 = std::time::Instant::now();
+        let mut buf = vec![0u8; 64 << 10];
+        let mut got = 0usize;
+        while stats.streams_dropped.load(Ordering::Relaxed) == 0 {
+            assert!(t0.elapsed() < Duration::from_secs(20), "never dropped");
+            got += reader.read(&mut buf).unwrap();
+        }
+        assert_eq!(stats.streams_dropped.load(Ordering::Relaxed), 1);
+        assert_eq!(stats.streams(), 1, "the reading viewer keeps its stream");
+        assert!(got > 0);
+        // Silent connections beyond the cap: a request is still answered.
+        let silent: Vec<_> = (0..MAX_CONNECTIONS + 10)
+            .map(|_| std::net::TcpStream::connect(addr).unwrap())
+            .collect();
+        std::thread::sleep(Duration::from_millis(200));
+        let mut s = request("/");
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        let mut answer = String::new();
+        let _ = s.read_to_string(&mut answer);
+        assert!(answer.starts_with("HTTP/1.1 200"), "{answer:?}");
+        assert!(stats.evicted.load(Ordering::Relaxed) >= 10);
+        drop(silent);
+        let _ = stop_tx.send(true);
+        drop(rt);
+        assert!(producer.join().unwrap() > 0);
     }
 
     proptest::proptest! {
