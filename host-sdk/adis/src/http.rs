@@ -312,9 +312,11 @@ pub fn sse_event(json: &str) -> Vec<u8> {
 /// `evil.example` whose name the attacker then points at the server: the browser still sends
 /// `Host: evil.example`, and the page's `Origin` matches it).
 ///
-/// Allowed: `localhost`, `127.0.0.1`, `[::1]`, the address the connection arrived on (so a
-/// server bound to `0.0.0.0` answers for each of its own addresses, and only those), and the
-/// configured names; each with the server's port (none means 80). A request without `Host`
+/// Allowed: `localhost`, any loopback address (`127.0.0.1`, `[::1]`), the address the
+/// connection arrived on (so a server bound to `0.0.0.0` answers for each of its own
+/// addresses, and only those; address literals in any spelling), and the configured names;
+/// each with the server's port (none means 80). An address literal cannot be rebound: only a
+/// name can. A request without `Host`
 /// is 400, as HTTP/1.1 requires.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct HostAllow {
@@ -342,14 +344,20 @@ impl HostAllow {
         let (name, port) = split_host(host)
             .ok_or_else(|| refuse(400, format!("bad Host {:?}", truncate(host, 80))))?;
         let name = normalize(name);
-        let local_name = match local {
-            IpAddr::V4(a) => a.to_string(),
-            IpAddr::V6(a) => match a.to_ipv4_mapped() {
-                Some(v4) => v4.to_string(),
-                None => format!("[{a}]"),
-            },
+        // An address literal is compared as an address (any spelling of it), with an
+        // IPv4-mapped local address taken as its IPv4 form.
+        let literal = name
+            .strip_prefix('[')
+            .and_then(|n| n.strip_suffix(']'))
+            .unwrap_or(&name)
+            .parse::<IpAddr>()
+            .ok();
+        let unmap = |a: IpAddr| match a {
+            IpAddr::V6(v6) => v6.to_ipv4_mapped().map_or(a, IpAddr::V4),
+            v4 => v4,
         };
-        if port != self.port || !(self.names.contains(&name) || name == local_name) {
+        let is_local = literal.is_some_and(|a| unmap(a) == unmap(local) || a.is_loopback());
+        if port != self.port || !(self.names.contains(&name) || is_local) {
             return Err(refuse(
                 421,
                 format!(
@@ -875,6 +883,12 @@ mod tests {
         assert_eq!(on80.check(Some("10.0.0.2"), mapped), Ok(()));
         let v6: IpAddr = "fd00::5".parse().unwrap();
         assert_eq!(on80.check(Some("[fd00::5]"), v6), Ok(()));
+        assert_eq!(on80.check(Some("[FD00:0::5]"), v6), Ok(()));
+        assert_eq!(on80.check(Some("[fd00::6]"), v6).unwrap_err().status, 421);
+        // An IPv6 literal needs its brackets: bare, its last group reads as a port.
+        assert_eq!(on80.check(Some("fd00::5"), v6).unwrap_err().status, 421);
+        // Any loopback address literal is this host.
+        assert_eq!(on80.check(Some("127.0.0.2"), v6), Ok(()));
     }
 
     /// The server itself, on 127.0.92.30: a stream viewer that never reads is dropped (and
@@ -968,8 +982,14 @@ mod tests {
                 let (name, port) = split_host(&host).unwrap();
                 proptest::prop_assert_eq!(port, 8750);
                 let name = normalize(name);
+                let literal = name
+                    .trim_start_matches('[')
+                    .trim_end_matches(']')
+                    .parse::<IpAddr>()
+                    .ok();
                 proptest::prop_assert!(
-                    ["localhost", "127.0.0.1", "[::1]", "10.1.2.3", "cam.lab"].contains(&name.as_str()),
+                    ["localhost", "cam.lab"].contains(&name.as_str())
+                        || literal.is_some_and(|a| a.is_loopback() || a == local),
                     "{}", name
                 );
             }
