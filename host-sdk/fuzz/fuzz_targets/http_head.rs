@@ -41,7 +41,9 @@ fuzz_target!(|data: &[u8]| {
     let allow = HostAllow::new(8750, &["cam.lab".to_string()]);
     let local = std::net::IpAddr::from([10, 0, 0, 1]);
     if allow.check(req.host.as_deref(), local).is_ok() {
+        // The port, however written (leading zeros are digits too), is the server's.
         let host = req.host.as_deref().unwrap_or("");
-        assert!(host.trim().ends_with(":8750"), "{host:?}");
+        let port = host.trim().rsplit(':').next().and_then(|p| p.parse::<u16>().ok());
+        assert_eq!(port, Some(8750), "{host:?}");
     }
 });
