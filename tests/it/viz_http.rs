@@ -799,6 +799,13 @@ fn an_emergency_is_answered_with_every_slot_held_by_silent_clients() {
     let state: serde_json::Value = serde_json::from_str(&state).unwrap();
     let streams = state["counters"]["event_streams"].as_u64().unwrap();
     assert!((1..=32).contains(&streams), "{streams} streams");
+    // The silent connections beyond the cap were closed to make room, none answered 503.
+    assert!(
+        state["counters"]["http_evicted"].as_u64().unwrap() >= 100,
+        "{}",
+        state["counters"]
+    );
+    assert_eq!(state["counters"]["http_refused_busy"], 0);
     drop(held);
     let _ = r.stop.send(true);
 }

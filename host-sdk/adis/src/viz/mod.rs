@@ -215,6 +215,12 @@ pub struct VizCounters {
     pub refused: u64,
     /// Event streams open now.
     pub event_streams: u64,
+    /// Event streams closed because their viewer did not read.
+    pub event_streams_dropped: u64,
+    /// HTTP connections that had not sent their request, closed to make room for new ones.
+    pub http_evicted: u64,
+    /// HTTP connections answered 503 (every slot busy).
+    pub http_refused_busy: u64,
 }
 
 #[derive(Debug)]
@@ -443,8 +449,12 @@ fn lock(live: &Mutex<Live>) -> std::sync::MutexGuard<'_, Live> {
 }
 
 fn snapshot(live: &Mutex<Live>, stats: &http::ServerStats) -> serde_json::Value {
+    use std::sync::atomic::Ordering::Relaxed;
     let mut l = lock(live);
     l.counters.event_streams = stats.streams() as u64;
+    l.counters.event_streams_dropped = stats.streams_dropped.load(Relaxed);
+    l.counters.http_evicted = stats.evicted.load(Relaxed);
+    l.counters.http_refused_busy = stats.refused_busy.load(Relaxed);
     l.snapshot()
 }
 
