@@ -58,7 +58,14 @@ pub fn node_status(s: &camnode::NodeStats) -> String {
         s.link,
         s.capture_to_send_us[0],
         s.capture_to_send_us[1],
-        s.view.map_or(String::new(), |v| format!(", view {v:?} ({} viewers)", s.viewers)),
+        s.view.map_or(String::new(), |v| format!(
+            ", view {v:?} ({} viewers{})",
+            s.viewers,
+            match s.viewers_dropped {
+                0 => String::new(),
+                d => format!(", {d} dropped for not reading"),
+            }
+        )),
         if s.dropped > 0 { format!(", {} frames dropped (slow machine)", s.dropped) } else { String::new() },
         s.record.as_ref().map_or(String::new(), |r| format!(
             ", recorded {} frames{}{}",
