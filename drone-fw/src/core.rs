@@ -15,8 +15,14 @@
 //! Failsafes (each reported in telemetry): while a controller runs, a fix older than 500 ms
 //! means hover in place and older than 2 s means land; navdata silent 500 ms means re-request
 //! it (wake-up and configuration again), 2 s means land; battery below the threshold means
-//! land; a NaN, infinite or out-of-range controller command means hover for that tick. An
-//! emergency request goes out in the very next poll, whatever else is happening.
+//! land; a NaN, infinite or out-of-range controller command means hover for that tick; a
+//! controller that panics is caught, stopped and reported (the drone hovers, `ControllerFault`);
+//! a command that would carry the drone out of its flight volume is replaced by hover for that
+//! tick. An emergency request goes out in the very next poll, whatever else is happening.
+//!
+//! The flight volume ([`CoreConfig::flight_volume`]) bounds every set-point: one outside it, or
+//! not finite, is refused with `OutsideFlightVolume`, whatever path it came by (console, link,
+//! boot configuration).
 
 use crate::controller::{
     to_pcmd, Command as CtlCommand, Controller, Debug, Limits, Params, Phase, Setpoint, State, Tick,
@@ -24,6 +30,7 @@ use crate::controller::{
 use crate::fixtime::{AltitudeHistory, FixClock};
 use crate::height;
 use crate::registry::Registry;
+pub use adis_common::volume::{FlightVolume, Horizon};
 
 /// Telemetry lists the compiled-in controllers in one message of this many (and the first).
 pub const CONTROLLERS_EVERY: u64 = 10;
@@ -74,6 +81,79 @@ pub struct CoreConfig {
     pub fix_phase_lock: bool,
     /// Where the locked tick runs after a fix's arrival, us (room for a little jitter).
     pub fix_lock_after_us: Micros,
+    /// The box every set-point must lie in and the supervisor keeps the drone in.
+    pub flight_volume: FlightVolume,
+}
+
+/// How far ahead the supervisor looks to keep a flying drone in its flight volume: the
+/// command acts for 0.1 s (a tick, the fix's age, the link), then the drone keeps its speed
+/// for 0.8 s (its own hover loop taking over, the attitude's response) and brakes at
+/// 1.5 m/s² (the AR.Drone's hover tilts up to its 12 degree limit, about 2 m/s²; taken lower
+/// to stay short of the wall).
+pub const FENCE_HORIZON: Horizon = Horizon {
+    cmd_s: 0.1,
+    stop_s: 0.8,
+    brake_m_s2: 1.5,
+};
+
+/// The longest panic message a controller fault keeps, bytes.
+pub const MAX_FAULT_MESSAGE: usize = 160;
+
+/// A controller that panicked: what the console's `status` shows (telemetry says
+/// `Failsafe::ControllerFault`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ControllerFault {
+    /// The controller's name.
+    pub controller: &'static str,
+    /// Where it panicked: `start` (constructor or `reset`) or `update`.
+    pub during: &'static str,
+    /// Its tick number then ([`Tick::n`]).
+    pub tick: u64,
+    /// The core's time then, us.
+    pub at_us: Micros,
+    /// The panic message, at most [`MAX_FAULT_MESSAGE`] bytes (cut at a character boundary).
+    pub message: String,
+}
+
+impl core::fmt::Display for ControllerFault {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "controller {} panicked in {} at tick {} (t = {:.3} s): {}",
+            self.controller,
+            self.during,
+            self.tick,
+            self.at_us as f64 * 1e-6,
+            self.message
+        )
+    }
+}
+
+/// The message of a caught panic, bounded.
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    let text = if let Some(s) = payload.downcast_ref::<&'static str>() {
+        s
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.as_str()
+    } else {
+        "(a panic without a message)"
+    };
+    let mut end = text.len().min(MAX_FAULT_MESSAGE);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    text.get(..end).unwrap_or("").to_string()
+}
+
+/// Runs `f` (a call into controller code), catching a panic: its message on `Err`. The same
+/// in the simulator and on the drone (the firmware's profile unwinds: docs/decisions.md).
+fn guarded<R>(f: impl FnOnce() -> R) -> Result<R, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| panic_message(&*p))
+}
+
+/// Drops a controller, catching a panic in its `Drop` (there is nothing left to stop).
+fn drop_guarded(c: Box<dyn Controller>) {
+    let _ = guarded(move || drop(c));
 }
 
 /// The most the phase lock moves one tick, as a fraction of the period (1/8: a 30 Hz loop's
@@ -102,6 +182,7 @@ impl Default for CoreConfig {
             fix_max_delay_us: 150_000,
             fix_phase_lock: true,
             fix_lock_after_us: 1_000,
+            flight_volume: FlightVolume::default(),
         }
     }
 }
@@ -162,6 +243,12 @@ pub struct CoreCounters {
     pub fixes_late: u64,
     /// Controller commands refused (NaN, infinite, out of range).
     pub controller_faults: u64,
+    /// Controller panics caught (each stopped its controller).
+    pub controller_panics: u64,
+    /// Set-points refused as outside the flight volume.
+    pub setpoints_outside: u64,
+    /// Ticks whose controller command was replaced by hover at the flight volume's edge.
+    pub fence_holds: u64,
     /// Navdata re-requests.
     pub rerequests: u64,
 }
@@ -195,7 +282,13 @@ pub struct FlightCore {
     emergency_since: Option<(Micros, bool)>,
     trim: bool,
     controller: Option<Box<dyn Controller>>,
+    /// The running controller's name, read once when it started.
+    controller_label: Option<&'static str>,
     controller_ticks: u64,
+    /// The last controller panic.
+    last_fault: Option<ControllerFault>,
+    /// The axes the supervisor held the drone on at the last tick (bit 0 x, 1 y, 2 z).
+    fence_axes: u8,
     setpoint: Setpoint,
     params: Params,
     debug: Debug,
@@ -221,6 +314,20 @@ impl core::fmt::Debug for FlightCore {
     }
 }
 
+/// Standard gravity, m/s².
+const G: f32 = 9.806_65;
+
+/// The world acceleration a [`CtlCommand::Move`] asks for (x, y from the tilt at the drone's
+/// heading, z: the vertical speed's sign is enough for the supervisor), m/s².
+fn command_accel(state: &State, roll_rad: f32, pitch_rad: f32, vz_m_s: f32) -> [f32; 3] {
+    // Nose down (pitch +) accelerates forward, right side down (roll +) to the right.
+    let fwd = G * libm::tanf(pitch_rad);
+    let left = -G * libm::tanf(roll_rad);
+    let yaw = state.attitude.yaw_rad;
+    let (s, c) = (libm::sinf(yaw), libm::cosf(yaw));
+    [c * fwd - s * left, s * fwd + c * left, vz_m_s]
+}
+
 fn flight_phase(p: Phase) -> FlightPhase {
     match p {
         Phase::Landed => FlightPhase::Landed,
@@ -234,6 +341,8 @@ fn flight_phase(p: Phase) -> FlightPhase {
 impl FlightCore {
     /// A core whose first tick is at `now`.
     pub fn new(cfg: CoreConfig, registry: Registry, now: Micros) -> Self {
+        // The first set-point: 1 m over the origin, moved into the volume if it is not in.
+        let home = cfg.flight_volume.clamp([0.0, 0.0, 1.0]);
         FlightCore {
             cfg,
             registry,
@@ -255,9 +364,12 @@ impl FlightCore {
             emergency_since: None,
             trim: false,
             controller: None,
+            controller_label: None,
             controller_ticks: 0,
+            last_fault: None,
+            fence_axes: 0,
             setpoint: Setpoint {
-                position_world_m: [0.0, 0.0, 1.0],
+                position_world_m: home,
                 yaw_rad: 0.0,
             },
             params: Params::default(),
@@ -284,7 +396,42 @@ impl FlightCore {
 
     /// The running controller's name.
     pub fn controller_name(&self) -> Option<&'static str> {
-        self.controller.as_ref().map(|c| c.name())
+        self.controller.as_ref().and(self.controller_label)
+    }
+
+    /// The last controller panic caught (kept after a new controller starts, for `status`).
+    pub fn last_fault(&self) -> Option<&ControllerFault> {
+        self.last_fault.as_ref()
+    }
+
+    /// The axes the supervisor held the drone on at the edge of its flight volume at the last
+    /// tick: bit 0 x, bit 1 y, bit 2 z (0: none).
+    pub fn fence_axes(&self) -> u8 {
+        self.fence_axes
+    }
+
+    /// Records a panic of the running controller `name` and stops it: the drone hovers.
+    fn controller_panicked(
+        &mut self,
+        now: Micros,
+        name: &'static str,
+        during: &'static str,
+        message: String,
+    ) {
+        self.counters.controller_panics += 1;
+        self.failsafe = Failsafe::ControllerFault;
+        self.debug.clear();
+        if let Some(c) = self.controller.take() {
+            drop_guarded(c);
+        }
+        self.controller_label = None;
+        self.last_fault = Some(ControllerFault {
+            controller: name,
+            during,
+            tick: self.controller_ticks.saturating_sub(1),
+            at_us: now,
+            message,
+        });
     }
 
     /// The compiled-in controllers.
@@ -548,25 +695,67 @@ impl FlightCore {
                 self.want_fly = false;
                 AckResult::Ok
             }
-            Action::StartController { name } => match self.registry.create(name) {
-                Some(mut c) => {
-                    c.reset(&self.state(now));
-                    self.controller = Some(c);
-                    self.controller_ticks = 0;
-                    AckResult::Ok
+            Action::StartController { name } => {
+                if !self.registry.list().any(|(n, _)| n == name.as_str()) {
+                    return AckResult::Rejected(RejectReason::UnknownController);
                 }
-                None => AckResult::Rejected(RejectReason::UnknownController),
-            },
+                // Controller code (constructor, name, reset) runs guarded: a panic there is a
+                // fault like one in `update`, and the controller does not start.
+                let state = self.state(now);
+                let registry = &self.registry;
+                let started = guarded(|| {
+                    registry.create(name).map(|mut c| {
+                        let label = c.name();
+                        c.reset(&state);
+                        (c, label)
+                    })
+                });
+                match started {
+                    Ok(Some((c, label))) => {
+                        if let Some(old) = self.controller.replace(c) {
+                            drop_guarded(old);
+                        }
+                        self.controller_label = Some(label);
+                        self.controller_ticks = 0;
+                        if self.failsafe == Failsafe::ControllerFault {
+                            self.failsafe = Failsafe::None;
+                        }
+                        AckResult::Ok
+                    }
+                    Ok(None) => AckResult::Rejected(RejectReason::UnknownController),
+                    Err(message) => {
+                        let label = self
+                            .registry
+                            .list()
+                            .find(|(n, _)| *n == name.as_str())
+                            .map_or("?", |(n, _)| n);
+                        self.controller_ticks = 1; // reported as tick 0
+                        self.controller_panicked(now, label, "start", message);
+                        AckResult::Rejected(RejectReason::BadValue)
+                    }
+                }
+            }
             Action::StopController => {
-                self.controller = None;
+                if let Some(c) = self.controller.take() {
+                    drop_guarded(c);
+                }
+                self.controller_label = None;
                 self.debug.clear();
+                if self.failsafe == Failsafe::ControllerFault {
+                    self.failsafe = Failsafe::None;
+                }
                 AckResult::Ok
             }
             Action::SetSetpoint {
                 position_world_m,
                 yaw_rad,
             } => {
-                if !(position_world_m.iter().all(|v| v.is_finite()) && yaw_rad.is_finite()) {
+                // Outside the box, NaN and infinity included (they compare false).
+                if !self.cfg.flight_volume.contains(*position_world_m) {
+                    self.counters.setpoints_outside += 1;
+                    return AckResult::Rejected(RejectReason::OutsideFlightVolume);
+                }
+                if !yaw_rad.is_finite() {
                     return AckResult::Rejected(RejectReason::BadValue);
                 }
                 self.setpoint = Setpoint {
@@ -728,59 +917,86 @@ impl FlightCore {
 
         // The control law.
         let mut pcmd = Pcmd::hover();
-        if phase == Phase::Flying && self.want_fly {
-            if let Some(mut ctl) = self.controller.take() {
-                let state = self.state(now);
-                let age = self.fix.map_or(Micros::MAX, |f| now.saturating_sub(f.t_us));
-                if age > self.cfg.fix_land_after_us {
-                    self.want_fly = false;
-                    self.failsafe = Failsafe::FixLostLanding;
-                } else if age > self.cfg.fix_hover_after_us {
-                    self.failsafe = Failsafe::FixStaleHover;
-                } else {
-                    self.debug.clear();
-                    let tick = Tick {
-                        n: self.controller_ticks,
-                        dt_s: self.cfg.tick_us as f32 * 1e-6,
-                    };
-                    self.controller_ticks += 1;
-                    match ctl.update(tick, &state, &self.setpoint, &self.params, &mut self.debug) {
-                        CtlCommand::Hover => {}
-                        CtlCommand::Land => self.want_fly = false,
-                        CtlCommand::Move {
+        self.fence_axes = 0;
+        if phase == Phase::Flying && self.want_fly && self.controller.is_some() {
+            let state = self.state(now);
+            let age = self.fix.map_or(Micros::MAX, |f| now.saturating_sub(f.t_us));
+            if age > self.cfg.fix_land_after_us {
+                self.want_fly = false;
+                self.failsafe = Failsafe::FixLostLanding;
+            } else if age > self.cfg.fix_hover_after_us {
+                self.failsafe = Failsafe::FixStaleHover;
+            } else {
+                self.debug.clear();
+                let tick = Tick {
+                    n: self.controller_ticks,
+                    dt_s: self.cfg.tick_us as f32 * 1e-6,
+                };
+                self.controller_ticks += 1;
+                let (setpoint, params, debug) = (&self.setpoint, &self.params, &mut self.debug);
+                let command = match self.controller.as_mut() {
+                    Some(ctl) => guarded(|| ctl.update(tick, &state, setpoint, params, debug)),
+                    None => Ok(CtlCommand::Hover),
+                };
+                match command {
+                    Err(message) => {
+                        // Stopped: the drone hovers (`pcmd` stays hover) until a new
+                        // controller starts.
+                        let name = self.controller_label.unwrap_or("?");
+                        self.controller_panicked(now, name, "update", message);
+                    }
+                    Ok(CtlCommand::Hover) => {}
+                    Ok(CtlCommand::Land) => self.want_fly = false,
+                    Ok(CtlCommand::Move {
+                        roll_rad,
+                        pitch_rad,
+                        vz_m_s,
+                        yaw_rate_rad_s,
+                    }) => {
+                        match to_pcmd(
+                            &self.cfg.limits,
                             roll_rad,
                             pitch_rad,
                             vz_m_s,
                             yaw_rate_rad_s,
-                        } => {
-                            match to_pcmd(
-                                &self.cfg.limits,
-                                roll_rad,
-                                pitch_rad,
-                                vz_m_s,
-                                yaw_rate_rad_s,
-                            ) {
-                                Ok([roll, pitch, gaz, yaw]) => {
-                                    pcmd = Pcmd {
-                                        flags: PcmdFlags::PROGRESSIVE,
-                                        roll,
-                                        pitch,
-                                        gaz,
-                                        yaw,
-                                    };
-                                    if self.failsafe == Failsafe::ControllerFault {
-                                        self.failsafe = Failsafe::None;
+                        ) {
+                            Ok([roll, pitch, gaz, yaw]) => {
+                                pcmd = Pcmd {
+                                    flags: PcmdFlags::PROGRESSIVE,
+                                    roll,
+                                    pitch,
+                                    gaz,
+                                    yaw,
+                                };
+                                if self.failsafe == Failsafe::ControllerFault {
+                                    self.failsafe = Failsafe::None;
+                                }
+                                // The supervisor: a command that would carry the drone
+                                // out of its flight volume becomes hover (the drone's own
+                                // hover loop brakes); it may always come back in.
+                                let a = command_accel(&state, roll_rad, pitch_rad, vz_m_s);
+                                if let Some(p) = state.position_world_m {
+                                    let axes = self.cfg.flight_volume.leaving(
+                                        p,
+                                        state.velocity_world_m_s,
+                                        a,
+                                        FENCE_HORIZON,
+                                    );
+                                    if axes != 0 {
+                                        pcmd = Pcmd::hover();
+                                        self.fence_axes = axes;
+                                        self.counters.fence_holds += 1;
+                                        self.debug.publish("fence", f32::from(axes));
                                     }
                                 }
-                                Err(_) => {
-                                    self.counters.controller_faults += 1;
-                                    self.failsafe = Failsafe::ControllerFault;
-                                }
+                            }
+                            Err(_) => {
+                                self.counters.controller_faults += 1;
+                                self.failsafe = Failsafe::ControllerFault;
                             }
                         }
                     }
                 }
-                self.controller = Some(ctl);
             }
         }
 
@@ -1009,5 +1225,384 @@ mod tests {
         assert_eq!(core.counters().fixes, 31);
         let age = core.state(now).fix_age_s;
         assert!((age - 0.1).abs() < 1e-3, "{age}");
+    }
+
+    // ---- A drone on a manual clock: flying navdata, a fix at every tick, the core's PCMD. ----
+
+    use crate::controller::{Debug as CtlDebug, Params as CtlParams};
+    use navdata::options::{Demo, NavOption};
+    use navdata::NavdataBuilder;
+
+    /// Panics at its tick 10 (with the tick in the message); tilts a little before.
+    struct Boom;
+    impl Controller for Boom {
+        fn name(&self) -> &'static str {
+            "boom"
+        }
+        fn update(
+            &mut self,
+            t: Tick,
+            _: &State,
+            _: &Setpoint,
+            _: &CtlParams,
+            d: &mut CtlDebug,
+        ) -> CtlCommand {
+            d.publish("n", t.n as f32);
+            if t.n == 10 {
+                let v: Vec<u8> = Vec::new();
+                let i = t.n as usize;
+                // An index out of bounds, as a real bug would (its message names the index).
+                return CtlCommand::Move {
+                    roll_rad: f32::from(v[i]),
+                    pitch_rad: 0.0,
+                    vz_m_s: 0.0,
+                    yaw_rate_rad_s: 0.0,
+                };
+            }
+            CtlCommand::Move {
+                roll_rad: 0.01,
+                pitch_rad: 0.0,
+                vz_m_s: 0.0,
+                yaw_rate_rad_s: 0.0,
+            }
+        }
+    }
+
+    /// Pitches nose down (accelerates forward, +x at yaw 0) as hard as it may, for ever.
+    struct Forward;
+    impl Controller for Forward {
+        fn name(&self) -> &'static str {
+            "forward"
+        }
+        fn update(
+            &mut self,
+            _: Tick,
+            s: &State,
+            _: &Setpoint,
+            _: &CtlParams,
+            _: &mut CtlDebug,
+        ) -> CtlCommand {
+            CtlCommand::Move {
+                roll_rad: 0.0,
+                pitch_rad: s.limits.euler_angle_max_rad * 0.95,
+                vz_m_s: 0.0,
+                yaw_rate_rad_s: 0.0,
+            }
+        }
+    }
+
+    fn test_registry() -> Registry {
+        let mut r = Registry::new();
+        r.register("boom", "panics at tick 10", || Box::new(Boom));
+        r.register("forward", "full pitch forward", || Box::new(Forward));
+        r.register("steady", "a small tilt", || Box::new(Steady));
+        r
+    }
+
+    struct Steady;
+    impl Controller for Steady {
+        fn name(&self) -> &'static str {
+            "steady"
+        }
+        fn update(
+            &mut self,
+            _: Tick,
+            _: &State,
+            _: &Setpoint,
+            _: &CtlParams,
+            _: &mut CtlDebug,
+        ) -> CtlCommand {
+            CtlCommand::Move {
+                roll_rad: 0.01,
+                pitch_rad: 0.0,
+                vz_m_s: 0.0,
+                yaw_rate_rad_s: 0.0,
+            }
+        }
+    }
+
+    /// A point-mass drone: PCMD progressive tilts accelerate it, hover brakes it (tau 0.5 s).
+    struct FakeDrone {
+        core: FlightCore,
+        t: u64,
+        p: [f32; 3],
+        v: [f32; 3],
+        flying: bool,
+        /// The flag field of the last AT*PCMD (0 hover, 1 progressive) and its pitch.
+        last_pcmd: Option<(u32, f32)>,
+        max_x: f32,
+    }
+
+    impl FakeDrone {
+        fn new(cfg: CoreConfig) -> FakeDrone {
+            let mut d = FakeDrone {
+                core: FlightCore::new(cfg, test_registry(), 0),
+                t: 0,
+                p: [0.0, 0.0, 1.0],
+                v: [0.0; 3],
+                flying: false,
+                last_pcmd: None,
+                max_x: f32::MIN,
+            };
+            d.step(); // landed navdata: the link streams
+            d
+        }
+
+        fn navdata(&self) -> Vec<u8> {
+            let control = if self.flying {
+                ControlState::Flying
+            } else {
+                ControlState::Landed
+            };
+            let mut b = NavdataBuilder::new(DroneState(u32::from(self.flying)), 1);
+            b.push(NavOption::Demo(Demo {
+                ctrl_state: control.to_ctrl_state(0),
+                battery_percent: 80,
+                altitude_mm: if self.flying { 1000 } else { 0 },
+                ..Demo::default()
+            }))
+            .unwrap();
+            let mut out = vec![0u8; b.buffer_len()];
+            b.emit(&mut out).unwrap();
+            out
+        }
+
+        /// One tick: navdata, a fix (camera straight above: no height correction), poll.
+        fn step(&mut self) -> Output {
+            self.t += 33_333;
+            let t = self.t;
+            let bytes = self.navdata();
+            self.core.on_navdata(t, &Navdata::parse(&bytes).unwrap());
+            let f = MarkerFix {
+                marker_id: 1,
+                timestamp_us: t,
+                position_world_m: [self.p[0], self.p[1], 0.0],
+                velocity_world_m_s: self.v,
+                quality: 1.0,
+                camera_id: 1,
+                camera_height_m: 3.0,
+                camera_floor_point_m: [self.p[0], self.p[1]],
+            };
+            self.core.on_fix(t, &f);
+            let out = self.core.poll(t);
+            self.last_pcmd = pcmd_of(&out);
+            if let Some((flag, pitch)) = self.last_pcmd.filter(|_| self.flying) {
+                let dt = 0.033_333;
+                // PCMD pitch - is nose down: forward (+x at yaw 0).
+                let ax = if flag == 1 {
+                    -pitch * 9.8 * libm::tanf(self.core.config().limits.euler_angle_max_rad)
+                } else {
+                    -self.v[0] / 0.5
+                };
+                self.v[0] += ax * dt;
+                self.p[0] += self.v[0] * dt;
+                self.max_x = self.max_x.max(self.p[0]);
+            }
+            out
+        }
+
+        fn fly(&mut self) {
+            assert_eq!(self.core.link_state(), LinkState::Streaming);
+            assert_eq!(self.core.on_action(self.t, &Action::Takeoff), AckResult::Ok);
+            self.flying = true;
+            self.step();
+            assert_eq!(self.core.phase(), Phase::Flying);
+        }
+
+        fn start(&mut self, name: &str) -> AckResult {
+            let a = Action::StartController {
+                name: name.try_into().unwrap(),
+            };
+            self.core.on_action(self.t, &a)
+        }
+    }
+
+    /// The flag and pitch of the batch's AT*PCMD (`AT*PCMD=seq,flag,roll,pitch,gaz,yaw`,
+    /// the floats as their i32 bit patterns).
+    fn pcmd_of(out: &Output) -> Option<(u32, f32)> {
+        let text = core::str::from_utf8(out.at.as_bytes()).ok()?;
+        let rest = text.split("AT*PCMD=").nth(1)?;
+        let fields: Vec<&str> = rest.split('\r').next()?.split(',').collect();
+        let flag = fields.get(1)?.parse().ok()?;
+        let pitch: i32 = fields.get(3)?.parse().ok()?;
+        Some((flag, f32::from_bits(pitch as u32)))
+    }
+
+    #[test]
+    fn a_panicking_controller_is_caught_the_drone_hovers_and_another_starts() {
+        let mut d = FakeDrone::new(CoreConfig::default());
+        assert_eq!(d.start("boom"), AckResult::Ok);
+        d.fly();
+        // Ticks 0-9 fly the controller's command.
+        for _ in 0..9 {
+            d.step();
+            assert_eq!(d.last_pcmd.map(|p| p.0), Some(1));
+            assert_eq!(d.core.failsafe(), Failsafe::None);
+        }
+        // Tick 10 panics: caught, this very tick hovers.
+        let out = d.step();
+        assert_eq!(d.last_pcmd.map(|p| p.0), Some(0), "hover after the panic");
+        assert_eq!(d.core.failsafe(), Failsafe::ControllerFault);
+        assert_eq!(d.core.controller_name(), None, "the controller is stopped");
+        assert_eq!(d.core.counters().controller_panics, 1);
+        let fault = d.core.last_fault().cloned().unwrap();
+        assert_eq!(
+            (fault.controller, fault.during, fault.tick),
+            ("boom", "update", 10)
+        );
+        assert!(
+            fault.message.contains("index out of bounds"),
+            "{}",
+            fault.message
+        );
+        assert!(fault.message.len() <= MAX_FAULT_MESSAGE);
+        assert!(fault
+            .to_string()
+            .contains("controller boom panicked in update at tick 10"));
+        let _ = out;
+        // The loop keeps ticking: hover, the reason in telemetry, for seconds.
+        let ticks = d.core.stats().ticks;
+        let mut telemetry = Vec::new();
+        for _ in 0..60 {
+            if let Some(t) = d.step().telemetry {
+                telemetry.push(t);
+            }
+            assert_eq!(d.last_pcmd.map(|p| p.0), Some(0));
+        }
+        assert_eq!(d.core.stats().ticks, ticks + 60);
+        assert!(telemetry.len() >= 19);
+        assert!(telemetry
+            .iter()
+            .all(|t| t.failsafe == Failsafe::ControllerFault && t.controller.is_empty()));
+        assert_eq!(d.core.phase(), Phase::Flying, "still in the air");
+        // A new controller starts and flies; the fault stays on record for `status`.
+        assert_eq!(d.start("steady"), AckResult::Ok);
+        d.step();
+        assert_eq!(d.last_pcmd.map(|p| p.0), Some(1));
+        assert_eq!(d.core.failsafe(), Failsafe::None);
+        assert_eq!(d.core.controller_name(), Some("steady"));
+        assert_eq!(d.core.last_fault(), Some(&fault));
+        // And the one that panicked can be started again (and panics again at its tick 10).
+        assert_eq!(d.start("boom"), AckResult::Ok);
+        for _ in 0..11 {
+            d.step();
+        }
+        assert_eq!(d.core.counters().controller_panics, 2);
+        assert_eq!(d.core.failsafe(), Failsafe::ControllerFault);
+    }
+
+    #[test]
+    fn panic_messages_are_bounded_at_a_character_boundary() {
+        let long = "é".repeat(500);
+        let m = panic_message(&long);
+        assert!(
+            m.len() <= MAX_FAULT_MESSAGE && m.chars().all(|c| c == 'é'),
+            "{m}"
+        );
+        assert_eq!(panic_message(&"static"), "static");
+        assert_eq!(panic_message(&42u8), "(a panic without a message)");
+    }
+
+    #[test]
+    fn setpoints_outside_the_flight_volume_are_refused_and_the_drone_stays_put() {
+        let mut d = FakeDrone::new(CoreConfig::default());
+        let before = d.core.setpoint();
+        let sp = |p: [f32; 3]| Action::SetSetpoint {
+            position_world_m: p,
+            yaw_rad: 0.0,
+        };
+        // The console's words, through the console's own parser.
+        for line in [
+            "goto 3e38 0 1",
+            "goto 0 0 50",
+            "setpoint -4.01 0 1",
+            "goto 0 0 -0.5",
+        ] {
+            let Ok(crate::console::ConsoleCommand::Action(a)) = crate::console::parse(line) else {
+                panic!("{line} parses");
+            };
+            assert_eq!(
+                d.core.on_action(d.t, &a),
+                AckResult::Rejected(RejectReason::OutsideFlightVolume),
+                "{line}"
+            );
+        }
+        // NaN and infinity (the console's parser refuses them first; a link command may not).
+        for p in [[f32::NAN, 0.0, 1.0], [0.0, f32::NEG_INFINITY, 1.0]] {
+            assert_eq!(
+                d.core.on_action(d.t, &sp(p)),
+                AckResult::Rejected(RejectReason::OutsideFlightVolume)
+            );
+        }
+        assert_eq!(d.core.setpoint(), before, "nothing applied");
+        assert_eq!(d.core.counters().setpoints_outside, 6);
+        // On the boundary: accepted.
+        for p in [[4.0, -4.0, 2.5], [-4.0, 4.0, 0.0]] {
+            assert_eq!(d.core.on_action(d.t, &sp(p)), AckResult::Ok, "{p:?}");
+            assert_eq!(d.core.setpoint().position_world_m, p);
+        }
+        // A configured volume: its own bounds; the first set-point moved into it.
+        let cfg = CoreConfig {
+            flight_volume: FlightVolume {
+                x_min_m: 1.0,
+                x_max_m: 3.0,
+                ..FlightVolume::default()
+            },
+            ..CoreConfig::default()
+        };
+        let mut d = FakeDrone::new(cfg);
+        assert_eq!(d.core.setpoint().position_world_m, [1.0, 0.0, 1.0]);
+        assert_eq!(
+            d.core.on_action(d.t, &sp([0.5, 0.0, 1.0])),
+            AckResult::Rejected(RejectReason::OutsideFlightVolume)
+        );
+        assert_eq!(d.core.on_action(d.t, &sp([3.0, 0.0, 1.0])), AckResult::Ok);
+    }
+
+    #[test]
+    fn a_controller_flying_at_the_wall_is_held_inside() {
+        let cfg = CoreConfig {
+            flight_volume: FlightVolume {
+                x_max_m: 2.0,
+                ..FlightVolume::default()
+            },
+            ..CoreConfig::default()
+        };
+        let mut d = FakeDrone::new(cfg);
+        assert_eq!(d.start("forward"), AckResult::Ok);
+        d.fly();
+        let mut progressive = 0;
+        for _ in 0..(30 * 20) {
+            d.step();
+            progressive += usize::from(d.last_pcmd.is_some_and(|p| p.0 == 1));
+        }
+        // It flew (most ticks), was held at the edge many times, and never crossed.
+        // It flew towards the wall, was held at its edge (hovering there, as its command
+        // would push it out), and never crossed.
+        assert!(progressive > 20, "{progressive}");
+        assert!(
+            d.core.counters().fence_holds > 400,
+            "{:?}",
+            d.core.counters()
+        );
+        assert!(d.max_x <= 2.0, "crossed: x = {}", d.max_x);
+        assert!(d.max_x > 1.7, "it got near: x = {}", d.max_x);
+        assert_eq!(d.core.fence_axes(), 0b001);
+        assert_eq!(d.core.failsafe(), Failsafe::None);
+        // Without the supervisor (a volume far away) the same controller crosses x = 2.
+        let cfg = CoreConfig {
+            flight_volume: FlightVolume {
+                x_max_m: 100.0,
+                ..FlightVolume::default()
+            },
+            ..CoreConfig::default()
+        };
+        let mut d = FakeDrone::new(cfg);
+        assert_eq!(d.start("forward"), AckResult::Ok);
+        d.fly();
+        for _ in 0..(30 * 20) {
+            d.step();
+        }
+        assert!(d.max_x > 2.0, "{}", d.max_x);
     }
 }

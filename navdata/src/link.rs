@@ -423,6 +423,8 @@ pub enum RejectReason {
     NotFlying,
     /// Another action is still in progress.
     Busy,
+    /// A set-point outside the drone's flight volume (or not finite): see docs/security.md.
+    OutsideFlightVolume,
 }
 
 /// The outcome of a command.

@@ -403,10 +403,18 @@ fn unknown_controller_and_bad_values_are_refused() {
         }),
         AckResult::Rejected(RejectReason::UnknownController)
     );
+    // A NaN position is outside every flight volume; a NaN heading is a bad value.
     assert_eq!(
         lab.act(Action::SetSetpoint {
             position_world_m: [f32::NAN, 0.0, 1.0],
             yaw_rad: 0.0
+        }),
+        AckResult::Rejected(RejectReason::OutsideFlightVolume)
+    );
+    assert_eq!(
+        lab.act(Action::SetSetpoint {
+            position_world_m: [0.0, 0.0, 1.0],
+            yaw_rad: f32::NAN
         }),
         AckResult::Rejected(RejectReason::BadValue)
     );

@@ -7,7 +7,8 @@
 //! - [`angle`]: wrapping angles to (-pi, pi];
 //! - [`rng`]: the deterministic random numbers of the simulator and of the vision RANSAC;
 //! - [`histogram`]: fixed-width latency histograms with quantiles;
-//! - [`trajectory`]: the reference figure-8 the controllers fly and the lab judges.
+//! - [`trajectory`]: the reference figure-8 the controllers fly and the lab judges;
+//! - [`volume`]: the lab's flight volume, the box every set-point must lie in.
 //!
 //! With the `std` feature (the host crates) floating-point functions come from `std`; without
 //! it from `libm`: both give the same values on one machine, so seeded runs replay exactly.
@@ -29,6 +30,7 @@ pub mod height;
 pub mod histogram;
 pub mod rng;
 pub mod trajectory;
+pub mod volume;
 
 /// The few floating-point functions used here, from `std` or from `libm`.
 mod math {

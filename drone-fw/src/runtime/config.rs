@@ -1,7 +1,7 @@
 //! The runtime's TOML configuration: `adis-fw --config FILE`, and for each drone of `adis fly`.
 
 use crate::controller::Limits;
-use crate::core::CoreConfig;
+use crate::core::{CoreConfig, FlightVolume};
 use navdata::link::KeyFileError;
 use serde::Deserialize;
 use std::net::{SocketAddr, ToSocketAddrs};
@@ -103,6 +103,43 @@ pub struct FileConfig {
     /// Command limits (must match the drone's configuration).
     #[serde(default)]
     pub limits: LimitsSection,
+    /// The box every set-point must lie in (default: [`FlightVolume::default`]).
+    #[serde(default)]
+    pub flight_volume: FlightVolumeSection,
+}
+
+/// The flight volume, world metres: set-points outside it are refused, and the flight core
+/// holds a flying drone at its edge (docs/security.md). Each key defaults to
+/// [`FlightVolume::default`]'s.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlightVolumeSection {
+    /// Smallest x, m.
+    pub x_min_m: f32,
+    /// Largest x, m.
+    pub x_max_m: f32,
+    /// Smallest y, m.
+    pub y_min_m: f32,
+    /// Largest y, m.
+    pub y_max_m: f32,
+    /// Lowest set-point, m.
+    pub z_min_m: f32,
+    /// Highest set-point, m.
+    pub z_max_m: f32,
+}
+
+impl Default for FlightVolumeSection {
+    fn default() -> Self {
+        let v = FlightVolume::default();
+        FlightVolumeSection {
+            x_min_m: v.x_min_m,
+            x_max_m: v.x_max_m,
+            y_min_m: v.y_min_m,
+            y_max_m: v.y_max_m,
+            z_min_m: v.z_min_m,
+            z_max_m: v.z_max_m,
+        }
+    }
 }
 
 /// Where program.elf is.
@@ -384,6 +421,26 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         vz_max_m_s: positive(f.limits.vz_max_m_s, "limits.vz_max_m_s")?,
         yaw_rate_max_rad_s: positive(f.limits.yaw_rate_max_rad_s, "limits.yaw_rate_max_rad_s")?,
     };
+    let fv = &f.flight_volume;
+    let flight_volume = FlightVolume {
+        x_min_m: fv.x_min_m,
+        x_max_m: fv.x_max_m,
+        y_min_m: fv.y_min_m,
+        y_max_m: fv.y_max_m,
+        z_min_m: fv.z_min_m,
+        z_max_m: fv.z_max_m,
+    };
+    if let Err(e) = flight_volume.validate() {
+        return Err(ConfigError::Invalid {
+            key: "flight_volume",
+            rule: match e {
+                adis_common::volume::VolumeError::NotFinite => "have finite bounds",
+                adis_common::volume::VolumeError::Empty(_) => "have each minimum below its maximum",
+                adis_common::volume::VolumeError::NoHeight => "have z_max_m above 0",
+            },
+            got: format!("{flight_volume:?}"),
+        });
+    }
     let key_path = if f.link.key_file.is_absolute() {
         f.link.key_file.clone()
     } else {
@@ -404,6 +461,7 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         battery_land_percent: fs.battery_land_percent,
         fix_max_delay_us: fs.fix_max_delay_ms.saturating_mul(1000),
         fix_phase_lock: fs.fix_phase_lock,
+        flight_volume,
         ..CoreConfig::default()
     };
     let navdata_addr = addr(
@@ -473,6 +531,16 @@ mod tests {
         std::fs::write(d.join("c.toml"), cfg("", "")).unwrap();
         let c = load(&d.join("c.toml")).unwrap();
         assert_eq!(c.core.drone_id, 1);
+        assert_eq!(c.core.flight_volume, FlightVolume::default());
+        let text = cfg("", "").replace(
+            "[link]",
+            "[flight_volume]\nx_min_m = -1.5\nx_max_m = 2.5\nz_max_m = 2.0\n[link]",
+        );
+        let v = parse(&text, &d).unwrap().core.flight_volume;
+        assert_eq!(
+            (v.x_min_m, v.x_max_m, v.y_min_m, v.z_max_m),
+            (-1.5, 2.5, -4.0, 2.0)
+        );
         assert_eq!(c.seq_file, d.join("adis-fw.seq"));
     }
 
@@ -523,6 +591,9 @@ mod tests {
             ("[failsafe]\nfix_hover_ms = 3000", "failsafe must have 0 < fix_hover_ms < fix_land_ms, got fix_hover_ms = 3000, fix_land_ms = 2000"),
             ("[failsafe]\nnavdata_rerequest_ms = 0", "failsafe must have 0 < navdata_rerequest_ms < navdata_land_ms"),
             ("[failsafe]\nbattery_land_percent = 101", "failsafe.battery_land_percent must be 0-100, got 101"),
+            ("[flight_volume]\nx_min_m = 2.0\nx_max_m = 1.0", "flight_volume must have each minimum below its maximum"),
+            ("[flight_volume]\nz_max_m = inf", "flight_volume must have finite bounds"),
+            ("[flight_volume]\nz_min_m = -1.0\nz_max_m = 0.0", "flight_volume must have z_max_m above 0"),
         ] {
             let e = parse(&cfg("", "").replace("[link]", &format!("{top}\n[link]")), &d).unwrap_err();
             assert!(matches!(e, ConfigError::Invalid { .. }), "{e:?}");

@@ -196,6 +196,7 @@ fn reason() -> impl Strategy<Value = RejectReason> {
         Just(RejectReason::NotLanded),
         Just(RejectReason::NotFlying),
         Just(RejectReason::Busy),
+        Just(RejectReason::OutsideFlightVolume),
     ]
 }
 
