@@ -43,12 +43,13 @@ if ((${#need[@]})); then
 fi
 
 # 2. The firmware. std's unwind wants libunwind.a; GCC's libgcc_eh.a has the same ARM EHABI
-#    functions. Debian's rustc (not rustup's) matches rust-web-src.
+#    functions (and unwinds: the fw profile has panic = "unwind", so that the flight core
+#    catches a controller's panic). Debian's rustc (not rustup's) matches rust-web-src.
 mkdir -p "$shim"
 cp "$($gcc -print-file-name=libgcc_eh.a)" "$shim/libunwind.a"
 start=$(date +%s.%N)
 PATH=/usr/bin:$PATH RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=target/arm \
-  /usr/bin/cargo build --locked --profile fw --target "$target" -Zbuild-std=std,panic_abort \
+  /usr/bin/cargo build --locked --profile fw --target "$target" -Zbuild-std=std,panic_unwind \
   -p adis-controllers --bin adis-fw
 end=$(date +%s.%N)
 mkdir -p "$out"

@@ -47,11 +47,13 @@ fn main() {
         );
         return;
     }
-    if let Err(e) = runtime::run(
-        vec![cfg],
-        &adis_controllers::registry(),
-        runtime::Stop::never(),
-    ) {
+    let mut registry = adis_controllers::registry();
+    // The controllers that exist to test the firmware (`test-panic`), only on request.
+    if std::env::var_os("ADIS_FW_TEST_CONTROLLERS").is_some_and(|v| v == "1") {
+        adis_controllers::register_testing(&mut registry);
+        eprintln!("adis-fw: ADIS_FW_TEST_CONTROLLERS=1: the test controllers are compiled in and startable");
+    }
+    if let Err(e) = runtime::run(vec![cfg], &registry, runtime::Stop::never()) {
         fail(&e);
     }
 }

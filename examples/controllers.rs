@@ -39,6 +39,50 @@ pub fn register_all(r: &mut Registry) {
     );
 }
 
+/// Registers the controllers that exist only to test the firmware (names start with `test-`):
+/// `test-panic`. Not in [`registry`]: `adis-fw` adds them only when the environment variable
+/// `ADIS_FW_TEST_CONTROLLERS` is `1` (the image tests run the shipped ARM binary with it), and
+/// the tests add them to their own registries.
+pub fn register_testing(r: &mut Registry) {
+    r.register(
+        "test-panic",
+        "TESTING ONLY: hovers at the set-point, then panics at tick `panic_at` (param, default 60)",
+        || Box::new(testing::PanicAt),
+    );
+}
+
+/// Controllers for testing the firmware, not for flying ([`register_testing`]).
+pub mod testing {
+    use super::HoverAt;
+    use drone_fw::controller::{Command, Controller, Debug, Params, Setpoint, State, Tick};
+
+    /// Flies as [`HoverAt`], then panics at its tick `panic_at` (a parameter, default 60: 2 s),
+    /// as a bug in a control law would: the firmware must catch it and hover.
+    #[derive(Debug, Default)]
+    pub struct PanicAt;
+
+    impl Controller for PanicAt {
+        fn name(&self) -> &'static str {
+            "test-panic"
+        }
+
+        fn update(
+            &mut self,
+            t: Tick,
+            s: &State,
+            sp: &Setpoint,
+            p: &Params,
+            d: &mut Debug,
+        ) -> Command {
+            let at = p.get_or("panic_at", 60.0);
+            if t.n as f32 >= at {
+                panic!("test-panic: deliberate panic at tick {}", t.n);
+            }
+            HoverAt.update(t, s, sp, p, d)
+        }
+    }
+}
+
 /// A registry with every example.
 pub fn registry() -> Registry {
     let mut r = Registry::new();

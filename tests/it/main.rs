@@ -9,6 +9,7 @@ mod depth_eval;
 mod depth_localize;
 mod depth_plane_oracle;
 mod discover_netns;
+mod fence;
 mod flightlog_cli;
 mod fly_sil;
 mod house;

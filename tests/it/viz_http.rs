@@ -115,6 +115,7 @@ fn start_tapped(drones: Vec<DroneEntry>, tap: Tap) -> Running {
             zones: vec![],
             drones,
             title: "test".into(),
+            flight_volume: None,
         },
         policy: RetryPolicy {
             deadline_us: 1_500_000,

@@ -150,8 +150,46 @@ impl Lab {
         wifi: Wifi,
         telemetry_to: &[String],
     ) -> Lab {
-        let sim_ip: IpAddr = format!("127.0.0.{n}").parse().unwrap();
-        let fw_ip = format!("127.0.1.{n}");
+        let ips = [
+            format!("127.0.0.{n}"),
+            format!("127.0.1.{n}"),
+            format!("127.0.2.{n}"),
+        ];
+        Self::start_ips(
+            n,
+            &ips,
+            sim_params,
+            extra_config,
+            command,
+            wifi,
+            telemetry_to,
+        )
+    }
+
+    /// Like [`Lab::start_with`], the simulator, the firmware and the relay on the addresses
+    /// `ips` (in that order) instead of 127.0.0-2.`n` (`n` still seeds the camera and relay).
+    pub fn start_on(
+        n: u8,
+        ips: [&str; 3],
+        sim_params: SimParams,
+        extra_config: &str,
+        command: &[&str],
+    ) -> Lab {
+        let ips = ips.map(str::to_string);
+        Self::start_ips(n, &ips, sim_params, extra_config, command, Wifi::NONE, &[])
+    }
+
+    fn start_ips(
+        n: u8,
+        ips: &[String; 3],
+        sim_params: SimParams,
+        extra_config: &str,
+        command: &[&str],
+        wifi: Wifi,
+        telemetry_to: &[String],
+    ) -> Lab {
+        let sim_ip: IpAddr = ips[0].parse().unwrap();
+        let fw_ip = ips[1].clone();
         // The simulator, in this process.
         let (sim_stop, stop_rx) = tokio::sync::watch::channel(false);
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
@@ -188,7 +226,7 @@ impl Lab {
         );
         // The firmware talks to the drone through a relay on 127.0.2.n, where a test can cut the
         // navdata as a failing Wi-Fi link would.
-        let relay_ip = format!("127.0.2.{n}");
+        let relay_ip = ips[2].clone();
         let cfg = cfg.replace(
             &format!("address = \"{sim_ip}\""),
             &format!("address = \"{relay_ip}\""),
@@ -878,6 +916,7 @@ pub fn localization_server_with(
             marker_height_m: 0.0,
         }],
         replay: Default::default(),
+        flight_volume: None,
     };
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let server = std::thread::spawn(move || {

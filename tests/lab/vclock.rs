@@ -74,6 +74,25 @@ impl VLab {
         onboard: LinkProfile,
         scene: &Scene,
     ) -> VLab {
+        Self::start_registry(
+            tag,
+            sim,
+            extra_config,
+            onboard,
+            scene,
+            &adis_controllers::registry(),
+        )
+    }
+
+    /// [`VLab::start_in`] with the firmware's controllers from `registry` (the tests' own).
+    pub fn start_registry(
+        tag: &str,
+        sim: SimParams,
+        extra_config: &str,
+        onboard: LinkProfile,
+        scene: &Scene,
+        registry: &drone_fw::registry::Registry,
+    ) -> VLab {
         let dir = std::env::temp_dir().join(format!("adis-vclock-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -133,7 +152,7 @@ impl VLab {
             policy: navdata::reliable::RetryPolicy::default(),
         };
         VLab {
-            lab: VirtualLab::new(cfg, &adis_controllers::registry()).unwrap(),
+            lab: VirtualLab::new(cfg, registry).unwrap(),
             truth: Vec::new(),
             telemetry: Vec::new(),
             tel_rx: link::Receiver::new(key),

@@ -720,8 +720,25 @@ fn status_line(core: &FlightCore, t: Micros) -> String {
     let p = s.position_world_m.map_or("no fix".to_string(), |p| {
         format!("({:.2}, {:.2}, {:.2}) m", p[0], p[1], p[2])
     });
+    // Why: the last controller panic, and the flight volume's edge holding the drone.
+    let mut why = String::new();
+    if let Some(f) = core.last_fault() {
+        why.push_str(&format!("; last fault: {f}"));
+    }
+    if core.fence_axes() != 0 {
+        why.push_str(&format!(
+            "; held at the flight volume's edge ({})",
+            ["x", "y", "z"]
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| core.fence_axes() & (1 << i) != 0)
+                .map(|(_, a)| *a)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
     format!(
-        "{:?} at {p}, fix age {} ms, altitude {:.2} m, yaw {:.1} deg, battery {:.0} %, controller {}, failsafe {:?}",
+        "{:?} at {p}, fix age {} ms, altitude {:.2} m, yaw {:.1} deg, battery {:.0} %, controller {}, failsafe {:?}{why}",
         s.phase,
         if s.fix_age_s.is_finite() { format!("{:.0}", s.fix_age_s * 1000.0) } else { "-".into() },
         s.altitude_m,

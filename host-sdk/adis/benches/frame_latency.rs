@@ -150,6 +150,7 @@ fn main() -> anyhow::Result<()> {
             .collect(),
         drones: vec![],
         replay: adis_vision::stamp::ReplayPacing::default(),
+        flight_volume: None,
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -137,6 +137,7 @@ fn main() -> anyhow::Result<()> {
             .collect(),
         drones: vec![],
         replay: adis_vision::stamp::ReplayPacing::default(),
+        flight_volume: None,
     };
     let samples: Arc<Mutex<Vec<Sample>>> = Arc::default();
     let t0 = Instant::now();

@@ -84,6 +84,31 @@ pub fn send(
     }
 }
 
+/// Whether `action` may go to a drone flying in `volume`: a set-point outside it (NaN and
+/// infinity included) is refused with the reason the drone's flight core gives
+/// (`OutsideFlightVolume`), so the host refuses early what the drone would refuse.
+pub fn check_volume(
+    action: &Action,
+    volume: &adis_common::volume::FlightVolume,
+) -> Result<(), navdata::link::RejectReason> {
+    match action {
+        Action::SetSetpoint {
+            position_world_m, ..
+        } if !volume.contains(*position_world_m) => {
+            Err(navdata::link::RejectReason::OutsideFlightVolume)
+        }
+        _ => Ok(()),
+    }
+}
+
+/// A flight volume in words: `x -2..4 m, y -1.5..1.5 m, z 0..2 m`.
+pub fn volume_text(v: &adis_common::volume::FlightVolume) -> String {
+    format!(
+        "x {}..{} m, y {}..{} m, z {}..{} m",
+        v.x_min_m, v.x_max_m, v.y_min_m, v.y_max_m, v.z_min_m, v.z_max_m
+    )
+}
+
 /// The words for an ack result.
 pub fn result_text(r: AckResult) -> String {
     CommandResult::from(r).to_string()

@@ -12,6 +12,14 @@
 //! [replay]                      # optional: how `files` cameras replay, all on one clock
 //! speed = 1.0                   # times real time; or as_fast_as_possible = true
 //!
+//! [flight_volume]               # optional: the box set-points must lie in, world m (as the
+//! x_min_m = -2.0                # drones' own [flight_volume]); the host refuses others
+//! x_max_m = 4.0                 # early. Without it: the box around the cameras' footprints,
+//! y_min_m = -1.5                # up to 0.5 m below the lowest camera (docs/security.md)
+//! y_max_m = 1.5
+//! z_min_m = 0.0
+//! z_max_m = 2.0
+//!
 //! [[colour]]
 //! name = "pink"
 //! marker_height_m = 0.0         # markers of this colour are this high (0: drones, unknown)
@@ -46,6 +54,7 @@ use super::eval_tracking::DownCamera;
 use super::fuse::FusionParams;
 use super::geometry::Polygon;
 use super::tracker::TrackerParams;
+pub use adis_common::volume::FlightVolume;
 use adis_vision::live::{LiveCamera, MarkerColour, RenderMarker, SourceSpec};
 use adis_vision::stamp::{ReplayPacing, TIMESTAMPS_FILE};
 use serde::Deserialize;
@@ -117,6 +126,20 @@ struct RawLab {
     drones: Vec<RawDrone>,
     #[serde(default)]
     replay: RawReplay,
+    #[serde(default)]
+    flight_volume: Option<RawVolume>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawVolume {
+    x_min_m: f32,
+    x_max_m: f32,
+    y_min_m: f32,
+    y_max_m: f32,
+    #[serde(default)]
+    z_min_m: f32,
+    z_max_m: f32,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -417,6 +440,48 @@ pub struct Lab {
     /// How `files` cameras replay their recordings, all on one clock (`[replay]`; the
     /// command line can override it: `adis localize --replay-speed`).
     pub replay: ReplayPacing,
+    /// The file's `[flight_volume]`, if it has one (see [`Lab::volume`]).
+    pub flight_volume: Option<FlightVolume>,
+}
+
+/// How far below the lowest camera the derived flight volume ends, m.
+pub const CAMERA_CLEARANCE_M: f32 = 0.5;
+
+impl Lab {
+    /// The lab's flight volume, which the host's command paths (`adis command --lab`, the
+    /// dashboard) check set-points against before sending: the file's `[flight_volume]`; else
+    /// the box around the cameras' footprints from the floor to [`CAMERA_CLEARANCE_M`] below
+    /// the lowest camera (a drone outside every camera gets no fixes); else the drones'
+    /// default ([`FlightVolume::default`]). The drones apply their own (`adis-fw.toml`).
+    pub fn volume(&self) -> FlightVolume {
+        if let Some(v) = self.flight_volume {
+            return v;
+        }
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        let mut top = f64::INFINITY;
+        for c in &self.cameras {
+            for p in &c.footprint.vertices_m {
+                for i in 0..2 {
+                    lo[i] = lo[i].min(p[i]);
+                    hi[i] = hi[i].max(p[i]);
+                }
+            }
+            top = top.min(c.height_m);
+        }
+        let v = FlightVolume {
+            x_min_m: lo[0] as f32,
+            x_max_m: hi[0] as f32,
+            y_min_m: lo[1] as f32,
+            y_max_m: hi[1] as f32,
+            z_min_m: 0.0,
+            z_max_m: (top as f32 - CAMERA_CLEARANCE_M).min(FlightVolume::default().z_max_m),
+        };
+        if v.validate().is_ok() {
+            v
+        } else {
+            FlightVolume::default()
+        }
+    }
 }
 
 fn addr(s: &str, what: &str) -> Result<SocketAddr, String> {
@@ -951,6 +1016,22 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
             marker_height_m: d.marker_height_m,
         });
     }
+    let flight_volume = match &raw.flight_volume {
+        Some(v) => {
+            let v = FlightVolume {
+                x_min_m: v.x_min_m,
+                x_max_m: v.x_max_m,
+                y_min_m: v.y_min_m,
+                y_max_m: v.y_max_m,
+                z_min_m: v.z_min_m,
+                z_max_m: v.z_max_m,
+            };
+            v.validate()
+                .map_err(|e| invalid(format!("[flight_volume]: {e}")))?;
+            Some(v)
+        }
+        None => None,
+    };
     // The key last: everything in the file itself is checked first.
     let key_path = dir.join(&raw.server.key_file);
     let key = navdata::link::LinkKey::from_file(&key_path).map_err(ConfigError::key)?;
@@ -968,6 +1049,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
         markers,
         drones,
         replay,
+        flight_volume,
     })
 }
 
@@ -989,4 +1071,85 @@ pub fn load(path: &Path) -> Result<Lab, ConfigError> {
         error,
     })?;
     parse(&text, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LAB: &str = r#"
+[server]
+key_file = "demo.key"
+camera_listen = "127.0.94.1:5576"
+
+[[colour]]
+name = "pink"
+
+[[camera]]
+id = 1
+source = "remote"
+footprint_m = [[-2.0, -1.5], [1.0, -1.5], [1.0, 1.5], [-2.0, 1.5]]
+floor_point_m = [-0.5, 0.0]
+height_m = 3.0
+
+[[camera]]
+id = 2
+source = "remote"
+footprint_m = [[0.0, -1.0], [3.0, -1.0], [3.0, 1.8], [0.0, 1.8]]
+floor_point_m = [1.5, 0.0]
+height_m = 2.8
+
+[[marker]]
+id = 4
+colour = "pink"
+"#;
+
+    fn parse_lab(text: &str) -> Result<Lab, ConfigError> {
+        let here = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../labs/x.toml");
+        parse(text, &here)
+    }
+
+    #[test]
+    fn the_flight_volume_is_the_file_s_or_the_cameras_coverage() {
+        // No [flight_volume]: the box around the footprints, 0.5 m under the lowest camera.
+        let lab = parse_lab(LAB).unwrap();
+        assert_eq!(lab.flight_volume, None);
+        let v = lab.volume();
+        assert_eq!(
+            (v.x_min_m, v.x_max_m, v.y_min_m, v.y_max_m, v.z_min_m),
+            (-2.0, 3.0, -1.5, 1.8, 0.0)
+        );
+        assert!((v.z_max_m - 2.3).abs() < 1e-6, "{v:?}");
+        // The file's own.
+        let text = format!(
+            "{LAB}\n[flight_volume]\nx_min_m = -1.0\nx_max_m = 2.0\ny_min_m = -1.0\ny_max_m = 1.0\nz_max_m = 2.0\n"
+        );
+        let v = parse_lab(&text).unwrap().volume();
+        assert_eq!(
+            (v.x_min_m, v.x_max_m, v.z_min_m, v.z_max_m),
+            (-1.0, 2.0, 0.0, 2.0)
+        );
+        // A box that is none, a missing or unknown key: errors naming the table.
+        for (table, want) in [
+            (
+                "x_min_m = 2.0\nx_max_m = 1.0\ny_min_m = -1.0\ny_max_m = 1.0\nz_max_m = 2.0",
+                "[flight_volume]: x_min_m must be below x_max_m",
+            ),
+            (
+                "x_min_m = -1.0\nx_max_m = 1.0\ny_min_m = -1.0\ny_max_m = nan\nz_max_m = 2.0",
+                "[flight_volume]: every bound must be a finite number",
+            ),
+            (
+                "x_min_m = -1.0\nx_max_m = 1.0\ny_min_m = -1.0\ny_max_m = 1.0",
+                "missing field `z_max_m`",
+            ),
+            (
+                "x_min_m = -1.0\nx_max_m = 1.0\ny_min_m = -1.0\ny_max_m = 1.0\nz_max_m = 2\nzz = 1",
+                "unknown field `zz`",
+            ),
+        ] {
+            let e = parse_lab(&format!("{LAB}\n[flight_volume]\n{table}\n")).unwrap_err();
+            assert!(e.to_string().contains(want), "{table}: {e}");
+        }
+    }
 }

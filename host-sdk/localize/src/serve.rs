@@ -200,6 +200,7 @@ mod tests {
             markers: Vec::new(),
             drones: vec![drone(1, vec![1, 2], 0.0), drone(2, vec![99], 0.0)],
             replay: adis_vision::stamp::ReplayPacing::default(),
+            flight_volume: None,
         };
         let markers: Vec<MarkerFix> = (1..=30)
             .map(|marker_id| MarkerFix {

@@ -20,6 +20,10 @@ pub struct CommandArgs {
     /// ~/.local/state/adis, command-SENDER.seq).
     #[arg(long)]
     seq_file: Option<PathBuf>,
+    /// The lab file: a set-point outside its flight volume ([`adis_localize::config::Lab::volume`])
+    /// is refused here, as the drone would refuse it, and not sent.
+    #[arg(long)]
+    lab: Option<PathBuf>,
     /// Give up after this many seconds without an acknowledgement.
     #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
     timeout: f64,
@@ -46,6 +50,18 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
         "--timeout must be a number of seconds in (0, 3600], got {}",
         a.timeout
     );
+    let what = a.words.join(" ");
+    if let Some(lab) = &a.lab {
+        let volume = adis_localize::config::load(lab)?.volume();
+        if let Err(why) = command::check_volume(&action, &volume) {
+            println!(
+                "{what}: {} (by the lab's flight volume {}; not sent)",
+                command::result_text(navdata::link::AckResult::Rejected(why)),
+                command::volume_text(&volume)
+            );
+            return Ok(ExitCode::FAILURE);
+        }
+    }
     let to = capture::resolve(&a.drone, navdata::link::COMMAND_PORT)?;
     let key = navdata::link::LinkKey::from_file(&a.key)?;
     let seq_file = match a.seq_file {
@@ -59,7 +75,6 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
         ..Default::default()
     };
     policy.emergency_deadline_us = policy.emergency_deadline_us.min(timeout_us);
-    let what = a.words.join(" ");
     let copies = policy.emergency_copies;
     let emergency = matches!(action, navdata::link::Action::Emergency);
     match command::send(to, &key, a.sender_id, first, action, policy)? {

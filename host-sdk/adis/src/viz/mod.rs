@@ -93,11 +93,58 @@ pub struct Layout {
     pub drones: Vec<DroneEntry>,
     /// A title for the page.
     pub title: String,
+    /// The lab's flight volume: set-points outside it are refused before they are sent
+    /// (`refused: OutsideFlightVolume`, as the drone would answer); none: every one is sent.
+    pub flight_volume: Option<VolumeShape>,
+}
+
+/// A flight volume for the page and the command path (world m).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct VolumeShape {
+    /// Smallest x.
+    pub x_min_m: f32,
+    /// Largest x.
+    pub x_max_m: f32,
+    /// Smallest y.
+    pub y_min_m: f32,
+    /// Largest y.
+    pub y_max_m: f32,
+    /// Lowest set-point.
+    pub z_min_m: f32,
+    /// Highest set-point.
+    pub z_max_m: f32,
+}
+
+impl From<adis_common::volume::FlightVolume> for VolumeShape {
+    fn from(v: adis_common::volume::FlightVolume) -> Self {
+        VolumeShape {
+            x_min_m: v.x_min_m,
+            x_max_m: v.x_max_m,
+            y_min_m: v.y_min_m,
+            y_max_m: v.y_max_m,
+            z_min_m: v.z_min_m,
+            z_max_m: v.z_max_m,
+        }
+    }
+}
+
+impl From<VolumeShape> for adis_common::volume::FlightVolume {
+    fn from(v: VolumeShape) -> Self {
+        adis_common::volume::FlightVolume {
+            x_min_m: v.x_min_m,
+            x_max_m: v.x_max_m,
+            y_min_m: v.y_min_m,
+            y_max_m: v.y_max_m,
+            z_min_m: v.z_min_m,
+            z_max_m: v.z_max_m,
+        }
+    }
 }
 
 /// The layout of a lab file: footprints and zones as the localization server computes them,
 /// drones with their command address (the IP of their `fixes_to`, the link's command port,
-/// unless `commands` names another for that drone id).
+/// unless `commands` names another for that drone id), the lab's flight volume
+/// ([`Lab::volume`]).
 pub fn layout_of(lab: &Lab, commands: &HashMap<u16, SocketAddr>, title: &str) -> Layout {
     let pipeline = adis_localize::pipeline::Pipeline::for_lab(lab);
     let fusion = pipeline.fusion();
@@ -137,6 +184,7 @@ pub fn layout_of(lab: &Lab, commands: &HashMap<u16, SocketAddr>, title: &str) ->
         zones,
         drones,
         title: title.to_string(),
+        flight_volume: Some(lab.volume().into()),
     }
 }
 
@@ -772,6 +820,17 @@ async fn command_loop(
                     }
                     continue;
                 };
+                // Refused early: a set-point outside the lab's flight volume never leaves.
+                let outside = cfg.layout.flight_volume.and_then(|v| crate::command::check_volume(&req.action, &v.into()).err());
+                if let Some(why) = outside {
+                    let rec = CommandRecord { id: 0, drone: req.drone, command: req.text, result: CommandResult::Refused(why), attempts: 0, after_ms: None };
+                    let mut l = lock(&live);
+                    l.commands.push_back(rec.clone());
+                    while l.commands.len() > COMMAND_LOG { l.commands.pop_front(); }
+                    drop(l);
+                    if let Some(reply) = req.reply { let _ = reply.send(rec); }
+                    continue;
+                }
                 let id = next_id;
                 next_id = next_id.wrapping_add(1).max(1);
                 let rec = CommandRecord { id, drone: req.drone, command: req.text, result: CommandResult::Pending, attempts: 0, after_ms: None };
