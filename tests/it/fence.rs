@@ -272,4 +272,184 @@ fn arm_binary_survives_a_panicking_controller_under_qemu() {
     }
     let bin = bin.to_str().unwrap().to_string();
     process_survives_a_panicking_controller(11, &["qemu-arm", "-r", "2.6.32", &bin]);
+    // The soft-float build (build.sh --soft-float) unwinds too, when it is there.
+    let soft = img.with_file_name("soft-float").join("adis-fw");
+    if soft.is_file() {
+        let soft = soft.to_str().unwrap().to_string();
+        process_survives_a_panicking_controller(21, &["qemu-arm", "-r", "2.6.32", &soft]);
+    }
+}
+
+/// A UDP socket on 127.0.94.`k` standing for a drone's command port: what reached it.
+fn listening_drone(k: u8) -> (std::net::UdpSocket, std::net::SocketAddr) {
+    let s = std::net::UdpSocket::bind(format!("127.0.94.{k}:0")).unwrap();
+    s.set_read_timeout(Some(Duration::from_millis(300)))
+        .unwrap();
+    let a = s.local_addr().unwrap();
+    (s, a)
+}
+
+fn nothing_arrived(s: &std::net::UdpSocket) -> bool {
+    let mut b = [0u8; 2048];
+    s.recv_from(&mut b).is_err()
+}
+
+/// `adis command --lab` refuses a set-point outside the lab file's `[flight_volume]` before
+/// sending it (the drone's words, exit 1); NaN fails the grammar first.
+#[test]
+fn adis_command_with_the_lab_refuses_outside_setpoints_without_sending() {
+    let dir = std::env::temp_dir().join(format!("adis-fence-cmd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("lab.key"),
+        format!("{}\n", adis_tests::lab::KEY_HEX),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("lab.toml"),
+        "[server]\nkey_file = \"lab.key\"\n\n[[colour]]\nname = \"pink\"\n\n[[camera]]\nid = 1\nsource = \"synthetic\"\nfloor_point_m = [0.0, 0.0]\nheight_m = 3.0\n\n[[marker]]\nid = 1\ncolour = \"pink\"\ntruth = \"127.0.94.41:5560\"\n\n[flight_volume]\nx_min_m = -1.0\nx_max_m = 2.0\ny_min_m = -1.5\ny_max_m = 1.5\nz_max_m = 2.0\n",
+    )
+    .unwrap();
+    let (drone, addr) = listening_drone(41);
+    let run = |words: &[&str]| {
+        let out = std::process::Command::new(adis_tests::common::adis_bin())
+            .args(["command", "--drone", &addr.to_string(), "--key"])
+            .arg(dir.join("lab.key"))
+            .arg("--lab")
+            .arg(dir.join("lab.toml"))
+            .arg("--seq-file")
+            .arg(dir.join("cmd.seq"))
+            .args(["--timeout", "0.5"])
+            .args(words)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned()
+                + &String::from_utf8_lossy(&out.stderr),
+        )
+    };
+    for (words, want) in [
+        (&["setpoint", "3e38", "0", "1"][..], "setpoint 3e38 0 1: refused: OutsideFlightVolume (by the lab's flight volume x -1..2 m, y -1.5..1.5 m, z 0..2 m; not sent)"),
+        (&["setpoint", "0", "0", "50"][..], "refused: OutsideFlightVolume"),
+        (&["goto", "2.01", "0", "1"][..], "refused: OutsideFlightVolume"),
+    ] {
+        let (code, text) = run(words);
+        assert_eq!(code, Some(1), "{words:?}: {text}");
+        assert!(text.contains(want), "{words:?}: {text}");
+    }
+    let (code, text) = run(&["setpoint", "nan", "0", "1"]);
+    assert!(
+        code != Some(0) && text.contains("not a finite number"),
+        "{text}"
+    );
+    assert!(nothing_arrived(&drone), "a refused set-point was sent");
+    // On the boundary it is sent (no drone answers here: exit 3, the datagrams went out).
+    let (code, text) = run(&["setpoint", "2", "1.5", "2"]);
+    assert_eq!(code, Some(3), "{text}");
+    assert!(
+        !nothing_arrived(&drone),
+        "the boundary set-point was not sent"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The dashboard refuses a set-point outside the lab's volume itself: 200 with
+/// `refused: OutsideFlightVolume`, 0 datagrams, nothing at the drone; the layout shows it.
+#[test]
+fn the_dashboard_refuses_outside_setpoints_without_sending() {
+    use adis::viz::{self, DroneEntry, Layout, VizConfig};
+    use std::io::{Read, Write};
+    let (drone, addr) = listening_drone(42);
+    let free = || {
+        std::net::UdpSocket::bind("127.0.94.42:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+    };
+    let cfg = VizConfig {
+        http: "127.0.94.42:0".parse().unwrap(),
+        fixes_listen: free(),
+        telemetry_listen: free(),
+        key: navdata::link::LinkKey::from_hex(adis_tests::lab::KEY_HEX).unwrap(),
+        sender_id: viz::DEFAULT_SENDER_ID,
+        layout: Layout {
+            cameras: vec![],
+            zones: vec![],
+            drones: vec![DroneEntry {
+                id: 1,
+                markers: vec![1],
+                commands_to: addr,
+            }],
+            title: "fence".into(),
+            flight_volume: Some(adis_common::volume::FlightVolume::default().into()),
+        },
+        policy: navdata::reliable::RetryPolicy {
+            deadline_us: 500_000,
+            ..Default::default()
+        },
+        tap: adis_flightlog::Tap::none(),
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .unwrap();
+    let (stop, rx) = tokio::sync::watch::channel(false);
+    let v = rt.block_on(viz::bind(cfg)).unwrap();
+    let http = v.http_addr().unwrap();
+    rt.spawn(v.run(rx));
+    let request = |req: String| {
+        let mut s = std::net::TcpStream::connect(http).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        s.write_all(req.as_bytes()).unwrap();
+        let _ = s.shutdown(std::net::Shutdown::Write);
+        let mut out = String::new();
+        let _ = s.read_to_string(&mut out);
+        out
+    };
+    let post = |words: &str| {
+        let body = format!("{{\"drone\": 1, \"command\": \"{words}\"}}");
+        request(format!(
+            "POST /api/command HTTP/1.1\r\nHost: {http}\r\nOrigin: http://{http}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+            body.len()
+        ))
+    };
+    for words in ["setpoint 3e38 0 1", "setpoint 0 0 50", "goto 4.5 0 1 0"] {
+        let out = post(words);
+        assert!(
+            out.starts_with("HTTP/1.1 200")
+                && out.contains("\"result\":\"refused: OutsideFlightVolume\"")
+                && out.contains("\"attempts\":0"),
+            "{words}: {out}"
+        );
+    }
+    assert!(post("setpoint nan 0 1").starts_with("HTTP/1.1 400"));
+    assert!(nothing_arrived(&drone), "a refused set-point was sent");
+    let layout = request(format!("GET /api/layout HTTP/1.1\r\nHost: {http}\r\n\r\n"));
+    assert!(
+        layout.contains("\"flight_volume\":{\"x_min_m\":-4.0"),
+        "{layout}"
+    );
+    // Inside: sent (the fake drone does not answer).
+    let body = "{\"drone\": 1, \"command\": \"setpoint 1 1 1\"}";
+    let req = format!(
+        "POST /api/command HTTP/1.1\r\nHost: {http}\r\nOrigin: http://{http}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    let _ = std::thread::spawn(move || {
+        let mut s = std::net::TcpStream::connect(http).unwrap();
+        s.write_all(req.as_bytes()).unwrap();
+        let mut out = String::new();
+        let _ = s.read_to_string(&mut out);
+    });
+    let mut b = [0u8; 2048];
+    drone
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    assert!(
+        drone.recv_from(&mut b).is_ok(),
+        "an inside set-point was not sent"
+    );
+    let _ = stop.send(true);
 }
