@@ -168,7 +168,10 @@ pub enum Command {
 
 /// A control law stepped at 30 Hz by the flight core. Deterministic: no I/O, no clock reads.
 /// It cannot fail: the core checks every command (NaN, infinite or beyond the drone's limits
-/// means hover this tick and a reported fault).
+/// means hover this tick and a reported fault), holds the drone at the edge of its flight
+/// volume when a command would carry it out, and catches a panic (the controller is stopped,
+/// the drone hovers, `ControllerFault`, the message in the console's `status`:
+/// docs/security.md).
 pub trait Controller: Send {
     /// The name `start NAME` selects it by.
     fn name(&self) -> &'static str;

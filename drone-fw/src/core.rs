@@ -425,10 +425,14 @@ impl FlightCore {
             drop_guarded(c);
         }
         self.controller_label = None;
+        let tick = self.controller_ticks.saturating_sub(1);
+        // Telemetry has no text field: its debug values carry the tick of the panic (until a
+        // controller runs again); the message is in `status`.
+        self.debug.publish("panic_tick", tick as f32);
         self.last_fault = Some(ControllerFault {
             controller: name,
             during,
-            tick: self.controller_ticks.saturating_sub(1),
+            tick,
             at_us: now,
             message,
         });
@@ -1474,6 +1478,9 @@ mod tests {
         assert!(telemetry
             .iter()
             .all(|t| t.failsafe == Failsafe::ControllerFault && t.controller.is_empty()));
+        assert!(telemetry.iter().all(|t| t.debug.len() == 1
+            && t.debug[0].name == "panic_tick"
+            && t.debug[0].value == 10.0));
         assert_eq!(d.core.phase(), Phase::Flying, "still in the air");
         // A new controller starts and flies; the fault stays on record for `status`.
         assert_eq!(d.start("steady"), AckResult::Ok);

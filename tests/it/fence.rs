@@ -81,6 +81,10 @@ fn virtual_panicking_controller_hovers_and_another_starts() {
     assert!(tel
         .iter()
         .all(|t| t.failsafe == Failsafe::ControllerFault && t.controller.is_empty()));
+    assert!(tel.iter().all(|t| t
+        .debug
+        .iter()
+        .any(|d| d.name == "panic_tick" && d.value == 90.0)));
     assert_eq!(lab.state(), "HOVERING");
     assert!(
         lab.truth[truth_from..].iter().all(|p| p[2] > 0.6),
