@@ -128,6 +128,7 @@ fn start_at(ip: &str, drones: Vec<DroneEntry>, tap: Tap) -> Running {
             zones: vec![],
             drones,
             title: "test".into(),
+            flight_volume: None,
         },
         policy: RetryPolicy {
             deadline_us: 1_500_000,

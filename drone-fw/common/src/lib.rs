@@ -10,6 +10,7 @@
 //! - [`trajectory`]: the reference figure-8 the controllers fly and the lab judges;
 //! - [`units`]: the one parser of durations, periods, rates and speed factors, bounded
 //!   (every flag and file field; `serde` feature: their `Deserialize`).
+//! - [`volume`]: the lab's flight volume, the box every set-point must lie in.
 //!
 //! With the `std` feature (the host crates) floating-point functions come from `std`; without
 //! it from `libm`: both give the same values on one machine, so seeded runs replay exactly.
@@ -32,6 +33,7 @@ pub mod histogram;
 pub mod rng;
 pub mod trajectory;
 pub mod units;
+pub mod volume;
 
 /// The few floating-point functions used here, from `std` or from `libm`.
 mod math {

@@ -198,6 +198,7 @@ fn reason() -> impl Strategy<Value = RejectReason> {
         Just(RejectReason::NotLanded),
         Just(RejectReason::NotFlying),
         Just(RejectReason::Busy),
+        Just(RejectReason::OutsideFlightVolume),
     ]
 }
 

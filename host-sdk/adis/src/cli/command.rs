@@ -20,6 +20,10 @@ pub struct CommandArgs {
     /// (default: whichever drone answers at --drone).
     #[arg(long)]
     drone_id: Option<u16>,
+    /// The lab file: a set-point outside its flight volume ([`adis_localize::config::Lab::volume`])
+    /// is refused here, as the drone would refuse it, and not sent.
+    #[arg(long)]
+    lab: Option<PathBuf>,
     /// Give up after this many seconds without an acknowledgement (above 0, at most 3600).
     #[arg(long, default_value = "5", allow_negative_numbers = true, value_parser = crate::cli::positive_seconds)]
     timeout: adis_common::units::Seconds,
@@ -36,6 +40,18 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
         "--timeout must be a number of seconds in (0, 3600], got {}",
         a.timeout.get()
     );
+    let what = a.words.join(" ");
+    if let Some(lab) = &a.lab {
+        let volume = adis_localize::config::load(lab)?.volume();
+        if let Err(why) = command::check_volume(&action, &volume) {
+            println!(
+                "{what}: {} (by the lab's flight volume {}; not sent)",
+                command::result_text(navdata::link::AckResult::Rejected(why)),
+                command::volume_text(&volume)
+            );
+            return Ok(ExitCode::FAILURE);
+        }
+    }
     let to = capture::resolve(&a.drone, navdata::link::COMMAND_PORT)?;
     let key = navdata::link::LinkKey::from_file(&a.key)?;
     let timeout_us = a.timeout.as_micros();
@@ -44,7 +60,6 @@ pub fn command_cmd(a: CommandArgs) -> Result<ExitCode> {
         ..Default::default()
     };
     policy.emergency_deadline_us = policy.emergency_deadline_us.min(timeout_us);
-    let what = a.words.join(" ");
     let copies = policy.emergency_copies;
     let emergency = matches!(action, navdata::link::Action::Emergency);
     let receiver = a.drone_id.unwrap_or(navdata::link::ANY_RECEIVER);
