@@ -265,7 +265,10 @@ pub fn workspace_bin(name: &str) -> String {
     // Another build's binaries (to show a test failing on an earlier commit's build):
     // ADIS_BIN_DIR=/path/to/target/debug.
     if let Some(dir) = std::env::var_os("ADIS_BIN_DIR") {
-        return std::path::Path::new(&dir).join(name).to_string_lossy().into_owned();
+        return std::path::Path::new(&dir)
+            .join(name)
+            .to_string_lossy()
+            .into_owned();
     }
     let exe = std::env::current_exe().expect("the test binary's path");
     // target/<profile>/deps/it-HASH -> target/<profile>/NAME

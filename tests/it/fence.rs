@@ -359,7 +359,9 @@ fn adis_command_with_the_lab_refuses_outside_setpoints_without_sending() {
     assert_eq!(code, Some(3), "{text}");
     let mut b = [0u8; 2048];
     assert!(
-        drone.recv_from(&mut b).is_ok_and(|(n, _)| b[..n].get(5) == Some(&6)),
+        drone
+            .recv_from(&mut b)
+            .is_ok_and(|(n, _)| b[..n].get(5) == Some(&6)),
         "the boundary set-point was not sent"
     );
     let _ = std::fs::remove_dir_all(&dir);

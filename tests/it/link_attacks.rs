@@ -189,7 +189,10 @@ fn a_command_captured_for_one_drone_is_not_taken_by_another() {
     assert!(!captured.is_empty());
     // The attacker plays it to drone 2's command port, and to drone 1's again.
     let to_drone_2 = replay(&captured, "127.0.95.100:5573", Duration::from_millis(800));
-    assert_eq!(to_drone_2, 0, "drone 2 answered a command meant for drone 1");
+    assert_eq!(
+        to_drone_2, 0,
+        "drone 2 answered a command meant for drone 1"
+    );
     let again_to_1 = replay(&captured, "127.0.95.100:5572", Duration::from_millis(800));
     assert_eq!(again_to_1, 0, "drone 1 answered a replay");
     let _ = std::fs::remove_dir_all(&d);

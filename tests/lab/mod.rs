@@ -406,7 +406,7 @@ impl Lab {
                                         &mut d,
                                     )
                                     .unwrap();
-                                if let Some(len) = sent.len() {
+                                if let Some(len) = sent.bytes() {
                                     d.truncate(len);
                                     queue.push_back((
                                         Instant::now() + Duration::from_millis(33),

@@ -183,6 +183,9 @@ pub const LINK_SENDERS: usize = 32;
 /// the localization server's answers).
 pub const LINK_DESTINATIONS: usize = 16;
 
+/// The drones listening on one fix address, by id: each one's queue.
+type FixRoutes = HashMap<u16, (Sender<Event>, Arc<Queue>)>;
+
 /// A drone's link party.
 type DroneEndpoint = Endpoint<LINK_SENDERS, LINK_DESTINATIONS>;
 
@@ -413,8 +416,7 @@ pub fn run_tapped(
             })?);
         }
     }
-    let mut fix_routes: HashMap<SocketAddr, HashMap<u16, (Sender<Event>, Arc<Queue>)>> =
-        HashMap::new();
+    let mut fix_routes: HashMap<SocketAddr, FixRoutes> = HashMap::new();
     let mut fix_replies: HashMap<SocketAddr, UdpSocket> = HashMap::new();
     for (a, s) in &fix_sockets {
         let c = s.try_clone().map_err(|source| RuntimeError::Socket {
@@ -525,7 +527,11 @@ pub fn run_tapped(
             // Route by the receiver the datagram names; on a socket of one drone everything
             // goes to it (a Hello to whoever listens, garbage to be counted); its MAC is
             // checked before it is queued.
-            let only = if routes.len() == 1 { routes.values().next() } else { None };
+            let only = if routes.len() == 1 {
+                routes.values().next()
+            } else {
+                None
+            };
             let to = link::Header::peek_receiver(d)
                 .and_then(|r| routes.get(&r))
                 .or(only);
@@ -759,7 +765,7 @@ fn main_loop(
                 let msg = Message::Telemetry(tel);
                 for to in &cfg.telemetry_to {
                     if let Ok(sent) = link.endpoint.send(*to, ANY_RECEIVER, &msg, t, &mut buf) {
-                        if let Some(n) = sent.len() {
+                        if let Some(n) = sent.bytes() {
                             let d = buf.get(..n).unwrap_or(&[]);
                             let _ = cmd_sock.send_to(d, to);
                             if matches!(sent, navdata::link::session::Sent::Data(_)) {

@@ -128,7 +128,7 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
     let fw_fixes: std::net::SocketAddr = "127.0.2.2:5570".parse().unwrap();
     let sent = server.send(fw_fixes, 1, &fix, 0, &mut d).unwrap();
     assert!(matches!(sent, Sent::Hello(_)));
-    tx.send_to(&d[..sent.len().unwrap()], fw_fixes).unwrap();
+    tx.send_to(&d[..sent.bytes().unwrap()], fw_fixes).unwrap();
     let mut welcome = [0u8; 2048];
     let k = tx.recv(&mut welcome).unwrap();
     let mut out = vec![0u8; link::MAX_DATAGRAM];

@@ -692,7 +692,7 @@ impl Node {
                     let to = self.cfg.server;
                     match endpoint.send(to, link::ANY_RECEIVER, &msg, now, &mut buf) {
                         Ok(sent) => {
-                            match sent.len().map(|n| sock.send(buf.get(..n).unwrap_or(&[]))) {
+                            match sent.bytes().map(|n| sock.send(buf.get(..n).unwrap_or(&[]))) {
                                 Some(Ok(_))
                                     if matches!(sent, navdata::link::session::Sent::Data(_)) =>
                                 {

@@ -67,7 +67,7 @@ pub fn send(
         if let Ok(sent @ (Sent::Hello(_) | Sent::Waiting)) =
             link.endpoint.send(to, receiver, &hello, now, &mut out)
         {
-            if let Some(n) = sent.len() {
+            if let Some(n) = sent.bytes() {
                 let _ = link.socket.send_to(out.get(..n).unwrap_or(&[]), to);
             }
         }

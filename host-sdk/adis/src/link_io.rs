@@ -65,7 +65,7 @@ impl LinkSocket {
             .endpoint
             .send(to, receiver, msg, now, &mut self.out)
             .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
-        if let Some(n) = sent.len() {
+        if let Some(n) = sent.bytes() {
             let d = self.out.get(..n).unwrap_or(&[]);
             self.socket.send_to(d, to)?;
             self.last = d.to_vec();

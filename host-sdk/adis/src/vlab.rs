@@ -1025,7 +1025,11 @@ impl VirtualLab {
                 // The runtime's fix reader: to the drone the datagram names (on an address of
                 // one drone, everything to it).
                 let routes = self.fix_routes.get(&d.to).cloned().unwrap_or_default();
-                let only = if routes.len() == 1 { routes.first().copied() } else { None };
+                let only = if routes.len() == 1 {
+                    routes.first().copied()
+                } else {
+                    None
+                };
                 let k = link::Header::peek_receiver(&d.bytes)
                     .and_then(|r| {
                         routes
@@ -1249,7 +1253,7 @@ impl VirtualLab {
                 let msg = Message::Telemetry(tel);
                 for to in &f.cfg.telemetry_to {
                     if let Ok(sent) = ep.send(*to, link::ANY_RECEIVER, &msg, t, &mut self.buf) {
-                        if let Some(n) = sent.len() {
+                        if let Some(n) = sent.bytes() {
                             let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
                             sends.push((Segment::Lab, f.cfg.commands_listen, *to, b));
                         }
@@ -1310,7 +1314,7 @@ impl VirtualLab {
                         // In the drone's session, or the Hello that asks for it (the
                         // command's retry then goes in the session).
                         if let Ok(sent) = self.host.send(to, drone, &msg, now, &mut self.buf) {
-                            if let Some(n) = sent.len() {
+                            if let Some(n) = sent.bytes() {
                                 let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
                                 self.net.send(v, Segment::Lab, self.host_addr, to, &b);
                             }

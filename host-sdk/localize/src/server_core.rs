@@ -483,7 +483,7 @@ impl ServerCore {
                 .link
                 .send(out.to, out.receiver, &msg, now.as_us(), &mut buf)
             {
-                if let Some(n) = sent.len() {
+                if let Some(n) = sent.bytes() {
                     let hello = !matches!(sent, link::session::Sent::Data(_));
                     datagrams.push(Datagram {
                         to: out.to,
@@ -617,7 +617,7 @@ start_m = [-1.0, 0.0]
             .send(server_addr(), 1, &msg, now.as_us(), &mut buf)
             .unwrap();
         assert!(matches!(sent, link::session::Sent::Hello(_)));
-        let n = sent.len().unwrap();
+        let n = sent.bytes().unwrap();
         let r = core.node_datagram(now, &buf[..n]);
         assert!(!r.accepted);
         let welcome = r.answer.expect("a Welcome");
@@ -655,7 +655,7 @@ start_m = [-1.0, 0.0]
             .send(server_addr(), 1, &msg, 0, &mut buf)
             .expect("sealed");
         assert!(matches!(sent, link::session::Sent::Data(_)), "{sent:?}");
-        buf.truncate(sent.len().unwrap());
+        buf.truncate(sent.bytes().unwrap());
         buf
     }
 

@@ -448,7 +448,7 @@ impl MocapCore {
             for to in &self.m.to {
                 for (drone, _) in &self.m.markers {
                     if let Ok(sent) = self.endpoint.send(*to, *drone, &msg, now_us, &mut d) {
-                        if let Some(n) = sent.len() {
+                        if let Some(n) = sent.bytes() {
                             due.push((*to, d.get(..n).unwrap_or(&[]).to_vec()));
                         }
                     }

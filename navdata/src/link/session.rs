@@ -212,7 +212,7 @@ pub enum Sent {
 
 impl Sent {
     /// The number of bytes to send, if any.
-    pub const fn len(self) -> Option<usize> {
+    pub const fn bytes(self) -> Option<usize> {
         match self {
             Sent::Data(n) | Sent::Hello(n) => Some(n),
             Sent::Waiting => None,
@@ -703,7 +703,7 @@ mod tests {
     fn send(ep: &mut Ep, to: u8, rx: u16, msg: &Message, now: u64) -> (Sent, Vec<u8>) {
         let mut out = [0u8; MAX_DATAGRAM];
         let s = ep.send(addr(to), rx, msg, now, &mut out).unwrap();
-        (s, out[..s.len().unwrap_or(0)].to_vec())
+        (s, out[..s.bytes().unwrap_or(0)].to_vec())
     }
 
     fn recv(ep: &mut Ep, d: &[u8], now: u64) -> (Result<Delivery, LinkError>, Option<Vec<u8>>) {

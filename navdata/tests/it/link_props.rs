@@ -418,7 +418,7 @@ proptest! {
         let key = key();
         let to: SocketAddr = "127.0.0.1:5570".parse().unwrap();
         let mut rx = Endpoint::<4, 4>::new(key.clone(), 7, [0xaa; 32]);
-        let mut runs = vec![
+        let mut runs = [
             Endpoint::<4, 4>::new(key.clone(), 1, [1; 32]),
             Endpoint::<4, 4>::new(key.clone(), 1, [2; 32]),
         ];
@@ -506,7 +506,7 @@ fn pair() -> (Endpoint<4, 4>, Endpoint<4, 4>, SocketAddr) {
     let mut out = [0u8; MAX_DATAGRAM];
     let mut ans = [0u8; MAX_DATAGRAM];
     let msg = Message::PositionFix(PositionFix::default());
-    let n = tx.send(to, 7, &msg, 0, &mut out).unwrap().len().unwrap();
+    let n = tx.send(to, 7, &msg, 0, &mut out).unwrap().bytes().unwrap();
     let a = rx.receive(&out[..n], 0, &mut ans).answer.unwrap();
     assert!(tx.receive(&ans[..a], 0, &mut out).outcome.is_ok());
     (tx, rx, to)

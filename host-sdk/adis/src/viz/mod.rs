@@ -762,7 +762,7 @@ async fn command_loop(
                     // In the drone's session, or the Hello that asks for one (the command's
                     // retry 50 ms later then goes in it).
                     if let Ok(sent) = endpoint.send(f.to, f.drone, &msg, now(), &mut out) {
-                        if let Some(n) = sent.len() {
+                        if let Some(n) = sent.bytes() {
                             let d = out.get(..n).unwrap_or(&[]);
                             let _ = sock.send_to(d, f.to).await;
                             if let (navdata::link::session::Sent::Data(_), Ok((h, _))) =
