@@ -1029,4 +1029,23 @@ mod tests {
             Some(0x8123)
         );
     }
+
+    /// A fix sealed for a subscriber (the dashboard) and forwarded to a drone within
+    /// milliseconds is refused by the drone: it names the subscriber.
+    #[test]
+    fn a_fix_for_a_subscriber_is_refused_by_a_drone() {
+        let mut server = Ep::new(key(), 1, [1; 32]);
+        let mut dashboard = Ep::new(key(), 0x8100, [2; 32]);
+        let mut drone = Ep::new(key(), 3, [3; 32]);
+        let for_dashboard = join(&mut server, &mut dashboard, ANY_RECEIVER, 0);
+        assert!(recv(&mut dashboard, &for_dashboard, 1).0.is_ok());
+        assert_eq!(
+            recv(&mut drone, &for_dashboard, 3).0,
+            Err(LinkError::WrongReceiver {
+                sender: 1,
+                receiver: 0x8100,
+                me: 3
+            })
+        );
+    }
 }

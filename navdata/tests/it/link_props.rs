@@ -626,3 +626,73 @@ fn documented_camera_detections_example() {
     assert!(flat.contains(&text), "docs/protocol/link.md lacks {text}");
     assert_eq!(open(&key(), &d).unwrap().1, msg);
 }
+
+/// The soak of the restart rule: a localization server that ran for an hour at 120 datagrams
+/// a second (two drones, two subscribers: 432 000 datagrams, the v1 link locked a restarted
+/// server out for ~0.73 of its uptime) restarts; its first fix after one round trip is taken,
+/// and nothing of the hour before is, whatever the sequence numbers. No party reads a
+/// calendar: the same holds on any date (v1's wall-clock first sequence number wrapped in
+/// February 2028).
+#[test]
+fn a_server_restarted_after_an_hour_is_back_after_one_round_trip() {
+    let key = key();
+    let drone: SocketAddr = "127.0.0.1:5570".parse().unwrap();
+    let mut server = Endpoint::<4, 4>::new(key.clone(), 1, [1; 32]);
+    let mut fw = Endpoint::<4, 4>::new(key.clone(), 11, [2; 32]);
+    let mut out = [0u8; MAX_DATAGRAM];
+    let mut ans = [0u8; MAX_DATAGRAM];
+    let fix = Message::PositionFix(PositionFix::default());
+    let hour_us = 3_600_000_000u64;
+    let n = 432_000u64;
+    let mut kept = Vec::new();
+    let mut accepted = 0u64;
+    for k in 0..n {
+        let now = k * hour_us / n;
+        match server.send(drone, 11, &fix, now, &mut out).unwrap() {
+            Sent::Data(len) => {
+                if fw.receive(&out[..len], now, &mut ans).outcome.is_ok() {
+                    accepted += 1;
+                }
+                if k % 10_000 == 0 {
+                    kept.push(out[..len].to_vec());
+                }
+            }
+            Sent::Hello(len) => {
+                let r = fw.receive(&out[..len], now, &mut ans);
+                let a = r.answer.unwrap();
+                assert!(server.receive(&ans[..a], now, &mut out).outcome.is_ok());
+            }
+            Sent::Waiting => unreachable!("answered at once"),
+        }
+    }
+    assert_eq!(
+        accepted,
+        n - 1,
+        "every datagram but the first (the Hello's turn)"
+    );
+    // The restart, 3 s later.
+    let t = hour_us + 3_000_000;
+    let mut server = Endpoint::<4, 4>::new(key, 1, [3; 32]);
+    let hello = server.send(drone, 11, &fix, t, &mut out).unwrap();
+    let r = fw.receive(&out[..hello.bytes().unwrap()], t + 500, &mut ans);
+    assert!(server
+        .receive(&ans[..r.answer.unwrap()], t + 1_000, &mut out)
+        .outcome
+        .is_ok());
+    let Sent::Data(len) = server.send(drone, 11, &fix, t + 33_333, &mut out).unwrap() else {
+        panic!("no session after the Welcome");
+    };
+    assert!(
+        matches!(
+            fw.receive(&out[..len], t + 34_000, &mut ans).outcome,
+            Ok(Delivery::Data(..))
+        ),
+        "the restarted server's first fix is taken 34 ms after it started"
+    );
+    for d in &kept {
+        assert!(
+            fw.receive(d, t + 40_000, &mut ans).outcome.is_err(),
+            "an hour-old fix was taken"
+        );
+    }
+}
