@@ -122,3 +122,30 @@ fn the_firmware_side_depends_on_no_host_crate() {
         }
     }
 }
+
+/// The link's freshness reads no calendar (docs/protocol/link.md, "Sessions"): no file of the
+/// link, its endpoints or the programs' link glue names `SystemTime`, so no date (2028, when
+/// link v1's wall-clock sequence numbers wrapped, or any other) changes what is accepted.
+#[test]
+fn the_link_reads_no_calendar() {
+    let root = adis_tests::common::repo_root();
+    let files = [
+        "navdata/src/link.rs",
+        "navdata/src/link/session.rs",
+        "navdata/src/reliable.rs",
+        "drone-fw/src/runtime/mod.rs",
+        "host-sdk/adis/src/link_io.rs",
+        "host-sdk/adis/src/server.rs",
+        "host-sdk/adis/src/command.rs",
+        "host-sdk/adis/src/camnode.rs",
+        "host-sdk/adis/src/viz/mod.rs",
+        "host-sdk/adis/src/vlab.rs",
+        "host-sdk/adis/src/cli/record.rs",
+        "host-sdk/localize/src/server_core.rs",
+        "host-sdk/sim/src/net.rs",
+    ];
+    for f in files {
+        let text = std::fs::read_to_string(root.join(f)).unwrap();
+        assert!(!text.contains("SystemTime"), "{f} reads the calendar");
+    }
+}
