@@ -24,6 +24,11 @@ fn firmware(name: &str, sim: &str, fw: &str) -> (std::path::PathBuf, Kill) {
     let dir = std::env::temp_dir().join(format!("adis-console-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("lab.key"), format!("{}\n", lab::KEY_HEX)).unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(dir.join("lab.key"), std::fs::Permissions::from_mode(0o600))
+            .unwrap();
+    }
     std::fs::write(
         dir.join("fw.toml"),
         format!("drone_id = 1\nmarker_ids = [1]\ncontroller = \"hover\"\n[drone]\naddress = \"{sim}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw}:5570\"\ncommands_listen = \"{fw}:5572\"\n[console]\nlisten = \"{fw}:2323\"\n"),

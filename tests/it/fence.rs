@@ -297,9 +297,13 @@ fn listening_drone(k: u8) -> (std::net::UdpSocket, std::net::SocketAddr) {
 /// dashboard does for every drone as it starts) reached `s` within its read timeout.
 fn nothing_arrived(s: &std::net::UdpSocket) -> bool {
     let mut b = [0u8; 2048];
-    while let Ok((n, _)) = s.recv_from(&mut b) {
-        if b[..n].get(5) != Some(&6) {
-            return false;
+    // The Hellos keep coming (nobody answers them here): look for 600 ms.
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < Duration::from_millis(600) {
+        if let Ok((n, _)) = s.recv_from(&mut b) {
+            if b[..n].get(5) != Some(&6) {
+                return false;
+            }
         }
     }
     true

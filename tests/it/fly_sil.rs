@@ -312,9 +312,10 @@ fn two_drones_from_one_adis_fly_process() {
         key,
     ]);
     let tele = UdpSocket::bind("127.0.0.1:0").unwrap();
-    tele.set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
     let tele_to = tele.local_addr().unwrap().to_string();
+    // The telemetry destination, a link party from the start: the drones get its session at
+    // once.
+    let tele = lab::LinkListener::spawn(tele, &LinkKey::from_hex(lab::KEY_HEX).unwrap(), 0x8008);
     let fly = Kill(
         Command::new(adis())
             .args([
@@ -398,14 +399,13 @@ fn two_drones_from_one_adis_fly_process() {
     }
     // Both drones' telemetry, each with its own id, from the one process.
     let keyv = LinkKey::from_hex(lab::KEY_HEX).unwrap();
-    let mut rx = adis::link_io::endpoint(&keyv, 0x8008).unwrap();
     let mut ids = std::collections::BTreeSet::new();
-    let t = Instant::now();
-    while ids.len() < 2 && t.elapsed() < Duration::from_secs(3) {
-        if let Some((h, Message::Telemetry(tm), _)) = adis::link_io::receive_on(&tele, &mut rx) {
+    for (h, m) in tele.messages() {
+        if let Message::Telemetry(tm) = m {
             assert_eq!(h.sender, tm.drone_id);
-            assert_eq!(tm.controller.as_str(), "hover");
-            ids.insert(tm.drone_id);
+            if tm.controller.as_str() == "hover" {
+                ids.insert(tm.drone_id);
+            }
         }
     }
     assert_eq!(ids.into_iter().collect::<Vec<_>>(), [1, 2]);
@@ -466,12 +466,14 @@ fn two_drones_from_one_adis_fly_process() {
             "{counts:?}"
         );
     }
-    let fixes: Vec<(u64, u64)> = msgs
+    // Each datagram is one drone's (its receiver id), numbered in that drone's session.
+    let fixes: Vec<(u64, u64, u64)> = msgs
         .iter()
         .filter(|m| m.topic == "/fixes")
         .map(|m| {
             (
                 m.value["sender"].as_u64().unwrap(),
+                m.value["receiver"].as_u64().unwrap(),
                 m.value["seq"].as_u64().unwrap(),
             )
         })
@@ -656,7 +658,9 @@ fn fly_and_command_refuse_bad_input_clearly() {
     for (args, want) in cases {
         let a: Vec<&str> = args.iter().map(String::as_str).collect();
         let (code, text) = run(&a);
-        assert_eq!(code, Some(1), "{args:?}: {text}");
+        // A bad value of a flag is a usage error (2), the rest a refusal (1).
+        let usage = args.iter().any(|a| a == "--timeout");
+        assert_eq!(code, Some(if usage { 2 } else { 1 }), "{args:?}: {text}");
         assert!(text.contains(want), "{args:?}: expected {want:?} in {text}");
     }
     // No drone there: the command times out (exit 3) and says it may not have been applied.

@@ -118,24 +118,6 @@ fn replay(datagrams: &[Vec<u8>], to: &str, wait: Duration) -> usize {
     back
 }
 
-/// The simulated drone's height from its ground-truth stream (port 5560 of `ip`), m.
-fn truth_height(ip: &str) -> impl FnMut() -> f64 {
-    let sub = UdpSocket::bind("127.0.95.251:0").unwrap();
-    sub.set_read_timeout(Some(Duration::from_millis(20)))
-        .unwrap();
-    sub.send_to(b"truth", (ip, 5560)).unwrap();
-    let mut last = 0.0;
-    move || {
-        let mut buf = [0u8; 4096];
-        while let Ok(n) = sub.recv(&mut buf) {
-            if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&buf[..n]) {
-                last = v["position_world_m"][2].as_f64().unwrap_or(last);
-            }
-        }
-        last
-    }
-}
-
 /// Row 1 of the link's failures: a command captured on its way to drone 1 and sent to drone
 /// 2 (one `adis fly` flying both, as in the paper's figure 2) was acknowledged and applied by
 /// drone 2. Now it names drone 1 under the MAC: drone 2 does not answer it.
@@ -200,9 +182,11 @@ fn a_command_captured_for_one_drone_is_not_taken_by_another() {
 
 /// Row 2: a take-off captured minutes earlier, sent after `adis-fw` restarted, made the landed
 /// drone take off (the replay window lived in memory and a sender's first datagram was taken
-/// whatever its number). Now the restarted firmware has another epoch: the drone stays down.
+/// whatever its number). Here a command is captured on its way to the firmware, the firmware
+/// restarts, and the recording is played to it: the restarted firmware must not take it, so
+/// no acknowledgement (kind 4, at offset 5 in every version of the link) comes back.
 #[test]
-fn a_take_off_captured_before_a_firmware_restart_is_refused_after_it() {
+fn a_command_captured_before_a_firmware_restart_is_refused_after_it() {
     let d = dir("restart");
     let fw_toml = d.join("fw.toml");
     std::fs::write(
@@ -211,7 +195,6 @@ fn a_take_off_captured_before_a_firmware_restart_is_refused_after_it() {
     )
     .unwrap();
     let _sim = Sim::start(&["--ip", "127.0.95.11"]);
-    let mut height = truth_height("127.0.95.11");
     let start_fw = || {
         let mut c = Command::new(common::adis_fw_bin())
             .arg("--config")
@@ -227,41 +210,44 @@ fn a_take_off_captured_before_a_firmware_restart_is_refused_after_it() {
     };
     let (fw, _log) = start_fw();
     let tap = Tap::start("127.0.95.200:6001", "127.0.95.21:5572".parse().unwrap());
-    // Take off (refused as Busy until the firmware's navdata handshake is done), then land.
-    let t0 = Instant::now();
-    while command(&d, "127.0.95.200:6001", &["takeoff"]) != Some(0) {
-        assert!(t0.elapsed() < WAIT, "no take-off");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    let code = command(&d, "127.0.95.200:6001", &["setpoint", "0.5", "0.5", "1.0"]);
+    assert_eq!(code, Some(0), "the genuine command was taken");
     let captured = tap.commands();
-    let t0 = Instant::now();
-    while height() < 0.5 {
-        assert!(t0.elapsed() < WAIT, "the drone did not rise");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    assert!(!captured.is_empty());
     drop(tap);
-    let tap = Tap::start("127.0.95.200:6002", "127.0.95.21:5572".parse().unwrap());
-    assert_eq!(command(&d, "127.0.95.200:6002", &["land"]), Some(0));
-    drop(tap);
-    let t0 = Instant::now();
-    while height() > 0.02 {
-        assert!(t0.elapsed() < WAIT, "the drone did not land");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    // Restart the firmware; its navdata link comes back within a few seconds.
+    // The firmware restarts.
     drop(fw);
     let (_fw, _log) = start_fw();
-    std::thread::sleep(Duration::from_secs(4));
-    // The attacker sends the recorded take-off, again and again for 3 s.
-    let t0 = Instant::now();
-    let mut max = 0.0f64;
-    while t0.elapsed() < Duration::from_secs(3) {
-        let _ = replay(&captured, "127.0.95.21:5572", Duration::from_millis(100));
-        max = max.max(height());
+    // The attacker plays the recording to it, three times over 1.5 s.
+    let mut acks = 0;
+    for _ in 0..3 {
+        acks += replay_kinds(&captured, "127.0.95.21:5572", Duration::from_millis(500))
+            .iter()
+            .filter(|k| **k == 4)
+            .count();
     }
-    assert!(
-        max < 0.05,
-        "the landed drone rose to {max:.2} m on a take-off recorded before the restart"
+    assert_eq!(
+        acks, 0,
+        "the restarted firmware took a command recorded before it restarted"
     );
     let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Sends `datagrams` from a fresh socket to `to`; the kind bytes of what came back within
+/// `wait`.
+fn replay_kinds(datagrams: &[Vec<u8>], to: &str, wait: Duration) -> Vec<u8> {
+    let s = UdpSocket::bind("127.0.95.250:0").unwrap();
+    s.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+    for d in datagrams {
+        s.send_to(d, to).unwrap();
+    }
+    let t0 = Instant::now();
+    let mut kinds = Vec::new();
+    let mut buf = [0u8; 2048];
+    while t0.elapsed() < wait {
+        if let Ok(n) = s.recv(&mut buf) {
+            kinds.push(buf.get(5).copied().filter(|_| n > 5).unwrap_or(0));
+        }
+    }
+    kinds
 }

@@ -33,8 +33,19 @@ fn lossy_relay(
     std::thread::spawn(move || {
         let mut rng = Rng::new(20);
         let mut buf = [0u8; 2048];
+        let to_addr: std::net::SocketAddr = to.parse().unwrap();
+        // The firmware's answers (its Welcome to the server's Hello) go back to the server,
+        // through the same loss; the counts are of the server's datagrams.
+        let mut client: Option<std::net::SocketAddr> = None;
         while !stop.load(Ordering::Relaxed) {
-            if let Ok(n) = sock.recv(&mut buf) {
+            if let Ok((n, from)) = sock.recv_from(&mut buf) {
+                if from == to_addr {
+                    if let (Some(c), true) = (client, rng.uniform() >= loss) {
+                        let _ = sock.send_to(&buf[..n], c);
+                    }
+                    continue;
+                }
+                client = Some(from);
                 s2.fetch_add(1, Ordering::Relaxed);
                 if rng.uniform() >= loss {
                     p2.fetch_add(1, Ordering::Relaxed);

@@ -401,12 +401,16 @@ fn commands_are_retried_until_acked_and_emergencies_are_redundant() {
         Some(sent1 as u64 - 2),
         "{counts:?}"
     );
-    let seqs: Vec<u64> = msgs
-        .iter()
-        .filter(|m| m.topic == "/commands")
-        .map(|m| m.value["seq"].as_u64().unwrap())
-        .collect();
-    assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
+    // Sequence numbers count up in each drone's session.
+    for drone in [1u64, 2] {
+        let seqs: Vec<u64> = msgs
+            .iter()
+            .filter(|m| m.topic == "/commands" && m.value["receiver"].as_u64() == Some(drone))
+            .map(|m| m.value["seq"].as_u64().unwrap())
+            .collect();
+        assert!(!seqs.is_empty());
+        assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
+    }
     assert!(msgs
         .iter()
         .filter(|m| m.topic == "/commands")

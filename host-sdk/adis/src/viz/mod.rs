@@ -744,7 +744,7 @@ async fn command_loop(
     let mut next_id = 1u32;
     let mut tx = CommandSender::<16>::new(cfg.policy);
     // Every drone's session is opened ahead of the first command (and again when lost).
-    let mut join_tick = tokio::time::interval(Duration::from_millis(100));
+    let mut join_tick = tokio::time::interval(Duration::from_millis(250));
     let start = Instant::now();
     let now = || start.elapsed().as_micros() as u64;
     let mut inflight: HashMap<u32, InFlight> = HashMap::new();
