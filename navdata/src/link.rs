@@ -1685,14 +1685,14 @@ mod tests {
             Err(LinkError::Malformed { fault, .. }) => fault,
             other => panic!("{payload:?}: {other:?}"),
         };
-        // Message variant 8 does not exist; AckResult variant 2 neither; RejectReason 6 neither.
+        // Message variant 8 does not exist; AckResult variant 2 neither; RejectReason 7 neither.
         assert_eq!(malformed(4, &[8, 0]), DecodeFault::Invalid);
         // 65 detections are over the capacity of 64.
         let mut over = std::vec![4u8, 1, 0, 0, 0, 65];
         over.resize(over.len() + 65 * 17, 0);
         assert_eq!(malformed(5, &over), DecodeFault::Invalid);
         assert_eq!(malformed(4, &[3, 5, 2]), DecodeFault::Invalid);
-        assert_eq!(malformed(4, &[3, 5, 1, 6]), DecodeFault::Invalid);
+        assert_eq!(malformed(4, &[3, 5, 1, 7]), DecodeFault::Invalid);
         // Payload ends inside the message.
         assert_eq!(malformed(4, &[3, 5]), DecodeFault::UnexpectedEnd);
         assert_eq!(malformed(1, &[0, 1]), DecodeFault::UnexpectedEnd);
