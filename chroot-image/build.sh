@@ -62,6 +62,9 @@ printf 'build.sh: adis-fw %s bytes (%s), built in %.1f s\n' "$(stat -c %s "$out/
 # 3. The chroot and the boot scripts, from the lab file.
 root=$(mktemp -d)
 trap 'rm -rf "$root"' EXIT
+# WPA2: static wpa_supplicant and wpa_cli from Debian's source package, cached (wpa_supplicant.sh).
+bash chroot-image/wpa_supplicant.sh "$gcc" "$out"
+install -D -m 755 -t "$root/bin" "$out/wpa_supplicant" "$out/wpa_cli"
 python3 chroot-image/mkroot.py "$lab" "$root"
 cp "$out/adis-fw" "$root/bin/adis-fw"
 chmod 755 "$root/bin/adis-fw"
