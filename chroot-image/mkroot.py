@@ -22,7 +22,7 @@ def check_network(path, net):
     printable = lambda v: all(" " <= c <= "~" for c in v)
     ssid = net.get("ssid")
     if not isinstance(ssid, str) or not ssid:
-        network_fail(path, "ssid", "required: the lab network's name (1 to 32 bytes)")
+        network_fail(path, "ssid", "required, expected the lab network's name (1 to 32 bytes)")
     if len(ssid.encode()) > 32 or any(ord(c) < 0x20 or ord(c) == 0x7F for c in ssid):
         network_fail(path, "ssid", f"expected 1 to 32 bytes without control characters, got {len(ssid.encode())} bytes")
     secrets_set = [k for k in ("passphrase", "psk_hex", "wep_key") if net.get(k, "") != ""]
@@ -116,6 +116,8 @@ if [ $i -lt $WPA_TRIES ]; then
   echo {q(f'adis: associated with "{ssid}" (WPA; waited ')}"$i x $WPA_POLL s)"
 else
   echo {q(f'adis: NOT associated with "{ssid}" (WPA) after ')}"$WPA_TRIES x $WPA_POLL s: wrong ssid or passphrase, or out of range? wpa_supplicant keeps trying; see $MNT/tmp/wpa_supplicant.log. Recovery: remove the stick and power-cycle (the drone boots stock, its own open network)."
+  # A copy on the stick: /tmp is in RAM and gone after the power cycle.
+  cat ${{ADIS_LOG:-/tmp/adis-boot.log}} >$MNT/tmp/adis-boot.log
 fi
 {address}"""
 

@@ -5,3 +5,4 @@ mod fw_cli;
 mod image;
 mod install;
 mod readme_controller;
+mod wpa;
