@@ -411,6 +411,7 @@ fn lab_file_network_keys_are_validated() {
         ),
         ("passphrase = \"password\"".to_string(), "ssid", "password"),
         (format!("ssid = \"{}\"", "s".repeat(33)), "ssid", "never"),
+        ("ssid = \"a\\tb\"".to_string(), "ssid", "never"),
     ];
     for (network, key, secret) in &bad {
         let (out, root) = mkroot(&dir, network);
