@@ -39,7 +39,7 @@ ver=$(newest)
 if [[ -z $ver ]]; then
   . /etc/os-release
   src=/etc/apt/sources.list.d/adis-deb-src.sources
-  echo "wpa_supplicant.sh: no deb-src for $VERSION_CODENAME: adding $src"
+  echo "wpa_supplicant.sh: apt knows no source of wpa (no deb-src for $VERSION_CODENAME?): adding $src"
   $SUDO tee "$src" >/dev/null <<EOF
 # Added by ADIS chroot-image/wpa_supplicant.sh: Debian's source packages (apt-get source wpa).
 Types: deb-src
@@ -54,12 +54,18 @@ Suites: $VERSION_CODENAME-security
 Components: main
 Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg
 EOF
-  $SUDO apt-get update -qq
+  $SUDO apt-get update -qq || echo "wpa_supplicant.sh: apt-get update failed"
   ver=$(newest)
-  [[ -n $ver ]] || { echo "wpa_supplicant.sh: apt knows no source package wpa"; exit 1; }
+fi
+hash=$(sha256sum "$0" | cut -c1-12)
+if [[ -z $ver ]]; then
+  # Offline, no source index: the newest build already cached, if any.
+  last=$(ls -d target/wpa/*/"$musl-$hash" 2>/dev/null | sort -V | tail -1 || true)
+  [[ -n $last ]] || { echo "wpa_supplicant.sh: apt knows no source package wpa"; exit 1; }
+  ver=$(cat "$last/version")
+  echo "wpa_supplicant.sh: apt knows no source package wpa: using the cached build of $ver"
 fi
 uver=${ver#*:}                                     # no epoch: make does not like ':' in paths
-hash=$(sha256sum "$0" | cut -c1-12)
 cache=target/wpa/$uver/$musl-$hash
 if [[ ! -x $cache/wpa_supplicant ]]; then
   start=$(date +%s)
