@@ -11,7 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 command -v cargo >/dev/null || { echo "cargo not found: install rustup first (https://rustup.rs)"; exit 1; }
-bash scripts/setup.sh
+bash scripts/setup.sh --demo
 echo "== building adis (release)"
 cargo build --release --locked -q -p adis --bin adis
 adis="${CARGO_TARGET_DIR:-target}/release/adis"

@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
-# Installs what the ADIS build, demo and test suite need on a fresh Debian 12 machine with
-# rustup. Idempotent: installs only what is missing. Run as root (or with sudo available).
+# Installs what ADIS needs on a fresh Debian 12 machine with rustup. Idempotent: installs only
+# what is missing. Run as root (or with sudo available).
+#
+#   scripts/setup.sh          everything the test suite needs (scripts/test.sh runs this)
+#   scripts/setup.sh --demo   only what building adis and the demo need: a C compiler and
+#                             linker for cargo, and the plots' font (scripts/demo.sh runs this)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -9,6 +13,24 @@ if [[ $(id -u) -ne 0 ]]; then SUDO="sudo"; fi
 
 need_apt=()
 have_pkg() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok installed"; }
+apt_install() {
+  echo "setup: apt-get install $*"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "$@" >/dev/null
+}
+
+# Both: rustup's cargo links with the system's cc, and zstd-sys (flight logs) compiles C.
+command -v cc >/dev/null 2>&1 || need_apt+=(gcc libc6-dev)
+# The labels of `adis plot`'s figures (DejaVu Sans; without it they are drawn without text).
+have_pkg fonts-dejavu-core || need_apt+=(fonts-dejavu-core)
+case "${1:-}" in
+  --demo)
+    if ((${#need_apt[@]})); then apt_install "${need_apt[@]}"; fi
+    exit 0 ;;
+  "") ;;
+  *) echo "usage: scripts/setup.sh [--demo]" >&2; exit 2 ;;
+esac
+
 # Debian's Rust 1.96 with its std source: the no_std (bare-metal) build of navdata and, later,
 # the ARM firmware build (see shared toolchain notes in docs/decisions.md).
 for p in rustc-web cargo-web rust-web-src; do have_pkg "$p" || need_apt+=("$p"); done
@@ -21,8 +43,6 @@ command -v telnet >/dev/null 2>&1 || need_apt+=(telnet)
 # `busybox`, not `busybox-static`: the static one's shell runs its own applets before PATH, so
 # the tests' recording stubs (mount, route...) would not run and real commands would.
 have_pkg busybox || need_apt+=(busybox)
-# The labels of `adis plot`'s figures (DejaVu Sans; without it they are drawn without text).
-have_pkg fonts-dejavu-core || need_apt+=(fonts-dejavu-core)
 # Network namespaces for the installer's fake drone and the discovery test's lab network.
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)
@@ -33,11 +53,7 @@ have_pkg libfreenect-dev || need_apt+=(libfreenect-dev)
 # Python with venv runs the PyPI ardrone-sdk client against the simulator.
 command -v python3 >/dev/null 2>&1 || need_apt+=(python3)
 python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need_apt+=(python3-venv)
-if ((${#need_apt[@]})); then
-  echo "setup: apt-get install ${need_apt[*]}"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
-fi
+if ((${#need_apt[@]})); then apt_install "${need_apt[@]}"; fi
 
 # rustup components used by the suite.
 if command -v rustup >/dev/null 2>&1; then
