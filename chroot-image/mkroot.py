@@ -50,7 +50,7 @@ class Lab:
 
     def string(self, where, v, non_empty=False):
         if not isinstance(v, str):
-            self.error(where, f"expected a string, got {v!r}")
+            self.error(where, f"expected a string, got {q(v)}")
             return None
         if non_empty and not v:
             self.error(where, "expected a non-empty string")
@@ -64,8 +64,17 @@ class Lab:
                 return v
             except ValueError:
                 pass
-        self.error(where, f'expected a dotted IPv4 address like "192.168.50.10", got {v!r}')
+        self.error(where, f'expected a dotted IPv4 address like "192.168.50.10", got {q(v)}')
         return None
+
+
+def q(v):
+    """A value as TOML writes it (strings in double quotes)."""
+    if isinstance(v, str):
+        return toml_str(v)
+    if isinstance(v, bool):
+        return str(v).lower()
+    return repr(v)
 
 
 def is_int(v):
@@ -93,26 +102,26 @@ def validate_drone(lab, drone, host):
         if k not in drone:
             lab.error(f"[drone] {k}", "missing")
     if "id" in drone and not (is_int(drone["id"]) and 1 <= drone["id"] <= 65534):
-        lab.error("[drone] id", f"expected an integer 1..=65534, got {drone['id']!r}")
+        lab.error("[drone] id", f"expected an integer 1..=65534, got {q(drone['id'])}")
     if "address" in drone:
         a = lab.ipv4("[drone] address", drone["address"])
         if a is not None and a == host:
-            lab.error("[drone] address", f"is the host's address ([network] host = {host!r}): expected the drone's own")
+            lab.error("[drone] address", f"is the host's address ([network] host = {q(host)}): expected the drone's own")
     if "marker_ids" in drone:
         ids = drone["marker_ids"]
         if not isinstance(ids, list) or not 1 <= len(ids) <= 8:
-            lab.error("[drone] marker_ids", f"expected a list of 1 to 8 marker ids, got {ids!r}")
+            lab.error("[drone] marker_ids", f"expected a list of 1 to 8 marker ids, got {q(ids)}")
         else:
             for i in ids:
                 if not (is_int(i) and 0 <= i <= 65535):
-                    lab.error("[drone] marker_ids", f"expected integers 0..=65535, got {i!r}")
+                    lab.error("[drone] marker_ids", f"expected integers 0..=65535, got {q(i)}")
             dup = sorted({i for i in ids if ids.count(i) > 1}, key=str)
             if dup:
                 lab.error("[drone] marker_ids", f"expected each id once, got {', '.join(map(str, dup))} more than once")
     if "marker_height_m" in drone:
         h = drone["marker_height_m"]
         if not (isinstance(h, (int, float)) and not isinstance(h, bool) and math.isfinite(h) and 0 <= h <= 1):
-            lab.error("[drone] marker_height_m", f"expected a number of metres 0 to 1, got {h!r}")
+            lab.error("[drone] marker_height_m", f"expected a number of metres 0 to 1, got {q(h)}")
     if "controller" in drone:
         lab.string("[drone] controller", drone["controller"])
 
@@ -160,7 +169,7 @@ def validate_link(lab, link, new_key):
             return None
         if not named:
             lab.error("[link]", f"no key_hex or key_file, but {shown(path)} exists (from --new-key?): "
-                      f"set key_file = {os.path.basename(path)!r} in [link] to use it")
+                      f"set key_file = {q(os.path.basename(path))} in [link] to use it")
             return None
         try:
             st = os.stat(path)
@@ -265,7 +274,7 @@ def write_root(lab_path, doc, source, root):
         said = (f"build.sh: --new-key: a new lab key in {shown(source[1])} (starts {key[:8]}); the host "
                 "needs the same file (adis ... --key FILE)")
         if key_path_of(lab_path, doc.get("link", {}))[1] is False:
-            said += f"; set key_file = {os.path.basename(source[1])!r} in [link] of {lab_path} to build with it again"
+            said += f"; set key_file = {q(os.path.basename(source[1]))} in [link] of {lab_path} to build with it again"
     for d in ["bin", "etc/adis", "dev", "tmp", "var/adis", "boot", "proc"]:
         os.makedirs(f"{root}/{d}", exist_ok=True)
     os.chmod(f"{root}/tmp", 0o1777)  # mke2fs -d copies the modes
@@ -343,6 +352,12 @@ def main():
         p.error("give ROOT_DIR, or --check")
     doc, source = check(a.lab, a.new_key)
     if a.check:
+        if source[0] == "hex":
+            print(f"build.sh: lab key from [link] key_hex in {a.lab} (starts {source[1][:8]})", file=sys.stderr)
+        elif source[0] == "file":
+            print(f"build.sh: lab key from {shown(source[1])} (starts {source[2][:8]})", file=sys.stderr)
+        else:
+            print(f"build.sh: --new-key: the build writes a new lab key to {shown(source[1])}", file=sys.stderr)
         print(doc["drone"]["id"])
     else:
         write_root(a.lab, doc, source, a.root)

@@ -43,6 +43,9 @@ command -v telnet >/dev/null 2>&1 || need_apt+=(telnet)
 # `busybox`, not `busybox-static`: the static one's shell runs its own applets before PATH, so
 # the tests' recording stubs (mount, route...) would not run and real commands would.
 have_pkg busybox || need_apt+=(busybox)
+# sfdisk reads the USB image's partition table in the image tests (partx and losetup come with
+# util-linux, debugfs with e2fsprogs).
+have_pkg fdisk || need_apt+=(fdisk)
 # Network namespaces for the installer's fake drone and the discovery test's lab network.
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v npm >/dev/null 2>&1 || need_apt+=(npm)

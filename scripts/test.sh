@@ -14,8 +14,13 @@ step "setup"
 bash scripts/setup.sh
 
 step "ARM firmware and USB image (chroot-image/build.sh), hard- and soft-float"
-bash chroot-image/build.sh
-bash chroot-image/build.sh --soft-float
+# The example lab, copied: its key_file (my-lab.key, beside the copy) is a fresh key made by
+# --new-key for this run only; the soft-float build uses the same key.
+lab_dir=$(mktemp -d)
+trap 'rm -rf "$lab_dir"' EXIT
+cp chroot-image/lab.example.toml "$lab_dir/lab.toml"
+bash chroot-image/build.sh --lab "$lab_dir/lab.toml" --new-key
+bash chroot-image/build.sh --lab "$lab_dir/lab.toml" --soft-float
 
 step "cargo fmt --check"
 cargo fmt --all -- --check
@@ -28,7 +33,7 @@ cargo clippy -p adis -p adis-vision --features adis-vision/kinect --all-targets 
 
 step "cargo test"
 log=$(mktemp)
-trap 'rm -f "$log"' EXIT
+trap 'rm -f "$log"; rm -rf "$lab_dir"' EXIT
 set +e
 # The software-in-the-loop tests fly in real time and mostly wait: let them overlap.
 cargo test --workspace --locked --no-fail-fast -- --test-threads 8 2>&1 | tee "$log"

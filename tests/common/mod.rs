@@ -301,3 +301,23 @@ pub fn adis_fw_bin() -> &'static str {
 pub fn repo_root() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
+
+/// The USB image `chroot-image/build.sh` makes for the example lab (drone 1).
+pub fn usb_image() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-usb-1.img")
+}
+
+/// What debugfs opens for the image's filesystem: partition 1 of its MBR partition table, as
+/// `IMG?offset=BYTES` (e2fsprogs' I/O option); the image itself when it has no partition table.
+pub fn usb_image_fs(img: &std::path::Path) -> String {
+    let mut mbr = [0u8; 512];
+    let ok = std::fs::File::open(img)
+        .and_then(|mut f| f.read_exact(&mut mbr))
+        .is_ok();
+    let start = u32::from_le_bytes([mbr[454], mbr[455], mbr[456], mbr[457]]);
+    if ok && mbr[510..512] == [0x55, 0xAA] && mbr[450] == 0x83 && start > 0 {
+        format!("{}?offset={}", img.display(), u64::from(start) * 512)
+    } else {
+        img.display().to_string()
+    }
+}

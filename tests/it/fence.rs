@@ -247,8 +247,7 @@ fn host_binary_survives_a_panicking_controller() {
 /// under `qemu-arm -r 2.6.32`: its `fw` profile unwinds, so the core catches the panic.
 #[test]
 fn arm_binary_survives_a_panicking_controller_under_qemu() {
-    let img =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-usb.img");
+    let img = adis_tests::common::usb_image();
     let qemu = std::process::Command::new("qemu-arm")
         .arg("-version")
         .output()
@@ -256,9 +255,9 @@ fn arm_binary_survives_a_panicking_controller_under_qemu() {
     if !(img.is_file() && qemu) {
         assert!(
             std::env::var("ADIS_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "qemu-arm or chroot-image/out/adis-usb.img missing (run chroot-image/build.sh)"
+            "qemu-arm or chroot-image/out/adis-usb-1.img missing (run chroot-image/build.sh)"
         );
-        eprintln!("SKIPPED: qemu-arm or chroot-image/out/adis-usb.img missing");
+        eprintln!("SKIPPED: qemu-arm or chroot-image/out/adis-usb-1.img missing");
         return;
     }
     let dir = std::env::temp_dir().join(format!("adis-fence-arm-{}", std::process::id()));
@@ -266,7 +265,7 @@ fn arm_binary_survives_a_panicking_controller_under_qemu() {
     let bin = dir.join("adis-fw");
     let out = std::process::Command::new("debugfs")
         .args(["-R", &format!("dump /bin/adis-fw {}", bin.display())])
-        .arg(&img)
+        .arg(adis_tests::common::usb_image_fs(&img))
         .output()
         .unwrap();
     assert!(bin.is_file(), "{}", String::from_utf8_lossy(&out.stderr));

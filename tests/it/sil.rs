@@ -223,19 +223,18 @@ fn skip_unless(ok: bool, what: &str) -> bool {
 /// (`chroot-image/build.sh`) flies the simulator under qemu-arm for 20 s.
 #[test]
 fn arm_binary_hovers_under_qemu() {
-    let img =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../chroot-image/out/adis-usb.img");
+    let img = common::usb_image();
     // The binary taken out of the image (debugfs dump), not the copy beside it.
     let bin = std::env::temp_dir().join(format!("adis-fw-from-image-{}", std::process::id()));
     let _ = Proc::new("debugfs")
         .arg("-R")
         .arg(format!("dump -p /bin/adis-fw {}", bin.display()))
-        .arg(&img)
+        .arg(common::usb_image_fs(&img))
         .stderr(Stdio::null())
         .status();
     if !skip_unless(
         bin.is_file() && have_qemu_arm(),
-        "qemu-arm, debugfs or chroot-image/out/adis-usb.img",
+        "qemu-arm, debugfs or chroot-image/out/adis-usb-1.img",
     ) {
         return;
     }

@@ -63,7 +63,10 @@ impl FakeDrone {
     fn start(busybox: &str, telnetd: &Path, python: &Path) -> FakeDrone {
         let pid = std::process::id();
         let n = pid % 200 + 20;
-        let ns = format!("adis-fake-drone-{pid}");
+        // ADIS_NETNS_PREFIX: keeps parallel runs on one machine apart.
+        let prefix =
+            std::env::var("ADIS_NETNS_PREFIX").unwrap_or_else(|_| "adis-fake-drone".into());
+        let ns = format!("{prefix}-{pid}");
         let root = std::env::temp_dir().join(format!("adis-fake-drone-{pid}"));
         let mut d = FakeDrone {
             ns: ns.clone(),
@@ -122,11 +125,13 @@ impl FakeDrone {
         assert!(sh(&format!("mknod -m 666 {} c 1 3", null.display()))
             .status
             .success());
-        assert!(
-            sh(&format!("mknod {} b 8 1", root.join("dev/sda1").display()))
+        // A partitioned stick as the kernel shows it: the disk and its partition 1.
+        for (node, minor) in [("sda", 0), ("sda1", 1)] {
+            let p = root.join("dev").join(node);
+            assert!(sh(&format!("mknod {} b 8 {minor}", p.display()))
                 .status
-                .success()
-        );
+                .success());
+        }
         let login = root.join("login");
         write_exec(
             &login,
@@ -273,12 +278,9 @@ fn installer_against_a_fake_drone_in_a_network_namespace() {
 
     // Boot: rcS runs the hook, which mounts the stick and hands over to the stick's boot script
     // (the image's, put where the stick would be mounted).
-    let boot = Command::new("debugfs")
-        .args(["-R", "cat /boot/adis-boot.sh"])
-        .arg(repo().join("chroot-image/out/adis-usb.img"))
-        .output()
-        .unwrap()
-        .stdout;
+    let boot = crate::image::image()
+        .map(|img| crate::image::cat(&img, "/boot/adis-boot.sh"))
+        .unwrap_or_default();
     assert!(
         String::from_utf8_lossy(&boot).contains("adis-fw"),
         "no boot script in the image (run chroot-image/build.sh)"
@@ -311,20 +313,58 @@ fn installer_against_a_fake_drone_in_a_network_namespace() {
         std::thread::sleep(Duration::from_millis(100));
     }
     let calls: Vec<String> = drone.file("/calls.log").lines().map(String::from).collect();
-    assert_eq!(
-        calls,
-        [
-            "mount -t ext2 /dev/sda1 /data/video/usb",
-            "mount -t proc proc /data/video/usb/proc",
-            "pidof adis-fw",
-            "pidof program.elf",
-            "ifconfig ath0 down",
-            "iwconfig ath0 mode managed essid adis-lab",
-            "ifconfig ath0 192.168.50.101 netmask 255.255.255.0 up",
-            "route add default gw 192.168.50.1",
-            "wmiconfig -i ath0 --setkeepalive 1",
-            "chroot /data/video/usb /bin/adis-fw --config /etc/adis/adis-fw.toml",
-        ]
+    let hook_log = drone.file("/tmp/adis-hook.log");
+    assert!(
+        hook_log.contains("adis hook: stick /dev/sda1 (partition 1)"),
+        "hook log:\n{hook_log}"
+    );
+    let expected = |stick: &str| -> Vec<String> {
+        std::iter::once(format!("mount -t ext2 {stick} /data/video/usb"))
+            .chain(
+                [
+                    "mount -t proc proc /data/video/usb/proc",
+                    "pidof adis-fw",
+                    "pidof program.elf",
+                    "ifconfig ath0 down",
+                    "iwconfig ath0 mode managed essid adis-lab",
+                    "ifconfig ath0 192.168.50.101 netmask 255.255.255.0 up",
+                    "route add default gw 192.168.50.1",
+                    "wmiconfig -i ath0 --setkeepalive 1",
+                    "chroot /data/video/usb /bin/adis-fw --config /etc/adis/adis-fw.toml",
+                ]
+                .map(String::from),
+            )
+            .collect()
+    };
+    assert_eq!(calls, expected("/dev/sda1"));
+
+    // Boot with a stick that has its filesystem on the whole device (no partition table): only
+    // /dev/sda; the hook mounts it after a short wait for a partition.
+    std::fs::remove_file(drone.root.join("dev/sda1")).unwrap();
+    std::fs::write(drone.root.join("proc/mounts"), "rootfs / rootfs rw 0 0\n").unwrap();
+    std::fs::write(drone.root.join("calls.log"), "").unwrap();
+    let out = Command::new("chroot")
+        .arg(&drone.root)
+        .args(["/bin/env", "-i", "PATH=/bin", "/bin/sh", "/etc/init.d/rcS"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while !drone.file("/calls.log").contains("chroot ") {
+        assert!(
+            Instant::now() < deadline,
+            "boot from /dev/sda did not reach adis-fw; calls:\n{}\nhook log:\n{}",
+            drone.file("/calls.log"),
+            drone.file("/tmp/adis-hook.log")
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let calls: Vec<String> = drone.file("/calls.log").lines().map(String::from).collect();
+    assert_eq!(calls, expected("/dev/sda"));
+    let hook_log = drone.file("/tmp/adis-hook.log");
+    assert!(
+        hook_log.contains("adis hook: stick /dev/sda (filesystem on the whole device)"),
+        "hook log:\n{hook_log}"
     );
 
     // Uninstall: rcS as it was, nothing of ADIS left.
