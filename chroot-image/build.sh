@@ -17,10 +17,12 @@
 #
 # usage: chroot-image/build.sh [--lab LAB.toml] [--soft-float] [--out IMG] [--new-key] [--check]
 #   --lab LAB.toml  the lab file (default chroot-image/lab.example.toml)
+#                   (--lab and --out paths are relative to the current directory)
 #   --out IMG       the image's path (default chroot-image/out[/soft-float]/adis-usb-<id>.img)
 #   --new-key       make a new lab key (see above)
 #   --check         check the lab file only, build nothing
 set -euo pipefail
+caller=$PWD
 cd "$(dirname "$0")/.."
 lab=chroot-image/lab.example.toml
 target=armv7-unknown-linux-musleabihf
@@ -39,6 +41,9 @@ while (($#)); do
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
+# --lab and --out relative to where build.sh was started (the defaults to the repository).
+[[ $lab == /* || ! -e $caller/$lab || $caller -ef . ]] || lab=$caller/$lab
+[[ -z $img || $img == /* || $caller -ef . ]] || img=$caller/$img
 [[ -f $lab ]] || { echo "no lab file $lab" >&2; exit 2; }
 
 # 0. The lab file, checked whole before anything is built (mkroot.py --check prints the drone id).

@@ -309,8 +309,9 @@ listen = "0.0.0.0:2323"
 # hand; logs to /tmp/adis-boot.log.
 # The stick: partition 1 (/dev/sda1, as build.sh writes it) or, without a partition table, the
 # filesystem on the whole device (/dev/sda).
-# The ADIS_* variables exist for the tests (a fake drone without root); the drone sets none.
-PART=${{ADIS_PART:-/dev/sda1}}
+# The ADIS_* variables exist for the tests (a fake drone without root); the drone sets none
+# (ADIS_STICK: the partition, as ADIS_PART, for the tests written before the whole-device case).
+PART=${{ADIS_PART:-${{ADIS_STICK:-/dev/sda1}}}}
 DISK=${{ADIS_DISK:-/dev/sda}}
 MNT=${{ADIS_MNT:-/data/video/usb}}
 MOUNTS=${{ADIS_MOUNTS:-/proc/mounts}}
