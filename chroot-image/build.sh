@@ -48,7 +48,8 @@ done
 
 # 0. The lab file, checked whole before anything is built (mkroot.py --check prints the drone id).
 command -v python3 >/dev/null || { echo "build.sh needs python3 (apt-get install python3)" >&2; exit 1; }
-drone_id=$(python3 chroot-image/mkroot.py --check "${new_key[@]}" "$lab") || exit $?
+quiet=(--quiet); ((check_only)) && quiet=()
+drone_id=$(python3 chroot-image/mkroot.py --check "${quiet[@]}" "${new_key[@]}" "$lab") || exit $?
 [[ -n $img ]] || img=$out/adis-usb-$drone_id.img
 if ((check_only)); then echo "build.sh: $lab is valid (drone $drone_id; image $img)"; exit 0; fi
 case $target in

@@ -345,6 +345,7 @@ echo "adis: adis-fw started"
 def main():
     p = argparse.ArgumentParser(description="The ADIS chroot from a lab file (see chroot-image/build.sh).")
     p.add_argument("--check", action="store_true", help="validate the lab file only; print the drone id")
+    p.add_argument("--quiet", action="store_true", help="with --check: errors only")
     p.add_argument("--new-key", action="store_true", help="make a new lab key (never over an existing file)")
     p.add_argument("lab")
     p.add_argument("root", nargs="?")
@@ -353,7 +354,9 @@ def main():
         p.error("give ROOT_DIR, or --check")
     doc, source = check(a.lab, a.new_key)
     if a.check:
-        if source[0] == "hex":
+        if a.quiet:
+            pass
+        elif source[0] == "hex":
             print(f"build.sh: lab key from [link] key_hex in {a.lab} (starts {source[1][:8]})", file=sys.stderr)
         elif source[0] == "file":
             print(f"build.sh: lab key from {shown(source[1])} (starts {source[2][:8]})", file=sys.stderr)
