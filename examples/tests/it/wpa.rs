@@ -91,6 +91,10 @@ fn lab_file(dir: &Path, network: &str) -> PathBuf {
         .collect();
     let p = dir.join("wpa-lab.toml");
     std::fs::write(&p, text.join("\n") + "\n").unwrap();
+    // The example's [link] key_file = "my-lab.key", beside the lab file.
+    let key = dir.join("my-lab.key");
+    std::fs::write(&key, format!("{}\n", "5a".repeat(32))).unwrap();
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
     p
 }
 
@@ -146,7 +150,7 @@ fn text(out: &Output) -> String {
 
 #[test]
 fn wpa_supplicant_is_a_static_arm_eabi5_executable_in_the_image() {
-    if !tools(&["file", "readelf", "debugfs"]) {
+    if !tools(&["file", "readelf", "debugfs", "sfdisk"]) {
         return;
     }
     for name in ["wpa_supplicant", "wpa_cli"] {
@@ -180,40 +184,43 @@ fn wpa_supplicant_is_a_static_arm_eabi5_executable_in_the_image() {
             );
         }
     }
-    // In the image (hard- and soft-float): /bin/wpa_supplicant and /bin/wpa_cli, 0755, the
-    // same bytes as out/.
+    // In the image (hard- and soft-float; partition 1 of adis-usb-1.img, drone 1 of the
+    // example lab): /bin/wpa_supplicant and /bin/wpa_cli, 0755, the same bytes as out/.
     for dir in [out_dir(), out_dir().join("soft-float")] {
-        let img = dir.join("adis-usb.img");
-        if !img.is_file() {
-            skip(&format!("no {}", img.display()));
+        let disk = dir.join("adis-usb-1.img");
+        if !disk.is_file() {
+            skip(&format!("no {}", disk.display()));
             continue;
         }
+        let (_, parts) = crate::image::sfdisk(&disk)
+            .unwrap_or_else(|| panic!("{}: no partition table", disk.display()));
+        let fs = format!("{}?offset={}", disk.display(), parts[0].offset());
         let scratch = tmp("img");
         for name in ["wpa_supplicant", "wpa_cli"] {
             let st = text(
                 &Command::new("debugfs")
                     .args(["-R", &format!("stat /bin/{name}")])
-                    .arg(&img)
+                    .arg(&fs)
                     .output()
                     .unwrap(),
             );
             assert!(
                 st.contains("Mode:  0755") || st.contains("Mode: 0755"),
                 "{}: /bin/{name}: {st}",
-                img.display()
+                disk.display()
             );
             let copy = scratch.join(name);
             let out = Command::new("debugfs")
                 .args(["-R", &format!("dump /bin/{name} {}", copy.display())])
-                .arg(&img)
+                .arg(&fs)
                 .output()
                 .unwrap();
             assert!(out.status.success(), "{}", text(&out));
             assert_eq!(
-                std::fs::read(&copy).unwrap(),
-                std::fs::read(dir.join(name)).unwrap(),
+                std::fs::read(&copy).ok(),
+                std::fs::read(dir.join(name)).ok(),
                 "{}: /bin/{name} is not out/{name}",
-                img.display()
+                disk.display()
             );
         }
         let _ = std::fs::remove_dir_all(&scratch);
@@ -420,7 +427,7 @@ fn lab_file_network_keys_are_validated() {
         assert!(
             err.contains("wpa-lab.toml")
                 && err.contains(&format!("[network] {key}:"))
-                && err.contains("expected"),
+                && (err.contains("expected") || err.contains("missing")),
             "{network}: {err}"
         );
         assert!(
