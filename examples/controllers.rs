@@ -1,4 +1,4 @@
-//! Example controllers, compiled into `adis-fw` (`start hover`, `start pid`,
+//! Example controllers, compiled into `adis-fw` (`start hover`, `start toward`, `start pid`,
 //! `start waypoints`, `start figure8`).
 //!
 //! To add your own: write a type that implements [`Controller`] (in this file or a new one next
@@ -16,6 +16,12 @@ extern crate self as adis_controllers;
 use drone_fw::controller::{Command, Controller, Debug, Limits, Params, Setpoint, State, Tick};
 use drone_fw::registry::Registry;
 
+// The README's example controller ("Writing a controller"), exactly as the README shows it
+// (examples/tests/it/readme_controller.rs checks that the two are the same bytes).
+#[rustfmt::skip]
+mod toward;
+pub use toward::Toward;
+
 /// Standard gravity, m/s².
 const G: f32 = 9.806_65;
 
@@ -24,6 +30,11 @@ pub fn register_all(r: &mut Registry) {
     r.register("hover", "hold the set-point with a PD law", || {
         Box::new(HoverAt)
     });
+    r.register(
+        "toward",
+        "fly to the set-point, PD on position (param k, 0.5-3)",
+        || Box::new(Toward),
+    );
     r.register("pid", "PID position hold (params kp, ki, kd, kz)", || {
         Box::new(Pid::default())
     });

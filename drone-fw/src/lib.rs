@@ -20,7 +20,8 @@
 //! }
 //! ```
 //! then add one line to `examples/controllers.rs`'s `register_all`. Axes and units: see
-//! [`controller`].
+//! [`controller`]. To test it in a few lines on a virtual clock, with the real flight core and a
+//! small drone model: [`testing::Harness`].
 #![cfg_attr(not(test), warn(unused_crate_dependencies))]
 #![forbid(unsafe_code)]
 
@@ -31,6 +32,7 @@ pub mod fixtime;
 pub mod registry;
 pub mod runtime;
 pub mod stats;
+pub mod testing;
 
 pub use adis_common::height;
 pub use navdata;

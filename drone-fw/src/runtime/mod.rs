@@ -325,9 +325,10 @@ struct Bound {
     console: TcpListener,
 }
 
-fn bind(cfg: Config, registry: Registry, now: Micros) -> Result<Bound> {
+/// Starts `cfg`'s boot controller (`controller`) on `core`: what the run refuses of a
+/// configuration before it binds anything.
+fn start_boot_controller(core: &mut FlightCore, cfg: &Config, now: Micros) -> Result<()> {
     let id = cfg.core.drone_id;
-    let mut core = FlightCore::new(cfg.core.clone(), registry, now);
     if let Some(name) = &cfg.controller {
         let mut n = heapless::String::new();
         n.push_str(name).map_err(|_| RuntimeError::ControllerName {
@@ -342,6 +343,24 @@ fn bind(cfg: Config, registry: Registry, now: Micros) -> Result<Bound> {
             });
         }
     }
+    Ok(())
+}
+
+/// Checks `cfg` as [`run`] does before it binds a socket, with the controllers of `registry`:
+/// the boot controller (`controller`) is compiled in, its name fits the link, and it starts
+/// (constructor and `reset` do not panic). With [`config::load`]'s checks (values, addresses,
+/// the key file), `Ok` means [`run`] does not refuse the configuration; it may still fail to
+/// bind an address (taken, or not this computer's: [`RuntimeError::Bind`]).
+/// `adis-fw --check-config` runs it.
+pub fn check(cfg: &Config, registry: &Registry) -> Result<()> {
+    let mut core = FlightCore::new(cfg.core.clone(), registry.clone(), 0);
+    start_boot_controller(&mut core, cfg, 0)
+}
+
+fn bind(cfg: Config, registry: Registry, now: Micros) -> Result<Bound> {
+    let id = cfg.core.drone_id;
+    let mut core = FlightCore::new(cfg.core.clone(), registry, now);
+    start_boot_controller(&mut core, &cfg, now)?;
     let udp = |socket, addr: SocketAddr| {
         UdpSocket::bind(addr).map_err(|source| RuntimeError::Bind {
             drone: Some(id),

@@ -74,7 +74,7 @@ fn bad_configurations_get_clear_errors() {
         .args(["--config", "/nonexistent.toml"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2), "a refused configuration: 2");
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read /nonexistent.toml"));
 }
 
@@ -300,6 +300,136 @@ fn failsafe_times_beyond_a_year_are_refused() {
                 "{key} = {v}: {msg}"
             );
         }
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+fn fw(args: &[&str], d: &Path, env: Option<(&str, &str)>) -> (Option<i32>, String, String) {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_adis-fw"));
+    c.args(args)
+        .current_dir(d)
+        .env_remove("ADIS_FW_TEST_CONTROLLERS");
+    if let Some((k, v)) = env {
+        c.env(k, v);
+    }
+    let out = c.output().unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// `controller = "towrd"` passed `--check-config` ("configuration OK") and the run then refused
+/// it at start: build.sh baked it into a stick whose firmware exited at boot. `--check-config`
+/// builds the run's registry and refuses it (exit 2) with the compiled-in names and a
+/// suggestion; the run refuses it the same way before it binds anything; every compiled-in
+/// controller passes.
+#[test]
+fn check_config_refuses_a_controller_that_is_not_compiled_in() {
+    let d = dir("controller");
+    std::fs::write(d.join("c.toml"), format!("controller = \"towrd\"\n{GOOD}")).unwrap();
+    let (code, out, err) = fw(&["--check-config", "c.toml"], &d, None);
+    assert_eq!(code, Some(2), "{out}{err}");
+    assert!(!out.contains("configuration OK"), "{out}");
+    assert!(err.contains("unknown controller \"towrd\""), "{err}");
+    let registry = adis_controllers::registry();
+    for (name, _) in registry.list() {
+        assert!(err.contains(name), "{name} not listed: {err}");
+    }
+    assert!(err.contains("did you mean \"toward\"?"), "{err}");
+    assert!(
+        !err.contains("test-panic"),
+        "not compiled in without the variable: {err}"
+    );
+    // The run refuses it with the same words, before binding (these addresses are not ours).
+    let (code, _, run_err) = fw(&["--config", "c.toml"], &d, None);
+    assert_eq!(code, Some(2), "{run_err}");
+    assert!(
+        run_err.contains("unknown controller \"towrd\""),
+        "{run_err}"
+    );
+    // A name longer than the link carries (24 bytes): refused by name.
+    let long = "x".repeat(30);
+    std::fs::write(d.join("c.toml"), format!("controller = \"{long}\"\n{GOOD}")).unwrap();
+    let (code, _, err) = fw(&["--check-config", "c.toml"], &d, None);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("too long"), "{err}");
+    // Every compiled-in controller passes.
+    for (name, _) in registry.list() {
+        std::fs::write(d.join("c.toml"), format!("controller = \"{name}\"\n{GOOD}")).unwrap();
+        let (code, out, err) = fw(&["--check-config", "c.toml"], &d, None);
+        assert_eq!(code, Some(0), "{name}: {out}{err}");
+        assert!(
+            out.contains("configuration OK") && out.contains(name),
+            "{out}"
+        );
+    }
+    // The test controllers exist only with ADIS_FW_TEST_CONTROLLERS=1, in the check as in the run.
+    std::fs::write(
+        d.join("c.toml"),
+        format!("controller = \"test-panic\"\n{GOOD}"),
+    )
+    .unwrap();
+    let (code, _, err) = fw(&["--check-config", "c.toml"], &d, None);
+    assert_eq!(code, Some(2), "{err}");
+    let on = Some(("ADIS_FW_TEST_CONTROLLERS", "1"));
+    let (code, out, err) = fw(&["--check-config", "c.toml"], &d, on);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `--help` says what adis-fw is, every option, where it logs, the configuration's sections,
+/// the compiled-in controllers and the exit codes; a wrong command line is exit 2 with a hint.
+#[test]
+fn help_documents_options_controllers_and_exit_codes() {
+    let d = dir("help");
+    for flag in ["--help", "-h"] {
+        let (code, out, err) = fw(&[flag], &d, None);
+        assert_eq!(code, Some(0), "{err}");
+        for want in [
+            "onboard firmware",
+            "--config FILE",
+            "--check-config FILE",
+            "--version",
+            "--help",
+            "standard error",
+            "/tmp/adis-fw.log",
+            "key_file",
+            "[failsafe]",
+            "[flight_volume]",
+            "README.md",
+            "ADIS_FW_TEST_CONTROLLERS",
+            "EXIT STATUS",
+            "2  the command line or the configuration is refused",
+        ] {
+            assert!(out.contains(want), "{flag}: {want:?} missing in:\n{out}");
+        }
+        for (name, about) in adis_controllers::registry().list() {
+            assert!(
+                out.contains(name) && out.contains(about),
+                "{name} missing:\n{out}"
+            );
+        }
+        assert!(!out.contains("test-panic"), "{out}");
+    }
+    let (code, out, _) = fw(&["--help"], &d, Some(("ADIS_FW_TEST_CONTROLLERS", "1")));
+    assert_eq!(code, Some(0));
+    assert!(out.contains("test-panic"), "{out}");
+    let (code, out, _) = fw(&["--version"], &d, None);
+    assert_eq!(code, Some(0));
+    assert_eq!(out.trim(), format!("adis-fw {}", env!("CARGO_PKG_VERSION")));
+    for (args, want) in [
+        (&["--frobnicate"][..], "unknown option \"--frobnicate\""),
+        (&["--config"][..], "--config needs a FILE"),
+        (&[][..], "no --config FILE"),
+        (&["c.toml"][..], "unexpected argument \"c.toml\""),
+        (&["--config", "a", "--check-config", "b"][..], "once"),
+    ] {
+        let (code, out, err) = fw(args, &d, None);
+        assert_eq!(code, Some(2), "{args:?}: {out}{err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(err.contains("adis-fw --help"), "{args:?}: no hint: {err}");
     }
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -5,3 +5,5 @@ mod fw_cli;
 mod image;
 mod install;
 mod readme_controller;
+#[rustfmt::skip]
+mod toward;

@@ -1,16 +1,67 @@
-//! The controller the README shows, compiled and registered as a user would (regression guard for
-//! the README).
+//! The README's controller and its test ("Writing a controller") are the code the repository
+//! compiles and runs: its first Rust block is byte for byte examples/toward.rs (a module of
+//! the adis-controllers crate, where the README says to put a controller), its second
+//! examples/tests/it/toward.rs (a test of this binary). And the law is damped.
+use adis_controllers::Toward;
 use drone_fw::controller::*;
+use drone_fw::testing::{Harness, Seconds};
 
-/// Flies towards the set-point with a proportional law on position.
-#[derive(Debug)]
-pub struct Toward;
-
-impl Controller for Toward {
-    fn name(&self) -> &'static str {
-        "toward"
+/// The fenced blocks of `lang` in the README's section `heading`.
+fn readme_blocks(heading: &str, lang: &str) -> Vec<String> {
+    let readme = include_str!("../../../README.md");
+    let start = readme.find(heading).expect("the section");
+    let section = &readme[start + heading.len()..];
+    let section = &section[..section.find("\n## ").unwrap_or(section.len())];
+    let mut blocks = Vec::new();
+    let mut rest = section;
+    let open = format!("```{lang}\n");
+    while let Some(i) = rest.find(&open) {
+        let body = &rest[i + open.len()..];
+        let end = body.find("```\n").expect("a closed block");
+        blocks.push(body[..end].to_string());
+        rest = &body[end..];
     }
-    fn update(&mut self, _t: Tick, s: &State, sp: &Setpoint, p: &Params, d: &mut Debug) -> Command {
+    blocks
+}
+
+#[test]
+fn the_readme_controller_and_test_are_the_repositorys() {
+    let blocks = readme_blocks("## Writing a controller\n", "rust");
+    assert_eq!(blocks.len(), 2, "the controller and its test");
+    assert_eq!(
+        blocks[0],
+        include_str!("../../toward.rs"),
+        "README's controller block != examples/toward.rs: edit both"
+    );
+    assert_eq!(
+        blocks[1],
+        include_str!("toward.rs"),
+        "README's test block != examples/tests/it/toward.rs: edit both"
+    );
+    let r = adis_controllers::registry();
+    assert!(
+        r.list().any(|(n, _)| n == "toward"),
+        "registered as the README says"
+    );
+    assert!(r.create("toward").is_some_and(|c| c.name() == "toward"));
+}
+
+/// The README's first law: a = k e, undamped (the drone's drag damps it a little).
+#[derive(Debug, Default)]
+struct Proportional;
+
+impl Controller for Proportional {
+    fn name(&self) -> &'static str {
+        "proportional"
+    }
+    fn update(
+        &mut self,
+        _t: Tick,
+        s: &State,
+        sp: &Setpoint,
+        p: &Params,
+        _d: &mut Debug,
+    ) -> Command {
         let Some(pos) = s.position_world_m else {
             return Command::Hover;
         };
@@ -19,52 +70,55 @@ impl Controller for Toward {
             k * (sp.position_world_m[0] - pos[0]),
             k * (sp.position_world_m[1] - pos[1]),
         ];
-        d.publish("ax", a[0]);
         adis_controllers::accel_to_command(s, &s.limits, a, 0.0, sp.yaw_rad)
     }
 }
 
-#[test]
-fn readme_controller_registers_and_steps() {
-    let mut r = adis_controllers::registry();
-    r.register("toward", "what it does", || Box::new(Toward));
-    let mut c = r.create("toward").expect("registered");
-    let state = State {
-        position_world_m: Some([0.0, 0.0, 1.0]),
-        fix_age_s: 0.0,
-        velocity_world_m_s: [0.0; 3],
-        velocity_body_m_s: [0.0; 3],
-        attitude: AttitudeFlu::default(),
-        altitude_m: 1.0,
-        battery_percent: 90.0,
-        phase: Phase::Flying,
-        limits: Limits::default(),
-    };
-    let sp = Setpoint {
-        position_world_m: [1.0, 0.0, 1.0],
-        yaw_rad: 0.0,
-    };
-    let mut d = Debug::default();
-    match c.update(
-        Tick {
-            n: 0,
-            dt_s: 1.0 / 30.0,
-        },
-        &state,
-        &sp,
-        &Params::default(),
-        &mut d,
-    ) {
-        Command::Move {
-            pitch_rad,
-            roll_rad,
-            ..
-        } => {
-            assert!(pitch_rad > 0.0, "target ahead (+x, yaw 0): nose down");
-            assert!(roll_rad.abs() < 1e-6);
-        }
-        other => panic!("{other:?}"),
+fn step<C: Controller + Default + 'static>(
+    c: C,
+    k: Option<f32>,
+    to: [f32; 3],
+) -> (f32, Option<f32>) {
+    let mut sim = Harness::new(c);
+    sim.take_off();
+    if let Some(k) = k {
+        sim.set_param("k", k);
     }
-    assert_eq!(d.values()[0].name.as_str(), "ax");
-    assert!(r.list().any(|(n, _)| n == "figure8"));
+    let from = sim.truth().position_m;
+    sim.set_setpoint(to);
+    let t = sim.run_for(Seconds(12.0));
+    (t.overshoot(from, to), t.settling_time_s(to, 0.05))
+}
+
+#[test]
+fn toward_is_damped_over_its_gain_range_and_the_old_law_is_not() {
+    let one = [1.0, 0.0, 1.0];
+    let (old, _) = step(Proportional, None, one);
+    let (new, settled) = step(Toward, None, one);
+    eprintln!(
+        "1 m step: overshoot {:.0} % (proportional), {:.1} % (toward, settled in {settled:?} s)",
+        old * 100.0,
+        new * 100.0
+    );
+    assert!(old > 0.25, "the undamped law overshoots: {old}");
+    assert!(new <= 0.10, "{new}");
+    // `set k 1.5`, then a move to x = -0.5 went to -0.79 with the old law.
+    let back = [-0.5, 0.0, 1.0];
+    let (old, _) = step(Proportional, Some(1.5), back);
+    assert!(old > 0.25, "{old}");
+    // Any k, in and out of the range (clamped): at most 10 %, settled within 5 cm in 8 s.
+    for k in [0.1, 0.5, 1.0, 1.5, 2.0, 3.0, 10.0] {
+        for to in [one, back, [0.7, -0.7, 1.0], [0.0, 0.0, 1.5]] {
+            let (o, settled) = step(Toward, Some(k), to);
+            eprintln!(
+                "k {k}: to {to:?}: overshoot {:.1} %, settled in {settled:?} s",
+                o * 100.0
+            );
+            assert!(o <= 0.10, "k {k} to {to:?}: {o}");
+            assert!(
+                settled.is_some_and(|s| s <= 8.0),
+                "k {k} to {to:?}: {settled:?}"
+            );
+        }
+    }
 }
