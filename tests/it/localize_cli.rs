@@ -153,6 +153,18 @@ fn two_cameras(first: &str, second: &str, x_m: f64) -> String {
         )
 }
 
+/// Cameras `a` and `b` whose geometry is fine: accepted, but for a real Kinect, which the
+/// server does not read yet (its camera named).
+fn assert_apart_ok(a: &str, b: &str, ok: bool, err: &str) {
+    if a == "kinect" || b == "kinect" {
+        let id = if a == "kinect" { 1 } else { 2 };
+        let want = format!("camera {id}: source \"kinect\": real Kinects are not wired");
+        assert!(!ok && err.contains(&want), "{a} + {b}: {err}");
+    } else {
+        assert!(ok, "{a} + {b} refused: {err}");
+    }
+}
+
 #[test]
 fn overlapping_depth_cameras_are_refused_with_the_reason() {
     let dir = std::env::temp_dir().join(format!("adis-localize-depth-{}", std::process::id()));
@@ -174,25 +186,28 @@ fn overlapping_depth_cameras_are_refused_with_the_reason() {
         }
         let p = lab(&dir, &two_cameras(a, b, 5.0));
         let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--check"]);
-        assert!(ok, "{a} + {b} apart refused: {err}");
+        assert_apart_ok(a, b, ok, &err);
     }
     // A depth camera may overlap an RGB camera (only depth cameras project a pattern).
     for (a, b) in [("synthetic-depth", "synthetic"), ("synthetic", "kinect")] {
         let p = lab(&dir, &two_cameras(a, b, 3.0));
         let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--check"]);
-        assert!(ok, "{a} + {b} refused: {err}");
+        assert_apart_ok(a, b, ok, &err);
     }
-    // A real Kinect passes the check, but the server does not read Kinects yet: it says so.
+    // The server does not read real Kinects yet: the run and --check say so, naming the camera.
     let p = lab(
         &dir,
         &good("127.0.0.1:5560", "127.0.0.1:5570")
             .replace("source = \"synthetic\"", "source = \"kinect\""),
     );
-    let (ok, _, err) = localize(&["--config", p.to_str().unwrap(), "--duration", "1"]);
-    assert!(
-        !ok && err.contains("camera 1: source \"kinect\": real Kinects are not wired"),
-        "{err}"
-    );
+    let runs: [&[&str]; 2] = [&["--duration", "1"], &["--check"]];
+    for args in runs {
+        let (ok, _, err) = localize(&[&["--config", p.to_str().unwrap()][..], args].concat());
+        assert!(
+            !ok && err.contains("camera 1: source \"kinect\": real Kinects are not wired"),
+            "{args:?}: {err}"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -104,6 +104,43 @@ pub async fn run_logged(
     run_recorded(lab, stop, status_every, status, on_fixes, None).await
 }
 
+/// What the server refuses of `lab`'s cameras when it starts, checked without opening a device
+/// or a socket (`adis localize --check` runs it, and the server before it opens anything):
+/// a real Kinect (not read by the server yet), a source kind this build lacks, a recording
+/// without frames or with a bad `timestamps.txt`, a device path that is no device
+/// ([`adis_vision::live::check_source`]). The error names the camera. Returns the warnings,
+/// each naming its camera: a `device` that does not exist on this computer (the run fails to
+/// open it unless it is plugged in by then).
+pub fn check_lab(lab: &Lab) -> Result<Vec<String>> {
+    let mut warnings = Vec::new();
+    for c in &lab.cameras {
+        match &c.source {
+            CameraSource::Kinect { .. } => anyhow::bail!(
+                "camera {}: source \"kinect\": real Kinects are not wired to the server yet (the `kinect` feature gives adis_vision::kinect as a DepthSource; docs/depth.md)",
+                c.id
+            ),
+            CameraSource::Local(live) => {
+                let w = adis_vision::live::check_source(live).map_err(|e| {
+                    let cause =
+                        std::error::Error::source(&e).map_or(String::new(), |s| format!(": {s}"));
+                    anyhow::anyhow!(
+                        "camera {} (source \"{}\"): cannot open its source: {e}{cause}",
+                        c.id,
+                        c.source_name()
+                    )
+                })?;
+                warnings.extend(w.into_iter().map(|w| {
+                    format!("camera {} (source \"{}\"): {w}", c.id, c.source_name())
+                }));
+            }
+            CameraSource::Synthetic { .. }
+            | CameraSource::SyntheticDepth { .. }
+            | CameraSource::Remote { .. } => {}
+        }
+    }
+    Ok(warnings)
+}
+
 /// [`run_logged`], also recording every local camera's frames into `record_frames`: a folder
 /// `cam<ID>` per camera with its PNG frames and `timestamps.txt`, one time origin for all
 /// (the earliest frame), so the folders replay in step as `files` cameras.
@@ -119,15 +156,8 @@ pub async fn run_recorded(
     let mut clock = Clock {
         epoch: Instant::now(),
     };
-    if let Some(c) = lab
-        .cameras
-        .iter()
-        .find(|c| matches!(c.source, CameraSource::Kinect { .. }))
-    {
-        anyhow::bail!(
-            "camera {}: source \"kinect\": real Kinects are not wired to the server yet (the `kinect` feature gives adis_vision::kinect as a DepthSource; docs/depth.md)",
-            c.id
-        );
+    for w in check_lab(&lab)? {
+        eprintln!("localize: warning: {w}");
     }
     let sock = UdpSocket::bind("0.0.0.0:0")
         .await

@@ -752,6 +752,104 @@ fn open_kinect(index: u32) -> Result<Box<dyn FrameSource>, SourceError> {
     })
 }
 
+/// Checks what [`open_source`] would refuse of `cam` without opening a device or a socket
+/// (`adis localize --check`, `adis camera --check`): a source kind this build lacks (`device`
+/// without the `v4l` feature, `kinect` without `kinect`), a recording without frames or with a
+/// bad `timestamps.txt`, a device path that is not a character device, a render whose
+/// calibration gives no pose. Returns the warnings: a `device` that does not exist on this
+/// computer is one (it may be plugged in later, or the file checked on another computer; the
+/// run then fails to open it).
+pub fn check_source(cam: &LiveCamera) -> Result<Vec<String>, SourceError> {
+    let mut warnings = Vec::new();
+    match &cam.source {
+        SourceSpec::Device { path } => {
+            check_device(path)?;
+            match std::fs::metadata(path) {
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => warnings.push(format!(
+                    "{path} does not exist on this computer: the run cannot open it unless it is plugged in"
+                )),
+                Err(e) => {
+                    return Err(SourceError::Device {
+                        device: path.clone(),
+                        reason: e.to_string(),
+                    })
+                }
+                Ok(m) => {
+                    use std::os::unix::fs::FileTypeExt;
+                    if !m.file_type().is_char_device() {
+                        return Err(SourceError::Device {
+                            device: path.clone(),
+                            reason: "not a character device (a V4L2 camera is /dev/videoN)".into(),
+                        });
+                    }
+                }
+            }
+        }
+        SourceSpec::Files { paths, .. } => {
+            if paths.is_empty() {
+                return Err(SourceError::Device {
+                    device: "files".into(),
+                    reason: "no image files".into(),
+                });
+            }
+            if let Some(p) = paths.iter().find(|p| !p.is_file()) {
+                return Err(SourceError::Device {
+                    device: p.display().to_string(),
+                    reason: "no such image file".into(),
+                });
+            }
+            recording_times(&cam.source)?;
+        }
+        SourceSpec::DepthFiles { dir, .. } => {
+            if DepthFiles::sequence(dir)?.is_empty() {
+                return Err(SourceError::Device {
+                    device: dir.display().to_string(),
+                    reason: "no RGB-D pairs (NAME.png next to NAME.depth.png)".into(),
+                });
+            }
+            recording_times(&cam.source)?;
+        }
+        SourceSpec::Render { .. } | SourceSpec::RenderDepth { .. } => {
+            if cam.calibration.floor_pose().is_none() {
+                return Err(SourceError::Device {
+                    device: "render".into(),
+                    reason: "the calibration's homography gives no camera pose above the floor"
+                        .into(),
+                });
+            }
+        }
+        SourceSpec::Kinect { index } => check_kinect(*index)?,
+    }
+    Ok(warnings)
+}
+
+#[cfg(feature = "kinect")]
+fn check_kinect(_index: u32) -> Result<(), SourceError> {
+    Ok(())
+}
+
+#[cfg(not(feature = "kinect"))]
+fn check_kinect(index: u32) -> Result<(), SourceError> {
+    open_kinect(index).map(|_| ())
+}
+
+#[cfg(feature = "v4l")]
+fn check_device(_path: &str) -> Result<(), SourceError> {
+    Ok(())
+}
+
+#[cfg(not(feature = "v4l"))]
+fn check_device(path: &str) -> Result<(), SourceError> {
+    Err(SourceError::Device {
+        device: path.to_string(),
+        reason: NO_V4L.into(),
+    })
+}
+
+/// Why a build without the `v4l` feature opens no device.
+#[cfg(not(feature = "v4l"))]
+const NO_V4L: &str = "this build has no V4L2 support (feature \"v4l\")";
+
 /// Opens a camera's frame source (blocking: a device takes a moment).
 pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError> {
     match &cam.source {
@@ -840,7 +938,7 @@ fn open_device(path: &str, calibration: &Camera) -> Result<Box<dyn FrameSource>,
 fn open_device(path: &str, _calibration: &Camera) -> Result<Box<dyn FrameSource>, SourceError> {
     Err(SourceError::Device {
         device: path.to_string(),
-        reason: "this build has no V4L2 support (feature \"v4l\")".into(),
+        reason: NO_V4L.into(),
     })
 }
 

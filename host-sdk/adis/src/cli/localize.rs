@@ -137,6 +137,19 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
             z.polygon.min_width_m()
         );
     }
+    // What the run refuses at start of the cameras (a source this build lacks, a recording
+    // without frames...), and of --record-frames: refused by --check too.
+    for w in server::check_lab(&lab)? {
+        eprintln!("localize: warning: {w}");
+    }
+    if a.record_frames.is_some() {
+        anyhow::ensure!(
+            lab.cameras
+                .iter()
+                .any(|c| matches!(c.source, config::CameraSource::Local(_))),
+            "--record-frames: the lab has no camera whose frames come to this server (device, files, render)"
+        );
+    }
     if a.check {
         return Ok(ExitCode::SUCCESS);
     }
@@ -176,12 +189,6 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
     let duration = a.duration;
     let record_frames = a.record_frames.clone();
     if let Some(d) = &record_frames {
-        anyhow::ensure!(
-            lab.cameras
-                .iter()
-                .any(|c| matches!(c.source, config::CameraSource::Local(_))),
-            "--record-frames: the lab has no camera whose frames come to this server (device, files, render)"
-        );
         eprintln!(
             "localize: recording the local cameras' frames into {}/cam<ID>",
             d.display()
