@@ -155,6 +155,8 @@ pub struct FixParams {
     pub fix_latency_us: Micros,
     /// Position noise, standard deviation, m (0).
     pub noise_m: f32,
+    /// Velocity noise, standard deviation, m/s (0).
+    pub velocity_noise_m_s: f32,
     /// Fraction of fixes lost, 0-1 (0).
     pub loss: f32,
     /// Seed of the noise and loss.
@@ -169,6 +171,7 @@ impl Default for FixParams {
             fix_period_us: 33_333,
             fix_latency_us: 33_000,
             noise_m: 0.0,
+            velocity_noise_m_s: 0.0,
             loss: 0.0,
             seed: 1,
         }
@@ -224,8 +227,12 @@ pub struct Body {
     pub phase: ModelPhase,
 }
 
-struct Model {
+/// The harness's model drone ([module documentation](self)): what [`Harness::new`] flies.
+pub struct Model {
     p: ModelParams,
+    limits: crate::controller::Limits,
+    full_navdata: bool,
+    yaw_offset_rad: f32,
     body: Body,
     /// PCMDs sent, not yet in effect: (effective at, command).
     pending: VecDeque<(Micros, Pcmd)>,
@@ -237,10 +244,21 @@ struct Model {
     t_us: Micros,
 }
 
+impl core::fmt::Debug for Model {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Model").field("body", &self.body).finish()
+    }
+}
+
 impl Model {
-    fn new(p: ModelParams) -> Model {
+    /// A model drone of `p`, configured as `core` expects (its limits, navdata mode, yaw
+    /// offset).
+    pub fn new(p: ModelParams, core: &CoreConfig) -> Model {
         Model {
             p,
+            limits: core.limits,
+            full_navdata: core.full_navdata,
+            yaw_offset_rad: core.yaw_offset_rad,
             body: Body {
                 position_m: [p.start_position_m[0], p.start_position_m[1], 0.0],
                 velocity_m_s: [0.0; 3],
@@ -300,8 +318,18 @@ impl Model {
         }
     }
 
+    /// Physics up to `now`, in steps of at most 1 ms.
+    fn advance_to(&mut self, now: Micros) {
+        while self.t_us < now {
+            let to = (self.t_us + 1_000).min(now);
+            let dt = (to - self.t_us) as f32 * 1e-6;
+            self.step(to, dt);
+        }
+    }
+
     /// One physics step of `dt` seconds ending at `now`.
-    fn step(&mut self, now: Micros, dt: f32, limits: &crate::controller::Limits) {
+    fn step(&mut self, now: Micros, dt: f32) {
+        let limits = self.limits;
         self.t_us = now;
         while self.pending.front().is_some_and(|(at, _)| *at <= now) {
             if let Some((_, p)) = self.pending.pop_front() {
@@ -395,13 +423,8 @@ impl Model {
     }
 
     /// The navdata packet due at `now`, if one is, into `out`.
-    fn navdata(
-        &mut self,
-        now: Micros,
-        full: bool,
-        yaw_offset_rad: f32,
-        out: &mut [u8],
-    ) -> Option<usize> {
+    fn navdata(&mut self, now: Micros, out: &mut [u8]) -> Option<usize> {
+        let (full, yaw_offset_rad) = (self.full_navdata, self.yaw_offset_rad);
         if !self.streaming || now < self.next_nav_us {
             return None;
         }
@@ -445,6 +468,43 @@ impl Model {
         let mut nav = NavdataBuilder::new(state, self.nav_seq);
         nav.push(NavOption::Demo(demo)).ok()?;
         nav.emit(out).ok()
+    }
+}
+
+/// What a [`Harness`] flies: a drone as `program.elf` presents it on the network, sans-IO.
+/// [`Model`] is the harness's own; a host test may plug in a fuller simulator (the tests of
+/// `tests/it/core_sim.rs` fly `adis-sim`'s `SimDrone` so).
+pub trait SimulatedDrone {
+    /// Runs the drone up to `now`, µs.
+    fn advance(&mut self, now: Micros);
+    /// A datagram arrived on its navdata port: it streams navdata to the sender.
+    fn on_navdata_wakeup(&mut self, now: Micros);
+    /// A datagram of AT commands arrived.
+    fn on_at_datagram(&mut self, now: Micros, datagram: &[u8]);
+    /// The next navdata packet due by `now`, into `out` (4096 bytes); call until `None`.
+    fn poll_navdata(&mut self, now: Micros, out: &mut [u8]) -> Option<usize>;
+    /// Its true state.
+    fn body(&self) -> Body;
+}
+
+impl SimulatedDrone for Model {
+    fn advance(&mut self, now: Micros) {
+        self.advance_to(now);
+    }
+    fn on_navdata_wakeup(&mut self, now: Micros) {
+        if !self.streaming {
+            self.streaming = true;
+            self.next_nav_us = now;
+        }
+    }
+    fn on_at_datagram(&mut self, now: Micros, datagram: &[u8]) {
+        self.on_at(now, datagram);
+    }
+    fn poll_navdata(&mut self, now: Micros, out: &mut [u8]) -> Option<usize> {
+        self.navdata(now, out)
+    }
+    fn body(&self) -> Body {
+        self.body
     }
 }
 
@@ -544,10 +604,10 @@ impl Trace {
 }
 
 /// The flight core, a model drone and a camera on a virtual clock ([module documentation](self)).
-pub struct Harness {
+pub struct Harness<D: SimulatedDrone = Model> {
     core: FlightCore,
-    model: Model,
-    cfg: HarnessConfig,
+    drone: D,
+    fixes: FixParams,
     controller: Option<&'static str>,
     t_us: Micros,
     rng: Rng,
@@ -556,13 +616,15 @@ pub struct Harness {
     fixes_on: bool,
     navdata_on: bool,
     buf: Vec<u8>,
+    fix_arrived: Option<Micros>,
+    fix_waits_us: Vec<Micros>,
 }
 
-impl core::fmt::Debug for Harness {
+impl<D: SimulatedDrone> core::fmt::Debug for Harness<D> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Harness")
             .field("t_us", &self.t_us)
-            .field("body", &self.model.body)
+            .field("body", &self.drone.body())
             .field("core", &self.core)
             .finish()
     }
@@ -573,7 +635,7 @@ fn make<C: Controller + Default + 'static>() -> Box<dyn Controller> {
     Box::new(C::default())
 }
 
-impl Harness {
+impl Harness<Model> {
     /// A harness flying `controller` (registered under its name; [`Harness::take_off`] starts
     /// it), with the default [`HarnessConfig`]. Its type gives the core a fresh instance
     /// (`Default`) at every start, as `start NAME` does onboard.
@@ -591,12 +653,27 @@ impl Harness {
         controller: Option<&'static str>,
         cfg: HarnessConfig,
     ) -> Harness {
-        let core = FlightCore::new(cfg.core.clone(), registry, 0);
+        let drone = Model::new(cfg.model, &cfg.core);
+        Harness::with_drone(drone, registry, controller, cfg.core, cfg.fixes)
+    }
+}
+
+impl<D: SimulatedDrone> Harness<D> {
+    /// A harness flying `drone` (a [`Model`], or a simulator of one's own) with a core of
+    /// `core` and the controllers of `registry`, of which [`Harness::take_off`] starts
+    /// `controller`; the camera makes `fixes`.
+    pub fn with_drone(
+        drone: D,
+        registry: Registry,
+        controller: Option<&'static str>,
+        core: CoreConfig,
+        fixes: FixParams,
+    ) -> Harness<D> {
         Harness {
-            core,
-            model: Model::new(cfg.model),
-            rng: Rng::new(cfg.fixes.seed),
-            cfg,
+            core: FlightCore::new(core, registry, 0),
+            drone,
+            rng: Rng::new(fixes.seed),
+            fixes,
             controller,
             t_us: 0,
             next_fix_us: 0,
@@ -604,7 +681,25 @@ impl Harness {
             fixes_on: true,
             navdata_on: true,
             buf: vec![0u8; 4096],
+            fix_arrived: None,
+            fix_waits_us: Vec::new(),
         }
+    }
+
+    /// The drone.
+    pub fn drone(&self) -> &D {
+        &self.drone
+    }
+
+    /// The drone, to change it during a test.
+    pub fn drone_mut(&mut self) -> &mut D {
+        &mut self.drone
+    }
+
+    /// For each fix since the last call, the time from its arrival to the core's tick that
+    /// used it, µs (how fresh the controller's position is).
+    pub fn take_fix_waits_us(&mut self) -> Vec<Micros> {
+        core::mem::take(&mut self.fix_waits_us)
     }
 
     /// Virtual time, µs since the harness started.
@@ -622,9 +717,9 @@ impl Harness {
         &mut self.core
     }
 
-    /// The model drone's true state.
+    /// The drone's true state.
     pub fn truth(&self) -> Body {
-        self.model.body
+        self.drone.body()
     }
 
     /// Whether the camera's fixes reach the core (to test the fix failsafes).
@@ -643,7 +738,7 @@ impl Harness {
         // An emergency goes out in the very next poll, as onboard.
         let out = self.core.poll(self.t_us);
         if !out.at.is_empty() {
-            self.model.on_at(self.t_us, out.at.as_bytes());
+            self.drone.on_at_datagram(self.t_us, out.at.as_bytes());
         }
         r
     }
@@ -667,11 +762,12 @@ impl Harness {
             self.step();
         }
         self.must(Action::Takeoff);
-        while self.model.body.phase != ModelPhase::Hovering || self.core.phase() != Phase::Flying {
+        while self.drone.body().phase != ModelPhase::Hovering || self.core.phase() != Phase::Flying
+        {
             assert!(
                 self.t_us < deadline,
                 "not hovering 10 s after take-off: {:?}",
-                self.model.body
+                self.drone.body()
             );
             self.step();
         }
@@ -716,7 +812,7 @@ impl Harness {
         let mut trace = Trace::default();
         while self.t_us < end {
             if self.step() {
-                let b = self.model.body;
+                let b = self.drone.body();
                 trace.samples.push(Sample {
                     t_s: self.t_us as f32 * 1e-6,
                     position_m: b.position_m,
@@ -735,18 +831,15 @@ impl Harness {
         const STEP_US: Micros = 1_000;
         self.t_us += STEP_US;
         let t = self.t_us;
-        self.model
-            .step(t, STEP_US as f32 * 1e-6, &self.cfg.core.limits);
-        let full = self.cfg.core.full_navdata;
-        let yaw_offset = self.cfg.core.yaw_offset_rad;
-        while let Some(n) = self.model.navdata(t, full, yaw_offset, &mut self.buf) {
+        self.drone.advance(t);
+        while let Some(n) = self.drone.poll_navdata(t, &mut self.buf) {
             if self.navdata_on {
                 if let Some(nav) = self.buf.get(..n).and_then(|b| Navdata::parse(b).ok()) {
                     self.core.on_navdata(t, &nav);
                 }
             }
         }
-        let f = self.cfg.fixes;
+        let f = self.fixes;
         if t >= self.next_fix_us {
             // On the camera's own grid (no drift with the 1 ms steps).
             self.next_fix_us =
@@ -759,43 +852,53 @@ impl Harness {
         while self.in_flight.front().is_some_and(|(due, _)| *due <= t) {
             if let Some((_, fix)) = self.in_flight.pop_front() {
                 self.core.on_fix(t, &fix);
+                self.fix_arrived = Some(t);
             }
         }
         if t < self.core.next_deadline() {
             return false;
         }
+        if let Some(a) = self.fix_arrived.take() {
+            self.fix_waits_us.push(t - a);
+        }
         let out = self.core.poll(t);
-        if out.wakeup && self.navdata_on && !self.model.streaming {
-            self.model.streaming = true;
-            self.model.next_nav_us = t;
+        if out.wakeup && self.navdata_on {
+            self.drone.on_navdata_wakeup(t);
         }
         if !out.at.is_empty() {
-            self.model.on_at(t, out.at.as_bytes());
+            self.drone.on_at_datagram(t, out.at.as_bytes());
         }
         true
     }
 
     /// What the camera reports of the marker at `t`: its floor projection (eq. 8 in reverse).
     fn camera_fix(&mut self, t: Micros) -> MarkerFix {
-        let f = self.cfg.fixes;
-        let b = self.model.body;
-        let h = b.position_m[2] + self.cfg.core.marker_height_m;
+        let f = self.fixes;
+        let cfg = self.core.config();
+        let (marker_height, marker) = (
+            cfg.marker_height_m,
+            cfg.marker_ids.first().copied().unwrap_or(1),
+        );
+        let b = self.drone.body();
+        let h = b.position_m[2] + marker_height;
         let k = f.camera_height_m / (f.camera_height_m - h);
         let c = f.camera_floor_point_m;
-        let mut noise = || {
-            if f.noise_m > 0.0 {
-                self.rng.gauss(f64::from(f.noise_m)) as f32
+        let mut noise = |sigma: f32| {
+            if sigma > 0.0 {
+                self.rng.gauss(f64::from(sigma)) as f32
             } else {
                 0.0
             }
         };
-        let x = c[0] + (b.position_m[0] - c[0]) * k + noise();
-        let y = c[1] + (b.position_m[1] - c[1]) * k + noise();
+        let x = c[0] + (b.position_m[0] - c[0]) * k + noise(f.noise_m);
+        let y = c[1] + (b.position_m[1] - c[1]) * k + noise(f.noise_m);
+        let vx = b.velocity_m_s[0] + noise(f.velocity_noise_m_s);
+        let vy = b.velocity_m_s[1] + noise(f.velocity_noise_m_s);
         MarkerFix {
-            marker_id: self.cfg.core.marker_ids.first().copied().unwrap_or(1),
+            marker_id: marker,
             timestamp_us: t,
             position_world_m: [x, y, 0.0],
-            velocity_world_m_s: [b.velocity_m_s[0], b.velocity_m_s[1], f32::NAN],
+            velocity_world_m_s: [vx, vy, f32::NAN],
             quality: 1.0,
             camera_id: 0,
             camera_height_m: f.camera_height_m,
