@@ -94,6 +94,18 @@ pub fn camera_cmd(a: &CameraArgs) -> Result<ExitCode> {
         cfg.sender_id,
         cfg.camera.colours.len()
     );
+    // What opening the source refuses without a device (a source kind this build lacks, a
+    // recording without frames, a device path that is no device): refused by --check too.
+    let warnings = adis_vision::live::check_source(&cfg.camera).map_err(|e| {
+        let cause = std::error::Error::source(&e).map_or(String::new(), |s| format!(": {s}"));
+        anyhow::anyhow!(
+            "camera {}: cannot open its source: {e}{cause}",
+            cfg.camera_id
+        )
+    })?;
+    for w in warnings {
+        eprintln!("camera {}: warning: {w}", cfg.camera_id);
+    }
     if a.check {
         return Ok(ExitCode::SUCCESS);
     }

@@ -166,3 +166,50 @@ fn a_missing_device_is_a_warning_of_check_and_an_error_of_the_run() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `adis camera --check` checks its source the same way: a Kinect in a build without
+/// libfreenect (the default) is refused by --check as by the run; a missing device is a warning.
+#[test]
+fn camera_node_check_checks_its_source() {
+    let d = dir("node");
+    let node = |source: &str| {
+        let p = d.join("node.toml");
+        std::fs::write(
+            &p,
+            format!("[node]\ncamera_id = 3\nkey_file = \"lab.key\"\nserver = \"127.0.93.1:5576\"\n[camera]\n{source}\ncamera = \"cam.toml\"\n[[colour]]\nname = \"pink\"\n"),
+        )
+        .unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let (ok, err) = adis(&[
+        "camera",
+        "--check",
+        "--config",
+        &node("source = \"files\"\nfiles = \"frames\""),
+    ]);
+    assert!(ok, "{err}");
+    let kinect = node("source = \"kinect\"");
+    let (ok, err) = adis(&["camera", "--check", "--config", &kinect]);
+    if cfg!(feature = "kinect") {
+        assert!(ok, "{err}");
+    } else {
+        assert!(!ok, "a Kinect without libfreenect passed --check: {err}");
+        assert!(
+            err.contains("camera 3: cannot open its source: kinect 0"),
+            "{err}"
+        );
+        assert!(err.contains("no Kinect support"), "{err}");
+    }
+    let (ok, err) = adis(&[
+        "camera",
+        "--check",
+        "--config",
+        &node("source = \"device\"\ndevice = \"/dev/video-adis-none\""),
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("camera 3: warning: /dev/video-adis-none does not exist"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
