@@ -122,7 +122,7 @@ OPTIONS:
                          (compiled in, starts). OK here means the run does not refuse the
                          file; it may still fail to bind an address that is taken or not this
                          computer's.
-    --version            Print `adis-fw VERSION`.
+    -V, --version        Print `adis-fw VERSION`.
     -h, --help           Print this help.
 
 LOGGING:
@@ -149,7 +149,8 @@ CONFIGURATION (TOML; unknown keys are errors):
 CONTROLLERS compiled in (`start NAME` on the console, or `controller = \"NAME\"`):
 {controllers}
 ENVIRONMENT:
-    ADIS_FW_TEST_CONTROLLERS=1   also compile in the firmware's test controllers (test-*)
+    ADIS_FW_TEST_CONTROLLERS=1   also register the firmware's test controllers (test-*), for
+                                 the image tests: listed above, startable
 
 EXIT STATUS:
     0  --check-config: the configuration is OK; --version, --help
