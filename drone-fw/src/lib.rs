@@ -2,7 +2,7 @@
 //!
 //! The flight core ([`core::FlightCore`]), the [`controller::Controller`] SDK, the height
 //! correction of paper eq. 8 ([`height`]) and the compiled-in controllers ([`registry`],
-//! [`examples`]); the [`runtime`] wires them to sockets, a clock and the telnet console: the
+//! the crate `adis-controllers`); the [`runtime`] wires them to sockets, a clock and the telnet console: the
 //! `adis-fw` binary runs it on the drone and `adis fly` on a host computer, with the very same
 //! core and controllers, which also fly the simulator in the tests.
 //!
