@@ -23,6 +23,7 @@ mod localize_sil;
 mod localize_tracking;
 mod navdata_cli;
 mod node_crosscheck;
+mod readme;
 mod sil;
 mod sim_net;
 mod third_party_clients;

@@ -186,23 +186,28 @@ fn lists(help: &str, flag: &str) -> bool {
 /// Workspace packages and their features, from `cargo metadata`.
 fn packages() -> BTreeMap<String, BTreeSet<String>> {
     let out = Command::new(env!("CARGO"))
-        .args(["metadata", "--no-deps", "--format-version", "1", "--offline"])
+        .args([
+            "metadata",
+            "--no-deps",
+            "--format-version",
+            "1",
+            "--offline",
+        ])
         .current_dir(repo())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     v["packages"]
         .as_array()
         .unwrap()
         .iter()
         .map(|p| {
-            let feats = p["features"]
-                .as_object()
-                .unwrap()
-                .keys()
-                .cloned()
-                .collect();
+            let feats = p["features"].as_object().unwrap().keys().cloned().collect();
             (p["name"].as_str().unwrap().to_string(), feats)
         })
         .collect()
@@ -350,8 +355,16 @@ fn readme_commands_use_what_their_help_lists() {
         "{total} commands in {} files checked against --help",
         files.len()
     );
-    assert!(total > 50, "found only {total} commands: the parser is broken");
-    assert!(bad.is_empty(), "{} problems:\n{}", bad.len(), bad.join("\n"));
+    assert!(
+        total > 50,
+        "found only {total} commands: the parser is broken"
+    );
+    assert!(
+        bad.is_empty(),
+        "{} problems:\n{}",
+        bad.len(),
+        bad.join("\n")
+    );
 }
 
 /// The checker itself finds drift: a made-up option, subcommand, package and feature.
