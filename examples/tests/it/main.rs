@@ -5,4 +5,6 @@ mod fw_cli;
 mod image;
 mod install;
 mod readme_controller;
+#[rustfmt::skip]
+mod toward;
 mod wpa;
