@@ -64,20 +64,28 @@ wmiconfig -i ath0 --setkeepalive 1
         if wep:
             key = "key " + q(("s:" + wep) if len(wep) in (5, 13) else wep) + " "
         return f"""# Managed mode on the lab network ({'WEP' if wep else 'open'}), reserved address, keep-alive (the chip freezes without it).
+# The stock firmware serves DHCP on its own network (udhcpd on ath0): never on the lab's.
+killall udhcpd
 ifconfig ath0 down
 iwconfig ath0 mode managed {key}essid {q(ssid)}
 {address}"""
     return f"""# Managed mode on the lab network, WPA2-PSK/WPA-PSK through the stick's wpa_supplicant (wext
 # driver, run in the chroot: same network namespace), a bounded wait for the 4-way handshake,
 # then the reserved address and keep-alive (the chip freezes without it).
+# The stock firmware serves DHCP on its own network (udhcpd on ath0): never on the lab's.
+killall udhcpd
 ifconfig ath0 down
 iwconfig ath0 mode managed
 if pidof wpa_supplicant >/dev/null; then
   echo "adis: wpa_supplicant already running"
-elif chroot $MNT /bin/wpa_supplicant -B -D wext -i ath0 -c /etc/adis/wpa_supplicant.conf -P /tmp/wpa_supplicant.pid -f /tmp/wpa_supplicant.log -t; then
-  echo {q(f'adis: wpa_supplicant started for SSID "{ssid}" (log: ')}"$MNT/tmp/wpa_supplicant.log)"
 else
-  echo "adis: wpa_supplicant did not start (log: $MNT/tmp/wpa_supplicant.log)"
+  # Its log is on the stick (the chroot's /tmp): the last boot's is kept, older ones dropped.
+  [ -f $MNT/tmp/wpa_supplicant.log ] && mv $MNT/tmp/wpa_supplicant.log $MNT/tmp/wpa_supplicant.log.1
+  if chroot $MNT /bin/wpa_supplicant -B -D wext -i ath0 -c /etc/adis/wpa_supplicant.conf -P /tmp/wpa_supplicant.pid -f /tmp/wpa_supplicant.log -t; then
+    echo {q(f'adis: wpa_supplicant started for SSID "{ssid}" (log: ')}"$MNT/tmp/wpa_supplicant.log)"
+  else
+    echo "adis: wpa_supplicant did not start (log: $MNT/tmp/wpa_supplicant.log)"
+  fi
 fi
 WPA_TRIES=${{ADIS_WPA_TRIES:-30}}
 WPA_POLL=${{ADIS_WPA_POLL:-1}}

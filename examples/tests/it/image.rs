@@ -513,6 +513,7 @@ fn boot_hook_issues_the_expected_commands_in_order() {
         "route",
         "wmiconfig",
         "chroot",
+        "killall",
     ] {
         let p = stubs.join(stub);
         std::fs::write(
@@ -587,6 +588,7 @@ fn boot_hook_issues_the_expected_commands_in_order() {
             format!("mount -t proc proc {mnt}/proc"),
             "pidof adis-fw".to_string(),
             "pidof program.elf".to_string(),
+            "killall udhcpd".to_string(),
             "ifconfig ath0 down".to_string(),
             "iwconfig ath0 mode managed essid adis-lab".to_string(),
             "ifconfig ath0 192.168.50.101 netmask 255.255.255.0 up".to_string(),

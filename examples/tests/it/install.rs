@@ -100,6 +100,7 @@ impl FakeDrone {
             "route",
             "wmiconfig",
             "chroot",
+            "killall",
         ] {
             write_exec(
                 &root.join("bin").join(stub),
@@ -325,6 +326,7 @@ fn installer_against_a_fake_drone_in_a_network_namespace() {
                     "mount -t proc proc /data/video/usb/proc",
                     "pidof adis-fw",
                     "pidof program.elf",
+                    "killall udhcpd",
                     "ifconfig ath0 down",
                     "iwconfig ath0 mode managed essid adis-lab",
                     "ifconfig ath0 192.168.50.101 netmask 255.255.255.0 up",

@@ -508,7 +508,14 @@ fn boot_script_starts_wpa_supplicant_and_waits_a_bounded_time() {
         .unwrap();
         std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
     };
-    for s in ["mount", "ifconfig", "iwconfig", "route", "wmiconfig"] {
+    for s in [
+        "mount",
+        "ifconfig",
+        "iwconfig",
+        "route",
+        "wmiconfig",
+        "killall",
+    ] {
         stub(s, "");
     }
     stub("pidof", "[ \"$1\" = program.elf ]\n");
@@ -522,7 +529,7 @@ fn boot_script_starts_wpa_supplicant_and_waits_a_bounded_time() {
 esac
 "#,
     );
-    for applet in ["mkdir", "grep", "sleep", "cat", "["] {
+    for applet in ["mkdir", "grep", "sleep", "cat", "[", "mv"] {
         let _ = std::os::unix::fs::symlink(&busybox, stubs.join(applet));
     }
     let mnt = dir.join("mnt").display().to_string();
@@ -569,6 +576,7 @@ esac
         let mut v: Vec<String> = [
             "pidof adis-fw",
             "pidof program.elf",
+            "killall udhcpd",
             "ifconfig ath0 down",
             "iwconfig ath0 mode managed",
             "pidof wpa_supplicant",
