@@ -585,3 +585,68 @@ fn a_wrong_default_differs() {
     assert!(firmware_keys().contains("failsafe.fix_hover_ms"));
     assert!(firmware_keys().contains("yaw_offset_rad"));
 }
+
+// ---- the README's first flight, as far as it runs without a drone ----
+
+/// The README's step 6 on `labs/lab.example.toml`: with two calibrated cameras (the synthetic
+/// camera's calibration, `adis calibrate --synthetic`) and a lab key beside it, `adis localize
+/// --check` accepts the example lab, reports its overlap, and warns that the webcams are not
+/// on this computer; with a camera file missing it refuses the lab, naming the camera.
+#[test]
+fn the_example_lab_passes_the_readme_check() {
+    let adis = adis_tests::common::adis_bin();
+    let dir = std::env::temp_dir().join(format!("adis-readme-lab-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(repo().join("labs/lab.example.toml"), dir.join("lab.toml")).unwrap();
+    let out = Command::new(adis)
+        .args(["calibrate", "--synthetic", "--out"])
+        .arg(dir.join("cam1.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let key = dir.join("my-lab.key");
+    std::fs::write(&key, format!("{}\n", "5a".repeat(32))).unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+    let check = || {
+        let out = Command::new(adis)
+            .args(["localize", "--config", "lab.toml", "--check"])
+            .current_dir(&dir)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ),
+        )
+    };
+    // Camera 2's file is missing: refused, naming it.
+    let (code, text) = check();
+    assert_ne!(code, Some(0), "{text}");
+    assert!(text.contains("cam2.toml"), "{text}");
+    std::fs::copy(dir.join("cam1.toml"), dir.join("cam2.toml")).unwrap();
+    let (code, text) = check();
+    assert_eq!(code, Some(0), "{text}");
+    assert!(
+        text.contains("2 cameras") && text.contains("1 drones"),
+        "{text}"
+    );
+    assert!(text.contains("overlap cameras 1 and 2"), "{text}");
+    if !Path::new("/dev/video0").exists() {
+        assert!(
+            text.contains("/dev/video0"),
+            "no warning for the absent webcam: {text}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
