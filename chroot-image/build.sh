@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Builds the ADIS USB image for an AR.Drone 2.0 from a lab file:
 #   chroot-image/out/adis-fw               the static ARM firmware (stripped; adis-fw.debug keeps symbols)
+#   chroot-image/out/wpa_supplicant, wpa_cli  static ARM, from Debian's wpa source package
+#                                          (chroot-image/wpa_supplicant.sh, cached in target/wpa)
 #   chroot-image/out/adis-usb-<id>.img     a disk image for drone <id> ([drone] id): an MBR (msdos)
 #                                          partition table, partition 1 (type 83, from 1 MiB, 32 MiB)
 #                                          an ext2 filesystem (label ADIS) holding the chroot and the
@@ -12,7 +14,7 @@
 # file (key_file, else LAB.key beside LAB.toml; mode 0600, never over an existing file). The
 # generated configuration is then checked by the ARM firmware itself (qemu-arm --check-config).
 # On a fresh Debian 12 machine it installs what it needs (Debian's Rust 1.96 with its std source,
-# the ARM cross linker and musl, e2fsprogs, fdisk, qemu-user). No root needed for the image
+# the ARM cross linker and musl, e2fsprogs, fdisk, qemu-user; wpa's source package). No root needed for the image
 # itself (mke2fs -d, debugfs for the device nodes, sfdisk on the file); apt needs root.
 #
 # usage: chroot-image/build.sh [--lab LAB.toml] [--soft-float] [--out IMG] [--new-key] [--check]
