@@ -9,7 +9,8 @@
 //! 0      4    magic "ADIS"
 //! 4      1    version (2)
 //! 5      1    message kind (1 PositionFix, 2 Telemetry, 3 Command, 4 CommandAck,
-//!             5 CameraDetections, 6 Hello, 7 Welcome, 8 Refused)
+//!             5 CameraDetections, 6 Hello, 7 Welcome, 8 Refused, 9 TimeRequest,
+//!             10 TimeReply)
 //! 6      2    sender id (u16 LE)
 //! 8      2    receiver id (u16 LE; ANY_RECEIVER 0xffff in a Hello only)
 //! 10     8    epoch (u64 LE): the receiver's boot epoch the session was granted in
@@ -32,6 +33,7 @@
 //! Nothing is encrypted: positions and commands are authenticated, not secret.
 //! Everything here is `no_std`, allocation-free and never panics.
 
+pub mod clock;
 pub mod session;
 
 use core::fmt;
@@ -125,7 +127,7 @@ pub enum LinkError {
         /// The sender id the (unauthenticated, so untrusted) header claims.
         sender: u16,
     },
-    /// The authenticated kind byte is none of 1 to 5.
+    /// The authenticated kind byte is none of 1 to 10.
     #[error("unknown message kind {kind}")]
     UnknownKind {
         /// The kind byte found at offset 5.
@@ -207,7 +209,7 @@ pub enum LinkError {
         /// Why.
         reason: RefuseReason,
     },
-    /// A `Welcome`, `Refused` or `CommandAck` that answers nothing this endpoint sent (a
+    /// A `Welcome`, `Refused`, `CommandAck` or `TimeReply` that answers nothing this endpoint sent (a
     /// replay, a late duplicate, or an answer for an earlier run of this program).
     #[error("unexpected {kind:?} from sender {sender}: it answers nothing pending here")]
     UnexpectedReply {
@@ -505,8 +507,44 @@ pub struct CameraDetections {
     pub timestamp_us: u64,
     /// Capture to send time on the node (detection included), microseconds.
     pub capture_to_send_us: u32,
+    /// The capture time on the server's clock, as the node's clock estimate maps
+    /// `timestamp_us` ([`clock::ClockFilter`]); `None` while the node has no estimate (the
+    /// server then takes the arrival less `capture_to_send_us`).
+    pub server_capture: Option<ServerCapture>,
     /// The markers seen, at most [`MAX_DETECTIONS`].
     pub detections: heapless::Vec<FloorDetection, MAX_DETECTIONS>,
+}
+
+/// A frame's capture time mapped onto the localization server's clock by a camera node's
+/// clock estimate (docs/protocol/link.md, "Clocks").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub struct ServerCapture {
+    /// The capture time, server time, microseconds.
+    pub capture_us: u64,
+    /// The estimate's error bound, microseconds: the true capture time on the server's clock
+    /// is within `capture_us ± error_us` (given the clocks drift apart by at most
+    /// [`clock::MAX_DRIFT_PPM`]).
+    pub error_us: u32,
+}
+
+/// Kind 9: a camera node asks the server for its clock (an NTP-style exchange on the camera
+/// link); the server answers with a [`TimeReply`] in the node's session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub struct TimeRequest {
+    /// When the node sent it, node time, microseconds (t1).
+    pub t1_us: u64,
+}
+
+/// Kind 10: the server's answer to a [`TimeRequest`]; its header repeats the request's
+/// session and sequence number (an answer, as a `CommandAck`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub struct TimeReply {
+    /// The request's `t1_us`, echoed (node time).
+    pub t1_us: u64,
+    /// When the request arrived, server time, microseconds (t2).
+    pub t2_us: u64,
+    /// When the reply left, server time, microseconds (t3).
+    pub t3_us: u64,
 }
 
 /// Kind 6: asks the receiver for a session (sent before the first datagram to a receiver, and
@@ -563,6 +601,10 @@ pub enum Kind {
     Welcome = 7,
     /// [`Refused`].
     Refused = 8,
+    /// [`TimeRequest`].
+    TimeRequest = 9,
+    /// [`TimeReply`].
+    TimeReply = 10,
 }
 
 impl Kind {
@@ -577,6 +619,8 @@ impl Kind {
             6 => Some(Self::Hello),
             7 => Some(Self::Welcome),
             8 => Some(Self::Refused),
+            9 => Some(Self::TimeRequest),
+            10 => Some(Self::TimeReply),
             _ => None,
         }
     }
@@ -608,6 +652,10 @@ pub enum Message {
     Welcome(Welcome),
     /// Kind 8.
     Refused(Refused),
+    /// Kind 9.
+    TimeRequest(TimeRequest),
+    /// Kind 10.
+    TimeReply(TimeReply),
 }
 
 impl Message {
@@ -622,6 +670,8 @@ impl Message {
             Self::Hello(_) => Kind::Hello,
             Self::Welcome(_) => Kind::Welcome,
             Self::Refused(_) => Kind::Refused,
+            Self::TimeRequest(_) => Kind::TimeRequest,
+            Self::TimeReply(_) => Kind::TimeReply,
         }
     }
 
@@ -1328,6 +1378,10 @@ mod tests {
             frame_seq: u32::MAX,
             timestamp_us: u64::MAX,
             capture_to_send_us: u32::MAX,
+            server_capture: Some(ServerCapture {
+                capture_us: u64::MAX,
+                error_us: u32::MAX,
+            }),
             detections,
         })
     }
@@ -1346,6 +1400,14 @@ mod tests {
             full_detections(),
             Message::Telemetry(Telemetry::default()),
             full_telemetry(),
+            Message::TimeRequest(TimeRequest { t1_us: u64::MAX }),
+            Message::TimeRequest(TimeRequest::default()),
+            Message::TimeReply(TimeReply {
+                t1_us: u64::MAX,
+                t2_us: 1,
+                t3_us: u64::MAX,
+            }),
+            Message::TimeReply(TimeReply::default()),
         ];
         for (i, action) in all_actions().into_iter().enumerate() {
             v.push(Message::Command(Command {
@@ -1457,6 +1519,8 @@ mod tests {
                 }),
                 8,
             ),
+            (Message::TimeRequest(TimeRequest::default()), 9),
+            (Message::TimeReply(TimeReply::default()), 10),
         ] {
             let d = sealed(&msg);
             assert_eq!(d[5], kind);
@@ -1515,9 +1579,19 @@ mod tests {
             result: AckResult::Rejected(RejectReason::Busy),
         });
         assert_eq!(ack.sealed_len(), HEADER_LEN + 8 + MAC_LEN);
-        // Kind 5 at its longest: 1 + 3 + 5 + 10 + 5 + 1 + 64 * (1 + 8 + 8) = 1113 bytes.
+        // Kind 5 at its longest: 1 + 3 + 5 + 10 + 5 + (1 + 10 + 5) + 1 + 64 * (1 + 8 + 8)
+        // = 1129 bytes.
         let det = full_detections();
-        assert_eq!(det.sealed_len(), HEADER_LEN + 1113 + MAC_LEN);
+        assert_eq!(det.sealed_len(), HEADER_LEN + 1129 + MAC_LEN);
+        // Kinds 9 and 10 at their longest: 1 + 10 and 1 + 3 * 10 bytes.
+        let reply = Message::TimeReply(TimeReply {
+            t1_us: u64::MAX,
+            t2_us: u64::MAX,
+            t3_us: u64::MAX,
+        });
+        assert_eq!(reply.sealed_len(), HEADER_LEN + 31 + MAC_LEN);
+        let request = Message::TimeRequest(TimeRequest { t1_us: u64::MAX });
+        assert_eq!(request.sealed_len(), HEADER_LEN + 11 + MAC_LEN);
         assert!(det.sealed_len() <= MAX_DATAGRAM);
         for msg in samples() {
             assert!(msg.sealed_len() >= MIN_DATAGRAM);
@@ -1543,15 +1617,52 @@ mod tests {
             frame_seq: 300,
             timestamp_us: 1000,
             capture_to_send_us: 700,
-            detections,
+            server_capture: None,
+            detections: detections.clone(),
         }));
         assert_eq!(d[5], 5);
         assert_eq!(
             d[HEADER_LEN..d.len() - MAC_LEN],
             [
-                0x04, 0x05, 0xac, 0x02, 0xe8, 0x07, 0xbc, 0x05, 0x01, 0x01, 0x00, 0x00, 0xc0, 0x3f,
-                0x00, 0x00, 0x10, 0xc0, 0x00, 0x00, 0xa0, 0x43, 0x00, 0x80, 0x70, 0x43
+                0x04, 0x05, 0xac, 0x02, 0xe8, 0x07, 0xbc, 0x05, 0x00, 0x01, 0x01, 0x00, 0x00, 0xc0,
+                0x3f, 0x00, 0x00, 0x10, 0xc0, 0x00, 0x00, 0xa0, 0x43, 0x00, 0x80, 0x70, 0x43
             ]
+        );
+        // The same frame with its capture time mapped to server time 5 000 000 µs, ± 400 µs.
+        let d = sealed(&Message::CameraDetections(CameraDetections {
+            camera_id: 5,
+            frame_seq: 300,
+            timestamp_us: 1000,
+            capture_to_send_us: 700,
+            server_capture: Some(ServerCapture {
+                capture_us: 5_000_000,
+                error_us: 400,
+            }),
+            detections,
+        }));
+        assert_eq!(
+            d[HEADER_LEN..HEADER_LEN + 16],
+            [
+                0x04, 0x05, 0xac, 0x02, 0xe8, 0x07, 0xbc, 0x05, 0x01, 0xc0, 0x96, 0xb1, 0x02, 0x90,
+                0x03, 0x01
+            ]
+        );
+    }
+
+    #[test]
+    fn documented_time_payloads() {
+        let d = sealed(&Message::TimeRequest(TimeRequest { t1_us: 1000 }));
+        assert_eq!(d[5], 9);
+        assert_eq!(d[HEADER_LEN..d.len() - MAC_LEN], [0x08, 0xe8, 0x07]);
+        let d = sealed(&Message::TimeReply(TimeReply {
+            t1_us: 1000,
+            t2_us: 5_000_000,
+            t3_us: 5_000_010,
+        }));
+        assert_eq!(d[5], 10);
+        assert_eq!(
+            d[HEADER_LEN..d.len() - MAC_LEN],
+            [0x09, 0xe8, 0x07, 0xc0, 0x96, 0xb1, 0x02, 0xca, 0x96, 0xb1, 0x02]
         );
     }
 
@@ -1661,7 +1772,7 @@ mod tests {
                 payload: 4
             })
         );
-        for kind in [0u8, 9, 255] {
+        for kind in [0u8, 11, 255] {
             let mut d = sealed(&vector_fix());
             d[5] = kind;
             remac(&mut d);
@@ -1685,10 +1796,10 @@ mod tests {
             Err(LinkError::Malformed { fault, .. }) => fault,
             other => panic!("{payload:?}: {other:?}"),
         };
-        // Message variant 8 does not exist; AckResult variant 2 neither; RejectReason 7 neither.
-        assert_eq!(malformed(4, &[8, 0]), DecodeFault::Invalid);
+        // Message variant 10 does not exist; AckResult variant 2 neither; RejectReason 7 neither.
+        assert_eq!(malformed(4, &[10, 0]), DecodeFault::Invalid);
         // 65 detections are over the capacity of 64.
-        let mut over = std::vec![4u8, 1, 0, 0, 0, 65];
+        let mut over = std::vec![4u8, 1, 0, 0, 0, 0, 65];
         over.resize(over.len() + 65 * 17, 0);
         assert_eq!(malformed(5, &over), DecodeFault::Invalid);
         assert_eq!(malformed(4, &[3, 5, 2]), DecodeFault::Invalid);

@@ -15,7 +15,7 @@ fuzz_target!(|data: &[u8]| {
     let key = LinkKey::from_bytes([0x5a; 32]);
     // Kind chosen by the first byte; the payload gets the matching variant index so that the
     // fuzzer rarely wastes inputs on a kind mismatch.
-    let kind = Kind::from_byte(kind_byte % 8 + 1).unwrap();
+    let kind = Kind::from_byte(kind_byte % 10 + 1).unwrap();
     let mut d = [0u8; MAX_DATAGRAM];
     let header = Header::new(kind, 0x1234, 0x0bcd, 0x1111, 5, 77);
     d[..HEADER_LEN].copy_from_slice(&header.to_bytes());

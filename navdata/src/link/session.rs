@@ -24,8 +24,9 @@
 //!   always gets in (an emergency from a new tool always gets through).
 //! * Answers (`Welcome`, `Refused`) are rate-limited (a token bucket), so recorded `Hello`s
 //!   replayed at a high rate cannot turn a receiver into an amplifier.
-//! * `CommandAck`s are answers too: they repeat the epoch, grant and sequence number of the
-//!   `Command` they answer, and are taken only if they match a session of this run.
+//! * `CommandAck`s and `TimeReply`s are answers too: they repeat the epoch, grant and
+//!   sequence number of the `Command` or `TimeRequest` they answer, and are taken only if they
+//!   match a session of this run.
 //!
 //! [`Endpoint`] is sans-IO: it takes datagrams, addresses and a clock in microseconds, and gives
 //! back datagrams to send. It never allocates and never panics.
@@ -440,6 +441,22 @@ impl<const IN: usize, const OUT: usize> Endpoint<IN, OUT> {
         seal(&self.key, &h, msg, out)
     }
 
+    /// [`Endpoint::answer`] from the answer budget (the token bucket of `Welcome`s and
+    /// `Refused`s, [`REPLY_BURST`], [`REPLIES_PER_S`]): `None` when it is spent (counted in
+    /// `replies_limited`). The server answers camera nodes' `TimeRequest`s so.
+    pub fn answer_limited(
+        &mut self,
+        request: &Header,
+        msg: &Message,
+        now_us: u64,
+        out: &mut [u8],
+    ) -> Result<Option<usize>, LinkError> {
+        if !self.take_token(now_us) {
+            return Ok(None);
+        }
+        self.answer(request, msg, out).map(Some)
+    }
+
     /// Forgets the session held with `to` (the next [`Endpoint::send`] asks for a new one).
     pub fn drop_session(&mut self, to: SocketAddr, receiver: u16) {
         if let Some(o) = self
@@ -571,7 +588,7 @@ impl<const IN: usize, const OUT: usize> Endpoint<IN, OUT> {
                 self.counters.refusals_taken = self.counters.refusals_taken.saturating_add(1);
                 Ok(Delivery::Control(Kind::Refused))
             }
-            Message::CommandAck(_) => {
+            Message::CommandAck(_) | Message::TimeReply(_) => {
                 if self
                     .outbound
                     .iter()
@@ -954,6 +971,53 @@ mod tests {
         ));
         let (_, d) = send(&mut server, 1, 11, &fix(), 501);
         assert!(recv(&mut drone, &d, 502).0.is_ok());
+    }
+
+    #[test]
+    fn time_replies_are_rate_limited_answers_of_this_run() {
+        let mut node = Ep::new(key(), 1002, [1; 32]);
+        let mut server = Ep::new(key(), 1, [2; 32]);
+        let _ = join(&mut node, &mut server, 1, 0);
+        let (_, q) = send(
+            &mut node,
+            1,
+            1,
+            &Message::TimeRequest(crate::link::TimeRequest { t1_us: 10 }),
+            1,
+        );
+        let Ok(Delivery::Data(h, _)) = recv(&mut server, &q, 2).0 else {
+            panic!()
+        };
+        let reply = Message::TimeReply(crate::link::TimeReply {
+            t1_us: 10,
+            t2_us: 20,
+            t3_us: 21,
+        });
+        let mut out = [0u8; MAX_DATAGRAM];
+        let n = server
+            .answer_limited(&h, &reply, 2, &mut out)
+            .unwrap()
+            .unwrap();
+        let a = out[..n].to_vec();
+        assert!(matches!(recv(&mut node, &a, 3).0, Ok(Delivery::Reply(_, m)) if m == reply));
+        // The same request replayed is not accepted, so it is not answered again.
+        assert!(recv(&mut server, &q, 4).0.is_err());
+        // A restarted node takes no reply of its earlier run.
+        let mut node = Ep::new(key(), 1002, [3; 32]);
+        assert!(matches!(
+            recv(&mut node, &a, 5).0,
+            Err(LinkError::UnexpectedReply { .. })
+        ));
+        // The budget: a burst, then nothing until tokens come back.
+        let answered = (0..2 * REPLY_BURST)
+            .filter(|_| {
+                server
+                    .answer_limited(&h, &reply, 10, &mut out)
+                    .unwrap()
+                    .is_some()
+            })
+            .count();
+        assert!(answered < REPLY_BURST as usize, "{answered}");
     }
 
     #[test]

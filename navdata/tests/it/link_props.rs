@@ -14,8 +14,9 @@ use navdata::link::session::{Delivery, Endpoint, Sent};
 use navdata::link::{
     mac, open, seal, AckResult, Action, CameraDetections, Command, CommandAck, DebugValue,
     Failsafe, FlightPhase, FloorDetection, Header, Hello, Kind, LinkError, LinkKey, MarkerFix,
-    Message, PositionFix, RefuseReason, Refused, RejectReason, Telemetry, Welcome, HEADER_LEN,
-    MAC_LEN, MAGIC, MAX_DATAGRAM, MAX_DETECTIONS, MAX_PAYLOAD, REPLAY_WINDOW, VERSION,
+    Message, PositionFix, RefuseReason, Refused, RejectReason, ServerCapture, Telemetry, TimeReply,
+    TimeRequest, Welcome, HEADER_LEN, MAC_LEN, MAGIC, MAX_DATAGRAM, MAX_DETECTIONS, MAX_PAYLOAD,
+    REPLAY_WINDOW, VERSION,
 };
 use proptest::prelude::*;
 
@@ -215,10 +216,11 @@ fn camera_detections(f: BoxedStrategy<f32>) -> impl Strategy<Value = Message> {
         any::<u32>(),
         any::<u64>(),
         any::<u32>(),
+        proptest::option::of((any::<u64>(), any::<u32>())),
         proptest::collection::vec(det, 0..=MAX_DETECTIONS),
     )
         .prop_map(
-            |(camera_id, frame_seq, timestamp_us, capture_to_send_us, v)| {
+            |(camera_id, frame_seq, timestamp_us, capture_to_send_us, mapped, v)| {
                 let mut detections = heapless::Vec::new();
                 for d in v {
                     detections.push(d).unwrap();
@@ -228,6 +230,10 @@ fn camera_detections(f: BoxedStrategy<f32>) -> impl Strategy<Value = Message> {
                     frame_seq,
                     timestamp_us,
                     capture_to_send_us,
+                    server_capture: mapped.map(|(capture_us, error_us)| ServerCapture {
+                        capture_us,
+                        error_us,
+                    }),
                     detections,
                 })
             },
@@ -253,6 +259,14 @@ fn message(f: BoxedStrategy<f32>) -> impl Strategy<Value = Message> {
             Just(RefuseReason::Forgotten)
         ]
         .prop_map(|reason| Message::Refused(Refused { reason })),
+        any::<u64>().prop_map(|t1_us| Message::TimeRequest(TimeRequest { t1_us })),
+        (any::<u64>(), any::<u64>(), any::<u64>()).prop_map(|(t1_us, t2_us, t3_us)| {
+            Message::TimeReply(TimeReply {
+                t1_us,
+                t2_us,
+                t3_us,
+            })
+        }),
     ]
 }
 
@@ -613,6 +627,7 @@ fn documented_camera_detections_example() {
         frame_seq: 300,
         timestamp_us: 1000,
         capture_to_send_us: 700,
+        server_capture: None,
         detections,
     });
     let d = sealed(&msg, 1, 2);

@@ -2,6 +2,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 mod at_props;
+mod clock_props;
 mod fixtures;
 mod key_file;
 mod link_props;
