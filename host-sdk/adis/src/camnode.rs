@@ -144,7 +144,37 @@ pub struct NodeConfig {
     pub replay: ReplayPacing,
     /// Record the frames into this folder for later replay (`adis camera --record DIR`).
     pub record: Option<std::path::PathBuf>,
+    /// A deliberately wrong node clock (the hidden test options `adis camera
+    /// --clock-offset-us`, `--clock-drift-ppm`; default none).
+    pub clock_skew: ClockSkew,
 }
+
+/// A node clock off by `offset_us` and running `drift_ppm` fast: node time is
+/// `offset_us + elapsed × (1 + drift_ppm / 10^6)`, µs since the node started (never below 0).
+/// Tests give a node a clock unlike the server's; a real node has none.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ClockSkew {
+    /// The offset, µs.
+    pub offset_us: i64,
+    /// The rate error, parts per million.
+    pub drift_ppm: f64,
+}
+
+impl ClockSkew {
+    /// Node time, µs, `elapsed` after the node's start.
+    pub fn node_us(&self, elapsed: Duration) -> u64 {
+        let us = elapsed.as_micros() as f64;
+        (us * (1.0 + self.drift_ppm * 1e-6) + self.offset_us as f64).max(0.0) as u64
+    }
+}
+
+/// Time requests a second while the clock filter has fewer than [`CLOCK_BURST`] samples (at
+/// the start, and after the server restarted).
+pub const CLOCK_BURST_HZ: f64 = 4.0;
+/// Samples the node takes in a burst before it asks once a second.
+pub const CLOCK_BURST: usize = 4;
+/// Seconds between time requests once the filter has its burst.
+pub const CLOCK_PERIOD: Duration = Duration::from_secs(1);
 
 /// Frames waiting between the capture thread and the node's loop (bounded: a live camera
 /// drops its oldest frame beyond it, a replay waits).
@@ -368,6 +398,7 @@ pub fn parse(text: &str, path: &Path) -> Result<NodeConfig, ConfigError> {
         },
         replay: ReplayPacing::Speed(1.0),
         record: None,
+        clock_skew: ClockSkew::default(),
     })
 }
 
@@ -461,6 +492,26 @@ pub struct NodeStats {
     pub dropped: u64,
     /// The recording (`--record`): frames written and dropped (a slow disk), errors.
     pub record: Option<RecordStatus>,
+    /// The node's clock mapped onto the server's (docs/protocol/link.md, "Clocks"): the
+    /// estimate now, if any.
+    pub clock: Option<NodeClockStats>,
+    /// `TimeRequest`s sent.
+    pub time_requests: u64,
+    /// `TimeReply`s taken into the clock filter, and refused by it.
+    pub time_samples: [u64; 2],
+}
+
+/// The clock estimate of a node.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct NodeClockStats {
+    /// Server time minus node time, µs.
+    pub offset_us: i64,
+    /// Its error bound now, µs.
+    pub error_us: u64,
+    /// The delay of the sample it comes from, µs.
+    pub delay_us: u64,
+    /// The drift estimate and its bound, ppm, once bounded better than 200 ppm.
+    pub drift_ppm: Option<(f64, f64)>,
 }
 
 /// The newest frame: its number (from 1), the image and its depth.
@@ -634,8 +685,38 @@ impl Node {
         .context("cannot open the node's UDP socket")?;
         sock.connect(self.cfg.server)
             .with_context(|| format!("cannot address the server {}", self.cfg.server))?;
-        sock.set_nonblocking(true)
+        // One thread reads the server's answers and stamps their arrival at once (a time
+        // reply's t4); the loop sends.
+        let reader = sock
+            .try_clone()
             .context("cannot set up the node's UDP socket")?;
+        reader
+            .set_read_timeout(Some(Duration::from_millis(100)))
+            .context("cannot set up the node's UDP socket")?;
+        let (rx_tx, rx_rx) = std::sync::mpsc::sync_channel::<(Vec<u8>, Instant)>(64);
+        let reader_stop = self.stop.clone();
+        let run_done = Arc::new(AtomicBool::new(false));
+        let _reader_done = SetOnDrop(run_done.clone());
+        std::thread::Builder::new()
+            .name("camera-link-rx".into())
+            .spawn(move || {
+                let mut b = [0u8; 2048];
+                while !reader_stop.load(Ordering::Relaxed) && !run_done.load(Ordering::Relaxed) {
+                    if let Ok(n) = reader.recv(&mut b) {
+                        let at = Instant::now();
+                        if rx_tx
+                            .try_send((b.get(..n).unwrap_or(&[]).to_vec(), at))
+                            .is_err()
+                        {
+                            // The loop is behind by 64 answers: drop (UDP would).
+                        }
+                    }
+                }
+            })
+            .context("cannot start the node's link reader")?;
+        let skew = self.cfg.clock_skew;
+        let mut filter = link::clock::ClockFilter::new();
+        let mut next_ask = Instant::now();
         // A new run of this node's link party: it asks the server for a session with its
         // first frame, and the server's answer comes back on this socket.
         let mut endpoint: navdata::link::session::Endpoint<2, 2> =
@@ -646,8 +727,8 @@ impl Node {
             );
         let mut buf = [0u8; link::MAX_DATAGRAM];
         let mut answer_buf = [0u8; link::MAX_DATAGRAM];
-        let mut rx_buf = [0u8; 2048];
         let start = Instant::now();
+        let node_time = |t: Instant| skew.node_us(t.saturating_duration_since(start));
         let mut stats = NodeStats {
             link: "no frame sent yet".into(),
             ..NodeStats::default()
@@ -656,7 +737,56 @@ impl Node {
         let mut lat: std::collections::VecDeque<u32> = Default::default();
         let mut last_status = Instant::now();
         while !until() {
-            match self.events.recv_timeout(Duration::from_millis(100)) {
+            // The server's answers (its Welcome, a Refused after it restarted, time replies).
+            while let Ok((bytes, at)) = rx_rx.try_recv() {
+                let now = start.elapsed().as_micros() as u64;
+                let r = endpoint.receive(&bytes, now, &mut answer_buf);
+                if let Some(a) = r.answer {
+                    let _ = sock.send(answer_buf.get(..a).unwrap_or(&[]));
+                }
+                if let Ok(navdata::link::session::Delivery::Reply(h, Message::TimeReply(t))) =
+                    r.outcome
+                {
+                    let sample = link::clock::TimeSample {
+                        t1_us: t.t1_us,
+                        t2_us: t.t2_us,
+                        t3_us: t.t3_us,
+                        t4_us: node_time(at),
+                    };
+                    match filter.add(h.epoch, sample) {
+                        Ok(()) => stats.time_samples[0] += 1,
+                        Err(_) => stats.time_samples[1] += 1,
+                    }
+                }
+            }
+            // A time request when due: 4 a second until the filter has its burst, then 1.
+            if Instant::now() >= next_ask {
+                let msg = Message::TimeRequest(link::TimeRequest {
+                    t1_us: node_time(Instant::now()),
+                });
+                let now = start.elapsed().as_micros() as u64;
+                if let Ok(sent) =
+                    endpoint.send(self.cfg.server, link::ANY_RECEIVER, &msg, now, &mut buf)
+                {
+                    if let Some(n) = sent.bytes() {
+                        if sock.send(buf.get(..n).unwrap_or(&[])).is_ok()
+                            && matches!(sent, navdata::link::session::Sent::Data(_))
+                        {
+                            stats.time_requests += 1;
+                        }
+                    }
+                }
+                next_ask = Instant::now()
+                    + if filter.samples() < CLOCK_BURST {
+                        Duration::from_secs_f64(1.0 / CLOCK_BURST_HZ)
+                    } else {
+                        CLOCK_PERIOD
+                    };
+            }
+            let wait = next_ask
+                .saturating_duration_since(Instant::now())
+                .min(Duration::from_millis(100));
+            match self.events.recv_timeout(wait) {
                 TryRecv::Event(CaptureEvent::Frame(f)) => {
                     // The capture time on this node's clock (the source's stamp mapped).
                     let captured = f.capture_instant(&mut self.mapper);
@@ -672,22 +802,21 @@ impl Node {
                         }
                     }
                     let n_det = f.detections.len().min(MAX_DETECTIONS);
+                    let timestamp_us = node_time(captured);
                     let msg = Message::CameraDetections(CameraDetections {
                         camera_id: self.cfg.camera_id,
                         frame_seq: f.frame_seq as u32,
-                        timestamp_us: captured.saturating_duration_since(start).as_micros() as u64,
+                        timestamp_us,
                         capture_to_send_us: captured.elapsed().as_micros() as u32,
+                        // The capture on the server's clock, once the node has an estimate.
+                        server_capture: filter.to_server(timestamp_us).map(|(c, e)| {
+                            link::ServerCapture {
+                                capture_us: c,
+                                error_us: u32::try_from(e).unwrap_or(u32::MAX),
+                            }
+                        }),
                         detections,
                     });
-                    // The server's answers (its Welcome, a Refused after it restarted).
-                    while let Ok(n) = sock.recv(&mut rx_buf) {
-                        let now = start.elapsed().as_micros() as u64;
-                        let r =
-                            endpoint.receive(rx_buf.get(..n).unwrap_or(&[]), now, &mut answer_buf);
-                        if let Some(a) = r.answer {
-                            let _ = sock.send(answer_buf.get(..a).unwrap_or(&[]));
-                        }
-                    }
                     let now = start.elapsed().as_micros() as u64;
                     let to = self.cfg.server;
                     match endpoint.send(to, link::ANY_RECEIVER, &msg, now, &mut buf) {
@@ -755,6 +884,14 @@ impl Node {
                     std::thread::sleep(Duration::from_millis(100));
                 }
             }
+            stats.clock = filter
+                .estimate(node_time(Instant::now()))
+                .map(|e| NodeClockStats {
+                    offset_us: e.offset_us,
+                    error_us: e.error_us,
+                    delay_us: e.delay_us,
+                    drift_ppm: e.drift_ppm,
+                });
             stats.dropped = self.events.dropped().iter().sum();
             stats.record = self.recorder.as_ref().map(FrameRecorder::status);
             let span = match (recent.front(), recent.back()) {
@@ -789,6 +926,16 @@ impl Node {
             }
         }
         Ok(stats)
+    }
+}
+
+/// Sets the flag when dropped (ends the link reader however `run` ends).
+#[derive(Debug)]
+struct SetOnDrop(Arc<AtomicBool>);
+
+impl Drop for SetOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
     }
 }
 

@@ -37,7 +37,7 @@ use tokio::sync::watch;
 
 pub use adis_localize::serve::{marker_fixes, ALTITUDE_FRESH};
 
-pub use adis_localize::server_core::{FixSource, ServerStats};
+pub use adis_localize::server_core::{FixSource, RemoteClock, ServerStats};
 
 /// Frames waiting for the disk while recording (beyond: dropped and counted).
 pub const RECORD_QUEUE_FRAMES: usize = 64;

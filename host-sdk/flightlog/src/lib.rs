@@ -232,8 +232,12 @@ impl<W: Write + Seek> FlightLog<W> {
                 &schema::CAMERA_DETECTIONS,
                 serde_json::to_value(d),
             ),
-            // The link's handshakes are not flight data.
-            Message::Hello(_) | Message::Welcome(_) | Message::Refused(_) => return Ok(()),
+            // The link's handshakes and clock exchanges are not flight data.
+            Message::Hello(_)
+            | Message::Welcome(_)
+            | Message::Refused(_)
+            | Message::TimeRequest(_)
+            | Message::TimeReply(_) => return Ok(()),
         };
         let mut body = body.map_err(|source| LogError::Encode {
             topic: topic.clone(),
@@ -414,11 +418,15 @@ pub struct FixFrame {
     pub camera_id: u16,
     /// The frame's index in its camera.
     pub frame_index: u64,
+    /// A camera node's frame dated by its clock estimate: the capture time's error bound, µs
+    /// (`None`: a local camera's frame, or a node's dated by its arrival).
+    pub clock_error_us: Option<u32>,
 }
 
 /// The `/fixes` message of one output of the localization server: `sender`, and each
 /// marker's fix with the frame it came from (`"frame": {"camera_id", "index",
-/// "capture_time_us"}`; a fix without one is logged without it, as logs before it were).
+/// "capture_time_us"}`, and `"clock_error_us"` for a camera node's frame dated by its clock
+/// estimate; a fix without a frame is logged without it, as logs before it were).
 pub fn fixes_value(
     sender: u16,
     markers: &[navdata::link::MarkerFix],
@@ -430,14 +438,15 @@ pub fn fixes_value(
         .map(|m| {
             let mut v = serde_json::to_value(m).unwrap_or(serde_json::Value::Null);
             if let (Some(f), Some(o)) = (frames.next(), v.as_object_mut()) {
-                o.insert(
-                    "frame".into(),
-                    serde_json::json!({
-                        "camera_id": f.camera_id,
-                        "index": f.frame_index,
-                        "capture_time_us": f.capture_time_us,
-                    }),
-                );
+                let mut frame = serde_json::json!({
+                    "camera_id": f.camera_id,
+                    "index": f.frame_index,
+                    "capture_time_us": f.capture_time_us,
+                });
+                if let (Some(e), Some(fo)) = (f.clock_error_us, frame.as_object_mut()) {
+                    fo.insert("clock_error_us".into(), e.into());
+                }
+                o.insert("frame".into(), frame);
             }
             v
         })
@@ -490,6 +499,7 @@ mod tests {
             capture_time_us: 40_000,
             camera_id: 2,
             frame_index: 17,
+            clock_error_us: Some(420),
         };
         let v = fixes_value(1, &[m(3), m(4)], [frame]);
         assert_eq!(v["sender"], 1);
@@ -498,6 +508,7 @@ mod tests {
             (&f["camera_id"], &f["index"], &f["capture_time_us"]),
             (&2.into(), &17.into(), &40_000.into())
         );
+        assert_eq!(f["clock_error_us"], 420);
         assert_eq!(v["markers"][0]["marker_id"], 3);
         // A fix with no frame is logged as before.
         assert!(v["markers"][1].get("frame").is_none());

@@ -22,7 +22,7 @@ pub const POSITION_FIX: Schema = Schema {
 "velocity_world_m_s":{"type":"array","items":{"type":["number","null"]},"minItems":3,"maxItems":3},
 "quality":{"type":"number"},"camera_id":{"type":"integer"},"camera_height_m":{"type":"number"},
 "camera_floor_point_m":{"type":"array","items":{"type":"number"},"minItems":2,"maxItems":2},
-"frame":{"type":"object","description":"the frame of the fix's newest measurement (logs of adis localize; absent in older logs)","properties":{"camera_id":{"type":"integer"},"index":{"type":"integer"},"capture_time_us":{"type":"integer","description":"capture time, us on the server's clock"}}}}}}}}"#,
+"frame":{"type":"object","description":"the frame of the fix's newest measurement (logs of adis localize; absent in older logs)","properties":{"camera_id":{"type":"integer"},"index":{"type":"integer"},"capture_time_us":{"type":"integer","description":"capture time, us on the server's clock"},"clock_error_us":{"type":"integer","description":"a camera node's frame dated by its clock estimate: the capture time's error bound, us (absent: a local camera, or a node's frame dated by its arrival)"}}}}}}}}"#,
 };
 
 /// `adis.Telemetry` on /telemetry/drone-ID.

@@ -600,6 +600,7 @@ fn run_async(
             frame_index: f.index,
             detections: f.detections.clone(),
             depth: Vec::new(),
+            clock_error_us: None,
         });
         handle(&mut sched, arrived, pipeline);
     }

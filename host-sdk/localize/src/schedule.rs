@@ -176,6 +176,9 @@ pub struct Frame {
     pub detections: Vec<Detection>,
     /// A depth camera's detections (synthetic depth cameras).
     pub depth: Vec<DepthDetection>,
+    /// A camera node's frame dated by its clock estimate: the estimate's error bound, µs
+    /// (`None`: a local frame, or a node's frame dated by its arrival).
+    pub clock_error_us: Option<u32>,
 }
 
 /// A camera node's datagram that fills no slot.
@@ -545,13 +548,16 @@ impl Scheduler {
             frame_index,
             detections: dets,
             depth: Vec::new(),
+            clock_error_us: None,
         });
     }
 
     /// A camera node's frame, arrived at `arrived`: its colour classes become the lab's
     /// (detections of a class the lab does not map are dropped). Its capture time is the
-    /// arrival less the node's `capture_to_send_us` (the node's clock is not mapped to the
-    /// server's: the network delay counts as capture latency). Returns the camera's index.
+    /// node's `server_capture` (its capture time mapped onto the server's clock by the node's
+    /// clock estimate; never after the arrival), or while the node has no estimate the
+    /// arrival less the node's `capture_to_send_us` (the network delay then counts as capture
+    /// latency). Returns the camera's index.
     pub fn remote_frame(
         &mut self,
         arrived: ServerTime,
@@ -577,8 +583,10 @@ impl Scheduler {
                 })
             })
             .collect();
-        let captured =
-            arrived.saturating_sub(Duration::from_micros(u64::from(d.capture_to_send_us)));
+        let captured = match d.server_capture {
+            Some(c) => ServerTime::from_us(c.capture_us.min(arrived.as_us())),
+            None => arrived.saturating_sub(Duration::from_micros(u64::from(d.capture_to_send_us))),
+        };
         self.frame(Frame {
             camera: ci,
             captured,
@@ -586,6 +594,7 @@ impl Scheduler {
             frame_index: u64::from(d.frame_seq),
             detections: dets,
             depth: Vec::new(),
+            clock_error_us: d.server_capture.map(|c| c.error_us),
         });
         Ok(ci)
     }
@@ -860,6 +869,7 @@ mod tests {
             frame_index: index,
             detections: vec![det(camera, captured as f64)],
             depth: Vec::new(),
+            clock_error_us: None,
         }
     }
 
@@ -1061,6 +1071,7 @@ mod tests {
             frame_seq: 17,
             timestamp_us: 0,
             capture_to_send_us,
+            server_capture: None,
             detections,
         }
     }
@@ -1090,6 +1101,21 @@ mod tests {
         assert_eq!(f.detections, vec![d(2, 0.0), d(0, 1.0)]);
         assert_eq!((f.captured, f.arrived, f.frame_index), (t(38), t(50), 17));
         assert_eq!(s.stats().frame_detections, vec![2]);
+        // With the node's clock estimate: its mapped capture time, whatever the delay.
+        let mut mapped = node(7, &[0], 12_000);
+        mapped.server_capture = Some(navdata::link::ServerCapture {
+            capture_us: 60_500,
+            error_us: 300,
+        });
+        assert_eq!(s.remote_frame(t(80), &mapped), Ok(0));
+        let f = loop {
+            match s.poll(t(80)) {
+                Action::Frame(f) => break f,
+                Action::Cycle(_) => {}
+                a => panic!("{a:?}"),
+            }
+        };
+        assert_eq!((f.captured.as_us(), f.clock_error_us), (60_500, Some(300)));
     }
 
     #[test]

@@ -63,6 +63,11 @@ pub struct ServerStats {
     pub last_camera_error: Option<String>,
     /// Camera node datagrams refused (bad MAC, replays, unknown camera id, malformed).
     pub remote_rejected: u64,
+    /// Each remote camera's clock: how its frames were dated (docs/protocol/link.md,
+    /// "Clocks"), in lab order of the remote cameras.
+    pub remote_clocks: Vec<RemoteClock>,
+    /// Camera nodes' `TimeRequest`s answered.
+    pub time_replies: u64,
     /// Frames dropped per camera by the reorder buffer: beyond its bound, or captured before
     /// a frame already handled (they came later than the reorder window).
     pub reorder_dropped: Vec<u64>,
@@ -87,6 +92,20 @@ pub struct ServerStats {
     pub record: Option<adis_vision::record::RecordStatus>,
 }
 
+/// How a remote camera's frames are dated on the server's clock.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RemoteClock {
+    /// The camera (lab id).
+    pub camera_id: u16,
+    /// The error bound of the newest frame's capture time, µs, as the node's clock estimate
+    /// gives it (`None`: no frame yet, or the newest came without an estimate).
+    pub error_us: Option<u32>,
+    /// Frames dated by the node's clock estimate.
+    pub mapped_frames: u64,
+    /// Frames dated by their arrival less the node's `capture_to_send_us` (no estimate yet).
+    pub unmapped_frames: u64,
+}
+
 /// A datagram to send.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Datagram {
@@ -105,7 +124,7 @@ pub struct Datagram {
 pub struct LinkIn {
     /// It was what the port takes (detections, telemetry) and was used.
     pub accepted: bool,
-    /// An answer (a `Welcome`, a `Refused`) to send back to where it came from.
+    /// An answer (a `Welcome`, a `Refused`, a `TimeReply`) to send back to where it came from.
     pub answer: Option<Vec<u8>>,
 }
 
@@ -113,7 +132,6 @@ pub struct LinkIn {
 #[derive(Debug, Clone, Copy)]
 enum Port {
     Fixes,
-    Nodes,
     Telemetry,
 }
 
@@ -144,6 +162,8 @@ pub struct FixSource {
     /// The frame's index in its camera (a camera node's `frame_seq`; synthetic cameras:
     /// their frame count).
     pub frame_index: u64,
+    /// A camera node's frame dated by its clock estimate: the capture time's error bound, µs.
+    pub clock_error_us: Option<u32>,
 }
 
 /// What one output tick produced.
@@ -234,6 +254,15 @@ impl ServerCore {
                 frames: vec![0; n],
                 camera_errors: vec![0; n],
                 reorder_dropped: vec![0; n],
+                remote_clocks: lab
+                    .cameras
+                    .iter()
+                    .filter(|c| matches!(c.source, crate::config::CameraSource::Remote { .. }))
+                    .map(|c| RemoteClock {
+                        camera_id: c.id,
+                        ..RemoteClock::default()
+                    })
+                    .collect(),
                 ..ServerStats::default()
             },
             lab,
@@ -301,7 +330,6 @@ impl ServerCore {
         let mut out = vec![0u8; link::MAX_DATAGRAM];
         let r = match port {
             Port::Fixes => self.link.receive(bytes, now.as_us(), &mut out),
-            Port::Nodes => self.node_link.receive(bytes, now.as_us(), &mut out),
             Port::Telemetry => self.telemetry_link.receive(bytes, now.as_us(), &mut out),
         };
         let answer = r.answer.map(|n| out.get(..n).unwrap_or(&[]).to_vec());
@@ -324,11 +352,54 @@ impl ServerCore {
         matches!(bytes.get(5), Some(6..=8))
     }
 
-    /// A datagram on the camera-node port, arrived at `arrived`; refused ones are counted.
+    /// A datagram on the camera-node port, arrived at `arrived`; refused ones are counted. A
+    /// node's `TimeRequest` is answered with a `TimeReply` in its session (t2 = t3 =
+    /// `arrived`: the shell sends the answer at once), from the answer budget.
     pub fn node_datagram(&mut self, arrived: ServerTime, bytes: &[u8]) -> LinkIn {
-        let (msg, mut r) = self.link_in(Port::Nodes, arrived, bytes);
-        r.accepted = match msg {
-            Some(Message::CameraDetections(d)) => self.sched.remote_frame(arrived, &d).is_ok(),
+        let mut out = vec![0u8; link::MAX_DATAGRAM];
+        let got = self.node_link.receive(bytes, arrived.as_us(), &mut out);
+        let mut r = LinkIn {
+            accepted: false,
+            answer: got.answer.map(|n| out.get(..n).unwrap_or(&[]).to_vec()),
+        };
+        r.accepted = match got.outcome {
+            Ok(link::session::Delivery::Data(_, Message::CameraDetections(d))) => {
+                match self.sched.remote_frame(arrived, &d) {
+                    Ok(ci) => {
+                        let id = self.lab.cameras.get(ci).map_or(0, |c| c.id);
+                        if let Some(c) = self
+                            .stats
+                            .remote_clocks
+                            .iter_mut()
+                            .find(|c| c.camera_id == id)
+                        {
+                            c.error_us = d.server_capture.map(|m| m.error_us);
+                            if c.error_us.is_some() {
+                                c.mapped_frames += 1;
+                            } else {
+                                c.unmapped_frames += 1;
+                            }
+                        }
+                        true
+                    }
+                    Err(_) => false,
+                }
+            }
+            Ok(link::session::Delivery::Data(h, Message::TimeRequest(q))) => {
+                let reply = Message::TimeReply(link::TimeReply {
+                    t1_us: q.t1_us,
+                    t2_us: arrived.as_us(),
+                    t3_us: arrived.as_us(),
+                });
+                if let Ok(Some(n)) =
+                    self.node_link
+                        .answer_limited(&h, &reply, arrived.as_us(), &mut out)
+                {
+                    r.answer = Some(out.get(..n).unwrap_or(&[]).to_vec());
+                    self.stats.time_replies += 1;
+                }
+                true
+            }
             _ => false,
         };
         if !r.accepted && !Self::handshake(bytes) {
@@ -403,6 +474,7 @@ impl ServerCore {
             frame_index: self.synthetic_frames,
             detections: seen.detections,
             depth: seen.depth_detections,
+            clock_error_us: None,
         });
     }
 
@@ -439,6 +511,7 @@ impl ServerCore {
                     capture_time_us: t_us,
                     camera_id,
                     frame_index: f.frame_index,
+                    clock_error_us: f.clock_error_us,
                 },
             );
         }
@@ -469,6 +542,7 @@ impl ServerCore {
                         capture_time_us: x.timestamp_us,
                         camera_id: x.camera_ids.first().copied().unwrap_or(0),
                         frame_index: 0,
+                        clock_error_us: None,
                     })
             })
             .collect();
@@ -648,6 +722,7 @@ start_m = [-1.0, 0.0]
             frame_seq,
             timestamp_us: 0,
             capture_to_send_us,
+            server_capture: None,
             detections,
         });
         let mut buf = vec![0u8; link::MAX_DATAGRAM];
@@ -732,5 +807,220 @@ start_m = [-1.0, 0.0]
             cameras_seen.insert(s.camera_id);
         }
         assert_eq!(cameras_seen.into_iter().collect::<Vec<_>>(), [1, 2]);
+    }
+
+    /// One event of the virtual-clock lab below, at a true time (= server time), µs.
+    #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+    enum Ev {
+        /// The node captures frame k.
+        Capture(u32),
+        /// The node sends a `TimeRequest`.
+        Ask,
+        /// A datagram reaches the server.
+        AtServer(Vec<u8>),
+        /// A datagram reaches the node.
+        AtNode(Vec<u8>),
+    }
+
+    /// What [`clock_lab`] measured: the largest error of a mapped capture time, the smallest
+    /// of the old way (arrival less capture-to-send) for the same frames, the fixes checked,
+    /// the camera's clock counters.
+    #[derive(Debug)]
+    struct ClockLab {
+        max_err_us: u64,
+        /// The same for frames captured after the first 2 s (6 exchanges).
+        max_err_settled_us: u64,
+        min_old_err_us: u64,
+        checked: usize,
+        clock: RemoteClock,
+        time_replies: u64,
+    }
+
+    /// A camera node whose clock is 7 s ahead of the server's and runs 150 ppm fast, with
+    /// `out` = (base, jitter) µs of delay to the server and `back` from it, sending 30 frames a
+    /// second for 10 s and `TimeRequest`s (4 in the first second, then one a second) that the
+    /// core answers; its clock filter maps each frame's capture time. Every fix of a mapped
+    /// frame is within its stated bound of the truth (asserted here).
+    fn clock_lab(out: (u64, u64), back: (u64, u64)) -> ClockLab {
+        use navdata::link::clock::{ClockFilter, TimeSample};
+        use std::cmp::Reverse;
+        use std::collections::BinaryHeap;
+        let lab = lab();
+        let key = lab.key.clone();
+        let mut core = ServerCore::new(lab, ServerTime::ZERO, [1; 32]);
+        let mut node = Node::new(key, 11, [11; 32]);
+        join(&mut core, &mut node, ServerTime::ZERO);
+        let node_us = |t: u64| 7_000_000 + t + t * 150 / 1_000_000;
+        let mut rng = adis_common::rng::Rng::new(5);
+        let mut events: BinaryHeap<Reverse<(u64, u64, Ev)>> = BinaryHeap::new();
+        let mut n_ev = 0u64;
+        let mut push = |events: &mut BinaryHeap<_>, t: u64, e: Ev| {
+            n_ev += 1;
+            events.push(Reverse((t, n_ev, e)));
+        };
+        for k in 0..300u32 {
+            push(&mut events, 1_000 + u64::from(k) * 33_333, Ev::Capture(k));
+        }
+        for t in [0, 250_000, 500_000, 750_000] {
+            push(&mut events, 10 + t, Ev::Ask);
+        }
+        for s in 1..10u64 {
+            push(&mut events, 10 + s * 1_000_000, Ev::Ask);
+        }
+        let mut filter = ClockFilter::new();
+        let mut truth: HashMap<u64, u64> = HashMap::new();
+        let mut old_way: HashMap<u64, u64> = HashMap::new();
+        let mut mapped_checked = 0;
+        let mut max_err = 0u64;
+        let mut min_old = u64::MAX;
+        let mut max_settled = 0u64;
+        let mut buf = vec![0u8; link::MAX_DATAGRAM];
+        while let Some(Reverse((t, _, e))) = events.pop() {
+            match e {
+                Ev::Capture(k) => {
+                    // Detected and sent 3 ms later.
+                    let stamp = node_us(t);
+                    let sent_at = t + 3_000;
+                    let c2s = (node_us(sent_at) - stamp) as u32;
+                    let mut detections = heapless::Vec::new();
+                    let _ = detections.push(FloorDetection {
+                        colour: 0,
+                        position_floor_m: [-1.0, 0.0],
+                        pixel_px: [0.0, 0.0],
+                    });
+                    let server_capture =
+                        filter
+                            .to_server(stamp)
+                            .map(|(capture_us, err)| link::ServerCapture {
+                                capture_us,
+                                error_us: err as u32,
+                            });
+                    let msg = Message::CameraDetections(CameraDetections {
+                        camera_id: 1,
+                        frame_seq: k,
+                        timestamp_us: stamp,
+                        capture_to_send_us: c2s,
+                        server_capture,
+                        detections,
+                    });
+                    let sent = node
+                        .send(server_addr(), 1, &msg, sent_at, &mut buf)
+                        .unwrap();
+                    let bytes = buf[..sent.bytes().unwrap()].to_vec();
+                    let arrive = sent_at + out.0 + rng.next_u64() % out.1;
+                    truth.insert(u64::from(k), t);
+                    old_way.insert(u64::from(k), arrive - u64::from(c2s));
+                    push(&mut events, arrive, Ev::AtServer(bytes));
+                }
+                Ev::Ask => {
+                    let msg = Message::TimeRequest(link::TimeRequest { t1_us: node_us(t) });
+                    let sent = node.send(server_addr(), 1, &msg, t, &mut buf).unwrap();
+                    let bytes = buf[..sent.bytes().unwrap()].to_vec();
+                    push(
+                        &mut events,
+                        t + out.0 + rng.next_u64() % out.1,
+                        Ev::AtServer(bytes),
+                    );
+                }
+                Ev::AtServer(bytes) => {
+                    let now = ServerTime::from_us(t);
+                    let r = core.node_datagram(now, &bytes);
+                    assert!(r.accepted);
+                    if let Some(a) = r.answer {
+                        push(
+                            &mut events,
+                            t + back.0 + rng.next_u64() % back.1,
+                            Ev::AtNode(a),
+                        );
+                    }
+                    while let Some(out) = core.poll(now) {
+                        core.cycle_sent(&out, &vec![true; out.datagrams.len()], now);
+                        for s in &out.sources {
+                            let Some(err) = s.clock_error_us else {
+                                continue;
+                            };
+                            let real = truth[&s.frame_index];
+                            let off = s.capture_time_us.abs_diff(real);
+                            assert!(
+                                off <= u64::from(err),
+                                "frame {}: {off} > {err}",
+                                s.frame_index
+                            );
+                            // The old way, for the same frame.
+                            let old = old_way[&s.frame_index].abs_diff(real);
+                            min_old = min_old.min(old);
+                            max_err = max_err.max(off);
+                            if real > 2_000_000 {
+                                max_settled = max_settled.max(off);
+                            }
+                            mapped_checked += 1;
+                        }
+                        if core.deadline() > now {
+                            break;
+                        }
+                    }
+                }
+                Ev::AtNode(bytes) => {
+                    let mut out = vec![0u8; link::MAX_DATAGRAM];
+                    let r = node.receive(&bytes, t, &mut out);
+                    let Ok(link::session::Delivery::Reply(h, Message::TimeReply(rep))) = r.outcome
+                    else {
+                        panic!("{:?}", r.outcome)
+                    };
+                    let sample = TimeSample {
+                        t1_us: rep.t1_us,
+                        t2_us: rep.t2_us,
+                        t3_us: rep.t3_us,
+                        t4_us: node_us(t),
+                    };
+                    filter.add(h.epoch, sample).unwrap();
+                }
+            }
+        }
+        let stats = core.finish();
+        let r = ClockLab {
+            max_err_us: max_err,
+            max_err_settled_us: max_settled,
+            min_old_err_us: min_old,
+            checked: mapped_checked,
+            clock: stats.remote_clocks[0],
+            time_replies: stats.time_replies,
+        };
+        eprintln!("out {out:?} back {back:?}: {r:?}");
+        r
+    }
+
+    /// Delays of 10 ms each way, with 0-10 ms of jitter to the server and 0-2 ms back: the
+    /// least delayed exchanges see through the jitter, and the frames are dated within 2 ms
+    /// once it has 6 exchanges (within 4 ms before, always within the stated bound);
+    /// the arrival less capture-to-send (the fallback, and the only way before) is off by the
+    /// 10-20 ms delay.
+    #[test]
+    fn a_node_clock_mapped_by_time_requests_dates_its_frames_within_the_bound() {
+        let r = clock_lab((10_000, 10_000), (10_000, 2_000));
+        assert_eq!(r.time_replies, 13);
+        assert_eq!(r.clock.camera_id, 1);
+        // The first frames went before the first reply came back.
+        assert!(
+            r.clock.unmapped_frames >= 1 && r.clock.unmapped_frames < 5,
+            "{r:?}"
+        );
+        assert_eq!(r.clock.mapped_frames + r.clock.unmapped_frames, 300);
+        assert!(r.checked > 200, "{r:?}");
+        assert!(r.max_err_settled_us < 2_000, "{r:?}");
+        assert!(r.max_err_us < 4_000, "{r:?}");
+        assert!(r.min_old_err_us >= 10_000, "{r:?}");
+        assert!(r.clock.error_us.is_some_and(|e| e < 12_000), "{r:?}");
+    }
+
+    /// 20 ms (+0-8 ms) to the server, 2 ms (+0-1 ms) back: no exchange can see a fixed
+    /// asymmetry, so the dates are off by half of it (9 ms), within the stated bound (half
+    /// the round trip), where the old way is off by the whole 20-28 ms.
+    #[test]
+    fn an_asymmetric_path_stays_within_the_bound() {
+        let r = clock_lab((20_000, 8_000), (2_000, 1_000));
+        assert!(r.checked > 200, "{r:?}");
+        assert!(r.max_err_us < 10_500, "{r:?}");
+        assert!(r.min_old_err_us >= 20_000, "{r:?}");
     }
 }

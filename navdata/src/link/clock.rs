@@ -264,6 +264,11 @@ impl ClockFilter {
         self.restarts = restarts.saturating_add(1);
     }
 
+    /// The samples held now (at most [`SAMPLES`]).
+    pub fn samples(&self) -> usize {
+        self.recent.iter().flatten().count()
+    }
+
     /// Samples taken, samples refused, restarts (a new server run, a stepped clock).
     pub const fn counts(&self) -> (u64, u64, u64) {
         (self.accepted, self.refused, self.restarts)

@@ -32,6 +32,18 @@ pub struct CameraArgs {
     /// timestamps.txt): the folder replays as a `files` source.
     #[arg(long, value_name = "DIR")]
     record: Option<PathBuf>,
+    /// Tests only: the node's clock off by this many microseconds (a clock unlike the
+    /// server's, which the time requests map).
+    #[arg(long, hide = true, default_value_t = 0, allow_negative_numbers = true)]
+    clock_offset_us: i64,
+    /// Tests only: the node's clock running this many ppm fast (-1000 to 1000).
+    #[arg(
+        long,
+        hide = true,
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    clock_drift_ppm: f64,
 }
 
 /// `--replay-speed`: a positive number (times real time) or `max`.
@@ -50,7 +62,7 @@ pub fn parse_replay_speed(s: &str) -> Result<adis_vision::stamp::ReplayPacing> {
 
 pub fn node_status(s: &camnode::NodeStats) -> String {
     format!(
-        "camera: {:.1} fps, {} markers (frame {}), {} datagrams, link {}, capture to send p50 {} us p99 {} us{}{}{}{}",
+        "camera: {:.1} fps, {} markers (frame {}), {} datagrams, link {}, capture to send p50 {} us p99 {} us, {}{}{}{}{}",
         s.rate_hz,
         s.last_detections,
         s.frames,
@@ -58,6 +70,16 @@ pub fn node_status(s: &camnode::NodeStats) -> String {
         s.link,
         s.capture_to_send_us[0],
         s.capture_to_send_us[1],
+        match s.clock {
+            Some(c) => format!(
+                "clock {:+.3} s ±{:.1} ms (delay {:.1} ms{})",
+                c.offset_us as f64 * 1e-6,
+                c.error_us as f64 / 1000.0,
+                c.delay_us as f64 / 1000.0,
+                c.drift_ppm.map_or(String::new(), |(d, b)| format!(", drift {d:+.0} ±{b:.0} ppm"))
+            ),
+            None => "clock not mapped yet".to_string(),
+        },
         s.view.map_or(String::new(), |v| format!(
             ", view {v:?} ({} viewers{})",
             s.viewers,
@@ -87,6 +109,15 @@ pub fn camera_cmd(a: &CameraArgs) -> Result<ExitCode> {
         cfg.replay = parse_replay_speed(s)?;
     }
     cfg.record.clone_from(&a.record);
+    anyhow::ensure!(
+        a.clock_drift_ppm.is_finite() && a.clock_drift_ppm.abs() <= 1000.0,
+        "--clock-drift-ppm must be -1000 to 1000, got {}",
+        a.clock_drift_ppm
+    );
+    cfg.clock_skew = camnode::ClockSkew {
+        offset_us: a.clock_offset_us,
+        drift_ppm: a.clock_drift_ppm,
+    };
     eprintln!(
         "camera {}: to {} as link sender {}, {} colours",
         cfg.camera_id,

@@ -52,10 +52,11 @@ pub fn status_line(s: &server::ServerStats, json: bool) -> String {
         serde_json::to_string(s).unwrap_or_default()
     } else {
         format!(
-            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, {} fixes logged, frame to datagram p50 {} us p99 {} us, reorder hold p99 {} us, {} late cycles{}{}{}{}{}{}",
+            "localize: {:.1} Hz, {} tracks ({} born, {} lost, {} handed over), frames per camera {:?}, detections per camera {:?}, {} datagrams, {} fixes logged, frame to datagram p50 {} us p99 {} us, reorder hold p99 {} us, {} late cycles{}{}{}{}{}{}{}",
             s.rate_hz, s.tracks, s.births, s.deaths, s.handovers, s.frames, s.detections, s.datagrams, s.logged_fixes, s.latency_us[0], s.latency_us[1], s.reorder_us[1], s.late_cycles,
             if s.reorder_dropped.iter().any(|d| *d > 0) { format!(", frames late for the reorder window per camera {:?}", s.reorder_dropped) } else { String::new() },
             if s.remote_rejected > 0 { format!(", {} camera node datagrams refused", s.remote_rejected) } else { String::new() },
+            remote_clocks_text(&s.remote_clocks),
             if s.telemetry + s.telemetry_rejected > 0 { format!(", drone telemetry {} ({} refused)", s.telemetry, s.telemetry_rejected) } else { String::new() },
             s.record.as_ref().map_or(String::new(), |r| format!(
                 ", recorded frames per camera {:?}{}{}",
@@ -67,6 +68,23 @@ pub fn status_line(s: &server::ServerStats, json: bool) -> String {
             s.last_camera_error.as_ref().map_or(String::new(), |e| format!(", last camera error: {e}"))
         )
     }
+}
+
+/// Each camera node's clock for the status line: `cam 2 clock ±0.4 ms` (the newest frame's
+/// error bound), or `cam 2 clock by arrival` while the node has no estimate.
+fn remote_clocks_text(clocks: &[server::RemoteClock]) -> String {
+    clocks
+        .iter()
+        .filter(|c| c.mapped_frames + c.unmapped_frames > 0)
+        .map(|c| match c.error_us {
+            Some(e) => format!(
+                ", cam {} clock ±{:.1} ms",
+                c.camera_id,
+                f64::from(e) / 1000.0
+            ),
+            None => format!(", cam {} clock by arrival", c.camera_id),
+        })
+        .collect()
 }
 
 /// `adis localize`.
@@ -218,6 +236,7 @@ pub fn localize_cmd(a: &LocalizeArgs) -> Result<ExitCode> {
                             capture_time_us: s.capture_time_us,
                             camera_id: s.camera_id,
                             frame_index: s.frame_index,
+                            clock_error_us: s.clock_error_us,
                         }),
                     ),
                 )?;
