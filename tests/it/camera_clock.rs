@@ -158,11 +158,13 @@ struct Run {
     /// Fixes the subscriber got, and how many carry a mapped capture time.
     fixes: usize,
     fixes_mapped: usize,
+    /// The server's summary (JSON), or its status lines and summary as text.
     server: serde_json::Value,
 }
 
-/// Runs a node for `secs` through a relay with `out` and `back` on 127.0.94.`host`.
-fn run(name: &str, host: u8, out: Path, back: Path, secs: u32) -> Run {
+/// Runs a node for `secs` through a relay with `out` and `back` on 127.0.94.`host`; the
+/// server's summary as JSON, or (`json` false) its status lines (one a second) as text.
+fn run(name: &str, host: u8, out: Path, back: Path, secs: u32, json: bool) -> Run {
     let d = dir(name);
     // A camera over (2.0, 0.5), 3 m up: one pink marker at (1.6, 0.2).
     let rig = Rig::ceiling(webcam_lens(), [2.0, 0.5, 3.0], 0.0, 0.0, 0.0);
@@ -230,17 +232,20 @@ name = "pink"
     let stop = Arc::new(AtomicBool::new(false));
     let relay = relay(front, server_addr, out, back, seen.clone(), stop.clone());
     let lab = d.join("lab.toml");
-    let server = adis(&[
+    let mut args = vec![
         "localize",
         "--config",
         lab.to_str().unwrap(),
         "--duration",
         "120",
-        "--json",
-        "--status-every",
-        "0",
         "--no-log",
-    ]);
+        "--status-every",
+        if json { "0" } else { "1" },
+    ];
+    if json {
+        args.push("--json");
+    }
+    let server = adis(&args);
     common::wait_for_udp_bound(server_addr);
     let node = d.join("node.toml");
     let offset = OFFSET_US.to_string();
@@ -297,7 +302,16 @@ name = "pink"
         String::from_utf8_lossy(&srv_out.stderr)
     );
     let node_stats: serde_json::Value = serde_json::from_slice(&cam_out.stdout).unwrap();
-    let server_stats: serde_json::Value = serde_json::from_slice(&srv_out.stdout).unwrap();
+    let server_stats: serde_json::Value = if json {
+        serde_json::from_slice(&srv_out.stdout).unwrap()
+    } else {
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&srv_out.stderr),
+            String::from_utf8_lossy(&srv_out.stdout)
+        )
+        .into()
+    };
     let seen = seen.lock().unwrap();
     assert!(
         seen.replies.len() >= 6,
@@ -407,6 +421,7 @@ fn a_node_clock_5_s_off_and_drifting_dates_frames_within_2_ms_through_jitter() {
             jitter_us: 2_000,
         },
         14,
+        true,
     );
     // 1 ms of slack for the relay's own reading of the clocks (a loaded machine).
     assert!(r.worst_excess_us < 1_000.0, "{r:?}");
@@ -444,6 +459,7 @@ fn an_asymmetric_path_keeps_the_dates_within_the_stated_bound() {
             jitter_us: 1_000,
         },
         10,
+        false,
     );
     assert!(r.worst_excess_us < 1_000.0, "{r:?}");
     assert!(r.settled >= 15, "{r:?}");
@@ -452,4 +468,15 @@ fn an_asymmetric_path_keeps_the_dates_within_the_stated_bound() {
     assert!(r.old_err_us.0 >= 19_000.0, "{r:?}");
     assert!(r.max_err_us < r.old_err_us.0 - 5_000.0, "{r:?}");
     assert!(r.fixes_mapped >= 15, "{r:?}");
+    // The server's status line shows the node's clock bound: `cam 5 clock ±12.3 ms`.
+    let text = r.server.as_str().unwrap();
+    let shown = text
+        .lines()
+        .filter_map(|l| l.split(", cam 5 clock ±").nth(1))
+        .filter_map(|rest| rest.split(' ').next()?.parse::<f64>().ok())
+        .collect::<Vec<f64>>();
+    assert!(!shown.is_empty(), "{text}");
+    // The last (the summary): the bound of the newest frame, half the ~24 ms round trip.
+    let last = shown.last().copied().unwrap();
+    assert!((9.0..20.0).contains(&last), "{text}");
 }
