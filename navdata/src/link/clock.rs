@@ -22,6 +22,11 @@
 //! The bounds hold for any asymmetry of the delays and any relative drift up to
 //! [`MAX_DRIFT_PPM`] (the property test `navdata/tests/it/clock_props.rs`). No allocation,
 //! no panic; absurd samples are refused with a [`ClockError`].
+//!
+//! It lives here, beside the messages it reads, rather than in the camera node: sans-IO,
+//! `no_std` and allocation-free, it can be tested on any clock, and any party of the link
+//! can use the same exchange (the drone's firmware, which dates fixes one way today,
+//! `drone_fw::fixtime`, without the host crates).
 
 /// The relative drift of two clocks the error bounds allow for, parts per million (two
 /// crystal oscillators of ±100 ppm each).
