@@ -458,6 +458,35 @@ mod tests {
     }
 
     #[test]
+    fn the_drift_is_estimated_and_keeps_the_bound_small() {
+        // 150 ppm fast server clock, 1 ms round trips, one exchange a second for 200 s.
+        let mut f = ClockFilter::new();
+        let truth = |t: u64| 3_000_000 + t as i64 + (t as i64) * 150 / 1_000_000;
+        for k in 0..200u64 {
+            let t1 = 1_000_000 * k;
+            let s = TimeSample {
+                t1_us: t1,
+                t2_us: truth(t1 + 500) as u64,
+                t3_us: truth(t1 + 500) as u64,
+                t4_us: t1 + 1_000,
+            };
+            f.add(1, s).unwrap();
+        }
+        let now = 200_000_000;
+        let e = f.estimate(now).unwrap();
+        let (d, bound) = e.drift_ppm.unwrap();
+        assert!((d - 150.0).abs() <= bound && bound < 20.0, "{e:?}");
+        assert!((e.offset_us - (truth(now) - now as i64)).abs() <= e.error_us as i64);
+        // Without the drift, 200 ppm of the second since the last exchange would be 200 µs more.
+        assert!(e.error_us < 500 + 200, "{e:?}");
+        // Ten seconds on: 200 ppm would have added 2 ms; the drift bound adds a fraction.
+        let later = now + 10_000_000;
+        let e = f.estimate(later).unwrap();
+        assert!((e.offset_us - (truth(later) - later as i64)).abs() <= e.error_us as i64);
+        assert!(e.error_us < 500 + 500, "{e:?}");
+    }
+
+    #[test]
     fn absurd_samples_are_refused() {
         let mut f = ClockFilter::new();
         let bad = [
