@@ -693,7 +693,10 @@ impl Node {
         reader
             .set_read_timeout(Some(Duration::from_millis(100)))
             .context("cannot set up the node's UDP socket")?;
-        let (rx_tx, rx_rx) = std::sync::mpsc::sync_channel::<(Vec<u8>, Instant)>(64);
+        // The answers with their arrival, or a socket error (a server host's ICMP port
+        // unreachable comes back as `Connection refused` on whichever call is next: this one).
+        let (rx_tx, rx_rx) =
+            std::sync::mpsc::sync_channel::<Result<(Vec<u8>, Instant), std::io::Error>>(64);
         let reader_stop = self.stop.clone();
         let run_done = Arc::new(AtomicBool::new(false));
         let _reader_done = SetOnDrop(run_done.clone());
@@ -702,21 +705,28 @@ impl Node {
             .spawn(move || {
                 let mut b = [0u8; 2048];
                 while !reader_stop.load(Ordering::Relaxed) && !run_done.load(Ordering::Relaxed) {
-                    if let Ok(n) = reader.recv(&mut b) {
-                        let at = Instant::now();
-                        if rx_tx
-                            .try_send((b.get(..n).unwrap_or(&[]).to_vec(), at))
-                            .is_err()
+                    let got = match reader.recv(&mut b) {
+                        Ok(n) => Ok((b.get(..n).unwrap_or(&[]).to_vec(), Instant::now())),
+                        Err(e)
+                            if matches!(
+                                e.kind(),
+                                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                            ) =>
                         {
-                            // The loop is behind by 64 answers: drop (UDP would).
+                            continue
                         }
-                    }
+                        Err(e) => Err(e),
+                    };
+                    // The loop behind by 64: dropped, as UDP would.
+                    let _ = rx_tx.try_send(got);
                 }
             })
             .context("cannot start the node's link reader")?;
         let skew = self.cfg.clock_skew;
         let mut filter = link::clock::ClockFilter::new();
         let mut next_ask = Instant::now();
+        // The reader's last socket error, until a datagram comes.
+        let mut rx_error: Option<String> = None;
         // A new run of this node's link party: it asks the server for a session with its
         // first frame, and the server's answer comes back on this socket.
         let mut endpoint: navdata::link::session::Endpoint<2, 2> =
@@ -738,7 +748,18 @@ impl Node {
         let mut last_status = Instant::now();
         while !until() {
             // The server's answers (its Welcome, a Refused after it restarted, time replies).
-            while let Ok((bytes, at)) = rx_rx.try_recv() {
+            while let Ok(got) = rx_rx.try_recv() {
+                let (bytes, at) = match got {
+                    Ok(x) => {
+                        rx_error = None;
+                        x
+                    }
+                    Err(e) => {
+                        stats.send_errors += 1;
+                        rx_error = Some(format!("cannot reach {}: {e}", self.cfg.server));
+                        continue;
+                    }
+                };
                 let now = start.elapsed().as_micros() as u64;
                 let r = endpoint.receive(&bytes, now, &mut answer_buf);
                 if let Some(a) = r.answer {
@@ -830,8 +851,10 @@ impl Node {
                                 }
                                 Some(Ok(_)) | None => {
                                     stats.unsent += 1;
-                                    stats.link =
-                                        format!("asking {} for a link session", self.cfg.server);
+                                    // Asking, or the server's host refused the last datagram.
+                                    stats.link = rx_error.clone().unwrap_or_else(|| {
+                                        format!("asking {} for a link session", self.cfg.server)
+                                    });
                                 }
                                 Some(Err(e)) => {
                                     stats.send_errors += 1;
