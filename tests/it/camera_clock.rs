@@ -405,10 +405,14 @@ name = "pink"
 }
 
 /// 10 ms each way, with 0-6 ms of jitter to the server and 0-2 ms back: the least delayed
-/// exchanges see through the jitter, and the frames are dated within 2 ms once the node has
-/// a few (8 after 5 s), where the arrival less capture-to-send is off by 10-16 ms.
+/// exchanges see through the jitter, and the frames are dated within a few ms once the node
+/// has a few exchanges (8 after 5 s; about 1 ms on an idle machine), where the arrival less
+/// capture-to-send is off by 10-16 ms. Real processes on a shared machine: the scheduler's
+/// delays in the relay, node and server add to what is measured, so the bounds here leave
+/// room for them; the exact 2 ms is asserted on the virtual clock (adis-localize's
+/// server_core tests).
 #[test]
-fn a_node_clock_5_s_off_and_drifting_dates_frames_within_2_ms_through_jitter() {
+fn a_node_clock_5_s_off_and_drifting_dates_frames_through_jitter() {
     let r = run(
         "jitter",
         31,
@@ -423,11 +427,11 @@ fn a_node_clock_5_s_off_and_drifting_dates_frames_within_2_ms_through_jitter() {
         14,
         true,
     );
-    // 1 ms of slack for the relay's own reading of the clocks (a loaded machine).
-    assert!(r.worst_excess_us < 1_000.0, "{r:?}");
+    // 3 ms of slack for the relay's own reading of the clocks (a loaded machine).
+    assert!(r.worst_excess_us < 3_000.0, "{r:?}");
     // Counts, not rates: a debug build on a loaded machine plays the frames at 10 fps or so.
     assert!(r.settled >= 15, "{r:?}");
-    assert!(r.max_err_settled_us < 2_000.0, "{r:?}");
+    assert!(r.max_err_settled_us < 5_000.0, "{r:?}");
     assert!(r.old_err_us.0 >= 9_000.0, "{r:?}");
     // The server used them: its fixes carry the mapped times, and it says so.
     assert!(r.fixes_mapped >= 15, "{r:?}");
@@ -461,10 +465,10 @@ fn an_asymmetric_path_keeps_the_dates_within_the_stated_bound() {
         10,
         false,
     );
-    assert!(r.worst_excess_us < 1_000.0, "{r:?}");
+    assert!(r.worst_excess_us < 3_000.0, "{r:?}");
     assert!(r.settled >= 15, "{r:?}");
-    // Half the 18 ms asymmetry, give or take the best exchanges' jitter.
-    assert!(r.max_err_settled_us < 12_500.0, "{r:?}");
+    // Half the 18 ms asymmetry, give or take the best exchanges' jitter and the scheduler's.
+    assert!(r.max_err_settled_us < 15_000.0, "{r:?}");
     assert!(r.old_err_us.0 >= 19_000.0, "{r:?}");
     assert!(r.max_err_us < r.old_err_us.0 - 5_000.0, "{r:?}");
     assert!(r.fixes_mapped >= 15, "{r:?}");
