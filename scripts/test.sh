@@ -8,7 +8,9 @@ cd "$(dirname "$0")/.."
 export ADIS_REQUIRE_EXTERNAL=1   # tests that need node/npm fail instead of skipping
 export CARGO_TERM_COLOR=never
 
-step() { printf '\n=== %s\n' "$*"; }
+t0=$SECONDS
+# Each step with the time since the start (where a run's minutes go).
+step() { printf '\n=== [%dm%02ds] %s\n' $(((SECONDS - t0) / 60)) $(((SECONDS - t0) % 60)) "$*"; }
 
 step "setup"
 bash scripts/setup.sh
