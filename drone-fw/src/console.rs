@@ -660,9 +660,192 @@ impl Session {
     }
 }
 
+/// Which connections a console keeps when they come faster than they log in: a sans-IO
+/// admission policy over its `max_clients` slots.
+///
+/// Without it, anyone on the lab network could hold every slot by connecting and never
+/// answering the challenge (each for `auth_timeout`, again and again), and the lab's own
+/// `adis console` would be told `busy`. So:
+/// - one peer address holds at most [`Admission::per_peer`] connections that have not logged
+///   in: its next one replaces its oldest;
+/// - when every slot is taken, a newcomer replaces the oldest connection that has not logged
+///   in; only when all are logged in is it told `busy`.
+///
+/// A logged-in connection is never replaced. A lab tool answers the challenge in one round
+/// trip, so it would take an attacker several connections in that round trip, from several
+/// addresses, to push it out before it logs in (docs/security.md, "Console").
+#[derive(Debug, Default)]
+pub struct Admission {
+    next_id: u64,
+    held: std::vec::Vec<Held>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Held {
+    id: u64,
+    peer: core::net::IpAddr,
+    authenticated: bool,
+    since: Micros,
+}
+
+/// What [`Admission::admit`] decides about a new connection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Admit {
+    /// It gets slot `id`; the connection `evict`, if any, is to be closed for it.
+    In {
+        /// The new connection's id.
+        id: u64,
+        /// A connection that had not logged in, closed to make room.
+        evict: Option<u64>,
+    },
+    /// Every slot holds a logged-in connection: tell it `busy` and close it.
+    Busy,
+}
+
+impl Admission {
+    /// Connections not yet logged in that one peer address may hold: half the slots, at least 1.
+    pub fn per_peer(max_clients: usize) -> usize {
+        (max_clients / 2).max(1)
+    }
+
+    /// Decides about a connection from `peer` at `now`.
+    pub fn admit(&mut self, peer: core::net::IpAddr, now: Micros, max_clients: usize) -> Admit {
+        let oldest_waiting = |held: &[Held], of: Option<core::net::IpAddr>| {
+            held.iter()
+                .filter(|h| !h.authenticated && of.is_none_or(|p| h.peer == p))
+                .min_by_key(|h| (h.since, h.id))
+                .map(|h| h.id)
+        };
+        let waiting_of_peer = self
+            .held
+            .iter()
+            .filter(|h| !h.authenticated && h.peer == peer)
+            .count();
+        let evict = if waiting_of_peer >= Self::per_peer(max_clients) {
+            oldest_waiting(&self.held, Some(peer))
+        } else if self.held.len() >= max_clients.max(1) {
+            match oldest_waiting(&self.held, None) {
+                Some(id) => Some(id),
+                None => return Admit::Busy,
+            }
+        } else {
+            None
+        };
+        if let Some(e) = evict {
+            self.held.retain(|h| h.id != e);
+        }
+        let id = self.next_id;
+        self.next_id += 1;
+        self.held.push(Held {
+            id,
+            peer,
+            authenticated: false,
+            since: now,
+        });
+        Admit::In { id, evict }
+    }
+
+    /// Connection `id` has logged in: it keeps its slot until it leaves.
+    pub fn logged_in(&mut self, id: u64) {
+        if let Some(h) = self.held.iter_mut().find(|h| h.id == id) {
+            h.authenticated = true;
+        }
+    }
+
+    /// Connection `id` has closed (a replaced one is already gone: nothing happens).
+    pub fn left(&mut self, id: u64) {
+        self.held.retain(|h| h.id != id);
+    }
+
+    /// Connections held.
+    pub fn len(&self) -> usize {
+        self.held.len()
+    }
+
+    /// Whether none is held.
+    pub fn is_empty(&self) -> bool {
+        self.held.is_empty()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn ip(last: u8) -> core::net::IpAddr {
+        core::net::IpAddr::V4(core::net::Ipv4Addr::new(192, 168, 50, last))
+    }
+
+    #[test]
+    fn one_peer_cannot_hold_the_console_it_has_not_logged_into() {
+        let mut a = Admission::default();
+        let mallory = ip(66);
+        // Mallory connects again and again and never logs in: she holds 2 of the 4 slots.
+        let mut evicted = 0;
+        for t in 0..100 {
+            match a.admit(mallory, t, 4) {
+                Admit::In { evict, .. } => evicted += usize::from(evict.is_some()),
+                Admit::Busy => panic!("busy for one peer"),
+            }
+        }
+        assert_eq!(a.len(), 2);
+        assert_eq!(evicted, 98);
+        // The lab's tool from another address gets in, and keeps its slot once logged in.
+        let Admit::In { id, evict } = a.admit(ip(10), 100, 4) else {
+            panic!("the lab was refused")
+        };
+        assert_eq!(evict, None);
+        a.logged_in(id);
+        for t in 101..200 {
+            assert!(matches!(a.admit(mallory, t, 4), Admit::In { evict: Some(e), .. } if e != id));
+        }
+        assert_eq!(a.len(), 3);
+    }
+
+    #[test]
+    fn a_full_console_replaces_the_oldest_waiting_connection_never_a_logged_in_one() {
+        let mut a = Admission::default();
+        let mut ids = std::vec::Vec::new();
+        for k in 0..4 {
+            let Admit::In { id, evict: None } = a.admit(ip(20 + k), u64::from(k), 4) else {
+                panic!()
+            };
+            ids.push(id);
+        }
+        a.logged_in(ids[0]);
+        a.logged_in(ids[2]);
+        // Full: the oldest that has not logged in (ids[1]) makes room.
+        assert!(matches!(a.admit(ip(30), 10, 4), Admit::In { evict: Some(e), .. } if e == ids[1]));
+        assert!(matches!(a.admit(ip(31), 11, 4), Admit::In { evict: Some(e), .. } if e == ids[3]));
+        // The two newcomers log in: every slot is a logged-in one, the next is told busy.
+        a.logged_in(4);
+        a.logged_in(5);
+        assert_eq!(a.admit(ip(32), 12, 4), Admit::Busy);
+        a.left(ids[0]);
+        assert!(matches!(
+            a.admit(ip(32), 13, 4),
+            Admit::In { evict: None, .. }
+        ));
+        // Leaving twice (a replaced connection's thread ending) changes nothing.
+        a.left(ids[1]);
+        assert_eq!(a.len(), 4);
+    }
+
+    #[test]
+    fn one_slot_consoles_still_admit_the_lab() {
+        let mut a = Admission::default();
+        assert!(matches!(
+            a.admit(ip(66), 0, 1),
+            Admit::In { evict: None, .. }
+        ));
+        // The single slot is held by someone who has not logged in: replaced.
+        assert!(matches!(
+            a.admit(ip(10), 1, 1),
+            Admit::In { evict: Some(0), .. }
+        ));
+        a.logged_in(1);
+        assert_eq!(a.admit(ip(66), 2, 1), Admit::Busy);
+    }
 
     #[test]
     fn negotiation_and_lines() {

@@ -207,3 +207,138 @@ fn console_adis_console_logs_in_and_answers_for_telnet() {
         "{text}"
     );
 }
+
+/// Logs in on `s` (reads the challenge, answers it) and leaves the connection open; what the
+/// console said so far.
+fn log_in(s: &mut TcpStream) -> String {
+    use drone_fw::console;
+    s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let key = navdata::link::LinkKey::from_hex(lab::KEY_HEX).unwrap();
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    let challenge = loop {
+        let text = String::from_utf8_lossy(&out).into_owned();
+        if let Some(c) = console::parse_challenge(&text) {
+            break c;
+        }
+        match s.read(&mut buf) {
+            Ok(n) if n > 0 => out.extend_from_slice(&buf[..n]),
+            _ => panic!("no challenge: {text:?}"),
+        }
+    };
+    let answer = console::ConsoleKey::new(&key).answer(challenge.0, &challenge.1);
+    s.write_all(format!("auth {}\r\n", console::to_hex(&answer)).as_bytes())
+        .unwrap();
+    let t0 = Instant::now();
+    while !String::from_utf8_lossy(&out).contains("logged in to drone") {
+        assert!(t0.elapsed() < WAIT, "{}", String::from_utf8_lossy(&out));
+        match s.read(&mut buf) {
+            Ok(n) if n > 0 => out.extend_from_slice(&buf[..n]),
+            _ => panic!("no login: {}", String::from_utf8_lossy(&out)),
+        }
+    }
+    String::from_utf8_lossy(&out).into_owned()
+}
+
+/// A connection from `from` that reads the greeting and never answers.
+fn squatter(from: &str, to: &str) -> TcpStream {
+    let sock = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
+    sock.bind(
+        &format!("{from}:0")
+            .parse::<std::net::SocketAddr>()
+            .unwrap()
+            .into(),
+    )
+    .unwrap();
+    sock.connect(&to.parse::<std::net::SocketAddr>().unwrap().into())
+        .unwrap();
+    let mut s: TcpStream = sock.into();
+    s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let mut buf = [0u8; 1024];
+    let mut got = Vec::new();
+    while !String::from_utf8_lossy(&got).contains("challenge") {
+        match s.read(&mut buf) {
+            Ok(n) if n > 0 => got.extend_from_slice(&buf[..n]),
+            _ => panic!("no greeting for {from}"),
+        }
+    }
+    s
+}
+
+/// Whether the console has closed `s` (EOF or reset within `wait`).
+fn closed(s: &mut TcpStream, wait: Duration) -> bool {
+    s.set_read_timeout(Some(wait)).unwrap();
+    let mut buf = [0u8; 256];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) => return true,
+            Ok(_) => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                return false
+            }
+            Err(_) => return true,
+        }
+    }
+}
+
+/// Someone on the lab network without the key holds the console's 4 slots by connecting and
+/// never answering the challenge: from one address, or from four. Before, the lab's own
+/// `adis console` was told `busy` until the squatters timed out (10 s, and again, for as long
+/// as they kept at it). Now a newcomer replaces a connection that has not logged in, one
+/// address holds at most 2 such connections, and a logged-in connection is never replaced.
+#[test]
+fn console_squatters_without_the_key_cannot_lock_the_lab_out() {
+    let fw_ip = "127.0.91.36";
+    let (dir, _fw) = firmware("squat", "127.0.91.35", fw_ip);
+    let key = dir.join("lab.key").display().to_string();
+    let console = format!("{fw_ip}:2323");
+    // One address, four connections: only two stay open.
+    let mut one: Vec<TcpStream> = (0..4).map(|_| squatter("127.0.91.40", &console)).collect();
+    let gone = one
+        .iter_mut()
+        .map(|s| closed(s, Duration::from_millis(500)))
+        .filter(|c| *c)
+        .count();
+    assert_eq!(
+        gone, 2,
+        "one address keeps two connections that have not logged in"
+    );
+    let (code, text) = adis_console(&[&console, "--key", &key], "status\n");
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("logged in to drone 1"), "{text}");
+    drop(one);
+    // Four addresses fill every slot: the lab's tool still gets in (replacing the oldest).
+    let _many: Vec<TcpStream> = (41..45)
+        .map(|k| squatter(&format!("127.0.91.{k}"), &console))
+        .collect();
+    let (code, text) = adis_console(&[&console, "--key", &key], "status\n");
+    assert_eq!(code, Some(0), "{text}");
+    assert!(
+        text.contains("logged in to drone 1") && !text.contains("busy"),
+        "{text}"
+    );
+    // Logged-in connections keep their slots: four of them, then the squatters are refused.
+    let mut lab: Vec<TcpStream> = (0..4)
+        .map(|_| {
+            let mut s = TcpStream::connect(&console).unwrap();
+            log_in(&mut s);
+            s
+        })
+        .collect();
+    let mut late = TcpStream::connect(&console).unwrap();
+    late.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let mut out = String::new();
+    let _ = late.read_to_string(&mut out);
+    assert!(out.contains("busy"), "{out:?}");
+    for s in &mut lab {
+        assert!(
+            !closed(s, Duration::from_millis(200)),
+            "a logged-in connection was closed"
+        );
+    }
+}

@@ -887,9 +887,12 @@ fn console_command(
     (text, false)
 }
 
-/// The console's accept loop: at most `console_limits.max_clients` connections at once (the
-/// next is told `busy` and closed), each in a thread of its own (two while its `log` feed is
-/// on), sharing one [`Throttle`] of wrong answers.
+/// The console's accept loop: at most `console_limits.max_clients` connections at once, each
+/// in a thread of its own (two while its `log` feed is on), sharing one [`Throttle`] of wrong
+/// answers. Who keeps a slot when connections come faster than they log in is
+/// [`console::Admission`]'s: a newcomer replaces a connection that has not logged in (one
+/// peer's oldest beyond its share, else the oldest), and only a console full of logged-in
+/// connections answers `busy`.
 fn spawn_console(listener: TcpListener, cfg: &Config, tx: Sender<Event>, stop: Stop) -> Result<()> {
     let id = cfg.core.drone_id;
     let name = format!("console-{id}");
@@ -900,14 +903,14 @@ fn spawn_console(listener: TcpListener, cfg: &Config, tx: Sender<Event>, stop: S
         limits: cfg.console_limits,
         throttle: Mutex::new(Throttle::default()),
         start: Instant::now(),
+        slots: Mutex::new(Slots::default()),
     });
-    let active = Arc::new(AtomicUsize::new(0));
     std::thread::Builder::new()
         .name(name.clone())
         .spawn(move || {
             while !stop.finished() {
-                let conn = match listener.accept() {
-                    Ok((conn, _)) => conn,
+                let (conn, peer) = match listener.accept() {
+                    Ok(c) => c,
                     Err(_) => {
                         std::thread::sleep(Duration::from_millis(50));
                         continue;
@@ -915,21 +918,40 @@ fn spawn_console(listener: TcpListener, cfg: &Config, tx: Sender<Event>, stop: S
                 };
                 let _ = conn.set_nonblocking(false);
                 let _ = conn.set_write_timeout(Some(Duration::from_secs(5)));
-                if active.load(Ordering::SeqCst) >= ctx.limits.max_clients {
+                let admitted = {
+                    let mut slots = ctx.slots();
+                    let now = ctx.now();
+                    match slots
+                        .admission
+                        .admit(peer.ip(), now, ctx.limits.max_clients)
+                    {
+                        console::Admit::Busy => None,
+                        console::Admit::In { id, evict } => {
+                            if let Some(old) = evict.and_then(|e| slots.open.remove(&e)) {
+                                // Its thread sees the closed socket, ends and leaves (a no-op).
+                                let _ = old.shutdown(std::net::Shutdown::Both);
+                            }
+                            if let Ok(c) = conn.try_clone() {
+                                slots.open.insert(id, c);
+                            }
+                            Some(id)
+                        }
+                    }
+                };
+                let Some(slot_id) = admitted else {
                     let mut c = &conn;
                     let _ = c.write_all(b"busy\r\n");
                     let _ = conn.shutdown(std::net::Shutdown::Both);
                     continue;
-                }
-                active.fetch_add(1, Ordering::SeqCst);
-                let slot = Slot(active.clone());
+                };
+                let slot = Slot(ctx.clone(), slot_id);
                 let (tx, ctx, stop) = (tx.clone(), ctx.clone(), stop.clone());
                 // A thread that cannot start frees its slot (the closure and its guard drop).
                 let _ = std::thread::Builder::new()
                     .name(format!("console-client-{id}"))
                     .spawn(move || {
-                        let _slot = slot;
-                        console_session(&conn, &tx, &ctx, &stop);
+                        let slot = slot;
+                        console_session(&conn, &tx, &ctx, &stop, slot.1);
                         let _ = conn.shutdown(std::net::Shutdown::Both);
                     });
             }
@@ -947,20 +969,35 @@ struct ConsoleContext {
     throttle: Mutex<Throttle>,
     /// The sessions' clock.
     start: Instant,
+    /// Who holds a slot, and their sockets (to close one that is replaced).
+    slots: Mutex<Slots>,
+}
+
+/// The console's slots: the admission policy and the open connections by id.
+#[derive(Default)]
+struct Slots {
+    admission: console::Admission,
+    open: std::collections::HashMap<u64, TcpStream>,
 }
 
 impl ConsoleContext {
     fn now(&self) -> Micros {
         self.start.elapsed().as_micros() as Micros
     }
+
+    fn slots(&self) -> std::sync::MutexGuard<'_, Slots> {
+        self.slots.lock().unwrap_or_else(|p| p.into_inner())
+    }
 }
 
-/// A connection's place under the cap, given back when its thread ends.
-struct Slot(Arc<AtomicUsize>);
+/// A connection's slot, given back when its thread ends.
+struct Slot(Arc<ConsoleContext>, u64);
 
 impl Drop for Slot {
     fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::SeqCst);
+        let mut slots = self.0.slots();
+        slots.admission.left(self.1);
+        slots.open.remove(&self.1);
     }
 }
 
@@ -972,7 +1009,13 @@ fn fresh_nonce() -> std::io::Result<[u8; console::NONCE_LEN]> {
     Ok(n)
 }
 
-fn console_session(conn: &TcpStream, tx: &Sender<Event>, ctx: &ConsoleContext, stop: &Stop) {
+fn console_session(
+    conn: &TcpStream,
+    tx: &Sender<Event>,
+    ctx: &ConsoleContext,
+    stop: &Stop,
+    slot_id: u64,
+) {
     let mut conn = conn;
     let _ = conn.set_nodelay(true);
     let mut w = match conn.try_clone() {
@@ -1032,10 +1075,14 @@ fn console_session(conn: &TcpStream, tx: &Sender<Event>, ctx: &ConsoleContext, s
             let _ = w.write_all(&out.reply);
         }
         for input in &out.lines {
+            let was_in = session.authenticated();
             let step = {
                 let mut th = ctx.throttle.lock().unwrap_or_else(|p| p.into_inner());
                 session.on_input(ctx.now(), input, &mut th)
             };
+            if !was_in && session.authenticated() {
+                ctx.slots().admission.logged_in(slot_id);
+            }
             let reply = match step {
                 Step::Close(text) => {
                     close(&mut w, &text);
