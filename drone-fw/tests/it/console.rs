@@ -266,13 +266,9 @@ fn console_wrong_answers_and_brute_force_are_cut_off() {
 #[test]
 fn console_connections_are_capped() {
     let fw = start(3, "max_clients = 4");
-    let mut open: Vec<Client> = (0..4)
-        .map(|_| {
-            let mut c = Client::connect(&fw.addr);
-            let _ = c.greeting();
-            c
-        })
-        .collect();
+    // Four logged-in connections hold every slot (one that has not logged in would be
+    // replaced by a newcomer: console_squatters_without_the_key_cannot_lock_the_lab_out).
+    let mut open: Vec<Client> = (0..4).map(|_| Client::login(&fw.addr)).collect();
     for _ in 0..3 {
         let mut c = Client::connect(&fw.addr);
         assert_eq!(c.rest(), "busy\r\n");
