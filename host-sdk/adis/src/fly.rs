@@ -259,18 +259,13 @@ pub fn configs(o: &FlyOptions) -> Result<Vec<Config>> {
 }
 
 fn check_fleet(cfgs: &[Config]) -> Result<()> {
-    let mut registry = drone_fw::registry::Registry::new();
-    adis_controllers::register_all(&mut registry);
-    let names: Vec<&str> = registry.list().map(|(n, _)| n).collect();
+    // The registry the run uses, and the run's own check of the boot controller (a name not
+    // compiled in, one that panics when it starts), as `adis-fw --check-config` does.
+    let registry = adis_controllers::registry();
     let (mut ids, mut markers, mut ports) = (HashSet::new(), HashSet::new(), HashSet::new());
     for c in cfgs {
         let id = c.core.drone_id;
-        if let Some(ctl) = c.controller.as_deref().filter(|n| !names.contains(n)) {
-            bail!(
-                "drone {id}: controller {ctl:?} is not compiled in (this build has: {})",
-                names.join(", ")
-            );
-        }
+        drone_fw::runtime::check(c, &registry)?;
         if !ids.insert(id) {
             bail!("two drones have the id {id}");
         }
