@@ -70,6 +70,9 @@ pub struct SimParams {
     pub velocity_bias_sigma_m_s: f64,
     /// Attitude estimate noise, rad.
     pub attitude_sigma_rad: f64,
+    /// Whether the magnetometer starts uncalibrated (state bit 18). The real captures
+    /// (navdata-bootstrap.bin, navdata-full-fw2.bin) have bit 18 clear, so the default is false.
+    pub magneto_needs_calib: bool,
     /// Physical parameters.
     pub physics: Params,
 }
@@ -87,6 +90,7 @@ impl Default for SimParams {
             velocity_sigma_m_s: 0.015,
             velocity_bias_sigma_m_s: 0.01,
             attitude_sigma_rad: 0.0015,
+            magneto_needs_calib: false,
             physics: Params::default(),
         }
     }
@@ -252,6 +256,7 @@ pub struct SimDrone {
 impl SimDrone {
     /// A landed drone at its start position, configured as a fresh firmware 2.3.3.
     pub fn new(params: SimParams) -> Self {
+        let magneto_needs_calib = params.magneto_needs_calib;
         let mut rng = Rng::new(params.seed);
         let velocity_bias = [
             rng.gauss(params.velocity_bias_sigma_m_s),
@@ -288,7 +293,7 @@ impl SimDrone {
             velocity_bias,
             wind_gust: [0.0; 3],
             calib_remaining_rad: 0.0,
-            magneto_needs_calib: true,
+            magneto_needs_calib,
             dump_requested: false,
             config_ids: None,
             counters: Counters::default(),
@@ -726,7 +731,10 @@ impl SimDrone {
             theta_mdeg: (-pitch * mdeg) as f32,
             phi_mdeg: (roll * mdeg) as f32,
             psi_mdeg: (-yaw * mdeg) as f32,
-            altitude_mm: if self.phase.airborne() {
+            // 0 on the floor with the motors off (navdata-full-fw2.bin: LANDED, demo altitude
+            // 0 while the ultrasound reads 243 mm); the ultrasound otherwise, also while an
+            // emergency cut falls.
+            altitude_mm: if self.phase.airborne() || !b.on_ground() {
                 us_mm.round() as i32
             } else {
                 0

@@ -366,7 +366,10 @@ fn emergency_toggles_on_the_rising_edge() {
 
 #[test]
 fn calib_yaws_360_degrees_in_flight_and_ftrim_on_the_ground() {
-    let mut c = Client::new(SimParams::default());
+    let mut c = Client::new(SimParams {
+        magneto_needs_calib: true,
+        ..SimParams::default()
+    });
     c.handshake(true);
     c.send(&[Command::Ftrim]);
     assert!(c.sim.drain_events().any(|e| e == SimEvent::FlatTrim));
@@ -587,4 +590,113 @@ fn multiconfiguration_needs_the_active_sessions_config_ids() {
         },
     ]);
     assert_eq!(c.sim.config().get("control:altitude_max"), Some("1000"));
+}
+
+#[test]
+fn a_land_during_take_off_lands() {
+    // The SDK (ardrone_tool_input / ardrone_control): a REF without the take-off bit while the
+    // drone is in TRANS_TAKEOFF is a land request; the firmware goes to TRANS_LANDING and back
+    // to LANDED, it does not finish the climb.
+    let mut c = Client::new(SimParams::default());
+    c.handshake(true);
+    c.fly(0.5, &[Command::Ref(RefFlags::TAKEOFF), HOVER]);
+    assert_eq!(c.sim.phase(), Phase::TakingOff);
+    let z_at_land = c.sim.truth().position_world_m[2];
+    assert!(z_at_land > 0.05, "climbing: z {z_at_land}");
+    let mut states = vec![c.last().demo().unwrap().control_state()];
+    let mut z_max = z_at_land;
+    let end = c.t_us + 4_000_000;
+    while c.t_us < end {
+        c.send(&[Command::Ref(RefFlags::LAND)]);
+        c.run_to(c.t_us + 30_000);
+        z_max = z_max.max(c.sim.truth().position_world_m[2]);
+        let s = c.last().demo().unwrap().control_state();
+        if states.last() != Some(&s) {
+            states.push(s);
+        }
+    }
+    assert_eq!(
+        states,
+        [
+            ControlState::TransTakeoff,
+            ControlState::TransLanding,
+            ControlState::Landed
+        ]
+    );
+    assert!(z_max < z_at_land + 0.15, "no climb to 1 m: max {z_max}");
+    assert!(c.sim.truth().position_world_m[2] < 1e-6);
+    assert!(!c.last().state.flying());
+}
+
+/// The real captures (navdata/tests/fixtures, copies of shared/fixtures).
+const REAL_BOOTSTRAP: &[u8] =
+    include_bytes!("../../../../navdata/tests/fixtures/navdata-bootstrap.bin");
+const REAL_FULL: &[u8] = include_bytes!("../../../../navdata/tests/fixtures/navdata-full-fw2.bin");
+
+#[test]
+fn first_packets_state_bits_are_the_real_bootstrap_packets() {
+    let real = Navdata::parse(REAL_BOOTSTRAP).unwrap();
+    let mut c = Client::new(SimParams::default());
+    c.sim.on_navdata_wakeup(0);
+    c.run_to(200_000);
+    let first = Navdata::parse(&c.packets[0]).unwrap();
+    assert_eq!(
+        first.state.0, real.state.0,
+        "first packet state {:#010x}, real bootstrap {:#010x}",
+        first.state.0, real.state.0
+    );
+    assert_eq!(c.packets[0].len(), REAL_BOOTSTRAP.len());
+    assert_eq!(first.sequence, real.sequence);
+    assert_eq!(first.vision_defined, real.vision_defined);
+}
+
+#[test]
+fn on_the_ground_the_full_packet_matches_the_real_capture() {
+    let real = Navdata::parse(REAL_FULL).unwrap();
+    let mut c = Client::new(SimParams::default());
+    c.sim.on_navdata_wakeup(0);
+    c.run_to(100_000);
+    // The capture was taken with the command ack still set and no AT traffic for > 50 ms:
+    // navdata_demo FALSE, no AT*CTRL=5, then 100 ms of silence.
+    c.send(&[Command::Config {
+        key: "general:navdata_demo",
+        value: "FALSE",
+    }]);
+    c.run_to(c.t_us + 100_000);
+    let sim_packet = c.packets.last().unwrap().clone();
+    let sim = Navdata::parse(&sim_packet).unwrap();
+    assert_eq!(
+        sim.state.0, real.state.0,
+        "sim state {:#010x}, real {:#010x}",
+        sim.state.0, real.state.0
+    );
+    assert_eq!(sim_packet.len(), REAL_FULL.len());
+    let (rd, sd) = (real.demo().unwrap(), sim.demo().unwrap());
+    assert_eq!(sd.control_state(), rd.control_state());
+    assert_eq!(sd.altitude_mm, rd.altitude_mm);
+    assert_eq!(sd.drone_camera_trans[2], rd.drone_camera_trans[2]);
+    let (rr, sr) = (real.raw_measures().unwrap(), sim.raw_measures().unwrap());
+    assert_eq!(sr.alt_temp_raw_mm, rr.alt_temp_raw_mm);
+    let (ra, sa) = (real.altitude().unwrap(), sim.altitude().unwrap());
+    assert_eq!(sa.altitude_vision_mm, ra.altitude_vision_mm);
+    assert_eq!(sa.altitude_raw_mm, ra.altitude_raw_mm);
+    assert_eq!(sa.altitude_ref_mm, ra.altitude_ref_mm);
+}
+
+#[test]
+fn an_emergency_fall_reports_the_ultrasound_until_the_floor() {
+    let mut c = Client::new(SimParams::default());
+    c.handshake(true);
+    takeoff(&mut c);
+    c.send(&[Command::Ref(RefFlags::EMERGENCY)]);
+    c.run_to(c.t_us + 200_000);
+    let z = c.sim.truth().position_world_m[2];
+    assert!(z > 0.3, "still falling: z {z}");
+    let alt = c.last().demo().unwrap().altitude_mm;
+    assert!(
+        alt > 250,
+        "falling from 1 m: demo altitude {alt} mm at z {z}"
+    );
+    c.fly(2.0, &[Command::Ref(RefFlags::EMERGENCY)]);
+    assert_eq!(c.last().demo().unwrap().altitude_mm, 0);
 }
