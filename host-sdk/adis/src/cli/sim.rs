@@ -1,5 +1,7 @@
 //! `adis sim`: simulated AR.Drone 2.0 drones on this machine ([`adis_sim`]).
 
+mod netns;
+
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -63,6 +65,21 @@ pub struct SimArgs {
     /// Height of the (single, overhead) camera, m.
     #[arg(long, default_value_t = 3.0)]
     mocap_camera_height: f32,
+    /// Root only: put drone k in a network namespace of its own (PREFIX + k), reached from this
+    /// machine through a veth pair, so clients that bind the drone's ports (5554, ...) locally
+    /// run unchanged here; drone k answers at NET + 4k + 2 (docs/protocol/sim.md).
+    #[arg(long)]
+    netns: bool,
+    /// Namespace name prefix for --netns (drone k in PREFIX + k; also names the veth pairs).
+    #[arg(long, default_value = "adis-drone-", requires = "netns")]
+    netns_prefix: String,
+    /// The /30 links of --netns start here: drone k's link is NET + 4k /30, the host side
+    /// NET + 4k + 1, the drone NET + 4k + 2.
+    #[arg(long, default_value = "10.213.0.0", requires = "netns")]
+    netns_net: std::net::Ipv4Addr,
+    /// Index of the first drone (start position and seed), for the per-namespace children.
+    #[arg(long, default_value_t = 0, hide = true)]
+    first_index: u16,
 }
 
 pub fn parse_pair(s: &str) -> std::result::Result<(f64, f64), String> {
@@ -114,6 +131,9 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
         a.mocap_camera_height.is_finite() && a.mocap_camera_height > 0.5,
         "--mocap-camera-height must be above 0.5 m"
     );
+    if a.netns {
+        return netns::run(&a);
+    }
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
@@ -126,6 +146,7 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
         let mut mocap_truths = Vec::new();
         let mut mocap_markers = Vec::new();
         for k in 0..a.drones {
+            let index = a.first_index + k;
             let ip = if a.same_ip {
                 a.ip
             } else {
@@ -137,7 +158,7 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
             let bound = net::bind(ep).await?;
             let e = bound.endpoint;
             eprintln!(
-                "drone {k}: navdata udp {ip}:{}, AT udp {ip}:{}, config tcp {ip}:{}, video tcp {ip}:{}, truth udp {ip}:{}",
+                "drone {index}: navdata udp {ip}:{}, AT udp {ip}:{}, config tcp {ip}:{}, video tcp {ip}:{}, truth udp {ip}:{}",
                 e.navdata_port, e.at_port, e.config_port, e.video_port, e.truth_port
             );
             let wind = (a.wind.is_some() || a.gusts > 0.0).then(|| Wind {
@@ -146,8 +167,8 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
                 gust_tau_s: 2.0,
             });
             let params = SimParams {
-                seed: a.seed + u64::from(k),
-                start_position_world_m: [a.spacing * f64::from(k), 0.0],
+                seed: a.seed + u64::from(index),
+                start_position_world_m: [a.spacing * f64::from(index), 0.0],
                 battery_percent: a.battery,
                 wind,
                 ..SimParams::default()
@@ -215,7 +236,7 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
         for t in tasks {
             t.await.context("simulator task")??;
         }
-        for (k, mut t) in truths.into_iter().enumerate() {
+        for (k, mut t) in (a.first_index..).zip(truths) {
             if let Some((truth, c)) = *t.borrow_and_update() {
                 eprintln!(
                     "drone {k}: {} at ({:.2}, {:.2}, {:.2}) m, battery {:.0} %; {} AT commands, {} stale, {} malformed, {} navdata packets",
