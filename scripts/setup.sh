@@ -98,3 +98,13 @@ if [[ ! -x target/pyclients/bin/python ]] || ! cmp -s tests/clients/requirements
   target/pyclients/bin/pip install -q --disable-pip-version-check -r tests/clients/requirements.txt
   cp tests/clients/requirements.txt target/pyclients/requirements.installed
 fi
+
+# The PyPI `ardrone` 0.2.1 client (fkmclane/python-ardrone, binds ('', 5554)) as sources only:
+# its video module is a C extension for an old FFmpeg that does not build; tests/it/sim_netns.rs
+# stubs that module and puts the sources on sys.path.
+if [[ ! -d target/pyardrone-src/ardrone-0.2.1 ]]; then
+  echo "setup: PyPI ardrone 0.2.1 sources in target/pyardrone-src"
+  target/pyclients/bin/pip download -q --disable-pip-version-check --no-deps --no-binary :all: \
+    -d target/pyardrone-src ardrone==0.2.1
+  tar -xzf target/pyardrone-src/ardrone-0.2.1.tar.gz -C target/pyardrone-src
+fi

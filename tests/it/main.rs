@@ -27,6 +27,7 @@ mod node_crosscheck;
 mod readme;
 mod sil;
 mod sim_net;
+mod sim_netns;
 mod third_party_clients;
 mod vclock_localize;
 mod vclock_sil;

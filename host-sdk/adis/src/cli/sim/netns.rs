@@ -25,11 +25,14 @@ struct Link {
 }
 
 fn links(a: &SimArgs) -> Result<Vec<Link>> {
+    // Interface names hold 15 bytes: the prefix's alphanumerics, as many as fit with k and
+    // the side letter.
+    let digits = a.drones.saturating_sub(1).max(1).ilog10() as usize + 1;
     let tag: String = a
         .netns_prefix
         .chars()
         .filter(char::is_ascii_alphanumeric)
-        .take(8)
+        .take(14 - digits)
         .collect();
     let base = u32::from(a.netns_net);
     anyhow::ensure!(
