@@ -99,7 +99,7 @@ fn start_sim(lab: &mut Lab, args: &[&str], ready: usize) -> std::sync::mpsc::Rec
         let l = rx
             .recv_timeout(deadline.saturating_duration_since(Instant::now()))
             .expect("the simulator did not start in 20 s");
-        assert!(!l.starts_with("Error"), "{l}");
+        assert!(!l.to_ascii_lowercase().starts_with("error"), "{l}");
         seen += usize::from(l.contains("simulating"));
     }
     rx
