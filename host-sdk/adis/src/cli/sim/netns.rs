@@ -263,3 +263,69 @@ pub fn run(a: &SimArgs) -> Result<ExitCode> {
     drop(guard);
     Ok(ExitCode::from(code))
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::indexing_slicing)]
+    use super::*;
+    use clap::Parser;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        sim: SimArgs,
+    }
+
+    fn args(a: &[&str]) -> SimArgs {
+        Cli::try_parse_from(std::iter::once("sim").chain(a.iter().copied()))
+            .unwrap()
+            .sim
+    }
+
+    #[test]
+    fn drone_k_gets_its_own_slash_30_and_short_distinct_interface_names() {
+        let a = args(&[
+            "--netns",
+            "--drones",
+            "12",
+            "--netns-prefix",
+            "wtsim-a-very-long-prefix-",
+        ]);
+        let l = links(&a).unwrap();
+        assert_eq!(l[0].ns, "wtsim-a-very-long-prefix-0");
+        assert_eq!(l[0].host_ip, Ipv4Addr::new(10, 213, 0, 1));
+        assert_eq!(l[0].drone_ip, Ipv4Addr::new(10, 213, 0, 2));
+        assert_eq!(l[11].host_ip, Ipv4Addr::new(10, 213, 0, 45));
+        assert_eq!(l[11].drone_ip, Ipv4Addr::new(10, 213, 0, 46));
+        let mut names: Vec<&str> = l.iter().flat_map(|x| [&*x.host_if, &*x.drone_if]).collect();
+        assert!(names.iter().all(|n| n.len() <= 15), "{names:?}");
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), 24);
+        let bad = args(&["--netns", "--netns-net", "10.213.0.2"]);
+        assert!(links(&bad).is_err());
+    }
+
+    #[test]
+    fn the_children_get_one_drone_each_with_its_index() {
+        let a = args(&[
+            "--netns",
+            "--drones",
+            "3",
+            "--wind",
+            "1,-2",
+            "--duration",
+            "5",
+        ]);
+        let c = child_args(&a, 2);
+        let v: Vec<&str> = c.iter().map(String::as_str).collect();
+        assert!(v.windows(2).any(|w| w == ["--drones", "1"]));
+        assert!(v.windows(2).any(|w| w == ["--ip", "0.0.0.0"]));
+        assert!(v.windows(2).any(|w| w == ["--first-index", "2"]));
+        assert!(v.contains(&"--wind=1,-2"));
+        assert!(v.windows(2).any(|w| w == ["--duration", "5"]));
+        assert!(!v.contains(&"--netns"));
+        // What the child gets parses.
+        Cli::try_parse_from(std::iter::once("x").chain(v[1..].iter().copied())).unwrap();
+    }
+}
