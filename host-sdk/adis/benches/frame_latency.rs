@@ -12,7 +12,6 @@ use adis::server;
 use adis_common::rng::Rng;
 use adis_localize::config::{Camera, CameraSource, Colour, Lab, Marker};
 use adis_localize::fuse::FusionParams;
-use adis_localize::geometry::Polygon;
 use adis_localize::tracker::TrackerParams;
 use adis_vision::live::{FrameProcessor, LiveCamera, MarkerColour, SourceSpec};
 use adis_vision::synthetic::{webcam_lens, Marker as Disc, Renderer, Rig};
@@ -128,7 +127,7 @@ fn main() -> anyhow::Result<()> {
         }],
         cameras: vec![Camera {
             id: 1,
-            footprint: Polygon::convex_hull(&cal.floor_border_m(16)),
+            footprint: adis_localize::config::traced_footprint(&cal),
             height_m: 3.0,
             floor_point_m: [0.0, 0.0],
             rate_hz: None,

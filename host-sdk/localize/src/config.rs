@@ -61,6 +61,17 @@ use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
+/// How finely a calibrated camera's footprint is traced: the image edge every pixel, the
+/// outline then thinned where that moves it by under this many metres.
+pub const FOOTPRINT_TOLERANCE_M: f64 = 0.0005;
+
+/// A calibrated camera's floor footprint: its image edge traced every pixel through the lens
+/// model and eq. 6 (`adis_vision::camera::Camera::floor_outline_m`), kept as traced (not a
+/// convex hull: a distorted view's footprint is not convex in general).
+pub fn traced_footprint(calibration: &adis_vision::camera::Camera) -> Polygon {
+    Polygon::from_ring(&calibration.floor_outline_m(1.0, FOOTPRINT_TOLERANCE_M))
+}
+
 /// What can be wrong with a lab file.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -786,7 +797,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Lab, ConfigError> {
             }
             let footprint = match (&c.footprint_m, &calibration) {
                 (Some(v), _) => Polygon::convex_hull(v),
-                (None, Some(k)) => Polygon::convex_hull(&k.floor_border_m(16)),
+                (None, Some(k)) => traced_footprint(k),
                 (None, None) => {
                     return Err(invalid(format!(
                         "{w}: a remote camera needs camera = \"CAM.toml\" (its calibration) or footprint_m = [[x, y], ...]"

@@ -453,6 +453,49 @@ impl Camera {
         out
     }
 
+    /// What the camera sees of the floor, as traced: the image's edge (the outer edges of
+    /// the border pixels, -0.5 and width - 0.5 in pixel-centre coordinates) walked every
+    /// `step_px` pixels (at most; 1 px if not finite or below 0.05 px) clockwise in the image
+    /// from the top-left corner, each point undistorted with the lens model and taken to the
+    /// floor by eq. 6 (the chain detections go through), then thinned (Douglas-Peucker)
+    /// where that moves the outline by less than `tolerance_m`. The ring is in boundary
+    /// order and is *not* convex in general (a barrel-distorted view's edges bow inwards on
+    /// the floor). Points with no floor position (beyond the horizon, outside the lens
+    /// model) are left out.
+    pub fn floor_outline_m(&self, step_px: f64, tolerance_m: f64) -> Vec<[f64; 2]> {
+        let step = if step_px.is_finite() && step_px >= 0.05 {
+            step_px
+        } else {
+            1.0
+        };
+        let (u0, v0) = (-0.5, -0.5);
+        let (u1, v1) = (
+            f64::from(self.lens.width_px) - 0.5,
+            f64::from(self.lens.height_px) - 0.5,
+        );
+        let corners = [(u0, v0), (u1, v0), (u1, v1), (u0, v1)];
+        let mut ring = Vec::new();
+        for s in 0..4 {
+            let (a, b) = (corners[s], corners[(s + 1) % 4]);
+            let len = (b.0 - a.0).abs() + (b.1 - a.1).abs();
+            // At most 2^20 points a side whatever the step.
+            let n = ((len / step).ceil().clamp(1.0, 1_048_576.0)) as u32;
+            for k in 0..n {
+                let f = f64::from(k) / f64::from(n);
+                let (u, v) = (a.0 + (b.0 - a.0) * f, a.1 + (b.1 - a.1) * f);
+                if let Ok(p) = super::floor::pixel_to_floor(self, u, v) {
+                    ring.push([p.x_m, p.y_m]);
+                }
+            }
+        }
+        let tol = if tolerance_m.is_finite() && tolerance_m > 0.0 {
+            tolerance_m
+        } else {
+            0.0
+        };
+        thin_ring(&ring, tol)
+    }
+
     /// Floor point (height 0) to the distorted pixel where this camera sees it.
     pub fn floor_to_pixel(&self, x_m: f64, y_m: f64) -> Option<(f64, f64)> {
         let p = self.floor_to_px * Vector3::new(x_m, y_m, 1.0);
@@ -461,6 +504,57 @@ impl Camera {
         }
         Some(self.lens.distort_px(p.x / p.z, p.y / p.z))
     }
+}
+
+/// Douglas-Peucker on a closed ring: the vertices kept are those without which the outline
+/// would move by more than `tol`. Anchored on the first vertex and the one farthest from it.
+fn thin_ring(ring: &[[f64; 2]], tol: f64) -> Vec<[f64; 2]> {
+    if ring.len() < 4 || tol <= 0.0 {
+        return ring.to_vec();
+    }
+    let d2 = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
+    let far = (1..ring.len())
+        .max_by(|&i, &j| d2(ring[0], ring[i]).total_cmp(&d2(ring[0], ring[j])))
+        .unwrap_or(1);
+    let mut keep = vec![false; ring.len()];
+    keep[0] = true;
+    keep[far] = true;
+    let seg_dist = |p: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let l2 = dx * dx + dy * dy;
+        let t = if l2 > 0.0 {
+            (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
+    };
+    // Spans (i, j) of indices along the ring (j may wrap: index modulo len).
+    let n = ring.len();
+    let mut stack = vec![(0usize, far), (far, n)];
+    while let Some((i, j)) = stack.pop() {
+        if j <= i + 1 {
+            continue;
+        }
+        let (a, b) = (ring[i], ring[j % n]);
+        let (mut worst, mut at) = (0.0, i);
+        for (k, &p) in ring.iter().enumerate().take(j).skip(i + 1) {
+            let d = seg_dist(p, a, b);
+            if d > worst {
+                worst = d;
+                at = k;
+            }
+        }
+        if worst > tol {
+            keep[at] = true;
+            stack.push((i, at));
+            stack.push((at, j));
+        }
+    }
+    ring.iter()
+        .zip(keep)
+        .filter_map(|(p, k)| k.then_some(*p))
+        .collect()
 }
 
 #[cfg(test)]

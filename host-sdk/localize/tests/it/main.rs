@@ -2,5 +2,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 mod depth_parsers;
+mod footprints;
 mod lab_replay;
 mod localize_props;
