@@ -51,7 +51,35 @@ pub enum FrameError {
     /// The image decoder refused the bytes (not an image, truncated, unsupported format).
     #[error("cannot decode image: {0}")]
     Decode(String),
+    /// The image's header gives a size above the limit: refused before anything is decoded.
+    #[error(
+        "image is {width_px}x{height_px}: above the limit of {max_side_px} px a side ({max_alloc_mib} MiB decoded); refused before decoding"
+    )]
+    TooLarge {
+        /// Width in the header, px.
+        width_px: u32,
+        /// Height in the header, px.
+        height_px: u32,
+        /// [`MAX_IMAGE_SIDE_PX`].
+        max_side_px: u32,
+        /// [`MAX_IMAGE_ALLOC_BYTES`] in MiB.
+        max_alloc_mib: u64,
+    },
+    /// The file ends before the image does (a copy cut short, a frame lost part-way): its
+    /// decoders would fill the missing part in silently.
+    #[error("truncated {format}: {what}")]
+    Truncated {
+        /// "PNG" or "JPEG".
+        format: &'static str,
+        /// What is missing.
+        what: &'static str,
+    },
 }
+
+/// The largest image side decoded, px (a 4K webcam is 3840x2160).
+pub const MAX_IMAGE_SIDE_PX: u32 = 8192;
+/// The most the decoder may allocate for one image, bytes.
+pub const MAX_IMAGE_ALLOC_BYTES: u64 = 512 << 20;
 
 /// Why a frame source could not give a frame.
 #[derive(Debug, thiserror::Error)]
@@ -176,21 +204,87 @@ fn checked_len(width_px: u32, height_px: u32) -> Result<usize, FrameError> {
     Ok(3 * width_px as usize * height_px as usize)
 }
 
-/// Decodes a PNG or JPEG file's bytes (any colour type: converted to RGB8).
+/// Decodes a PNG or JPEG file's bytes (any colour type: converted to RGB8). The size in the
+/// header is checked first ([`MAX_IMAGE_SIDE_PX`]; the decoder is also held to
+/// [`MAX_IMAGE_ALLOC_BYTES`]), and a file cut short (a PNG without its IEND chunk, a JPEG
+/// without its end-of-image marker) is refused rather than decoded with its end filled in.
 pub fn decode_image(bytes: &[u8]) -> Result<Frame, FrameError> {
-    let img = image::load_from_memory(bytes).map_err(|e| FrameError::Decode(e.to_string()))?;
+    decode_limited(bytes, None)
+}
+
+/// Decodes one MJPEG frame (a JPEG image) as webcams send it, with [`decode_image`]'s checks.
+pub fn mjpeg_to_frame(bytes: &[u8]) -> Result<Frame, FrameError> {
+    decode_limited(bytes, Some(image::ImageFormat::Jpeg))
+}
+
+fn decode_limited(bytes: &[u8], format: Option<image::ImageFormat>) -> Result<Frame, FrameError> {
+    let decode_err = |e: image::ImageError| FrameError::Decode(e.to_string());
+    let reader = || -> Result<image::ImageReader<std::io::Cursor<&[u8]>>, FrameError> {
+        let r = image::ImageReader::new(std::io::Cursor::new(bytes));
+        match format {
+            Some(f) => {
+                let mut r = r;
+                r.set_format(f);
+                Ok(r)
+            }
+            None => r
+                .with_guessed_format()
+                .map_err(|e| FrameError::Decode(e.to_string())),
+        }
+    };
+    let r = reader()?;
+    let fmt = r.format();
+    // The header only: no pixel is decoded before the size is known to be acceptable.
+    let (w, h) = r.into_dimensions().map_err(decode_err)?;
+    if w > MAX_IMAGE_SIDE_PX
+        || h > MAX_IMAGE_SIDE_PX
+        || 4 * u64::from(w) * u64::from(h) > MAX_IMAGE_ALLOC_BYTES
+    {
+        return Err(FrameError::TooLarge {
+            width_px: w,
+            height_px: h,
+            max_side_px: MAX_IMAGE_SIDE_PX,
+            max_alloc_mib: MAX_IMAGE_ALLOC_BYTES >> 20,
+        });
+    }
+    match fmt {
+        Some(image::ImageFormat::Png) if !png_is_complete(bytes) => {
+            return Err(FrameError::Truncated {
+                format: "PNG",
+                what: "no IEND chunk at its end (the file was cut short)",
+            })
+        }
+        Some(image::ImageFormat::Jpeg) if !jpeg_is_complete(bytes) => {
+            return Err(FrameError::Truncated {
+                format: "JPEG",
+                what: "no end-of-image marker (FF D9) at its end (the file was cut short)",
+            })
+        }
+        _ => {}
+    }
+    let mut r = reader()?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE_PX);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE_PX);
+    limits.max_alloc = Some(MAX_IMAGE_ALLOC_BYTES);
+    r.limits(limits);
+    let img = r.decode().map_err(decode_err)?;
     let rgb = img.to_rgb8();
     let (w, h) = rgb.dimensions();
     Frame::from_rgb(w, h, rgb.into_raw())
 }
 
-/// Decodes one MJPEG frame (a JPEG image) as webcams send it.
-pub fn mjpeg_to_frame(bytes: &[u8]) -> Result<Frame, FrameError> {
-    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
-        .map_err(|e| FrameError::Decode(e.to_string()))?;
-    let rgb = img.to_rgb8();
-    let (w, h) = rgb.dimensions();
-    Frame::from_rgb(w, h, rgb.into_raw())
+/// Whether a PNG ends with its IEND chunk (trailing zero padding allowed).
+fn png_is_complete(bytes: &[u8]) -> bool {
+    let end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    bytes[..end].ends_with(&[b'I', b'E', b'N', b'D', 0xAE, 0x42, 0x60, 0x82])
+}
+
+/// Whether a JPEG ends with its end-of-image marker (trailing zero padding allowed, as some
+/// webcams pad their MJPEG frames).
+fn jpeg_is_complete(bytes: &[u8]) -> bool {
+    let end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    bytes[..end].ends_with(&[0xFF, 0xD9])
 }
 
 /// Converts a packed YUYV 4:2:2 frame (BT.601, limited range, as UVC webcams send) to RGB.

@@ -207,3 +207,114 @@ fn scenario_and_pattern_errors_name_the_problem() {
     let p = Pattern::from_toml("row_lengths = [2, 3]\npoints_m = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [2.0, 1.0]]\n").unwrap();
     assert_eq!(p.row_lengths, vec![2, 3]);
 }
+
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = 0xFFFF_FFFFu32;
+    for &b in bytes {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+fn png_chunk(kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
+    let mut out = (data.len() as u32).to_be_bytes().to_vec();
+    let mut body = kind.to_vec();
+    body.extend_from_slice(data);
+    out.extend_from_slice(&body);
+    out.extend_from_slice(&crc32(&body).to_be_bytes());
+    out
+}
+
+/// A test card: gradients and a few bright squares, so a cut JPEG loses something.
+fn card() -> adis_vision::frame::Frame {
+    let (w, h) = (320u32, 240u32);
+    let mut rgb = Vec::with_capacity((3 * w * h) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let sq = (x / 40 + y / 40) % 2 == 0;
+            rgb.extend_from_slice(&[(x % 256) as u8, (y % 256) as u8, if sq { 230 } else { 20 }]);
+        }
+    }
+    adis_vision::frame::Frame::from_rgb(w, h, rgb).unwrap()
+}
+
+#[test]
+fn a_huge_png_header_is_refused_before_decoding() {
+    // A valid PNG header claiming 10000x10000 RGB (300 MB decoded), with a few bytes of data.
+    let mut png = vec![0x89, b'P', b'N', b'G', 0x0D, 0x0A, 0x1A, 0x0A];
+    let mut ihdr = 10_000u32.to_be_bytes().to_vec();
+    ihdr.extend_from_slice(&10_000u32.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]); // 8 bit, RGB
+    png.extend(png_chunk(b"IHDR", &ihdr));
+    png.extend(png_chunk(
+        b"IDAT",
+        &[0x78, 0x9C, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+    ));
+    png.extend(png_chunk(b"IEND", &[]));
+    assert!(png.len() < 100);
+    let e = decode_image(&png).unwrap_err();
+    // The header's error, not a decoder's: nothing was allocated for the pixels.
+    assert!(
+        matches!(
+            e,
+            adis_vision::frame::FrameError::TooLarge {
+                width_px: 10_000,
+                height_px: 10_000,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    let text = e.to_string();
+    assert!(
+        text.contains("10000x10000")
+            && text.contains("limit of 8192 px")
+            && text.contains("refused before decoding"),
+        "{text}"
+    );
+}
+
+#[test]
+fn truncated_pngs_and_jpegs_are_refused_by_name() {
+    let frame = card();
+    let png = frame.to_png().unwrap();
+    assert_eq!(decode_image(&png).unwrap(), frame);
+    let e = decode_image(&png[..png.len() / 2]).unwrap_err();
+    assert!(
+        e.to_string().starts_with("truncated PNG: no IEND chunk"),
+        "{e}"
+    );
+
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+        .encode(
+            frame.rgb(),
+            frame.width_px(),
+            frame.height_px(),
+            image::ExtendedColorType::Rgb8,
+        )
+        .unwrap();
+    assert!(decode_image(&jpeg).is_ok());
+    // Webcams pad MJPEG frames with zeros: still complete.
+    let mut padded = jpeg.clone();
+    padded.extend_from_slice(&[0; 64]);
+    assert!(adis_vision::frame::mjpeg_to_frame(&padded).is_ok());
+    let half = &jpeg[..jpeg.len() / 2];
+    for e in [
+        decode_image(half).unwrap_err(),
+        adis_vision::frame::mjpeg_to_frame(half).unwrap_err(),
+    ] {
+        assert!(
+            e.to_string()
+                .starts_with("truncated JPEG: no end-of-image marker (FF D9)"),
+            "{e}"
+        );
+    }
+}
