@@ -56,6 +56,7 @@ fn locate_prints_floor_positions_of_markers_in_png_files() {
             Marker::pink(1, -0.8, -1.3, 0.0, 0.05),
             Marker::pink(2, 0.0, 0.0, 0.0, 0.05),
         ],
+        vec![],
     ];
     let mut files = Vec::new();
     for (k, markers) in scenes.iter().enumerate() {
@@ -77,11 +78,23 @@ fn locate_prints_floor_positions_of_markers_in_png_files() {
         s(&cam_path),
         s(&files[0]),
         s(&files[1]),
+        s(&files[2]),
         "--json",
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let recs = common::json_lines(out.stdout);
-    assert_eq!(recs.len(), 5, "{recs:?}");
+    let all = common::json_lines(out.stdout);
+    // One line per marker, and one for the frame without any.
+    assert_eq!(all.len(), 6, "{all:?}");
+    let empty: Vec<&Value> = all.iter().filter(|r| r["image"] == s(&files[2])).collect();
+    assert_eq!(
+        empty,
+        [&serde_json::json!({"image": s(&files[2]), "markers": 0})],
+        "{all:?}"
+    );
+    let recs: Vec<Value> = all
+        .into_iter()
+        .filter(|r| r.get("markers").is_none())
+        .collect();
     for (k, markers) in scenes.iter().enumerate() {
         let mine: Vec<&Value> = recs.iter().filter(|r| r["image"] == s(&files[k])).collect();
         assert_eq!(mine.len(), markers.len());
@@ -175,6 +188,7 @@ fn calibrate_from_rendered_pattern_images_then_locate() {
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let cam = dir.join("cam.toml");
+    let started = std::time::Instant::now();
     let out = adis(&[
         "calibrate",
         "--pattern",
@@ -190,6 +204,16 @@ fn calibrate_from_rendered_pattern_images_then_locate() {
     assert!(
         log.contains("frame 3") && log.contains("fit: iteration"),
         "progress shown: {log}"
+    );
+    // At most one iteration line a second, plus the first and the last.
+    let iteration_lines = log
+        .lines()
+        .filter(|l| l.starts_with("fit: iteration"))
+        .count();
+    let elapsed_s = started.elapsed().as_secs() as usize;
+    assert!(
+        iteration_lines <= elapsed_s + 2,
+        "{iteration_lines} iteration lines in {elapsed_s} s: {log}"
     );
     let svg = std::fs::read_to_string(dir.join("cam-errors.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.matches("<circle").count() == 99);

@@ -60,21 +60,75 @@ impl From<PlacementArg> for Placement {
     }
 }
 
-pub fn print_fit_progress(p: Progress) {
-    match p {
-        Progress::Initialized { rms_px } => eprintln!("fit: start, rms {rms_px:.3} px"),
-        Progress::Model { model: m, coverage } => eprintln!(
-            "fit: pattern coverage {coverage:.2}, lens model k1{}{}{}{}{}",
-            if m.k2 { " k2" } else { "" },
-            if m.tangential { " p1 p2" } else { "" },
-            if m.k3 { " k3" } else { "" },
-            if m.centre { " cx cy" } else { "" },
-            if m.focal { " fx fy" } else { "" }
-        ),
-        Progress::Iteration { iteration, rms_px } => {
-            if iteration <= 5 || iteration % 10 == 0 {
-                eprintln!("fit: iteration {iteration}, rms {rms_px:.4} px");
+/// The fit's progress on stderr, at most one iteration line a second (the first iteration
+/// always; the last one seen when the fit ends, [`FitProgress::finish`]), so that an error
+/// after the fit is not buried under the iterations before it.
+pub struct FitProgress<W: std::io::Write> {
+    out: W,
+    every: std::time::Duration,
+    last_print: Option<std::time::Instant>,
+    /// The last iteration seen and whether it was printed.
+    last: Option<(u32, f64, bool)>,
+}
+
+impl<W: std::io::Write> std::fmt::Debug for FitProgress<W> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FitProgress")
+            .field("last", &self.last)
+            .finish()
+    }
+}
+
+impl<W: std::io::Write> FitProgress<W> {
+    /// Printing to `out`, iteration lines at most every `every`.
+    pub fn new(out: W, every: std::time::Duration) -> Self {
+        FitProgress {
+            out,
+            every,
+            last_print: None,
+            last: None,
+        }
+    }
+
+    /// One report of the fit, at time `now`.
+    pub fn report(&mut self, p: Progress, now: std::time::Instant) {
+        // Progress lines are best effort: a closed stderr does not stop the fit.
+        let _ = match p {
+            Progress::Initialized { rms_px } => {
+                writeln!(self.out, "fit: start, rms {rms_px:.3} px")
             }
+            Progress::Model { model: m, coverage } => writeln!(
+                self.out,
+                "fit: pattern coverage {coverage:.2}, lens model k1{}{}{}{}{}",
+                if m.k2 { " k2" } else { "" },
+                if m.tangential { " p1 p2" } else { "" },
+                if m.k3 { " k3" } else { "" },
+                if m.centre { " cx cy" } else { "" },
+                if m.focal { " fx fy" } else { "" }
+            ),
+            Progress::Iteration { iteration, rms_px } => {
+                let due = self
+                    .last_print
+                    .is_none_or(|t| now.saturating_duration_since(t) >= self.every);
+                self.last = Some((iteration, rms_px, due));
+                if due {
+                    self.last_print = Some(now);
+                    writeln!(self.out, "fit: iteration {iteration}, rms {rms_px:.4} px")
+                } else {
+                    Ok(())
+                }
+            }
+        };
+    }
+
+    /// The fit has ended: its last iteration, if not yet printed.
+    pub fn finish(&mut self) {
+        if let Some((iteration, rms_px, false)) = self.last {
+            let _ = writeln!(
+                self.out,
+                "fit: iteration {iteration} (last), rms {rms_px:.4} px"
+            );
+            self.last = Some((iteration, rms_px, true));
         }
     }
 }
@@ -92,11 +146,14 @@ pub fn calibrate_cmd(a: &CalibrateArgs) -> Result<ExitCode> {
             setup.lens.width_px, setup.lens.height_px, setup.camera_height_m, setup.placement
         );
         let mut rng = Rng::new(1);
-        eval::calibrate_in_simulation(&setup, &mut rng, &mut |p| match p {
+        let mut fit = FitProgress::new(std::io::stderr(), std::time::Duration::from_secs(1));
+        let r = eval::calibrate_in_simulation(&setup, &mut rng, &mut |p| match p {
             EvalProgress::Calibrating { frame, of } => eprintln!("frame {frame}/{of}"),
-            EvalProgress::Fit(p) => print_fit_progress(p),
+            EvalProgress::Fit(p) => fit.report(p, std::time::Instant::now()),
             EvalProgress::Measuring { .. } => {}
-        })?
+        });
+        fit.finish();
+        r.context("calibration failed")?
     } else {
         let path = a.pattern.as_ref().context("--pattern is required")?;
         let text = std::fs::read_to_string(path)
@@ -171,14 +228,17 @@ pub fn calibrate_cmd(a: &CalibrateArgs) -> Result<ExitCode> {
                 "not modelled"
             }
         );
-        calibrate(
+        let mut fit = FitProgress::new(std::io::stderr(), std::time::Duration::from_secs(1));
+        let r = calibrate(
             &[PatternView {
                 floor_m: pattern.points_m.clone(),
                 pixels_px,
             }],
             &opts,
-            &mut print_fit_progress,
-        )?
+            &mut |p| fit.report(p, std::time::Instant::now()),
+        );
+        fit.finish();
+        r.context("calibration failed")?
     };
     let cam = &calibration.camera;
     std::fs::write(&a.out, cam.to_toml())
@@ -221,4 +281,45 @@ pub fn calibrate_cmd(a: &CalibrateArgs) -> Result<ExitCode> {
     );
     println!("wrote {} and {}", a.out.display(), plot_path.display());
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn two_hundred_iterations_print_a_line_a_second_and_the_last() {
+        let mut buf = Vec::new();
+        let t0 = Instant::now();
+        {
+            let mut fit = FitProgress::new(&mut buf, Duration::from_secs(1));
+            fit.report(Progress::Initialized { rms_px: 3.0 }, t0);
+            // 200 iterations 12 ms apart: 2.4 s.
+            for i in 1..=200u32 {
+                let rms_px = 1.0 / f64::from(i);
+                fit.report(
+                    Progress::Iteration {
+                        iteration: i,
+                        rms_px,
+                    },
+                    t0 + Duration::from_millis(12 * u64::from(i)),
+                );
+            }
+            fit.finish();
+        }
+        let text = String::from_utf8(buf).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines,
+            [
+                "fit: start, rms 3.000 px",
+                "fit: iteration 1, rms 1.0000 px",
+                "fit: iteration 85, rms 0.0118 px",
+                "fit: iteration 169, rms 0.0059 px",
+                "fit: iteration 200 (last), rms 0.0050 px",
+            ],
+            "{text}"
+        );
+    }
 }

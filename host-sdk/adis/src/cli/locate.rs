@@ -224,6 +224,9 @@ pub fn locate(
         }
         if !json {
             writeln!(out, "{name}: {} marker(s)", blobs.len())?;
+        } else if blobs.is_empty() {
+            // Every frame read is represented: one line for a frame without markers.
+            writeln!(out, "{}", serde_json::json!({"image": name, "markers": 0}))?;
         }
         let several = detectors.len() > 1;
         for (k, (hue, b)) in blobs.iter().enumerate() {
