@@ -636,4 +636,37 @@ mod tests {
         let hull = Polygon::convex_hull(&h.vertices_m);
         assert!((hull.min_width_m() - 0.2).abs() < 1e-9);
     }
+
+    #[test]
+    fn non_convex_intersections_with_shared_edges_and_vertices() {
+        let l = Polygon::from_ring(&[
+            [0.0, 0.0],
+            [2.0, 0.0],
+            [2.0, 1.0],
+            [1.0, 1.0],
+            [1.0, 2.0],
+            [0.0, 2.0],
+        ]);
+        assert!(!l.is_convex() && (l.area_m2() - 3.0).abs() < 1e-12);
+        // Clockwise input comes out counter-clockwise.
+        let mut cw = l.vertices_m.clone();
+        cw.reverse();
+        assert!((Polygon::from_ring(&cw).area_m2() - 3.0).abs() < 1e-12);
+        assert!(l.contains([0.5, 1.5]) && !l.contains([1.5, 1.5]) && l.contains([1.0, 1.5]));
+        // Crossing edges: two pieces of the L inside the square.
+        let z = l.intersect(&rect(0.5, 0.5, 1.5, 1.5));
+        assert!((z.area_m2() - 0.75).abs() < 1e-9, "{z:?}");
+        // A shared vertex and collinear edges (removed by a nanometre nudge).
+        for (r, want) in [
+            (rect(1.0, 0.0, 3.0, 1.0), 1.0),
+            (rect(0.0, 0.0, 2.0, 2.0), 3.0),
+            (rect(0.0, 0.0, 1.0, 2.0), 2.0),
+        ] {
+            let z = l.intersect(&r);
+            assert!((z.area_m2() - want).abs() < 1e-6, "{r:?}: {z:?}");
+            let z = r.intersect(&l);
+            assert!((z.area_m2() - want).abs() < 1e-6, "{r:?} (swapped): {z:?}");
+        }
+        assert!(l.intersect(&rect(1.5, 1.5, 3.0, 3.0)).is_empty());
+    }
 }
