@@ -158,3 +158,29 @@ fn every_traced_vertex_is_on_the_image_edge() {
         }
     }
 }
+
+#[test]
+fn tracing_finer_moves_the_outline_by_under_a_millimetre() {
+    for rig in rigs() {
+        let cam = calibrated(&rig);
+        let coarse = Polygon::from_ring(&cam.floor_outline_m(1.0, 0.0005));
+        let fine = Polygon::from_ring(&cam.floor_outline_m(0.25, 0.0));
+        let perimeter: f64 = (0..fine.vertices_m.len())
+            .map(|i| {
+                let (a, b) = (
+                    fine.vertices_m[i],
+                    fine.vertices_m[(i + 1) % fine.vertices_m.len()],
+                );
+                (b[0] - a[0]).hypot(b[1] - a[1])
+            })
+            .sum();
+        // The area between the two outlines, spread along the perimeter: their mean distance.
+        let mean_gap_m = (coarse.area_m2() - fine.area_m2()).abs() / perimeter;
+        assert!(mean_gap_m < 0.001, "{mean_gap_m} m");
+        // Every fine vertex within 1 mm of the coarse outline.
+        for &p in &fine.vertices_m {
+            let d = coarse.distance_outside_m(p);
+            assert!(d < 0.001, "{p:?} is {d} m outside");
+        }
+    }
+}
