@@ -140,7 +140,8 @@ CONFIGURATION (TOML; unknown keys are errors):
                      commands_listen, telemetry_to
     [console]        listen, max_clients, auth_timeout_ms, idle_timeout_ms
     [failsafe]       fix_hover_ms, fix_land_ms, navdata_rerequest_ms, navdata_land_ms,
-                     battery_land_percent, fix_max_delay_ms, fix_phase_lock
+                     battery_land_percent, fix_max_delay_ms, fix_max_age_ms,
+                     fix_phase_lock
     [limits]         euler_angle_max_rad, vz_max_m_s, yaw_rate_max_rad_s
     [flight_volume]  x_min_m, x_max_m, y_min_m, y_max_m, z_min_m, z_max_m
     Every key, its default and range: README.md (\"The onboard firmware and its console\") and

@@ -27,7 +27,7 @@
 use crate::controller::{
     to_pcmd, Command as CtlCommand, Controller, Debug, Limits, Params, Phase, Setpoint, State, Tick,
 };
-use crate::fixtime::{AltitudeHistory, FixClock};
+use crate::fixtime::{AgeMode, AltitudeHistory, FixClock, ServerClock};
 use crate::height;
 use crate::registry::Registry;
 pub use adis_common::volume::{FlightVolume, Horizon};
@@ -36,7 +36,10 @@ pub use adis_common::volume::{FlightVolume, Horizon};
 pub const CONTROLLERS_EVERY: u64 = 10;
 use crate::stats::LoopStats;
 use navdata::at::{AtCommand, Batch, Command, CtrlMode, Pcmd, PcmdFlags, RefFlags, Sequencer};
-use navdata::link::{AckResult, Action, Failsafe, FlightPhase, MarkerFix, RejectReason, Telemetry};
+use navdata::link::{
+    AckResult, Action, Failsafe, FlightPhase, MarkerFix, RejectReason, Telemetry, TimeReply,
+    TimeRequest,
+};
 use navdata::options::ControlState;
 use navdata::si::{self, AttitudeFlu};
 use navdata::{DroneState, Navdata};
@@ -76,6 +79,10 @@ pub struct CoreConfig {
     /// A fix that arrives more than this much later than the fastest recent fix is refused
     /// (held up on the network or replayed from a queue: [`crate::fixtime`]), us.
     pub fix_max_delay_us: Micros,
+    /// With an estimate of the server's clock (the link's time exchange,
+    /// [`crate::fixtime::ServerClock`]), a fix older than this (now − its capture time mapped
+    /// to the core's clock) is refused, us; the relative bound above is then not used.
+    pub fix_max_age_us: Micros,
     /// Lock the tick's phase to the fix stream, so that a fix reaches the controller
     /// [`CoreConfig::fix_lock_after_us`] after it arrives instead of waiting up to a period.
     pub fix_phase_lock: bool,
@@ -180,6 +187,7 @@ impl Default for CoreConfig {
             battery_land_percent: 10.0,
             telemetry_every: 3,
             fix_max_delay_us: 150_000,
+            fix_max_age_us: 150_000,
             fix_phase_lock: true,
             fix_lock_after_us: 1_000,
             flight_volume: FlightVolume::default(),
@@ -209,6 +217,9 @@ pub struct Output {
     pub wakeup: bool,
     /// Telemetry for the host.
     pub telemetry: Option<Telemetry>,
+    /// A `TimeRequest` for the server's fix socket (where the fixes come from), in the
+    /// session held with it.
+    pub time_request: Option<TimeRequest>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -241,6 +252,13 @@ pub struct CoreCounters {
     pub fixes_rejected: u64,
     /// Fixes refused as too late (more than `fix_max_delay_us` behind the fastest).
     pub fixes_late: u64,
+    /// Fixes refused as too old by the server clock's estimate (older than
+    /// `fix_max_age_us`).
+    pub fixes_old: u64,
+    /// Fixes judged by the server clock's estimate (the rest: relatively).
+    pub fixes_absolute: u64,
+    /// `TimeReply`s taken into the clock estimate, and refused by it.
+    pub time_samples: [u64; 2],
     /// Controller commands refused (NaN, infinite, out of range).
     pub controller_faults: u64,
     /// Controller panics caught (each stopped its controller).
@@ -265,6 +283,9 @@ pub struct FlightCore {
     altitudes: AltitudeHistory,
     fix: Option<Fix>,
     fix_clock: FixClock,
+    server_clock: ServerClock,
+    /// A fix (of any marker) arrived: there is a server to ask for the time.
+    fixes_seen: bool,
     /// The tick deadline the phase lock last set (it moves each tick at most once).
     locked_deadline: Option<Micros>,
     /// When the last fix that the lock saw arrived.
@@ -354,6 +375,8 @@ impl FlightCore {
             altitudes: AltitudeHistory::new(),
             fix: None,
             fix_clock: FixClock::new(),
+            server_clock: ServerClock::new(),
+            fixes_seen: false,
             locked_deadline: None,
             last_fix_arrival_us: None,
             stream_period_error_us: 0,
@@ -556,17 +579,42 @@ impl FlightCore {
     /// too late is refused, eq. 8 takes the altitude the drone had at the capture time, the
     /// fix's age counts from it, and the tick's phase moves towards the fix stream.
     pub fn on_fix(&mut self, now: Micros, fix: &MarkerFix) {
+        self.fixes_seen = true;
         if !self.cfg.marker_ids.contains(&fix.marker_id) {
             self.counters.fixes_foreign += 1;
             return;
         }
+        let restarts = self.fix_clock.restarts();
         let timing = self
             .fix_clock
             .observe(now, fix.timestamp_us, self.cfg.fix_max_delay_us);
-        if timing.excess_delay_us > self.cfg.fix_max_delay_us {
-            self.counters.fixes_late += 1;
-            return;
+        if self.fix_clock.restarts() != restarts {
+            // The server's clock jumped back: a new server, whose clock the estimate is not.
+            self.server_clock.reset();
         }
+        let captured_us = match self.server_clock.to_core(now, fix.timestamp_us) {
+            Some(captured) => {
+                // Absolute: the capture time on the core's clock by the time exchange (one
+                // mapped into the future, within the estimate's error, is taken as now).
+                self.counters.fixes_absolute += 1;
+                if now.saturating_sub(captured) > self.cfg.fix_max_age_us {
+                    self.counters.fixes_old += 1;
+                    return;
+                }
+                captured.min(now)
+            }
+            None => {
+                if timing.excess_delay_us > self.cfg.fix_max_delay_us {
+                    self.counters.fixes_late += 1;
+                    return;
+                }
+                timing.captured_us
+            }
+        };
+        let timing = crate::fixtime::FixTiming {
+            captured_us,
+            excess_delay_us: timing.excess_delay_us,
+        };
         let altitude = self
             .altitudes
             .at(timing.captured_us)
@@ -664,6 +712,29 @@ impl FlightCore {
     /// The fix-clock estimate (offset of the server's clock, restarts).
     pub fn fix_clock(&self) -> &FixClock {
         &self.fix_clock
+    }
+
+    /// The time exchange's estimate of the server's clock.
+    pub fn server_clock(&self) -> &ServerClock {
+        &self.server_clock
+    }
+
+    /// How fixes are judged at `now`: by the time exchange's estimate, or relatively.
+    pub fn fix_age_mode(&self, now: Micros) -> AgeMode {
+        if self.server_clock.estimate(now).is_some() {
+            AgeMode::Absolute
+        } else {
+            AgeMode::Relative
+        }
+    }
+
+    /// A `TimeReply` from the server's fix socket (an answer of the session held with it:
+    /// `Delivery::Reply`), of the server run `epoch` (the reply header's), arrived at `now`.
+    pub fn on_time_reply(&mut self, now: Micros, epoch: u64, reply: &TimeReply) {
+        match self.server_clock.reply(now, epoch, reply) {
+            Ok(()) => self.counters.time_samples[0] += 1,
+            Err(_) => self.counters.time_samples[1] += 1,
+        }
     }
 
     /// A command from the host or the console; the answer goes back to its sender.
@@ -860,6 +931,12 @@ impl FlightCore {
             }
             self.next_tick_us = deadline + (behind + 1) * self.cfg.tick_us;
             self.ticks += 1;
+        }
+        if self.fixes_seen {
+            out.time_request = self
+                .server_clock
+                .request_due(now)
+                .map(|t1_us| TimeRequest { t1_us });
         }
         let phase = self.phase();
         let silent = now.saturating_sub(self.last_nav_us.unwrap_or(self.link_since_us));
@@ -1229,6 +1306,114 @@ mod tests {
         assert_eq!(core.counters().fixes, 31);
         let age = core.state(now).fix_age_s;
         assert!((age - 0.1).abs() < 1e-3, "{age}");
+    }
+
+    /// The server's clock runs 7 s behind the core's; every datagram takes `path_us` one way
+    /// (fixes and the time exchange alike). Fixes every 33 333 us for 2 s, the core polled at
+    /// its deadlines; with `exchange`, its `TimeRequest`s are answered (t2 = t3, the server's
+    /// fix socket answers at once). Returns the core at the end, the last fix's arrival and
+    /// the fixes sent.
+    fn constant_path(path_us: u64, exchange: bool) -> (FlightCore, Micros, u64) {
+        const SERVER_BEHIND_US: u64 = 7_000_000;
+        let mut core = FlightCore::new(CoreConfig::default(), Registry::new(), 0);
+        let mut replies: Vec<(Micros, TimeReply)> = Vec::new();
+        let (mut last, mut sent) = (0, 0);
+        let mut t: Micros = SERVER_BEHIND_US;
+        let end = SERVER_BEHIND_US + 2_000_000;
+        let mut next_fix = SERVER_BEHIND_US + path_us;
+        while t < end {
+            // The next event: a tick, a fix, a reply.
+            let next_reply = replies.iter().map(|r| r.0).min().unwrap_or(Micros::MAX);
+            t = core.next_deadline().min(next_fix).min(next_reply);
+            if t == next_fix {
+                // Captured path_us ago, on the server's clock.
+                core.on_fix(t, &fix(t - path_us - SERVER_BEHIND_US));
+                last = t;
+                sent += 1;
+                next_fix += 33_333;
+            }
+            if t == next_reply {
+                let i = replies.iter().position(|r| r.0 == t).unwrap();
+                let (_, rep) = replies.swap_remove(i);
+                core.on_time_reply(t, 42, &rep);
+            }
+            if t >= core.next_deadline() {
+                let out = core.poll(t);
+                if let (Some(q), true) = (out.time_request, exchange) {
+                    let at_server = t + path_us - SERVER_BEHIND_US;
+                    replies.push((
+                        t + 2 * path_us,
+                        TimeReply {
+                            t1_us: q.t1_us,
+                            t2_us: at_server,
+                            t3_us: at_server,
+                        },
+                    ));
+                }
+            }
+        }
+        (core, last, sent)
+    }
+
+    #[test]
+    fn a_constant_path_delay_is_refused_with_the_servers_clock_and_not_without() {
+        // 300 ms on every datagram: the relative rule sees nothing (every fix as late as the
+        // fastest) and takes them all as fresh; this is what the firmware did before.
+        let (core, last, sent) = constant_path(300_000, false);
+        let c = core.counters();
+        assert_eq!(sent, 52);
+        assert_eq!((c.fixes, c.fixes_late, c.fixes_old), (sent, 0, 0));
+        assert_eq!(core.fix_age_mode(last), AgeMode::Relative);
+        assert!(core.state(last).fix_age_s < 1e-3);
+        // With the time exchange: every fix after the first reply (a round trip of 600 ms
+        // after the first fix) is refused as 300 ms old.
+        let (core, last, sent) = constant_path(300_000, true);
+        let c = core.counters();
+        assert_eq!(core.fix_age_mode(last), AgeMode::Absolute);
+        let e = core.server_clock().estimate(last).unwrap();
+        // Symmetric paths: the offset exactly; its bound is half the round trip's delay
+        // (and the drift allowance).
+        assert_eq!(e.offset_us, -7_000_000);
+        assert!((300_000..=301_000).contains(&e.error_us), "{e:?}");
+        assert_eq!(c.fixes_absolute, c.fixes_old);
+        assert_eq!(c.fixes + c.fixes_old, sent);
+        // The first reply comes 600 ms after the first fix: 18 or 19 fixes before it.
+        assert!((17..=19).contains(&c.fixes), "{c:?}");
+        // A normal path (20 ms): every fix used, and 20 ms old (not 0) on arrival.
+        let (core, last, sent) = constant_path(20_000, true);
+        let c = core.counters();
+        assert_eq!((c.fixes, c.fixes_old, c.fixes_late), (sent, 0, 0));
+        assert!(c.fixes_absolute + 3 >= sent, "{c:?}");
+        let age = core.state(last).fix_age_s;
+        assert!((age - 0.02).abs() < 1e-4, "{age}");
+    }
+
+    #[test]
+    fn without_replies_the_core_keeps_asking_and_judges_relatively() {
+        let mut core = FlightCore::new(CoreConfig::default(), Registry::new(), 0);
+        let mut asked = 0;
+        for k in 0..300u64 {
+            let t = k * 33_333;
+            core.on_fix(t, &fix(t + 1));
+            if core.poll(t).time_request.is_some() {
+                asked += 1;
+            }
+        }
+        // 10 s: 4 a second (at the next tick) while the filter is short of its window.
+        assert!((37..=40).contains(&asked), "{asked}");
+        assert_eq!(core.fix_age_mode(300 * 33_333), AgeMode::Relative);
+        assert_eq!(core.counters().fixes, 300);
+    }
+
+    #[test]
+    fn a_restarted_server_drops_the_estimate() {
+        let (mut core, last, sent) = constant_path(20_000, true);
+        assert_eq!(core.fix_age_mode(last), AgeMode::Absolute);
+        // The server restarts: its clock starts near 0 again; the old estimate would call
+        // its fixes 9 s old. The fix is judged relatively, and used.
+        core.on_fix(last + 33_333, &fix(1_000));
+        assert_eq!(core.fix_age_mode(last + 33_333), AgeMode::Relative);
+        assert_eq!(core.counters().fixes, sent + 1);
     }
 
     // ---- A drone on a manual clock: flying navdata, a fix at every tick, the core's PCMD. ----

@@ -23,6 +23,8 @@
 //! for good): the alternative would be a drone that refuses every fix and lands.
 
 use crate::core::Micros;
+use navdata::link::clock::{ClockError, ClockEstimate, ClockFilter, TimeSample};
+use navdata::link::TimeReply;
 
 /// The estimate of the server-to-core clock offset (module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -34,6 +36,7 @@ pub struct FixClock {
     last_timestamp_us: u64,
     too_late_in_a_row: u32,
     rebases: u64,
+    restarts: u64,
 }
 
 /// What [`FixClock::observe`] makes of a fix.
@@ -62,12 +65,19 @@ impl FixClock {
             last_timestamp_us: 0,
             too_late_in_a_row: 0,
             rebases: 0,
+            restarts: 0,
         }
     }
 
     /// Times the estimate started again (restarted server, or fixes too late for good).
     pub fn rebases(&self) -> u64 {
         self.rebases
+    }
+
+    /// Times the server's clock jumped back (a restarted server; counted in
+    /// [`FixClock::rebases`] too).
+    pub fn restarts(&self) -> u64 {
+        self.restarts
     }
 
     fn reset(&mut self, now: Micros) {
@@ -90,6 +100,7 @@ impl FixClock {
         if timestamp_us.saturating_add(Self::RESTART_JUMP_US) < self.last_timestamp_us {
             self.reset(now);
             self.rebases += 1;
+            self.restarts += 1;
         }
         self.last_timestamp_us = timestamp_us;
         // Both clocks count µs from their own start: the difference fits an i64 for
@@ -127,6 +138,114 @@ impl FixClock {
             captured_us: now.saturating_sub(excess),
             excess_delay_us: excess,
         }
+    }
+}
+
+/// How a fix's age is judged (`status`: "fix age: absolute" or "fix age: relative").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AgeMode {
+    /// No estimate of the server's clock yet: against the fastest recent fix ([`FixClock`]).
+    Relative,
+    /// By the time exchange's estimate ([`ServerClock`]): now − the capture time mapped.
+    Absolute,
+}
+
+/// The server's clock mapped onto the core's by the link's time exchange (docs/protocol/link.md,
+/// "Clocks"): the firmware sends `TimeRequest`s to the server's fix socket (the party that
+/// sends it fixes) and feeds the `TimeReply`s to a [`ClockFilter`]. Clock domains: **core
+/// time** (the filter's "node" time: the firmware's monotonic clock, [`Micros`]) and
+/// **server time** (the fixes' `timestamp_us`).
+///
+/// Requests go [`ServerClock::BURST_HZ`] a second until the filter holds
+/// [`ServerClock::BURST`] samples, then one per [`ServerClock::PERIOD_US`]. The estimate is
+/// used while its newest sample is at most [`ServerClock::VALID_US`] old (a server that stopped
+/// answering leaves the drone on the relative judgement), and forgotten when the server
+/// restarts (another link epoch in its replies, or its fixes' clock jumping back).
+#[derive(Debug, Clone, Default)]
+pub struct ServerClock {
+    filter: ClockFilter,
+    next_request_us: Micros,
+    last_sample_us: Option<Micros>,
+    requests: u64,
+}
+
+impl ServerClock {
+    /// Samples asked for quickly at the start (the filter's window).
+    pub const BURST: usize = navdata::link::clock::SAMPLES;
+    /// Requests per second until then.
+    pub const BURST_HZ: u64 = 4;
+    /// Then one request per this many µs.
+    pub const PERIOD_US: Micros = 1_000_000;
+    /// An estimate whose newest sample is older than this is not used, µs.
+    pub const VALID_US: Micros = 30_000_000;
+
+    /// No estimate yet.
+    pub fn new() -> ServerClock {
+        ServerClock::default()
+    }
+
+    /// The filter (samples, counts).
+    pub fn filter(&self) -> &ClockFilter {
+        &self.filter
+    }
+
+    /// `TimeRequest`s asked for so far.
+    pub fn requests(&self) -> u64 {
+        self.requests
+    }
+
+    /// A `TimeRequest`'s `t1` if one is due at `now` (core time).
+    pub fn request_due(&mut self, now: Micros) -> Option<u64> {
+        if now < self.next_request_us {
+            return None;
+        }
+        let gap = if self.filter.samples() < Self::BURST {
+            1_000_000 / Self::BURST_HZ
+        } else {
+            Self::PERIOD_US
+        };
+        self.next_request_us = now.saturating_add(gap);
+        self.requests = self.requests.saturating_add(1);
+        Some(now)
+    }
+
+    /// A `TimeReply` of the server run `epoch` (its link epoch) arrived at `now` (core time).
+    pub fn reply(&mut self, now: Micros, epoch: u64, r: &TimeReply) -> Result<(), ClockError> {
+        let s = TimeSample {
+            t1_us: r.t1_us,
+            t2_us: r.t2_us,
+            t3_us: r.t3_us,
+            t4_us: now,
+        };
+        self.filter.add(epoch, s)?;
+        self.last_sample_us = Some(now);
+        Ok(())
+    }
+
+    /// Forgets the estimate (the server restarted).
+    pub fn reset(&mut self) {
+        self.filter.reset();
+        self.last_sample_us = None;
+    }
+
+    /// The estimate at `now`, if one is valid: server minus core time and its error bound, µs.
+    pub fn estimate(&self, now: Micros) -> Option<ClockEstimate> {
+        let last = self.last_sample_us?;
+        if now.saturating_sub(last) > Self::VALID_US {
+            return None;
+        }
+        self.filter.estimate(now)
+    }
+
+    /// The capture time `timestamp_us` (server time) on the core's clock at `now`, if there is
+    /// a valid estimate and the time is known (not 0).
+    pub fn to_core(&self, now: Micros, timestamp_us: u64) -> Option<Micros> {
+        if timestamp_us == 0 {
+            return None;
+        }
+        let e = self.estimate(now)?;
+        let core = i128::from(timestamp_us) - i128::from(e.offset_us);
+        Some(core.clamp(0, i128::from(u64::MAX)) as u64)
     }
 }
 

@@ -238,6 +238,9 @@ pub struct FailsafeSection {
     pub battery_land_percent: f32,
     /// A fix this much later than the fastest recent one is refused, ms.
     pub fix_max_delay_ms: u64,
+    /// With an estimate of the server's clock (the link's time exchange with the server's fix
+    /// socket), a fix older than this (now − its capture time mapped) is refused, ms.
+    pub fix_max_age_ms: u64,
     /// Lock the 30 Hz tick's phase to the fix stream (a fix reaches the controller about
     /// 1 ms after it arrives instead of waiting up to a period).
     pub fix_phase_lock: bool,
@@ -252,6 +255,7 @@ impl Default for FailsafeSection {
             navdata_land_ms: 2000,
             battery_land_percent: 10.0,
             fix_max_delay_ms: 150,
+            fix_max_age_ms: 150,
             fix_phase_lock: true,
         }
     }
@@ -400,6 +404,7 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
     let navdata_rerequest = ms(fs.navdata_rerequest_ms, "failsafe.navdata_rerequest_ms")?;
     let navdata_land = ms(fs.navdata_land_ms, "failsafe.navdata_land_ms")?;
     let fix_max_delay = ms(fs.fix_max_delay_ms, "failsafe.fix_max_delay_ms")?;
+    let fix_max_age = ms(fs.fix_max_age_ms, "failsafe.fix_max_age_ms")?;
     if !(fs.fix_hover_ms > 0 && fs.fix_hover_ms < fs.fix_land_ms) {
         return Err(ConfigError::Invalid {
             key: "failsafe",
@@ -417,6 +422,16 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
             got: format!(
                 "fix_max_delay_ms = {}, fix_hover_ms = {}",
                 fs.fix_max_delay_ms, fs.fix_hover_ms
+            ),
+        });
+    }
+    if !(fs.fix_max_age_ms > 0 && fs.fix_max_age_ms < fs.fix_hover_ms) {
+        return Err(ConfigError::Invalid {
+            key: "failsafe",
+            rule: "have 0 < fix_max_age_ms < fix_hover_ms",
+            got: format!(
+                "fix_max_age_ms = {}, fix_hover_ms = {}",
+                fs.fix_max_age_ms, fs.fix_hover_ms
             ),
         });
     }
@@ -506,6 +521,7 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         navdata_land_after_us: navdata_land.as_micros(),
         battery_land_percent: fs.battery_land_percent,
         fix_max_delay_us: fix_max_delay.as_micros(),
+        fix_max_age_us: fix_max_age.as_micros(),
         fix_phase_lock: fs.fix_phase_lock,
         flight_volume,
         ..CoreConfig::default()

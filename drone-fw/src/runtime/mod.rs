@@ -690,6 +690,8 @@ fn main_loop(
     let mut last_log = 0u64;
     let mut buf = vec![0u8; link::MAX_DATAGRAM];
     let mut land_by: Option<Micros> = None;
+    // The server's fix socket: where the last fix came from.
+    let mut fix_source: Option<SocketAddr> = None;
     loop {
         if stop.requested() {
             let t = now();
@@ -719,14 +721,22 @@ fn main_loop(
                     if let (Some(n), Some(s)) = (r.answer, fix_sock) {
                         let _ = s.send_to(buf.get(..n).unwrap_or(&[]), from);
                     }
-                    if let Ok(Delivery::Data(h, msg @ Message::PositionFix(_))) = &r.outcome {
-                        if let Message::PositionFix(f) = msg {
-                            let t = now();
-                            for m in &f.markers {
-                                core.on_fix(t, m);
+                    match &r.outcome {
+                        Ok(Delivery::Data(h, msg @ Message::PositionFix(_))) => {
+                            if let Message::PositionFix(f) = msg {
+                                let t = now();
+                                for m in &f.markers {
+                                    core.on_fix(t, m);
+                                }
                             }
+                            // The time requests go where the fixes come from.
+                            fix_source = Some(from);
+                            taps.received(h, msg);
                         }
-                        taps.received(h, msg);
+                        Ok(Delivery::Reply(h, Message::TimeReply(rep))) => {
+                            core.on_time_reply(now(), h.epoch, rep);
+                        }
+                        _ => {}
                     }
                 }
                 Event::Command(b, from) => {
@@ -780,6 +790,15 @@ fn main_loop(
             if !out.at.is_empty() {
                 let _ = at.send_to(out.at.as_bytes(), cfg.at_addr);
             }
+            if let (Some(q), Some(to), Some(s)) = (out.time_request, fix_source, fix_sock) {
+                // In the session held with the server's fix socket (a Hello first).
+                let msg = Message::TimeRequest(q);
+                if let Ok(sent) = link.fix_endpoint.send(to, ANY_RECEIVER, &msg, t, &mut buf) {
+                    if let Some(n) = sent.bytes() {
+                        let _ = s.send_to(buf.get(..n).unwrap_or(&[]), to);
+                    }
+                }
+            }
             if let Some(tel) = out.telemetry {
                 let msg = Message::Telemetry(tel);
                 for to in &cfg.telemetry_to {
@@ -826,15 +845,28 @@ fn status_line(core: &FlightCore, t: Micros) -> String {
         ));
     }
     format!(
-        "{:?} at {p}, fix age {} ms, altitude {:.2} m, yaw {:.1} deg, battery {:.0} %, controller {}, failsafe {:?}{why}",
+        "{:?} at {p}, fix age {} ms ({}), altitude {:.2} m, yaw {:.1} deg, battery {:.0} %, controller {}, failsafe {:?}{why}",
         s.phase,
         if s.fix_age_s.is_finite() { format!("{:.0}", s.fix_age_s * 1000.0) } else { "-".into() },
+        fix_age_text(core, t),
         s.altitude_m,
         s.attitude.yaw_rad.to_degrees(),
         s.battery_percent,
         core.controller_name().unwrap_or("none"),
         core.failsafe()
     )
+}
+
+/// How fix ages are judged: "fix age: absolute (server clock ± error)" with the time
+/// exchange's estimate, "fix age: relative" without.
+pub fn fix_age_text(core: &FlightCore, t: Micros) -> String {
+    match core.server_clock().estimate(t) {
+        Some(e) => format!(
+            "fix age: absolute, server clock {:+} us ± {} us",
+            e.offset_us, e.error_us
+        ),
+        None => "fix age: relative".into(),
+    }
 }
 
 fn ack_text(r: AckResult) -> String {
@@ -862,8 +894,8 @@ fn console_command(
             let st = core.stats();
             let c = core.counters();
             format!(
-                "{}\n{link_stats}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected / {} too late (fix clock restarted {} times), controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}\nset-point {:?}, params {:?}",
-                status_line(core, t), core.link_state(), c.navdata, c.fixes, c.fixes_foreign, c.fixes_rejected, c.fixes_late, core.fix_clock().rebases(), c.controller_faults,
+                "{}\n{link_stats}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected / {} too late (fix clock restarted {} times) / {} too old by the server clock ({} judged so; time replies {} taken, {} refused), controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}\nset-point {:?}, params {:?}",
+                status_line(core, t), core.link_state(), c.navdata, c.fixes, c.fixes_foreign, c.fixes_rejected, c.fixes_late, core.fix_clock().rebases(), c.fixes_old, c.fixes_absolute, c.time_samples[0], c.time_samples[1], c.controller_faults,
                 st.ticks, st.period_percentile_us(0.5), st.period_percentile_us(0.99), st.lateness_percentile_us(0.99), st.max_lateness_us, st.overruns,
                 core.setpoint().position_world_m, core.params().iter().collect::<Vec<_>>()
             )

@@ -290,6 +290,7 @@ fn failsafe_times_beyond_a_year_are_refused() {
         "navdata_rerequest_ms",
         "navdata_land_ms",
         "fix_max_delay_ms",
+        "fix_max_age_ms",
     ] {
         for v in ["18446744073709552", "31536000001"] {
             let cfg = format!("{GOOD}[failsafe]\n{key} = {v}\n");

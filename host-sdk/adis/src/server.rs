@@ -340,9 +340,13 @@ pub async fn run_recorded(
                 }
             },
             r = sock.recv_from(&mut rx_fix) => {
-                // The drones' and subscribers' answers to the fixes' Hellos.
-                if let Ok((n, _)) = r {
-                    core.fix_answer(clock.now(), rx_fix.get(..n).unwrap_or(&[]));
+                // The drones' and subscribers' answers to the fixes' Hellos, and the drones'
+                // time exchange (a Welcome or a TimeReply goes back at once).
+                if let Ok((n, from)) = r {
+                    let got = core.fix_answer(clock.now(), rx_fix.get(..n).unwrap_or(&[]));
+                    if let Some(a) = got.answer {
+                        let _ = sock.send_to(&a, from).await;
+                    }
                 }
                 continue;
             }

@@ -497,6 +497,9 @@ struct FwNode {
     endpoint: Option<FwEndpoint>,
     /// Its fix socket's link party, made at boot.
     fix_endpoint: Option<FwEndpoint>,
+    /// Where the last fix came from (the server's fix socket) and the fix address it came to:
+    /// the time requests go back that way.
+    fix_source: Option<(SocketAddr, SocketAddr)>,
     dedup: Deduplicator<COMMAND_WINDOW>,
     /// The firmware's own sockets (ephemeral in the runtime): navdata, AT.
     nav_addr: SocketAddr,
@@ -635,6 +638,7 @@ impl VirtualLab {
                 registry: registry.clone(),
                 endpoint: None,
                 fix_endpoint: None,
+                fix_source: None,
                 dedup: Deduplicator::new(),
                 nav_addr,
                 at_addr,
@@ -1056,7 +1060,10 @@ impl VirtualLab {
                     // The fixes leave from this address: the link's answers come back here
                     // beside the simulated drones' ground truth (JSON).
                     if d.bytes.starts_with(&link::MAGIC) {
-                        s.fix_answer(t, &d.bytes);
+                        let got = s.fix_answer(t, &d.bytes);
+                        if let Some(a) = got.answer {
+                            self.net.send(v, Segment::Lab, d.to, d.from, &a);
+                        }
                     } else {
                         s.truth_datagram(d.from, &d.bytes);
                     }
@@ -1154,10 +1161,16 @@ impl VirtualLab {
             let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
             self.net.send(v, Segment::Lab, to, from, &b);
         }
-        if let Ok(Delivery::Data(_, Message::PositionFix(fix))) = r.outcome {
-            for m in &fix.markers {
-                core.on_fix(t, m);
+        match r.outcome {
+            Ok(Delivery::Data(_, Message::PositionFix(fix))) => {
+                for m in &fix.markers {
+                    core.on_fix(t, m);
+                }
+                // The time requests go where the fixes come from.
+                f.fix_source = Some((from, to));
             }
+            Ok(Delivery::Reply(h, Message::TimeReply(rep))) => core.on_time_reply(t, h.epoch, &rep),
+            _ => {}
         }
     }
 
@@ -1247,6 +1260,18 @@ impl VirtualLab {
                     f.cfg.at_addr,
                     out.at.as_bytes().to_vec(),
                 ));
+            }
+            if let (Some(q), Some((server, here)), Some(ep)) =
+                (out.time_request, f.fix_source, f.fix_endpoint.as_mut())
+            {
+                // From the fix socket to the server's (the runtime's fix reader).
+                let msg = Message::TimeRequest(q);
+                if let Ok(sent) = ep.send(server, link::ANY_RECEIVER, &msg, t, &mut self.buf) {
+                    if let Some(n) = sent.bytes() {
+                        let b = self.buf.get(..n).unwrap_or(&[]).to_vec();
+                        sends.push((Segment::Lab, here, server, b));
+                    }
+                }
             }
             if let (Some(tel), Some(ep)) = (out.telemetry, f.endpoint.as_mut()) {
                 // From the command socket, as the runtime: the answers come back there.

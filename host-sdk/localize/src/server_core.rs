@@ -68,6 +68,8 @@ pub struct ServerStats {
     pub remote_clocks: Vec<RemoteClock>,
     /// Camera nodes' `TimeRequest`s answered.
     pub time_replies: u64,
+    /// Drones' `TimeRequest`s answered on the fix socket.
+    pub fix_time_replies: u64,
     /// Frames dropped per camera by the reorder buffer: beyond its bound, or captured before
     /// a frame already handled (they came later than the reorder window).
     pub reorder_dropped: Vec<u64>,
@@ -131,7 +133,6 @@ pub struct LinkIn {
 /// The server's sockets that are link parties.
 #[derive(Debug, Clone, Copy)]
 enum Port {
-    Fixes,
     Telemetry,
 }
 
@@ -329,7 +330,6 @@ impl ServerCore {
     fn link_in(&mut self, port: Port, now: ServerTime, bytes: &[u8]) -> (Option<Message>, LinkIn) {
         let mut out = vec![0u8; link::MAX_DATAGRAM];
         let r = match port {
-            Port::Fixes => self.link.receive(bytes, now.as_us(), &mut out),
             Port::Telemetry => self.telemetry_link.receive(bytes, now.as_us(), &mut out),
         };
         let answer = r.answer.map(|n| out.get(..n).unwrap_or(&[]).to_vec());
@@ -423,10 +423,35 @@ impl ServerCore {
         r
     }
 
-    /// A datagram back on the socket the fixes leave from (the drones' and subscribers'
-    /// `Welcome`s and `Refused`s), arrived at `now`.
-    pub fn fix_answer(&mut self, now: ServerTime, bytes: &[u8]) {
-        let _ = self.link_in(Port::Fixes, now, bytes);
+    /// A datagram back on the socket the fixes leave from, arrived at `now`: the drones' and
+    /// subscribers' `Welcome`s and `Refused`s, and the drones' time exchange (their `Hello`s
+    /// are answered with a `Welcome`, their `TimeRequest`s with a `TimeReply` in their session,
+    /// t2 = t3 = `now`, from the answer budget, as the camera port does). The answer goes
+    /// back to where the datagram came from.
+    pub fn fix_answer(&mut self, now: ServerTime, bytes: &[u8]) -> LinkIn {
+        let mut out = vec![0u8; link::MAX_DATAGRAM];
+        let got = self.link.receive(bytes, now.as_us(), &mut out);
+        let mut r = LinkIn {
+            accepted: false,
+            answer: got.answer.map(|n| out.get(..n).unwrap_or(&[]).to_vec()),
+        };
+        match got.outcome {
+            Ok(link::session::Delivery::Data(h, Message::TimeRequest(q))) => {
+                let reply = Message::TimeReply(link::TimeReply {
+                    t1_us: q.t1_us,
+                    t2_us: now.as_us(),
+                    t3_us: now.as_us(),
+                });
+                if let Ok(Some(n)) = self.link.answer_limited(&h, &reply, now.as_us(), &mut out) {
+                    r.answer = Some(out.get(..n).unwrap_or(&[]).to_vec());
+                    self.stats.fix_time_replies += 1;
+                }
+                r.accepted = true;
+            }
+            Ok(link::session::Delivery::Control(_)) => r.accepted = true,
+            _ => {}
+        }
+        r
     }
 
     /// The link counters of the fix socket's, the node port's and the telemetry port's parties.
