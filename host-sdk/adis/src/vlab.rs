@@ -1526,6 +1526,89 @@ mod tests {
         );
     }
 
+    /// One drone after [`hover_on_a_path`]: counters, failsafe, phase, how fix ages are judged,
+    /// the estimate (offset, bound, µs) and the true offset (µs).
+    type PathRun = (
+        drone_fw::core::CoreCounters,
+        link::Failsafe,
+        drone_fw::controller::Phase,
+        drone_fw::fixtime::AgeMode,
+        Option<(i64, u64)>,
+        i64,
+    );
+
+    /// The lab network delays every datagram by a constant `delay_us` (plus the usual 0.3 ms
+    /// of jitter): the two drones take off and hover for 6 s of virtual time. Per drone: its
+    /// core's counters, failsafe and phase, and the time exchange's estimate of the server's
+    /// clock against the true offset (server time minus firmware time, from the clock
+    /// domains).
+    fn hover_on_a_path(delay_us: u64) -> Vec<PathRun> {
+        let net = NetParams {
+            lab: LinkProfile {
+                delay_us,
+                jitter_us: 300,
+                loss: 0.0,
+            },
+            ..NetParams::default()
+        };
+        let mut lab = demo_lab(&format!("path-{delay_us}"), net);
+        take_off(&mut lab);
+        lab.run_for_us(6_000_000).unwrap();
+        let v = lab.now();
+        (0..lab.drone_count())
+            .map(|k| {
+                let core = lab.core(k).unwrap();
+                let t = lab.fw_time(k, v).unwrap();
+                let truth = lab.server_time(v).unwrap().as_us() as i64 - t as i64;
+                let e = core.server_clock().estimate(t);
+                (
+                    core.counters(),
+                    core.failsafe(),
+                    core.phase(),
+                    core.fix_age_mode(t),
+                    e.map(|e| (e.offset_us, e.error_us)),
+                    truth,
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_large_constant_path_delay_sends_the_drones_to_their_fix_failsafe() {
+        // The quiet lab (0.5 ms): the drones fly as before, every fix judged by its absolute
+        // age and used; the estimate is within its bound of the true offset.
+        for (k, (c, failsafe, phase, mode, est, truth)) in
+            hover_on_a_path(500).into_iter().enumerate()
+        {
+            eprintln!("0.5 ms, drone {k}: {c:?} {failsafe:?} {phase:?} {mode:?} estimate {est:?} true {truth}");
+            assert_eq!(mode, drone_fw::fixtime::AgeMode::Absolute);
+            let (off, err) = est.unwrap();
+            assert!(off.abs_diff(truth) <= err, "{off} ± {err} vs {truth}");
+            assert!(err < 1_000, "{err}");
+            assert_eq!((c.fixes_old, c.fixes_late), (0, 0), "{c:?}");
+            assert!(c.fixes_absolute > 150 && c.fixes > 150, "{c:?}");
+            assert!(c.time_samples[0] >= 8, "{c:?}");
+            assert_eq!(failsafe, link::Failsafe::None);
+            assert_eq!(phase, drone_fw::controller::Phase::Flying);
+        }
+        // 300 ms each way: the fixes look fresh to each other, but the estimate (exact for
+        // symmetric paths, bound ±300 ms) dates them 300 ms old: refused, and the drones
+        // land on their fix failsafe instead of flying on them.
+        for (k, (c, failsafe, phase, mode, est, truth)) in
+            hover_on_a_path(300_000).into_iter().enumerate()
+        {
+            eprintln!("300 ms, drone {k}: {c:?} {failsafe:?} {phase:?} {mode:?} estimate {est:?} true {truth}");
+            assert_eq!(mode, drone_fw::fixtime::AgeMode::Absolute);
+            let (off, err) = est.unwrap();
+            assert!(off.abs_diff(truth) <= err, "{off} ± {err} vs {truth}");
+            assert!(off.abs_diff(truth) < 1_000, "{off} vs {truth}");
+            assert!(c.fixes_old > 150, "{c:?}");
+            assert_eq!(c.fixes_late, 0, "{c:?}");
+            assert_eq!(failsafe, link::Failsafe::FixLostLanding);
+            assert_ne!(phase, drone_fw::controller::Phase::Flying);
+        }
+    }
+
     #[test]
     fn queues_are_bounded_and_nothing_is_delivered_nowhere() {
         // A 10 s delay and room for 4 datagrams per address: the rest overflow.
