@@ -284,8 +284,9 @@ pub struct FlightCore {
     fix: Option<Fix>,
     fix_clock: FixClock,
     server_clock: ServerClock,
-    /// A fix (of any marker) arrived: there is a server to ask for the time.
-    fixes_seen: bool,
+    /// When the last fix (of any marker) arrived: the server is asked for the time while its
+    /// fixes come (for [`ServerClock::ASK_WHILE_US`] after the last).
+    last_fix_seen_us: Option<Micros>,
     /// The tick deadline the phase lock last set (it moves each tick at most once).
     locked_deadline: Option<Micros>,
     /// When the last fix that the lock saw arrived.
@@ -376,7 +377,7 @@ impl FlightCore {
             fix: None,
             fix_clock: FixClock::new(),
             server_clock: ServerClock::new(),
-            fixes_seen: false,
+            last_fix_seen_us: None,
             locked_deadline: None,
             last_fix_arrival_us: None,
             stream_period_error_us: 0,
@@ -579,7 +580,7 @@ impl FlightCore {
     /// too late is refused, eq. 8 takes the altitude the drone had at the capture time, the
     /// fix's age counts from it, and the tick's phase moves towards the fix stream.
     pub fn on_fix(&mut self, now: Micros, fix: &MarkerFix) {
-        self.fixes_seen = true;
+        self.last_fix_seen_us = Some(now);
         if !self.cfg.marker_ids.contains(&fix.marker_id) {
             self.counters.fixes_foreign += 1;
             return;
@@ -932,7 +933,10 @@ impl FlightCore {
             self.next_tick_us = deadline + (behind + 1) * self.cfg.tick_us;
             self.ticks += 1;
         }
-        if self.fixes_seen {
+        if self
+            .last_fix_seen_us
+            .is_some_and(|t| now.saturating_sub(t) <= ServerClock::ASK_WHILE_US)
+        {
             out.time_request = self
                 .server_clock
                 .request_due(now)
@@ -1403,6 +1407,14 @@ mod tests {
         assert!((37..=40).contains(&asked), "{asked}");
         assert_eq!(core.fix_age_mode(300 * 33_333), AgeMode::Relative);
         assert_eq!(core.counters().fixes, 300);
+        // The fixes stop: asked on for 2 s, then no more.
+        let mut after = 0;
+        for k in 300..600u64 {
+            if core.poll(k * 33_333).time_request.is_some() {
+                after += 1;
+            }
+        }
+        assert!((7..=9).contains(&after), "{after}");
     }
 
     #[test]

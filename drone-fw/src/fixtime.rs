@@ -176,6 +176,9 @@ impl ServerClock {
     pub const BURST_HZ: u64 = 4;
     /// Then one request per this many µs.
     pub const PERIOD_US: Micros = 1_000_000;
+    /// The core asks for the time only while fixes come: for this long after the last, µs
+    /// (a server gone is not asked on and on; its address may be someone else's by then).
+    pub const ASK_WHILE_US: Micros = 2_000_000;
     /// An estimate whose newest sample is older than this is not used, µs.
     pub const VALID_US: Micros = 30_000_000;
 

@@ -191,6 +191,8 @@ fn a_drone_flies_from_one_camera_to_the_next_on_the_servers_fixes() {
     // virtual clock, vclock_localize::virtual_a_drone_flies_from_one_camera_to_the_next_...).
     std::thread::sleep(Duration::from_secs(8));
     let samples = lab.record(3.0);
+    // The firmware dates the fixes by its time exchange with the server's fix socket.
+    let status = lab.console("status\n");
     let e = rms(&samples, [2.4, 0.0, 1.0]);
     let tel: Vec<link::Telemetry> = lab.telemetry.lock().unwrap()[from..].to_vec();
     lab.act_ok(Action::Land);
@@ -231,6 +233,8 @@ fn a_drone_flies_from_one_camera_to_the_next_on_the_servers_fixes() {
     // No fix gap the failsafe would land on (150 ms: the virtual clock).
     assert!(worst_age < 1500, "a fix gap of {worst_age} ms");
     assert!(stats.telemetry > 20, "{stats:?}");
+    assert!(status.contains("fix age: absolute"), "{status}");
+    assert!(stats.fix_time_replies >= 8, "{stats:?}");
     assert_eq!(
         (stats.births, stats.deaths, stats.handovers),
         (1, 0, 0),

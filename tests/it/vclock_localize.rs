@@ -40,10 +40,15 @@ fn virtual_the_truth_stream_is_100_hz_of_simulated_time() {
         adis::vlab::LinkProfile::IDEAL,
     );
     let server = lab.lab.server_addr();
+    // The server's fix socket also gets the firmware's time exchange (its TimeRequests,
+    // each answered and counted): not truth samples.
+    let exchange =
+        |lab: &adis_tests::lab::vclock::VLab| lab.lab.server().unwrap().stats().fix_time_replies;
     lab.run(1.0);
-    let at_1_s = lab.lab.delivered_to(server);
+    let at_1_s = lab.lab.delivered_to(server) - exchange(&lab);
     lab.run(2.0);
-    let in_2_s = lab.lab.delivered_to(server) - at_1_s;
+    let in_2_s = lab.lab.delivered_to(server) - exchange(&lab) - at_1_s;
+    assert!(exchange(&lab) >= 8, "{} time requests", exchange(&lab));
     // The server subscribes at its first cycle and again every second; the drone sends on
     // its 10 ms grid: 200 samples in 2 s, one either way for where the window cuts the grid.
     assert!(

@@ -340,9 +340,12 @@ impl Lab {
                         let _ = sender.receive(&buf[..k], now_us, &mut answers);
                     }
                     if let Ok(k) = sub.recv(&mut buf) {
-                        let v: Value = serde_json::from_slice(&buf[..k]).unwrap();
-                        truth.lock().unwrap().push(v.clone());
-                        latest = Some(v);
+                        // A stray datagram (another test's firmware asking an address this
+                        // ephemeral port had before) is not the truth: ignored.
+                        if let Ok(v) = serde_json::from_slice::<Value>(&buf[..k]) {
+                            truth.lock().unwrap().push(v.clone());
+                            latest = Some(v);
+                        }
                     }
                     let now = Instant::now();
                     if now >= next_frame {
