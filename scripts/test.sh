@@ -38,8 +38,20 @@ log=$(mktemp)
 trap 'rm -f "$log"; rm -rf "$lab_dir"' EXIT
 set +e
 # The software-in-the-loop tests fly in real time and mostly wait: let them overlap.
-cargo test --workspace --locked --no-fail-fast -- --test-threads 8 2>&1 | tee "$log"
-rc=${PIPESTATUS[0]}
+# tee in a process substitution, not a pipe: a process a failed test left running holds the
+# output open, and a pipe would wait for it for ever; such leftovers of this clone's build are
+# ended after the run.
+exec 3> >(tee "$log")
+tee_pid=$!
+cargo test --workspace --locked --no-fail-fast -- --test-threads 8 >&3 2>&3
+rc=$?
+exec 3>&-
+left=$(pgrep -f -- "$PWD/target/" || true)
+if [[ -n $left ]]; then
+  echo "test.sh: ending processes the tests left running: $(echo $left)"
+  kill $left 2>/dev/null || true
+fi
+wait "$tee_pid" 2>/dev/null || true
 set -e
 passed=$(grep -Eo 'test result: [a-zA-Z]+\. [0-9]+ passed' "$log" | grep -Eo '[0-9]+ passed' | awk '{s+=$1} END {print s+0}')
 failed=$(grep -Eo '[0-9]+ failed;' "$log" | awk '{s+=$1} END {print s+0}')

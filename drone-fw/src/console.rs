@@ -665,11 +665,12 @@ impl Session {
 ///
 /// Without it, anyone on the lab network could hold every slot by connecting and never
 /// answering the challenge (each for `auth_timeout`, again and again), and the lab's own
-/// `adis console` would be told `busy`. So:
-/// - one peer address holds at most [`Admission::per_peer`] connections that have not logged
-///   in: its next one replaces its oldest;
-/// - when every slot is taken, a newcomer replaces the oldest connection that has not logged
-///   in; only when all are logged in is it told `busy`.
+/// `adis console` would be told `busy`. So, while a slot is free, anyone gets it; when every
+/// slot is taken, a newcomer replaces a connection that has not logged in:
+/// - its own address's oldest, if that address already holds [`Admission::per_peer`] or more
+///   such connections (a squatter only churns its own);
+/// - else the oldest of all;
+/// - and only when all are logged in is it told `busy`.
 ///
 /// A logged-in connection is never replaced. A lab tool answers the challenge in one round
 /// trip, so it would take an attacker several connections in that round trip, from several
@@ -721,15 +722,15 @@ impl Admission {
             .iter()
             .filter(|h| !h.authenticated && h.peer == peer)
             .count();
-        let evict = if waiting_of_peer >= Self::per_peer(max_clients) {
+        let evict = if self.held.len() < max_clients.max(1) {
+            None
+        } else if waiting_of_peer >= Self::per_peer(max_clients) {
             oldest_waiting(&self.held, Some(peer))
-        } else if self.held.len() >= max_clients.max(1) {
+        } else {
             match oldest_waiting(&self.held, None) {
                 Some(id) => Some(id),
                 None => return Admit::Busy,
             }
-        } else {
-            None
         };
         if let Some(e) = evict {
             self.held.retain(|h| h.id != e);
@@ -780,7 +781,8 @@ mod tests {
     fn one_peer_cannot_hold_the_console_it_has_not_logged_into() {
         let mut a = Admission::default();
         let mallory = ip(66);
-        // Mallory connects again and again and never logs in: she holds 2 of the 4 slots.
+        // Mallory connects again and again and never logs in: she fills the 4 slots, then
+        // each of her connections replaces her own oldest.
         let mut evicted = 0;
         for t in 0..100 {
             match a.admit(mallory, t, 4) {
@@ -788,18 +790,24 @@ mod tests {
                 Admit::Busy => panic!("busy for one peer"),
             }
         }
-        assert_eq!(a.len(), 2);
-        assert_eq!(evicted, 98);
-        // The lab's tool from another address gets in, and keeps its slot once logged in.
+        assert_eq!(a.len(), 4);
+        assert_eq!(evicted, 96);
+        // The lab's tool from another address gets in (replacing one of hers), and keeps its
+        // slot once logged in: hers only replace hers.
         let Admit::In { id, evict } = a.admit(ip(10), 100, 4) else {
             panic!("the lab was refused")
         };
-        assert_eq!(evict, None);
+        assert!(evict.is_some());
         a.logged_in(id);
         for t in 101..200 {
             assert!(matches!(a.admit(mallory, t, 4), Admit::In { evict: Some(e), .. } if e != id));
         }
-        assert_eq!(a.len(), 3);
+        assert_eq!(a.len(), 4);
+        // A second lab tool, from a third address, gets in too.
+        assert!(matches!(
+            a.admit(ip(11), 200, 4),
+            Admit::In { evict: Some(_), .. }
+        ));
     }
 
     #[test]

@@ -289,28 +289,34 @@ fn closed(s: &mut TcpStream, wait: Duration) -> bool {
 /// Someone on the lab network without the key holds the console's 4 slots by connecting and
 /// never answering the challenge: from one address, or from four. Before, the lab's own
 /// `adis console` was told `busy` until the squatters timed out (10 s, and again, for as long
-/// as they kept at it). Now a newcomer replaces a connection that has not logged in, one
-/// address holds at most 2 such connections, and a logged-in connection is never replaced.
+/// as they kept at it). Now, when the console is full, a newcomer replaces a connection that
+/// has not logged in (a squatter's own, once it holds 2), and a logged-in connection is never
+/// replaced.
 #[test]
 fn console_squatters_without_the_key_cannot_lock_the_lab_out() {
     let fw_ip = "127.0.91.36";
     let (dir, _fw) = firmware("squat", "127.0.91.35", fw_ip);
     let key = dir.join("lab.key").display().to_string();
     let console = format!("{fw_ip}:2323");
-    // One address, four connections: only two stay open.
-    let mut one: Vec<TcpStream> = (0..4).map(|_| squatter("127.0.91.40", &console)).collect();
-    let gone = one
-        .iter_mut()
-        .map(|s| closed(s, Duration::from_millis(500)))
-        .filter(|c| *c)
-        .count();
-    assert_eq!(
-        gone, 2,
-        "one address keeps two connections that have not logged in"
+    // One address fills the four slots; a fifth connection from it replaces its own oldest.
+    let mut one: Vec<TcpStream> = (0..5).map(|_| squatter("127.0.91.40", &console)).collect();
+    assert!(
+        closed(&mut one[0], Duration::from_secs(2)),
+        "the oldest was kept"
     );
+    for s in &mut one[1..] {
+        assert!(
+            !closed(s, Duration::from_millis(100)),
+            "a newer squatter was closed"
+        );
+    }
+    // The lab's tool, from another address, gets in beside them.
     let (code, text) = adis_console(&[&console, "--key", &key], "status\n");
     assert_eq!(code, Some(0), "{text}");
-    assert!(text.contains("logged in to drone 1"), "{text}");
+    assert!(
+        text.contains("logged in to drone 1") && !text.contains("busy"),
+        "{text}"
+    );
     drop(one);
     // Four addresses fill every slot: the lab's tool still gets in (replacing the oldest).
     let _many: Vec<TcpStream> = (41..45)

@@ -86,12 +86,17 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
     let d = dir("ports");
     let cfg = "drone_id = 1\nmarker_ids = [1]\n[drone]\naddress = \"127.0.2.1\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"127.0.2.2:5570\"\ncommands_listen = \"127.0.2.2:5572\"\n[console]\nlisten = \"127.0.2.2:2323\"\n";
     std::fs::write(d.join("c.toml"), cfg).unwrap();
-    let mut fw = Command::new(env!("CARGO_BIN_EXE_adis-fw"))
-        .arg("--config")
-        .arg(d.join("c.toml"))
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    // Ended however the test ends (a failing assertion included), and not holding the test's
+    // output open.
+    let mut fw = KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_adis-fw"))
+            .arg("--config")
+            .arg(d.join("c.toml"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     // Its wake-up datagrams reach "program.elf" from an ephemeral port: it started (its loop
     // runs once every socket is bound).
     _nav.set_read_timeout(Some(Duration::from_millis(100)))
@@ -102,13 +107,13 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
         if let Ok(got) = _nav.recv_from(&mut b) {
             break got;
         }
-        assert!(fw.try_wait().unwrap().is_none(), "adis-fw exited");
+        assert!(fw.0.try_wait().unwrap().is_none(), "adis-fw exited");
         assert!(
             t0.elapsed() < Duration::from_secs(30),
             "no wake-up datagram from adis-fw"
         );
     };
-    assert!(fw.try_wait().unwrap().is_none(), "adis-fw exited");
+    assert!(fw.0.try_wait().unwrap().is_none(), "adis-fw exited");
     assert_eq!(&b[..n], &[1, 0, 0, 0]);
     assert!(from.port() != 5554 && from.port() != 5556);
     // Unauthenticated, replayed and malformed datagrams are counted and dropped.
@@ -198,9 +203,17 @@ fn never_binds_5554_or_5556_and_serves_several_consoles() {
             && c.contains("bye"),
         "{c}"
     );
-    assert!(fw.try_wait().unwrap().is_none(), "adis-fw survived");
-    let _ = fw.kill();
-    let _ = fw.wait();
+    assert!(fw.0.try_wait().unwrap().is_none(), "adis-fw survived");
+}
+
+/// A child process killed and reaped when dropped.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }
 
 /// `--check-config` of `cfg`, killed after 10 s: (exited in time and succeeded, output).
