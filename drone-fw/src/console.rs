@@ -475,7 +475,7 @@ impl Throttle {
 /// A console's connection limits (`[console]` of the configuration).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConsoleLimits {
-    /// Connections at once; the next one is told `busy` and closed.
+    /// Connections at once ([`Admission`] decides who keeps a slot when they are all taken).
     pub max_clients: usize,
     /// Time from connecting to a right answer, µs.
     pub auth_timeout_us: Micros,

@@ -199,7 +199,8 @@ pub struct ConsoleSection {
     /// Listen address. The default, `0.0.0.0:2323`, is every interface: on the drone, its
     /// Wi-Fi (the console is reached over the lab network, after a login from the lab key).
     pub listen: String,
-    /// Connections at once (1-64); the next is told `busy` and closed.
+    /// Connections at once (1-64); when all are logged in, the next is told `busy` (one that
+    /// has not logged in is replaced by a newcomer: [`crate::console::Admission`]).
     pub max_clients: usize,
     /// Time from connecting to the login, ms.
     pub auth_timeout_ms: u64,
