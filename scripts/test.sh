@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The whole ADIS test suite: the command the README gives and .ci/run calls.
 # Sets up what it needs (scripts/setup.sh), then runs, in order: rustfmt, clippy with
-# -D warnings, every unit/property/integration test of the workspace, the no_std builds of
-# navdata. Ends with one summary line of the tests run.
+# -D warnings (which also compiles the cargo-fuzz targets), every unit/property/integration test
+# of the workspace, the no_std builds of navdata. Ends with one summary line of the tests run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export ADIS_REQUIRE_EXTERNAL=1   # tests that need node/npm fail instead of skipping
@@ -27,7 +27,7 @@ bash chroot-image/build.sh --lab "$lab_dir/lab.toml" --soft-float
 step "cargo fmt --check"
 cargo fmt --all -- --check
 
-step "cargo clippy -D warnings"
+step "cargo clippy -D warnings (the fuzz targets too: they are workspace members, docs/fuzzing.md)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
 step "adis with the kinect feature (libfreenect) compiles and passes clippy"
@@ -67,11 +67,6 @@ cargo build -p navdata --no-default-features --locked
 PATH=/usr/bin:$PATH RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=target/nostd \
   /usr/bin/cargo build -p navdata --no-default-features --target thumbv7em-none-eabihf \
   -Zbuild-std=core --quiet
-
-step "fuzz targets compile (they run with cargo +nightly fuzz, see docs/fuzzing.md)"
-cargo check --quiet --manifest-path navdata/fuzz/Cargo.toml --bins
-cargo check --quiet --manifest-path host-sdk/fuzz/Cargo.toml --bins
-cargo check --quiet --locked --manifest-path host-sdk/fuzz-discover/Cargo.toml --bins
 
 step "summary"
 echo "tests: $passed passed, $failed failed"
