@@ -8,7 +8,9 @@ use adis_vision::Camera;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let Ok(text) = std::str::from_utf8(data) else { return };
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
     if let Ok(cam) = Camera::from_toml(text) {
         let again = Camera::from_toml(&cam.to_toml()).expect("a parsed camera re-parses");
         assert_eq!(again.lens, cam.lens);

@@ -43,7 +43,11 @@ fuzz_target!(|data: &[u8]| {
     if allow.check(req.host.as_deref(), local).is_ok() {
         // The port, however written (leading zeros are digits too), is the server's.
         let host = req.host.as_deref().unwrap_or("");
-        let port = host.trim().rsplit(':').next().and_then(|p| p.parse::<u16>().ok());
+        let port = host
+            .trim()
+            .rsplit(':')
+            .next()
+            .and_then(|p| p.parse::<u16>().ok());
         assert_eq!(port, Some(8750), "{host:?}");
     }
 });

@@ -17,7 +17,9 @@ fn dir() -> &'static std::path::PathBuf {
 }
 
 fuzz_target!(|data: &[u8]| {
-    let Ok(text) = std::str::from_utf8(data) else { return };
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
     if let Ok(lab) = config::parse(text, &dir().join("lab.toml")) {
         let mut p = pipeline::Pipeline::for_lab(&lab);
         let _ = p.step(0, &[]);

@@ -9,8 +9,8 @@ fuzz_target!(|data: &[u8]| {
     for c in at::parse(data).flatten() {
         let mut out = [0u8; 1024];
         let n = c.encode(&mut out).expect("encode of a parsed command");
-        let back = at::parse_command(out[..n].strip_suffix(b"\r").expect("terminator"))
-            .expect("re-parse");
+        let back =
+            at::parse_command(out[..n].strip_suffix(b"\r").expect("terminator")).expect("re-parse");
         assert!(back.bits_eq(&c), "round trip changed {c:?} into {back:?}");
         if batch.push(&c).is_err() {
             assert!(batch.len() + c.encoded_len() > at::MAX_DATAGRAM);

@@ -5,12 +5,16 @@ use libfuzzer_sys::fuzz_target;
 fuzz_target!(|data: &[u8]| {
     // Give the fuzzer a head start: fix up the checksum so mutations reach the options.
     let mut buf = [0u8; 4096];
-    let Some(dst) = buf.get_mut(..data.len()) else { return };
+    let Some(dst) = buf.get_mut(..data.len()) else {
+        return;
+    };
     dst.copy_from_slice(data);
     let n = data.len();
     if n >= 24 {
         let body = n - 8;
-        let sum = buf[..body].iter().fold(0u32, |a, &b| a.wrapping_add(u32::from(b)));
+        let sum = buf[..body]
+            .iter()
+            .fold(0u32, |a, &b| a.wrapping_add(u32::from(b)));
         buf[body..body + 2].copy_from_slice(&0xFFFFu16.to_le_bytes());
         buf[body + 2..body + 4].copy_from_slice(&8u16.to_le_bytes());
         buf[body + 4..n].copy_from_slice(&sum.to_le_bytes());

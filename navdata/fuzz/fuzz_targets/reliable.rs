@@ -19,8 +19,20 @@ fuzz_target!(|data: &[u8]| {
         match a % 4 {
             0 => {
                 let emergency = b % 3 == 0;
-                let action = if emergency { Action::Emergency } else { Action::Land };
-                let ok = tx.submit(t, Command { id: u32::from(b), action }).is_ok();
+                let action = if emergency {
+                    Action::Emergency
+                } else {
+                    Action::Land
+                };
+                let ok = tx
+                    .submit(
+                        t,
+                        Command {
+                            id: u32::from(b),
+                            action,
+                        },
+                    )
+                    .is_ok();
                 if ok {
                     assert!(pending[usize::from(b)].is_none());
                     pending[usize::from(b)] = Some((u32::from(b), t, emergency));
@@ -58,7 +70,13 @@ fuzz_target!(|data: &[u8]| {
                 } else {
                     AckResult::Rejected(RejectReason::Busy)
                 };
-                let done = tx.on_ack(t, &CommandAck { id: u32::from(b), result: r });
+                let done = tx.on_ack(
+                    t,
+                    &CommandAck {
+                        id: u32::from(b),
+                        result: r,
+                    },
+                );
                 assert_eq!(done.is_some(), pending[usize::from(b)].is_some());
                 if done.is_some() {
                     pending[usize::from(b)] = None;
