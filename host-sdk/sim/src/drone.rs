@@ -12,7 +12,7 @@
 //! navdata bytes are identical.
 
 use super::config::ConfigStore;
-use super::physics::{self, Body, Params, Setpoint};
+use super::physics::{self, Body, Params, Profile, Setpoint};
 use adis_common::rng::Rng;
 use navdata::at::{self, AtError, Command, CtrlMode, Pcmd, PcmdFlags};
 use navdata::options::{
@@ -35,6 +35,13 @@ pub const COM_WATCHDOG_BIT_US: u64 = 50_000;
 pub const TAKEOFF_HEIGHT_M: f64 = 1.0;
 /// What the ultrasound reads when the drone sits on the floor, mm (fixture: 243).
 pub const ULTRASOUND_GROUND_MM: f64 = 243.0;
+/// Most PCMD commands waiting for their actuation delay (a full queue applies its oldest now).
+pub const MAX_PENDING_PCMD: usize = 64;
+/// Physics steps of sensor history kept for the navdata delays (5 ms each: 315 ms).
+const HISTORY_LEN: usize = 64;
+/// Earth's field where the lab is, body-independent: horizontal and downward, milligauss
+/// (World Magnetic Model 2020 for central Europe: about 200 mG north, 440 mG down).
+const EARTH_FIELD_MG: [f64; 2] = [200.0, 440.0];
 
 /// Optional wind: a mean plus gusts (a first-order Gauss-Markov process).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,10 +82,37 @@ pub struct SimParams {
     pub magneto_needs_calib: bool,
     /// Physical parameters.
     pub physics: Params,
+    /// The profile these parameters were made from (for logs).
+    pub profile: Profile,
+    /// From a PCMD's arrival to the start of its effect, µs (the drone's own part of
+    /// tum_ardrone's control delay: 50 ms; the network's part is the network's).
+    pub command_delay_us: u64,
+    /// How much older the navdata's velocity and altitude are than its attitude, µs
+    /// (tum_ardrone: 40 ms).
+    pub navdata_xyz_delay_us: u64,
+    /// How much older a video frame is than the navdata's attitude, µs (tum_ardrone: 75 ms);
+    /// for the video stream.
+    pub video_delay_us: u64,
+    /// Ultrasound update period, µs (25 Hz: 40 000; 0 = a new reading every packet).
+    pub ultrasound_period_us: u64,
+    /// Velocity noise growth with height (optical flow measures speed over height), m/s per m.
+    pub velocity_sigma_per_m: f64,
+    /// Magnetometer noise per axis, milligauss.
+    pub magneto_sigma_mg: f64,
+    /// Gyro heading drift, a random walk, rad per square-root second.
+    pub heading_drift_rad_per_sqrt_s: f64,
+    /// Barometric altitude noise, m.
+    pub pressure_sigma_m: f64,
+    /// Barometric altitude drift, a random walk, m per square-root second.
+    pub pressure_drift_m_per_sqrt_s: f64,
+    /// Battery drain grows as thrust-over-weight to this power (rotor power goes as thrust^1.5).
+    pub battery_load_exponent: f64,
 }
 
-impl Default for SimParams {
-    fn default() -> Self {
+impl SimParams {
+    /// What a lab's drone does: tum_ardrone's identified dynamics and delays, sensor rates
+    /// and noise (docs/protocol/sim.md, each with its source).
+    pub fn realistic() -> Self {
         SimParams {
             seed: 1,
             start_position_world_m: [0.0, 0.0],
@@ -86,14 +120,67 @@ impl Default for SimParams {
             battery_percent: 100.0,
             battery_life_s: 720.0,
             wind: None,
-            ultrasound_sigma_m: 0.004,
-            velocity_sigma_m_s: 0.015,
+            ultrasound_sigma_m: 0.005,
+            velocity_sigma_m_s: 0.02,
             velocity_bias_sigma_m_s: 0.01,
             attitude_sigma_rad: 0.0015,
             magneto_needs_calib: false,
-            physics: Params::default(),
+            physics: Params::realistic(),
+            profile: Profile::Realistic,
+            command_delay_us: 50_000,
+            navdata_xyz_delay_us: 40_000,
+            video_delay_us: 75_000,
+            ultrasound_period_us: 40_000,
+            velocity_sigma_per_m: 0.02,
+            magneto_sigma_mg: 5.0,
+            heading_drift_rad_per_sqrt_s: 0.05f64.to_radians(),
+            pressure_sigma_m: 0.1,
+            pressure_drift_m_per_sqrt_s: 0.01,
+            battery_load_exponent: 1.5,
         }
     }
+
+    /// The simulator's first model: immediate, stiff loops and light noise.
+    pub fn ideal() -> Self {
+        SimParams {
+            ultrasound_sigma_m: 0.004,
+            velocity_sigma_m_s: 0.015,
+            physics: Params::ideal(),
+            profile: Profile::Ideal,
+            command_delay_us: 0,
+            navdata_xyz_delay_us: 0,
+            video_delay_us: 0,
+            ultrasound_period_us: 0,
+            velocity_sigma_per_m: 0.0,
+            magneto_sigma_mg: 0.0,
+            heading_drift_rad_per_sqrt_s: 0.0,
+            pressure_sigma_m: 0.0,
+            pressure_drift_m_per_sqrt_s: 0.0,
+            battery_load_exponent: 1.0,
+            ..Self::realistic()
+        }
+    }
+
+    /// The parameters of `profile`.
+    pub fn of(profile: Profile) -> Self {
+        match profile {
+            Profile::Realistic => Self::realistic(),
+            Profile::Ideal => Self::ideal(),
+        }
+    }
+}
+
+impl Default for SimParams {
+    fn default() -> Self {
+        Self::realistic()
+    }
+}
+
+/// One physics step's sensor truth, for the navdata delays.
+#[derive(Debug, Clone, Copy, Default)]
+struct Sample {
+    velocity_heading_m_s: [f64; 3],
+    height_m: f64,
 }
 
 /// The flight phase as the firmware's control state reports it.
@@ -251,6 +338,13 @@ pub struct SimDrone {
     config_ids: Option<(String, String, String)>,
     counters: Counters,
     events: VecDeque<SimEvent>,
+    pending_pcmd: VecDeque<(u64, Pcmd)>,
+    history: [Sample; HISTORY_LEN],
+    history_head: usize,
+    ultrasound_m: f64,
+    next_ultrasound_us: u64,
+    heading_drift_rad: f64,
+    pressure_drift_m: f64,
 }
 
 impl SimDrone {
@@ -298,7 +392,19 @@ impl SimDrone {
             config_ids: None,
             counters: Counters::default(),
             events: VecDeque::new(),
+            pending_pcmd: VecDeque::with_capacity(MAX_PENDING_PCMD),
+            history: [Sample::default(); HISTORY_LEN],
+            history_head: 0,
+            ultrasound_m: 0.0,
+            next_ultrasound_us: 0,
+            heading_drift_rad: 0.0,
+            pressure_drift_m: 0.0,
         }
+    }
+
+    /// The parameters this drone was made with.
+    pub fn params(&self) -> &SimParams {
+        &self.params
     }
 
     /// The configuration.
@@ -397,16 +503,14 @@ impl SimDrone {
                     self.set_phase(Phase::Landing);
                 }
             }
-            Command::Pcmd(p) => self.pcmd = p,
-            Command::PcmdMag(p) => {
-                self.pcmd = Pcmd {
-                    flags: p.flags,
-                    roll: p.roll,
-                    pitch: p.pitch,
-                    gaz: p.gaz,
-                    yaw: p.yaw,
-                }
-            }
+            Command::Pcmd(p) => self.queue_pcmd(p),
+            Command::PcmdMag(p) => self.queue_pcmd(Pcmd {
+                flags: p.flags,
+                roll: p.roll,
+                pitch: p.pitch,
+                gaz: p.gaz,
+                yaw: p.yaw,
+            }),
             Command::Ftrim => {
                 if self.phase == Phase::Landed {
                     self.events.push_back(SimEvent::FlatTrim);
@@ -487,6 +591,21 @@ impl SimDrone {
         }
     }
 
+    /// A PCMD acts after the command delay (at once without one); the queue is bounded.
+    fn queue_pcmd(&mut self, p: Pcmd) {
+        if self.params.command_delay_us == 0 {
+            self.pcmd = p;
+            return;
+        }
+        if self.pending_pcmd.len() >= MAX_PENDING_PCMD {
+            if let Some((_, old)) = self.pending_pcmd.pop_front() {
+                self.pcmd = old;
+            }
+        }
+        self.pending_pcmd
+            .push_back((self.t_us + self.params.command_delay_us, p));
+    }
+
     /// Takes the pending configuration dump (for TCP 5559), if `AT*CTRL=4` asked for one.
     pub fn take_config_dump(&mut self) -> Option<Vec<u8>> {
         if std::mem::take(&mut self.dump_requested) {
@@ -523,6 +642,13 @@ impl SimDrone {
 
     fn physics_step(&mut self) {
         let dt = PHYSICS_DT_US as f64 * 1e-6;
+        while let Some(&(due, p)) = self.pending_pcmd.front() {
+            if due > self.t_us {
+                break;
+            }
+            self.pcmd = p;
+            self.pending_pcmd.pop_front();
+        }
         let euler_max = self.cfg.f64("control:euler_angle_max", 0.209_439_5);
         let vz_max = self.cfg.f64("control:control_vz_max", 700.0) * 1e-3;
         let yaw_max = self.cfg.f64("control:control_yaw", 1.745_329_3);
@@ -571,7 +697,8 @@ impl SimDrone {
             Phase::Landed | Phase::Emergency => {}
             Phase::TakingOff => {
                 (sp.roll_rad, sp.pitch_rad) = hold(v_est);
-                sp.vz_m_s = (1.5 * (TAKEOFF_HEIGHT_M - z)).clamp(0.0, 0.8);
+                let k = self.params.physics.takeoff_gain_per_s;
+                sp.vz_m_s = (k * (TAKEOFF_HEIGHT_M - z)).clamp(0.0, 0.8);
                 if z >= TAKEOFF_HEIGHT_M - 0.05 {
                     self.set_phase(if progressive {
                         Phase::Flying
@@ -588,7 +715,13 @@ impl SimDrone {
                 let c = |x: f32| if x.is_finite() { c(x) } else { 0.0 };
                 sp.roll_rad = c(self.pcmd.roll) * euler_max;
                 sp.pitch_rad = -c(self.pcmd.pitch) * euler_max;
-                sp.vz_m_s = c(self.pcmd.gaz) * vz_max;
+                let gaz = c(self.pcmd.gaz);
+                let down = if gaz < 0.0 {
+                    self.params.physics.vz_down_gain
+                } else {
+                    1.0
+                };
+                sp.vz_m_s = gaz * vz_max * down;
                 sp.yaw_rate_rad_s = -c(self.pcmd.yaw) * yaw_max;
             }
             Phase::Landing => {
@@ -614,14 +747,56 @@ impl SimDrone {
         let wind = self.wind_step(dt);
         self.body.step(&self.params.physics, &sp, wind, dt);
 
-        // Battery: full drain over battery_life_s in flight, a twentieth of that on the floor.
+        // Battery: full drain over battery_life_s in hover, faster under load (rotor power as
+        // thrust^exponent), a twentieth of that on the floor.
         let rate = 100.0 / self.params.battery_life_s.max(1.0);
         let rate = if sp.motors_on {
-            rate * self.body.thrust_ratio.max(0.5)
+            rate * self
+                .body
+                .thrust_ratio
+                .max(0.5)
+                .powf(self.params.battery_load_exponent.clamp(0.0, 3.0))
         } else {
             rate / 20.0
         };
         self.battery = (self.battery - rate * dt).max(0.0);
+        self.sensor_step(dt);
+    }
+
+    /// Sensor state of one physics step: the history for the navdata delays, the ultrasound's
+    /// sample-and-hold, the drifts.
+    fn sensor_step(&mut self, dt: f64) {
+        self.history_head = (self.history_head + 1) % HISTORY_LEN;
+        let now = Sample {
+            velocity_heading_m_s: self.velocity_estimate(),
+            height_m: self.body.position_world_m[2],
+        };
+        if let Some(h) = self.history.get_mut(self.history_head) {
+            *h = now;
+        }
+        let sq = dt.sqrt();
+        let hd = self.params.heading_drift_rad_per_sqrt_s * sq;
+        if hd > 0.0 && self.phase.airborne() {
+            self.heading_drift_rad += self.rng.gauss(hd);
+        }
+        let pd = self.params.pressure_drift_m_per_sqrt_s * sq;
+        if pd > 0.0 {
+            self.pressure_drift_m += self.rng.gauss(pd);
+        }
+        let period = self.params.ultrasound_period_us;
+        if period > 0 && self.t_us + PHYSICS_DT_US >= self.next_ultrasound_us {
+            let z = self.delayed().height_m;
+            self.ultrasound_m = z + self.rng.gauss(self.params.ultrasound_sigma_m);
+            self.next_ultrasound_us = self.t_us + PHYSICS_DT_US + period;
+        }
+    }
+
+    /// The sensor sample `navdata_xyz_delay_us` old.
+    fn delayed(&self) -> Sample {
+        let back =
+            ((self.params.navdata_xyz_delay_us / PHYSICS_DT_US) as usize).min(HISTORY_LEN - 1);
+        let i = (self.history_head + HISTORY_LEN - back) % HISTORY_LEN;
+        self.history.get(i).copied().unwrap_or_default()
     }
 
     fn wind_step(&mut self, dt: f64) -> [f64; 3] {
@@ -710,8 +885,17 @@ impl SimDrone {
         let roll = b.roll_rad + g(&mut self.rng, att_s);
         let pitch = b.pitch_rad + g(&mut self.rng, att_s);
         let yaw = physics::wrap_pi(b.yaw_rad + g(&mut self.rng, att_s));
-        let v = self.velocity_estimate();
-        let vs = self.params.velocity_sigma_m_s;
+        let d = if self.params.navdata_xyz_delay_us > 0 {
+            self.delayed()
+        } else {
+            Sample {
+                velocity_heading_m_s: self.velocity_estimate(),
+                height_m: b.position_world_m[2],
+            }
+        };
+        let v = d.velocity_heading_m_s;
+        let vs =
+            self.params.velocity_sigma_m_s + self.params.velocity_sigma_per_m * d.height_m.max(0.0);
         let (vx, vy, vz) = if self.phase.airborne() {
             (
                 v[0] + g(&mut self.rng, vs),
@@ -721,9 +905,14 @@ impl SimDrone {
         } else {
             (0.0, 0.0, 0.0)
         };
-        let z = b.position_world_m[2];
-        let us_mm = ((z + g(&mut self.rng, self.params.ultrasound_sigma_m)) * 1000.0)
-            .max(ULTRASOUND_GROUND_MM);
+        let z = d.height_m;
+        let us_m = if self.params.ultrasound_period_us > 0 {
+            self.ultrasound_m
+        } else {
+            z + g(&mut self.rng, self.params.ultrasound_sigma_m)
+        };
+        let us_mm = (us_m * 1000.0).max(ULTRASOUND_GROUND_MM);
+        let yaw = physics::wrap_pi(yaw + self.heading_drift_rad);
         let mdeg = 180_000.0 / std::f64::consts::PI;
         let demo = Demo {
             ctrl_state: self.phase.control_state().to_ctrl_state(0),
@@ -756,6 +945,10 @@ impl SimDrone {
         let mg = 1000.0 / physics::G_M_S2;
         let deg = 180.0 / std::f64::consts::PI;
         let motor = (b.thrust_ratio * 170.0).clamp(0.0, 255.0) as u8;
+        let magneto = self.magneto(demo.psi_mdeg);
+        let baro_z = b.position_world_m[2]
+            + self.pressure_drift_m
+            + g(&mut self.rng, self.params.pressure_sigma_m);
         let all: [NavOption<'static>; 16] = [
             NavOption::Demo(demo),
             NavOption::Time(Time::from_parts(secs as u32, micros)),
@@ -795,14 +988,9 @@ impl SimDrone {
                 ..Altitude::default()
             }),
             NavOption::VisionDetect(VisionDetect::default()),
-            NavOption::Magneto(Magneto {
-                heading_unwrapped: demo.psi_mdeg / 1000.0,
-                heading_fusion_unwrapped: demo.psi_mdeg / 1000.0,
-                magneto_calibration_ok: u8::from(!self.magneto_needs_calib),
-                ..Magneto::default()
-            }),
+            NavOption::Magneto(magneto),
             NavOption::KalmanPressure(KalmanPressure {
-                est_z: z as f32,
+                est_z: baro_z as f32,
                 est_zdot: vz as f32,
                 ..KalmanPressure::default()
             }),
@@ -831,6 +1019,42 @@ impl SimDrone {
 }
 
 /// The all-zero option of a tag (full mode sends every option).
+impl SimDrone {
+    /// The magnetometer: Earth's field in the body frame (FRD on the wire), with noise; the
+    /// headings in degrees, the fused one from the navdata's yaw.
+    fn magneto(&mut self, psi_mdeg: f32) -> Magneto {
+        let b = self.body;
+        // North along world x.
+        let field_world = [EARTH_FIELD_MG[0], 0.0, -EARTH_FIELD_MG[1]];
+        let f = b.world_to_body(field_world);
+        let s = self.params.magneto_sigma_mg;
+        let mut m = [0.0f32; 3];
+        for (o, v) in m.iter_mut().zip([f[0], -f[1], -f[2]]) {
+            *o = (v + self.rng.gauss(s)) as f32;
+        }
+        // The magnetic heading (clockwise, as the navdata's psi): the true one with the
+        // heading noise the field noise gives.
+        let true_heading_deg = -b.yaw_rad.to_degrees();
+        let noise_deg = if s > 0.0 {
+            (s / EARTH_FIELD_MG[0]).to_degrees()
+        } else {
+            0.0
+        };
+        Magneto {
+            mx: (m[0] / 2.0) as i16,
+            my: (m[1] / 2.0) as i16,
+            mz: (m[2] / 2.0) as i16,
+            magneto_raw_mg: m,
+            magneto_rectified: m,
+            heading_unwrapped: (true_heading_deg + self.rng.gauss(noise_deg)) as f32,
+            heading_gyro_unwrapped: psi_mdeg / 1000.0,
+            heading_fusion_unwrapped: psi_mdeg / 1000.0,
+            magneto_calibration_ok: u8::from(!self.magneto_needs_calib),
+            ..Magneto::default()
+        }
+    }
+}
+
 fn default_option(tag: u16) -> Option<NavOption<'static>> {
     use navdata::options as o;
     Some(match tag {

@@ -4,12 +4,15 @@
 //! x forward, y left, z up (FLU). Attitude as roll (right side down +), pitch (nose down +), yaw
 //! (counter-clockwise seen from above +), composed as `R = Rz(yaw) Ry(pitch) Rx(roll)`.
 //!
-//! Model (`program.elf`'s 200 Hz loops, identified from published AR.Drone 2.0 step responses
-//! as first-order lags):
+//! Model (`program.elf`'s 200 Hz loops as first-order lags; [`Params::realistic`] takes the
+//! rates of the model identified from real AR.Drone flights by tum_ardrone, [`Params::ideal`]
+//! the stiffer loops the simulator had first; docs/protocol/sim.md gives each number's source):
 //! - roll and pitch follow their set-points with time constant [`Params::tau_attitude_s`];
 //! - the yaw rate follows its set-point with [`Params::tau_yaw_s`];
 //! - the altitude loop commands thrust to track a vertical speed set-point, so
-//!   `T = m (g + k_vz (vz_sp - vz)) / (cos roll cos pitch)`, clamped to the motors' range;
+//!   `T = m (g + k_vz (vz_sp - vz) [+ b_z vz / m]) / (cos roll cos pitch)`, clamped to the
+//!   motors' range (the bracket with [`Params::compensate_vz_drag`]: the vertical speed then
+//!   approaches its set-point at exactly `k_vz`, as the identified model has it);
 //! - translation: `m a = T z_body - m g z_world - b (v - wind)` (linear drag `b`);
 //! - the floor stops the body; motors off means no thrust.
 
@@ -33,10 +36,80 @@ pub struct Params {
     pub drag_z_n_per_m_s: f64,
     /// Largest thrust over weight.
     pub max_thrust_to_weight: f64,
+    /// Whether the altitude loop cancels the vertical drag (no steady-state speed error).
+    pub compensate_vz_drag: bool,
+    /// A downward PCMD gaz commands this many times the upward speed per unit (the drone sinks
+    /// faster than it climbs).
+    pub vz_down_gain: f64,
+    /// Take-off climb: vertical speed set-point per metre below the take-off height, 1/s.
+    pub takeoff_gain_per_s: f64,
 }
 
-impl Default for Params {
-    fn default() -> Self {
+/// Which dynamics a simulated drone flies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Profile {
+    /// The rates and delays identified from real AR.Drone flights (tum_ardrone), the sensors'
+    /// update rates and noise: what a lab's drone does.
+    #[default]
+    Realistic,
+    /// Stiff, immediate loops and light sensor noise: the simulator's first model.
+    Ideal,
+}
+
+impl Profile {
+    /// The profile's name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Profile::Realistic => "realistic",
+            Profile::Ideal => "ideal",
+        }
+    }
+}
+
+impl std::str::FromStr for Profile {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "realistic" => Ok(Profile::Realistic),
+            "ideal" => Ok(Profile::Ideal),
+            _ => Err(format!("unknown profile {s:?}: realistic or ideal")),
+        }
+    }
+}
+
+/// tum_ardrone's identified horizontal drag c1, 1/s (DroneKalmanFilter.cpp).
+pub const TUM_DRAG_PER_S: f64 = 0.58;
+/// tum_ardrone's identified roll/pitch rate c3, 1/s.
+pub const TUM_TILT_RATE_PER_S: f64 = 10.0;
+/// tum_ardrone's identified yaw-rate rate c5, 1/s.
+pub const TUM_YAW_RATE_PER_S: f64 = 10.0;
+/// tum_ardrone's identified vertical-speed rate c7, 1/s.
+pub const TUM_VZ_RATE_PER_S: f64 = 1.4;
+/// tum_ardrone's horizontal speed per unit sine of tilt c2, m/s.
+pub const TUM_SPEED_PER_TILT_M_S: f64 = 17.8;
+
+impl Params {
+    /// The model identified from real flights (tum_ardrone's prediction model): roll and pitch
+    /// at 10 /s, yaw rate at 10 /s, vertical speed at 1.4 /s (twice the command downward),
+    /// horizontal drag 0.58 /s.
+    pub fn realistic() -> Self {
+        let mass_kg = 0.436;
+        Params {
+            mass_kg,
+            tau_attitude_s: 1.0 / TUM_TILT_RATE_PER_S,
+            tau_yaw_s: 1.0 / TUM_YAW_RATE_PER_S,
+            k_vz_per_s: TUM_VZ_RATE_PER_S,
+            drag_n_per_m_s: TUM_DRAG_PER_S * mass_kg,
+            drag_z_n_per_m_s: 0.35,
+            max_thrust_to_weight: 2.0,
+            compensate_vz_drag: true,
+            vz_down_gain: 2.0,
+            takeoff_gain_per_s: 0.7,
+        }
+    }
+
+    /// The simulator's first, stiffer model (`--profile ideal`).
+    pub fn ideal() -> Self {
         Params {
             mass_kg: 0.436,
             tau_attitude_s: 0.12,
@@ -45,7 +118,24 @@ impl Default for Params {
             drag_n_per_m_s: 0.26,
             drag_z_n_per_m_s: 0.35,
             max_thrust_to_weight: 2.0,
+            compensate_vz_drag: false,
+            vz_down_gain: 1.0,
+            takeoff_gain_per_s: 1.5,
         }
+    }
+
+    /// The parameters of `profile`.
+    pub fn of(profile: Profile) -> Self {
+        match profile {
+            Profile::Realistic => Self::realistic(),
+            Profile::Ideal => Self::ideal(),
+        }
+    }
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self::realistic()
     }
 }
 
@@ -137,7 +227,13 @@ impl Body {
         let m = p.mass_kg;
         let tilt = (self.roll_rad.cos() * self.pitch_rad.cos()).max(0.3);
         let thrust_n = if sp.motors_on {
-            let a_z = G_M_S2 + p.k_vz_per_s * (sp.vz_m_s - self.velocity_world_m_s[2]);
+            let vz = self.velocity_world_m_s[2];
+            let ff = if p.compensate_vz_drag {
+                p.drag_z_n_per_m_s / m * vz
+            } else {
+                0.0
+            };
+            let a_z = G_M_S2 + p.k_vz_per_s * (sp.vz_m_s - vz) + ff;
             (m * a_z / tilt).clamp(0.0, p.max_thrust_to_weight * m * G_M_S2)
         } else {
             0.0
@@ -199,7 +295,7 @@ mod tests {
     use super::*;
 
     fn run(body: &mut Body, sp: Setpoint, secs: f64) {
-        let p = Params::default();
+        let p = Params::ideal();
         for _ in 0..(secs * 200.0) as usize {
             body.step(&p, &sp, [0.0; 3], 0.005);
         }
@@ -266,7 +362,7 @@ mod tests {
             position_world_m: [0.0, 0.0, 1.0],
             ..Body::default()
         };
-        let p = Params::default();
+        let p = Params::ideal();
         run(
             &mut b,
             Setpoint {
