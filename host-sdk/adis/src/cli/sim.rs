@@ -27,6 +27,10 @@ pub struct SimArgs {
     /// Time warp: simulated seconds per wall-clock second (0.001 to 1000).
     #[arg(long, default_value = "1")]
     speed: adis_common::units::Speed,
+    /// Dynamics: `realistic` (the rates and delays identified from real AR.Drone flights,
+    /// sensor rates and noise) or `ideal` (stiff, immediate loops, light noise).
+    #[arg(long, default_value = "realistic")]
+    profile: adis_sim::physics::Profile,
     /// Battery charge at start, percent.
     #[arg(long, default_value_t = 100.0)]
     battery: f64,
@@ -171,7 +175,7 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
                 start_position_world_m: [a.spacing * f64::from(index), 0.0],
                 battery_percent: a.battery,
                 wind,
-                ..SimParams::default()
+                ..SimParams::of(a.profile)
             };
             let (truth_tx, truth_rx) = tokio::sync::watch::channel(None);
             truths.push(truth_rx);

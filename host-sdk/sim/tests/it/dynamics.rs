@@ -18,6 +18,8 @@ struct Rec {
     truth: Truth,
     /// Navdata roll, rad (right side down +), and left speed, m/s; `None` between packets.
     nav: Option<(f64, f64)>,
+    /// Navdata (ultrasound) altitude, mm.
+    altitude_mm: Option<i32>,
 }
 
 /// Takes off, hovers, then sends `step` from `t0` (on the 5 ms grid) every 30 ms for `secs`;
@@ -72,6 +74,7 @@ fn step_response(params: SimParams, step: Pcmd, secs: f64) -> (Vec<Rec>, f64) {
         }
         t_us += 5_000;
         let mut nav = None;
+        let mut altitude_mm = None;
         while let Some(n) = sim.poll_navdata(t_us, &mut out) {
             let p = Navdata::parse(&out[..n]).unwrap();
             if let Some(d) = p.demo() {
@@ -79,6 +82,7 @@ fn step_response(params: SimParams, step: Pcmd, secs: f64) -> (Vec<Rec>, f64) {
                     f64::from(d.phi_mdeg).to_radians() / 1000.0,
                     -f64::from(d.vy_mm_s) / 1000.0,
                 ));
+                altitude_mm = Some(d.altitude_mm);
             }
         }
         sim.advance(t_us);
@@ -86,6 +90,7 @@ fn step_response(params: SimParams, step: Pcmd, secs: f64) -> (Vec<Rec>, f64) {
             recs.push(Rec {
                 truth: sim.truth(),
                 nav,
+                altitude_mm,
             });
         }
     }
@@ -326,4 +331,59 @@ fn realistic_step_responses_match_the_identified_model_within_10_percent() {
         0.0,
         0.005,
     );
+}
+
+#[test]
+fn realistic_sensors_flow_noise_grows_with_height_and_the_ultrasound_updates_at_25_hz() {
+    let p = SimParams::realistic();
+    let climb = Pcmd {
+        flags: PcmdFlags::PROGRESSIVE,
+        gaz: 0.5,
+        ..Pcmd::hover()
+    };
+    let (recs, _) = step_response(p.clone(), climb, 4.0);
+    // The navdata's left speed against the truth 40 ms before (its delay), by height band.
+    let lag = (p.navdata_xyz_delay_us / 5_000) as usize;
+    let sigma_in = |lo: f64, hi: f64| {
+        let d: Vec<f64> = (lag..recs.len())
+            .filter(|&i| (lo..hi).contains(&recs[i - lag].truth.position_world_m[2]))
+            .filter_map(|i| {
+                let r = &recs[i];
+                r.nav
+                    .map(|n| n.1 - recs[i - lag].truth.velocity_world_m_s[1])
+            })
+            .collect();
+        assert!(d.len() > 100, "{} samples in {lo}-{hi} m", d.len());
+        let m = d.iter().sum::<f64>() / d.len() as f64;
+        (d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / d.len() as f64).sqrt()
+    };
+    let model = |h: f64| p.velocity_sigma_m_s + p.velocity_sigma_per_m * h;
+    let (low, high) = (sigma_in(0.9, 1.3), sigma_in(2.0, 2.4));
+    eprintln!("flow noise: {low:.4} m/s at 0.9-1.3 m, {high:.4} m/s at 2.0-2.4 m");
+    within("flow noise at 1.1 m", low, model(1.1), 0.15 * model(1.1));
+    within("flow noise at 2.2 m", high, model(2.2), 0.15 * model(2.2));
+    assert!(high > 1.3 * low);
+    // Ultrasound: a new reading every 40 ms while the 200 Hz navdata repeats it.
+    let alts: Vec<i32> = recs
+        .iter()
+        .rev()
+        .take(400)
+        .filter_map(|r| r.altitude_mm)
+        .collect();
+    let changes = alts.windows(2).filter(|w| w[0] != w[1]).count();
+    // Runs of one reading: 8 packets (40 ms) each; two noisy readings can round alike.
+    let mut runs = [0usize; 32];
+    let mut run = 1;
+    for w in alts.windows(2) {
+        if w[0] == w[1] {
+            run += 1;
+        } else {
+            runs[run.min(31)] += 1;
+            run = 1;
+        }
+    }
+    let mode = (0..32).max_by_key(|&k| runs[k]).unwrap();
+    eprintln!("ultrasound: {changes} new readings in 2 s of 200 Hz navdata, runs {runs:?}");
+    assert_eq!(mode, 8, "runs of one ultrasound reading: {runs:?}");
+    assert!((44..=51).contains(&changes), "{changes} readings in 2 s");
 }

@@ -159,6 +159,8 @@ fn child_args(a: &SimArgs, k: u16) -> Vec<String> {
         a.speed.get().to_string(),
         "--battery".into(),
         a.battery.to_string(),
+        "--profile".into(),
+        a.profile.name().into(),
         "--gusts".into(),
         a.gusts.to_string(),
         "--spacing".into(),
