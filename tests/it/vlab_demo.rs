@@ -19,6 +19,7 @@ fn run(tag: &str, duration_s: f64, network: NetParams) -> Result<VirtualReport, 
         workdir: dir.clone(),
         status_every_s: None,
         network,
+        profile: adis_sim::physics::Profile::Realistic,
     });
     let _ = std::fs::remove_dir_all(&dir);
     r.map_err(|e| format!("{e:#}"))
@@ -38,8 +39,9 @@ fn virtual_demo_meets_every_flight_goal_identically_twice() {
         assert!(d.fix_error_rms_m.unwrap() < 0.03, "{summary}");
         assert!(d.estimate_error_rms_m.unwrap() < 0.05, "{summary}");
         assert!(d.fix_age_p50_ms.unwrap() < 100, "{summary}");
-        // 30 s less the take-off and the 4 s settling: about 24 s judged, at 50 Hz.
-        assert!(d.evaluated_s >= 23.0, "{} s: {summary}", d.evaluated_s);
+        // 30 s less the take-off (about 3 s: the realistic profile's vertical speed follows
+        // its set-point at 1.4 /s) and the 4 s settling: about 23 s judged, at 50 Hz.
+        assert!(d.evaluated_s >= 22.5, "{} s: {summary}", d.evaluated_s);
     }
     assert!(r.drones[0].goal_figure.unwrap() <= 0.10, "{summary}");
     assert!(r.drones[1].goal_figure.unwrap() <= 0.05, "{summary}");

@@ -118,6 +118,8 @@ pub struct DemoOptions {
     /// The flight log (None: no log): every fix and telemetry message the dashboard got,
     /// every command sent and answered, and the simulator's ground truth at 50 Hz.
     pub log: Option<PathBuf>,
+    /// The simulated drones' dynamics.
+    pub profile: adis_sim::physics::Profile,
 }
 
 /// The loopback addresses of a demo.
@@ -667,6 +669,18 @@ fn sim_params(k: usize, d: &DemoDrone) -> SimParams {
     }
 }
 
+/// `p` with the dynamics, delays and sensors of `profile` (its seed and start kept).
+fn with_profile(p: SimParams, profile: adis_sim::physics::Profile) -> SimParams {
+    SimParams {
+        seed: p.seed,
+        start_position_world_m: p.start_position_world_m,
+        start_yaw_rad: p.start_yaw_rad,
+        battery_percent: p.battery_percent,
+        wind: p.wind,
+        ..SimParams::of(profile)
+    }
+}
+
 async fn run_lab(
     opts: &DemoOptions,
     net: Net,
@@ -734,7 +748,7 @@ async fn run_lab(
                 opts.net
             )
         })?;
-        let drone = SimDrone::new(sim_params(k, d));
+        let drone = SimDrone::new(with_profile(sim_params(k, d), opts.profile));
         let (tx, rx) = watch::channel(drone.truth());
         truths.push(rx);
         sim_tasks.push(tokio::spawn(net::run_with_truth(
@@ -1096,6 +1110,8 @@ pub struct VirtualOptions {
     pub status_every_s: Option<f64>,
     /// The network between the components.
     pub network: vlab::NetParams,
+    /// The simulated drones' dynamics.
+    pub profile: adis_sim::physics::Profile,
 }
 
 /// The outcome of a demo on the virtual clock.
@@ -1272,7 +1288,10 @@ pub fn run_virtual(opts: &VirtualOptions) -> Result<VirtualReport> {
     let net = Net(opts.net);
     let drones = demo_drones();
     let (lab, fw_cfgs) = write_lab_files(&opts.workdir, net, &drones, VIRTUAL_KEY_HEX)?;
-    let cfg = virtual_lab_config(net, &drones, lab, fw_cfgs, opts.network);
+    let mut cfg = virtual_lab_config(net, &drones, lab, fw_cfgs, opts.network);
+    for d in &mut cfg.drones {
+        d.sim = with_profile(d.sim.clone(), opts.profile);
+    }
     let mut lab = vlab::VirtualLab::new(cfg, &adis_controllers::registry())?;
     let mut monitor = Monitor::default();
     let vt = vlab::VirtualTime::from_secs_f64;

@@ -36,6 +36,9 @@ pub struct DemoArgs {
     /// Seconds between status lines when not on a terminal (above 0, at most a year).
     #[arg(long, default_value = "5", allow_negative_numbers = true, value_parser = crate::cli::positive_seconds)]
     status_every: adis_common::units::Seconds,
+    /// The simulated drones' dynamics: `realistic` (identified from real flights) or `ideal`.
+    #[arg(long, default_value = "realistic")]
+    profile: adis_sim::physics::Profile,
     #[command(flatten)]
     log: LogArgs,
     /// Fly the same lab on a virtual clock: the simulator, the synthetic cameras, the
@@ -104,6 +107,7 @@ fn virtual_demo(a: &DemoArgs, workdir: PathBuf) -> Result<ExitCode> {
         workdir,
         status_every_s: Some(a.status_every.get()),
         network,
+        profile: a.profile,
     };
     println!("ADIS demo on a virtual clock: 2 simulated drones, 4 ceiling cameras, the localization server, one flight core per drone; no dashboard");
     let r = demo::run_virtual(&opts)?;
@@ -149,6 +153,7 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         workdir: workdir.clone(),
         status_every_s: a.status_every.get(),
         log: a.log.path("demo"),
+        profile: a.profile,
     };
     let headless = a.headless || !std::io::IsTerminal::is_terminal(&std::io::stdout());
     if !headless && a.duration.is_none() {
