@@ -387,3 +387,16 @@ fn realistic_sensors_flow_noise_grows_with_height_and_the_ultrasound_updates_at_
     assert_eq!(mode, 8, "runs of one ultrasound reading: {runs:?}");
     assert!((44..=51).contains(&changes), "{changes} readings in 2 s");
 }
+
+proptest::proptest! {
+    /// `--profile`'s parser: a known name round-trips, anything else is a clear error.
+    #[test]
+    fn profile_names_parse_or_are_refused(s in "(?i)(ideal|realistic)|\\PC{0,12}") {
+        match s.parse::<Profile>() {
+            Ok(p) => proptest::prop_assert_eq!(p.name(), s.as_str()),
+            Err(e) => proptest::prop_assert!(e.contains("realistic or ideal")),
+        }
+        proptest::prop_assert_eq!("ideal".parse::<Profile>(), Ok(Profile::Ideal));
+        proptest::prop_assert_eq!("realistic".parse::<Profile>(), Ok(Profile::Realistic));
+    }
+}
