@@ -400,3 +400,27 @@ proptest::proptest! {
         proptest::prop_assert_eq!("realistic".parse::<Profile>(), Ok(Profile::Realistic));
     }
 }
+
+#[test]
+fn realistic_battery_lasts_about_12_minutes_of_hover_and_drains_faster_under_load() {
+    let p = SimParams::realistic();
+    let hold = Pcmd {
+        flags: PcmdFlags::PROGRESSIVE,
+        ..Pcmd::hover()
+    };
+    let climb = Pcmd { gaz: 1.0, ..hold };
+    let drain_per_s = |step: Pcmd| {
+        let (recs, t0) = step_response(p.clone(), step, 1.5);
+        let a = recs.iter().find(|r| r.truth.t_s >= t0 + 0.5).unwrap().truth;
+        let b = recs.last().unwrap().truth;
+        (a.battery_percent - b.battery_percent) / (b.t_s - a.t_s)
+    };
+    let hover = drain_per_s(hold);
+    // ~12 min of flight from a full pack (shared/reference/ardrone-protocol.md).
+    let life_s = 100.0 / hover;
+    eprintln!("battery: {life_s:.0} s of hover from full");
+    within("hover battery life, s", life_s, 720.0, 36.0);
+    // Climbing at 0.7 m/s needs more thrust than hovering (the vertical drag): more drain.
+    let load = drain_per_s(climb);
+    assert!(load > hover * 1.02, "climb {load} vs hover {hover} %/s");
+}
