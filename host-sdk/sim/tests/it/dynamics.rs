@@ -422,5 +422,9 @@ fn realistic_battery_lasts_about_12_minutes_of_hover_and_drains_faster_under_loa
     within("hover battery life, s", life_s, 720.0, 36.0);
     // Climbing at 0.7 m/s needs more thrust than hovering (the vertical drag): more drain.
     let load = drain_per_s(climb);
+    eprintln!(
+        "battery: a full climb drains {:.3} times the hover rate",
+        load / hover
+    );
     assert!(load > hover * 1.02, "climb {load} vs hover {hover} %/s");
 }
