@@ -149,6 +149,10 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
         let mut truths = Vec::new();
         let mut mocap_truths = Vec::new();
         let mut mocap_markers = Vec::new();
+        eprintln!(
+            "dynamics: {} profile (docs/protocol/sim.md, \"Profiles\")",
+            a.profile.name()
+        );
         for k in 0..a.drones {
             let index = a.first_index + k;
             let ip = if a.same_ip {
