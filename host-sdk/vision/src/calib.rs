@@ -58,6 +58,46 @@ pub enum CalibError {
     /// The result is not a valid camera.
     #[error(transparent)]
     Camera(#[from] CameraFileError),
+    /// The pattern's floor coordinates have the other handedness than the image: the file is
+    /// mirrored, turned over or transposed.
+    #[error("the pattern file is mirrored, turned over or transposed: with it the camera would be {below_m:.2} m below the floor (its right_m/down_m or points_m turn the other way than the image; negate right_m or down_m, or swap rows and cols)")]
+    Mirrored {
+        /// How far below the floor the fit would put the camera, m.
+        below_m: f64,
+    },
+    /// The grid runs diagonally in the image: its rows cannot be told from its columns.
+    #[error("the pattern's rows run at {angle_deg:.0} degrees in the image, halfway between rows and columns: turn the camera or the pattern so that its rows run within 40 degrees of the image's horizontal")]
+    OrientationAmbiguous {
+        /// The grid's angle in the image, degrees.
+        angle_deg: f64,
+    },
+    /// The frame shows the pattern's grid with rows and columns exchanged.
+    #[error("the frame shows {rows_seen} rows of {cols_seen} markers, the pattern file has {rows} rows of {cols}: rows and cols are swapped in the file (or the camera is turned by 90 degrees)")]
+    RowsColsSwapped {
+        /// Rows seen.
+        rows_seen: usize,
+        /// Markers per row seen.
+        cols_seen: usize,
+        /// The pattern's rows.
+        rows: usize,
+        /// The pattern's columns.
+        cols: usize,
+    },
+    /// The frame shows a grid of another shape than the pattern's.
+    #[error("the frame shows a grid of {rows_seen} rows of {cols_seen} markers, the pattern has {rows} rows of {cols}: a whole edge row or column is hidden, outside the view or extra, so the markers cannot be matched to the pattern")]
+    GridShape {
+        /// Rows seen.
+        rows_seen: usize,
+        /// Markers per row seen.
+        cols_seen: usize,
+        /// The pattern's rows.
+        rows: usize,
+        /// The pattern's columns.
+        cols: usize,
+    },
+    /// The detections do not form a grid.
+    #[error("cannot follow the pattern's grid: {0}")]
+    Grid(&'static str),
 }
 
 /// Normalized DLT (Hartley): the homography H with `pixel ~ H * floor`, from >= 4 pairs,
@@ -410,6 +450,26 @@ fn pose_from_homography(
     Some((rot.scaled_axis(), t))
 }
 
+/// The camera's height above the floor implied by a homography (floor to pixel) and a nominal
+/// K, m: negative when the floor points' handedness disagrees with the image's (the camera would
+/// look at the floor from below). The sign does not depend on K's exact values.
+fn camera_height_m(hm: &Matrix3<f64>, k: &Matrix3<f64>) -> Option<f64> {
+    let m = k.try_inverse()? * hm;
+    let (m1, m2, m3) = (
+        m.column(0).into_owned(),
+        m.column(1).into_owned(),
+        m.column(2).into_owned(),
+    );
+    let mut lambda = 2.0 / (m1.norm() + m2.norm());
+    if (m3 * lambda).z < 0.0 {
+        lambda = -lambda;
+    }
+    let r3 = (m1 * lambda).cross(&(m2 * lambda));
+    let n = r3.norm();
+    let z = -(r3 / n).dot(&(m3 * lambda));
+    (n > 0.0 && z.is_finite()).then_some(z)
+}
+
 fn rms(r: &[f64]) -> f64 {
     if r.is_empty() {
         return 0.0;
@@ -452,6 +512,15 @@ pub fn calibrate(
         0.0,
         0.0,
     ];
+    // Handedness: a mirrored or transposed pattern file fits the image as well as the right one
+    // (a homography does not care), but puts the camera below the floor.
+    let k_nominal = lens_from(&theta, w, h).intrinsics.matrix();
+    let h_first = normalized_dlt(&first.floor_m, &first.pixels_px)?;
+    if let Some(z) = camera_height_m(&h_first, &k_nominal) {
+        if z < 0.0 {
+            return Err(CalibError::Mirrored { below_m: -z });
+        }
+    }
     let lens = if opts.lens {
         // Lens fit needs enough points for 7-9 lens parameters plus 6 per view.
         let needed = 12;
@@ -622,6 +691,241 @@ fn levenberg_marquardt(
         if !improved {
             return;
         }
+    }
+}
+
+/// Whether a detected marker touches the image border (its bounding box reaches the first or
+/// last row or column): it is cut, its centroid pulled inwards, and calibration leaves it out.
+pub fn touches_border(blob: &Blob, width_px: u32, height_px: u32) -> bool {
+    let [x0, y0, x1, y1] = blob.bbox_px;
+    x0 == 0 || y0 == 0 || x1.saturating_add(1) >= width_px || y1.saturating_add(1) >= height_px
+}
+
+/// One frame's detections matched to the pattern ([`Pattern::assign`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Assignment {
+    /// Per pattern point (image order), its detection, px; `None`: not seen.
+    pub pixels_px: Vec<Option<[f64; 2]>>,
+    /// Detections left out because they touch the image border, px.
+    pub border_px: Vec<[f64; 2]>,
+    /// Detections that belong to no pattern point (stray blobs), px.
+    pub unmatched_px: Vec<[f64; 2]>,
+}
+
+impl Assignment {
+    /// Indices of the pattern points not seen.
+    pub fn missing(&self) -> Vec<usize> {
+        self.pixels_px
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.is_none())
+            .map(|(k, _)| k)
+            .collect()
+    }
+}
+
+/// A pattern point the robust fit left out ([`calibrate_pattern`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RejectedPoint {
+    /// Index in the pattern (image order).
+    pub index: usize,
+    /// Distance between its detection and where the fit of the other points projects it, px.
+    pub error_px: f64,
+    /// Its detection located on the floor by that fit, against its pattern position, m.
+    pub floor_error_m: f64,
+}
+
+/// A calibration from a pattern whose points may be missing, misassigned or wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatternCalibration {
+    /// The fit of the points kept.
+    pub calibration: Calibration,
+    /// The pattern indices of [`Calibration::points`], in that order.
+    pub used: Vec<usize>,
+    /// Pattern points left out as outliers, worst first.
+    pub rejected: Vec<RejectedPoint>,
+    /// Points whose detection the fitted model assigned differently than the first assignment.
+    pub reassigned: usize,
+}
+
+/// Calibrates from a pattern and one (averaged) set of detections per pattern point, catching
+/// mistakes: points not seen are left out; the model fitted to the assignment reprojects every
+/// pattern point and the detections (`pixels_px` and the `extra_px` that matched no point) are
+/// reassigned to the nearest reprojection and refitted until the assignment is stable (rows
+/// that bow under a wide lens are followed this way); a point whose detection stays more than
+/// 1 px and 8 times the median from its reprojection is left out and the rest refitted, the
+/// worst first, at most a tenth of the points (a point measured wrong in the pattern file).
+/// The mirrored-pattern check of [`calibrate`] applies.
+pub fn calibrate_pattern(
+    pattern: &Pattern,
+    pixels_px: &[Option<[f64; 2]>],
+    extra_px: &[[f64; 2]],
+    opts: &CalibOptions,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<PatternCalibration, CalibError> {
+    let n = pattern.points_m.len();
+    if pixels_px.len() != n {
+        return Err(CalibError::Mismatch {
+            floor: n,
+            pixels: pixels_px.len(),
+        });
+    }
+    let mut assigned: Vec<Option<[f64; 2]>> = pixels_px.to_vec();
+    let mut rejected: Vec<usize> = Vec::new();
+    let mut reassigned = 0usize;
+    let max_rejected = n / 10;
+    // Each round is a full fit; bounded.
+    for _round in 0..(max_rejected + 6) {
+        let used: Vec<usize> = (0..n)
+            .filter(|k| assigned[*k].is_some() && !rejected.contains(k))
+            .collect();
+        let view = PatternView {
+            floor_m: used.iter().map(|&k| pattern.points_m[k]).collect(),
+            pixels_px: used.iter().filter_map(|&k| assigned[k]).collect(),
+        };
+        let cal = calibrate(std::slice::from_ref(&view), opts, progress)?;
+        let errs: Vec<f64> = cal.points.iter().map(PointError::pixel_error_px).collect();
+        let mut sorted = errs.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0);
+        let threshold_px = (8.0 * median).max(1.0);
+        let worst = errs
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, e)| (i, *e));
+        if let Some((i, e)) = worst {
+            if (e > threshold_px || e.is_nan()) && rejected.len() < max_rejected {
+                rejected.push(used[i]);
+                continue;
+            }
+        }
+        // Reassign every detection to the nearest reprojected pattern point.
+        let proj: Vec<Option<[f64; 2]>> = pattern
+            .points_m
+            .iter()
+            .map(|f| {
+                cal.camera
+                    .floor_to_pixel(f[0], f[1])
+                    .filter(|(u, v)| u.is_finite() && v.is_finite())
+                    .map(|(u, v)| [u, v])
+            })
+            .collect();
+        let fresh = reassign(&proj, &rejected, &assigned, extra_px);
+        let changes = (0..n)
+            .filter(|&k| !rejected.contains(&k) && fresh[k] != assigned[k])
+            .count();
+        if changes > 0 && fresh.iter().filter(|p| p.is_some()).count() >= used.len() {
+            reassigned += changes;
+            assigned = fresh;
+            continue;
+        }
+        let rejected = rejected
+            .iter()
+            .map(|&k| {
+                let f = pattern.points_m[k];
+                let d = assigned[k].unwrap_or([f64::NAN; 2]);
+                let error_px = proj[k].map_or(f64::NAN, |p| (p[0] - d[0]).hypot(p[1] - d[1]));
+                let floor_error_m = pixel_to_floor(&cal.camera, d[0], d[1])
+                    .map_or(f64::NAN, |q| (q.x_m - f[0]).hypot(q.y_m - f[1]));
+                RejectedPoint {
+                    index: k,
+                    error_px,
+                    floor_error_m,
+                }
+            })
+            .collect();
+        return Ok(PatternCalibration {
+            calibration: cal,
+            used,
+            rejected,
+            reassigned,
+        });
+    }
+    Err(CalibError::Grid(
+        "the assignment of the detections did not settle",
+    ))
+}
+
+/// Each pattern point's nearest detection among all (`assigned` and `extra_px`), mutually
+/// nearest and within 0.4 of the reprojected pattern's local spacing; rejected points keep
+/// their detection.
+fn reassign(
+    proj: &[Option<[f64; 2]>],
+    rejected: &[usize],
+    assigned: &[Option<[f64; 2]>],
+    extra_px: &[[f64; 2]],
+) -> Vec<Option<[f64; 2]>> {
+    let dets: Vec<[f64; 2]> = assigned
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| !rejected.contains(k))
+        .filter_map(|(_, p)| *p)
+        .chain(extra_px.iter().copied())
+        .collect();
+    let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    let live: Vec<usize> = (0..proj.len())
+        .filter(|k| !rejected.contains(k) && proj[*k].is_some())
+        .collect();
+    // Nearest pattern point of each detection.
+    let owner: Vec<Option<usize>> = dets
+        .iter()
+        .map(|d| {
+            live.iter()
+                .filter_map(|&k| proj[k].map(|p| (k, dist(p, *d))))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(k, _)| k)
+        })
+        .collect();
+    let mut out: Vec<Option<[f64; 2]>> = vec![None; proj.len()];
+    for &k in rejected {
+        if let Some(slot) = out.get_mut(k) {
+            *slot = assigned.get(k).copied().flatten();
+        }
+    }
+    for &k in &live {
+        let Some(p) = proj[k] else { continue };
+        let spacing = live
+            .iter()
+            .filter(|&&j| j != k)
+            .filter_map(|&j| proj[j].map(|q| dist(p, q)))
+            .fold(f64::INFINITY, f64::min);
+        let best = dets
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| owner[*i] == Some(k))
+            .map(|(i, d)| (i, dist(p, *d)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((i, d)) = best {
+            if d < 0.4 * spacing {
+                out[k] = Some(dets[i]);
+            }
+        }
+    }
+    out
+}
+
+/// The grid's direction in the image, radians in (-45°, 45°]: the mean of the nearest-neighbour
+/// directions, folded modulo 90° (angle times four).
+fn grid_angle(pts: &[[f64; 2]]) -> f64 {
+    let (mut c4, mut s4) = (0.0, 0.0);
+    for (i, p) in pts.iter().enumerate() {
+        let nearest = pts
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .map(|(_, q)| [q[0] - p[0], q[1] - p[1]])
+            .min_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])));
+        if let Some(d) = nearest {
+            let a = d[1].atan2(d[0]);
+            c4 += (4.0 * a).cos();
+            s4 += (4.0 * a).sin();
+        }
+    }
+    if c4.hypot(s4) > 1e-9 {
+        s4.atan2(c4) / 4.0
+    } else {
+        0.0
     }
 }
 
@@ -808,27 +1112,8 @@ impl Pattern {
         if !pts.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
             return Err(CalibError::NotFinite);
         }
-        // Undo the grid's rotation in the image (camera yaw, up to ±45°): the grid's direction is
-        // the mean of the nearest-neighbour directions, folded modulo 90° (angle times four).
-        let (mut c4, mut s4) = (0.0, 0.0);
-        for (i, p) in pts.iter().enumerate() {
-            let nearest = pts
-                .iter()
-                .enumerate()
-                .filter(|(j, _)| *j != i)
-                .map(|(_, q)| [q[0] - p[0], q[1] - p[1]])
-                .min_by(|a, b| a[0].hypot(a[1]).total_cmp(&b[0].hypot(b[1])));
-            if let Some(d) = nearest {
-                let a = d[1].atan2(d[0]);
-                c4 += (4.0 * a).cos();
-                s4 += (4.0 * a).sin();
-            }
-        }
-        let phi = if c4.hypot(s4) > 1e-9 {
-            s4.atan2(c4) / 4.0
-        } else {
-            0.0
-        };
+        // Undo the grid's rotation in the image (camera yaw, up to ±45°).
+        let phi = grid_angle(&pts);
         let (c, s) = (phi.cos(), phi.sin());
         // Sort in the grid-aligned frame; keep the original pixels.
         let mut keyed: Vec<([f64; 2], [f64; 2])> = pts
@@ -844,6 +1129,244 @@ impl Pattern {
         }
         Ok(keyed.into_iter().map(|k| k.1).collect())
     }
+
+    /// Rows and columns, if every row has the same length (a grid).
+    pub fn grid_dims(&self) -> Option<(usize, usize)> {
+        let cols = *self.row_lengths.first()? as usize;
+        self.row_lengths
+            .iter()
+            .all(|&n| n as usize == cols)
+            .then_some((self.row_lengths.len(), cols))
+    }
+
+    /// Row and column (from 0) of pattern point `index`, if there is one.
+    pub fn row_col(&self, index: usize) -> Option<(usize, usize)> {
+        let mut start = 0usize;
+        for (r, &n) in self.row_lengths.iter().enumerate() {
+            let n = n as usize;
+            if index < start + n {
+                return Some((r, index - start));
+            }
+            start += n;
+        }
+        None
+    }
+
+    /// A pattern point as people count: `row 3 col 5 (x 0.40 m, y -0.80 m)` (from 1, top row
+    /// first, left to right in the image).
+    pub fn describe_point(&self, index: usize) -> String {
+        match (self.row_col(index), self.points_m.get(index)) {
+            (Some((r, c)), Some(p)) => {
+                format!(
+                    "row {} col {} (x {:.2} m, y {:.2} m)",
+                    r + 1,
+                    c + 1,
+                    p[0],
+                    p[1]
+                )
+            }
+            _ => format!("point {index}"),
+        }
+    }
+
+    /// Matches one frame's detections to the pattern without needing every marker: markers
+    /// touching the image border are left out; the grid is followed from the marker nearest the
+    /// detections' centre to its neighbours (each within 1.5 times its nearest-neighbour
+    /// distance, classed left/right/up/down in the grid's direction), so missing markers leave
+    /// holes and rows may bow; the grid's extent then fixes each marker's row and column. Rows
+    /// and columns swapped, a grid running diagonally or a whole edge row missing are errors
+    /// saying so. A pattern of unequal rows needs every marker ([`Pattern::order`]).
+    /// O(n²) in the detections, at most four times the pattern's markers.
+    pub fn assign(
+        &self,
+        blobs: &[Blob],
+        width_px: u32,
+        height_px: u32,
+    ) -> Result<Assignment, CalibError> {
+        let n_pat = self.points_m.len();
+        let mut border_px = Vec::new();
+        let mut pts: Vec<[f64; 2]> = Vec::new();
+        for b in blobs {
+            if !(b.u_px.is_finite() && b.v_px.is_finite()) {
+                return Err(CalibError::NotFinite);
+            }
+            if touches_border(b, width_px, height_px) {
+                border_px.push([b.u_px, b.v_px]);
+            } else {
+                pts.push([b.u_px, b.v_px]);
+            }
+        }
+        if pts.len() > 4 * n_pat + 16 {
+            return Err(CalibError::Grid(
+                "more than four times as many blobs as the pattern has markers",
+            ));
+        }
+        if pts.len() < 4 {
+            return Err(CalibError::TooFewPoints {
+                needed: 4,
+                got: pts.len(),
+            });
+        }
+        let phi = grid_angle(&pts);
+        if phi.abs() > 40f64.to_radians() {
+            return Err(CalibError::OrientationAmbiguous {
+                angle_deg: phi.to_degrees(),
+            });
+        }
+        let Some((rows, cols)) = self.grid_dims() else {
+            let blobs_in: Vec<Blob> = blobs
+                .iter()
+                .filter(|b| !touches_border(b, width_px, height_px))
+                .copied()
+                .collect();
+            let ordered = self.order(&blobs_in)?;
+            return Ok(Assignment {
+                pixels_px: ordered.into_iter().map(Some).collect(),
+                border_px,
+                unmatched_px: Vec::new(),
+            });
+        };
+        let (c, s) = (phi.cos(), phi.sin());
+        let q: Vec<[f64; 2]> = pts
+            .iter()
+            .map(|p| [c * p[0] + s * p[1], -s * p[0] + c * p[1]])
+            .collect();
+        let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+        let nearest: Vec<f64> = (0..q.len())
+            .map(|i| {
+                (0..q.len())
+                    .filter(|&j| j != i)
+                    .map(|j| dist(q[i], q[j]))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        let (mx, my) = (
+            q.iter().map(|p| p[0]).sum::<f64>() / q.len() as f64,
+            q.iter().map(|p| p[1]).sum::<f64>() / q.len() as f64,
+        );
+        let mut starts: Vec<usize> = (0..q.len()).collect();
+        starts.sort_by(|&a, &b| dist(q[a], [mx, my]).total_cmp(&dist(q[b], [mx, my])));
+        let mut best: Option<Vec<Option<(i64, i64)>>> = None;
+        for &start in starts.iter().take(5) {
+            let coords = follow_grid(&q, &nearest, start);
+            let placed = coords.iter().filter(|c| c.is_some()).count();
+            let better = best
+                .as_ref()
+                .is_none_or(|b| placed > b.iter().filter(|c| c.is_some()).count());
+            if better {
+                best = Some(coords);
+            }
+            if 2 * placed > q.len() {
+                break;
+            }
+        }
+        let coords = best.unwrap_or_default();
+        let placed: Vec<(usize, (i64, i64))> = coords
+            .iter()
+            .enumerate()
+            .filter_map(|(k, c)| c.map(|c| (k, c)))
+            .collect();
+        if placed.len() < 4 {
+            return Err(CalibError::Grid("fewer than 4 markers form a grid"));
+        }
+        let i0 = placed.iter().map(|p| p.1 .0).min().unwrap_or(0);
+        let i1 = placed.iter().map(|p| p.1 .0).max().unwrap_or(0);
+        let j0 = placed.iter().map(|p| p.1 .1).min().unwrap_or(0);
+        let j1 = placed.iter().map(|p| p.1 .1).max().unwrap_or(0);
+        let (rows_seen, cols_seen) = ((i1 - i0 + 1) as usize, (j1 - j0 + 1) as usize);
+        if (rows_seen, cols_seen) != (rows, cols) {
+            if (rows_seen, cols_seen) == (cols, rows) {
+                return Err(CalibError::RowsColsSwapped {
+                    rows_seen,
+                    cols_seen,
+                    rows,
+                    cols,
+                });
+            }
+            return Err(CalibError::GridShape {
+                rows_seen,
+                cols_seen,
+                rows,
+                cols,
+            });
+        }
+        let mut pixels_px = vec![None; n_pat];
+        for &(k, (i, j)) in &placed {
+            let idx = (i - i0) as usize * cols + (j - j0) as usize;
+            if let Some(slot) = pixels_px.get_mut(idx) {
+                *slot = Some(pts[k]);
+            }
+        }
+        let unmatched_px = coords
+            .iter()
+            .zip(&pts)
+            .filter(|(c, _)| c.is_none())
+            .map(|(_, p)| *p)
+            .collect();
+        Ok(Assignment {
+            pixels_px,
+            border_px,
+            unmatched_px,
+        })
+    }
+}
+
+/// Grid coordinates (row, column) of the points reachable from `start` by steps to a neighbour
+/// in one of the four grid directions (in the grid-aligned frame `q`; within 30 degrees of the
+/// direction and 1.5 times the point's nearest-neighbour distance), breadth first; the first
+/// point to claim a coordinate keeps it.
+fn follow_grid(q: &[[f64; 2]], nearest: &[f64], start: usize) -> Vec<Option<(i64, i64)>> {
+    let mut coords: Vec<Option<(i64, i64)>> = vec![None; q.len()];
+    let mut taken = std::collections::HashSet::new();
+    let mut queue = std::collections::VecDeque::with_capacity(q.len());
+    coords[start] = Some((0, 0));
+    taken.insert((0i64, 0i64));
+    queue.push_back(start);
+    while let Some(p) = queue.pop_front() {
+        let Some((i, j)) = coords[p] else { continue };
+        // The nearest candidate in each direction: +col, -col, +row, -row.
+        let mut dir_best: [Option<(usize, f64)>; 4] = [None; 4];
+        for (k, qk) in q.iter().enumerate() {
+            if k == p {
+                continue;
+            }
+            let (dx, dy) = (qk[0] - q[p][0], qk[1] - q[p][1]);
+            let d = dx.hypot(dy);
+            if d.is_nan() || d >= 1.5 * nearest[p] {
+                continue;
+            }
+            // Within 30 degrees of a grid direction (a diagonal neighbour is not a step).
+            let (major, minor) = (dx.abs().max(dy.abs()), dx.abs().min(dy.abs()));
+            if minor > 0.58 * major {
+                continue;
+            }
+            let dir = if dx.abs() >= dy.abs() {
+                usize::from(dx < 0.0)
+            } else {
+                2 + usize::from(dy < 0.0)
+            };
+            if dir_best[dir].is_none_or(|b| d < b.1) {
+                dir_best[dir] = Some((k, d));
+            }
+        }
+        for (dir, cand) in dir_best.iter().enumerate() {
+            let Some((k, _)) = *cand else { continue };
+            if coords[k].is_some() {
+                continue;
+            }
+            let c = match dir {
+                0 => (i, j + 1),
+                1 => (i, j - 1),
+                2 => (i + 1, j),
+                _ => (i - 1, j),
+            };
+            if taken.insert(c) {
+                coords[k] = Some(c);
+                queue.push_back(k);
+            }
+        }
+    }
+    coords
 }
 
 #[cfg(test)]

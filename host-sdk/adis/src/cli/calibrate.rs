@@ -2,7 +2,7 @@
 
 use super::locate::{source_name, DetectArgs, InputArgs};
 use adis_common::rng::Rng;
-use adis_vision::calib::{calibrate, CalibOptions, Pattern, PatternView, Progress};
+use adis_vision::calib::{calibrate_pattern, CalibOptions, Pattern, Progress};
 use adis_vision::eval::{self, EvalProgress, Placement, Setup};
 use adis_vision::{plot, Detector};
 use anyhow::{bail, Context, Result};
@@ -163,8 +163,10 @@ pub fn calibrate_cmd(a: &CalibrateArgs) -> Result<ExitCode> {
         let (mut source, limit) = a.input.open()?;
         let n = pattern.points_m.len();
         let mut sum = vec![[0.0f64; 2]; n];
+        let mut seen = vec![0u32; n];
         let (mut used, mut index) = (0u32, 0u32);
         let mut size: Option<(u32, u32)> = None;
+        let mut last_error: Option<String> = None;
         loop {
             if limit.is_some_and(|l| index >= l) {
                 break;
@@ -187,25 +189,78 @@ pub fn calibrate_cmd(a: &CalibrateArgs) -> Result<ExitCode> {
             }
             size = Some((frame.width_px(), frame.height_px()));
             let blobs = detector.detect(&frame);
-            match pattern.order(blobs) {
-                Ok(pts) => {
-                    for (s, p) in sum.iter_mut().zip(&pts) {
-                        s[0] += p[0];
-                        s[1] += p[1];
+            match pattern.assign(blobs, frame.width_px(), frame.height_px()) {
+                Ok(assigned) => {
+                    for ((s, c), p) in sum.iter_mut().zip(&mut seen).zip(&assigned.pixels_px) {
+                        if let Some(p) = p {
+                            s[0] += p[0];
+                            s[1] += p[1];
+                            *c += 1;
+                        }
                     }
                     used += 1;
-                    eprintln!("frame {index} {name}: {} markers, used", blobs.len());
+                    let missing = assigned.missing();
+                    let mut line = format!(
+                        "frame {index} {name}: {} markers, {} of the pattern's {n} matched, used",
+                        blobs.len(),
+                        n - missing.len()
+                    );
+                    if !assigned.border_px.is_empty() {
+                        line.push_str(&format!(
+                            "; {} touching the image border left out",
+                            assigned.border_px.len()
+                        ));
+                    }
+                    if !assigned.unmatched_px.is_empty() {
+                        line.push_str(&format!(
+                            "; {} not on the grid ignored",
+                            assigned.unmatched_px.len()
+                        ));
+                    }
+                    if !missing.is_empty() {
+                        let named: Vec<String> = missing
+                            .iter()
+                            .take(5)
+                            .map(|&k| pattern.describe_point(k))
+                            .collect();
+                        line.push_str(&format!(
+                            "; missing {}{}",
+                            named.join(", "),
+                            if missing.len() > 5 {
+                                format!(" and {} more", missing.len() - 5)
+                            } else {
+                                String::new()
+                            }
+                        ));
+                    }
+                    eprintln!("{line}");
                 }
-                Err(e) => eprintln!("frame {index} {name}: skipped ({e})"),
+                Err(e) => {
+                    eprintln!("frame {index} {name}: skipped ({e})");
+                    last_error = Some(e.to_string());
+                }
             }
         }
         let (w, h) = size.context("no frames")?;
         if used == 0 {
-            bail!("no frame showed exactly the pattern's {n} markers (check the pattern file, the lighting and the colour settings)");
+            bail!(
+                "no frame could be matched to the pattern ({}; check the pattern file, the lighting and the colour settings)",
+                last_error.unwrap_or_else(|| "no markers".into())
+            );
         }
-        let pixels_px = sum
+        let never: Vec<usize> = (0..n).filter(|&k| seen[k] == 0).collect();
+        if !never.is_empty() {
+            let named: Vec<String> = never.iter().map(|&k| pattern.describe_point(k)).collect();
+            eprintln!(
+                "warning: {} pattern point(s) seen in no frame, left out: {}",
+                never.len(),
+                named.join(", ")
+            );
+        }
+        let pixels_px: Vec<Option<[f64; 2]>> = sum
             .iter()
-            .map(|s| [s[0] / f64::from(used), s[1] / f64::from(used)])
+            .zip(&seen)
+            .map(|(s, &c)| (c > 0).then(|| [s[0] / f64::from(c), s[1] / f64::from(c)]))
             .collect();
         let mut opts = CalibOptions::new(w, h);
         opts.lens = !a.no_lens;
@@ -221,7 +276,7 @@ pub fn calibrate_cmd(a: &CalibrateArgs) -> Result<ExitCode> {
         }
         eprintln!(
             "fitting {} points from {used} frame(s), lens {}",
-            n,
+            n - never.len(),
             if opts.lens {
                 "corrected"
             } else {
@@ -229,16 +284,26 @@ pub fn calibrate_cmd(a: &CalibrateArgs) -> Result<ExitCode> {
             }
         );
         let mut fit = FitProgress::new(std::io::stderr(), std::time::Duration::from_secs(1));
-        let r = calibrate(
-            &[PatternView {
-                floor_m: pattern.points_m.clone(),
-                pixels_px,
-            }],
-            &opts,
-            &mut |p| fit.report(p, std::time::Instant::now()),
-        );
+        let r = calibrate_pattern(&pattern, &pixels_px, &[], &opts, &mut |p| {
+            fit.report(p, std::time::Instant::now())
+        });
         fit.finish();
-        r.context("calibration failed")?
+        let r = r.context("calibration failed")?;
+        for rej in &r.rejected {
+            eprintln!(
+                "warning: pattern point {} left out of the fit: its marker is {:.1} px ({:.3} m on the floor) from where the other points put it; is its position in the pattern file right?",
+                pattern.describe_point(rej.index),
+                rej.error_px,
+                rej.floor_error_m
+            );
+        }
+        if r.reassigned > 0 {
+            eprintln!(
+                "{} marker(s) matched to other pattern points by the fitted lens and refitted",
+                r.reassigned
+            );
+        }
+        r.calibration
     };
     let cam = &calibration.camera;
     std::fs::write(&a.out, cam.to_toml())

@@ -2,6 +2,7 @@
 //! capture times and in-step replay.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
+mod calib_mistakes;
 mod vision_calib;
 mod vision_detect;
 mod vision_parsers;
