@@ -13,7 +13,7 @@ OpenCV's calibrateCamera fits the same points.
       projection of each disc's centre (null: hidden or outside the image), one line per frame.
   calib_render.py calibrate POINTS.json
       POINTS: {"width", "height", "K": [fx, fy, cx, cy] (start), "points_m", "pixels_px"}.
-      cv2.calibrateCamera on the one view (CALIB_USE_INTRINSIC_GUESS, k3 fixed), prints
+      cv2.calibrateCamera on the one view (CALIB_USE_INTRINSIC_GUESS; k1 k2 p1 p2 k3), prints
       {"K": [...], "dist": [...], "rms_px"}.
 """
 import json
@@ -75,7 +75,7 @@ def calibrate(spec):
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], np.float64)
     rms, K, dist, _, _ = cv2.calibrateCamera(
         [obj], [img], (spec["width"], spec["height"]), K, np.zeros(5),
-        flags=cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3)
+        flags=cv2.CALIB_USE_INTRINSIC_GUESS)
     print(json.dumps({"K": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]],
                       "dist": [float(d) for d in dist.ravel()], "rms_px": rms}))
 

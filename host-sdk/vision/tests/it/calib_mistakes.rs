@@ -362,6 +362,41 @@ fn a_wide_lens_whose_rows_bow_more_than_half_their_spacing_calibrates() {
     );
     assert_eq!(pc.used.len(), 13 * 17);
     assert!(worst < 0.005, "{worst} m");
+    // OpenCV's calibrateCamera on the same points reaches the same reprojection error.
+    let Some(py) = python() else { return };
+    let pts = &pc.calibration.points;
+    let spec = json!({
+        "width": 640, "height": 480, "K": [512.0, 512.0, 319.5, 239.5],
+        "points_m": pts.iter().map(|p| p.floor_m).collect::<Vec<_>>(),
+        "pixels_px": pts.iter().map(|p| p.detected_px).collect::<Vec<_>>(),
+    });
+    let path = std::env::temp_dir().join(format!("adis-calib-cv-{}.json", std::process::id()));
+    std::fs::write(&path, spec.to_string()).unwrap();
+    let out = Command::new(&py)
+        .arg(root().join("tests/clients/calib_render.py"))
+        .arg("calibrate")
+        .arg(&path)
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_file(&path);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cv: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let cv_rms = cv["rms_px"].as_f64().unwrap();
+    let report = pc.calibration.camera.report.unwrap();
+    let i = pc.calibration.camera.lens.intrinsics;
+    eprintln!(
+        "wide lens: ours fx {:.1} k1 {:.4} rms {:.4} px; cv2.calibrateCamera fx {:.1} k1 {:.4} rms {:.4} px (true fx 380, k1 -0.28)",
+        i.fx_px, d.k1, report.reprojection_rms_px, cv["K"][0], cv["dist"][0], cv_rms
+    );
+    assert!(
+        report.reprojection_rms_px <= 1.1 * cv_rms + 0.005,
+        "ours {} px, OpenCV {cv_rms} px",
+        report.reprojection_rms_px
+    );
 }
 
 #[test]
