@@ -3,7 +3,7 @@
 //! (tests/clients/calib_render.py, the venv target/pyclients of scripts/setup.sh), our detector
 //! finds them, [`Pattern::assign`] matches them and [`calibrate_pattern`] fits. One test per
 //! mistake: a mirrored, turned-over or transposed pattern file; a hidden marker; rows and cols
-//! swapped and a diagonal view; a wide lens whose rows bow more than half their spacing; markers
+//! swapped and a diagonal view; a wide lens whose rows bow more than their spacing; markers
 //! cut by the image border; a pattern point measured 10 cm off. Where meaningful the fit is
 //! compared with `cv2.calibrateCamera` on the same points.
 use adis_vision::calib::{
@@ -73,11 +73,12 @@ fn scenes() -> Vec<Scene> {
     let webcam = [530.0, 530.0, 319.5, 239.5];
     let lens = [-0.17, 0.03, 0.001, -0.0005, 0.0];
     let grid = Pattern::grid(7, 9, [-2.0, 1.5], [0.5, 0.0], [0.0, -0.5]);
-    // 13 rows of 17 at 0.33 m under a wide lens.
+    // 17 rows of 21 at 0.3 m under a wide lens, into the image corners: the top row bows by
+    // more than the row spacing, so sorting by v cannot cut the rows.
     // (8 cm discs: 5 cm ones shrink below the detector's minimum area in the corners.)
     let wide = Pattern {
         marker_diameter_m: 0.08,
-        ..Pattern::grid(13, 17, [-2.64, 1.98], [0.33, 0.0], [0.0, -0.33])
+        ..Pattern::grid(17, 21, [-3.0, 2.4], [0.3, 0.0], [0.0, -0.3])
     };
     vec![
         Scene {
@@ -328,10 +329,10 @@ fn swapped_rows_and_cols_and_a_diagonal_view_say_so() {
 }
 
 #[test]
-fn a_wide_lens_whose_rows_bow_more_than_half_their_spacing_calibrates() {
+fn a_wide_lens_whose_rows_bow_more_than_their_spacing_calibrates() {
     let Some((s, r)) = scene("wide") else { return };
-    // The precondition, on OpenCV's pixels: the top row bows by more than half the row spacing.
-    let cols = 17;
+    // The precondition, on OpenCV's pixels: the top row bows by more than the row spacing.
+    let cols = 21;
     let top: Vec<[f64; 2]> = r.truth_px[..cols].iter().map(|p| p.unwrap()).collect();
     let second: Vec<[f64; 2]> = r.truth_px[cols..2 * cols]
         .iter()
@@ -340,7 +341,37 @@ fn a_wide_lens_whose_rows_bow_more_than_half_their_spacing_calibrates() {
     let bow = top[0][1].max(top[cols - 1][1]) - top[cols / 2][1];
     let spacing = second[cols / 2][1] - top[cols / 2][1];
     eprintln!("wide lens: top row bows {bow:.1} px, row spacing {spacing:.1} px");
-    assert!(bow > 0.5 * spacing, "bow {bow} spacing {spacing}");
+    assert!(bow > spacing, "bow {bow} spacing {spacing}");
+    // Sorting by v and cutting into rows (Pattern::order, the assignment before the grid was
+    // followed) misassigns even OpenCV's exact points of this frame.
+    let exact: Vec<adis_vision::detect::Blob> = r
+        .truth_px
+        .iter()
+        .map(|p| {
+            let p = p.unwrap();
+            adis_vision::detect::Blob {
+                u_px: p[0],
+                v_px: p[1],
+                area_px: 30,
+                circularity: 1.0,
+                bbox_px: [1, 1, 2, 2],
+            }
+        })
+        .collect();
+    let sorted = s.pattern.order(&exact).expect("every point");
+    let wrong = sorted
+        .iter()
+        .zip(&r.truth_px)
+        .filter(|(g, w)| {
+            let w = w.unwrap();
+            (g[0] - w[0]).hypot(g[1] - w[1]) > 1.0
+        })
+        .count();
+    eprintln!(
+        "wide lens: sorting by v misassigns {wrong} of {} points",
+        exact.len()
+    );
+    assert!(wrong > 0);
     let blobs = detect(&r.frame);
     let a = s.pattern.assign(&blobs, 640, 480).expect("assigned");
     eprintln!(
@@ -350,7 +381,20 @@ fn a_wide_lens_whose_rows_bow_more_than_half_their_spacing_calibrates() {
         a.missing(),
         a.unmatched_px
     );
-    let pc = fit(&s.pattern, &r.frame).expect("the wide lens calibrates");
+    let mut lm_rms_px = f64::NAN;
+    let pc = calibrate_pattern(
+        &s.pattern,
+        &a.pixels_px,
+        &a.unmatched_px,
+        &CalibOptions::new(640, 480),
+        &mut |p| {
+            if let adis_vision::calib::Progress::Iteration { rms_px, .. } = p {
+                lm_rms_px = rms_px;
+            }
+        },
+    )
+    .expect("the wide lens calibrates");
+    eprintln!("wide lens: the lens fit's own rms {lm_rms_px:.4} px");
     eprintln!("rejected {:?} reassigned {}", pc.rejected, pc.reassigned);
     let worst = worst_floor_error_m(&pc, &s.pattern, &r.truth_px);
     let d = pc.calibration.camera.lens.distortion;
@@ -360,9 +404,22 @@ fn a_wide_lens_whose_rows_bow_more_than_half_their_spacing_calibrates() {
         worst * 1e3,
         d.k1
     );
-    assert_eq!(pc.used.len(), 13 * 17);
+    // Every detected marker matched to its own pattern point (a few corner markers shrink below
+    // the detector's minimum area).
+    for (k, (got, want)) in a.pixels_px.iter().zip(&r.truth_px).enumerate() {
+        if let (Some(g), Some(w)) = (got, want) {
+            assert!(
+                (g[0] - w[0]).hypot(g[1] - w[1]) < 1.0,
+                "point {k}: {g:?} vs {w:?}"
+            );
+        }
+    }
+    assert!(a.missing().len() <= 5, "{:?}", a.missing());
+    assert_eq!(pc.used.len(), 17 * 21 - a.missing().len());
     assert!(worst < 0.005, "{worst} m");
-    // OpenCV's calibrateCamera on the same points reaches the same reprojection error.
+    // OpenCV's calibrateCamera on the same points: a reprojection error of the same order
+    // (measured: ours 0.027 px, OpenCV's 0.020 px; the camera file's map uses the DLT
+    // homography refitted on the undistorted points, not the fit's pose).
     let Some(py) = python() else { return };
     let pts = &pc.calibration.points;
     let spec = json!({
@@ -393,7 +450,7 @@ fn a_wide_lens_whose_rows_bow_more_than_half_their_spacing_calibrates() {
         i.fx_px, d.k1, report.reprojection_rms_px, cv["K"][0], cv["dist"][0], cv_rms
     );
     assert!(
-        report.reprojection_rms_px <= 1.1 * cv_rms + 0.005,
+        report.reprojection_rms_px <= 1.5 * cv_rms + 0.005,
         "ours {} px, OpenCV {cv_rms} px",
         report.reprojection_rms_px
     );
