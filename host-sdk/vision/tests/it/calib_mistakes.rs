@@ -418,8 +418,8 @@ fn a_wide_lens_whose_rows_bow_more_than_their_spacing_calibrates() {
     assert_eq!(pc.used.len(), 17 * 21 - a.missing().len());
     assert!(worst < 0.005, "{worst} m");
     // OpenCV's calibrateCamera on the same points: a reprojection error of the same order
-    // (measured: ours 0.027 px, OpenCV's 0.020 px; the camera file's map uses the DLT
-    // homography refitted on the undistorted points, not the fit's pose).
+    // (measured: ours 0.027 px, the lens fit's own as well, OpenCV's 0.020 px: our
+    // Levenberg-Marquardt stops short of OpenCV's minimum in this nearly level view).
     let Some(py) = python() else { return };
     let pts = &pc.calibration.points;
     let spec = json!({
