@@ -1,6 +1,7 @@
 //! Cross-crate tests: software-in-the-loop flights of the real firmware against the simulator, host flying, the localization server, the camera node, the dashboard, the demo, and third-party clients and oracles.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
+mod calib_cli;
 mod camera_clock;
 mod camera_node;
 mod console_cli;
