@@ -513,7 +513,7 @@ fn locate_tells_markers_of_several_colours_apart() {
     for (m, hue) in markers.iter().zip([300.0, 130.0]) {
         let r = recs
             .iter()
-            .find(|r| r["hue_deg"].as_f64() == Some(hue))
+            .find(|r| r["colour_hue_deg"].as_f64() == Some(hue))
             .expect("one marker per colour");
         let e = (r["x_m"].as_f64().unwrap() - m.x_m).hypot(r["y_m"].as_f64().unwrap() - m.y_m);
         assert!(e < 0.003, "hue {hue}: {e} m");

@@ -44,11 +44,19 @@ enum Top {
         /// One JSON object per marker.
         #[arg(long)]
         json: bool,
+        /// Write an image of every candidate blob and why it was kept or rejected (area,
+        /// circularity, colour, border) here, PNG (OUT-2.png... for the next frames), with the
+        /// list beside it (OUT.json).
+        #[arg(long, value_name = "OUT.png")]
+        explain: Option<PathBuf>,
         #[command(flatten)]
         input: cli::locate::InputArgs,
         #[command(flatten)]
         detect: cli::locate::DetectArgs,
     },
+    /// Measure the markers' colours in a frame (hue, saturation, value in this light) and print
+    /// the detector thresholds that accept them all.
+    Colour(cli::colour::ColourArgs),
     /// Render frames of the simulated ceiling camera (PNG files).
     Render(cli::render::RenderArgs),
     /// Write the true calibration (camera file) of a simulated ceiling camera hung at a given
@@ -108,9 +116,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Locate {
             camera,
             json,
+            explain,
             input,
             detect,
-        } => cli::locate::locate(&camera, &input, &detect, json),
+        } => cli::locate::locate(&camera, &input, &detect, json, explain.as_deref()),
+        Top::Colour(args) => cli::colour::colour_cmd(&args),
         Top::Render(args) => cli::render::render_cmd(&args),
         Top::SimCamera(args) => cli::sim_camera::sim_camera_cmd(&args),
         Top::Localize(a) => cli::localize::localize_cmd(&a),

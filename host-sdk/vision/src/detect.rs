@@ -621,7 +621,7 @@ impl Detector {
     }
 }
 
-fn circularity(n: f64, cxx: f64, cyy: f64, cxy: f64) -> f64 {
+pub(crate) fn circularity(n: f64, cxx: f64, cyy: f64, cxy: f64) -> f64 {
     let tr = cxx + cyy;
     let det = cxx * cyy - cxy * cxy;
     if n < 3.0 || det <= 0.0 || tr <= 0.0 {

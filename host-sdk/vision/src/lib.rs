@@ -15,9 +15,11 @@
 
 pub mod calib;
 pub mod camera;
+pub mod colour;
 pub mod depth;
 pub mod detect;
 pub mod eval;
+pub mod explain;
 pub mod floor;
 pub mod frame;
 #[cfg(feature = "kinect")]

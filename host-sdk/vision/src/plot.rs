@@ -1,109 +1,43 @@
-//! Plots without a plotting library: heat maps as PNG (a built-in 3x5 pixel font labels them)
-//! and point-error plots as SVG. Pure functions returning bytes/strings; callers write files.
+//! Plots without a plotting library's figure layer: heat maps as PNG (drawn with plotters into
+//! a buffer, labelled in DejaVu Sans as the flight-log plots are) and point-error plots as SVG.
+//! Pure functions returning bytes/strings; callers write files.
 
 use super::frame::{Frame, FrameError};
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use plotters::style::FontStyle;
 use std::fmt::Write as _;
 
-/// 3x5 glyphs, rows top to bottom, 3 bits each (MSB left).
-fn glyph(c: char) -> [u8; 5] {
-    match c.to_ascii_uppercase() {
-        '0' => [7, 5, 5, 5, 7],
-        '1' => [2, 6, 2, 2, 7],
-        '2' => [7, 1, 7, 4, 7],
-        '3' => [7, 1, 7, 1, 7],
-        '4' => [5, 5, 7, 1, 1],
-        '5' => [7, 4, 7, 1, 7],
-        '6' => [7, 4, 7, 5, 7],
-        '7' => [7, 1, 1, 1, 1],
-        '8' => [7, 5, 7, 5, 7],
-        '9' => [7, 5, 7, 1, 7],
-        '.' => [0, 0, 0, 0, 2],
-        '-' => [0, 0, 7, 0, 0],
-        ':' => [0, 2, 0, 2, 0],
-        '/' => [1, 1, 2, 4, 4],
-        '(' => [2, 4, 4, 4, 2],
-        ')' => [2, 1, 1, 1, 2],
-        '=' => [0, 7, 0, 7, 0],
-        ',' => [0, 0, 0, 2, 4],
-        'A' => [2, 5, 7, 5, 5],
-        'B' => [6, 5, 6, 5, 6],
-        'C' => [7, 4, 4, 4, 7],
-        'D' => [6, 5, 5, 5, 6],
-        'E' => [7, 4, 6, 4, 7],
-        'F' => [7, 4, 6, 4, 4],
-        'G' => [7, 4, 5, 5, 7],
-        'H' => [5, 5, 7, 5, 5],
-        'I' => [7, 2, 2, 2, 7],
-        'J' => [1, 1, 1, 5, 7],
-        'K' => [5, 5, 6, 5, 5],
-        'L' => [4, 4, 4, 4, 7],
-        'M' => [5, 7, 7, 5, 5],
-        'N' => [6, 5, 5, 5, 5],
-        'O' => [7, 5, 5, 5, 7],
-        'P' => [7, 5, 7, 4, 4],
-        'Q' => [7, 5, 5, 7, 1],
-        'R' => [6, 5, 6, 5, 5],
-        'S' => [7, 4, 7, 1, 7],
-        'T' => [7, 2, 2, 2, 2],
-        'U' => [5, 5, 5, 5, 7],
-        'V' => [5, 5, 5, 5, 2],
-        'W' => [5, 5, 7, 7, 5],
-        'X' => [5, 5, 2, 5, 5],
-        'Y' => [5, 5, 2, 2, 2],
-        'Z' => [7, 1, 2, 4, 7],
-        _ => [0; 5],
-    }
-}
+/// The font family the plots register their font under.
+pub const FONT_FAMILY: &str = "sans-serif";
 
-struct Canvas {
-    w: usize,
-    h: usize,
-    rgb: Vec<u8>,
-}
+const FONT_PATHS: [&str; 3] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
 
-impl Canvas {
-    fn new(w: usize, h: usize) -> Canvas {
-        Canvas {
-            w,
-            h,
-            rgb: vec![255; 3 * w * h],
-        }
-    }
-
-    fn rect(&mut self, x0: usize, y0: usize, x1: usize, y1: usize, c: [u8; 3]) {
-        for y in y0.min(self.h)..y1.min(self.h) {
-            for x in x0.min(self.w)..x1.min(self.w) {
-                let i = 3 * (y * self.w + x);
-                self.rgb[i..i + 3].copy_from_slice(&c);
-            }
-        }
-    }
-
-    /// Text at (x, y), glyph pixels `scale` screen pixels wide.
-    fn text(&mut self, x: usize, y: usize, s: &str, scale: usize, c: [u8; 3]) {
-        let mut cx = x;
-        for ch in s.chars() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..3 {
-                    if bits & (4 >> col) != 0 {
-                        let px = cx + col * scale;
-                        let py = y + row * scale;
-                        self.rect(px, py, px + scale, py + scale, c);
-                    }
+/// Registers a font for the labels, as `adis_flightlog::plot::load_font` does: the file
+/// ADIS_FONT names if it is set, else DejaVu Sans (Debian's fonts-dejavu-core). Without one the
+/// pictures are drawn without text. Returns the font file used.
+pub fn load_font() -> Option<String> {
+    static FONT: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
+    FONT.get_or_init(|| {
+        let candidates: Vec<String> = match std::env::var("ADIS_FONT") {
+            Ok(p) => vec![p],
+            Err(_) => FONT_PATHS.iter().map(|s| (*s).to_string()).collect(),
+        };
+        for p in candidates {
+            if let Ok(bytes) = std::fs::read(&p) {
+                let leaked: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font(FONT_FAMILY, FontStyle::Normal, leaked).is_ok() {
+                    return Some(p);
                 }
             }
-            cx += 4 * scale;
         }
-    }
-
-    fn png(self) -> Result<Vec<u8>, FrameError> {
-        Frame::from_rgb(self.w as u32, self.h as u32, self.rgb)?.to_png()
-    }
-}
-
-fn text_width(s: &str, scale: usize) -> usize {
-    s.chars().count() * 4 * scale
+        None
+    })
+    .clone()
 }
 
 /// Perceptual-ish colour ramp (dark blue, teal, yellow, red) for t in 0..1.
@@ -129,109 +63,175 @@ pub fn ramp(t: f64) -> [u8; 3] {
     [200, 30, 30]
 }
 
-/// A heat map of values on a floor grid (like the paper's figures 13 and 14): one cell per
-/// point, coloured on a scale from 0 to `scale_max`, labelled with `value * label_factor` to one
-/// decimal. Points are `(x_m, y_m, value)` on a grid of `spacing_m`; +y is drawn upward.
+/// A heat map of errors on a floor grid (like the paper's figures 13 and 14): one cell per
+/// point, coloured on a scale from 0 to `scale_max_m` (the largest value when not positive),
+/// labelled in millimetres, with the floor coordinates in metres on the axes and a colour key
+/// in millimetres. Points are `(x_m, y_m, value_m)` on a grid of `spacing_m`; +y is drawn
+/// upward, as on a floor plan.
 pub fn heat_map_png(
     points: &[(f64, f64, f64)],
     spacing_m: f64,
-    scale_max: f64,
-    label_factor: f64,
+    scale_max_m: f64,
     title: &str,
-    unit: &str,
 ) -> Result<Vec<u8>, FrameError> {
-    let cell = 44usize;
-    let pad = 30usize;
-    let (mut ix0, mut ix1, mut iy0, mut iy1) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
+    let s = if spacing_m.is_finite() && spacing_m > 0.0 {
+        spacing_m
+    } else {
+        1.0
+    };
     let idx: Vec<(i64, i64, f64)> = points
         .iter()
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
         .map(|&(x, y, v)| {
             (
-                (x / spacing_m).round() as i64,
-                (y / spacing_m).round() as i64,
+                (x / s).round().clamp(-1e6, 1e6) as i64,
+                (y / s).round().clamp(-1e6, 1e6) as i64,
                 v,
             )
         })
         .collect();
+    let (mut ix0, mut ix1, mut iy0, mut iy1) = (0i64, 0i64, 0i64, 0i64);
+    if let Some(&(i, j, _)) = idx.first() {
+        (ix0, ix1, iy0, iy1) = (i, i, j, j);
+    }
     for &(i, j, _) in &idx {
         ix0 = ix0.min(i);
         ix1 = ix1.max(i);
         iy0 = iy0.min(j);
         iy1 = iy1.max(j);
     }
-    if idx.is_empty() {
-        ix0 = 0;
-        ix1 = 0;
-        iy0 = 0;
-        iy1 = 0;
-    }
-    let cols = (ix1 - ix0 + 1).clamp(1, 200) as usize;
-    let rows = (iy1 - iy0 + 1).clamp(1, 200) as usize;
-    let bar = 60usize;
-    let w = (2 * pad + cols * cell + bar).max(text_width(title, 2) + 2 * pad);
-    let h = 2 * pad + 20 + rows * cell + 20;
-    let mut c = Canvas::new(w, h);
-    c.text(pad, 8, title, 2, [0, 0, 0]);
-    let top = pad + 20;
-    let max = if scale_max > 0.0 && scale_max.is_finite() {
-        scale_max
+    ix1 = ix1.min(ix0 + 199);
+    iy1 = iy1.min(iy0 + 199);
+    let cols = (ix1 - ix0 + 1) as usize;
+    let rows = (iy1 - iy0 + 1) as usize;
+    let max_m = if scale_max_m > 0.0 && scale_max_m.is_finite() {
+        scale_max_m
     } else {
-        1.0
-    };
-    for &(i, j, v) in &idx {
-        let col = (i - ix0) as usize;
-        let row = (iy1 - j) as usize;
-        if col >= cols || row >= rows {
-            continue;
+        let m = idx
+            .iter()
+            .map(|p| p.2)
+            .filter(|v| v.is_finite())
+            .fold(0.0, f64::max);
+        if m > 0.0 {
+            m
+        } else {
+            1e-3
         }
-        let (x0, y0) = (pad + col * cell, top + row * cell);
-        let colour = ramp(v / max);
-        c.rect(x0 + 1, y0 + 1, x0 + cell - 1, y0 + cell - 1, colour);
-        let label = if max * label_factor < 1.0 {
-            format!("{:.2}", v * label_factor)
+    };
+    let cell = 58usize;
+    let (left, right, top, bottom) = (80usize, 130usize, 56usize, 64usize);
+    let w = (left + cols * cell + right).max(560);
+    let h = top + rows * cell + bottom;
+    let mut rgb = vec![255u8; 3 * w * h];
+    let text = load_font().is_some();
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w as u32, h as u32)).into_drawing_area();
+        let (main, key) = root.split_horizontally((w - right) as u32);
+        let xr = (ix0 as f64 - 0.5) * s..(ix1 as f64 + 0.5) * s;
+        let yr = (iy0 as f64 - 0.5) * s..(iy1 as f64 + 0.5) * s;
+        let mut b = ChartBuilder::on(&main);
+        b.margin_top(8).margin_right(12);
+        if text {
+            b.caption(title, (FONT_FAMILY, 20))
+                .x_label_area_size(48)
+                .y_label_area_size(64);
         } else {
-            format!("{:.1}", v * label_factor)
-        };
-        let lum =
-            0.3 * f64::from(colour[0]) + 0.59 * f64::from(colour[1]) + 0.11 * f64::from(colour[2]);
-        let ink = if lum > 140.0 {
-            [0, 0, 0]
-        } else {
-            [255, 255, 255]
-        };
-        let tw = text_width(&label, 2);
-        c.text(
-            x0 + cell.saturating_sub(tw) / 2,
-            y0 + cell / 2 - 5,
-            &label,
-            2,
-            ink,
-        );
+            b.margin(30);
+        }
+        let mut chart = b
+            .build_cartesian_2d(xr, yr)
+            .map_err(|e| FrameError::Decode(format!("heat map: {e}")))?;
+        if text {
+            let _ = chart
+                .configure_mesh()
+                .disable_mesh()
+                .x_labels(cols.clamp(2, 12))
+                .y_labels(rows.clamp(2, 12))
+                .x_label_formatter(&|v| format!("{v:.1}"))
+                .y_label_formatter(&|v| format!("{v:.1}"))
+                .x_desc("floor x, m")
+                .y_desc("floor y, m")
+                .label_style((FONT_FAMILY, 15))
+                .axis_desc_style((FONT_FAMILY, 16))
+                .draw();
+        }
+        let label_font = (FONT_FAMILY, 14).into_font();
+        for &(i, j, v) in &idx {
+            if i > ix1 || j > iy1 {
+                continue;
+            }
+            let (x, y) = (i as f64 * s, j as f64 * s);
+            let colour = ramp(v / max_m);
+            let _ = chart.draw_series(std::iter::once(Rectangle::new(
+                [(x - 0.47 * s, y - 0.47 * s), (x + 0.47 * s, y + 0.47 * s)],
+                RGBColor(colour[0], colour[1], colour[2]).filled(),
+            )));
+            if text {
+                let mm = v * 1000.0;
+                let label = if !mm.is_finite() {
+                    "-".to_string()
+                } else if max_m * 1000.0 < 10.0 {
+                    format!("{mm:.2}")
+                } else {
+                    format!("{mm:.1}")
+                };
+                let lum = 0.3 * f64::from(colour[0])
+                    + 0.59 * f64::from(colour[1])
+                    + 0.11 * f64::from(colour[2]);
+                let ink = if lum > 140.0 { BLACK } else { WHITE };
+                let _ = chart.draw_series(std::iter::once(Text::new(
+                    label,
+                    (x, y),
+                    label_font
+                        .color(&ink)
+                        .pos(Pos::new(HPos::Center, VPos::Center)),
+                )));
+            }
+        }
+        // The colour key: 0 at the bottom, the scale's top at the top, in mm.
+        let (kx, ky0, ky1) = (16i32, (top + 8) as i32, (top + rows * cell - 8) as i32);
+        let span = (ky1 - ky0).max(1);
+        for k in 0..span {
+            let t = 1.0 - f64::from(k) / f64::from(span);
+            let c = ramp(t);
+            let _ = key.draw(&Rectangle::new(
+                [(kx, ky0 + k), (kx + 20, ky0 + k + 1)],
+                RGBColor(c[0], c[1], c[2]).filled(),
+            ));
+        }
+        let _ = key.draw(&Rectangle::new(
+            [(kx, ky0), (kx + 20, ky1)],
+            BLACK.stroke_width(1),
+        ));
+        if text {
+            let f = (FONT_FAMILY, 14).into_font();
+            for q in [0.0, 0.25, 0.5, 0.75, 1.0] {
+                let y = ky1 - (q * f64::from(span)).round() as i32;
+                let _ = key.draw(&PathElement::new(vec![(kx + 20, y), (kx + 25, y)], BLACK));
+                let _ = key.draw(&Text::new(
+                    format!("{:.2}", q * max_m * 1000.0),
+                    (kx + 28, y),
+                    f.color(&BLACK).pos(Pos::new(HPos::Left, VPos::Center)),
+                ));
+            }
+            let _ = key.draw(&Text::new(
+                "mm",
+                (kx, ky0 - 22),
+                (FONT_FAMILY, 15).into_font().color(&BLACK),
+            ));
+            let _ = root.draw(&Text::new(
+                format!(
+                    "one cell per measuring point ({:.0} cm grid), +y up; values in mm",
+                    s * 100.0
+                ),
+                (12, (h - 20) as i32),
+                (FONT_FAMILY, 14).into_font().color(&RGBColor(80, 80, 80)),
+            ));
+        }
+        // Drawing into a buffer: presenting it cannot fail.
+        let _ = root.present();
     }
-    // Colour bar.
-    let bx = pad + cols * cell + 14;
-    let bh = rows * cell;
-    for k in 0..bh {
-        let t = 1.0 - k as f64 / bh.max(1) as f64;
-        c.rect(bx, top + k, bx + 14, top + k + 1, ramp(t));
-    }
-    c.text(
-        bx,
-        top.saturating_sub(12),
-        &format!("{:.1}", max * label_factor),
-        1,
-        [0, 0, 0],
-    );
-    c.text(bx, top + bh + 3, "0", 1, [0, 0, 0]);
-    c.text(bx + 18, top + bh / 2, unit, 1, [0, 0, 0]);
-    c.text(
-        pad,
-        h - 18,
-        &format!("GRID {:.0} CM, +Y UP", spacing_m * 100.0),
-        1,
-        [80, 80, 80],
-    );
-    c.png()
+    Frame::from_rgb(w as u32, h as u32, rgb)?.to_png()
 }
 
 /// An SVG of calibration errors in the image: each pattern point at its detected pixel, its

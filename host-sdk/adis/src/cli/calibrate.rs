@@ -36,6 +36,11 @@ pub struct CalibrateArgs {
     /// Pattern placement for --synthetic.
     #[arg(long, value_enum, default_value_t = PlacementArg::Scattered)]
     placement: PlacementArg,
+    /// Write an image of every candidate blob of each frame and why it was kept or rejected
+    /// (area, circularity, colour, border) here, PNG (OUT-2.png... for the next frames), with
+    /// the list beside it (OUT.json).
+    #[arg(long, value_name = "OUT.png", conflicts_with = "synthetic")]
+    explain: Option<PathBuf>,
     #[command(flatten)]
     input: InputArgs,
     #[command(flatten)]
@@ -186,6 +191,9 @@ pub fn calibrate_cmd(a: &CalibrateArgs) -> Result<ExitCode> {
                 );
             }
             size = Some((frame.width_px(), frame.height_px()));
+            if let Some(out) = &a.explain {
+                super::explain::write_explain(out, index, &name, &frame, &[*detector.config()])?;
+            }
             let blobs = detector.detect(&frame);
             match pattern.order(blobs) {
                 Ok(pts) => {

@@ -314,13 +314,13 @@ pub fn write_maps(dir: &Path, r: &DepthResult) -> Result<()> {
             .map(|p| (p.truth_m[0], p.truth_m[1], p.error_m))
             .collect();
         let title = format!(
-            "3D ERROR, CM ({}, {:.1} M) MAX {:.2} MEAN {:.2}",
-            label(r.method).to_uppercase(),
+            "3D error, mm ({}, {:.1} m): max {:.1}, mean {:.1}",
+            label(r.method),
             s.height_m,
-            s.max_m * 100.0,
-            s.mean_m * 100.0
+            s.max_m * 1000.0,
+            s.mean_m * 1000.0
         );
-        let png = plot::heat_map_png(&err, spacing, s.max_m, 100.0, &title, "CM")?;
+        let png = plot::heat_map_png(&err, spacing, s.max_m, &title)?;
         std::fs::write(dir.join(format!("depth_error_{tag}.png")), png)?;
         let sd: Vec<_> = h
             .points
@@ -335,11 +335,11 @@ pub fn write_maps(dir: &Path, r: &DepthResult) -> Result<()> {
             .collect();
         let max_sd = sd.iter().map(|e| e.2).fold(0.0, f64::max);
         let title = format!(
-            "STD OF SAMPLES (X Y Z MEAN), MM ({}, {:.1} M)",
-            label(r.method).to_uppercase(),
+            "std of the samples (mean of x, y, z), mm ({}, {:.1} m)",
+            label(r.method),
             s.height_m
         );
-        let png = plot::heat_map_png(&sd, spacing, max_sd, 1000.0, &title, "MM")?;
+        let png = plot::heat_map_png(&sd, spacing, max_sd, &title)?;
         std::fs::write(dir.join(format!("depth_std_{tag}.png")), png)?;
     }
     Ok(())
@@ -607,17 +607,12 @@ pub fn write_plots(dir: &Path, label: &str, r: &eval::AccuracyResult) -> Result<
         .map(|p| (p.truth_m[0], p.truth_m[1], p.error_m))
         .collect();
     let max_err = err.iter().map(|e| e.2).fold(0.0, f64::max);
-    let (factor, unit) = if max_err < 0.01 {
-        (1000.0, "MM")
-    } else {
-        (100.0, "CM")
-    };
     let title = format!(
-        "ERROR OF THE MODE, {unit} ({label}) MAX {:.2} MEAN {:.2}",
-        r.summary.max_m * factor,
-        r.summary.mean_m * factor
+        "error of the mode, mm ({label}): max {:.2}, mean {:.2}",
+        r.summary.max_m * 1000.0,
+        r.summary.mean_m * 1000.0
     );
-    let png = plot::heat_map_png(&err, spacing, max_err, factor, &title, unit)?;
+    let png = plot::heat_map_png(&err, spacing, max_err, &title)?;
     std::fs::write(dir.join(format!("error_{label}.png")), png)?;
     for (axis, k) in [("x", 0usize), ("y", 1usize)] {
         let sd: Vec<_> = r
@@ -626,8 +621,8 @@ pub fn write_plots(dir: &Path, label: &str, r: &eval::AccuracyResult) -> Result<
             .map(|p| (p.truth_m[0], p.truth_m[1], p.std_m[k]))
             .collect();
         let max_sd = sd.iter().map(|e| e.2).fold(0.0, f64::max);
-        let title = format!("STD OF {} SAMPLES, MM ({label})", axis.to_uppercase());
-        let png = plot::heat_map_png(&sd, spacing, max_sd, 1000.0, &title, "MM")?;
+        let title = format!("std of the {axis} samples, mm ({label})");
+        let png = plot::heat_map_png(&sd, spacing, max_sd, &title)?;
         std::fs::write(dir.join(format!("std_{axis}_{label}.png")), png)?;
     }
     let pts: Vec<_> = r.points.iter().map(|p| (p.truth_m, p.mode_m)).collect();

@@ -1,5 +1,6 @@
 //! `adis locate`: markers in images or webcam frames, and their floor positions; the detection options other commands share.
 
+use adis_vision::colour::blob_hsv;
 use adis_vision::detect::{CentroidMode, ColorModel, DetectorConfig, HsvRange, RgbBox};
 use adis_vision::frame::{FrameSource, ImageFiles};
 use adis_vision::{pixel_to_floor, Camera, Detector};
@@ -12,7 +13,7 @@ use std::process::ExitCode;
 #[derive(clap::Args, Debug, Clone)]
 pub struct DetectArgs {
     /// Marker hue, degrees (pink is about 300); repeat for markers of several colours
-    /// (`adis locate` reports each marker's hue).
+    /// (`adis locate` reports which one each marker matched, and its measured hue).
     #[arg(long, default_values_t = [300.0], allow_negative_numbers = true)]
     hue_deg: Vec<f64>,
     /// Accepted hue either side of --hue-deg, degrees.
@@ -176,6 +177,7 @@ pub fn locate(
     input: &InputArgs,
     detect: &DetectArgs,
     json: bool,
+    explain: Option<&Path>,
 ) -> Result<ExitCode> {
     let cam = read_camera(camera)?;
     let mut detectors: Vec<(Option<f64>, Detector)> = detect
@@ -218,9 +220,18 @@ pub fn locate(
             failed = true;
             continue;
         }
+        if let Some(out) = explain {
+            let configs: Vec<DetectorConfig> = detectors.iter().map(|(_, d)| *d.config()).collect();
+            super::explain::write_explain(out, index, &name, &frame, &configs)?;
+        }
         let mut blobs = Vec::new();
         for (hue, d) in &mut detectors {
-            blobs.extend(d.detect(&frame).iter().map(|b| (*hue, *b)));
+            let color = d.config().color;
+            blobs.extend(
+                d.detect(&frame)
+                    .iter()
+                    .map(|b| (*hue, *b, blob_hsv(&frame, b.bbox_px, &color))),
+            );
         }
         if !json {
             writeln!(out, "{name}: {} marker(s)", blobs.len())?;
@@ -229,16 +240,21 @@ pub fn locate(
             writeln!(out, "{}", serde_json::json!({"image": name, "markers": 0}))?;
         }
         let several = detectors.len() > 1;
-        for (k, (hue, b)) in blobs.iter().enumerate() {
+        for (k, (hue, b, hsv)) in blobs.iter().enumerate() {
             let floor = pixel_to_floor(&cam, b.u_px, b.v_px);
-            let colour = match hue {
-                Some(h) if several => format!("  hue {h}°"),
-                _ => String::new(),
+            let mut colour = match hsv {
+                Some(m) => format!("  hsv ({:.0}°, {}, {})", m.hue_deg, m.sat, m.val),
+                None => String::new(),
             };
+            if let (Some(h), true) = (hue, several) {
+                colour.push_str(&format!(" of colour {h}°"));
+            }
             if json {
                 let mut v = serde_json::json!({
                     "image": name, "marker": k, "u_px": b.u_px, "v_px": b.v_px, "area_px": b.area_px,
-                    "hue_deg": hue,
+                    "circularity": b.circularity,
+                    "hue_deg": hsv.map(|m| m.hue_deg), "sat": hsv.map(|m| m.sat), "val": hsv.map(|m| m.val),
+                    "colour_hue_deg": hue,
                 });
                 match floor {
                     Ok(q) => {

@@ -2,11 +2,13 @@
 
 pub mod calibrate;
 pub mod camera;
+pub mod colour;
 pub mod command;
 pub mod console;
 pub mod demo;
 pub mod discover;
 pub mod eval;
+pub mod explain;
 pub mod fly;
 pub mod localize;
 pub mod locate;
