@@ -32,6 +32,7 @@ mod third_party_clients;
 mod vclock_localize;
 mod vclock_sil;
 mod vision_cli;
+mod vision_explain;
 mod vision_opencv;
 mod vision_sources;
 mod viz_http;

@@ -63,6 +63,9 @@ pub struct Setup {
     /// Camera vibration: each frame's picture moves by a Gaussian offset of this standard
     /// deviation, px, per axis (0: a rigid mount).
     pub jitter_px: f64,
+    /// The simulated camera's exact lens and pose (a user's camera file, [`Setup::for_camera`]),
+    /// instead of the ceiling mount of `lens`, `camera_height_m` and `yaw_tilt_rad`.
+    pub rig: Option<Rig>,
 }
 
 impl Default for Setup {
@@ -85,6 +88,7 @@ impl Default for Setup {
             seed: 1,
             true_camera: false,
             jitter_px: 0.0,
+            rig: None,
         }
     }
 }
@@ -191,8 +195,29 @@ pub enum EvalProgress {
 }
 
 impl Setup {
+    /// The experiment with a simulated camera of the lens, image size and floor pose of
+    /// `camera` (a calibrated camera file: its lens model and the pose its floor homography
+    /// gives). `None` when the homography gives no pose above the floor.
+    pub fn for_camera(camera: &Camera) -> Option<Setup> {
+        let pose = camera.floor_pose()?;
+        let rig = Rig {
+            lens: camera.lens,
+            position_world_m: pose.position_world_m,
+            world_to_camera: pose.world_to_camera,
+        };
+        Some(Setup {
+            lens: camera.lens,
+            camera_height_m: pose.position_world_m.z,
+            rig: Some(rig),
+            ..Setup::default()
+        })
+    }
+
     /// The simulated camera's pose and renderer.
     pub fn renderer(&self) -> Renderer {
+        if let Some(rig) = self.rig {
+            return Renderer::lab(rig);
+        }
         let [yaw, tu, tv] = self.yaw_tilt_rad;
         Renderer::lab(Rig::ceiling(
             self.lens,

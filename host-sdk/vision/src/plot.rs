@@ -119,22 +119,23 @@ pub fn heat_map_png(
         }
     };
     let cell = 58usize;
-    let (left, right, top, bottom) = (80usize, 130usize, 56usize, 64usize);
+    let (left, right, top, bottom) = (96usize, 130usize, 56usize, 90usize);
     let w = (left + cols * cell + right).max(560);
     let h = top + rows * cell + bottom;
     let mut rgb = vec![255u8; 3 * w * h];
     let text = load_font().is_some();
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (w as u32, h as u32)).into_drawing_area();
-        let (main, key) = root.split_horizontally((w - right) as u32);
+        let (upper, note) = root.split_vertically((h - 30) as u32);
+        let (main, key) = upper.split_horizontally((w - right) as u32);
         let xr = (ix0 as f64 - 0.5) * s..(ix1 as f64 + 0.5) * s;
         let yr = (iy0 as f64 - 0.5) * s..(iy1 as f64 + 0.5) * s;
         let mut b = ChartBuilder::on(&main);
-        b.margin_top(8).margin_right(12);
+        b.margin_top(8).margin_right(12).margin_left(14);
         if text {
             b.caption(title, (FONT_FAMILY, 20))
                 .x_label_area_size(48)
-                .y_label_area_size(64);
+                .y_label_area_size(72);
         } else {
             b.margin(30);
         }
@@ -209,7 +210,11 @@ pub fn heat_map_png(
                 let y = ky1 - (q * f64::from(span)).round() as i32;
                 let _ = key.draw(&PathElement::new(vec![(kx + 20, y), (kx + 25, y)], BLACK));
                 let _ = key.draw(&Text::new(
-                    format!("{:.2}", q * max_m * 1000.0),
+                    if max_m * 1000.0 < 10.0 {
+                        format!("{:.2}", q * max_m * 1000.0)
+                    } else {
+                        format!("{:.1}", q * max_m * 1000.0)
+                    },
                     (kx + 28, y),
                     f.color(&BLACK).pos(Pos::new(HPos::Left, VPos::Center)),
                 ));
@@ -219,12 +224,12 @@ pub fn heat_map_png(
                 (kx, ky0 - 22),
                 (FONT_FAMILY, 15).into_font().color(&BLACK),
             ));
-            let _ = root.draw(&Text::new(
+            let _ = note.draw(&Text::new(
                 format!(
                     "one cell per measuring point ({:.0} cm grid), +y up; values in mm",
                     s * 100.0
                 ),
-                (12, (h - 20) as i32),
+                (12, 6),
                 (FONT_FAMILY, 14).into_font().color(&RGBColor(80, 80, 80)),
             ));
         }

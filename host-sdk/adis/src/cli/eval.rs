@@ -383,6 +383,10 @@ pub struct AccuracyArgs {
     /// Use the simulated camera's true calibration (isolates the detector's error).
     #[arg(long)]
     true_camera: bool,
+    /// Evaluate a simulated camera of this camera file's lens, image size and pose (as
+    /// calibrated) instead of the built-in 4 m webcam (accuracy only).
+    #[arg(long, conflicts_with = "wide_lens")]
+    camera: Option<PathBuf>,
     /// Calibration pattern placement (accuracy only).
     #[arg(long, value_enum, default_value_t = PlacementArg::Scattered)]
     placement: PlacementArg,
@@ -430,6 +434,29 @@ pub fn eval_cmd(cmd: &VisionEvalCmd) -> Result<ExitCode> {
                 a.samples >= 1 && a.calibration_frames >= 1,
                 "--samples and --calibration-frames must be at least 1"
             );
+            let base = match &a.camera {
+                Some(path) => {
+                    let cam = super::locate::read_camera(path)?;
+                    let s = Setup::for_camera(&cam).with_context(|| {
+                        format!(
+                            "{}: its floor homography gives no camera pose above the floor",
+                            path.display()
+                        )
+                    })?;
+                    eprintln!(
+                        "{}: {}x{} camera {:.2} m above ({:.2}, {:.2}) m, marker {:.1} px wide",
+                        path.display(),
+                        s.lens.width_px,
+                        s.lens.height_px,
+                        s.camera_height_m,
+                        s.rig.map_or(0.0, |r| r.position_world_m.x),
+                        s.rig.map_or(0.0, |r| r.position_world_m.y),
+                        s.marker_px()
+                    );
+                    s
+                }
+                None => Setup::default(),
+            };
             let mut results = Vec::new();
             for (label, lens) in [("corrected", true), ("uncorrected", false)] {
                 let setup = Setup {
@@ -442,10 +469,12 @@ pub fn eval_cmd(cmd: &VisionEvalCmd) -> Result<ExitCode> {
                     jitter_px: a.jitter_px,
                     lens: if a.wide_lens {
                         wide_lens()
+                    } else if a.camera.is_some() {
+                        base.lens
                     } else {
                         webcam_lens()
                     },
-                    ..Setup::default()
+                    ..base
                 };
                 let r = eval::run_accuracy(&setup, &mut eval_progress(label))?;
                 results.push((label, r));
@@ -469,8 +498,15 @@ pub fn eval_cmd(cmd: &VisionEvalCmd) -> Result<ExitCode> {
                     .collect();
                 println!("{}", serde_json::Value::Array(all));
             } else {
+                if let Some(p) = &a.camera {
+                    println!(
+                        "camera: a simulated {} (lens and pose as calibrated)",
+                        p.display()
+                    );
+                }
                 println!(
-                    "paper 7.1 in simulation: camera 4 m, 5 cm markers, 40 cm grid, {} samples/point, pattern {:?}, vibration {} px; errors of the mode",
+                    "paper 7.1 in simulation: camera {:.1} m, 5 cm markers, 40 cm grid, {} samples/point, pattern {:?}, vibration {} px; errors of the mode",
+                    base.camera_height_m,
                     a.samples,
                     Placement::from(a.placement),
                     a.jitter_px
@@ -519,6 +555,7 @@ pub fn eval_cmd(cmd: &VisionEvalCmd) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         VisionEvalCmd::Table1(a) => {
+            anyhow::ensure!(a.camera.is_none(), "--camera is for `adis eval accuracy`");
             anyhow::ensure!(
                 a.samples >= 1 && a.calibration_frames >= 1,
                 "--samples and --calibration-frames must be at least 1"
