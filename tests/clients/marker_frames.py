@@ -3,7 +3,7 @@
 each frame holds: the blobs and the verdict the detector should give them, and the colours
 as OpenCV's cvtColor measures them.
 
-usage: marker_frames.py OUT_DIR
+usage: marker_frames.py [--clean] OUT_DIR   (--clean: without sensor noise, for pictures)
 """
 import json
 import sys
@@ -14,15 +14,20 @@ import numpy as np
 W, H = 640, 480
 
 
+CLEAN = "--clean" in sys.argv
+
+
 def floor(rng, level=120):
     # A grey floor with a little texture and sensor noise.
     img = np.full((H, W, 3), level, np.float32)
-    img += rng.normal(0, 3, (H, W, 1))
+    if not CLEAN:
+        img += rng.normal(0, 3, (H, W, 1))
     return img
 
 
 def finish(img, rng):
-    img = img + rng.normal(0, 1.5, img.shape)
+    if not CLEAN:
+        img = img + rng.normal(0, 1.5, img.shape)
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -32,7 +37,7 @@ def hsv_of(rgb):
 
 
 def main():
-    out = sys.argv[1]
+    out = [a for a in sys.argv[1:] if a != "--clean"][0]
     rng = np.random.default_rng(7)
     pink = (230, 70, 215)
     green = (40, 190, 70)

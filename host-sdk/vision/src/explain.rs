@@ -60,6 +60,8 @@ pub struct Candidate {
     pub reason: String,
     /// Its measured colour.
     pub hsv: Option<MeasuredHsv>,
+    /// The short label of the picture.
+    pub label: String,
     /// For a kept one: its index among the detector's blobs (the order `adis locate` lists
     /// them in).
     pub marker: Option<usize>,
@@ -113,20 +115,37 @@ pub fn explain(frame: &Frame, config: &DetectorConfig) -> Vec<Candidate> {
             }
         }
         let hsv = measure_pixels(frame, &o.pixels);
-        let reason = match (&hsv, config.color) {
+        let (reason, label) = match (&hsv, config.color) {
             (Some(m), ColorModel::Hsv(r)) => {
                 let lo = f64::from(r.hue_min_cv) * 2.0;
                 let hi = f64::from(r.hue_max_cv) * 2.0;
-                format!(
-                    "colour: hue {:.0}° sat {} val {} (wants hue {lo:.0}-{hi:.0}°, sat >= {}, val >= {})",
-                    m.hue_deg, m.sat, m.val, r.sat_min, r.val_min
+                let hue_cv = ((m.hue_deg / 2.0).round() as i64).rem_euclid(180) as u8;
+                let hue_ok = r.contains_hsv(hue_cv, r.sat_min.max(m.sat), r.val_min.max(m.val));
+                let label = if !hue_ok {
+                    format!("hue {:.0}°", m.hue_deg)
+                } else if m.sat < r.sat_min {
+                    format!("sat {} < {}", m.sat, r.sat_min)
+                } else if m.val < r.val_min {
+                    format!("val {} < {}", m.val, r.val_min)
+                } else {
+                    format!("colour {:.0}° s{} v{}", m.hue_deg, m.sat, m.val)
+                };
+                (
+                    format!(
+                        "colour: hue {:.0}° sat {} val {} (wants hue {lo:.0}-{hi:.0}°, sat >= {}, val >= {})",
+                        m.hue_deg, m.sat, m.val, r.sat_min, r.val_min
+                    ),
+                    label,
                 )
             }
-            (Some(m), ColorModel::Rgb(_)) => format!(
-                "colour: hue {:.0}° sat {} val {} (fails the RGB rule)",
-                m.hue_deg, m.sat, m.val
+            (Some(m), ColorModel::Rgb(_)) => (
+                format!(
+                    "colour: hue {:.0}° sat {} val {} (fails the RGB rule)",
+                    m.hue_deg, m.sat, m.val
+                ),
+                format!("colour {:.0}° s{} v{}", m.hue_deg, m.sat, m.val),
             ),
-            (None, _) => "colour".to_string(),
+            (None, _) => ("colour".to_string(), "colour".to_string()),
         };
         out.push(Candidate {
             u_px: o.centre_px[0],
@@ -136,6 +155,7 @@ pub fn explain(frame: &Frame, config: &DetectorConfig) -> Vec<Candidate> {
             circularity: o.circularity,
             verdict: Verdict::WrongColour,
             reason,
+            label,
             hsv,
             marker: None,
         });
@@ -177,6 +197,12 @@ pub fn explain(frame: &Frame, config: &DetectorConfig) -> Vec<Candidate> {
             bbox_px: c.bbox_px,
             area_px: area,
             circularity: c.circularity,
+            label: match verdict {
+                Verdict::TooSmall => format!("small {area} px"),
+                Verdict::TooLarge => format!("large {area} px"),
+                Verdict::NotRound => format!("circ {:.2}", c.circularity),
+                _ => String::new(),
+            },
             verdict,
             reason,
             hsv: measure_pixels(frame, &c.pixels),
@@ -219,19 +245,13 @@ fn verdict_colour(v: Verdict) -> RGBColor {
     }
 }
 
-/// A short label for the picture.
+/// The label of the picture: kept ones by their index (and "border"), the others by why.
 fn short_label(c: &Candidate) -> String {
     let index = c.marker.map(|k| k.to_string()).unwrap_or_default();
     match c.verdict {
         Verdict::Kept => index,
         Verdict::KeptTouchesBorder => format!("{index} border"),
-        Verdict::TooSmall => format!("small {} px", c.area_px),
-        Verdict::TooLarge => format!("large {} px", c.area_px),
-        Verdict::NotRound => format!("circ {:.2}", c.circularity),
-        Verdict::WrongColour => match &c.hsv {
-            Some(m) => format!("colour {:.0}° s{} v{}", m.hue_deg, m.sat, m.val),
-            None => "colour".into(),
-        },
+        _ => c.label.clone(),
     }
 }
 
