@@ -67,7 +67,7 @@ fn camera_file(dir: &Path) -> PathBuf {
     p
 }
 
-fn nearest<'a>(list: &'a [Value], u: f64, v: f64) -> (&'a Value, f64) {
+fn nearest(list: &[Value], u: f64, v: f64) -> (&Value, f64) {
     list.iter()
         .map(|c| {
             let d = (c["u_px"].as_f64().unwrap() - u).hypot(c["v_px"].as_f64().unwrap() - v);
