@@ -310,6 +310,21 @@ fn eval_accuracy_evaluates_a_users_camera_file() {
     let points = Setup::for_camera(&camera).unwrap().measuring_points().len();
     assert_ne!(points, Setup::default().measuring_points().len());
     for m in v.as_array().unwrap() {
+        // The points measured are those under that camera: around the floor point it hangs
+        // over (the file's, not the built-in camera's at the origin).
+        let pts = m["per_point"].as_array().unwrap();
+        let mean = |k: usize| {
+            pts.iter()
+                .map(|p| p["truth_m"][k].as_f64().unwrap())
+                .sum::<f64>()
+                / pts.len() as f64
+        };
+        assert!(
+            (mean(0) - 1.0).hypot(mean(1) - 0.5) < 0.25,
+            "points centred on ({}, {})",
+            mean(0),
+            mean(1)
+        );
         let o = &m["overall"];
         assert_eq!(o["points"].as_u64(), Some(points as u64), "{o}");
         assert_eq!(o["missed"].as_u64(), Some(0), "{o}");
