@@ -314,13 +314,13 @@ pub fn write_maps(dir: &Path, r: &DepthResult) -> Result<()> {
             .map(|p| (p.truth_m[0], p.truth_m[1], p.error_m))
             .collect();
         let title = format!(
-            "3D ERROR, CM ({}, {:.1} M) MAX {:.2} MEAN {:.2}",
-            label(r.method).to_uppercase(),
+            "3D error, mm ({}, {:.1} m): max {:.1}, mean {:.1}",
+            label(r.method),
             s.height_m,
-            s.max_m * 100.0,
-            s.mean_m * 100.0
+            s.max_m * 1000.0,
+            s.mean_m * 1000.0
         );
-        let png = plot::heat_map_png(&err, spacing, s.max_m, 100.0, &title, "CM")?;
+        let png = plot::heat_map_png(&err, spacing, s.max_m, &title)?;
         std::fs::write(dir.join(format!("depth_error_{tag}.png")), png)?;
         let sd: Vec<_> = h
             .points
@@ -335,11 +335,11 @@ pub fn write_maps(dir: &Path, r: &DepthResult) -> Result<()> {
             .collect();
         let max_sd = sd.iter().map(|e| e.2).fold(0.0, f64::max);
         let title = format!(
-            "STD OF SAMPLES (X Y Z MEAN), MM ({}, {:.1} M)",
-            label(r.method).to_uppercase(),
+            "std of the samples (mean of x, y, z), mm ({}, {:.1} m)",
+            label(r.method),
             s.height_m
         );
-        let png = plot::heat_map_png(&sd, spacing, max_sd, 1000.0, &title, "MM")?;
+        let png = plot::heat_map_png(&sd, spacing, max_sd, &title)?;
         std::fs::write(dir.join(format!("depth_std_{tag}.png")), png)?;
     }
     Ok(())
@@ -383,6 +383,10 @@ pub struct AccuracyArgs {
     /// Use the simulated camera's true calibration (isolates the detector's error).
     #[arg(long)]
     true_camera: bool,
+    /// Evaluate a simulated camera of this camera file's lens, image size and pose (as
+    /// calibrated) instead of the built-in 4 m webcam (accuracy only).
+    #[arg(long, conflicts_with = "wide_lens")]
+    camera: Option<PathBuf>,
     /// Calibration pattern placement (accuracy only).
     #[arg(long, value_enum, default_value_t = PlacementArg::Scattered)]
     placement: PlacementArg,
@@ -430,6 +434,29 @@ pub fn eval_cmd(cmd: &VisionEvalCmd) -> Result<ExitCode> {
                 a.samples >= 1 && a.calibration_frames >= 1,
                 "--samples and --calibration-frames must be at least 1"
             );
+            let base = match &a.camera {
+                Some(path) => {
+                    let cam = super::locate::read_camera(path)?;
+                    let s = Setup::for_camera(&cam).with_context(|| {
+                        format!(
+                            "{}: its floor homography gives no camera pose above the floor",
+                            path.display()
+                        )
+                    })?;
+                    eprintln!(
+                        "{}: {}x{} camera {:.2} m above ({:.2}, {:.2}) m, marker {:.1} px wide",
+                        path.display(),
+                        s.lens.width_px,
+                        s.lens.height_px,
+                        s.camera_height_m,
+                        s.rig.map_or(0.0, |r| r.position_world_m.x),
+                        s.rig.map_or(0.0, |r| r.position_world_m.y),
+                        s.marker_px()
+                    );
+                    s
+                }
+                None => Setup::default(),
+            };
             let mut results = Vec::new();
             for (label, lens) in [("corrected", true), ("uncorrected", false)] {
                 let setup = Setup {
@@ -442,10 +469,12 @@ pub fn eval_cmd(cmd: &VisionEvalCmd) -> Result<ExitCode> {
                     jitter_px: a.jitter_px,
                     lens: if a.wide_lens {
                         wide_lens()
+                    } else if a.camera.is_some() {
+                        base.lens
                     } else {
                         webcam_lens()
                     },
-                    ..Setup::default()
+                    ..base
                 };
                 let r = eval::run_accuracy(&setup, &mut eval_progress(label))?;
                 results.push((label, r));
@@ -469,8 +498,15 @@ pub fn eval_cmd(cmd: &VisionEvalCmd) -> Result<ExitCode> {
                     .collect();
                 println!("{}", serde_json::Value::Array(all));
             } else {
+                if let Some(p) = &a.camera {
+                    println!(
+                        "camera: a simulated {} (lens and pose as calibrated)",
+                        p.display()
+                    );
+                }
                 println!(
-                    "paper 7.1 in simulation: camera 4 m, 5 cm markers, 40 cm grid, {} samples/point, pattern {:?}, vibration {} px; errors of the mode",
+                    "paper 7.1 in simulation: camera {:.1} m, 5 cm markers, 40 cm grid, {} samples/point, pattern {:?}, vibration {} px; errors of the mode",
+                    base.camera_height_m,
                     a.samples,
                     Placement::from(a.placement),
                     a.jitter_px
@@ -519,6 +555,7 @@ pub fn eval_cmd(cmd: &VisionEvalCmd) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         VisionEvalCmd::Table1(a) => {
+            anyhow::ensure!(a.camera.is_none(), "--camera is for `adis eval accuracy`");
             anyhow::ensure!(
                 a.samples >= 1 && a.calibration_frames >= 1,
                 "--samples and --calibration-frames must be at least 1"
@@ -607,17 +644,12 @@ pub fn write_plots(dir: &Path, label: &str, r: &eval::AccuracyResult) -> Result<
         .map(|p| (p.truth_m[0], p.truth_m[1], p.error_m))
         .collect();
     let max_err = err.iter().map(|e| e.2).fold(0.0, f64::max);
-    let (factor, unit) = if max_err < 0.01 {
-        (1000.0, "MM")
-    } else {
-        (100.0, "CM")
-    };
     let title = format!(
-        "ERROR OF THE MODE, {unit} ({label}) MAX {:.2} MEAN {:.2}",
-        r.summary.max_m * factor,
-        r.summary.mean_m * factor
+        "error of the mode, mm ({label}): max {:.2}, mean {:.2}",
+        r.summary.max_m * 1000.0,
+        r.summary.mean_m * 1000.0
     );
-    let png = plot::heat_map_png(&err, spacing, max_err, factor, &title, unit)?;
+    let png = plot::heat_map_png(&err, spacing, max_err, &title)?;
     std::fs::write(dir.join(format!("error_{label}.png")), png)?;
     for (axis, k) in [("x", 0usize), ("y", 1usize)] {
         let sd: Vec<_> = r
@@ -626,8 +658,8 @@ pub fn write_plots(dir: &Path, label: &str, r: &eval::AccuracyResult) -> Result<
             .map(|p| (p.truth_m[0], p.truth_m[1], p.std_m[k]))
             .collect();
         let max_sd = sd.iter().map(|e| e.2).fold(0.0, f64::max);
-        let title = format!("STD OF {} SAMPLES, MM ({label})", axis.to_uppercase());
-        let png = plot::heat_map_png(&sd, spacing, max_sd, 1000.0, &title, "MM")?;
+        let title = format!("std of the {axis} samples, mm ({label})");
+        let png = plot::heat_map_png(&sd, spacing, max_sd, &title)?;
         std::fs::write(dir.join(format!("std_{axis}_{label}.png")), png)?;
     }
     let pts: Vec<_> = r.points.iter().map(|p| (p.truth_m, p.mode_m)).collect();
