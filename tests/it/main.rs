@@ -25,6 +25,7 @@ mod localize_tracking;
 mod navdata_cli;
 mod node_crosscheck;
 mod readme;
+mod ros2;
 mod sil;
 mod sim_net;
 mod sim_netns;

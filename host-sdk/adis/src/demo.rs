@@ -118,6 +118,9 @@ pub struct DemoOptions {
     /// The flight log (None: no log): every fix and telemetry message the dashboard got,
     /// every command sent and answered, and the simulator's ground truth at 50 Hz.
     pub log: Option<PathBuf>,
+    /// Also run the ROS 2 bridge on this ROS domain ([`crate::ros2`]): the monitor's fixes
+    /// and telemetry published on DDS, ROS commands and set-points sent as the dashboard's.
+    pub ros2_domain: Option<u16>,
 }
 
 /// The loopback addresses of a demo.
@@ -706,6 +709,15 @@ async fn run_lab(
     let url = dash.url()?;
     let commander = dash.commander();
     let viz_task = tokio::spawn(dash.run(stop_rx.clone()));
+    let bridge = match opts.ros2_domain {
+        Some(domain) => Some(crate::ros2::start(
+            crate::ros2::core_of(&lab),
+            domain,
+            commander.clone(),
+            tokio::runtime::Handle::current(),
+        )?),
+        None => None,
+    };
 
     // The monitor's sockets.
     let mon_fix = UdpSocket::bind(Net::sa(host, 5576))
@@ -815,7 +827,11 @@ async fn run_lab(
         truths.clone(),
         drones.clone(),
         monitor.clone(),
+        bridge.as_ref().map(|b| b.feed.clone()),
     ));
+    if let Some(d) = opts.ros2_domain {
+        println!("ROS 2 bridge: domain {d}, topics /adis/marker_<id>/pose, /adis/drone_<id>/{{odom,battery,state,setpoint,command}}, /tf (docs/ros2.md)");
+    }
     let sampler = tokio::spawn(sample_truth(
         epoch,
         truths.clone(),
@@ -863,6 +879,13 @@ async fn run_lab(
     let _ = stop_tx.send(true);
     mon_task.abort();
     sampler.abort();
+    if let Some(b) = bridge {
+        let st = tokio::task::block_in_place(|| b.stop())?;
+        println!(
+            "ROS 2 bridge: {} fixes, {} telemetry, {} samples published, {} commands forwarded, {} refused, {} dropped",
+            st.fixes, st.telemetry, st.published, st.commands, st.refused, st.dropped
+        );
+    }
     let final_stats = server_task.await.context("localization server task")??;
     for t in sim_tasks {
         t.await.context("simulator task")??;
@@ -1042,6 +1065,7 @@ async fn monitor_link(
     truths: Vec<watch::Receiver<Truth>>,
     drones: Vec<DemoDrone>,
     monitor: Arc<Mutex<Monitor>>,
+    ros2: Option<crate::ros2::Feed>,
 ) {
     // The monitor's link party (a subscriber and a telemetry destination).
     let (Ok(mut fix_ep), Ok(mut tel_ep)) = (
@@ -1067,6 +1091,11 @@ async fn monitor_link(
                     let _ = fixes.send_to(answer.get(..a).unwrap_or(&[]), from).await;
                 }
                 let Ok(Delivery::Data(_, Message::PositionFix(f))) = got.outcome else { continue };
+                if let Some(feed) = &ros2 {
+                    for m in &f.markers {
+                        feed.fix(m);
+                    }
+                }
                 lock(&monitor).on_fix(epoch.elapsed().as_secs_f64(), &f, &truth_of);
             }
             r = telemetry.recv_from(&mut b2) => {
@@ -1076,6 +1105,9 @@ async fn monitor_link(
                     let _ = telemetry.send_to(answer.get(..a).unwrap_or(&[]), from).await;
                 }
                 let Ok(Delivery::Data(_, Message::Telemetry(t))) = got.outcome else { continue };
+                if let Some(feed) = &ros2 {
+                    feed.telemetry(&t);
+                }
                 let truth = truth_of(t.drone_id);
                 lock(&monitor).on_telemetry(epoch.elapsed().as_secs_f64(), &t, truth);
             }

@@ -74,6 +74,9 @@ enum Top {
     /// A whole simulated lab on this machine: 2 drones, 4 ceiling cameras, the localization
     /// server, one adis-fw per drone and the dashboard (docs/dashboard.md).
     Demo(cli::demo::DemoArgs),
+    /// The ROS 2 bridge: fixes, odometry, tf, battery and state on DDS; commands and
+    /// set-points from ROS 2 to the drones (docs/ros2.md).
+    Ros2(cli::ros2::Ros2Args),
 }
 
 fn main() -> ExitCode {
@@ -124,5 +127,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Top::Plot(a) => cli::plot::plot_cmd(&a),
         Top::Viz(a) => cli::viz::viz_cmd(&a),
         Top::Demo(a) => cli::demo::demo_cmd(&a),
+        Top::Ros2(a) => cli::ros2::ros2_cmd(&a),
     }
 }

@@ -69,6 +69,11 @@ pub struct DemoArgs {
         allow_negative_numbers = true
     )]
     net_loss: f64,
+    /// Also run the ROS 2 bridge (as `adis ros2`, on $ROS_DOMAIN_ID, default 0): fixes,
+    /// odometry, tf, battery and state on DDS, commands and set-points from ROS 2
+    /// (docs/ros2.md).
+    #[arg(long, conflicts_with = "virtual_clock")]
+    ros2: bool,
     /// With --virtual-clock: the seed of the network's jitter and losses.
     #[arg(long, default_value_t = 1, requires = "virtual_clock")]
     net_seed: u64,
@@ -149,6 +154,11 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         workdir: workdir.clone(),
         status_every_s: a.status_every.get(),
         log: a.log.path("demo"),
+        ros2_domain: if a.ros2 {
+            Some(adis::ros2::domain_from_env()?)
+        } else {
+            None
+        },
     };
     let headless = a.headless || !std::io::IsTerminal::is_terminal(&std::io::stdout());
     if !headless && a.duration.is_none() {

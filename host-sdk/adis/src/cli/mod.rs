@@ -14,6 +14,7 @@ pub mod navdata;
 pub mod plot;
 pub mod record;
 pub mod render;
+pub mod ros2;
 pub mod sim;
 pub mod sim_camera;
 pub mod viz;

@@ -344,6 +344,50 @@ impl Commander {
         rx.await
             .map_err(|_| anyhow::anyhow!("the dashboard has stopped"))
     }
+
+    /// Sends `action` (logged as `text`) to `drone` and waits for the outcome.
+    pub async fn send_action(
+        &self,
+        drone: u16,
+        action: Action,
+        text: &str,
+    ) -> Result<CommandRecord> {
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .send(CommandRequest {
+                drone,
+                action,
+                text: text.to_string(),
+                reply: Some(reply),
+            })
+            .await
+            .map_err(|_| anyhow::anyhow!("the command path has stopped"))?;
+        rx.await
+            .map_err(|_| anyhow::anyhow!("the command path has stopped"))
+    }
+}
+
+/// The dashboard's command path alone (no web server, no fix or telemetry socket): reliable
+/// link commands to `cfg`'s drones (acknowledged, retried, emergencies as several copies;
+/// set-points outside the layout's flight volume refused), for programs that steer drones
+/// without the page (`adis ros2`). Ends when `stop` turns true.
+pub async fn spawn_commander(
+    cfg: VizConfig,
+    stop: watch::Receiver<bool>,
+) -> Result<(Commander, tokio::task::JoinHandle<()>)> {
+    let commands = UdpSocket::bind("0.0.0.0:0")
+        .await
+        .context("cannot open the command socket")?;
+    let live = Arc::new(Mutex::new(Live {
+        start: Instant::now(),
+        markers: HashMap::new(),
+        drones: BTreeMap::new(),
+        commands: VecDeque::new(),
+        counters: VizCounters::default(),
+    }));
+    let (tx, rx) = mpsc::channel(64);
+    let task = tokio::spawn(command_loop(commands, cfg, rx, live, stop));
+    Ok((Commander { tx }, task))
 }
 
 /// A dashboard with its sockets bound, not yet serving.

@@ -1,0 +1,120 @@
+//! `adis ros2`: the ROS 2 bridge ([`adis::ros2`], docs/ros2.md).
+
+use super::runtime;
+use adis::{ros2, viz};
+use adis_localize::config;
+use anyhow::{Context, Result};
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// Options of `adis ros2`.
+#[derive(clap::Args, Debug)]
+pub struct Ros2Args {
+    /// The lab file (markers, drones, flight volume, key; docs/localization.md).
+    #[arg(long)]
+    lab: PathBuf,
+    /// Where the localization server's fixes arrive (one of the lab's `subscribers`).
+    #[arg(long)]
+    fixes_listen: SocketAddr,
+    /// Where the drones' telemetry arrives (add it to their `telemetry_to`); without it no
+    /// odometry, tf, battery or state is published.
+    #[arg(long)]
+    telemetry_listen: Option<SocketAddr>,
+    /// A drone's command address, ID=HOST:PORT (default: its fixes_to address, port 5572).
+    #[arg(long = "commands", value_parser = super::viz::parse_commands)]
+    commands: Vec<(u16, SocketAddr)>,
+    /// The bridge's link sender id (0x8000 and up are host tools).
+    #[arg(long, default_value_t = ros2::DEFAULT_SENDER_ID)]
+    sender_id: u16,
+    /// The ROS domain id (default: $ROS_DOMAIN_ID, else 0).
+    #[arg(long)]
+    domain_id: Option<u16>,
+    /// Run this many seconds, then print the counters and exit (default: until Ctrl-C).
+    #[arg(long, value_parser = crate::cli::positive_seconds)]
+    duration: Option<adis_common::units::Seconds>,
+}
+
+/// `adis ros2`.
+pub fn ros2_cmd(a: &Ros2Args) -> Result<ExitCode> {
+    let lab = config::load(&a.lab)?;
+    anyhow::ensure!(
+        a.sender_id >= 0x8000,
+        "--sender-id must be 0x8000 (32768) or above: lower ids are the server and the drones"
+    );
+    let domain = match a.domain_id {
+        Some(d) => ros2::parse_domain(&d.to_string())?,
+        None => ros2::domain_from_env()?,
+    };
+    let commands: HashMap<u16, SocketAddr> = a.commands.iter().copied().collect();
+    let rt = runtime()?;
+    let stats = rt.block_on(async {
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let fixes = tokio::net::UdpSocket::bind(a.fixes_listen)
+            .await
+            .with_context(|| format!("cannot bind the fix subscriber socket {}", a.fixes_listen))?;
+        let telemetry = match a.telemetry_listen {
+            Some(t) => Some(
+                tokio::net::UdpSocket::bind(t)
+                    .await
+                    .with_context(|| format!("cannot bind the telemetry socket {t}"))?,
+            ),
+            None => None,
+        };
+        let layout = viz::layout_of(&lab, &commands, "adis ros2");
+        let vcfg = viz::VizConfig {
+            http: "127.0.0.1:0".parse()?,
+            fixes_listen: a.fixes_listen,
+            telemetry_listen: a.telemetry_listen.unwrap_or(a.fixes_listen),
+            key: lab.key.clone(),
+            sender_id: a.sender_id,
+            layout,
+            policy: navdata::reliable::RetryPolicy::default(),
+            allowed_hosts: Vec::new(),
+            tap: adis_flightlog::Tap::none(),
+        };
+        let (commander, cmd_task) = viz::spawn_commander(vcfg, stop_rx.clone()).await?;
+        let bridge = ros2::start(
+            ros2::core_of(&lab),
+            domain,
+            commander,
+            tokio::runtime::Handle::current(),
+        )?;
+        println!(
+            "adis ros2: ROS domain {domain}, {} markers, {} drones; fixes on {}, telemetry on {}",
+            lab.markers.len(),
+            lab.drones.len(),
+            a.fixes_listen,
+            a.telemetry_listen
+                .map_or_else(|| "(none)".to_string(), |t| t.to_string())
+        );
+        let link = tokio::spawn(ros2::receive_link(
+            fixes,
+            telemetry,
+            lab.key.clone(),
+            a.sender_id,
+            bridge.feed.clone(),
+            stop_rx.clone(),
+        ));
+        match a.duration {
+            Some(d) => {
+                tokio::select! {
+                    _ = tokio::time::sleep(Duration::from_secs_f64(d.get())) => {}
+                    _ = crate::cli::shutdown_signal() => {}
+                }
+            }
+            None => crate::cli::shutdown_signal().await,
+        }
+        let _ = stop_tx.send(true);
+        let _ = link.await;
+        let _ = cmd_task.await;
+        tokio::task::block_in_place(|| bridge.stop())
+    })?;
+    println!(
+        "adis ros2: {} fixes, {} telemetry, {} samples published, {} commands forwarded, {} refused, {} dropped",
+        stats.fixes, stats.telemetry, stats.published, stats.commands, stats.refused, stats.dropped
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,134 @@
+//! The ROS 2 bridge against an independent DDS implementation: `adis demo --ros2 --idle` on
+//! ROS domain 101 (this suite's block 127.0.101.0/24; the demo's lab is 127.101.0.0/16), and
+//! Eclipse Cyclone DDS (PyPI `cyclonedds`, tests/clients/ros2_check.py) subscribing with the
+//! ROS 2 wire names (rt/adis/marker_1/pose as geometry_msgs::msg::dds_::PoseStamped_, odom,
+//! battery, state, /tf), its poses checked against the simulator's ground truth, then
+//! commanding `takeoff` and publishing a set-point that the simulated drone flies to.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
+
+use adis_tests::common;
+use std::process::{Command, Stdio};
+
+/// The ROS domain of this module (other runs of the suite use other domains).
+const DOMAIN: &str = "101";
+
+fn python() -> Option<std::path::PathBuf> {
+    let p = common::repo_root().join("target/pyclients/bin/python");
+    let ok = Command::new(&p)
+        .args(["-c", "import cyclonedds.domain"])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    common::require_external(ok, "the PyPI cyclonedds package in target/pyclients").then_some(p)
+}
+
+#[test]
+fn cyclone_dds_sees_the_poses_and_flies_the_drone_by_set_point() {
+    let Some(py) = python() else { return };
+    let mut demo = Command::new(common::adis_bin())
+        .args([
+            "demo",
+            "--ros2",
+            "--idle",
+            "--headless",
+            "--duration",
+            "40",
+            "--http",
+            "127.0.101.1:0",
+            "--net",
+            "101",
+            "--no-log",
+        ])
+        .env("ROS_DOMAIN_ID", DOMAIN)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = common::Lines::spawn(demo.stdout.take().unwrap());
+    let err = common::Lines::spawn(demo.stderr.take().unwrap());
+    out.wait_for(
+        "the demo's ROS 2 bridge",
+        std::time::Duration::from_secs(30),
+        |l| l.starts_with("ROS 2 bridge: domain 101"),
+    );
+    // Drone 1 starts at its demo start; the set-point 0.5 m away, 1 m up.
+    let check = Command::new(&py)
+        .arg(common::repo_root().join("tests/clients/ros2_check.py"))
+        .args([
+            "--domain",
+            DOMAIN,
+            "--truth",
+            "127.101.0.1:5560",
+            "--drone",
+            "1",
+            "--marker",
+            "1",
+            "--timeout",
+            "30",
+            "--setpoint",
+        ])
+        .args(setpoint())
+        .output()
+        .unwrap();
+    let _ = demo.kill();
+    let _ = demo.wait();
+    let stdout = String::from_utf8_lossy(&check.stdout).to_string();
+    eprintln!(
+        "cyclone: {stdout}\n{}\ndemo: {}\n{}",
+        String::from_utf8_lossy(&check.stderr),
+        out.finish(),
+        err.finish()
+    );
+    assert!(check.status.success());
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    for k in ["pose", "odom", "battery", "state", "tf"] {
+        assert!(v["streams"][k].as_u64().unwrap() > 3, "{k}: {v}");
+    }
+    assert_eq!(v["pose_frame"], "world");
+    assert_eq!(v["odom_frame"], "world");
+    assert!(
+        v["tf"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|t| t[0] == "world" && t[1] == "drone_1"),
+        "{v}"
+    );
+    assert!(
+        v["state_controller"]
+            .as_str()
+            .unwrap()
+            .contains("controller=hover"),
+        "{v}"
+    );
+    // The stamp is a capture time in UNIX time (within a minute of now).
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
+    assert!(
+        (v["pose_stamp_s"].as_f64().unwrap() - now).abs() < 60.0,
+        "{v}"
+    );
+    // Poses against the simulator's truth: on the ground, and hovering 1 m up (eq. 8 with
+    // the drone's altitude).
+    assert!(v["ground_pose_err_m"].as_f64().unwrap() < 0.1, "{v}");
+    assert!(v["odom_err_m"].as_f64().unwrap() < 0.2, "{v}");
+    assert!((0.0..=1.0).contains(&v["battery"].as_f64().unwrap()), "{v}");
+    assert!(
+        v["state_before"].as_str().unwrap().contains("phase=landed"),
+        "{v}"
+    );
+    assert!(
+        v["state_flying"].as_str().unwrap().contains("phase=flying"),
+        "{v}"
+    );
+    assert_eq!(v["setpoint_reached"], true, "{v}");
+    assert!(v["hover_pose_err_m"].as_f64().unwrap() < 0.15, "{v}");
+}
+
+/// The set-point the check publishes: 0.5 m from drone 1's start, 1 m up.
+fn setpoint() -> [String; 3] {
+    let d = &adis::demo::demo_drones()[0];
+    [d.start_m[0] + 0.5, d.start_m[1], 1.0].map(|v| format!("{v}"))
+}
