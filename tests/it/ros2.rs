@@ -25,6 +25,10 @@ fn python() -> Option<std::path::PathBuf> {
 #[test]
 fn cyclone_dds_sees_the_poses_and_flies_the_drone_by_set_point() {
     let Some(py) = python() else { return };
+    let dir = std::env::temp_dir().join(format!("adis-ros2-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let bag = dir.join("bridge.mcap");
     let mut demo = Command::new(common::adis_bin())
         .args([
             "demo",
@@ -70,8 +74,17 @@ fn cyclone_dds_sees_the_poses_and_flies_the_drone_by_set_point() {
         .args(setpoint())
         .output()
         .unwrap();
-    let _ = demo.kill();
-    let _ = demo.wait();
+    // SIGTERM: the demo lands, stops the bridge, which finishes its bag.
+    let _ = Command::new("kill")
+        .args(["-TERM", &demo.id().to_string()])
+        .status();
+    let ended = common::poll_until(std::time::Duration::from_secs(30), || {
+        demo.try_wait().unwrap().is_some()
+    });
+    if !ended {
+        let _ = demo.kill();
+        let _ = demo.wait();
+    }
     let stdout = String::from_utf8_lossy(&check.stdout).to_string();
     eprintln!(
         "cyclone: {stdout}\n{}\ndemo: {}\n{}",
@@ -125,6 +138,40 @@ fn cyclone_dds_sees_the_poses_and_flies_the_drone_by_set_point() {
     );
     assert_eq!(v["setpoint_reached"], true, "{v}");
     assert!(v["hover_pose_err_m"].as_f64().unwrap() < 0.15, "{v}");
+
+    // The bag: rosbags' own MCAP reader and ROS 2 Humble definitions decode every message.
+    assert!(ended, "the demo did not end on SIGTERM");
+    let b = Command::new(&py)
+        .arg(common::repo_root().join("tests/clients/ros2_bag_check.py"))
+        .arg(&bag)
+        .output()
+        .unwrap();
+    let bout = String::from_utf8_lossy(&b.stdout).to_string();
+    assert!(
+        b.status.success(),
+        "{bout}\n{}",
+        String::from_utf8_lossy(&b.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(bout.trim()).unwrap();
+    for (t, ty) in [
+        ("/adis/marker_1/pose", "geometry_msgs/msg/PoseStamped"),
+        ("/adis/drone_1/odom", "nav_msgs/msg/Odometry"),
+        ("/adis/drone_1/battery", "sensor_msgs/msg/BatteryState"),
+        ("/adis/drone_1/state", "std_msgs/msg/String"),
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+    ] {
+        assert_eq!(v["topics"][t]["type"], ty, "{v}");
+        assert!(v["topics"][t]["count"].as_u64().unwrap() > 10, "{t}: {v}");
+    }
+    assert_eq!(
+        v["schemas_parsed"].as_u64(),
+        Some(v["topics"].as_object().unwrap().len() as u64)
+    );
+    assert_eq!(
+        v["frames"],
+        serde_json::json!(["drone_1", "drone_2", "world"])
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The set-point the check publishes: 0.5 m from drone 1's start, 1 m up.

@@ -121,6 +121,8 @@ pub struct DemoOptions {
     /// Also run the ROS 2 bridge on this ROS domain ([`crate::ros2`]): the monitor's fixes
     /// and telemetry published on DDS, ROS commands and set-points sent as the dashboard's.
     pub ros2_domain: Option<u16>,
+    /// With the bridge: also write what it publishes into this ROS 2 bag (MCAP, CDR).
+    pub ros2_bag: Option<PathBuf>,
 }
 
 /// The loopback addresses of a demo.
@@ -715,6 +717,7 @@ async fn run_lab(
             domain,
             commander.clone(),
             tokio::runtime::Handle::current(),
+            opts.ros2_bag.clone(),
         )?),
         None => None,
     };

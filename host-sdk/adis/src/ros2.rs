@@ -17,6 +17,7 @@ use rustdds::{
 };
 use std::collections::{BTreeMap, HashMap};
 use std::marker::PhantomData;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
@@ -336,13 +337,31 @@ struct DroneIo {
 
 /// Starts the bridge on ROS domain `domain` for `core`'s markers and drones; commands go
 /// through `commander` on the runtime `rt`. Returns once the DDS participant and every
-/// topic exist.
+/// topic exist. With `bag`, every message published is also written there, a ROS 2 bag
+/// (MCAP, CDR, `ros2msg` schemas), finished when the bridge stops.
 pub fn start(
     core: BridgeCore,
     domain: u16,
     commander: crate::viz::Commander,
     rt: tokio::runtime::Handle,
+    bag: Option<PathBuf>,
 ) -> Result<Bridge> {
+    let bag = match bag {
+        Some(p) => {
+            if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(d)
+                    .with_context(|| format!("cannot create {}", d.display()))?;
+            }
+            let f = std::fs::File::create(&p)
+                .with_context(|| format!("cannot create the ROS 2 bag {}", p.display()))?;
+            let log = adis_flightlog::FlightLog::new_ros2_bag(
+                std::io::BufWriter::new(f),
+                &[("program", "adis ros2".to_string())],
+            )?;
+            Some(Bag { log, path: p })
+        }
+        None => None,
+    };
     let stats = Arc::new(Counters::default());
     let stop = Arc::new(AtomicBool::new(false));
     let (tx, rx) = sync_channel(FEED_QUEUE);
@@ -352,7 +371,9 @@ pub fn start(
         let stop = stop.clone();
         std::thread::Builder::new()
             .name("adis-ros2".into())
-            .spawn(move || run_thread(core, domain, commander, rt, rx, stats, stop, ready_tx))?
+            .spawn(move || {
+                run_thread(core, domain, commander, rt, rx, stats, stop, ready_tx, bag)
+            })?
     };
     match ready_rx.recv() {
         Ok(Ok(())) => {}
@@ -385,6 +406,7 @@ fn run_thread(
     stats: Arc<Counters>,
     stop: Arc<AtomicBool>,
     ready: SyncSender<Result<()>>,
+    mut bag: Option<Bag>,
 ) -> Result<()> {
     let setup = || -> Result<_> {
         let dp = DomainParticipant::new(domain)
@@ -446,6 +468,7 @@ fn run_thread(
             Ok(Event::Fix(f, at)) => {
                 stats.fixes.fetch_add(1, Ordering::Relaxed);
                 if let Out::MarkerPose(id, p) = core.on_fix(&f, at) {
+                    record(&mut bag, at, &adis_ros2::marker_pose_topic(id), &p);
                     if let Some(w) = poses.get(&id) {
                         // The source timestamp is the fix's arrival on the link: a subscriber
                         // reads the bridge's latency off it (docs/ros2.md).
@@ -457,6 +480,27 @@ fn run_thread(
                 stats.telemetry.fetch_add(1, Ordering::Relaxed);
                 let ts = Some(rtps_time(at));
                 for o in core.on_telemetry(&t, at) {
+                    let id = t.drone_id;
+                    match &o {
+                        Out::Odom(_, m) => {
+                            record(&mut bag, at, &adis_ros2::drone_topic(id, "odom"), m)
+                        }
+                        Out::Battery(_, m) => {
+                            record(&mut bag, at, &adis_ros2::drone_topic(id, "battery"), m)
+                        }
+                        Out::State(_, m) => {
+                            record(&mut bag, at, &adis_ros2::drone_topic(id, "state"), m)
+                        }
+                        Out::Tf(m) => record(
+                            &mut bag,
+                            at,
+                            adis_ros2::TF_TOPIC,
+                            &TfMessage {
+                                transforms: vec![m.clone()],
+                            },
+                        ),
+                        Out::MarkerPose(..) => {}
+                    }
                     let d = drones.get(&t.drone_id);
                     let ok = match (o, d) {
                         (Out::Odom(_, m), Some(d)) => d.odom.write(Msg(m), ts).is_ok(),
@@ -520,7 +564,27 @@ fn run_thread(
             }
         }
     }
+    if let Some(b) = bag {
+        b.log
+            .finish()
+            .with_context(|| format!("cannot finish the ROS 2 bag {}", b.path.display()))?;
+    }
     Ok(())
+}
+
+struct Bag {
+    log: adis_flightlog::FlightLog<std::io::BufWriter<std::fs::File>>,
+    path: PathBuf,
+}
+
+/// Writes `m` into the bag; on an error the bag stops (what was written stays readable).
+fn record<M: RosMessage>(bag: &mut Option<Bag>, at_ns: u64, topic: &str, m: &M) {
+    if let Some(b) = bag {
+        if let Err(e) = b.log.record_ros2(at_ns, topic, m) {
+            eprintln!("ros2: the bag {} stops here: {e}", b.path.display());
+            *bag = None;
+        }
+    }
 }
 
 /// The bridge's link side in `adis ros2`: a subscriber of the localization server on `fixes`

@@ -126,9 +126,19 @@ impl<W: Write + Seek> FlightLog<W> {
     /// Starts a log in `w`, with `metadata` (program, arguments, lab file...) as an MCAP
     /// metadata record named `adis`.
     pub fn new(w: W, metadata: &[(&str, String)]) -> Result<Self, LogError> {
+        Self::with_profile(w, metadata, "")
+    }
+
+    /// [`FlightLog::new`] for a ROS 2 bag: MCAP profile `ros2`, for messages written with
+    /// [`FlightLog::record_ros2`] only (ROS 2 bag readers refuse other profiles).
+    pub fn new_ros2_bag(w: W, metadata: &[(&str, String)]) -> Result<Self, LogError> {
+        Self::with_profile(w, metadata, "ros2")
+    }
+
+    fn with_profile(w: W, metadata: &[(&str, String)], profile: &str) -> Result<Self, LogError> {
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
-            .profile("")
+            .profile(profile)
             .library(concat!("adis ", env!("CARGO_PKG_VERSION")))
             .chunk_size(Some(CHUNK_BYTES))
             .create(w)?;
@@ -193,6 +203,52 @@ impl<W: Write + Seek> FlightLog<W> {
                 publish_time: log_time_ns,
             },
             &data,
+        )?;
+        *self.counts.entry(topic.to_string()).or_insert(0) += 1;
+        Ok(())
+    }
+
+    /// Writes a ROS 2 message on `topic` at `log_time_ns` in ROS 2 bag encoding: message
+    /// encoding `cdr`, schema encoding `ros2msg` named `package/msg/Type` (what `ros2 bag`'s
+    /// MCAP storage writes, so ROS 2 bag readers decode it).
+    pub fn record_ros2<M: adis_ros2::msg::RosMessage>(
+        &mut self,
+        log_time_ns: u64,
+        topic: &str,
+        message: &M,
+    ) -> Result<(), LogError> {
+        let channel_id = match self.channels.get(topic) {
+            Some(&id) => id,
+            None => {
+                let schema_id = match self.schemas.get(M::ROS_NAME) {
+                    Some(&id) => id,
+                    None => {
+                        let id = self.writer.add_schema(
+                            M::ROS_NAME,
+                            "ros2msg",
+                            M::schema().as_bytes(),
+                        )?;
+                        self.schemas.insert(M::ROS_NAME, id);
+                        id
+                    }
+                };
+                let id = self
+                    .writer
+                    .add_channel(schema_id, topic, "cdr", &BTreeMap::new())?;
+                self.channels.insert(topic.to_string(), id);
+                id
+            }
+        };
+        let seq = self.sequence.entry(channel_id).or_insert(0);
+        *seq = seq.wrapping_add(1);
+        self.writer.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence: *seq,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            },
+            &message.encode(),
         )?;
         *self.counts.entry(topic.to_string()).or_insert(0) += 1;
         Ok(())

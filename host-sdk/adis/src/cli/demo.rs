@@ -74,6 +74,10 @@ pub struct DemoArgs {
     /// (docs/ros2.md).
     #[arg(long, conflicts_with = "virtual_clock")]
     ros2: bool,
+    /// With --ros2: also write what the bridge publishes into this ROS 2 bag (MCAP, CDR with
+    /// `ros2msg` schemas).
+    #[arg(long, requires = "ros2")]
+    ros2_bag: Option<PathBuf>,
     /// With --virtual-clock: the seed of the network's jitter and losses.
     #[arg(long, default_value_t = 1, requires = "virtual_clock")]
     net_seed: u64,
@@ -159,6 +163,7 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         } else {
             None
         },
+        ros2_bag: a.ros2_bag.clone(),
     };
     let headless = a.headless || !std::io::IsTerminal::is_terminal(&std::io::stdout());
     if !headless && a.duration.is_none() {

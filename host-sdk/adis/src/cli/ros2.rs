@@ -32,6 +32,10 @@ pub struct Ros2Args {
     /// The ROS domain id (default: $ROS_DOMAIN_ID, else 0).
     #[arg(long)]
     domain_id: Option<u16>,
+    /// Also write every message published into this ROS 2 bag (MCAP, CDR with `ros2msg`
+    /// schemas: `ros2 bag`, rosbags and Foxglove read it).
+    #[arg(long)]
+    bag: Option<PathBuf>,
     /// Run this many seconds, then print the counters and exit (default: until Ctrl-C).
     #[arg(long, value_parser = crate::cli::positive_seconds)]
     duration: Option<adis_common::units::Seconds>,
@@ -81,6 +85,7 @@ pub fn ros2_cmd(a: &Ros2Args) -> Result<ExitCode> {
             domain,
             commander,
             tokio::runtime::Handle::current(),
+            a.bag.clone(),
         )?;
         println!(
             "adis ros2: ROS domain {domain}, {} markers, {} drones; fixes on {}, telemetry on {}",
