@@ -42,7 +42,9 @@ fn cyclone_dds_sees_the_poses_and_flies_the_drone_by_set_point() {
             "--net",
             "101",
             "--no-log",
+            "--ros2-bag",
         ])
+        .arg(&bag)
         .env("ROS_DOMAIN_ID", DOMAIN)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -53,7 +55,7 @@ fn cyclone_dds_sees_the_poses_and_flies_the_drone_by_set_point() {
     out.wait_for(
         "the demo's ROS 2 bridge",
         std::time::Duration::from_secs(30),
-        |l| l.starts_with("ROS 2 bridge: domain 101"),
+        |t| t.lines().any(|l| l.starts_with("ROS 2 bridge: domain 101")),
     );
     // Drone 1 starts at its demo start; the set-point 0.5 m away, 1 m up.
     let check = Command::new(&py)

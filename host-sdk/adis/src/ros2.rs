@@ -29,6 +29,9 @@ pub const DEFAULT_SENDER_ID: u16 = 0x8102;
 /// Fixes and telemetry waiting for the DDS thread (beyond: dropped and counted).
 pub const FEED_QUEUE: usize = 256;
 
+/// Commands from ROS waiting for their drone's answer at once (beyond: refused).
+pub const COMMANDS_IN_FLIGHT: usize = 16;
+
 /// The largest ROS domain id (ROS 2's port arithmetic).
 pub const MAX_DOMAIN_ID: u16 = 232;
 
@@ -458,6 +461,7 @@ fn run_thread(
             return Ok(());
         }
     };
+    let in_flight = Arc::new(tokio::sync::Semaphore::new(COMMANDS_IN_FLIGHT));
     let published = |ok: bool| {
         if ok {
             stats.published.fetch_add(1, Ordering::Relaxed);
@@ -547,9 +551,17 @@ fn run_thread(
             for a in actions {
                 match a {
                     Ok((action, text)) => {
+                        // At most COMMANDS_IN_FLIGHT wait for their acks at once; beyond, a
+                        // command is refused here (a flood from ROS queues nothing).
+                        let Ok(permit) = in_flight.clone().try_acquire_owned() else {
+                            stats.refused.fetch_add(1, Ordering::Relaxed);
+                            eprintln!("ros2: drone {id}: {text}: refused: {COMMANDS_IN_FLIGHT} commands already in flight");
+                            continue;
+                        };
                         stats.commands.fetch_add(1, Ordering::Relaxed);
                         let c = commander.clone();
                         rt.spawn(async move {
+                            let _permit = permit;
                             match c.send_action(id, action, &text).await {
                                 Ok(r) => eprintln!("ros2: drone {id}: {text}: {}", r.result),
                                 Err(e) => eprintln!("ros2: drone {id}: {text}: {e:#}"),
