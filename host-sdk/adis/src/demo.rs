@@ -1060,6 +1060,7 @@ async fn sample_truth(
 
 /// The monitor: a subscriber of the server's fixes and a receiver of the drones' telemetry,
 /// compared with the ground truth.
+#[allow(clippy::too_many_arguments)]
 async fn monitor_link(
     epoch: Instant,
     fixes: UdpSocket,
