@@ -181,3 +181,104 @@ fn setpoint() -> [String; 3] {
     let d = &adis::demo::demo_drones()[0];
     [d.start_m[0] + 0.5, d.start_m[1], 1.0].map(|v| format!("{v}"))
 }
+
+/// `adis ros2 --lab` on its own: a subscriber of the localization server. Authenticated
+/// PositionFix datagrams sent to its fix port come out at Cyclone DDS as marker 1's pose, in
+/// `world`, where the fix put it (a marker of height 0: no eq. 8 correction).
+#[test]
+fn adis_ros2_publishes_the_fixes_it_subscribes_to() {
+    let Some(py) = python() else { return };
+    let lab = common::repo_root().join("labs/sim-lab.toml");
+    let fixes: std::net::SocketAddr = "127.0.101.2:5579".parse().unwrap();
+    let mut bridge = Command::new(common::adis_bin())
+        .arg("ros2")
+        .arg("--lab")
+        .arg(&lab)
+        .args([
+            "--fixes-listen",
+            "127.0.101.2:5579",
+            "--domain-id",
+            "102",
+            "--duration",
+            "25",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = common::Lines::spawn(bridge.stdout.take().unwrap());
+    out.wait_for("the bridge", std::time::Duration::from_secs(20), |t| {
+        t.contains("adis ros2: ROS domain 102")
+    });
+    let mut echo = Command::new(&py)
+        .arg(common::repo_root().join("tests/clients/ros2_echo.py"))
+        .args([
+            "--domain",
+            "102",
+            "--marker",
+            "1",
+            "--count",
+            "5",
+            "--timeout",
+            "15",
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let key =
+        navdata::link::LinkKey::from_file(&common::repo_root().join("labs/demo.key")).unwrap();
+    let mut server = adis::link_io::LinkSocket::new(
+        std::net::UdpSocket::bind("127.0.101.2:0").unwrap(),
+        &key,
+        0,
+    )
+    .unwrap();
+    let mut fix = navdata::link::PositionFix::default();
+    let m = navdata::link::MarkerFix {
+        marker_id: 1,
+        timestamp_us: 1,
+        position_world_m: [0.7, -0.3, 0.0],
+        quality: 1.0,
+        camera_id: 1,
+        camera_height_m: 3.0,
+        ..navdata::link::MarkerFix::default()
+    };
+    fix.markers.push(m).unwrap();
+    let t0 = std::time::Instant::now();
+    let mut sent = 0u64;
+    while echo.try_wait().unwrap().is_none() && t0.elapsed() < std::time::Duration::from_secs(20) {
+        fix.markers[0].timestamp_us = 1 + t0.elapsed().as_micros() as u64;
+        let msg = navdata::link::Message::PositionFix(fix.clone());
+        if let Ok(navdata::link::session::Sent::Data(_)) =
+            server.send(fixes, navdata::link::ANY_RECEIVER, &msg)
+        {
+            sent += 1;
+        }
+        let _ = server.recv(std::time::Duration::from_millis(33));
+    }
+    let echo_out = echo.wait_with_output().unwrap();
+    let _ = Command::new("kill")
+        .args(["-TERM", &bridge.id().to_string()])
+        .status();
+    let _ = bridge.wait();
+    let text = out.finish();
+    let got = String::from_utf8_lossy(&echo_out.stdout).to_string();
+    eprintln!("sent {sent} fixes; cyclone: {got}\nbridge: {text}");
+    let v: serde_json::Value = serde_json::from_str(got.trim()).unwrap();
+    let poses = v["poses"].as_array().unwrap();
+    assert!(poses.len() >= 5, "{v}");
+    for p in poses {
+        assert_eq!(p["frame"], "world");
+        let xyz: Vec<f64> = p["xyz"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert!(
+            (xyz[0] - 0.7).abs() < 1e-6 && (xyz[1] + 0.3).abs() < 1e-6 && xyz[2] == 0.0,
+            "{p}"
+        );
+    }
+    assert!(text.contains(" fixes, "), "{text}");
+}
