@@ -175,8 +175,7 @@ impl RosMessage for PoseStamped {
     }
 }
 
-/// `nav_msgs/msg/Odometry` (covariances: unknown, all zero but the diagonal's -1 as REP 145
-/// has it for "not estimated" is not used by rviz2; they are left zero).
+/// `nav_msgs/msg/Odometry` (both covariances written as zeros: not estimated).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Odometry {
     /// Stamp and the pose's frame (`world`).
