@@ -72,6 +72,15 @@ pub struct DemoArgs {
         allow_negative_numbers = true
     )]
     net_loss: f64,
+    /// Also run the ROS 2 bridge (as `adis ros2`, on $ROS_DOMAIN_ID, default 0): fixes,
+    /// odometry, tf, battery and state on DDS, commands and set-points from ROS 2
+    /// (docs/ros2.md).
+    #[arg(long, conflicts_with = "virtual_clock")]
+    ros2: bool,
+    /// With --ros2: also write what the bridge publishes into this ROS 2 bag (MCAP, CDR with
+    /// `ros2msg` schemas).
+    #[arg(long, requires = "ros2")]
+    ros2_bag: Option<PathBuf>,
     /// With --virtual-clock: the seed of the network's jitter and losses.
     #[arg(long, default_value_t = 1, requires = "virtual_clock")]
     net_seed: u64,
@@ -154,6 +163,12 @@ pub fn demo_cmd(a: &DemoArgs) -> Result<ExitCode> {
         status_every_s: a.status_every.get(),
         log: a.log.path("demo"),
         profile: a.profile,
+        ros2_domain: if a.ros2 {
+            Some(adis::ros2::domain_from_env()?)
+        } else {
+            None
+        },
+        ros2_bag: a.ros2_bag.clone(),
     };
     let headless = a.headless || !std::io::IsTerminal::is_terminal(&std::io::stdout());
     if !headless && a.duration.is_none() {
