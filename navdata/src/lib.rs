@@ -7,6 +7,7 @@
 //! - the **AT commands** it accepts on UDP 5556 ([`at`]);
 //! - reliable commands over the ADIS link: retries, deduplication, redundant emergency
 //!   ([`reliable`]);
+//! - the **PaVE** encapsulation of the video stream on TCP 5555 ([`pave`]);
 //! - the **capture format** the `adis navdata capture` tool records ([`capture`]).
 //!
 //! Bytes in, typed values out: nothing here opens a socket or reads a clock, so the same code
@@ -56,6 +57,7 @@ mod error;
 pub mod link;
 pub mod options;
 pub mod packet;
+pub mod pave;
 pub mod reliable;
 pub mod si;
 pub mod state;
@@ -71,3 +73,5 @@ pub const NAVDATA_PORT: u16 = 5554;
 pub const AT_PORT: u16 = 5556;
 /// TCP port on which the drone sends its configuration after `AT*CTRL=seq,4,0`.
 pub const CONTROL_PORT: u16 = 5559;
+/// TCP port on which the AR.Drone 2.0 streams PaVE-framed H.264 video.
+pub const VIDEO_PORT: u16 = 5555;

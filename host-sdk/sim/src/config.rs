@@ -12,6 +12,8 @@ const RUNTIME_DEFAULTS: &[(&str, &str)] = &[
     ("custom:application_id", "00000000"),
     ("custom:profile_id", "00000000"),
     ("custom:session_id", "00000000"),
+    // The live stream's codec (SDK 2.0 `ardrone_api.h`: H264_360P_CODEC = 0x81, the default).
+    ("video:video_codec", "129"),
 ];
 
 /// An ordered `section:name -> value` store.

@@ -10,5 +10,7 @@ pub mod config;
 pub mod drone;
 pub mod net;
 pub mod physics;
+pub mod video;
+pub mod video_shell;
 
 pub use drone::{Phase, SimDrone, SimEvent, SimParams, Truth, Wind};

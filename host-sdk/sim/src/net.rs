@@ -1,8 +1,8 @@
 //! Real sockets for simulated drones: what `adis sim` runs.
 //!
 //! Each drone listens exactly where a real one does: UDP navdata (5554), UDP AT commands
-//! (5556), TCP configuration (5559) and TCP video (5555, accepted and kept open: some clients
-//! will not start without it; no frames are sent). Drones are told apart by address (loopback
+//! (5556), TCP configuration (5559) and TCP video (5555: PaVE-framed H.264 of a synthetic front
+//! camera, [`super::video`], served by [`super::video_shell`]). Drones are told apart by address (loopback
 //! aliases 127.0.0.x, which Linux routes without setup) or by a port offset.
 //!
 //! Ground truth: any datagram sent to a drone's truth port (default 5560) subscribes its sender
@@ -195,7 +195,18 @@ pub async fn run_with_truth(
     let mut nav_client: Option<SocketAddr> = None;
     let mut truth_subs: Vec<SocketAddr> = Vec::new();
     let mut config_conns: Vec<TcpStream> = Vec::new();
-    let mut video_conns: Vec<TcpStream> = Vec::new();
+    let (video_tx, video_rx) = watch::channel(super::video_shell::VideoInput {
+        truth: drone.truth(),
+        mode: super::video::VideoMode::from_config(drone.config()),
+    });
+    let video_task = tokio::spawn(super::video_shell::serve(
+        video,
+        clock,
+        video_rx,
+        stop.clone(),
+        Arc::clone(&log),
+        endpoint.ip.to_string(),
+    ));
     let mut pending_dump: Option<(Vec<u8>, u64)> = None;
     let mut next_truth_us = 0u64;
     let mut rx_nav = vec![0u8; 2048];
@@ -242,12 +253,6 @@ pub async fn run_with_truth(
                     config_conns.push(s);
                 }
             }
-            r = video.accept() => {
-                if let Ok((s, from)) = r {
-                    log(format!("[{tag}] video connection from {from} (no frames are simulated)"));
-                    video_conns.push(s);
-                }
-            }
             _ = tokio::time::sleep_until(wake) => {}
         }
         let now = clock.now_us();
@@ -285,13 +290,18 @@ pub async fn run_with_truth(
         if let Some(tx) = &truth_tx {
             let _ = tx.send(drone.truth());
         }
+        video_tx.send_replace(super::video_shell::VideoInput {
+            truth: drone.truth(),
+            mode: super::video::VideoMode::from_config(drone.config()),
+        });
         let t = drone.now_us() as f64 * 1e-6;
         let events: Vec<SimEvent> = drone.drain_events().collect();
         for e in events {
             log(format!("[{tag} {t:8.3} s] {e}"));
         }
     }
-    drop(video_conns);
+    // The video task ends on the same `stop` (aborting its writers); a second at most.
+    let _ = tokio::time::timeout(Duration::from_secs(1), video_task).await;
     Ok(drone)
 }
 

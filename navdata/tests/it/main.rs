@@ -7,4 +7,5 @@ mod fixtures;
 mod key_file;
 mod link_props;
 mod navdata_props;
+mod pave_props;
 mod reliable_props;
