@@ -73,13 +73,14 @@ fn pyav_decodes_the_simulated_camera() {
         let ts = u64s(&p["timestamps_ms"]);
         let rate = (numbers[n - 1] - numbers[0]) as f64 / ((ts[n - 1] - ts[0]) as f64 * 1e-3);
         assert!(
-            (rate - fps).abs() < 0.1 * fps,
+            (rate - fps).abs() < 0.02 * fps,
             "{name}: {rate:.2} fps, configured {fps}"
         );
-        // Not many frames lost on the way (the reader keeps up on loopback).
-        assert!(
-            numbers[n - 1] - numbers[0] < 2 * n as u64,
-            "{name}: {numbers:?}"
+        // Frames a slow reader could not take were dropped, not queued (not asserted: the
+        // machine's load decides).
+        eprintln!(
+            "{name}: {n} frames decoded of {} produced meanwhile",
+            numbers[n - 1] - numbers[0] + 1
         );
         assert!(u64s(&p["codecs"]).iter().all(|c| *c == 4), "{name}: H.264");
         assert!(

@@ -272,8 +272,9 @@ impl VideoCore {
     }
 
     /// At simulated time `now_us`: if a frame is due, renders `truth` in `mode` and returns it,
-    /// PaVE header and payload (SPS, PPS, IDR slice in Annex B form). A host that falls
-    /// behind skips the frames it missed (their numbers too, as the drone's encoder does).
+    /// PaVE header and payload (SPS, PPS, IDR slice in Annex B form), stamped with its slot
+    /// (a multiple of the period since the last one). A host that falls behind skips the frames
+    /// it missed (their numbers too, as the drone's encoder does).
     pub fn poll(
         &mut self,
         now_us: u64,
@@ -286,8 +287,10 @@ impl VideoCore {
         let period = mode.period_us();
         let missed = (now_us - self.next_frame_us) / period;
         self.frame_number = self.frame_number.wrapping_add(missed as u32);
-        self.next_frame_us += (missed + 1) * period;
-        let out = self.frame(now_us, truth, mode);
+        // The frame's time is its slot on the camera's clock (what the timestamp reports).
+        let slot_us = self.next_frame_us + missed * period;
+        self.next_frame_us = slot_us + period;
+        let out = self.frame(slot_us, truth, mode);
         self.frame_number = self.frame_number.wrapping_add(1);
         Some(out)
     }
