@@ -6,7 +6,7 @@
 //! pinhole camera with the drone's height, roll, pitch and yaw, and the frame number written in
 //! the top row as 32 white or black 16 x 16 squares, most significant bit first), encodes it
 //! with `less-avc` (pure Rust, H.264 baseline, every frame an IDR picture of lossless PCM
-//! macroblocks: valid for every decoder, about 354 kB a 640 x 360 frame) and frames it in PaVE.
+//! macroblocks: valid for every decoder, about 355 kB a 640 x 360 frame) and frames it in PaVE.
 //!
 //! The mode follows the configuration as on the drone: `video:video_codec` 131 (H264_720P)
 //! streams 1280 x 720, any other value 640 x 360 (H264_360P, the default 129);
