@@ -9,7 +9,7 @@ targets=${TARGETS:-navdata_parse navdata_roundtrip at_parse at_roundtrip}
 mkdir -p logs
 cargo +nightly fuzz build -O >/dev/null
 for t in $targets; do
-  case $t in navdata*) seeds=seeds/navdata ;; link*) seeds=seeds/link ;; *) seeds=seeds/at ;; esac
+  case $t in navdata*) seeds=seeds/navdata ;; link*) seeds=seeds/link ;; pave*) seeds=seeds/pave ;; *) seeds=seeds/at ;; esac
   mkdir -p "corpus/$t"
   echo "== $t: ${secs}s"
   cargo +nightly fuzz run -O "$t" "corpus/$t" "$seeds" -- \
