@@ -30,6 +30,7 @@ mod ros2;
 mod sil;
 mod sim_net;
 mod sim_netns;
+mod sim_video;
 mod third_party_clients;
 mod vclock_localize;
 mod vclock_sil;

@@ -3,3 +3,4 @@
 
 mod dynamics;
 mod sim_core;
+mod video_bounds;
