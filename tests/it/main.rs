@@ -34,5 +34,6 @@ mod vclock_sil;
 mod vision_cli;
 mod vision_opencv;
 mod vision_sources;
+mod vision_webcam;
 mod viz_http;
 mod vlab_demo;

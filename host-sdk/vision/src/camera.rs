@@ -211,6 +211,9 @@ pub enum CameraFileError {
         /// What is wrong with it.
         reason: &'static str,
     },
+    /// The `[capture]` section asks for a value that is no setting.
+    #[error("camera file: {0}")]
+    Capture(String),
 }
 
 /// Statistics of the calibration that produced a camera file (informative; not needed to use it).
@@ -261,6 +264,8 @@ struct CameraFileRepr {
     floor: FloorSection,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     calibration: Option<CalibrationReport>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    capture: Option<super::webcam::CaptureSettings>,
 }
 
 /// A calibrated camera: lens model and floor homography. Invariant: every number finite, focal
@@ -275,6 +280,9 @@ pub struct Camera {
     pub px_to_floor: Matrix3<f64>,
     /// How it was calibrated, if known.
     pub report: Option<CalibrationReport>,
+    /// The optional `[capture]` section: fixed exposure, gain and white balance a V4L2 webcam
+    /// is set to when it opens (see [`super::webcam`]).
+    pub capture: Option<super::webcam::CaptureSettings>,
 }
 
 /// Where a calibrated camera hangs over the floor, recovered from its floor homography.
@@ -342,6 +350,7 @@ impl Camera {
             floor_to_px: h,
             px_to_floor,
             report,
+            capture: None,
         })
     }
 
@@ -356,6 +365,11 @@ impl Camera {
             });
         }
         let h = r.floor.homography;
+        if let Some(c) = &r.capture {
+            c.control_writes()
+                .map_err(|e| CameraFileError::Capture(e.to_string()))?;
+        }
+        let capture = r.capture;
         Camera::new(
             Lens {
                 width_px: r.image.width_px,
@@ -366,6 +380,7 @@ impl Camera {
             Matrix3::from_fn(|i, j| h[i][j]),
             r.calibration,
         )
+        .map(|c| Camera { capture, ..c })
     }
 
     /// The camera file (TOML), with a header comment.
@@ -384,6 +399,7 @@ impl Camera {
                 }),
             },
             calibration: self.report.clone(),
+            capture: self.capture,
         };
         let body = toml::to_string(&r).unwrap_or_default();
         format!(

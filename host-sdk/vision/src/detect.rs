@@ -15,6 +15,24 @@
 //!   nothing to build and a steady scene runs on table hits only.
 //! * **No allocation per pixel or per frame** once the scratch buffers (visited bitmap, fill
 //!   stack, pixel list) have grown to the scene.
+//!
+//! # Chroma-subsampled frames
+//! Webcams send colour at a lower resolution than brightness: YUYV has one chroma sample per
+//! pixel pair (4:2:2), MJPEG usually one per 2x2 block (4:2:0), quantized more coarsely than
+//! luma. Decoded to full-resolution RGB, that chroma is interpolated across the marker's edge
+//! and carries the 8x8 blocks' quantization error. Two things answer it:
+//! * **The coverage centroid weighs chroma, not a threshold's edge**: each pixel of a disc of
+//!   the marker's radius plus one pixel is weighted by its BT.601 (Cb, Cr) projected from the
+//!   local floor's (a ring outside) to the marker interior's, and the disc is re-centred on the
+//!   estimate; a ragged threshold no longer tilts the weighting.
+//! * **Segmentation on the chroma grid** ([`Detector::detect_on_chroma_grid`]): a frame that
+//!   carries its [`ChromaGrid`](super::frame::ChromaGrid) (what [`super::frame::yuyv_to_frame`]
+//!   and [`super::frame::mjpeg_to_frame`] return) can be thresholded and filled per chroma
+//!   sample (the colour the camera measured for its block), areas and circularities given back
+//!   in pixels, centroids weighed at full resolution. On the OpenCV-rendered webcam frames of
+//!   tests/it/vision_webcam.rs it finds no more and locates no better than the full-resolution
+//!   threshold (a 6 px marker is 3 samples wide on a 4:2:0 grid, where its circularity is
+//!   coarse: one of 150 falls under 0.6), so [`Detector::detect`] keeps thresholding pixels.
 
 use super::frame::Frame;
 
@@ -260,9 +278,11 @@ pub struct Detector {
     visited: Vec<u64>,
     candidates: Vec<u32>,
     stack: Vec<u32>,
-    pixels: Vec<u32>,
-    local: Vec<u8>,
     blobs: Vec<Blob>,
+    /// Pixels per sample across and down of the image being segmented (2 on a chroma grid).
+    scale: (usize, usize),
+    /// The full-resolution frame's size, px.
+    full_size: (usize, usize),
 }
 
 #[inline]
@@ -279,9 +299,9 @@ impl Detector {
             visited: Vec::new(),
             candidates: Vec::new(),
             stack: Vec::new(),
-            pixels: Vec::new(),
-            local: Vec::new(),
             blobs: Vec::new(),
+            scale: (1, 1),
+            full_size: (0, 0),
         }
     }
 
@@ -314,8 +334,37 @@ impl Detector {
         }
     }
 
-    /// Detects the markers in `frame`.
+    /// Detects the markers in `frame`, thresholding every pixel's colour (for a chroma-subsampled
+    /// frame, its decoder's interpolated chroma; see the module's "Chroma-subsampled frames"
+    /// for why this stays the default).
     pub fn detect(&mut self, frame: &Frame) -> &[Blob] {
+        self.full_size = (frame.width_px() as usize, frame.height_px() as usize);
+        self.detect_scaled(frame, (1, 1), None)
+    }
+
+    /// Detects the markers on `frame`'s chroma grid when it has one (thresholded and filled
+    /// per chroma sample, centroids weighed at full resolution), as [`Detector::detect`]
+    /// otherwise.
+    pub fn detect_on_chroma_grid(&mut self, frame: &Frame) -> &[Blob] {
+        self.full_size = (frame.width_px() as usize, frame.height_px() as usize);
+        match frame.chroma_grid() {
+            Some(g) => {
+                let scale = (usize::from(g.sub_x_px()), usize::from(g.sub_y_px()));
+                self.detect_scaled(g.samples(), scale, Some(frame))
+            }
+            None => self.detect_scaled(frame, (1, 1), None),
+        }
+    }
+
+    /// Segments `frame` (a chroma grid of `scale` pixels a sample, or the full frame); `full`:
+    /// the full-resolution frame a grid's coverage centroids are refined on.
+    fn detect_scaled(
+        &mut self,
+        frame: &Frame,
+        scale: (usize, usize),
+        full: Option<&Frame>,
+    ) -> &[Blob] {
+        self.scale = scale;
         self.blobs.clear();
         let w = frame.width_px() as usize;
         let h = frame.height_px() as usize;
@@ -323,7 +372,7 @@ impl Detector {
         self.visited.clear();
         self.visited.resize(words, 0);
         let rgb = frame.rgb();
-        let s = self.config.effective_stride_px() as usize;
+        let s = (self.config.effective_stride_px() as usize / scale.0.max(scale.1)).max(1);
         let mut y = 0;
         while y < h {
             let row = &rgb[3 * y * w..3 * (y + 1) * w];
@@ -349,7 +398,7 @@ impl Detector {
                 if self.visited[p >> 6] & (1 << (p & 63)) == 0
                     && self.is_in(row[i], row[i + 1], row[i + 2])
                 {
-                    self.fill(rgb, w, h, p);
+                    self.fill(rgb, w, h, p, full);
                 }
             }
             y += s;
@@ -359,9 +408,8 @@ impl Detector {
 
     /// Flood-fills the 8-connected component containing pixel `seed` and records it if it
     /// passes the filters.
-    fn fill(&mut self, rgb: &[u8], w: usize, h: usize, seed: usize) {
+    fn fill(&mut self, rgb: &[u8], w: usize, h: usize, seed: usize, full: Option<&Frame>) {
         self.stack.clear();
-        self.pixels.clear();
         self.visited[seed >> 6] |= 1 << (seed & 63);
         self.stack.push(seed as u32);
         let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) =
@@ -369,7 +417,6 @@ impl Detector {
         let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0usize, 0usize);
         // The component's first pixel in raster order: the start of its outer border.
         let mut first = usize::MAX;
-        let keep_pixels = self.config.centroid == CentroidMode::Coverage;
         while let Some(p) = self.stack.pop() {
             let p = p as usize;
             let (x, y) = (p % w, p / w);
@@ -385,9 +432,6 @@ impl Detector {
             y0 = y0.min(y);
             x1 = x1.max(x);
             y1 = y1.max(y);
-            if keep_pixels {
-                self.pixels.push(p as u32);
-            }
             let ya = y.saturating_sub(1);
             let yb = (y + 1).min(h - 1);
             let xa = x.saturating_sub(1);
@@ -407,31 +451,67 @@ impl Detector {
             }
         }
         let c = &self.config;
-        if n < u64::from(c.min_area_px) || n > u64::from(c.max_area_px) {
+        // On a chroma grid each sample stands for a block of kx x ky pixels.
+        let (kx, ky) = self.scale;
+        let (kxf, kyf) = (kx as f64, ky as f64);
+        let area_px = n * (kx * ky) as u64;
+        if area_px < u64::from(c.min_area_px) || area_px > u64::from(c.max_area_px) {
             return;
         }
         let nf = n as f64;
         let mx = sx as f64 / nf;
         let my = sy as f64 / nf;
-        let cxx = sxx as f64 / nf - mx * mx;
-        let cyy = syy as f64 / nf - my * my;
-        let cxy = sxy as f64 / nf - mx * my;
-        let circularity = circularity(nf, cxx, cyy, cxy);
+        // The blocks' covariance in pixels: the sample centres' scaled, plus each block's own
+        // spread ((k^2 - 1) / 12 beyond a pixel's).
+        let cxx = (sxx as f64 / nf - mx * mx) * kxf * kxf + (kxf * kxf - 1.0) / 12.0;
+        let cyy = (syy as f64 / nf - my * my) * kyf * kyf + (kyf * kyf - 1.0) / 12.0;
+        let cxy = (sxy as f64 / nf - mx * my) * kxf * kyf;
+        let circularity = circularity(area_px as f64, cxx, cyy, cxy);
         if circularity < c.min_circularity {
             return;
         }
-        let bbox = [x0, y0, x1, y1];
-        let (u, v) = match c.centroid {
-            CentroidMode::Binary => (mx, my),
-            CentroidMode::Coverage => self.coverage_centroid(rgb, w, h, bbox).unwrap_or((mx, my)),
-            CentroidMode::Contour => self.contour_centroid(rgb, w, h, first).unwrap_or((mx, my)),
+        // Sample (i, j) is the block of pixels kx i .. kx i + kx - 1: its centre is at
+        // kx i + (kx - 1) / 2.
+        let grid_to_px =
+            |(u, v): (f64, f64)| (u * kxf + (kxf - 1.0) / 2.0, v * kyf + (kyf - 1.0) / 2.0);
+        let (u_px, v_px) = match (c.centroid, full) {
+            // Thresholded on the grid (or the frame), weighed at full resolution.
+            (CentroidMode::Coverage, Some(full)) => {
+                let start = grid_to_px((mx, my));
+                let (fw, fh) = (full.width_px() as usize, full.height_px() as usize);
+                self.coverage_centroid(full.rgb(), fw, fh, area_px as f64, start)
+                    .unwrap_or(start)
+            }
+            (CentroidMode::Coverage, None) => self
+                .coverage_centroid(rgb, w, h, area_px as f64, (mx, my))
+                .unwrap_or((mx, my)),
+            (CentroidMode::Binary, _) => grid_to_px((mx, my)),
+            (CentroidMode::Contour, _) => {
+                grid_to_px(self.contour_centroid(rgb, w, h, first).unwrap_or((mx, my)))
+            }
         };
+        let (fw, fh) = (
+            self.full_size.0.max(1) as u32 - 1,
+            self.full_size.1.max(1) as u32 - 1,
+        );
+        let to_px = |i: usize, k: usize, last: u32| ((i * k) as u32).min(last);
+        // A coverage centroid of a shape far from a disc (a line, an L) can leave its blob: it
+        // is kept inside the blob's pixels' box.
+        let (bx0, bx1) = (to_px(x0, kx, fw), to_px(x1 * kx + kx - 1, 1, fw));
+        let (by0, by1) = (to_px(y0, ky, fh), to_px(y1 * ky + ky - 1, 1, fh));
+        let u_px = u_px.clamp(f64::from(bx0), f64::from(bx1));
+        let v_px = v_px.clamp(f64::from(by0), f64::from(by1));
         self.blobs.push(Blob {
-            u_px: u,
-            v_px: v,
-            area_px: n.min(u64::from(u32::MAX)) as u32,
+            u_px,
+            v_px,
+            area_px: area_px.min(u64::from(u32::MAX)) as u32,
             circularity,
-            bbox_px: [x0 as u32, y0 as u32, x1 as u32, y1 as u32],
+            bbox_px: [
+                to_px(x0, kx, fw),
+                to_px(y0, ky, fh),
+                to_px(x1 * kx + kx - 1, 1, fw),
+                to_px(y1 * ky + ky - 1, 1, fh),
+            ],
         });
     }
 
@@ -523,101 +603,90 @@ impl Detector {
         Some((a10 / (3.0 * a00), a01 / (3.0 * a00)))
     }
 
-    /// Coverage-weighted centroid over the component (`self.pixels`) and its 8-neighbour ring.
+    /// Coverage-weighted centroid: each pixel within the marker's radius plus one pixel of the
+    /// centre is weighted by how much of it the marker covers, its chroma projected from the
+    /// local floor's (a ring outside) to the marker interior's; the disc is re-centred on the
+    /// estimate twice. A disc rather than the thresholded component and its ring, so that a
+    /// ragged threshold (compressed chroma) does not tilt the weighting.
     fn coverage_centroid(
         &mut self,
         rgb: &[u8],
         w: usize,
         h: usize,
-        bbox: [usize; 4],
+        area_px: f64,
+        start: (f64, f64),
     ) -> Option<(f64, f64)> {
-        let chroma = |p: usize| {
-            let i = 3 * p;
-            let (r, g, b) = (rgb[i], rgb[i + 1], rgb[i + 2]);
-            f64::from(r.max(g).max(b) - r.min(g).min(b))
+        // A pixel's chroma (BT.601 Cb, Cr without offset): linear in RGB, free of brightness, so
+        // a pixel that is part marker and part floor lies between their chromas in proportion.
+        let cbcr = |x: usize, y: usize| {
+            let i = 3 * (y * w + x);
+            let (r, g, b) = (
+                f64::from(rgb[i]),
+                f64::from(rgb[i + 1]),
+                f64::from(rgb[i + 2]),
+            );
+            (
+                -0.168_736 * r - 0.331_264 * g + 0.5 * b,
+                0.5 * r - 0.418_688 * g - 0.081_312 * b,
+            )
         };
-        // Local window: bbox grown by 2 (ring at distance 1, background frame at distance 2).
-        let lx0 = bbox[0].saturating_sub(2);
-        let ly0 = bbox[1].saturating_sub(2);
-        let lx1 = (bbox[2] + 2).min(w - 1);
-        let ly1 = (bbox[3] + 2).min(h - 1);
-        let lw = lx1 - lx0 + 1;
-        let lh = ly1 - ly0 + 1;
-        self.local.clear();
-        self.local.resize(lw * lh, 0);
-        for &p in &self.pixels {
-            let p = p as usize;
-            let (x, y) = (p % w, p / w);
-            self.local[(y - ly0) * lw + (x - lx0)] = 1;
-        }
-        // Mark the ring (2) and find interior pixels' chroma.
-        let mut fg_sum = 0.0;
-        let mut fg_n = 0.0;
-        let mut fg_max: f64 = 0.0;
-        for ly in 0..lh {
-            for lx in 0..lw {
-                let here = self.local[ly * lw + lx];
-                let mut member_nb = 0;
-                let mut all_nb = 0;
-                for dy in -1i64..=1 {
-                    for dx in -1i64..=1 {
-                        if dx == 0 && dy == 0 {
-                            continue;
-                        }
-                        let (qx, qy) = (lx as i64 + dx, ly as i64 + dy);
-                        if qx < 0 || qy < 0 || qx >= lw as i64 || qy >= lh as i64 {
-                            continue;
-                        }
-                        all_nb += 1;
-                        if self.local[qy as usize * lw + qx as usize] == 1 {
-                            member_nb += 1;
-                        }
-                    }
-                }
-                let p = (ly0 + ly) * w + lx0 + lx;
-                if here == 1 {
-                    let c = chroma(p);
-                    fg_max = fg_max.max(c);
-                    if member_nb == all_nb && all_nb == 8 {
-                        fg_sum += c;
+        let r0 = (area_px / std::f64::consts::PI).sqrt();
+        let r_in = (r0 - 1.5).clamp(0.75, 1.5);
+        let r_w = r0 + 1.0;
+        let (r_bg0, r_bg1) = (r_w + 0.5, r_w + 4.0);
+        let mut centre = start;
+        for _ in 0..3 {
+            let win = |c: f64, n: usize| {
+                let a = (c - r_bg1).floor().max(0.0) as usize;
+                let b = ((c + r_bg1).ceil().max(0.0) as usize).min(n - 1);
+                (a, b)
+            };
+            let ((xa, xb), (ya, yb)) = (win(centre.0, w), win(centre.1, h));
+            let (mut fg, mut fg_n, mut bg, mut bg_n) = ((0.0, 0.0), 0.0, (0.0, 0.0), 0.0);
+            for y in ya..=yb {
+                for x in xa..=xb {
+                    let d = (x as f64 - centre.0).hypot(y as f64 - centre.1);
+                    if d < r_in {
+                        let c = cbcr(x, y);
+                        fg = (fg.0 + c.0, fg.1 + c.1);
                         fg_n += 1.0;
+                    } else if d > r_bg0 && d <= r_bg1 {
+                        let c = cbcr(x, y);
+                        bg = (bg.0 + c.0, bg.1 + c.1);
+                        bg_n += 1.0;
                     }
-                } else if member_nb > 0 {
-                    self.local[ly * lw + lx] = 2;
                 }
             }
-        }
-        let c_fg = if fg_n > 0.0 { fg_sum / fg_n } else { fg_max };
-        // Background: pixels of the window that are neither component nor ring.
-        let mut bg_sum = 0.0;
-        let mut bg_n = 0.0;
-        for ly in 0..lh {
-            for lx in 0..lw {
-                if self.local[ly * lw + lx] == 0 {
-                    bg_sum += chroma((ly0 + ly) * w + lx0 + lx);
-                    bg_n += 1.0;
+            if fg_n == 0.0 || bg_n == 0.0 {
+                return None;
+            }
+            let (fg, bg) = ((fg.0 / fg_n, fg.1 / fg_n), (bg.0 / bg_n, bg.1 / bg_n));
+            let dir = (fg.0 - bg.0, fg.1 - bg.1);
+            let span2 = dir.0 * dir.0 + dir.1 * dir.1;
+            if span2.is_nan() || span2 <= 1.0 {
+                return None;
+            }
+            let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
+            for y in ya..=yb {
+                for x in xa..=xb {
+                    let (fx, fy) = (x as f64, y as f64);
+                    if (fx - centre.0).hypot(fy - centre.1) > r_w {
+                        continue;
+                    }
+                    let c = cbcr(x, y);
+                    let wgt =
+                        (((c.0 - bg.0) * dir.0 + (c.1 - bg.1) * dir.1) / span2).clamp(0.0, 1.0);
+                    sw += wgt;
+                    su += wgt * fx;
+                    sv += wgt * fy;
                 }
             }
-        }
-        let c_bg = if bg_n > 0.0 { bg_sum / bg_n } else { 0.0 };
-        let span = c_fg - c_bg;
-        if span.is_nan() || span <= 1.0 {
-            return None;
-        }
-        let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
-        for ly in 0..lh {
-            for lx in 0..lw {
-                if self.local[ly * lw + lx] == 0 {
-                    continue;
-                }
-                let (x, y) = (lx0 + lx, ly0 + ly);
-                let wgt = ((chroma(y * w + x) - c_bg) / span).clamp(0.0, 1.0);
-                sw += wgt;
-                su += wgt * x as f64;
-                sv += wgt * y as f64;
+            if sw <= 0.0 {
+                return None;
             }
+            centre = (su / sw, sv / sw);
         }
-        (sw > 0.0).then(|| (su / sw, sv / sw))
+        Some(centre)
     }
 }
 

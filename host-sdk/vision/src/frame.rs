@@ -11,11 +11,88 @@ use std::time::Duration;
 
 /// An 8-bit RGB image, rows top to bottom, 3 bytes per pixel, no padding.
 /// Invariant: `rgb.len() == 3 * width_px * height_px`, both sides nonzero.
+///
+/// A frame decoded from a format that stores colour at a lower resolution than brightness
+/// (YUYV 4:2:2, JPEG 4:2:0 or 4:2:2) also carries its [`ChromaGrid`]: the colour as the camera
+/// measured it, one sample per chroma block, which the detector thresholds instead of the
+/// interpolated full-resolution colour (see [`super::detect`]).
 #[derive(Clone, PartialEq, Eq)]
 pub struct Frame {
     width_px: u32,
     height_px: u32,
     rgb: Vec<u8>,
+    chroma: Option<Box<ChromaGrid>>,
+}
+
+/// The colour of a chroma-subsampled frame at its chroma resolution: one RGB sample per block
+/// of `sub_x_px` x `sub_y_px` pixels, made of the block's mean luma and the block's own chroma
+/// sample (block-centred siting, as JPEG's JFIF and the pair average of YUYV). Blocks cut by the
+/// right or bottom edge average the pixels they have.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChromaGrid {
+    sub_x_px: u8,
+    sub_y_px: u8,
+    samples: Frame,
+}
+
+impl ChromaGrid {
+    /// Pixels per chroma sample across (1 or 2).
+    pub fn sub_x_px(&self) -> u8 {
+        self.sub_x_px
+    }
+
+    /// Pixels per chroma sample down (1 or 2).
+    pub fn sub_y_px(&self) -> u8 {
+        self.sub_y_px
+    }
+
+    /// The samples, as an RGB image of `ceil(width / sub_x)` x `ceil(height / sub_y)`.
+    pub fn samples(&self) -> &Frame {
+        &self.samples
+    }
+
+    /// The grid of `frame` for subsampling `sub_x_px` x `sub_y_px`, each sample the mean RGB of
+    /// its block (RGB is linear in Y, Cb, Cr, so this is the block's mean luma with its mean
+    /// chroma: for a decoded JPEG, the chroma sample the encoder stored, smoothed by the
+    /// decoder's upsampling). `None` unless both factors are 1 or 2 and one of them is 2.
+    pub fn block_means(frame: &Frame, sub_x_px: u8, sub_y_px: u8) -> Option<ChromaGrid> {
+        if !matches!((sub_x_px, sub_y_px), (2, 1) | (1, 2) | (2, 2)) {
+            return None;
+        }
+        let (w, h) = (frame.width_px as usize, frame.height_px as usize);
+        let (sx, sy) = (usize::from(sub_x_px), usize::from(sub_y_px));
+        let (cw, ch) = (w.div_ceil(sx), h.div_ceil(sy));
+        let mut out = vec![0u8; 3 * cw * ch];
+        let mut acc = vec![0u32; 4 * cw];
+        for cy in 0..ch {
+            acc.fill(0);
+            for y in cy * sy..((cy + 1) * sy).min(h) {
+                let row = &frame.rgb[3 * y * w..3 * (y + 1) * w];
+                for (x, px) in row.chunks_exact(3).enumerate() {
+                    let a = &mut acc[4 * (x / sx)..4 * (x / sx) + 4];
+                    a[0] += u32::from(px[0]);
+                    a[1] += u32::from(px[1]);
+                    a[2] += u32::from(px[2]);
+                    a[3] += 1;
+                }
+            }
+            for (a, o) in acc
+                .chunks_exact(4)
+                .zip(out[3 * cy * cw..3 * (cy + 1) * cw].chunks_exact_mut(3))
+            {
+                let n = a[3].max(1);
+                for k in 0..3 {
+                    o[k] = ((a[k] + n / 2) / n) as u8;
+                }
+            }
+        }
+        let samples = Frame::from_rgb(cw as u32, ch as u32, out).ok()?;
+        Some(ChromaGrid {
+            sub_x_px,
+            sub_y_px,
+            samples,
+        })
+    }
 }
 
 impl std::fmt::Debug for Frame {
@@ -136,7 +213,26 @@ impl Frame {
             width_px,
             height_px,
             rgb,
+            chroma: None,
         })
+    }
+
+    /// The frame with its colour's chroma grid (see [`ChromaGrid`]).
+    pub fn with_chroma(mut self, grid: ChromaGrid) -> Frame {
+        self.chroma = Some(Box::new(grid));
+        self
+    }
+
+    /// The frame without its chroma grid: the detector then thresholds every pixel's colour.
+    pub fn without_chroma(mut self) -> Frame {
+        self.chroma = None;
+        self
+    }
+
+    /// The colour at the camera's chroma resolution, for frames decoded from subsampled
+    /// formats.
+    pub fn chroma_grid(&self) -> Option<&ChromaGrid> {
+        self.chroma.as_deref()
     }
 
     /// A frame of one colour.
@@ -164,8 +260,10 @@ impl Frame {
         &self.rgb
     }
 
-    /// Mutable packed RGB bytes (the length cannot change).
+    /// Mutable packed RGB bytes (the length cannot change). Drops the chroma grid, which would
+    /// no longer describe the pixels.
     pub fn rgb_mut(&mut self) -> &mut [u8] {
+        self.chroma = None;
         &mut self.rgb
     }
 
@@ -209,12 +307,124 @@ fn checked_len(width_px: u32, height_px: u32) -> Result<usize, FrameError> {
 /// [`MAX_IMAGE_ALLOC_BYTES`]), and a file cut short (a PNG without its IEND chunk, a JPEG
 /// without its end-of-image marker) is refused rather than decoded with its end filled in.
 pub fn decode_image(bytes: &[u8]) -> Result<Frame, FrameError> {
+    if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
+        return mjpeg_to_frame(bytes);
+    }
     decode_limited(bytes, None)
 }
 
-/// Decodes one MJPEG frame (a JPEG image) as webcams send it, with [`decode_image`]'s checks.
+/// Decodes one MJPEG frame (a JPEG image) as webcams send it, with [`decode_image`]'s checks:
+/// the header's size first, then the end-of-image marker, then the pixels (zune-jpeg, straight
+/// to RGB). A 4:2:0 or 4:2:2 frame carries its [`ChromaGrid`].
 pub fn mjpeg_to_frame(bytes: &[u8]) -> Result<Frame, FrameError> {
+    use zune_core::bytestream::ZCursor;
+    use zune_core::colorspace::ColorSpace;
+    use zune_core::options::DecoderOptions;
+    let opts = DecoderOptions::default()
+        .set_strict_mode(false)
+        .set_max_width(usize::MAX)
+        .set_max_height(usize::MAX)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), opts);
+    let decode_err = |e: zune_jpeg::errors::DecodeErrors| FrameError::Decode(e.to_string());
+    dec.decode_headers().map_err(decode_err)?;
+    let info = dec
+        .info()
+        .ok_or_else(|| FrameError::Decode("JPEG header not decoded".into()))?;
+    let (w, h) = (u32::from(info.width), u32::from(info.height));
+    check_decoded_size(w, h)?;
+    if !jpeg_is_complete(bytes) {
+        return Err(FrameError::Truncated {
+            format: "JPEG",
+            what: "no end-of-image marker (FF D9) at its end (the file was cut short)",
+        });
+    }
+    if !matches!(
+        dec.input_colorspace(),
+        Some(ColorSpace::YCbCr | ColorSpace::Luma)
+    ) {
+        // CMYK, YCCK, RGB-coded JPEGs: the image crate's conversions.
+        return decode_limited(bytes, Some(image::ImageFormat::Jpeg));
+    }
+    let rgb = dec.decode().map_err(decode_err)?;
+    let frame = Frame::from_rgb(w, h, rgb)?;
+    let grid =
+        jpeg_chroma_subsampling(bytes).and_then(|(sx, sy)| ChromaGrid::block_means(&frame, sx, sy));
+    Ok(match grid {
+        Some(g) => frame.with_chroma(g),
+        None => frame,
+    })
+}
+
+/// Decodes a JPEG with the `image` crate, as ADIS did before [`mjpeg_to_frame`] used zune-jpeg
+/// directly (kept for comparisons; no chroma grid).
+pub fn jpeg_to_frame_image_crate(bytes: &[u8]) -> Result<Frame, FrameError> {
     decode_limited(bytes, Some(image::ImageFormat::Jpeg))
+}
+
+fn check_decoded_size(w: u32, h: u32) -> Result<(), FrameError> {
+    if w > MAX_IMAGE_SIDE_PX
+        || h > MAX_IMAGE_SIDE_PX
+        || 4 * u64::from(w) * u64::from(h) > MAX_IMAGE_ALLOC_BYTES
+    {
+        return Err(FrameError::TooLarge {
+            width_px: w,
+            height_px: h,
+            max_side_px: MAX_IMAGE_SIDE_PX,
+            max_alloc_mib: MAX_IMAGE_ALLOC_BYTES >> 20,
+        });
+    }
+    Ok(())
+}
+
+/// A JPEG's chroma subsampling from its start-of-frame header: `(sub_x, sub_y)`, pixels per
+/// chroma sample across and down ((2, 2) for 4:2:0, (2, 1) for 4:2:2, (1, 1) for 4:4:4).
+/// `None` when no frame header comes before the scan, the image has not three components, the
+/// two chroma components differ, or luma is not the most sampled component. Never panics; each
+/// step moves forward, so it ends.
+pub fn jpeg_chroma_subsampling(bytes: &[u8]) -> Option<(u8, u8)> {
+    if bytes.get(..2)? != [0xFF, 0xD8] {
+        return None;
+    }
+    let mut i = 2usize;
+    loop {
+        if *bytes.get(i)? != 0xFF {
+            return None;
+        }
+        let marker = *bytes.get(i + 1)?;
+        i += 2;
+        match marker {
+            // Fill byte: the marker follows.
+            0xFF => {
+                i -= 1;
+                continue;
+            }
+            0x01 | 0xD0..=0xD7 => continue,
+            0xD8..=0xDA => return None,
+            _ => {}
+        }
+        let len = usize::from(u16::from_be_bytes([*bytes.get(i)?, *bytes.get(i + 1)?]));
+        if len < 2 {
+            return None;
+        }
+        let seg = bytes.get(i + 2..i + len)?;
+        if matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC) {
+            // Precision, height, width, component count, then (id, HV, table) per component.
+            if *seg.get(5)? != 3 {
+                return None;
+            }
+            let hv = |k: usize| seg.get(7 + 3 * k).map(|b| (b >> 4, b & 15));
+            let ((h0, v0), (h1, v1), (h2, v2)) = (hv(0)?, hv(1)?, hv(2)?);
+            if (h1, v1) != (h2, v2) || h1 == 0 || v1 == 0 || h0 < h1 || v0 < v1 {
+                return None;
+            }
+            if h0 % h1 != 0 || v0 % v1 != 0 {
+                return None;
+            }
+            return Some((h0 / h1, v0 / v1));
+        }
+        i += len;
+    }
 }
 
 fn decode_limited(bytes: &[u8], format: Option<image::ImageFormat>) -> Result<Frame, FrameError> {
@@ -236,17 +446,7 @@ fn decode_limited(bytes: &[u8], format: Option<image::ImageFormat>) -> Result<Fr
     let fmt = r.format();
     // The header only: no pixel is decoded before the size is known to be acceptable.
     let (w, h) = r.into_dimensions().map_err(decode_err)?;
-    if w > MAX_IMAGE_SIDE_PX
-        || h > MAX_IMAGE_SIDE_PX
-        || 4 * u64::from(w) * u64::from(h) > MAX_IMAGE_ALLOC_BYTES
-    {
-        return Err(FrameError::TooLarge {
-            width_px: w,
-            height_px: h,
-            max_side_px: MAX_IMAGE_SIDE_PX,
-            max_alloc_mib: MAX_IMAGE_ALLOC_BYTES >> 20,
-        });
-    }
+    check_decoded_size(w, h)?;
     match fmt {
         Some(image::ImageFormat::Png) if !png_is_complete(bytes) => {
             return Err(FrameError::Truncated {
@@ -322,7 +522,35 @@ pub fn yuyv_to_frame(width_px: u32, height_px: u32, yuyv: &[u8]) -> Result<Frame
             dst[3 * k + 2] = b.clamp(0, 255) as u8;
         }
     }
-    Frame::from_rgb(width_px, height_px, rgb)
+    // The chroma grid: each pair's own U and V with the pair's mean luma.
+    let mut grid = vec![0u8; n_rgb / 2];
+    for (src, dst) in yuyv[..needed].chunks_exact(4).zip(grid.chunks_exact_mut(3)) {
+        let y = (u32::from(src[0]) + u32::from(src[2])).div_ceil(2) as u8;
+        dst.copy_from_slice(&yuv601_limited_to_rgb(y, src[1], src[3]));
+    }
+    let samples = Frame::from_rgb(width_px / 2, height_px, grid)?;
+    Ok(
+        Frame::from_rgb(width_px, height_px, rgb)?.with_chroma(ChromaGrid {
+            sub_x_px: 2,
+            sub_y_px: 1,
+            samples,
+        }),
+    )
+}
+
+/// One BT.601 limited-range YCbCr colour to RGB (the integer formula of [`yuyv_to_frame`]).
+fn yuv601_limited_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
+    let d = i32::from(u) - 128;
+    let e = i32::from(v) - 128;
+    let c = 298 * (i32::from(y) - 16);
+    let r = (c + 409 * e + 128) >> 8;
+    let g = (c - 100 * d - 208 * e + 128) >> 8;
+    let b = (c + 516 * d + 128) >> 8;
+    [
+        r.clamp(0, 255) as u8,
+        g.clamp(0, 255) as u8,
+        b.clamp(0, 255) as u8,
+    ]
 }
 
 /// Anything that yields frames: a webcam, image files, the synthetic camera.

@@ -32,8 +32,9 @@ pub mod stamp;
 pub mod synthetic;
 #[cfg(feature = "v4l")]
 pub mod v4l;
+pub mod webcam;
 
 pub use camera::{Camera, CameraFileError, Distortion, FloorPose, Intrinsics, Lens};
 pub use detect::{Blob, CentroidMode, ColorModel, Detector, DetectorConfig, HsvRange, RgbBox};
 pub use floor::{pixel_to_floor, FloorError, FloorPoint};
-pub use frame::{Frame, FrameError, FrameSource, ImageFiles, SourceError};
+pub use frame::{ChromaGrid, Frame, FrameError, FrameSource, ImageFiles, SourceError};

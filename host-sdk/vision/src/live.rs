@@ -929,8 +929,13 @@ pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError
 
 #[cfg(feature = "v4l")]
 fn open_device(path: &str, calibration: &Camera) -> Result<Box<dyn FrameSource>, SourceError> {
-    let src =
-        super::v4l::V4lSource::open(path, calibration.lens.width_px, calibration.lens.height_px)?;
+    let src = super::v4l::V4lSource::open_with(
+        path,
+        calibration.lens.width_px,
+        calibration.lens.height_px,
+        30.0,
+        &calibration.capture.unwrap_or_default(),
+    )?;
     Ok(Box::new(src))
 }
 

@@ -1,9 +1,22 @@
 //! V4L2 webcams through the `linuxvideo` crate (memory-mapped streaming; the ioctls in pure
-//! Rust, no libv4l, no bindgen). MJPEG is preferred (what UVC webcams send at high
-//! resolutions), YUYV otherwise; frames are decoded with [`super::frame::mjpeg_to_frame`] /
-//! [`super::frame::yuyv_to_frame`].
+//! Rust, no libv4l, no bindgen). YUYV where the camera offers the size at the rate (no
+//! compression), MJPEG otherwise ([`super::webcam::choose_format`]; the choice and its reason
+//! are in [`FrameSource::describe`]); frames are decoded with [`super::frame::mjpeg_to_frame`] /
+//! [`super::frame::yuyv_to_frame`], both keeping the chroma grid the detector segments. The
+//! camera file's `[capture]` controls are checked against the camera's and written before
+//! streaming starts.
+//!
+//! Capture times: linuxvideo 0.3.5 does not hand out a dequeued buffer's timestamp or flags,
+//! so frames are stamped on arrival by the capture thread; [`super::webcam::mid_exposure`] is
+//! the arithmetic for a driver's stamp when it is available.
 
 use super::frame::{mjpeg_to_frame, yuyv_to_frame, Frame, FrameSource, SourceError};
+use super::webcam::{
+    check_controls, choose_format, CaptureSettings, Control, ControlRange, FormatOffer,
+    WebcamFormat,
+};
+use linuxvideo::controls::Cid;
+use linuxvideo::format::FrameSizes;
 use linuxvideo::format::{PixFormat, PixelFormat as FourCC};
 use linuxvideo::stream::ReadStream;
 use linuxvideo::{BufType, Device};
@@ -33,6 +46,7 @@ pub struct V4lSource {
     width_px: u32,
     height_px: u32,
     format: PixelFormat,
+    why: String,
 }
 
 impl std::fmt::Debug for V4lSource {
@@ -48,6 +62,26 @@ impl V4lSource {
         device_path: &str,
         width_px: u32,
         height_px: u32,
+    ) -> Result<V4lSource, SourceError> {
+        V4lSource::open_with(
+            device_path,
+            width_px,
+            height_px,
+            30.0,
+            &CaptureSettings::default(),
+        )
+    }
+
+    /// Opens `device_path` for `width_px` x `height_px` at `rate_hz`: the format from
+    /// [`choose_format`] over what the camera lists (the other one if the driver refuses it),
+    /// then `capture`'s controls, each checked against the camera's first (a control the camera
+    /// lacks or a value outside its range is an error naming the camera file key).
+    pub fn open_with(
+        device_path: &str,
+        width_px: u32,
+        height_px: u32,
+        rate_hz: f64,
+        capture: &CaptureSettings,
     ) -> Result<V4lSource, SourceError> {
         let err = |reason: String| SourceError::Device {
             device: device_path.to_string(),
@@ -67,17 +101,62 @@ impl V4lSource {
                 }
             })
         };
-        let dev = open()?;
+        let mut dev = open()?;
         dev.format(BufType::VIDEO_CAPTURE)
             .map_err(|e| err(format!("not a video capture device: {e}")))?;
+        let writes = capture
+            .control_writes()
+            .map_err(|e| err(format!("camera file: {e}")))?;
+        if !writes.is_empty() {
+            let offered: Vec<ControlRange> = dev
+                .controls()
+                .filter_map(Result::ok)
+                .filter_map(|d| {
+                    ALL_CONTROLS
+                        .iter()
+                        .find(|c| cid(**c) == d.id())
+                        .map(|c| ControlRange {
+                            cid: c.cid(),
+                            min: d.minimum(),
+                            max: d.maximum(),
+                        })
+                })
+                .collect();
+            check_controls(&writes, &offered).map_err(|e| err(format!("camera file: {e}")))?;
+            for (c, v) in &writes {
+                dev.write_control_raw(cid(*c), *v).map_err(|e| {
+                    err(format!(
+                        "cannot set {} = {v} ({}): {e}",
+                        c.v4l2_name(),
+                        c.key()
+                    ))
+                })?;
+            }
+        }
+        let offers = format_offers(&dev);
+        let choice = choose_format(&offers, width_px, height_px, rate_hz);
+        let (first, why) = match &choice {
+            Some(c) => (c.format, c.reason.clone()),
+            None => (
+                WebcamFormat::Yuyv,
+                "the camera lists no YUYV or MJPEG size: asking for YUYV, then MJPEG".into(),
+            ),
+        };
+        let order = match first {
+            WebcamFormat::Yuyv => [
+                (FourCC::YUYV, PixelFormat::Yuyv),
+                (FourCC::MJPG, PixelFormat::Mjpeg),
+            ],
+            WebcamFormat::Mjpeg => [
+                (FourCC::MJPG, PixelFormat::Mjpeg),
+                (FourCC::YUYV, PixelFormat::Yuyv),
+            ],
+        };
         // Setting a format takes the device; a refused or substituted one is retried on the
         // device opened anew.
         let mut dev = Some(dev);
         let mut chosen = None;
-        for (code, pf) in [
-            (FourCC::MJPG, PixelFormat::Mjpeg),
-            (FourCC::YUYV, PixelFormat::Yuyv),
-        ] {
+        for (code, pf) in order {
             let d = match dev.take() {
                 Some(d) => d,
                 None => open()?,
@@ -91,6 +170,11 @@ impl V4lSource {
         }
         let (capture, format) =
             chosen.ok_or_else(|| err("offers neither MJPEG nor YUYV capture".into()))?;
+        let why = if (format == PixelFormat::Yuyv) == (first == WebcamFormat::Yuyv) {
+            why
+        } else {
+            format!("{why}; the driver refused it, so {format:?}")
+        };
         let (width_px, height_px) = (capture.format().width(), capture.format().height());
         let stream = capture
             .into_stream()
@@ -101,8 +185,62 @@ impl V4lSource {
             width_px,
             height_px,
             format,
+            why,
         })
     }
+
+    /// Why this format (the sentence of [`choose_format`]).
+    pub fn format_reason(&self) -> &str {
+        &self.why
+    }
+}
+
+const ALL_CONTROLS: [Control; 5] = [
+    Control::AutoExposure,
+    Control::ExposureTimeAbsolute,
+    Control::Gain,
+    Control::AutoWhiteBalance,
+    Control::WhiteBalanceTemperature,
+];
+
+fn cid(c: Control) -> Cid {
+    match c {
+        Control::AutoExposure => Cid::EXPOSURE_AUTO,
+        Control::ExposureTimeAbsolute => Cid::EXPOSURE_ABSOLUTE,
+        Control::Gain => Cid::GAIN,
+        Control::AutoWhiteBalance => Cid::AUTO_WHITE_BALANCE,
+        Control::WhiteBalanceTemperature => Cid::WHITE_BALANCE_TEMPERATURE,
+    }
+}
+
+/// The discrete sizes the camera lists in YUYV and MJPEG, each at its fastest rate (a stepwise
+/// or continuous list is left to the driver's choice).
+fn format_offers(dev: &Device) -> Vec<FormatOffer> {
+    let mut out = Vec::new();
+    for (code, format) in [
+        (FourCC::YUYV, WebcamFormat::Yuyv),
+        (FourCC::MJPG, WebcamFormat::Mjpeg),
+    ] {
+        let Ok(FrameSizes::Discrete(sizes)) = dev.frame_sizes(code) else {
+            continue;
+        };
+        for s in sizes.iter().take(64) {
+            let Ok(iv) = dev.frame_intervals(code, s.width(), s.height()) else {
+                continue;
+            };
+            let f = iv.min();
+            if f.numerator() == 0 {
+                continue;
+            }
+            out.push(FormatOffer {
+                format,
+                width_px: s.width(),
+                height_px: s.height(),
+                max_rate_hz: f64::from(f.denominator()) / f64::from(f.numerator()),
+            });
+        }
+    }
+    out
 }
 
 impl FrameSource for V4lSource {
@@ -140,8 +278,8 @@ impl FrameSource for V4lSource {
 
     fn describe(&self) -> String {
         format!(
-            "{} {}x{} {:?}",
-            self.device_path, self.width_px, self.height_px, self.format
+            "{} {}x{} {:?} ({})",
+            self.device_path, self.width_px, self.height_px, self.format, self.why
         )
     }
 }

@@ -2,7 +2,7 @@
 //! and image decoding. No input panics; valid files round-trip; damaged ones are refused with a
 //! typed error.
 use adis_vision::calib::Pattern;
-use adis_vision::frame::{decode_image, yuyv_to_frame};
+use adis_vision::frame::{decode_image, jpeg_chroma_subsampling, yuyv_to_frame};
 use adis_vision::synthetic::{webcam_lens, Rig, Scenario};
 use adis_vision::{Camera, CameraFileError, Distortion, Intrinsics, Lens};
 use proptest::prelude::*;
@@ -54,8 +54,55 @@ fn valid_camera_text() -> String {
         .to_toml()
 }
 
+/// A JPEG's start: SOI, `app` APPn segments of random bytes, then a baseline SOF0 of three
+/// components sampled (h0, v0), (h1, v1), (h1, v1).
+fn jpeg_head(app: &[Vec<u8>], h0: u8, v0: u8, h1: u8, v1: u8) -> Vec<u8> {
+    let mut b = vec![0xFF, 0xD8];
+    for (k, seg) in app.iter().enumerate() {
+        b.extend_from_slice(&[0xFF, 0xE0 + (k % 16) as u8]);
+        b.extend_from_slice(&((seg.len() + 2) as u16).to_be_bytes());
+        b.extend_from_slice(seg);
+    }
+    b.extend_from_slice(&[0xFF, 0xC0, 0, 17, 8, 1, 0xE0, 2, 0x80, 3]);
+    b.extend_from_slice(&[
+        1,
+        (h0 << 4) | v0,
+        0,
+        2,
+        (h1 << 4) | v1,
+        1,
+        3,
+        (h1 << 4) | v1,
+        1,
+    ]);
+    b.extend_from_slice(&[0xFF, 0xDA]);
+    b
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn jpeg_subsampling_is_read_from_the_frame_header(
+        app in prop::collection::vec(prop::collection::vec(any::<u8>(), 0..300), 0..4),
+        (h0, v0, h1, v1) in (1u8..=4, 1u8..=4, 1u8..=4, 1u8..=4),
+        cut in any::<prop::sample::Index>(),
+    ) {
+        let b = jpeg_head(&app, h0, v0, h1, v1);
+        let expect = (h0 % h1 == 0 && v0 % v1 == 0 && h0 >= h1 && v0 >= v1).then(|| (h0 / h1, v0 / v1));
+        prop_assert_eq!(jpeg_chroma_subsampling(&b), expect);
+        // Cut anywhere before its end: no answer, no panic.
+        let n = cut.index(b.len() - 2);
+        prop_assert_eq!(jpeg_chroma_subsampling(&b[..n]), None);
+    }
+
+    #[test]
+    fn any_bytes_after_soi_do_not_panic_the_subsampling_reader(bytes in prop::collection::vec(any::<u8>(), 0..512)) {
+        let mut b = vec![0xFF, 0xD8];
+        b.extend_from_slice(&bytes);
+        let r = jpeg_chroma_subsampling(&b);
+        prop_assert!(r.is_none_or(|(x, y)| x >= 1 && y >= 1 && x <= 15 && y <= 15));
+    }
 
     #[test]
     fn camera_files_round_trip(cam in camera_strategy()) {
@@ -317,4 +364,27 @@ fn truncated_pngs_and_jpegs_are_refused_by_name() {
             "{e}"
         );
     }
+}
+
+#[test]
+fn a_camera_files_capture_section_round_trips_and_bad_values_are_refused() {
+    let text = valid_camera_text();
+    let with = format!("{text}\n[capture]\nexposure_ms = 4.0\ngain = 10\nwhite_balance_k = 4500\n");
+    let cam = Camera::from_toml(&with).unwrap();
+    let c = cam.capture.unwrap();
+    assert_eq!(
+        (c.exposure_ms, c.gain, c.white_balance_k),
+        (Some(4.0), Some(10), Some(4500))
+    );
+    assert_eq!(
+        Camera::from_toml(&cam.to_toml()).unwrap().capture,
+        cam.capture
+    );
+    assert_eq!(Camera::from_toml(&text).unwrap().capture, None);
+    let bad = format!("{text}\n[capture]\nexposure_ms = -1.0\n");
+    let e = Camera::from_toml(&bad).unwrap_err().to_string();
+    assert!(e.contains("capture.exposure_ms"), "{e}");
+    let unknown = format!("{text}\n[capture]\nshutter = 3\n");
+    let e = Camera::from_toml(&unknown).unwrap_err().to_string();
+    assert!(e.contains("shutter"), "{e}");
 }
