@@ -9,6 +9,9 @@ Not a runtime dependency: benchmarks and tests only (opencv-python-headless, num
       the contour-moments centroid (cv2.moments of the external contour, the classic pipeline)
       and the pixel centroid (cv2.connectedComponentsWithStats, 8-connected: the moments of the
       thresholded pixels). --repeat times the pipeline (median ms per frame, one thread).
+  opencv_detect.py --decode-repeat N FRAME.jpg...
+      Times cv2.imdecode of each file's bytes + the pipeline over all the files in turn (N
+      frames, median ms of decode alone and of decode + pipeline; one thread).
   opencv_detect.py --hsv-table OUT
       Writes cv2.cvtColor(COLOR_RGB2HSV) of all 2^24 colours (R major, then G, then B) as raw
       bytes to OUT, for an exact comparison with ADIS's HSV.
@@ -44,8 +47,28 @@ def main():
     ap.add_argument("--hsv", default="138,90,70,162,255,255")
     ap.add_argument("--min-area", type=int, default=12)
     ap.add_argument("--hsv-table")
+    ap.add_argument("--decode-repeat", type=int, default=0)
     a = ap.parse_args()
     cv2.setNumThreads(1)
+    if a.decode_repeat > 0:
+        q = [int(x) for x in a.hsv.split(",")]
+        lo, hi = np.array(q[:3], np.uint8), np.array(q[3:], np.uint8)
+        blobs = [np.frombuffer(open(p, "rb").read(), np.uint8) for p in a.frames]
+        t_dec, t_all, n = [], [], 0
+        for r in range(a.decode_repeat + 1):
+            buf = blobs[r % len(blobs)]
+            t0 = time.perf_counter()
+            bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+            t1 = time.perf_counter()
+            _, markers = detect(bgr, lo, hi, a.min_area)
+            t2 = time.perf_counter()
+            if r > 0:
+                t_dec.append((t1 - t0) * 1e3)
+                t_all.append((t2 - t0) * 1e3)
+                n = len(markers)
+        print(json.dumps({"bench": "opencv imdecode + cvtColor/inRange/findContours/moments", "version": cv2.__version__,
+                          "markers": n, "decode_ms": statistics.median(t_dec), "decode_detect_ms": statistics.median(t_all)}))
+        return 0
     if a.hsv_table:
         v = np.arange(256, dtype=np.uint8)
         r, g, b = np.meshgrid(v, v, v, indexing="ij")
