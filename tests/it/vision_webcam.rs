@@ -8,7 +8,7 @@
 //! renders) put the centroid within 5 mm of the marker's mid-exposure position.
 use adis_tests::common;
 
-use adis_vision::frame::{decode_image, mjpeg_to_frame, yuyv_to_frame};
+use adis_vision::frame::{decode_image, mjpeg_to_frame_with_chroma_grid, yuyv_to_frame};
 use adis_vision::{pixel_to_floor, Camera, Detector, DetectorConfig, Frame};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -114,7 +114,7 @@ fn frame_of(dir: &Path, name: &str, format: &str, w: u32, h: u32) -> Frame {
     let read = |suffix: &str| std::fs::read(dir.join(format!("{name}{suffix}"))).unwrap();
     match format {
         "png" => decode_image(&read(".png")).unwrap(),
-        "jpeg_q85_420" => mjpeg_to_frame(&read("_q85.jpg")).unwrap(),
+        "jpeg_q85_420" => mjpeg_to_frame_with_chroma_grid(&read("_q85.jpg")).unwrap(),
         "yuyv" => yuyv_to_frame(w, h, &read(".yuyv")).unwrap(),
         _ => unreachable!(),
     }

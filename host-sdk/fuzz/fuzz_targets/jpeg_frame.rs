@@ -1,12 +1,12 @@
 //! No input panics the MJPEG frame decoder or its chroma subsampling reader; a frame that
 //! decodes has a chroma grid of its size when it has one.
 #![no_main]
-use adis_vision::frame::{jpeg_chroma_subsampling, mjpeg_to_frame};
+use adis_vision::frame::{jpeg_chroma_subsampling, mjpeg_to_frame_with_chroma_grid};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     let sub = jpeg_chroma_subsampling(data);
-    if let Ok(f) = mjpeg_to_frame(data) {
+    if let Ok(f) = mjpeg_to_frame_with_chroma_grid(data) {
         if let Some(g) = f.chroma_grid() {
             assert!(sub.is_some());
             let (sx, sy) = (u32::from(g.sub_x_px()), u32::from(g.sub_y_px()));

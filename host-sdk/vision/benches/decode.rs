@@ -5,7 +5,9 @@
 //! imdecode + pipeline on the same files). Prints one JSON object per row.
 //!
 //! `cargo bench -p adis-vision --bench decode -- DIR [REPEATS]`
-use adis_vision::frame::{jpeg_to_frame_image_crate, mjpeg_to_frame, yuyv_to_frame};
+use adis_vision::frame::{
+    jpeg_to_frame_image_crate, mjpeg_to_frame, mjpeg_to_frame_with_chroma_grid, yuyv_to_frame,
+};
 use adis_vision::{pixel_to_floor, Camera, Detector, DetectorConfig, Frame};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -16,14 +18,17 @@ fn median_ms(mut t: Vec<f64>) -> f64 {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
     let Some(dir) = args.first().map(PathBuf::from) else {
         eprintln!("usage: decode DIR [REPEATS] (DIR from tests/clients/cv_webcam_render.py)");
         std::process::exit(2);
     };
     let reps: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(200);
-    let camera = Camera::from_toml(&std::fs::read_to_string(dir.join("camera.toml")).unwrap())
-        .unwrap();
+    let camera =
+        Camera::from_toml(&std::fs::read_to_string(dir.join("camera.toml")).unwrap()).unwrap();
     let jpegs: Vec<Vec<u8>> = (0..)
         .map(|k| dir.join(format!("frame_{k:02}_q85.jpg")))
         .take_while(|p| p.exists())
@@ -32,7 +37,11 @@ fn main() {
     let yuyvs: Vec<Vec<u8>> = (0..jpegs.len())
         .map(|k| std::fs::read(dir.join(format!("frame_{k:02}.yuyv"))).unwrap())
         .collect();
-    assert!(!jpegs.is_empty(), "no frame_NN_q85.jpg in {}", dir.display());
+    assert!(
+        !jpegs.is_empty(),
+        "no frame_NN_q85.jpg in {}",
+        dir.display()
+    );
     let mut det = Detector::new(DetectorConfig::default());
     let mut run = |name: &str, decode: &dyn Fn(usize) -> Frame| {
         let (mut t_dec, mut t_all) = (Vec::new(), Vec::new());
@@ -66,6 +75,9 @@ fn main() {
     });
     run("jpeg_q85_420 zune-jpeg (mjpeg_to_frame)", &|k| {
         mjpeg_to_frame(&jpegs[k]).unwrap()
+    });
+    run("jpeg_q85_420 zune-jpeg + chroma grid", &|k| {
+        mjpeg_to_frame_with_chroma_grid(&jpegs[k]).unwrap()
     });
     run("yuyv (yuyv_to_frame)", &|k| {
         yuyv_to_frame(640, 480, &yuyvs[k]).unwrap()

@@ -27,7 +27,7 @@
 //!   estimate; a ragged threshold no longer tilts the weighting.
 //! * **Segmentation on the chroma grid** ([`Detector::detect_on_chroma_grid`]): a frame that
 //!   carries its [`ChromaGrid`](super::frame::ChromaGrid) (what [`super::frame::yuyv_to_frame`]
-//!   and [`super::frame::mjpeg_to_frame`] return) can be thresholded and filled per chroma
+//!   and [`super::frame::mjpeg_to_frame_with_chroma_grid`] return) can be thresholded and filled per chroma
 //!   sample (the colour the camera measured for its block), areas and circularities given back
 //!   in pixels, centroids weighed at full resolution. On the OpenCV-rendered webcam frames of
 //!   tests/it/vision_webcam.rs it finds no more and locates no better than the full-resolution

@@ -13,9 +13,10 @@ use std::time::Duration;
 /// Invariant: `rgb.len() == 3 * width_px * height_px`, both sides nonzero.
 ///
 /// A frame decoded from a format that stores colour at a lower resolution than brightness
-/// (YUYV 4:2:2, JPEG 4:2:0 or 4:2:2) also carries its [`ChromaGrid`]: the colour as the camera
-/// measured it, one sample per chroma block, which the detector thresholds instead of the
-/// interpolated full-resolution colour (see [`super::detect`]).
+/// ([`yuyv_to_frame`], [`mjpeg_to_frame_with_chroma_grid`]) also carries its [`ChromaGrid`]:
+/// the colour as the camera measured it, one sample per chroma block, which
+/// [`super::detect::Detector::detect_on_chroma_grid`] thresholds instead of the interpolated
+/// full-resolution colour.
 #[derive(Clone, PartialEq, Eq)]
 pub struct Frame {
     width_px: u32,
@@ -315,8 +316,18 @@ pub fn decode_image(bytes: &[u8]) -> Result<Frame, FrameError> {
 
 /// Decodes one MJPEG frame (a JPEG image) as webcams send it, with [`decode_image`]'s checks:
 /// the header's size first, then the end-of-image marker, then the pixels (zune-jpeg, straight
-/// to RGB). A 4:2:0 or 4:2:2 frame carries its [`ChromaGrid`].
+/// to RGB). No chroma grid: see [`mjpeg_to_frame_with_chroma_grid`].
 pub fn mjpeg_to_frame(bytes: &[u8]) -> Result<Frame, FrameError> {
+    mjpeg_decode(bytes, false)
+}
+
+/// [`mjpeg_to_frame`], and a 4:2:0 or 4:2:2 frame also carries its [`ChromaGrid`] (for
+/// [`super::detect::Detector::detect_on_chroma_grid`]; it costs a pass over the frame).
+pub fn mjpeg_to_frame_with_chroma_grid(bytes: &[u8]) -> Result<Frame, FrameError> {
+    mjpeg_decode(bytes, true)
+}
+
+fn mjpeg_decode(bytes: &[u8], with_grid: bool) -> Result<Frame, FrameError> {
     use zune_core::bytestream::ZCursor;
     use zune_core::colorspace::ColorSpace;
     use zune_core::options::DecoderOptions;
@@ -348,6 +359,9 @@ pub fn mjpeg_to_frame(bytes: &[u8]) -> Result<Frame, FrameError> {
     }
     let rgb = dec.decode().map_err(decode_err)?;
     let frame = Frame::from_rgb(w, h, rgb)?;
+    if !with_grid {
+        return Ok(frame);
+    }
     let grid =
         jpeg_chroma_subsampling(bytes).and_then(|(sx, sy)| ChromaGrid::block_means(&frame, sx, sy));
     Ok(match grid {

@@ -2,7 +2,7 @@
 //! Rust, no libv4l, no bindgen). YUYV where the camera offers the size at the rate (no
 //! compression), MJPEG otherwise ([`super::webcam::choose_format`]; the choice and its reason
 //! are in [`FrameSource::describe`]); frames are decoded with [`super::frame::mjpeg_to_frame`] /
-//! [`super::frame::yuyv_to_frame`], both keeping the chroma grid the detector segments. The
+//! [`super::frame::yuyv_to_frame`] (which also keeps the chroma grid). The
 //! camera file's `[capture]` controls are checked against the camera's and written before
 //! streaming starts.
 //!
