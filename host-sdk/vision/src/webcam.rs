@@ -391,6 +391,13 @@ mod tests {
         assert_eq!(c.format, WebcamFormat::Yuyv, "{}", c.reason);
         let c = choose_format(&o, 640, 480, 29.97).unwrap();
         assert_eq!(c.format, WebcamFormat::Yuyv, "{}", c.reason);
+        // A driver that lists 30 Hz as 1001/30000 s.
+        let ntsc = [
+            offer(WebcamFormat::Yuyv, 640, 480, 29.97),
+            offer(WebcamFormat::Mjpeg, 640, 480, 30.0),
+        ];
+        let c = choose_format(&ntsc, 640, 480, 30.0).unwrap();
+        assert_eq!(c.format, WebcamFormat::Yuyv, "{}", c.reason);
         let c = choose_format(&o, 1920, 1080, 30.0).unwrap();
         assert_eq!(c.format, WebcamFormat::Mjpeg);
         assert!(c.reason.contains("YUYV only up to 5 Hz"), "{}", c.reason);
