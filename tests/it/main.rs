@@ -38,5 +38,6 @@ mod vision_cli;
 mod vision_explain;
 mod vision_opencv;
 mod vision_sources;
+mod vision_webcam;
 mod viz_http;
 mod vlab_demo;
