@@ -28,6 +28,7 @@ mod readme;
 mod sil;
 mod sim_net;
 mod sim_netns;
+mod sim_services;
 mod third_party_clients;
 mod vclock_localize;
 mod vclock_sil;

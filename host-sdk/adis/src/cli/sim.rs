@@ -21,6 +21,14 @@ pub struct SimArgs {
     /// Shift every port by this much (5554 + offset, ...).
     #[arg(long, default_value_t = 0)]
     port_offset: u16,
+    /// The drones' telnet port (a root shell on the simulated drone's filesystem; default 23 +
+    /// --port-offset; with --same-ip drone k's is this plus 10 k).
+    #[arg(long)]
+    telnet_port: Option<u16>,
+    /// The drones' FTP port (the simulated drone's /data/video; default 21 + --port-offset;
+    /// with --same-ip drone k's is this plus 10 k).
+    #[arg(long)]
+    ftp_port: Option<u16>,
     /// Seed of every noise source (drone k uses seed + k).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -161,6 +169,26 @@ pub fn sim_cmd(a: SimArgs) -> Result<ExitCode> {
                 "drone {index}: navdata udp {ip}:{}, AT udp {ip}:{}, config tcp {ip}:{}, video tcp {ip}:{}, truth udp {ip}:{}",
                 e.navdata_port, e.at_port, e.config_port, e.video_port, e.truth_port
             );
+            let shift = if a.same_ip { 10 * k } else { 0 };
+            let port = |given: Option<u16>, stock: u16| -> Result<u16> {
+                given
+                    .map_or(Some(stock + offset), |p| p.checked_add(shift))
+                    .context("telnet/FTP port out of range")
+            };
+            let (tp, fp) = (port(a.telnet_port, 23)?, port(a.ftp_port, 21)?);
+            match adis_sim::services::bind(ip.into(), tp, fp).await {
+                Ok(s) => {
+                    eprintln!("drone {index}: telnet tcp {}, FTP tcp {}", s.telnet_addr, s.ftp_addr);
+                    let vfs = Arc::new(std::sync::Mutex::new(adis_sim::vfs::Vfs::drone()));
+                    tokio::spawn(adis_sim::services::run(s, vfs, stop_rx.clone(), log.clone()));
+                }
+                // The stock ports need root: without it (and without --telnet-port/--ftp-port)
+                // the drone flies without its telnet and FTP.
+                Err(e) if a.telnet_port.is_none() && a.ftp_port.is_none() => {
+                    eprintln!("drone {index}: no telnet or FTP: {:#} (--telnet-port/--ftp-port choose others)", anyhow::Error::from(e));
+                }
+                Err(e) => return Err(e.into()),
+            }
             let wind = (a.wind.is_some() || a.gusts > 0.0).then(|| Wind {
                 mean_world_m_s: a.wind.map_or([0.0; 3], |(x, y)| [x, y, 0.0]),
                 gust_sigma_m_s: a.gusts,

@@ -166,6 +166,12 @@ fn child_args(a: &SimArgs, k: u16) -> Vec<String> {
         "--status-every".into(),
         a.status_every.get().to_string(),
     ];
+    for (flag, p) in [("--telnet-port", a.telnet_port), ("--ftp-port", a.ftp_port)] {
+        if let Some(p) = p {
+            v.push(flag.into());
+            v.push(p.to_string());
+        }
+    }
     if let Some((x, y)) = a.wind {
         v.push(format!("--wind={x},{y}"));
     }
