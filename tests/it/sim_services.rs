@@ -124,9 +124,11 @@ fn debian_telnet_runs_ls_cat_ps_and_exit() {
         .unwrap();
     let mut stdin = c.stdin.take().unwrap();
     let mut stdout = c.stdout.take().unwrap();
+    let mut stderr = c.stderr.take().unwrap();
     let reader = std::thread::spawn(move || {
         let mut v = Vec::new();
         let _ = stdout.read_to_end(&mut v);
+        let _ = stderr.read_to_end(&mut v);
         v
     });
     for l in [
@@ -210,9 +212,10 @@ lines = []
 f.retrlines("LIST d", lines.append)
 print("list", lines[0].split()[0], lines[0].split()[4], lines[0].split()[-1])
 # The fifth control connection at once is refused.
-more = []
+more, held = [], []
 for _ in range(4):
     g = ftplib.FTP()
+    held.append(g)
     try:
         g.connect("127.0.103.3", 2121, timeout=20)
         more.append("ok")
@@ -316,7 +319,7 @@ fn the_shell_answers_like_busybox_sh() {
             .unwrap();
         // Our shell interleaves stderr in its output; the lines above send it to files or
         // /dev/null, except for what BusyBox's would print to stderr (dropped on both sides).
-        let o = ours.run_line(&mut v, &format!("{{ {l} ; }} 2>/dev/null"));
+        let o = ours.run_line(&mut v, &format!("{{ {l}\n}} 2>/dev/null"));
         assert_eq!(
             String::from_utf8_lossy(&o.output),
             String::from_utf8_lossy(&bb.stdout),

@@ -195,7 +195,12 @@ fn lex(line: &str) -> Result<Vec<Tok>, ParseError> {
         }
         match c {
             ' ' | '\t' | '\r' => end_word(&mut toks, &mut cur, &mut lit, &mut in_word),
-            '#' if !in_word => break,
+            '#' if !in_word => {
+                // A comment, to the end of the line (a newline is a separator).
+                while chars.peek().is_some_and(|c| *c != '\n') {
+                    chars.next();
+                }
+            }
             '\'' => {
                 in_word = true;
                 cur.quoted = true;
@@ -250,7 +255,17 @@ fn lex(line: &str) -> Result<Vec<Tok>, ParseError> {
                     None => lit.push('$'),
                 }
             }
-            ';' | '&' | '|' | '\n' => {
+            '\n' => {
+                end_word(&mut toks, &mut cur, &mut lit, &mut in_word);
+                // A newline separates like ";", but may follow one (or start the line).
+                if !matches!(
+                    toks.last(),
+                    None | Some(Tok::Op(";" | "&" | "&&" | "||" | "|"))
+                ) {
+                    toks.push(Tok::Op(";"));
+                }
+            }
+            ';' | '&' | '|' => {
                 end_word(&mut toks, &mut cur, &mut lit, &mut in_word);
                 let op = match (c, chars.peek()) {
                     ('&', Some('&')) => {
@@ -355,8 +370,8 @@ impl Parser {
         }
         let mut items = Vec::new();
         loop {
-            while matches!(self.peek(), Some(Tok::Op(";"))) && items.is_empty() {
-                // Leading empty commands: sh rejects ";" alone, but blank lines are fine.
+            if matches!(self.peek(), Some(Tok::Op(";"))) && items.is_empty() {
+                // sh rejects a leading ";" (an empty line is fine).
                 return Err(ParseError::Unexpected("\";\"".into()));
             }
             if self.peek().is_none() || (in_group && self.is_word("}")) {
@@ -979,18 +994,24 @@ impl Shell {
             }
             "cd" => {
                 let to = args.first().copied().unwrap_or("/");
+                // ash: a failed cd is an error of the shell, status 2.
                 match self.path(to) {
                     Ok(p) if vfs.is_dir(&p) => {
                         self.cwd = p;
                         0
                     }
-                    Ok(p) if vfs.get(&p).is_some() => {
-                        out.err(&format!("sh: cd: can't cd to {to}\n"));
-                        1
+                    Ok(p) => {
+                        let why = if vfs.get(&p).is_some() {
+                            VfsError::NotADirectory
+                        } else {
+                            VfsError::NotFound
+                        };
+                        out.err(&format!("sh: cd: can't cd to {to}: {why}\n"));
+                        2
                     }
-                    _ => {
-                        out.err(&format!("sh: cd: can't cd to {to}\n"));
-                        1
+                    Err(e) => {
+                        out.err(&format!("sh: cd: can't cd to {to}: {e}\n"));
+                        2
                     }
                 }
             }
@@ -1541,12 +1562,16 @@ impl Shell {
         while let Some(&c) = b.get(i) {
             i += 1;
             if c == b'\\' && b.get(i) == Some(&d) {
-                fields.last_mut().map(|f| f.push(d));
+                if let Some(f) = fields.last_mut() {
+                    f.push(d);
+                }
                 i += 1;
             } else if c == d && fields.len() < 3 {
                 fields.push(Vec::new());
             } else {
-                fields.last_mut().map(|f| f.push(c));
+                if let Some(f) = fields.last_mut() {
+                    f.push(c);
+                }
             }
         }
         let [pat, repl, fl] = fields.as_slice() else {
