@@ -299,6 +299,12 @@ fn the_shell_answers_like_busybox_sh() {
         "chmod 755 h; test -x h && echo x; chmod -x h; test -x h || echo nox",
         "echo a; echo b | grep b && echo c; echo 'x;y' # comment",
         "cd d1 2>/dev/null; echo $?",
+        "ls; mkdir -p e/f; touch e/b e/a; ls e; ls f1 e/a",
+        "wc -c f1; wc f1; wc -l < f1; wc -w f1 h",
+        "echo \"$?\" '$?' \"a\\$b\"; echo -n no; echo",
+        "grep -c x f1 h; grep -i X f1; grep '^[a-x]' f1 h; grep -F . f1 || echo none",
+        "cat f1 | sed 's/x/[&]/'; echo abcabc | sed 's/b*c/-/g'",
+        "rm e 2>/dev/null; echo $?; rm -r e; ls",
     ];
     let dir = std::env::temp_dir().join(format!("adis-simsvc-bb-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

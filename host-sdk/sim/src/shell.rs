@@ -1051,6 +1051,17 @@ impl Shell {
                     paths
                 };
                 let many = paths.len() > 1;
+                // As ls does: the missing ones (errors), then files, then directories, each
+                // sorted.
+                let mut paths = paths;
+                paths.sort_by_key(|p| {
+                    let kind = match self.path(p).ok().and_then(|a| vfs.get(&a)) {
+                        None => 0,
+                        Some(Node::File { .. }) => 1,
+                        Some(Node::Dir { .. }) => 2,
+                    };
+                    (kind, p.clone())
+                });
                 let mut st = 0;
                 let line = |n: &Node, name: &str| -> String {
                     if long {
@@ -1363,6 +1374,8 @@ impl Shell {
                 }
             }
             "wc" => {
+                // BusyBox 1.35's layout (the one the tests compare with): counts separated by
+                // one space, a leading space and a total line for several files.
                 let (flags, files) = split(&args);
                 let all = flags.is_empty();
                 let (l, w, c) = (
@@ -1370,47 +1383,46 @@ impl Shell {
                     all || flags.contains('w'),
                     all || flags.contains('c'),
                 );
-                let mut st = 0;
-                let report = |data: &[u8], name: Option<&str>, out: &mut Sink| {
-                    let mut cols = Vec::new();
-                    if l {
-                        cols.push(data.iter().filter(|b| **b == b'\n').count());
-                    }
-                    if w {
-                        cols.push(
-                            data.split(|b| b.is_ascii_whitespace())
-                                .filter(|s| !s.is_empty())
-                                .count(),
-                        );
-                    }
-                    if c {
-                        cols.push(data.len());
-                    }
-                    let mut s = cols
-                        .iter()
-                        .map(|n| {
-                            if cols.len() == 1 && name.is_none() {
-                                n.to_string()
-                            } else {
-                                format!("{n:>7}")
-                            }
-                        })
-                        .collect::<Vec<_>>()
-                        .join(" ");
-                    if let Some(n) = name {
-                        s.push(' ');
-                        s.push_str(n);
-                    }
-                    out.out(&format!("{s}\n"));
+                let count = |data: &[u8]| -> [usize; 3] {
+                    [
+                        data.iter().filter(|b| **b == b'\n').count(),
+                        data.split(|b| b.is_ascii_whitespace())
+                            .filter(|s| !s.is_empty())
+                            .count(),
+                        data.len(),
+                    ]
                 };
+                let several = files.len() > 1;
+                let report = |n: [usize; 3], name: Option<&str>, out: &mut Sink| {
+                    let cols: Vec<String> = [l, w, c]
+                        .iter()
+                        .zip(n)
+                        .filter(|(on, _)| **on)
+                        .map(|(_, n)| n.to_string())
+                        .collect();
+                    let lead = if several { " " } else { "" };
+                    let name = name.map(|n| format!(" {n}")).unwrap_or_default();
+                    out.out(&format!("{lead}{}{name}\n", cols.join(" ")));
+                };
+                let mut st = 0;
                 if files.is_empty() {
-                    report(stdin, None, out);
+                    report(count(stdin), None, out);
                 }
+                let mut total = [0usize; 3];
                 for f in &files {
                     match self.path(f).and_then(|p| vfs.read(&p).map(<[u8]>::to_vec)) {
-                        Ok(d) => report(&d, Some(f), out),
+                        Ok(d) => {
+                            let n = count(&d);
+                            for (t, x) in total.iter_mut().zip(n) {
+                                *t += x;
+                            }
+                            report(n, Some(f), out);
+                        }
                         Err(e) => st = fail(out, f, e),
                     }
+                }
+                if several {
+                    report(total, Some("total"), out);
                 }
                 st
             }
