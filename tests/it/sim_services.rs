@@ -158,7 +158,13 @@ fn debian_telnet_runs_ls_cat_ps_and_exit() {
         out.contains("BusyBox v1.14.0 () built-in shell (ash)"),
         "{out}"
     );
-    assert!(out.contains("\n# "), "{out}");
+    // The prompt, then the echo of what was typed.
+    for l in ["ls /", "cat /etc/init.d/rcS", "ps", "exit"] {
+        assert!(
+            out.contains(&format!("\n# {l}\n")),
+            "no prompt before {l:?}:\n{out}"
+        );
+    }
     for want in ["bin\n", "data\n", "etc\n", "proc\n", "tmp\n"] {
         assert!(out.contains(want), "ls / lacks {want:?}:\n{out}");
     }
