@@ -132,11 +132,19 @@ async fn telnet_session(
         if n == 0 {
             return Ok(());
         }
-        let out = session.feed(&mut lock(&vfs), buf.get(..n).unwrap_or(&[]));
-        c.write_all(&out).await?;
-        if session.closed() {
-            c.shutdown().await?;
-            return Ok(());
+        // A line at a time, each line's output sent before the next runs: at most one line's
+        // output (`shell::MAX_OUTPUT`) is held, however many lines came in one read.
+        for piece in buf
+            .get(..n)
+            .unwrap_or(&[])
+            .split_inclusive(|b| *b == b'\n' || *b == b'\r')
+        {
+            let out = session.feed(&mut lock(&vfs), piece);
+            c.write_all(&out).await?;
+            if session.closed() {
+                c.shutdown().await?;
+                return Ok(());
+            }
         }
     }
 }
