@@ -31,6 +31,7 @@ mod sil;
 mod sim_net;
 mod sim_netns;
 mod sim_video;
+mod sim_services;
 mod third_party_clients;
 mod vclock_localize;
 mod vclock_sil;

@@ -2,5 +2,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 mod dynamics;
+mod services;
 mod sim_core;
 mod video_bounds;
