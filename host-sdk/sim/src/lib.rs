@@ -12,11 +12,11 @@ pub mod drone;
 pub mod ftp;
 pub mod net;
 pub mod physics;
-pub mod video;
-pub mod video_shell;
 pub mod services;
 pub mod shell;
 pub mod telnet;
 pub mod vfs;
+pub mod video;
+pub mod video_shell;
 
 pub use drone::{Phase, SimDrone, SimEvent, SimParams, Truth, Wind};

@@ -198,6 +198,7 @@ pub async fn run_with_truth(
     let (video_tx, video_rx) = watch::channel(super::video_shell::VideoInput {
         truth: drone.truth(),
         mode: super::video::VideoMode::from_config(drone.config()),
+        delay_us: drone.params().video_delay_us,
     });
     let video_task = tokio::spawn(super::video_shell::serve(
         video,
@@ -293,6 +294,7 @@ pub async fn run_with_truth(
         video_tx.send_replace(super::video_shell::VideoInput {
             truth: drone.truth(),
             mode: super::video::VideoMode::from_config(drone.config()),
+            delay_us: drone.params().video_delay_us,
         });
         let t = drone.now_us() as f64 * 1e-6;
         let events: Vec<SimEvent> = drone.drain_events().collect();

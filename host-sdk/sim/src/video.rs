@@ -390,6 +390,59 @@ pub fn encode_idr(pic: &Picture, w: usize, h: usize) -> Result<Encoded, VideoErr
     })
 }
 
+/// Frames held back at most by a [`DelayLine`] (75 ms at 30 fps holds 3; a longer delay or a
+/// faster stream drops the oldest).
+pub const DELAY_LINE_FRAMES: usize = 8;
+
+/// The camera-to-client delay of the drone's video (capture, encoding, its Wi-Fi queue:
+/// tum_ardrone's 75 ms, [`crate::drone::SimParams::video_delay_us`]), sans-IO: a frame
+/// rendered at its capture time goes out `delay_us` later on the simulation's clock.
+#[derive(Debug)]
+pub struct DelayLine<T> {
+    delay_us: u64,
+    held: std::collections::VecDeque<(u64, T)>,
+    dropped: u64,
+}
+
+impl<T> DelayLine<T> {
+    /// A line that holds each frame `delay_us`.
+    pub fn new(delay_us: u64) -> DelayLine<T> {
+        DelayLine {
+            delay_us,
+            held: std::collections::VecDeque::with_capacity(DELAY_LINE_FRAMES),
+            dropped: 0,
+        }
+    }
+
+    /// A frame captured at `captured_us`; when the line is full its oldest frame is dropped.
+    pub fn push(&mut self, captured_us: u64, frame: T) {
+        if self.held.len() >= DELAY_LINE_FRAMES {
+            self.held.pop_front();
+            self.dropped += 1;
+        }
+        self.held
+            .push_back((captured_us.saturating_add(self.delay_us), frame));
+    }
+
+    /// When the next held frame is due out, simulated us.
+    pub fn next_release_us(&self) -> Option<u64> {
+        self.held.front().map(|(t, _)| *t)
+    }
+
+    /// The next frame due out by `now_us`, oldest first.
+    pub fn pop_due(&mut self, now_us: u64) -> Option<T> {
+        match self.held.front() {
+            Some((t, _)) if *t <= now_us => self.held.pop_front().map(|(_, f)| f),
+            _ => None,
+        }
+    }
+
+    /// Frames dropped because the line was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -415,6 +468,33 @@ mod tests {
                 FLOOR_Y.contains(&y)
             })
             .unwrap()
+    }
+
+    #[test]
+    fn the_delay_line_holds_each_frame_its_delay_in_order() {
+        let mut d = DelayLine::new(75_000);
+        assert_eq!(d.next_release_us(), None);
+        for k in 0..3u64 {
+            d.push(k * 33_333, k);
+        }
+        // Nothing leaves before its capture time + 75 ms.
+        assert_eq!(d.pop_due(74_999), None);
+        assert_eq!(d.next_release_us(), Some(75_000));
+        assert_eq!(d.pop_due(75_000), Some(0));
+        assert_eq!(d.pop_due(75_000), None);
+        assert_eq!(d.pop_due(200_000), Some(1));
+        assert_eq!(d.pop_due(200_000), Some(2));
+        assert_eq!(d.pop_due(u64::MAX), None);
+        // Bounded: the oldest goes when it is full.
+        for k in 0..(DELAY_LINE_FRAMES as u64 + 2) {
+            d.push(k, k);
+        }
+        assert_eq!(d.dropped(), 2);
+        assert_eq!(d.pop_due(u64::MAX), Some(2));
+        // No delay (the ideal profile): out at once.
+        let mut d = DelayLine::new(0);
+        d.push(10, "f");
+        assert_eq!(d.pop_due(10), Some("f"));
     }
 
     #[test]

@@ -8,7 +8,7 @@
 
 use super::drone::Truth;
 use super::net::Clock;
-use super::video::{VideoCore, VideoMode, CLIENT_QUEUE_FRAMES, MAX_VIDEO_CLIENTS};
+use super::video::{DelayLine, VideoCore, VideoMode, CLIENT_QUEUE_FRAMES, MAX_VIDEO_CLIENTS};
 use std::net::SocketAddr;
 use std::sync::Arc;
 use tokio::io::AsyncWriteExt;
@@ -22,6 +22,8 @@ pub struct VideoInput {
     pub truth: Truth,
     /// `video:video_codec` and `video:codec_fps` as configured now.
     pub mode: VideoMode,
+    /// From a frame's capture to its sending, µs (the profile's video delay).
+    pub delay_us: u64,
 }
 
 struct Client {
@@ -43,7 +45,19 @@ pub async fn serve(
     let mut core = Some(VideoCore::new());
     let mut clients: Vec<Client> = Vec::new();
     let mut failed = false;
+    let mut line: DelayLine<Arc<Vec<u8>>> = DelayLine::new(input.borrow().delay_us);
     loop {
+        // Frames whose delay is over go to every client.
+        while let Some(f) = line.pop_due(clock.now_us()) {
+            for c in &mut clients {
+                if c.tx.try_send(Arc::clone(&f)).is_err() {
+                    c.dropped += 1;
+                }
+            }
+        }
+        let release = line
+            .next_release_us()
+            .map(|t| clock.instant_of(t.max(clock.now_us())));
         for c in clients.iter().filter(|c| c.tx.is_closed()) {
             log(format!(
                 "[{tag}] video client {} gone ({} frames dropped for it)",
@@ -78,6 +92,7 @@ pub async fn serve(
                 });
                 clients.push(Client { from, tx, task, dropped: 0 });
             }
+            _ = async { if let Some(r) = release { tokio::time::sleep_until(r).await } }, if release.is_some() => {}
             _ = tokio::time::sleep_until(wake), if !clients.is_empty() => {
                 let now = clock.now_us();
                 let inp = *input.borrow();
@@ -89,14 +104,7 @@ pub async fn serve(
                 .await else { break };
                 core = Some(c);
                 match frame {
-                    Some(Ok(f)) => {
-                        let f = Arc::new(f);
-                        for c in &mut clients {
-                            if c.tx.try_send(Arc::clone(&f)).is_err() {
-                                c.dropped += 1;
-                            }
-                        }
-                    }
+                    Some(Ok(f)) => line.push(now, Arc::new(f)),
                     Some(Err(e)) if !failed => {
                         failed = true;
                         log(format!("[{tag}] video frame not produced: {e}"));

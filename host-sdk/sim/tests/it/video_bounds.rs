@@ -23,6 +23,7 @@ fn a_fifth_client_is_closed_and_a_stalled_one_does_not_stop_the_others() {
     let (_tx, rx) = tokio::sync::watch::channel(VideoInput {
         truth: drone.truth(),
         mode: VideoMode::from_config(drone.config()),
+        delay_us: 0,
     });
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let lines = Arc::new(Mutex::new(Vec::<String>::new()));
@@ -91,4 +92,53 @@ fn a_fifth_client_is_closed_and_a_stalled_one_does_not_stop_the_others() {
     drop(stalled);
     let log = lines.lock().unwrap().join("\n");
     assert!(log.contains("refused: 4 clients already"), "{log}");
+}
+
+/// The profile's video delay: a frame leaves the drone no sooner than its delay after its
+/// capture (the PaVE timestamp), on the simulation's clock. Load can only make it later.
+#[test]
+fn frames_leave_their_delay_after_capture() {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let listener = rt
+        .block_on(tokio::net::TcpListener::bind("127.0.104.11:0"))
+        .unwrap();
+    let addr = listener.local_addr().unwrap();
+    let drone = SimDrone::new(SimParams::default());
+    let delay_us = drone.params().video_delay_us;
+    assert_eq!(delay_us, 75_000, "the realistic profile's delay");
+    let (_tx, rx) = tokio::sync::watch::channel(VideoInput {
+        truth: drone.truth(),
+        mode: VideoMode::from_config(drone.config()),
+        delay_us,
+    });
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let log: Arc<dyn Fn(String) + Send + Sync> = Arc::new(|_| {});
+    let clock = Clock::new(1.0);
+    let server = std::thread::spawn(move || {
+        rt.block_on(serve(listener, clock, rx, stop_rx, log, "t".into()));
+    });
+    let mut reader = std::net::TcpStream::connect(addr).unwrap();
+    reader
+        .set_read_timeout(Some(Duration::from_secs(20)))
+        .unwrap();
+    let mut late_by_us = Vec::new();
+    for _ in 0..5 {
+        let mut head = [0u8; navdata::pave::HEADER_LEN];
+        reader.read_exact(&mut head).unwrap();
+        let at_us = clock.now_us();
+        let h = navdata::pave::PaveHeader::parse(&head).unwrap();
+        let mut payload = vec![0u8; h.payload_size as usize];
+        reader.read_exact(&mut payload).unwrap();
+        late_by_us.push(at_us as i64 - i64::from(h.timestamp_ms) * 1000);
+    }
+    stop_tx.send(true).unwrap();
+    server.join().unwrap();
+    // The header's time is in whole ms: allow its truncation.
+    assert!(
+        late_by_us.iter().all(|d| *d >= delay_us as i64 - 1_000),
+        "frames out {late_by_us:?} us after capture, delay {delay_us} us"
+    );
 }
