@@ -319,6 +319,9 @@ pub struct FlightCore {
     next_tick_us: Micros,
     /// When the last tick ran.
     last_tick_us: Option<Micros>,
+    /// Where the tick after one run on a fix's arrival is due (the next fix's expected
+    /// arrival plus the lead).
+    after_pull_due_us: Option<Micros>,
     ticks: u64,
     /// Telemetry messages produced (every [`CONTROLLERS_EVERY`]th lists the controllers).
     telemetry_sent: u64,
@@ -404,6 +407,7 @@ impl FlightCore {
             failsafe: Failsafe::None,
             next_tick_us: now,
             last_tick_us: None,
+            after_pull_due_us: None,
             ticks: 0,
             telemetry_sent: 0,
             stats: LoopStats::default(),
@@ -722,6 +726,11 @@ impl FlightCore {
         if due > now && now >= earliest {
             self.next_tick_us = now;
             self.locked_deadline = Some(now);
+            // The tick after it is due where the next fix is expected plus the lead (not a
+            // period after this arrival: a next fix a little later than that would find
+            // the tick just gone and wait a whole period).
+            let next = expected + tp + lead;
+            self.after_pull_due_us = u64::try_from(next).ok();
         }
     }
 
@@ -946,6 +955,16 @@ impl FlightCore {
                 self.stats.overruns += behind;
             }
             self.next_tick_us = deadline + (behind + 1) * self.cfg.tick_us;
+            if let Some(due) = self.after_pull_due_us.take() {
+                // A tick run on a fix's arrival: the next one where the next fix is expected,
+                // within a period +- 1/PHASE_SLEW_DIVISOR of this one (the loop's rate).
+                let slew = self.cfg.tick_us / PHASE_SLEW_DIVISOR;
+                let base = deadline + self.cfg.tick_us;
+                if behind == 0 {
+                    self.next_tick_us = due.clamp(base - slew, base + slew);
+                    self.locked_deadline = Some(self.next_tick_us);
+                }
+            }
             self.ticks += 1;
             self.last_tick_us = Some(now);
         }
@@ -1298,13 +1317,14 @@ mod tests {
             let shortest = ticks.windows(2).map(|w| w[1] - w[0]).min().unwrap_or(0);
             assert!(shortest >= 33_333 - 33_333 / 8, "{shortest}");
             w.sort_unstable();
-            (w[w.len() / 2], w[w.len() * 9 / 10])
+            (w[w.len() / 2], w[w.len() * 9 / 10], w[w.len() - 1])
         };
-        let ((locked, locked_p90), (grid, _)) = (p50(true), p50(false));
-        // Most fixes are used as they arrive; the rest wait out the lead (a few ms).
+        let ((locked, locked_p90, locked_max), (grid, ..)) = (p50(true), p50(false));
+        // Most fixes are used as they arrive, the rest wait out the lead (a few ms): none a
+        // period (a tick due a period after the last arrival did that to 1 in 50: 37 ms).
         assert!(
-            locked == 0 && locked_p90 <= 12_000 && grid >= 10_000,
-            "{locked} {locked_p90} {grid}"
+            locked == 0 && locked_p90 == 0 && locked_max <= 15_000 && grid >= 10_000,
+            "{locked} {locked_p90} {locked_max} {grid}"
         );
         // A stream at another rate (25 Hz) leaves the loop on its grid.
         let (_, ticks) = fly_every(true, 20_000, 40_000, 10);
