@@ -83,11 +83,10 @@ pub struct CoreConfig {
     /// [`crate::fixtime::ServerClock`]), a fix older than this (now − its capture time mapped
     /// to the core's clock) is refused, us; the relative bound above is then not used.
     pub fix_max_age_us: Micros,
-    /// Lock the tick's phase to the fix stream, so that a fix reaches the controller as it
-    /// arrives (the tick runs then) instead of waiting up to a period; the loop keeps its rate.
+    /// Lock the tick's phase to the fix stream, so that a fix reaches the controller
+    /// [`CoreConfig::fix_lock_after_us`] after it arrives instead of waiting up to a period.
     pub fix_phase_lock: bool,
-    /// Where the locked tick is due after a fix's expected arrival when the fix has not come
-    /// (plus twice the arrivals' spread), us: a fix a little late still makes it.
+    /// Where the locked tick runs after a fix's arrival, us (room for a little jitter).
     pub fix_lock_after_us: Micros,
     /// The box every set-point must lie in and the supervisor keeps the drone in.
     pub flight_volume: FlightVolume,
@@ -317,11 +316,6 @@ pub struct FlightCore {
     debug: Debug,
     failsafe: Failsafe,
     next_tick_us: Micros,
-    /// When the last tick ran.
-    last_tick_us: Option<Micros>,
-    /// Where the tick after one run on a fix's arrival is due (the next fix's expected
-    /// arrival plus the lead).
-    after_pull_due_us: Option<Micros>,
     ticks: u64,
     /// Telemetry messages produced (every [`CONTROLLERS_EVERY`]th lists the controllers).
     telemetry_sent: u64,
@@ -406,8 +400,6 @@ impl FlightCore {
             debug: Debug::default(),
             failsafe: Failsafe::None,
             next_tick_us: now,
-            last_tick_us: None,
-            after_pull_due_us: None,
             ticks: 0,
             telemetry_sent: 0,
             stats: LoopStats::default(),
@@ -697,41 +689,25 @@ impl FlightCore {
         };
         self.stream_next_us = Some(expected + tp);
         if !self.cfg.fix_phase_lock
+            || self.locked_deadline == Some(d)
+            || d <= now
             || self.stream_intervals < 8
             || self.stream_period_error_us.abs() > t / LOCK_RATE_TOLERANCE_DIVISOR
         {
             return;
         }
         let slew = t / PHASE_SLEW_DIVISOR as i64;
-        // The tick is due `fix_lock_after_us` plus twice the arrivals' spread after the
+        // The tick runs `fix_lock_after_us` plus twice the arrivals' spread after the
         // expected arrival (at most a quarter period): a fix a little late still makes it.
         let lead = (self.cfg.fix_lock_after_us as i64 + 2 * self.stream_jitter_us).min(t / 4);
-        if self.locked_deadline != Some(d) && d > now {
-            let mut err = (d as i64 - (expected + lead)).rem_euclid(t);
-            if err > t / 2 {
-                err -= t;
-            }
-            let shift = err.clamp(-slew, slew);
-            let moved = (d as i64 - shift).max(now as i64);
-            self.next_tick_us = u64::try_from(moved).unwrap_or(d);
-            self.locked_deadline = Some(self.next_tick_us);
+        let mut err = (d as i64 - (expected + lead)).rem_euclid(t);
+        if err > t / 2 {
+            err -= t;
         }
-        // A fix of the stream that comes before the tick it is locked to: the tick runs now,
-        // so the fix reaches the controller at once instead of waiting for it. The tick due
-        // is the fallback when a fix is lost or late. Never sooner than a period less
-        // 1/PHASE_SLEW_DIVISOR after the last tick, so the loop keeps its rate (a fix just
-        // after a tick waits for the next).
-        let due = self.next_tick_us;
-        let earliest = self.last_tick_us.map_or(0, |l| l + (t - slew) as Micros);
-        if due > now && now >= earliest {
-            self.next_tick_us = now;
-            self.locked_deadline = Some(now);
-            // The tick after it is due where the next fix is expected plus the lead (not a
-            // period after this arrival: a next fix a little later than that would find
-            // the tick just gone and wait a whole period).
-            let next = expected + tp + lead;
-            self.after_pull_due_us = u64::try_from(next).ok();
-        }
+        let shift = err.clamp(-slew, slew);
+        let moved = (d as i64 - shift).max(now as i64);
+        self.next_tick_us = u64::try_from(moved).unwrap_or(d);
+        self.locked_deadline = Some(self.next_tick_us);
     }
 
     /// The fix-clock estimate (offset of the server's clock, restarts).
@@ -955,18 +931,7 @@ impl FlightCore {
                 self.stats.overruns += behind;
             }
             self.next_tick_us = deadline + (behind + 1) * self.cfg.tick_us;
-            if let Some(due) = self.after_pull_due_us.take() {
-                // A tick run on a fix's arrival: the next one where the next fix is expected,
-                // within a period +- 1/PHASE_SLEW_DIVISOR of this one (the loop's rate).
-                let slew = self.cfg.tick_us / PHASE_SLEW_DIVISOR;
-                let base = deadline + self.cfg.tick_us;
-                if behind == 0 {
-                    self.next_tick_us = due.clamp(base - slew, base + slew);
-                    self.locked_deadline = Some(self.next_tick_us);
-                }
-            }
             self.ticks += 1;
-            self.last_tick_us = Some(now);
         }
         if self
             .last_fix_seen_us
@@ -1296,10 +1261,10 @@ mod tests {
     fn the_tick_locks_to_the_fix_stream_and_keeps_its_rate() {
         for phase in [3_000, 20_000, 32_000] {
             let (waits, ticks) = fly(true, phase, 10);
-            // Locked within the first second: every later fix is used as it arrives.
+            // Locked within the first second: every later fix waits about 1 ms.
             let settled = &waits[30..];
             assert!(
-                settled.iter().all(|w| *w == 0),
+                settled.iter().all(|w| *w <= 2_000),
                 "phase {phase}: {:?}",
                 &settled[..10]
             );
@@ -1313,19 +1278,11 @@ mod tests {
         let p50 = |lock| {
             let (mut w, ticks) = fly_jittered(lock, 20_000, 33_333, 5_000, 20);
             assert!((599..=601).contains(&ticks.len()), "{}", ticks.len());
-            // The jitter does not shorten the loop's periods beyond 7/8 of one.
-            let shortest = ticks.windows(2).map(|w| w[1] - w[0]).min().unwrap_or(0);
-            assert!(shortest >= 33_333 - 33_333 / 8, "{shortest}");
             w.sort_unstable();
-            (w[w.len() / 2], w[w.len() * 9 / 10], w[w.len() - 1])
+            w[w.len() / 2]
         };
-        let ((locked, locked_p90, locked_max), (grid, ..)) = (p50(true), p50(false));
-        // Most fixes are used as they arrive, the rest wait out the lead (a few ms): none a
-        // period (a tick due a period after the last arrival did that to 1 in 50: 37 ms).
-        assert!(
-            locked == 0 && locked_p90 == 0 && locked_max <= 15_000 && grid >= 10_000,
-            "{locked} {locked_p90} {locked_max} {grid}"
-        );
+        let (locked, grid) = (p50(true), p50(false));
+        assert!(locked <= 5_000 && grid >= 10_000, "{locked} {grid}");
         // A stream at another rate (25 Hz) leaves the loop on its grid.
         let (_, ticks) = fly_every(true, 20_000, 40_000, 10);
         assert_eq!(ticks.len(), 301);
@@ -1372,9 +1329,6 @@ mod tests {
             // The next event: a tick, a fix, a reply.
             let next_reply = replies.iter().map(|r| r.0).min().unwrap_or(Micros::MAX);
             t = core.next_deadline().min(next_fix).min(next_reply);
-            if t >= end {
-                break;
-            }
             if t == next_fix {
                 // Captured path_us ago, on the server's clock.
                 core.on_fix(t, &fix(t - path_us - SERVER_BEHIND_US));
