@@ -10,9 +10,8 @@ fuzz_target!(|data: &[u8]| {
     let mut v = Vfs::drone();
     let mut s = Session::new();
     for line in data.split(|b| *b == b'\n').take(64) {
-        match s.handle(&mut v, line) {
-            Action::Receive { path, .. } => assert!(path.starts_with("/data/video/")),
-            _ => {}
+        if let Action::Receive { path, .. } = s.handle(&mut v, line) {
+            assert!(path.starts_with("/data/video/"));
         }
     }
     if let Ok(t) = std::str::from_utf8(data) {
