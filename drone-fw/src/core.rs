@@ -93,12 +93,13 @@ pub struct CoreConfig {
 }
 
 /// How far ahead the supervisor looks to keep a flying drone in its flight volume: the
-/// command acts for 0.1 s (a tick, the fix's age, the link), then the drone keeps its speed
+/// command acts for 0.15 s (a tick, the fix's age, the link, and the drone's own 50 ms from a
+/// PCMD to its effect: tum_ardrone's identified delay), then the drone keeps its speed
 /// for 0.8 s (its own hover loop taking over, the attitude's response) and brakes at
 /// 1.5 m/s² (the AR.Drone's hover tilts up to its 12 degree limit, about 2 m/s²; taken lower
 /// to stay short of the wall).
 pub const FENCE_HORIZON: Horizon = Horizon {
-    cmd_s: 0.1,
+    cmd_s: 0.15,
     stop_s: 0.8,
     brake_m_s2: 1.5,
 };

@@ -22,6 +22,11 @@ sys.modules["ardrone.video"] = video
 
 import ardrone  # noqa: E402
 
+# `import ardrone.video` in the client finds the stub in sys.modules but does not make it an
+# attribute of the package: without this, the first video frame (the simulator streams on
+# 5555) ends the client's network process with an AttributeError.
+ardrone.video = video
+
 host = sys.argv[2]
 drone = ardrone.ARDrone(host)
 seen = {"samples": 0, "states": [], "max_altitude_mm": 0, "network_process_alive": True}
