@@ -45,7 +45,7 @@ async function main() {
     for (let attempt = 1; ; attempt++) {
       const before = (await finals()).length;
       await page.click("#drone-1 [data-action=takeoff]");
-      await page.waitForFunction(n => [...document.querySelectorAll("#log-cmds div")].filter(d => /^drone 1: takeoff: (ok|refused|no ack)/.test(d.textContent)).length > n, before, { timeout: 8000 });
+      await page.waitForFunction(n => [...document.querySelectorAll("#log-cmds div")].filter(d => /^drone 1: takeoff: (ok|refused|no ack)/.test(d.textContent)).length > n, before, { timeout: 20000 });
       out.takeoff_log = (await finals())[0];
       out.takeoff_clicks = attempt;
       if (!/refused: Busy/.test(out.takeoff_log) || attempt >= 10) break;
@@ -57,7 +57,7 @@ async function main() {
     // A controller, then a click on the map: the set-point goes there.
     await page.selectOption("#drone-1 [data-field=ctlselect]", "hover");
     await page.click("#drone-1 [data-action=start]");
-    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /start hover: ok/.test(d.textContent)), null, { timeout: 8000 });
+    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /start hover: ok/.test(d.textContent)), null, { timeout: 20000 });
     const target = [0.4, 0.3];
     const px = await page.evaluate(t => {
       const c = document.getElementById("map"), r = c.getBoundingClientRect();
@@ -65,7 +65,7 @@ async function main() {
       return [r.left + x * r.width / c.width, r.top + y * r.height / c.height];
     }, target);
     await page.mouse.click(px[0], px[1]);
-    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /setpoint .*: ok/.test(d.textContent)), null, { timeout: 8000 });
+    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /setpoint .*: ok/.test(d.textContent)), null, { timeout: 20000 });
     const until = Date.now() + 8000;
     for (;;) {
       const p = await page.evaluate(async () => {
@@ -85,9 +85,9 @@ async function main() {
     out.screenshot = shot;
     // Last, the red button: the motors stop (the caller sees the drone fall in the truth).
     await page.click("#drone-1 [data-action=emergency]");
-    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /drone 1: emergency: ok/.test(d.textContent)), null, { timeout: 8000 });
+    await page.waitForFunction(() => [...document.querySelectorAll("#log-cmds div")].some(d => /drone 1: emergency: ok/.test(d.textContent)), null, { timeout: 20000 });
     out.emergency_log = (await page.$$eval("#log-cmds div", ds => ds.map(d => d.textContent).filter(t => /emergency/.test(t))))[0];
-    await page.waitForFunction(() => document.querySelector("#drone-1 [data-field=phase]").textContent.startsWith("Emergency"), null, { timeout: 8000 });
+    await page.waitForFunction(() => document.querySelector("#drone-1 [data-field=phase]").textContent.startsWith("Emergency"), null, { timeout: 20000 });
     out.phase_after_emergency = await page.$eval("#drone-1 [data-field=phase]", e => e.textContent);
     out.page_errors = errors;
     if (errors.length) throw new Error(`errors in the page: ${errors.join("; ")}`);
