@@ -154,6 +154,22 @@ impl Lines {
 
 /// Whether an external program the test needs is there. Missing, the test says so and passes,
 /// unless ADIS_REQUIRE_EXTERNAL=1 (the suite sets it after installing everything): then it fails.
+/// The venv's Python with OpenCV and numpy (scripts/setup.sh), or None when absent and not
+/// required (see [`require_external`]).
+pub fn opencv_python() -> Option<std::path::PathBuf> {
+    let p = repo_root().join("target/pyclients/bin/python");
+    let ok = std::process::Command::new(&p)
+        .args(["-c", "import cv2, numpy"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    require_external(
+        ok,
+        "python venv target/pyclients with opencv-python-headless",
+    )
+    .then_some(p)
+}
+
 pub fn require_external(ok: bool, what: &str) -> bool {
     if !ok {
         assert!(

@@ -22,20 +22,6 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-fn python() -> Option<PathBuf> {
-    let p = root().join("target/pyclients/bin/python");
-    let ok = Command::new(&p)
-        .args(["-c", "import cv2, numpy"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    common::require_external(
-        ok,
-        "python venv target/pyclients with opencv-python-headless",
-    )
-    .then_some(p)
-}
-
 fn tmp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("adis-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -45,7 +31,9 @@ fn tmp_dir(name: &str) -> PathBuf {
 
 #[test]
 fn centroids_agree_with_opencv() {
-    let Some(py) = python() else { return };
+    let Some(py) = common::opencv_python() else {
+        return;
+    };
     let dir = tmp_dir("opencv");
     let mut frames: Vec<(PathBuf, Frame)> = Vec::new();
     for seed in 1..=3 {
@@ -213,7 +201,9 @@ fn ragged_frame(seed: u64) -> Frame {
 /// the border), where a border-following slip would move the polygon: still OpenCV's to 1e-9 px.
 #[test]
 fn contour_centroids_equal_opencv_on_ragged_blobs() {
-    let Some(py) = python() else { return };
+    let Some(py) = common::opencv_python() else {
+        return;
+    };
     let dir = tmp_dir("opencv-ragged");
     let frames: Vec<(PathBuf, Frame)> = (1..=4)
         .map(|seed| (dir.join(format!("ragged_{seed}.png")), ragged_frame(seed)))
@@ -283,7 +273,9 @@ fn contour_centroids_equal_opencv_on_ragged_blobs() {
 
 #[test]
 fn hsv_equals_opencv_on_every_colour() {
-    let Some(py) = python() else { return };
+    let Some(py) = common::opencv_python() else {
+        return;
+    };
     let dir = tmp_dir("hsv");
     let table = dir.join("hsv.bin");
     let out = Command::new(&py)

@@ -18,20 +18,6 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-fn python() -> Option<PathBuf> {
-    let p = root().join("target/pyclients/bin/python");
-    let ok = Command::new(&p)
-        .args(["-c", "import cv2, numpy"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    common::require_external(
-        ok,
-        "python venv target/pyclients with opencv-python-headless",
-    )
-    .then_some(p)
-}
-
 /// Renders into a fresh temporary directory; `extra` are the renderer's options.
 fn render(py: &Path, name: &str, extra: &[&str]) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("adis-{name}-{}", std::process::id()));
@@ -122,7 +108,9 @@ fn frame_of(dir: &Path, name: &str, format: &str, w: u32, h: u32) -> Frame {
 
 #[test]
 fn webcam_formats_meet_the_floor_goals() {
-    let Some(py) = python() else { return };
+    let Some(py) = common::opencv_python() else {
+        return;
+    };
     let dir = render(&py, "webcam-formats", &["--frames", "3", "--markers", "50"]);
     let (camera, truth) = load(&dir);
     let (w, h) = (640, 480);
@@ -195,7 +183,9 @@ fn webcam_formats_meet_the_floor_goals() {
 /// in the lossless frame and in the MJPEG one.
 #[test]
 fn a_blurred_marker_is_found_at_its_mid_exposure_position() {
-    let Some(py) = python() else { return };
+    let Some(py) = common::opencv_python() else {
+        return;
+    };
     let dir = render(
         &py,
         "webcam-blur",
