@@ -88,6 +88,9 @@ pub struct CoreConfig {
     pub fix_phase_lock: bool,
     /// Where the locked tick runs after a fix's arrival, us (room for a little jitter).
     pub fix_lock_after_us: Micros,
+    /// With the lock, a fix that comes within a period / [`PHASE_SLEW_DIVISOR`] before its
+    /// tick's slot runs that tick at once ([`FlightCore::next_deadline`]).
+    pub fix_early_tick: bool,
     /// The box every set-point must lie in and the supervisor keeps the drone in.
     pub flight_volume: FlightVolume,
 }
@@ -191,6 +194,7 @@ impl Default for CoreConfig {
             fix_max_age_us: 150_000,
             fix_phase_lock: true,
             fix_lock_after_us: 1_000,
+            fix_early_tick: true,
             flight_volume: FlightVolume::default(),
         }
     }
@@ -292,6 +296,11 @@ pub struct FlightCore {
     locked_deadline: Option<Micros>,
     /// When the last fix that the lock saw arrived.
     last_fix_arrival_us: Option<Micros>,
+    /// When the oldest fix that no tick has used yet arrived (the early tick's trigger, and
+    /// [`LoopStats`]' fix wait).
+    fix_unused_since_us: Option<Micros>,
+    /// When the last tick ran.
+    last_tick_us: Option<Micros>,
     /// How far the fix stream's period is from the loop's, us per period: a running mean
     /// over about 8 fixes (single arrivals jitter; their mean tells the stream's rate).
     stream_period_error_us: i64,
@@ -381,6 +390,8 @@ impl FlightCore {
             last_fix_seen_us: None,
             locked_deadline: None,
             last_fix_arrival_us: None,
+            fix_unused_since_us: None,
+            last_tick_us: None,
             stream_period_error_us: 0,
             stream_intervals: 0,
             stream_next_us: None,
@@ -513,14 +524,43 @@ impl FlightCore {
         }
     }
 
-    /// When the next tick is due.
+    /// When the next tick is due: its slot, or sooner for a fresh fix ([`FlightCore::early_tick_at`]).
     pub fn next_deadline(&self) -> Micros {
-        match self.emergency_since {
-            Some((t, _)) if t >= self.next_tick_us.saturating_sub(self.cfg.tick_us) => {
-                self.next_tick_us
-            }
-            _ => self.next_tick_us,
+        match self.early_tick_at() {
+            Some(t) => t.min(self.next_tick_us),
+            None => self.next_tick_us,
         }
+    }
+
+    /// Whether the tick is locked to the fix stream: the lock is on and the stream runs at the
+    /// loop's rate (8 intervals seen, within 1/[`LOCK_RATE_TOLERANCE_DIVISOR`]).
+    fn stream_locked(&self) -> bool {
+        let t = self.cfg.tick_us as i64;
+        self.cfg.fix_phase_lock
+            && self.stream_intervals >= 8
+            && self.stream_period_error_us.abs() <= t / LOCK_RATE_TOLERANCE_DIVISOR
+    }
+
+    /// When the locked tick runs for a fix that no tick has used yet: at once, if the fix came
+    /// in the last period / [`PHASE_SLEW_DIVISOR`] before the tick's slot (its window), else
+    /// when that window opens; never sooner than a period minus the window after the last tick,
+    /// so the periods stay within 7/8 and 9/8 of the nominal one and there is one tick per slot.
+    /// A fix that came more than half a period before the slot (it was late for the previous
+    /// tick) does not move it: the next fix of the stream is on its way. `None`: the slot.
+    fn early_tick_at(&self) -> Option<Micros> {
+        let arrived = self.fix_unused_since_us?;
+        if !self.cfg.fix_early_tick || !self.stream_locked() {
+            return None;
+        }
+        let (slot, t) = (self.next_tick_us, self.cfg.tick_us);
+        if arrived.saturating_add(t / 2) < slot {
+            return None;
+        }
+        let window = t / PHASE_SLEW_DIVISOR;
+        let opens = slot
+            .saturating_sub(window)
+            .max(self.last_tick_us.map_or(0, |l| l + t - window));
+        Some(opens.max(arrived))
     }
 
     /// A navdata packet from `program.elf`.
@@ -634,6 +674,7 @@ impl FlightCore {
                 if matches!(self.failsafe, Failsafe::FixStaleHover) {
                     self.failsafe = Failsafe::None;
                 }
+                self.fix_unused_since_us.get_or_insert(now);
                 self.lock_phase(now);
             }
             Err(_) => self.counters.fixes_rejected += 1,
@@ -920,19 +961,25 @@ impl FlightCore {
         let emergency_now = self
             .emergency_since
             .is_some_and(|(t, _)| t + self.cfg.tick_us > now);
-        if now < self.next_tick_us && !emergency_now {
+        let due = self.next_deadline();
+        if now < due && !emergency_now {
             return out;
         }
-        // Deadline scheduling on a fixed grid: late ticks do not shift later ones.
+        // Deadline scheduling on a fixed grid of slots: late ticks do not shift later ones, and
+        // a tick run early for a fresh fix is its slot's.
         let deadline = self.next_tick_us;
-        if now >= deadline {
-            self.stats.record(now, deadline);
-            let behind = (now - deadline) / self.cfg.tick_us;
+        if now >= due {
+            self.stats.record(now, due);
+            let behind = now.saturating_sub(deadline) / self.cfg.tick_us;
             if behind > 0 {
                 self.stats.overruns += behind;
             }
             self.next_tick_us = deadline + (behind + 1) * self.cfg.tick_us;
             self.ticks += 1;
+            self.last_tick_us = Some(now);
+            if let Some(a) = self.fix_unused_since_us.take() {
+                self.stats.record_fix_wait(now.saturating_sub(a));
+            }
         }
         if self
             .last_fix_seen_us
@@ -1224,11 +1271,23 @@ mod tests {
         jitter_us: u64,
         secs: u64,
     ) -> (Vec<u64>, Vec<u64>) {
-        let mut rng = adis_common::rng::Rng::new(7);
         let cfg = CoreConfig {
             fix_phase_lock: lock,
             ..CoreConfig::default()
         };
+        fly_with(cfg, phase_us, every_us, jitter_us, 0.0, secs)
+    }
+
+    /// [`fly_jittered`] with the core's configuration `cfg`, a fraction `loss` of the fixes lost.
+    fn fly_with(
+        cfg: CoreConfig,
+        phase_us: u64,
+        every_us: u64,
+        jitter_us: u64,
+        loss: f64,
+        secs: u64,
+    ) -> (Vec<u64>, Vec<u64>) {
+        let mut rng = adis_common::rng::Rng::new(7);
         let mut core = FlightCore::new(cfg, Registry::new(), 0);
         let (mut waits, mut ticks) = (Vec::new(), Vec::new());
         let mut grid = phase_us;
@@ -1241,8 +1300,10 @@ mod tests {
                 break;
             }
             if t == next_fix {
-                core.on_fix(t, &fix(t + 1));
-                pending = Some(t);
+                if rng.uniform() >= loss {
+                    core.on_fix(t, &fix(t + 1));
+                    pending = pending.or(Some(t));
+                }
                 grid += every_us;
                 next_fix = grid + (rng.uniform() * jitter_us as f64) as u64;
             }
@@ -1292,6 +1353,56 @@ mod tests {
         let (waits, ticks) = fly(false, 20_000, 10);
         assert!(waits[30..].iter().all(|w| (13_000..14_000).contains(w)));
         assert_eq!(ticks.len(), 301);
+    }
+
+    #[test]
+    fn a_fresh_fix_runs_its_tick_at_once_and_the_loop_keeps_its_rate() {
+        let t = 33_333;
+        let pct = |w: &[u64], q: f64| {
+            let mut w = w.to_vec();
+            w.sort_unstable();
+            w[((w.len() - 1) as f64 * q) as usize]
+        };
+        for (jitter, loss) in [(0, 0.0), (2_000, 0.0), (5_000, 0.1)] {
+            let run = |early| {
+                let cfg = CoreConfig {
+                    fix_early_tick: early,
+                    ..CoreConfig::default()
+                };
+                let (w, ticks) = fly_with(cfg, 20_000, t, jitter, loss, 20);
+                // Settled: after the first 2 s.
+                (w[60..].to_vec(), ticks)
+            };
+            let (early, ticks) = run(true);
+            let (slot, _) = run(false);
+            let (p50, p95) = (pct(&early, 0.5), pct(&early, 0.95));
+            // A fix reaches the controller in the tick it arrives in, not 1 ms + twice the
+            // spread later (the slot's lead).
+            assert!(
+                p50 == 0 && p95 <= 3_000,
+                "jitter {jitter}: early {p50} / {p95} us"
+            );
+            assert!(
+                pct(&slot, 0.5) >= 1_000,
+                "jitter {jitter}: slot {}",
+                pct(&slot, 0.5)
+            );
+            // One tick per slot: 30 Hz, and no period outside 7/8..9/8 of the nominal one
+            // once locked.
+            assert!((599..=601).contains(&ticks.len()), "{}", ticks.len());
+            let periods: Vec<u64> = ticks[60..].windows(2).map(|w| w[1] - w[0]).collect();
+            let (lo, hi) = (
+                periods.iter().min().copied().unwrap_or(0),
+                periods.iter().max().copied().unwrap_or(0),
+            );
+            assert!(
+                lo >= t - t / 8 && hi <= t + t / 8,
+                "jitter {jitter}: {lo}..{hi}"
+            );
+        }
+        // A stream at another rate (25 Hz) does not pull the tick: the grid stays.
+        let (_, ticks) = fly_with(CoreConfig::default(), 20_000, 40_000, 0, 0.0, 10);
+        assert!(ticks.windows(2).all(|w| w[1] - w[0] == t));
     }
 
     #[test]

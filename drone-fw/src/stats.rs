@@ -1,4 +1,5 @@
-//! Loop timing: tick periods and lateness against the deadline, in 10 us buckets.
+//! Loop timing: tick periods, lateness against the deadline, and how long a fix waits for the
+//! tick that uses it, in 10 us buckets.
 
 use adis_common::histogram::Histogram;
 
@@ -11,6 +12,7 @@ const BUCKETS: usize = 10_000; // 0 .. 100 ms
 pub struct LoopStats {
     periods: Histogram,
     lateness: Histogram,
+    fix_waits: Histogram,
     last_us: Option<u64>,
     /// Ticks skipped because the loop ran more than a period late.
     pub overruns: u64,
@@ -25,6 +27,7 @@ impl Default for LoopStats {
         LoopStats {
             periods: Histogram::new(BUCKET_US, BUCKETS),
             lateness: Histogram::new(BUCKET_US, BUCKETS),
+            fix_waits: Histogram::new(BUCKET_US, BUCKETS),
             last_us: None,
             overruns: 0,
             ticks: 0,
@@ -60,6 +63,22 @@ impl LoopStats {
     /// A percentile (0-1) of the tick period, us (bucket centre).
     pub fn period_percentile_us(&self, q: f64) -> u32 {
         u32::try_from(self.periods.quantile_mid(q)).unwrap_or(u32::MAX)
+    }
+
+    /// Records that a fix which arrived `wait_us` ago reached the controller in this tick.
+    pub fn record_fix_wait(&mut self, wait_us: u64) {
+        self.fix_waits.record(wait_us);
+    }
+
+    /// Fixes whose wait was recorded ([`LoopStats::record_fix_wait`]).
+    pub fn fix_waits(&self) -> u64 {
+        self.fix_waits.count()
+    }
+
+    /// A percentile (0-1) of the time from a fix's arrival to the tick that used it, us
+    /// (bucket centre): the onboard fix-to-command latency.
+    pub fn fix_wait_percentile_us(&self, q: f64) -> u32 {
+        u32::try_from(self.fix_waits.quantile_mid(q)).unwrap_or(u32::MAX)
     }
 
     /// A percentile (0-1) of the lateness against the deadline, us (bucket centre).

@@ -48,6 +48,19 @@ struct Figures {
     f8_rms_m: f64,
     latencies_ms: Vec<f64>,
     probes: usize,
+    /// The firmware's own count over the whole flight (console `status`): a fix's arrival to
+    /// the tick that used it, p50 and p95 in ms, and the fixes counted.
+    onboard_wait: Option<(f64, f64, u64)>,
+}
+
+/// "fix to tick p50 A us p95 B us (N fixes)" in the console's `status`.
+fn onboard_wait(status: &str) -> Option<(f64, f64, u64)> {
+    let rest = status.split("fix to tick p50 ").nth(1)?;
+    let mut w = rest.split_whitespace();
+    let p50: f64 = w.next()?.parse().ok()?;
+    let p95: f64 = w.nth(2)?.parse().ok()?;
+    let n: u64 = w.nth(1)?.trim_start_matches('(').parse().ok()?;
+    Some((p50 / 1e3, p95 / 1e3, n))
 }
 
 fn pct(sorted: &[f64], q: f64) -> f64 {
@@ -75,6 +88,8 @@ struct Run {
     extra: &'static str,
     /// Added to the label.
     note: &'static str,
+    /// Between the camera and the firmware.
+    fix_link: Wifi,
 }
 
 fn fly(run: Run, hover_s: f64, probes: usize, f8_s: f64) -> Figures {
@@ -84,19 +99,19 @@ fn fly(run: Run, hover_s: f64, probes: usize, f8_s: f64) -> Figures {
         wifi,
         extra,
         note,
+        fix_link,
     } = run;
     let cmd: Vec<&str> = command.iter().map(String::as_str).collect();
-    let mut lab = Lab::start_wifi(
-        n,
-        SimParams {
-            // The same drone in each run (the seed sets its sensor biases): only the link differs.
-            start_position_world_m: [0.4, 0.3],
-            ..SimParams::default()
-        },
-        extra,
-        &cmd,
-        wifi,
-    );
+    let params = SimParams {
+        // The same drone in each run (the seed sets its sensor biases): only the link differs.
+        start_position_world_m: [0.4, 0.3],
+        ..SimParams::default()
+    };
+    let mut lab = if fix_link == Wifi::NONE {
+        Lab::start_wifi(n, params, extra, &cmd, wifi)
+    } else {
+        Lab::start_fix_link(n, params, extra, &cmd, fix_link)
+    };
     let sp = [0.0, 0.0, 1.0];
     lab.takeoff("hover", [0.0, 0.0, 1.0]);
     std::thread::sleep(Duration::from_secs(6));
@@ -128,6 +143,7 @@ fn fly(run: Run, hover_s: f64, probes: usize, f8_s: f64) -> Figures {
     let f8_far = d.iter().filter(|x| **x > 0.15).count() as f64 / d.len().max(1) as f64;
     let f8_rms_m = (d.iter().map(|x| x * x).sum::<f64>() / d.len().max(1) as f64).sqrt();
     let label = format!("{}{note}", lab.label);
+    let onboard_wait = onboard_wait(&lab.console("status"));
     lab.act_ok(navdata::link::Action::Land);
     lab.stop();
     Figures {
@@ -139,6 +155,7 @@ fn fly(run: Run, hover_s: f64, probes: usize, f8_s: f64) -> Figures {
         f8_rms_m,
         latencies_ms,
         probes,
+        onboard_wait,
     }
 }
 
@@ -171,6 +188,7 @@ fn main() {
         wifi,
         extra,
         note,
+        fix_link: Wifi::NONE,
     };
     let runs = [
         run(111u8, vec![fw.clone()], Wifi::NONE, "", ""),
@@ -182,6 +200,35 @@ fn main() {
             "[failsafe]\nfix_phase_lock = false\n",
             ", tick on a fixed grid",
         ),
+        // The lock without the early tick: the tick waits for its slot.
+        run(
+            115,
+            vec![fw.clone()],
+            Wifi::NONE,
+            "[failsafe]\nfix_early_tick = false\n",
+            ", locked tick waiting for its slot",
+        ),
+        // Onboard, the fixes come from the host's server over the lab's Wi-Fi.
+        Run {
+            fix_link: Wifi::LAB,
+            ..run(
+                116,
+                vec![fw.clone()],
+                Wifi::NONE,
+                "",
+                ", fixes over lab Wi-Fi (10-20 ms, 5 % loss)",
+            )
+        },
+        Run {
+            fix_link: Wifi::LAB,
+            ..run(
+                117,
+                vec![fw.clone()],
+                Wifi::NONE,
+                "[failsafe]\nfix_early_tick = false\n",
+                ", fixes over lab Wi-Fi, locked tick waiting for its slot",
+            )
+        },
         run(112, vec![adis.clone(), "fly".into()], Wifi::LAB, "", ""),
         run(113, vec![adis.clone(), "fly".into()], bad, "", ""),
     ];
@@ -196,20 +243,20 @@ fn main() {
     // A run that fails (its panic message is above) is a row that says so; the others stand.
     let figures: Vec<Option<Figures>> = handles.into_iter().map(|h| h.join().ok()).collect();
     println!(
-        "\n| | hover RMS ({hover_s:.0} s) | worst horizontal error | figure-8 beyond 15 cm | figure-8 RMS to the curve | fix-to-command min | p50 | mean | p95 | max | probes answered |"
+        "\n| | hover RMS ({hover_s:.0} s) | worst horizontal error | figure-8 beyond 15 cm | figure-8 RMS to the curve | fix-to-command min | p50 | mean | p95 | max | probes answered | firmware's own fix to tick p50 / p95 (fixes) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (i, f) in figures.iter().enumerate() {
         let Some(f) = f else {
             println!(
-                "| run {} | did not fly (see its error above) | | | | | | | | | |",
+                "| run {} | did not fly (see its error above) | | | | | | | | | | |",
                 i + 1
             );
             continue;
         };
         let l = &f.latencies_ms;
         println!(
-            "| {} | {:.1} cm ({} samples) | {:.1} cm | {:.1} % | {:.1} cm | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {} of {} |",
+            "| {} | {:.1} cm ({} samples) | {:.1} cm | {:.1} % | {:.1} cm | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {:.1} ms | {} of {} | {} |",
             f.label,
             f.rms_m * 100.0,
             f.samples,
@@ -222,7 +269,10 @@ fn main() {
             pct(l, 0.95),
             l.last().copied().unwrap_or(f64::NAN),
             l.len(),
-            f.probes
+            f.probes,
+            f.onboard_wait.map_or("-".to_string(), |(p50, p95, n)| format!(
+                "{p50:.2} / {p95:.2} ms ({n})"
+            )),
         );
     }
 }

@@ -149,7 +149,28 @@ impl Lab {
         command: &[&str],
         wifi: Wifi,
     ) -> Lab {
-        Self::start_full(n, sim_params, extra_config, command, wifi, &[])
+        Self::start_full(n, sim_params, extra_config, command, wifi, Wifi::NONE, &[])
+    }
+
+    /// Like [`Lab::start_with`], the fixes going from the camera to the firmware through
+    /// `fix_link` (the lab's Wi-Fi between the localization server and an onboard firmware:
+    /// its delay, jitter and loss, order kept).
+    pub fn start_fix_link(
+        n: u8,
+        sim_params: SimParams,
+        extra_config: &str,
+        command: &[&str],
+        fix_link: Wifi,
+    ) -> Lab {
+        Self::start_full(
+            n,
+            sim_params,
+            extra_config,
+            command,
+            Wifi::NONE,
+            fix_link,
+            &[],
+        )
     }
 
     /// Like [`Lab::start`], the firmware also sending its telemetry to `telemetry_to` (a
@@ -166,6 +187,7 @@ impl Lab {
             extra_config,
             &[adis_fw()],
             Wifi::NONE,
+            Wifi::NONE,
             telemetry_to,
         )
     }
@@ -176,6 +198,7 @@ impl Lab {
         extra_config: &str,
         command: &[&str],
         wifi: Wifi,
+        fix_link: Wifi,
         telemetry_to: &[String],
     ) -> Lab {
         let ips = [
@@ -189,7 +212,7 @@ impl Lab {
             sim_params,
             extra_config,
             command,
-            wifi,
+            (wifi, fix_link),
             telemetry_to,
         )
     }
@@ -204,7 +227,15 @@ impl Lab {
         command: &[&str],
     ) -> Lab {
         let ips = ips.map(str::to_string);
-        Self::start_ips(n, &ips, sim_params, extra_config, command, Wifi::NONE, &[])
+        Self::start_ips(
+            n,
+            &ips,
+            sim_params,
+            extra_config,
+            command,
+            (Wifi::NONE, Wifi::NONE),
+            &[],
+        )
     }
 
     fn start_ips(
@@ -213,7 +244,7 @@ impl Lab {
         sim_params: SimParams,
         extra_config: &str,
         command: &[&str],
-        wifi: Wifi,
+        (wifi, fix_link): (Wifi, Wifi),
         telemetry_to: &[String],
     ) -> Lab {
         let sim_ip: IpAddr = ips[0].parse().unwrap();
@@ -315,10 +346,30 @@ impl Lab {
             let fw_fixes = format!("{fw_ip}:5570");
             std::thread::spawn(move || {
                 let sub = UdpSocket::bind("127.0.0.1:0").unwrap();
-                // Short: the frames keep their 30 Hz grid and the 33 ms latency its timing.
-                sub.set_read_timeout(Some(Duration::from_millis(1)))
+                sub.set_read_timeout(Some(Duration::from_millis(200)))
                     .unwrap();
                 sub.send_to(b"truth", (sim_ip, 5560)).unwrap();
+                // The simulator's truth is read on a thread of its own, and this loop sleeps
+                // until its next frame or send: a socket's read timeout counts in jiffies (1 ms
+                // waits 8 ms at HZ=250), which spread the fixes' send times over 0-16 ms, where
+                // a localization server sends within a fraction of a millisecond of its cycle.
+                let latest: Arc<Mutex<Option<Value>>> = Arc::new(Mutex::new(None));
+                {
+                    let (latest, truth, stop) = (latest.clone(), truth.clone(), stop.clone());
+                    std::thread::spawn(move || {
+                        let mut buf = [0u8; 2048];
+                        while !stop.load(Ordering::Relaxed) {
+                            if let Ok(k) = retry_interrupted(|| sub.recv(&mut buf)) {
+                                // A stray datagram (another test's firmware asking an address
+                                // this ephemeral port had before) is not the truth: ignored.
+                                if let Ok(v) = serde_json::from_slice::<Value>(&buf[..k]) {
+                                    truth.lock().unwrap().push(v.clone());
+                                    *latest.lock().unwrap() = Some(v);
+                                }
+                            }
+                        }
+                    });
+                }
                 let out = UdpSocket::bind("127.0.0.1:0").unwrap();
                 out.set_nonblocking(true).unwrap();
                 let fw_fixes_addr: std::net::SocketAddr = fw_fixes.parse().unwrap();
@@ -326,13 +377,15 @@ impl Lab {
                 let mut sender = adis::link_io::endpoint(&key, 1).unwrap();
                 let mut answers = [0u8; link::MAX_DATAGRAM];
                 let mut rng = Rng::new(u64::from(n));
+                // The fix link's fate of each datagram (its own generator: the camera's noise
+                // stays the same with or without it).
+                let mut link_rng = Rng::new(u64::from(n) * 4 + 3);
                 let mut queue: VecDeque<(Instant, Vec<u8>, bool)> = VecDeque::new();
                 // Frames on a 30 Hz grid, stamped with their capture time on the camera's
                 // clock (µs since it started), as the localization server stamps its fixes.
                 let epoch = Instant::now();
                 let period = Duration::from_nanos(33_333_333);
                 let mut next_frame = epoch + period;
-                let mut latest: Option<Value> = None;
                 let mut buf = [0u8; 2048];
                 while !stop.load(Ordering::Relaxed) {
                     // The firmware's answers to the camera's Hellos.
@@ -340,16 +393,9 @@ impl Lab {
                         let now_us = epoch.elapsed().as_micros() as u64;
                         let _ = sender.receive(&buf[..k], now_us, &mut answers);
                     }
-                    if let Ok(k) = retry_interrupted(|| sub.recv(&mut buf)) {
-                        // A stray datagram (another test's firmware asking an address this
-                        // ephemeral port had before) is not the truth: ignored.
-                        if let Ok(v) = serde_json::from_slice::<Value>(&buf[..k]) {
-                            truth.lock().unwrap().push(v.clone());
-                            latest = Some(v);
-                        }
-                    }
                     let now = Instant::now();
                     if now >= next_frame {
+                        let latest = latest.lock().unwrap().clone();
                         let captured_us = now.duration_since(epoch).as_micros() as u64;
                         next_frame += period;
                         if next_frame <= now {
@@ -410,13 +456,21 @@ impl Lab {
                                         &mut d,
                                     )
                                     .unwrap();
-                                if let Some(len) = sent.bytes() {
+                                let lost =
+                                    fix_link != Wifi::NONE && link_rng.uniform() < fix_link.loss;
+                                if let (Some(len), false) = (sent.bytes(), lost) {
                                     d.truncate(len);
-                                    queue.push_back((
-                                        Instant::now() + Duration::from_millis(33),
-                                        d,
-                                        first_probe,
-                                    ));
+                                    let mut due = Instant::now() + Duration::from_millis(33);
+                                    if fix_link != Wifi::NONE {
+                                        let ms = fix_link.delay_ms
+                                            + link_rng.uniform() * fix_link.jitter_ms;
+                                        due += Duration::from_secs_f64(ms * 1e-3);
+                                        // In order, as the link keeps it.
+                                        if let Some((last, ..)) = queue.back() {
+                                            due = due.max(*last);
+                                        }
+                                    }
+                                    queue.push_back((due, d, first_probe));
                                 }
                             }
                         }
@@ -430,6 +484,14 @@ impl Lab {
                         if first_probe {
                             probe.lock().unwrap().sent_at = Some(Instant::now());
                         }
+                    }
+                    // Until the next frame or send (at most 20 ms: the Hello answers, the stop).
+                    let next = queue
+                        .front()
+                        .map_or(next_frame, |(due, ..)| (*due).min(next_frame))
+                        .min(Instant::now() + Duration::from_millis(20));
+                    if let Some(d) = next.checked_duration_since(Instant::now()) {
+                        std::thread::sleep(d);
                     }
                 }
             });

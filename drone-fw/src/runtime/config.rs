@@ -245,6 +245,9 @@ pub struct FailsafeSection {
     /// Lock the 30 Hz tick's phase to the fix stream (a fix reaches the controller about
     /// 1 ms after it arrives instead of waiting up to a period).
     pub fix_phase_lock: bool,
+    /// With the lock, a fix that comes within 1/8 period before its tick's slot runs that
+    /// tick at once (the slot is the fallback for a fix that is lost or late).
+    pub fix_early_tick: bool,
 }
 
 impl Default for FailsafeSection {
@@ -258,6 +261,7 @@ impl Default for FailsafeSection {
             fix_max_delay_ms: 150,
             fix_max_age_ms: 150,
             fix_phase_lock: true,
+            fix_early_tick: true,
         }
     }
 }
@@ -524,6 +528,7 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         fix_max_delay_us: fix_max_delay.as_micros(),
         fix_max_age_us: fix_max_age.as_micros(),
         fix_phase_lock: fs.fix_phase_lock,
+        fix_early_tick: fs.fix_early_tick,
         flight_volume,
         ..CoreConfig::default()
     };

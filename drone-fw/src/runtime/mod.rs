@@ -894,9 +894,9 @@ fn console_command(
             let st = core.stats();
             let c = core.counters();
             format!(
-                "{}\n{link_stats}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected / {} too late (fix clock restarted {} times) / {} too old by the server clock ({} judged so; time replies {} taken, {} refused), controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}\nset-point {:?}, params {:?}",
+                "{}\n{link_stats}\nlink {:?}; navdata {} packets, fixes {} used / {} other drones' / {} rejected / {} too late (fix clock restarted {} times) / {} too old by the server clock ({} judged so; time replies {} taken, {} refused), controller faults {}\nloop: {} ticks, period p50 {} us p99 {} us, lateness p99 {} us, max {} us, overruns {}; fix to tick p50 {} us p95 {} us ({} fixes)\nset-point {:?}, params {:?}",
                 status_line(core, t), core.link_state(), c.navdata, c.fixes, c.fixes_foreign, c.fixes_rejected, c.fixes_late, core.fix_clock().rebases(), c.fixes_old, c.fixes_absolute, c.time_samples[0], c.time_samples[1], c.controller_faults,
-                st.ticks, st.period_percentile_us(0.5), st.period_percentile_us(0.99), st.lateness_percentile_us(0.99), st.max_lateness_us, st.overruns,
+                st.ticks, st.period_percentile_us(0.5), st.period_percentile_us(0.99), st.lateness_percentile_us(0.99), st.max_lateness_us, st.overruns, st.fix_wait_percentile_us(0.5), st.fix_wait_percentile_us(0.95), st.fix_waits(),
                 core.setpoint().position_world_m, core.params().iter().collect::<Vec<_>>()
             )
         }
