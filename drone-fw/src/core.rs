@@ -167,8 +167,9 @@ fn drop_guarded(c: Box<dyn Controller>) {
     let _ = guarded(move || drop(c));
 }
 
-/// The most the phase lock moves one tick, as a fraction of the period (1/8: a 30 Hz loop's
-/// periods stay within 29.2-37.5 ms while it locks, and are 33.3 ms once locked).
+/// The most the phase lock moves one tick's slot, as a fraction of the period, and how long
+/// before its slot a fresh fix may run the tick (1/8: a 30 Hz loop's periods stay within
+/// 29.2-41.7 ms while it locks, and within 29.2-37.5 ms once locked).
 pub const PHASE_SLEW_DIVISOR: Micros = 8;
 
 /// The fix stream the tick locks to must run at the loop's rate within 1/20 (5 %).
