@@ -1,18 +1,24 @@
-//! Onboard vs host control, side by side in one run (issue 10): the same hover controller flies
-//! three simulated drones at once, in real time, with the same simulated ceiling camera (1 cm
-//! noise, 33 ms latency, 10 % loss):
+//! Onboard vs host control, side by side in one run: the same hover controller flies
+//! simulated drones at once, in real time, with the same simulated ceiling camera (1 cm noise,
+//! 33 ms latency, 10 % loss):
 //!
-//! 1. onboard: `adis-fw` next to the drone (the loopback of the drone's own Linux);
+//! 1. onboard: `adis-fw` next to the drone (the loopback of the drone's own Linux), its tick
+//!    locked to the fixes (the default: a fresh fix runs its tick), locked but waiting for its
+//!    slot (`fix_early_tick = false`), and on a fixed grid (`fix_phase_lock = false`); the
+//!    fixes straight from the camera, or over lab Wi-Fi (`lab::Wifi::LAB` between the camera
+//!    and the firmware, as from the host's server);
 //! 2. host over lab Wi-Fi: `adis fly` with 10-20 ms each way and 5 % loss between it and the
 //!    drone (`lab::Wifi::LAB`);
 //! 3. host over bad Wi-Fi: `adis fly` with the link of `FLY_DELAY_MS` (default 20) plus
 //!    `FLY_JITTER_MS` (20) each way and `FLY_LOSS` (0.2) each way.
 //!
 //! For each: the hover error over `HOVER_S` seconds (default 30) from the simulator's ground
-//! truth, and the fix-to-command latency from `PROBES` probes (default 40): a fix offset by
-//! 2 m leaves the camera, and the time until the AT*PCMD answering it (a saturated tilt)
-//! reaches the drone is measured, so it includes the tick phase, the firmware and the Wi-Fi
-//! path. Not a timed test: it prints figures (`bash bench/fly.sh`, docs/benchmarks.md).
+//! truth, a figure-8's error (`FIGURE8_S`, 24), and the fix-to-command latency from `PROBES`
+//! probes (default 40): a fix offset by 2 m leaves the camera (or the link), and the time until
+//! the AT*PCMD answering it (a saturated tilt) reaches the drone is measured, so it includes
+//! the tick phase, the firmware and the Wi-Fi path to the drone. Beside it, the firmware's own
+//! count over the whole flight (console `status`: each fix's arrival to the tick that used it).
+//! Not a timed test: it prints figures (`bash bench/fly.sh`, docs/benchmarks.md).
 //!
 //! Needs the release `adis-fw` next to the `adis` binary (bench/fly.sh builds both), or its
 //! path in `ADIS_FW`.
