@@ -670,8 +670,34 @@ impl Lab {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
+        // What the firmware thought: its last telemetry, its console's status, its log.
+        let tele = {
+            let all = self.telemetry.lock().unwrap();
+            all.last().map(|t| {
+                format!(
+                    "phase {:?}, failsafe {:?}, controller {:?}, fix age {} ms, {} telemetry messages",
+                    t.phase,
+                    t.failsafe,
+                    t.controller,
+                    t.fix_age_ms,
+                    all.len()
+                )
+            })
+        };
+        let status =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.console("status")))
+                .unwrap_or_else(|_| "(the console did not answer)".into());
+        let log = self.fw_log.as_ref().map(Lines::text).unwrap_or_default();
+        let log_tail: String = log
+            .chars()
+            .rev()
+            .take(3000)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
         panic!(
-            "{}: not {state} after {secs} s: {}",
+            "{}: not {state} after {secs} s: {}\nfirmware telemetry: {tele:?}\nconsole status:\n{status}\nfirmware log (end):\n{log_tail}",
             self.label,
             self.latest()
         );
