@@ -536,7 +536,13 @@ fn an_asymmetric_path_keeps_the_dates_within_the_stated_bound() {
         .filter_map(|rest| rest.split(' ').next()?.parse::<f64>().ok())
         .collect::<Vec<f64>>();
     assert!(!shown.is_empty(), "{text}");
-    // The last (the summary): the bound of the newest frame, half the ~24 ms round trip.
+    // The last (the summary): the bound of the newest frame, at least half the ~24 ms round
+    // trip, and no more than the largest bound the frames were stated with (a loaded machine's
+    // scheduling delays lengthen the round trips: ±22.4 ms once with two busy loops).
     let last = shown.last().copied().unwrap();
-    assert!((9.0..20.0).contains(&last), "{text}");
+    assert!(
+        last >= 9.0 && last <= f64::from(r.bounds_us.1) / 1e3 + 1.0,
+        "{last} ms against the stated bounds {:?} us\n{text}",
+        r.bounds_us
+    );
 }
