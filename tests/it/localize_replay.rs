@@ -153,6 +153,9 @@ fn a_recorded_lab_replays_every_frame_as_fast_as_possible_and_ends_with_it() {
     let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     // Every frame of both recordings reached the server; none was dropped (a replay waits).
     assert_eq!(stats["frames"], serde_json::json!([12, 10]), "{stats}");
+    // The ticks' grid starts with the replay, not when the server's loop noticed it (a few ms
+    // later, more on a loaded machine: the ticks then moved against the capture times).
+    assert_eq!(stats["grid_start_us"], 0, "{stats}");
     assert_eq!(
         stats["frames_dropped"],
         serde_json::json!([0, 0]),

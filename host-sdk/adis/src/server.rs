@@ -280,6 +280,10 @@ pub async fn run_recorded(
     // A lab of recordings only: the server's clock starts with the replay (when every camera
     // has its first frame), so that the capture times, the ticks and hence the fixes are
     // the same on every run, at any replay speed and under any load.
+    // The output ticks' grid starts there too, at 0: not when this loop noticed the start,
+    // a few ms later on a loaded machine, which moved the ticks against the capture times
+    // and put a frame 6.3 ms after a tick into that tick on one run and not on another.
+    let mut grid_start = None;
     if all_replays && captures_open {
         let waited = Instant::now();
         while replay_clock.start().is_none() && waited.elapsed() < REPLAY_START_WAIT {
@@ -290,9 +294,10 @@ pub async fn run_recorded(
         }
         if let Some(start) = replay_clock.start() {
             clock = Clock { epoch: start };
+            grid_start = Some(ServerTime::from_us(0));
         }
     }
-    let mut core = ServerCore::new(lab, clock.now(), link_seed);
+    let mut core = ServerCore::new(lab, grid_start.unwrap_or_else(|| clock.now()), link_seed);
     let mut status_due = status_every.map(|every| Every::starting(every, clock.now()));
     let mut rx = [0u8; 2048];
     let mut rx_node = [0u8; 2048];

@@ -29,6 +29,9 @@ use std::net::SocketAddr;
 /// Counters of a run.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct ServerStats {
+    /// Where the output ticks' grid starts on the server's clock, µs (a lab of recordings
+    /// only: 0, the replay's start, so every run ticks at the same capture times).
+    pub grid_start_us: u64,
     /// Cycles run.
     pub cycles: u64,
     /// Cycles late by more than one period (skipped ticks).
@@ -251,6 +254,7 @@ impl ServerCore {
                 derive_seed(&link_seed, 2),
             ),
             stats: ServerStats {
+                grid_start_us: now.as_us(),
                 detections: vec![0; n],
                 frames: vec![0; n],
                 camera_errors: vec![0; n],
