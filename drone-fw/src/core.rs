@@ -300,8 +300,6 @@ pub struct FlightCore {
     /// When the oldest fix that no tick has used yet arrived (the early tick's trigger, and
     /// [`LoopStats`]' fix wait).
     fix_unused_since_us: Option<Micros>,
-    /// When the last tick ran.
-    last_tick_us: Option<Micros>,
     /// How far the fix stream's period is from the loop's, us per period: a running mean
     /// over about 8 fixes (single arrivals jitter; their mean tells the stream's rate).
     stream_period_error_us: i64,
@@ -392,7 +390,6 @@ impl FlightCore {
             locked_deadline: None,
             last_fix_arrival_us: None,
             fix_unused_since_us: None,
-            last_tick_us: None,
             stream_period_error_us: 0,
             stream_intervals: 0,
             stream_next_us: None,
@@ -560,7 +557,7 @@ impl FlightCore {
         let window = t / PHASE_SLEW_DIVISOR;
         let opens = slot
             .saturating_sub(window)
-            .max(self.last_tick_us.map_or(0, |l| l + t - window));
+            .max(self.stats.last_tick_us().map_or(0, |l| l + t - window));
         Some(opens.max(arrived))
     }
 
@@ -731,12 +728,7 @@ impl FlightCore {
             None => a,
         };
         self.stream_next_us = Some(expected + tp);
-        if !self.cfg.fix_phase_lock
-            || self.locked_deadline == Some(d)
-            || d <= now
-            || self.stream_intervals < 8
-            || self.stream_period_error_us.abs() > t / LOCK_RATE_TOLERANCE_DIVISOR
-        {
+        if !self.stream_locked() || self.locked_deadline == Some(d) || d <= now {
             return;
         }
         let slew = t / PHASE_SLEW_DIVISOR as i64;
@@ -977,7 +969,6 @@ impl FlightCore {
             }
             self.next_tick_us = deadline + (behind + 1) * self.cfg.tick_us;
             self.ticks += 1;
-            self.last_tick_us = Some(now);
             if let Some(a) = self.fix_unused_since_us.take() {
                 self.stats.record_fix_wait(now.saturating_sub(a));
             }

@@ -65,6 +65,11 @@ impl LoopStats {
         u32::try_from(self.periods.quantile_mid(q)).unwrap_or(u32::MAX)
     }
 
+    /// When the last recorded tick ran, us.
+    pub fn last_tick_us(&self) -> Option<u64> {
+        self.last_us
+    }
+
     /// Records that a fix which arrived `wait_us` ago reached the controller in this tick.
     pub fn record_fix_wait(&mut self, wait_us: u64) {
         self.fix_waits.record(wait_us);
