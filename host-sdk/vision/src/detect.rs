@@ -42,6 +42,7 @@
 //!   coarse: one of 150 falls under 0.6), so [`Detector::detect`] keeps thresholding pixels.
 
 use super::frame::Frame;
+use super::jpeg_model::JpegChromaModel;
 
 /// Exact HSV thresholds in OpenCV's 8-bit units: hue in 2° steps (0..=179, so 300° is 150),
 /// saturation and value 0..=255. `hue_min_cv > hue_max_cv` wraps through red (e.g. 170..=10).
@@ -292,6 +293,9 @@ pub struct Detector {
     full_size: (usize, usize),
     /// Whether coverage centroids are refined on luma (frames decoded from 4:2:0).
     luma_refine: bool,
+    /// The coding model of the JPEG being segmented (4:2:0 frames whose chroma tables are
+    /// known), which corrects coverage centroids for what its chroma quantization moved.
+    jpeg_chroma: Option<Box<JpegChromaModel>>,
 }
 
 #[inline]
@@ -312,6 +316,7 @@ impl Detector {
             scale: (1, 1),
             full_size: (0, 0),
             luma_refine: false,
+            jpeg_chroma: None,
         }
     }
 
@@ -351,6 +356,12 @@ impl Detector {
         self.full_size = (frame.width_px() as usize, frame.height_px() as usize);
         self.luma_refine = self.config.centroid == CentroidMode::Coverage
             && frame.chroma_subsampling() == Some((2, 2));
+        let tables = frame.jpeg_chroma_quant().filter(|_| self.luma_refine);
+        match (tables, &mut self.jpeg_chroma) {
+            (None, _) => self.jpeg_chroma = None,
+            (Some(t), Some(m)) if m.tables() == t => {}
+            (Some(t), _) => self.jpeg_chroma = Some(Box::new(JpegChromaModel::new_420(t))),
+        }
         self.detect_scaled(frame, (1, 1), None)
     }
 
@@ -360,6 +371,7 @@ impl Detector {
     pub fn detect_on_chroma_grid(&mut self, frame: &Frame) -> &[Blob] {
         self.full_size = (frame.width_px() as usize, frame.height_px() as usize);
         self.luma_refine = false;
+        self.jpeg_chroma = None;
         match frame.chroma_grid() {
             Some(g) => {
                 let scale = (usize::from(g.sub_x_px()), usize::from(g.sub_y_px()));
@@ -479,7 +491,19 @@ impl Detector {
         let cxx = (sxx as f64 / nf - mx * mx) * kxf * kxf + (kxf * kxf - 1.0) / 12.0;
         let cyy = (syy as f64 / nf - my * my) * kyf * kyf + (kyf * kyf - 1.0) / 12.0;
         let cxy = (sxy as f64 / nf - mx * my) * kxf * kyf;
-        let circularity = circularity(area_px as f64, cxx, cyy, cxy);
+        let mut circularity = circularity(area_px as f64, cxx, cyy, cxy);
+        if circularity < c.min_circularity
+            && (kx, ky) == (1, 1)
+            && c.centroid == CentroidMode::Coverage
+        {
+            // A compressed frame's chroma can lose part of a small marker to the threshold
+            // (its colour is averaged with the floor's over 2x2 pixels, then quantized): the
+            // shape is measured again on the chroma coverage the centroid weighs.
+            if let Some(cov) = self.coverage_centroid(rgb, w, h, area_px as f64, (mx, my)) {
+                circularity =
+                    circularity.max(self.coverage_circularity(rgb, w, h, [x0, y0, x1, y1], &cov));
+            }
+        }
         if circularity < c.min_circularity {
             return;
         }
@@ -493,16 +517,22 @@ impl Detector {
                 let start = grid_to_px((mx, my));
                 let (fw, fh) = (full.width_px() as usize, full.height_px() as usize);
                 self.coverage_centroid(full.rgb(), fw, fh, area_px as f64, start)
-                    .unwrap_or(start)
+                    .map_or(start, |c| c.centre)
             }
             (CentroidMode::Coverage, None) => {
-                let c = self
-                    .coverage_centroid(rgb, w, h, area_px as f64, (mx, my))
-                    .unwrap_or((mx, my));
-                if self.luma_refine {
-                    luma_edge_blend(rgb, w, h, area_px as f64, c)
-                } else {
-                    c
+                match self.coverage_centroid(rgb, w, h, area_px as f64, (mx, my)) {
+                    None => (mx, my),
+                    Some(cov) => {
+                        let centre = match &mut self.jpeg_chroma {
+                            Some(model) => model.corrected(area_px as f64, &cov),
+                            None => cov.centre,
+                        };
+                        if self.luma_refine {
+                            luma_edge_blend(rgb, w, h, area_px as f64, centre)
+                        } else {
+                            centre
+                        }
+                    }
                 }
             }
             (CentroidMode::Binary, _) => grid_to_px((mx, my)),
@@ -623,19 +653,16 @@ impl Detector {
         Some((a10 / (3.0 * a00), a01 / (3.0 * a00)))
     }
 
-    /// Coverage-weighted centroid: each pixel within the marker's radius plus one pixel of the
-    /// centre is weighted by how much of it the marker covers, its chroma projected from the
-    /// local floor's (a ring outside) to the marker interior's; the disc is re-centred on the
-    /// estimate twice. A disc rather than the thresholded component and its ring, so that a
-    /// ragged threshold (compressed chroma) does not tilt the weighting.
+    /// Coverage-weighted centroid of the marker near `start` in `rgb` ([`coverage_centroid_of`]
+    /// on the pixels' BT.601 chroma).
     fn coverage_centroid(
-        &mut self,
+        &self,
         rgb: &[u8],
         w: usize,
         h: usize,
         area_px: f64,
         start: (f64, f64),
-    ) -> Option<(f64, f64)> {
+    ) -> Option<Coverage> {
         // A pixel's chroma (BT.601 Cb, Cr without offset): linear in RGB, free of brightness, so
         // a pixel that is part marker and part floor lies between their chromas in proportion.
         let cbcr = |x: usize, y: usize| {
@@ -650,64 +677,169 @@ impl Detector {
                 0.5 * r - 0.418_688 * g - 0.081_312 * b,
             )
         };
-        let r0 = (area_px / std::f64::consts::PI).sqrt();
-        let r_in = (r0 - 1.5).clamp(0.75, 1.5);
-        let r_w = r0 + 1.0;
-        let (r_bg0, r_bg1) = (r_w + 0.5, r_w + 4.0);
-        let mut centre = start;
-        for _ in 0..3 {
-            let win = |c: f64, n: usize| {
-                let a = (c - r_bg1).floor().max(0.0) as usize;
-                let b = ((c + r_bg1).ceil().max(0.0) as usize).min(n - 1);
-                (a, b)
-            };
-            let ((xa, xb), (ya, yb)) = (win(centre.0, w), win(centre.1, h));
-            let (mut fg, mut fg_n, mut bg, mut bg_n) = ((0.0, 0.0), 0.0, (0.0, 0.0), 0.0);
-            for y in ya..=yb {
-                for x in xa..=xb {
-                    let d = (x as f64 - centre.0).hypot(y as f64 - centre.1);
-                    if d < r_in {
-                        let c = cbcr(x, y);
-                        fg = (fg.0 + c.0, fg.1 + c.1);
-                        fg_n += 1.0;
-                    } else if d > r_bg0 && d <= r_bg1 {
-                        let c = cbcr(x, y);
-                        bg = (bg.0 + c.0, bg.1 + c.1);
-                        bg_n += 1.0;
-                    }
-                }
-            }
-            if fg_n == 0.0 || bg_n == 0.0 {
-                return None;
-            }
-            let (fg, bg) = ((fg.0 / fg_n, fg.1 / fg_n), (bg.0 / bg_n, bg.1 / bg_n));
-            let dir = (fg.0 - bg.0, fg.1 - bg.1);
-            let span2 = dir.0 * dir.0 + dir.1 * dir.1;
-            if span2.is_nan() || span2 <= 1.0 {
-                return None;
-            }
-            let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
-            for y in ya..=yb {
-                for x in xa..=xb {
-                    let (fx, fy) = (x as f64, y as f64);
-                    if (fx - centre.0).hypot(fy - centre.1) > r_w {
-                        continue;
-                    }
-                    let c = cbcr(x, y);
-                    let wgt =
-                        (((c.0 - bg.0) * dir.0 + (c.1 - bg.1) * dir.1) / span2).clamp(0.0, 1.0);
-                    sw += wgt;
-                    su += wgt * fx;
-                    sv += wgt * fy;
-                }
-            }
-            if sw <= 0.0 {
-                return None;
-            }
-            centre = (su / sw, sv / sw);
-        }
-        Some(centre)
+        coverage_centroid_of(cbcr, w, h, area_px, start)
     }
+
+    /// The circularity of the chroma coverage of a component's box (inclusive, x0, y0, x1,
+    /// y1) grown by two pixels: each pixel weighted by its chroma projected from the floor's
+    /// to the marker interior's as the coverage centroid `cov` found them, clamped to 0..1, and
+    /// [`circularity`] of the weights' moments (their sum as the area). A marker the
+    /// threshold lost part of is round here; an elongated or ragged shape of the marker's colour
+    /// is as elongated or ragged.
+    fn coverage_circularity(
+        &self,
+        rgb: &[u8],
+        w: usize,
+        h: usize,
+        bbox: [usize; 4],
+        cov: &Coverage,
+    ) -> f64 {
+        let [x0, y0, x1, y1] = bbox;
+        let dir = (cov.fg.0 - cov.bg.0, cov.fg.1 - cov.bg.1);
+        let span2 = dir.0 * dir.0 + dir.1 * dir.1;
+        if !(span2 > 1.0) || w == 0 || h == 0 {
+            return 0.0;
+        }
+        let (mut k, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for y in y0.saturating_sub(2)..=(y1 + 2).min(h - 1) {
+            for x in x0.saturating_sub(2)..=(x1 + 2).min(w - 1) {
+                let i = 3 * (y * w + x);
+                let (r, g, b) = (
+                    f64::from(rgb[i]),
+                    f64::from(rgb[i + 1]),
+                    f64::from(rgb[i + 2]),
+                );
+                let c = (
+                    -0.168_736 * r - 0.331_264 * g + 0.5 * b,
+                    0.5 * r - 0.418_688 * g - 0.081_312 * b,
+                );
+                let wt = (((c.0 - cov.bg.0) * dir.0 + (c.1 - cov.bg.1) * dir.1) / span2)
+                    .clamp(0.0, 1.0);
+                let (fx, fy) = (x as f64, y as f64);
+                k += wt;
+                sx += wt * fx;
+                sy += wt * fy;
+                sxx += wt * fx * fx;
+                syy += wt * fy * fy;
+                sxy += wt * fx * fy;
+            }
+        }
+        if k <= 0.0 {
+            return 0.0;
+        }
+        let (mx, my) = (sx / k, sy / k);
+        circularity(k, sxx / k - mx * mx, syy / k - my * my, sxy / k - mx * my)
+    }
+}
+
+/// A coverage centroid: the centre, and the chromas it weighed between.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Coverage {
+    /// The centre, px.
+    pub centre: (f64, f64),
+    /// The marker interior's mean (Cb, Cr): the pixels within 0.75-1.5 px of the centre.
+    pub fg: (f64, f64),
+    /// The floor's mean (Cb, Cr): a ring from the radius + 1.5 px to the radius + 5 px.
+    pub bg: (f64, f64),
+}
+
+/// Re-centring passes of the coverage centroid, at most; it stops once a pass moves the centre
+/// by less than [`COVERAGE_SETTLED_PX`]. Each pass keeps about a third of the last one's offset
+/// from the marker's centre, so three passes from a threshold centroid 0.9 px off left 0.05 px
+/// of it, a bias towards where the threshold put the marker.
+const COVERAGE_PASSES: usize = 8;
+/// A pass that moves the centre by less than this ends the coverage centroid's passes, px.
+const COVERAGE_SETTLED_PX: f64 = 1e-3;
+
+/// Coverage-weighted centroid: each pixel within the marker's radius plus one pixel of the
+/// centre is weighted by how much of it the marker covers, its chroma (`chroma(x, y)`, for x <
+/// `w` and y < `h`) projected from the local floor's (a ring outside) to the marker interior's;
+/// the disc is re-centred on the estimate until it settles ([`COVERAGE_PASSES`]). A disc rather
+/// than the thresholded component and its ring, so that a ragged threshold (compressed chroma)
+/// does not tilt the weighting.
+pub(crate) fn coverage_centroid_of(
+    chroma: impl Fn(usize, usize) -> (f64, f64),
+    w: usize,
+    h: usize,
+    area_px: f64,
+    start: (f64, f64),
+) -> Option<Coverage> {
+    if w == 0 || h == 0 || !area_px.is_finite() {
+        return None;
+    }
+    let r0 = (area_px / std::f64::consts::PI).sqrt();
+    let r_in = (r0 - 1.5).clamp(0.75, 1.5);
+    let r_w = r0 + 1.0;
+    let (r_bg0, r_bg1) = (r_w + 0.5, r_w + 4.0);
+    let mut centre = start;
+    let mut out = None;
+    for _ in 0..COVERAGE_PASSES {
+        if !(centre.0.is_finite() && centre.1.is_finite()) {
+            return None;
+        }
+        let win = |c: f64, n: usize| {
+            let a = (c - r_bg1 - 0.5).floor().max(0.0) as usize;
+            let b = ((c + r_bg1 + 0.5).ceil().max(0.0) as usize).min(n - 1);
+            (a, b)
+        };
+        let ((xa, xb), (ya, yb)) = (win(centre.0, w), win(centre.1, h));
+        // The interior and the ring have one-pixel ramps at their edges too.
+        let (mut fg, mut fg_n, mut bg, mut bg_n) = ((0.0, 0.0), 0.0, (0.0, 0.0), 0.0);
+        for y in ya..=yb {
+            for x in xa..=xb {
+                let d = (x as f64 - centre.0).hypot(y as f64 - centre.1);
+                let in_fg = (r_in + 0.5 - d).clamp(0.0, 1.0);
+                let in_bg = (d - r_bg0 + 0.5).clamp(0.0, 1.0) * (r_bg1 + 0.5 - d).clamp(0.0, 1.0);
+                if in_fg > 0.0 {
+                    let c = chroma(x, y);
+                    fg = (fg.0 + in_fg * c.0, fg.1 + in_fg * c.1);
+                    fg_n += in_fg;
+                } else if in_bg > 0.0 {
+                    let c = chroma(x, y);
+                    bg = (bg.0 + in_bg * c.0, bg.1 + in_bg * c.1);
+                    bg_n += in_bg;
+                }
+            }
+        }
+        if fg_n == 0.0 || bg_n == 0.0 {
+            return None;
+        }
+        let (fg, bg) = ((fg.0 / fg_n, fg.1 / fg_n), (bg.0 / bg_n, bg.1 / bg_n));
+        let dir = (fg.0 - bg.0, fg.1 - bg.1);
+        let span2 = dir.0 * dir.0 + dir.1 * dir.1;
+        if span2.is_nan() || span2 <= 1.0 {
+            return None;
+        }
+        let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
+        for y in ya..=yb {
+            for x in xa..=xb {
+                let (fx, fy) = (x as f64, y as f64);
+                // The window's edge is a one-pixel ramp, so that the centroid moves smoothly
+                // with the centre instead of jumping as pixels enter and leave it.
+                let inside = (r_w + 0.5 - (fx - centre.0).hypot(fy - centre.1)).min(1.0);
+                if inside <= 0.0 {
+                    continue;
+                }
+                let c = chroma(x, y);
+                let wgt = inside
+                    * (((c.0 - bg.0) * dir.0 + (c.1 - bg.1) * dir.1) / span2).clamp(0.0, 1.0);
+                sw += wgt;
+                su += wgt * fx;
+                sv += wgt * fy;
+            }
+        }
+        if sw <= 0.0 {
+            return None;
+        }
+        let next = (su / sw, sv / sw);
+        let moved = (next.0 - centre.0).hypot(next.1 - centre.1);
+        centre = next;
+        out = Some(Coverage { centre, fg, bg });
+        if moved < COVERAGE_SETTLED_PX {
+            break;
+        }
+    }
+    out
 }
 
 /// Rays of the luma edge fit.

@@ -25,7 +25,14 @@ pub struct Frame {
     chroma: Option<Box<ChromaGrid>>,
     /// Pixels per chroma sample across and down of the format the frame was decoded from.
     subsampling: Option<(u8, u8)>,
+    /// A JPEG's quantization tables of Cb and Cr (natural order), from its header.
+    chroma_quant: Option<Box<JpegChromaQuant>>,
 }
+
+/// The quantization tables a JPEG's two chroma components were coded with, in natural (row
+/// major) order, one step per DCT coefficient: what [`super::detect::Detector::detect`] needs
+/// to model how the file's coding moved a small marker's chroma.
+pub type JpegChromaQuant = [[u16; 64]; 2];
 
 /// The colour of a chroma-subsampled frame at its chroma resolution: one RGB sample per block
 /// of `sub_x_px` x `sub_y_px` pixels, made of the block's mean luma and the block's own chroma
@@ -218,6 +225,7 @@ impl Frame {
             rgb,
             chroma: None,
             subsampling: None,
+            chroma_quant: None,
         })
     }
 
@@ -247,6 +255,19 @@ impl Frame {
     /// 4:2:0 frame's markers on luma ([`super::detect::Detector::detect`]).
     pub fn chroma_subsampling(&self) -> Option<(u8, u8)> {
         self.subsampling
+    }
+
+    /// The frame, said to be decoded from a JPEG whose chroma was quantized with `tables` (what
+    /// [`mjpeg_to_frame`] reads from the header: [`jpeg_chroma_quant_tables`]).
+    pub fn with_jpeg_chroma_quant(mut self, tables: JpegChromaQuant) -> Frame {
+        self.chroma_quant = Some(Box::new(tables));
+        self
+    }
+
+    /// The quantization tables of the JPEG the frame was decoded from, for its Cb and Cr, if
+    /// known.
+    pub fn jpeg_chroma_quant(&self) -> Option<&JpegChromaQuant> {
+        self.chroma_quant.as_deref()
     }
 
     /// The colour at the camera's chroma resolution, for frames decoded from subsampled
@@ -285,6 +306,7 @@ impl Frame {
     pub fn rgb_mut(&mut self) -> &mut [u8] {
         self.chroma = None;
         self.subsampling = None;
+        self.chroma_quant = None;
         &mut self.rgb
     }
 
@@ -381,6 +403,7 @@ fn mjpeg_decode(bytes: &[u8], with_grid: bool) -> Result<Frame, FrameError> {
     let subsampling = jpeg_chroma_subsampling(bytes);
     let mut frame = Frame::from_rgb(w, h, rgb)?;
     frame.subsampling = subsampling;
+    frame.chroma_quant = jpeg_chroma_quant_tables(bytes).map(Box::new);
     if !with_grid {
         return Ok(frame);
     }
@@ -460,6 +483,85 @@ pub fn jpeg_chroma_subsampling(bytes: &[u8]) -> Option<(u8, u8)> {
         }
         i += len;
     }
+}
+
+/// The quantization tables of a JPEG's Cb and Cr components (the second and third of its
+/// frame header), in natural order: read from the DQT segments before the first scan, 8- or
+/// 16-bit steps. `None` when the header is not that of a three-component JPEG, a component
+/// names a table that was not defined, or a step is 0. Never panics; each step moves forward,
+/// so it ends.
+pub fn jpeg_chroma_quant_tables(bytes: &[u8]) -> Option<JpegChromaQuant> {
+    /// The zig-zag order: the natural index of the k-th coefficient stored.
+    const ZIGZAG: [u8; 64] = [
+        0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34,
+        27, 20, 13, 6, 7, 14, 21, 28, 35, 42, 49, 56, 57, 50, 43, 36, 29, 22, 15, 23, 30, 37, 44,
+        51, 58, 59, 52, 45, 38, 31, 39, 46, 53, 60, 61, 54, 47, 55, 62, 63,
+    ];
+    if bytes.get(..2)? != [0xFF, 0xD8] {
+        return None;
+    }
+    let mut tables: [Option<[u16; 64]>; 4] = [None; 4];
+    let mut components: Option<[u8; 2]> = None;
+    let mut i = 2usize;
+    loop {
+        if *bytes.get(i)? != 0xFF {
+            return None;
+        }
+        let marker = *bytes.get(i + 1)?;
+        i += 2;
+        match marker {
+            0xFF => {
+                i -= 1;
+                continue;
+            }
+            0x01 | 0xD0..=0xD7 => continue,
+            0xD8 | 0xD9 => return None,
+            // The first scan: the tables in force are the ones defined so far.
+            0xDA => break,
+            _ => {}
+        }
+        let len = usize::from(u16::from_be_bytes([*bytes.get(i)?, *bytes.get(i + 1)?]));
+        if len < 2 {
+            return None;
+        }
+        let seg = bytes.get(i + 2..i + len)?;
+        if marker == 0xDB {
+            let mut j = 0;
+            while j < seg.len() {
+                let (pq, tq) = (seg[j] >> 4, usize::from(seg[j] & 15));
+                j += 1;
+                let wide = match pq {
+                    0 => false,
+                    1 => true,
+                    _ => return None,
+                };
+                let n = if wide { 128 } else { 64 };
+                let raw = seg.get(j..j + n)?;
+                let mut t = [0u16; 64];
+                for (k, &nat) in ZIGZAG.iter().enumerate() {
+                    t[usize::from(nat)] = if wide {
+                        u16::from_be_bytes([raw[2 * k], raw[2 * k + 1]])
+                    } else {
+                        u16::from(raw[k])
+                    };
+                }
+                *tables.get_mut(tq)? = Some(t);
+                j += n;
+            }
+        } else if matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC) {
+            if *seg.get(5)? != 3 {
+                return None;
+            }
+            components = Some([*seg.get(6 + 3 + 2)?, *seg.get(6 + 6 + 2)?]);
+        }
+        i += len;
+    }
+    let [cb, cr] = components?;
+    let table = |tq: u8| {
+        let t = (*tables.get(usize::from(tq))?)?;
+        t.iter().all(|&q| q > 0).then_some(t)
+    };
+    Some([table(cb)?, table(cr)?])
 }
 
 fn decode_limited(bytes: &[u8], format: Option<image::ImageFormat>) -> Result<Frame, FrameError> {

@@ -22,6 +22,7 @@ pub mod eval;
 pub mod explain;
 pub mod floor;
 pub mod frame;
+mod jpeg_model;
 #[cfg(feature = "kinect")]
 pub mod kinect;
 pub mod live;
