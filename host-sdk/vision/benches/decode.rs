@@ -82,6 +82,14 @@ fn main() {
         let f = mjpeg_to_frame(&jpegs[k]).unwrap();
         Frame::from_rgb(f.width_px(), f.height_px(), f.rgb().to_vec()).unwrap()
     });
+    // 4:2:0 known but not the file's quantization tables: the luma refinement without the
+    // correction for the chroma coding (the detector before it).
+    run("jpeg_q85_420 zune-jpeg, no chroma coding model", &|k| {
+        let f = mjpeg_to_frame(&jpegs[k]).unwrap();
+        Frame::from_rgb(f.width_px(), f.height_px(), f.rgb().to_vec())
+            .unwrap()
+            .with_chroma_subsampling(2, 2)
+    });
     run("jpeg_q85_420 zune-jpeg + chroma grid", &|k| {
         mjpeg_to_frame_with_chroma_grid(&jpegs[k]).unwrap()
     });

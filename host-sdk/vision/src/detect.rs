@@ -677,7 +677,7 @@ impl Detector {
                 0.5 * r - 0.418_688 * g - 0.081_312 * b,
             )
         };
-        coverage_centroid_of(cbcr, w, h, area_px, start)
+        coverage_centroid_of(cbcr, w, h, area_px, start, COVERAGE_PASSES)
     }
 
     /// The circularity of the chroma coverage of a component's box (inclusive, x0, y0, x1,
@@ -747,14 +747,15 @@ pub(crate) struct Coverage {
 /// by less than [`COVERAGE_SETTLED_PX`]. Each pass keeps about a third of the last one's offset
 /// from the marker's centre, so three passes from a threshold centroid 0.9 px off left 0.05 px
 /// of it, a bias towards where the threshold put the marker.
-const COVERAGE_PASSES: usize = 8;
+pub(crate) const COVERAGE_PASSES: usize = 8;
 /// A pass that moves the centre by less than this ends the coverage centroid's passes, px.
 const COVERAGE_SETTLED_PX: f64 = 1e-3;
 
 /// Coverage-weighted centroid: each pixel within the marker's radius plus one pixel of the
 /// centre is weighted by how much of it the marker covers, its chroma (`chroma(x, y)`, for x <
 /// `w` and y < `h`) projected from the local floor's (a ring outside) to the marker interior's;
-/// the disc is re-centred on the estimate until it settles ([`COVERAGE_PASSES`]). A disc rather
+/// the disc is re-centred on the estimate until it settles (`max_passes` at most:
+/// [`COVERAGE_PASSES`] from a threshold's centroid). A disc rather
 /// than the thresholded component and its ring, so that a ragged threshold (compressed chroma)
 /// does not tilt the weighting.
 pub(crate) fn coverage_centroid_of(
@@ -763,6 +764,7 @@ pub(crate) fn coverage_centroid_of(
     h: usize,
     area_px: f64,
     start: (f64, f64),
+    max_passes: usize,
 ) -> Option<Coverage> {
     if w == 0 || h == 0 || !area_px.is_finite() {
         return None;
@@ -771,9 +773,14 @@ pub(crate) fn coverage_centroid_of(
     let r_in = (r0 - 1.5).clamp(0.75, 1.5);
     let r_w = r0 + 1.0;
     let (r_bg0, r_bg1) = (r_w + 0.5, r_w + 4.0);
+    // Squared distances between which a pixel counts for neither the interior nor the ring,
+    // and beyond which for nothing.
+    let fg_gap2 = (r_in + 0.5) * (r_in + 0.5);
+    let bg_near2 = (r_bg0 - 0.5) * (r_bg0 - 0.5);
+    let bg_far2 = (r_bg1 + 0.5) * (r_bg1 + 0.5);
     let mut centre = start;
     let mut out = None;
-    for _ in 0..COVERAGE_PASSES {
+    for _ in 0..max_passes {
         if !(centre.0.is_finite() && centre.1.is_finite()) {
             return None;
         }
@@ -787,7 +794,12 @@ pub(crate) fn coverage_centroid_of(
         let (mut fg, mut fg_n, mut bg, mut bg_n) = ((0.0, 0.0), 0.0, (0.0, 0.0), 0.0);
         for y in ya..=yb {
             for x in xa..=xb {
-                let d = (x as f64 - centre.0).hypot(y as f64 - centre.1);
+                let (dx, dy) = (x as f64 - centre.0, y as f64 - centre.1);
+                let d2 = dx * dx + dy * dy;
+                if (fg_gap2..=bg_near2).contains(&d2) || d2 >= bg_far2 {
+                    continue;
+                }
+                let d = d2.sqrt();
                 let in_fg = (r_in + 0.5 - d).clamp(0.0, 1.0);
                 let in_bg = (d - r_bg0 + 0.5).clamp(0.0, 1.0) * (r_bg1 + 0.5 - d).clamp(0.0, 1.0);
                 if in_fg > 0.0 {
@@ -811,12 +823,20 @@ pub(crate) fn coverage_centroid_of(
             return None;
         }
         let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
+        // The weighted disc reaches r_w + 0.5, inside the ring's box.
+        let inner = |c: f64, n: usize, (a, b): (usize, usize)| {
+            let lo = (c - r_w - 0.5).floor().max(a as f64) as usize;
+            let hi = ((c + r_w + 0.5).ceil().max(0.0) as usize).min(b).min(n - 1);
+            (lo, hi)
+        };
+        let ((xa, xb), (ya, yb)) = (inner(centre.0, w, (xa, xb)), inner(centre.1, h, (ya, yb)));
         for y in ya..=yb {
             for x in xa..=xb {
                 let (fx, fy) = (x as f64, y as f64);
                 // The window's edge is a one-pixel ramp, so that the centroid moves smoothly
                 // with the centre instead of jumping as pixels enter and leave it.
-                let inside = (r_w + 0.5 - (fx - centre.0).hypot(fy - centre.1)).min(1.0);
+                let (dx, dy) = (fx - centre.0, fy - centre.1);
+                let inside = (r_w + 0.5 - (dx * dx + dy * dy).sqrt()).min(1.0);
                 if inside <= 0.0 {
                     continue;
                 }

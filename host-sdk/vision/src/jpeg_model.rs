@@ -12,14 +12,14 @@
 //! [`JpegChromaModel::corrected`] renders a disc of the marker's size and measured chroma at the
 //! estimated centre, codes it as the encoder did (2x2 mean, DCT, the file's own steps, inverse
 //! DCT, libjpeg's "fancy" triangle upsampling), measures the same coverage centroid on it, and
-//! moves the estimate by the difference, four times (a fixed point: the centre whose coded image has
+//! moves the estimate by the difference, three times (a fixed point: the centre whose coded image has
 //! the centroid that was measured). The rounding makes that difference jump with the marker's
 //! exact contrast, which the frame gives only to about 10 %, so the shift is the mean over five
 //! contrasts from 0.8 to 1.2 times the measured one (an expectation rather than one draw of
 //! the rounding). The floor's texture and the marker's neighbours are not modelled: their
 //! effect stays as noise.
 
-use super::detect::{coverage_centroid_of, Coverage};
+use super::detect::{coverage_centroid_of, Coverage, COVERAGE_PASSES};
 use super::frame::JpegChromaQuant;
 
 /// Contrasts the shift is averaged over, as fractions of the measured one.
@@ -30,10 +30,13 @@ const MAX_SHIFT_PX: f64 = 1.0;
 /// Markers wider than this are left alone: the coding's pull shrinks with the marker's size,
 /// and the window would grow, px of radius.
 const MAX_RADIUS_PX: f64 = 16.0;
+/// Passes of the coverage centroid on a coded disc that starts where the last pass's ended
+/// (within a few hundredths of a pixel of where it settles).
+const SETTLED_PASSES: usize = 3;
 /// Passes of the fixed point `centre = measured - shift(centre)`. The shift changes with the
 /// centre's phase on the 2x2 sample grid by up to half as fast as the centre, so each pass keeps
-/// at most half of the last one's error: four leave 1/16 of a shift of at most 0.1 px.
-const FIXED_POINT_PASSES: usize = 4;
+/// at most half of the last one's error: three leave 1/8 of a shift of at most 0.1 px.
+const FIXED_POINT_PASSES: usize = 3;
 
 /// The coding of one JPEG's chroma (its two quantization tables) and the scratch to model it.
 #[derive(Debug, Clone)]
@@ -44,7 +47,8 @@ pub(crate) struct JpegChromaModel {
     basis: [f64; 64],
     cover: Vec<f64>,
     samples: Vec<f64>,
-    dct: Vec<[f64; 64]>,
+    /// Each block's DCT, `None` for a block the disc does not touch (its coding is its DC).
+    dct: Vec<Option<[f64; 64]>>,
     coded: Vec<f64>,
     vert: Vec<f64>,
     planes: [Vec<f64>; 2],
@@ -105,8 +109,9 @@ impl JpegChromaModel {
         {
             return None;
         }
-        // The coverage centroid reads up to the radius + 5 px; 3 px more for its moves.
-        let reach = r0 + 8.0;
+        // The coverage centroid reads up to the radius + 5.5 px; 0.5 px more for its moves
+        // (the fixed point's are at most 1 px, and the upsampling's edge is a sample away).
+        let reach = r0 + 6.0;
         let span = |c: f64| {
             let a = ((c - reach) / 16.0).floor() * 16.0;
             let b = ((c + reach) / 16.0).ceil() * 16.0;
@@ -122,31 +127,40 @@ impl JpegChromaModel {
         }
         let local = |p: (f64, f64)| (p.0 - x0, p.1 - y0);
         // The disc's contrast before coding: the one whose coded interior has the measured
-        // contrast (the coding flattens a small disc's peak).
+        // contrast (the coding flattens a small disc's peak), to first order.
         let measured_amp = amp;
         self.render_cover(win, local(c), r0);
-        for _ in 0..2 {
-            let sim = self.code_and_measure(win, bg, amp, 1.0, area_px, local(c))?;
-            let got = (sim.fg.0 - sim.bg.0, sim.fg.1 - sim.bg.1);
-            let along = got.0 * measured_amp.0 + got.1 * measured_amp.1;
-            if !(along.is_finite() && along > 0.0) {
-                return None;
-            }
-            let k = (m2 / along).clamp(0.5, 2.0);
-            amp = (amp.0 * k, amp.1 * k);
+        let sim = self.code_and_measure(win, bg, amp, 1.0, area_px, local(c), COVERAGE_PASSES)?;
+        let got = (sim.fg.0 - sim.bg.0, sim.fg.1 - sim.bg.1);
+        let along = got.0 * measured_amp.0 + got.1 * measured_amp.1;
+        if !(along.is_finite() && along > 0.0) {
+            return None;
         }
+        let k = (m2 / along).clamp(0.5, 2.0);
+        amp = (amp.0 * k, amp.1 * k);
+        // The shift of the last pass: where each pass's coded centroids start, so that they
+        // settle in a pass or two.
+        let mut shift = (sim.centre.0 - local(c).0, sim.centre.1 - local(c).1);
         let mut est = c;
-        for _ in 0..FIXED_POINT_PASSES {
+        for pass in 0..FIXED_POINT_PASSES {
             let pos = local(est);
             self.render_cover(win, pos, r0);
-            let mut shift = (0.0, 0.0);
-            for s in CONTRAST_SCALES {
-                let sim = self.code_and_measure(win, bg, amp, s, area_px, local(c))?;
-                shift.0 += sim.centre.0 - pos.0;
-                shift.1 += sim.centre.1 - pos.1;
+            let start = (pos.0 + shift.0, pos.1 + shift.1);
+            let mut sum = (0.0, 0.0);
+            // The passes before the last find the neighbourhood at the measured contrast; the
+            // last averages over the contrasts.
+            let scales: &[f64] = if pass + 1 == FIXED_POINT_PASSES {
+                &CONTRAST_SCALES
+            } else {
+                &[1.0]
+            };
+            for &s in scales {
+                let sim = self.code_and_measure(win, bg, amp, s, area_px, start, SETTLED_PASSES)?;
+                sum.0 += sim.centre.0 - pos.0;
+                sum.1 += sim.centre.1 - pos.1;
             }
-            let n = CONTRAST_SCALES.len() as f64;
-            let shift = (shift.0 / n, shift.1 / n);
+            let n = scales.len() as f64;
+            shift = (sum.0 / n, sum.1 / n);
             if !(shift.0.hypot(shift.1) <= MAX_SHIFT_PX) {
                 return None;
             }
@@ -192,7 +206,8 @@ impl JpegChromaModel {
                 for (k, b) in block.iter_mut().enumerate() {
                     *b = self.samples[(8 * by + k / 8) * sw + 8 * bx + k % 8];
                 }
-                self.dct.push(self.fdct(&block));
+                let touched = block.iter().any(|&v| v != 0.0);
+                self.dct.push(touched.then(|| self.fdct(&block)));
             }
         }
     }
@@ -207,6 +222,7 @@ impl JpegChromaModel {
         scale: f64,
         area_px: f64,
         start: (f64, f64),
+        max_passes: usize,
     ) -> Option<Coverage> {
         let (sw, sh) = (win.w / 2, win.h / 2);
         let bw = sw / 8;
@@ -216,13 +232,19 @@ impl JpegChromaModel {
             self.coded.resize(sw * sh, 0.0);
             for (b, d) in self.dct.iter().enumerate() {
                 let (bx, by) = (b % bw, b / bw);
-                let mut coef = [0.0; 64];
-                for (k, c) in coef.iter_mut().enumerate() {
-                    let f = a * d[k] + if k == 0 { 8.0 * bg_k } else { 0.0 };
-                    let q = self.steps[plane][k];
-                    *c = (f / q).round() * q;
-                }
-                let block = self.idct(&coef);
+                let q = &self.steps[plane];
+                let block = match d {
+                    // The floor alone: its DC, coded.
+                    None => [(8.0 * bg_k / q[0]).round() * q[0] / 8.0; 64],
+                    Some(d) => {
+                        let mut coef = [0.0; 64];
+                        for (k, c) in coef.iter_mut().enumerate() {
+                            let f = a * d[k] + if k == 0 { 8.0 * bg_k } else { 0.0 };
+                            *c = (f / q[k]).round() * q[k];
+                        }
+                        self.idct(&coef)
+                    }
+                };
                 for (k, v) in block.iter().enumerate() {
                     self.coded[(8 * by + k / 8) * sw + 8 * bx + k % 8] = *v;
                 }
@@ -230,7 +252,14 @@ impl JpegChromaModel {
             fancy_upsample_h2v2(&self.coded, sw, sh, &mut self.vert, &mut self.planes[plane]);
         }
         let (cb, cr, w) = (&self.planes[0], &self.planes[1], win.w);
-        coverage_centroid_of(|x, y| (cb[y * w + x], cr[y * w + x]), win.w, win.h, area_px, start)
+        coverage_centroid_of(
+            |x, y| (cb[y * w + x], cr[y * w + x]),
+            win.w,
+            win.h,
+            area_px,
+            start,
+            max_passes,
+        )
     }
 
     /// JPEG's 8x8 forward DCT (orthonormal DCT-II, row-major block).
@@ -344,7 +373,7 @@ mod tests {
         let local = (truth.0 - x0, truth.1 - y0);
         model.render_cover(w, local, r);
         let c = model
-            .code_and_measure(w, (-10.0, 5.0), (40.0, 60.0), 1.0, area, local)
+            .code_and_measure(w, (-10.0, 5.0), (40.0, 60.0), 1.0, area, local, COVERAGE_PASSES)
             .unwrap();
         Coverage {
             centre: (c.centre.0 + x0, c.centre.1 + y0),
