@@ -2,14 +2,16 @@
 //! projectPoints with lens distortion, 5 cm pink discs on a textured floor under uneven light,
 //! sensor noise), encoded as a webcam sends them: JPEG q85 4:2:0 (OpenCV's imwrite, libjpeg) and
 //! YUYV 4:2:2. ADIS decodes and detects them and maps the centroids to the floor with the true
-//! camera: every marker found, floor error max <= 3 mm and mean <= 1 mm on YUYV (JPEG: every
-//! marker found, held to max 3.8 mm and mean 1.1 mm with the luma edge refinement of 4:2:0
-//! frames, short of those goals; 3.72 / 1.29 mm before it); the
+//! camera: every marker found, floor error max <= 3 mm and mean <= 1 mm on YUYV (JPEG, seeds 1
+//! and 2: every marker found and mean <= 1 mm, with the model of the file's chroma coding and
+//! the luma edge blend of 4:2:0 frames; max held to 3.3 mm, short of 3 mm on seed 1); the
 //! blurred frames (a marker moving 1 m/s through a 15 ms exposure, the mean of 32 OpenCV
 //! renders) put the centroid within 5 mm of the marker's mid-exposure position.
 use adis_tests::common;
 
-use adis_vision::frame::{decode_image, mjpeg_to_frame_with_chroma_grid, yuyv_to_frame};
+use adis_vision::frame::{
+    decode_image, jpeg_chroma_quant_tables, mjpeg_to_frame_with_chroma_grid, yuyv_to_frame,
+};
 use adis_vision::{pixel_to_floor, Camera, Detector, DetectorConfig, Frame};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -112,7 +114,18 @@ fn webcam_formats_meet_the_floor_goals() {
     let Some(py) = common::opencv_python() else {
         return;
     };
-    let dir = render(&py, "webcam-formats", &["--frames", "3", "--markers", "50"]);
+    // Seed 2 has a marker whose threshold the JPEG's chroma cut to circularity 0.59.
+    for seed in ["1", "2"] {
+        formats_meet_the_floor_goals(&py, seed);
+    }
+}
+
+fn formats_meet_the_floor_goals(py: &Path, seed: &str) {
+    let dir = render(
+        py,
+        &format!("webcam-formats-s{seed}"),
+        &["--frames", "3", "--markers", "50", "--seed", seed],
+    );
     let (camera, truth) = load(&dir);
     let (w, h) = (640, 480);
     // ADIS's JPEG decoding (zune-jpeg) against OpenCV's (libjpeg) of the same files.
@@ -131,6 +144,17 @@ fn webcam_formats_meet_the_floor_goals() {
             n += 1;
         }
     }
+    // The chroma tables ADIS reads from OpenCV's (libjpeg's) files, in natural order: the
+    // standard's (ITU T.81 Annex K, table K.2) scaled to quality 85 as libjpeg scales it.
+    const K2: [u16; 64] = [
+        17, 18, 24, 47, 99, 99, 99, 99, 18, 21, 26, 66, 99, 99, 99, 99, 24, 26, 56, 99, 99, 99, 99,
+        99, 47, 66, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99,
+        99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99,
+    ];
+    let q85 = K2.map(|q| ((q * 30 + 50) / 100).clamp(1, 255));
+    let name = truth["frames"][0]["frame"].as_str().unwrap();
+    let file = std::fs::read(dir.join(format!("{name}_q85.jpg"))).unwrap();
+    assert_eq!(jpeg_chroma_quant_tables(&file), Some([q85, q85]));
     let mean_diff = sum_diff as f64 / n as f64;
     eprintln!("zune-jpeg vs OpenCV's decoding: mean {mean_diff:.3}, max {worst_diff} levels");
     assert!(
@@ -157,16 +181,17 @@ fn webcam_formats_meet_the_floor_goals() {
                 "chroma grid"
             };
             eprintln!(
-                "{format:>12} on {how:>20}: {}/{} found, floor error max {:.2} mm, mean {:.2} mm",
+                "seed {seed} {format:>12} on {how:>20}: {}/{} found, floor error max {:.2} mm, mean {:.2} mm",
                 s.found, s.markers, s.max_mm, s.mean_mm
             );
-            // The goals: max 3 mm, mean 1 mm. JPEG q85 4:2:0 does not meet them (its chroma
-            // quantization moves centroids by up to 0.5 px): held to what it reaches with the
-            // luma edge refinement (3.69 / 1.02 mm; 3.72 / 1.29 mm without it).
+            // The goals: every marker found, max 3 mm, mean 1 mm. JPEG q85 4:2:0 meets the
+            // mean and the count with the model of its chroma coding and the luma edge blend;
+            // its max is held to what it reaches (seed 1 3.01 mm, seed 2 2.76 mm; 3.69 and 2.86
+            // mm before the model, which found 149 of seed 2's 150).
             let goal_mm = match format {
                 "png" => (1.5, 0.5),
                 "yuyv" => (3.0, 1.0),
-                _ => (3.8, 1.1),
+                _ => (3.3, 1.0),
             };
             if full_res && (s.found != s.markers || s.max_mm > goal_mm.0 || s.mean_mm > goal_mm.1) {
                 failed.push(format!(

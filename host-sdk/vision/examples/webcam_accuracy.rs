@@ -36,7 +36,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for (fi, format) in formats.iter().enumerate() {
             let mut errs = Vec::new();
             for t in truth["frames"].as_array().ok_or("truth.json: no frames")? {
-                let name = t["frame"].as_str().ok_or("truth.json: a frame without a name")?;
+                let name = t["frame"]
+                    .as_str()
+                    .ok_or("truth.json: a frame without a name")?;
                 let read = |suffix: &str| std::fs::read(dir.join(format!("{name}{suffix}")));
                 let frame = match *format {
                     "png" => decode_image(&read(".png")?)?,

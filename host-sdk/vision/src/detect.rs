@@ -697,7 +697,7 @@ impl Detector {
         let [x0, y0, x1, y1] = bbox;
         let dir = (cov.fg.0 - cov.bg.0, cov.fg.1 - cov.bg.1);
         let span2 = dir.0 * dir.0 + dir.1 * dir.1;
-        if !(span2 > 1.0) || w == 0 || h == 0 {
+        if span2.is_nan() || span2 <= 1.0 || w == 0 || h == 0 {
             return 0.0;
         }
         let (mut k, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -713,8 +713,8 @@ impl Detector {
                     -0.168_736 * r - 0.331_264 * g + 0.5 * b,
                     0.5 * r - 0.418_688 * g - 0.081_312 * b,
                 );
-                let wt = (((c.0 - cov.bg.0) * dir.0 + (c.1 - cov.bg.1) * dir.1) / span2)
-                    .clamp(0.0, 1.0);
+                let wt =
+                    (((c.0 - cov.bg.0) * dir.0 + (c.1 - cov.bg.1) * dir.1) / span2).clamp(0.0, 1.0);
                 let (fx, fy) = (x as f64, y as f64);
                 k += wt;
                 sx += wt * fx;

@@ -54,12 +54,10 @@ pub(crate) struct JpegChromaModel {
     planes: [Vec<f64>; 2],
 }
 
-/// The window the model renders: pixels `x0..x0 + w`, `y0..y0 + h`, aligned to the 16x16
-/// blocks of a 4:2:0 JPEG (its origin is the image's).
+/// The size of the window the model renders, px: `w` x `h` from a corner on the 16x16 block
+/// grid of a 4:2:0 JPEG (whose origin is the image's), so its blocks are the file's.
 #[derive(Debug, Clone, Copy)]
 struct Window {
-    x0: f64,
-    y0: f64,
     w: usize,
     h: usize,
 }
@@ -105,7 +103,11 @@ impl JpegChromaModel {
     fn try_corrected(&mut self, area_px: f64, measured: &Coverage) -> Option<(f64, f64)> {
         let r0 = (area_px / std::f64::consts::PI).sqrt();
         let c = measured.centre;
-        if !(r0.is_finite() && r0 > 0.0 && r0 <= MAX_RADIUS_PX && c.0.is_finite() && c.1.is_finite())
+        if !(r0.is_finite()
+            && r0 > 0.0
+            && r0 <= MAX_RADIUS_PX
+            && c.0.is_finite()
+            && c.1.is_finite())
         {
             return None;
         }
@@ -118,7 +120,7 @@ impl JpegChromaModel {
             (a, (b - a) as usize)
         };
         let ((x0, w), (y0, h)) = (span(c.0), span(c.1));
-        let win = Window { x0, y0, w, h };
+        let win = Window { w, h };
         let bg = measured.bg;
         let mut amp = (measured.fg.0 - bg.0, measured.fg.1 - bg.1);
         let m2 = amp.0 * amp.0 + amp.1 * amp.1;
@@ -130,7 +132,7 @@ impl JpegChromaModel {
         // contrast (the coding flattens a small disc's peak), to first order.
         let measured_amp = amp;
         self.render_cover(win, local(c), r0);
-        let sim = self.code_and_measure(win, bg, amp, 1.0, area_px, local(c), COVERAGE_PASSES)?;
+        let sim = self.code_and_measure(win, bg, amp, area_px, local(c), COVERAGE_PASSES)?;
         let got = (sim.fg.0 - sim.bg.0, sim.fg.1 - sim.bg.1);
         let along = got.0 * measured_amp.0 + got.1 * measured_amp.1;
         if !(along.is_finite() && along > 0.0) {
@@ -155,13 +157,21 @@ impl JpegChromaModel {
                 &[1.0]
             };
             for &s in scales {
-                let sim = self.code_and_measure(win, bg, amp, s, area_px, start, SETTLED_PASSES)?;
+                let sim = self.code_and_measure(
+                    win,
+                    bg,
+                    (s * amp.0, s * amp.1),
+                    area_px,
+                    start,
+                    SETTLED_PASSES,
+                )?;
                 sum.0 += sim.centre.0 - pos.0;
                 sum.1 += sim.centre.1 - pos.1;
             }
             let n = scales.len() as f64;
             shift = (sum.0 / n, sum.1 / n);
-            if !(shift.0.hypot(shift.1) <= MAX_SHIFT_PX) {
+            let moved = shift.0.hypot(shift.1);
+            if moved.is_nan() || moved > MAX_SHIFT_PX {
                 return None;
             }
             est = (c.0 - shift.0, c.1 - shift.1);
@@ -195,7 +205,10 @@ impl JpegChromaModel {
             for sx in 0..sw {
                 let i = 2 * sy * w + 2 * sx;
                 self.samples[sy * sw + sx] = 0.25
-                    * (self.cover[i] + self.cover[i + 1] + self.cover[i + w] + self.cover[i + w + 1]);
+                    * (self.cover[i]
+                        + self.cover[i + 1]
+                        + self.cover[i + w]
+                        + self.cover[i + w + 1]);
             }
         }
         let (bw, bh) = (sw / 8, sh / 8);
@@ -212,14 +225,13 @@ impl JpegChromaModel {
         }
     }
 
-    /// Codes the rendered disc as chroma `bg + scale * amp * coverage` (each of Cb, Cr with its
-    /// own table), decodes and upsamples it, and measures its coverage centroid from `start`.
+    /// Codes the rendered disc as chroma `bg + amp * coverage` (each of Cb, Cr with its own
+    /// table), decodes and upsamples it, and measures its coverage centroid from `start`.
     fn code_and_measure(
         &mut self,
         win: Window,
         bg: (f64, f64),
         amp: (f64, f64),
-        scale: f64,
         area_px: f64,
         start: (f64, f64),
         max_passes: usize,
@@ -227,7 +239,7 @@ impl JpegChromaModel {
         let (sw, sh) = (win.w / 2, win.h / 2);
         let bw = sw / 8;
         for (plane, (bg_k, amp_k)) in [(bg.0, amp.0), (bg.1, amp.1)].into_iter().enumerate() {
-            let a = scale * amp_k;
+            let a = amp_k;
             self.coded.clear();
             self.coded.resize(sw * sh, 0.0);
             for (b, d) in self.dct.iter().enumerate() {
@@ -267,13 +279,17 @@ impl JpegChromaModel {
         let mut rows = [0.0; 64];
         for y in 0..8 {
             for u in 0..8 {
-                rows[y * 8 + u] = (0..8).map(|x| block[y * 8 + x] * self.basis[x * 8 + u]).sum();
+                rows[y * 8 + u] = (0..8)
+                    .map(|x| block[y * 8 + x] * self.basis[x * 8 + u])
+                    .sum();
             }
         }
         let mut out = [0.0; 64];
         for v in 0..8 {
             for u in 0..8 {
-                out[v * 8 + u] = (0..8).map(|y| rows[y * 8 + u] * self.basis[y * 8 + v]).sum();
+                out[v * 8 + u] = (0..8)
+                    .map(|y| rows[y * 8 + u] * self.basis[y * 8 + v])
+                    .sum();
             }
         }
         out
@@ -284,13 +300,17 @@ impl JpegChromaModel {
         let mut cols = [0.0; 64];
         for y in 0..8 {
             for u in 0..8 {
-                cols[y * 8 + u] = (0..8).map(|v| coef[v * 8 + u] * self.basis[y * 8 + v]).sum();
+                cols[y * 8 + u] = (0..8)
+                    .map(|v| coef[v * 8 + u] * self.basis[y * 8 + v])
+                    .sum();
             }
         }
         let mut out = [0.0; 64];
         for y in 0..8 {
             for x in 0..8 {
-                out[y * 8 + x] = (0..8).map(|u| cols[y * 8 + u] * self.basis[x * 8 + u]).sum();
+                out[y * 8 + x] = (0..8)
+                    .map(|u| cols[y * 8 + u] * self.basis[x * 8 + u])
+                    .sum();
             }
         }
         out
@@ -336,7 +356,12 @@ mod tests {
     /// (`jpeg_quality_scaling`: 30 %), for both components.
     fn q85_tables() -> JpegChromaQuant {
         let mut t = [99u16; 64];
-        let corner = [[17, 18, 24, 47], [18, 21, 26, 66], [24, 26, 56, 99], [47, 66, 99, 99]];
+        let corner = [
+            [17, 18, 24, 47],
+            [18, 21, 26, 66],
+            [24, 26, 56, 99],
+            [47, 66, 99, 99],
+        ];
         for (y, row) in corner.iter().enumerate() {
             for (x, &q) in row.iter().enumerate() {
                 t[y * 8 + x] = q;
@@ -369,11 +394,11 @@ mod tests {
         let r = (area / std::f64::consts::PI).sqrt();
         let win = |c: f64| ((c - r - 8.0) / 16.0).floor() * 16.0;
         let (x0, y0) = (win(truth.0), win(truth.1));
-        let w = Window { x0, y0, w: 48, h: 48 };
+        let w = Window { w: 48, h: 48 };
         let local = (truth.0 - x0, truth.1 - y0);
         model.render_cover(w, local, r);
         let c = model
-            .code_and_measure(w, (-10.0, 5.0), (40.0, 60.0), 1.0, area, local, COVERAGE_PASSES)
+            .code_and_measure(w, (-10.0, 5.0), (40.0, 60.0), area, local, COVERAGE_PASSES)
             .unwrap();
         Coverage {
             centre: (c.centre.0 + x0, c.centre.1 + y0),
@@ -412,7 +437,12 @@ mod tests {
             }
             assert!(worst_moved > 0.03, "step {step}: the coding moved nothing");
             eprintln!("step {step}: mean {:.4} -> {:.4} px", before / n, after / n);
-            assert!(after < ratio * before, "step {step}: mean {} -> {}", before / n, after / n);
+            assert!(
+                after < ratio * before,
+                "step {step}: mean {} -> {}",
+                before / n,
+                after / n
+            );
         }
     }
 

@@ -2,7 +2,9 @@
 //! and image decoding. No input panics; valid files round-trip; damaged ones are refused with a
 //! typed error.
 use adis_vision::calib::Pattern;
-use adis_vision::frame::{decode_image, jpeg_chroma_subsampling, yuyv_to_frame};
+use adis_vision::frame::{
+    decode_image, jpeg_chroma_quant_tables, jpeg_chroma_subsampling, yuyv_to_frame,
+};
 use adis_vision::synthetic::{webcam_lens, Rig, Scenario};
 use adis_vision::{Camera, CameraFileError, Distortion, Intrinsics, Lens};
 use proptest::prelude::*;
@@ -79,8 +81,72 @@ fn jpeg_head(app: &[Vec<u8>], h0: u8, v0: u8, h1: u8, v1: u8) -> Vec<u8> {
     b
 }
 
+/// JPEG's zig-zag order: the natural index of the k-th stored coefficient (ITU T.81 figure 5).
+const ZIGZAG: [usize; 64] = [
+    0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27, 20,
+    13, 6, 7, 14, 21, 28, 35, 42, 49, 56, 57, 50, 43, 36, 29, 22, 15, 23, 30, 37, 44, 51, 58, 59,
+    52, 45, 38, 31, 39, 46, 53, 60, 61, 54, 47, 55, 62, 63,
+];
+
+/// A JPEG header with quantization tables `tables` (natural order; 16-bit steps where `wide`),
+/// defined in one DQT segment each, then a frame header whose Cb and Cr use tables `cb` and `cr`.
+fn jpeg_with_tables(tables: &[([u16; 64], bool)], cb: u8, cr: u8) -> Vec<u8> {
+    let mut b = vec![0xFF, 0xD8];
+    for (id, (t, wide)) in tables.iter().enumerate() {
+        let mut seg = vec![(u8::from(*wide) << 4) | id as u8];
+        for &nat in &ZIGZAG {
+            if *wide {
+                seg.extend_from_slice(&t[nat].to_be_bytes());
+            } else {
+                seg.push(t[nat] as u8);
+            }
+        }
+        b.extend_from_slice(&[0xFF, 0xDB]);
+        b.extend_from_slice(&((seg.len() + 2) as u16).to_be_bytes());
+        b.extend_from_slice(&seg);
+    }
+    b.extend_from_slice(&[0xFF, 0xC0, 0, 17, 8, 1, 0xE0, 2, 0x80, 3]);
+    b.extend_from_slice(&[1, 0x22, 0, 2, 0x11, cb, 3, 0x11, cr]);
+    b.extend_from_slice(&[0xFF, 0xDA]);
+    b
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn jpeg_chroma_tables_are_read_in_natural_order(
+        raw in prop::collection::vec((prop::collection::vec(1u16..=u16::MAX, 64), any::<bool>()), 1..4),
+        (cb, cr) in (0u8..4, 0u8..4),
+        cut in any::<prop::sample::Index>(),
+    ) {
+        let tables: Vec<([u16; 64], bool)> = raw
+            .iter()
+            .map(|(v, wide)| {
+                let mut t = [0u16; 64];
+                for (k, q) in v.iter().enumerate() {
+                    t[k] = if *wide { *q } else { (*q % 255) + 1 };
+                }
+                (t, *wide)
+            })
+            .collect();
+        let b = jpeg_with_tables(&tables, cb, cr);
+        let expect = (usize::from(cb.max(cr)) < tables.len())
+            .then(|| [tables[usize::from(cb)].0, tables[usize::from(cr)].0]);
+        prop_assert_eq!(jpeg_chroma_quant_tables(&b), expect);
+        // Cut anywhere before its scan: no answer, no panic.
+        let n = cut.index(b.len() - 2);
+        prop_assert_eq!(jpeg_chroma_quant_tables(&b[..n]), None);
+    }
+
+    #[test]
+    fn any_bytes_after_soi_do_not_panic_the_table_reader(bytes in prop::collection::vec(any::<u8>(), 0..512)) {
+        let mut b = vec![0xFF, 0xD8];
+        b.extend_from_slice(&bytes);
+        if let Some(t) = jpeg_chroma_quant_tables(&b) {
+            prop_assert!(t.iter().flatten().all(|&q| q > 0));
+        }
+    }
 
     #[test]
     fn jpeg_subsampling_is_read_from_the_frame_header(
