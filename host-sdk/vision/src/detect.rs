@@ -499,9 +499,9 @@ impl Detector {
             // A compressed frame's chroma can lose part of a small marker to the threshold
             // (its colour is averaged with the floor's over 2x2 pixels, then quantized): the
             // shape is measured again on the chroma coverage the centroid weighs.
-            if let Some(cov) = self.coverage_centroid(rgb, w, h, area_px as f64, (mx, my)) {
-                circularity =
-                    circularity.max(self.coverage_circularity(rgb, w, h, [x0, y0, x1, y1], &cov));
+            let bbox = [x0, y0, x1, y1];
+            if let Some(chroma) = chroma_circularity(rgb, w, h, area_px as f64, (mx, my), bbox) {
+                circularity = circularity.max(chroma);
             }
         }
         if circularity < c.min_circularity {
@@ -653,8 +653,7 @@ impl Detector {
         Some((a10 / (3.0 * a00), a01 / (3.0 * a00)))
     }
 
-    /// Coverage-weighted centroid of the marker near `start` in `rgb` ([`coverage_centroid_of`]
-    /// on the pixels' BT.601 chroma).
+    /// Coverage-weighted centroid of the marker near `start` in `rgb` ([`coverage_centroid_rgb`]).
     fn coverage_centroid(
         &self,
         rgb: &[u8],
@@ -663,73 +662,104 @@ impl Detector {
         area_px: f64,
         start: (f64, f64),
     ) -> Option<Coverage> {
-        // A pixel's chroma (BT.601 Cb, Cr without offset): linear in RGB, free of brightness, so
-        // a pixel that is part marker and part floor lies between their chromas in proportion.
-        let cbcr = |x: usize, y: usize| {
+        coverage_centroid_rgb(rgb, w, h, area_px, start)
+    }
+}
+
+/// Coverage-weighted centroid of the marker near `start` in packed RGB `rgb` of `w` x `h`
+/// ([`coverage_centroid_of`] on the pixels' BT.601 chroma).
+fn coverage_centroid_rgb(
+    rgb: &[u8],
+    w: usize,
+    h: usize,
+    area_px: f64,
+    start: (f64, f64),
+) -> Option<Coverage> {
+    // A pixel's chroma (BT.601 Cb, Cr without offset): linear in RGB, free of brightness, so
+    // a pixel that is part marker and part floor lies between their chromas in proportion.
+    let cbcr = |x: usize, y: usize| {
+        let i = 3 * (y * w + x);
+        let (r, g, b) = (
+            f64::from(rgb[i]),
+            f64::from(rgb[i + 1]),
+            f64::from(rgb[i + 2]),
+        );
+        (
+            -0.168_736 * r - 0.331_264 * g + 0.5 * b,
+            0.5 * r - 0.418_688 * g - 0.081_312 * b,
+        )
+    };
+    coverage_centroid_of(cbcr, w, h, area_px, start, COVERAGE_PASSES)
+}
+
+/// The circularity of the chroma coverage of a component's box (inclusive, x0, y0, x1,
+/// y1) grown by two pixels: each pixel weighted by its chroma projected from the floor's
+/// to the marker interior's as the coverage centroid `cov` found them, clamped to 0..1, and
+/// [`circularity`] of the weights' moments (their sum as the area); 0 unless that sum is within
+/// half to twice the component's `area_px` (a ring, whose coverage centroid weighs the floor
+/// inside and around it). A marker the threshold lost part of is round here; an elongated or
+/// ragged shape of the marker's colour is as elongated or ragged.
+fn coverage_circularity(
+    rgb: &[u8],
+    w: usize,
+    h: usize,
+    area_px: f64,
+    bbox: [usize; 4],
+    cov: &Coverage,
+) -> f64 {
+    let [x0, y0, x1, y1] = bbox;
+    let dir = (cov.fg.0 - cov.bg.0, cov.fg.1 - cov.bg.1);
+    let span2 = dir.0 * dir.0 + dir.1 * dir.1;
+    if span2.is_nan() || span2 <= 1.0 || w == 0 || h == 0 {
+        return 0.0;
+    }
+    let (mut k, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for y in y0.saturating_sub(2)..=(y1 + 2).min(h - 1) {
+        for x in x0.saturating_sub(2)..=(x1 + 2).min(w - 1) {
             let i = 3 * (y * w + x);
             let (r, g, b) = (
                 f64::from(rgb[i]),
                 f64::from(rgb[i + 1]),
                 f64::from(rgb[i + 2]),
             );
-            (
+            let c = (
                 -0.168_736 * r - 0.331_264 * g + 0.5 * b,
                 0.5 * r - 0.418_688 * g - 0.081_312 * b,
-            )
-        };
-        coverage_centroid_of(cbcr, w, h, area_px, start, COVERAGE_PASSES)
+            );
+            let wt =
+                (((c.0 - cov.bg.0) * dir.0 + (c.1 - cov.bg.1) * dir.1) / span2).clamp(0.0, 1.0);
+            let (fx, fy) = (x as f64, y as f64);
+            k += wt;
+            sx += wt * fx;
+            sy += wt * fy;
+            sxx += wt * fx * fx;
+            syy += wt * fy * fy;
+            sxy += wt * fx * fy;
+        }
     }
+    // The coverage must be the component's: about its area (a ring's centroid weighs the floor
+    // inside and around it instead, many times the ring's area).
+    if !(k >= 0.5 * area_px && k <= 2.0 * area_px) {
+        return 0.0;
+    }
+    let (mx, my) = (sx / k, sy / k);
+    circularity(k, sxx / k - mx * mx, syy / k - my * my, sxy / k - mx * my)
+}
 
-    /// The circularity of the chroma coverage of a component's box (inclusive, x0, y0, x1,
-    /// y1) grown by two pixels: each pixel weighted by its chroma projected from the floor's
-    /// to the marker interior's as the coverage centroid `cov` found them, clamped to 0..1, and
-    /// [`circularity`] of the weights' moments (their sum as the area). A marker the
-    /// threshold lost part of is round here; an elongated or ragged shape of the marker's colour
-    /// is as elongated or ragged.
-    fn coverage_circularity(
-        &self,
-        rgb: &[u8],
-        w: usize,
-        h: usize,
-        bbox: [usize; 4],
-        cov: &Coverage,
-    ) -> f64 {
-        let [x0, y0, x1, y1] = bbox;
-        let dir = (cov.fg.0 - cov.bg.0, cov.fg.1 - cov.bg.1);
-        let span2 = dir.0 * dir.0 + dir.1 * dir.1;
-        if span2.is_nan() || span2 <= 1.0 || w == 0 || h == 0 {
-            return 0.0;
-        }
-        let (mut k, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for y in y0.saturating_sub(2)..=(y1 + 2).min(h - 1) {
-            for x in x0.saturating_sub(2)..=(x1 + 2).min(w - 1) {
-                let i = 3 * (y * w + x);
-                let (r, g, b) = (
-                    f64::from(rgb[i]),
-                    f64::from(rgb[i + 1]),
-                    f64::from(rgb[i + 2]),
-                );
-                let c = (
-                    -0.168_736 * r - 0.331_264 * g + 0.5 * b,
-                    0.5 * r - 0.418_688 * g - 0.081_312 * b,
-                );
-                let wt =
-                    (((c.0 - cov.bg.0) * dir.0 + (c.1 - cov.bg.1) * dir.1) / span2).clamp(0.0, 1.0);
-                let (fx, fy) = (x as f64, y as f64);
-                k += wt;
-                sx += wt * fx;
-                sy += wt * fy;
-                sxx += wt * fx * fx;
-                syy += wt * fy * fy;
-                sxy += wt * fx * fy;
-            }
-        }
-        if k <= 0.0 {
-            return 0.0;
-        }
-        let (mx, my) = (sx / k, sy / k);
-        circularity(k, sxx / k - mx * mx, syy / k - my * my, sxy / k - mx * my)
-    }
+/// The circularity of a thresholded component (of `area_px`, centroid `start`, inclusive box
+/// `bbox`) measured on its chroma coverage instead ([`coverage_circularity`] around its
+/// [`coverage_centroid_of`]); `None` where the coverage centroid cannot be taken. What the
+/// detector (and its explanation) use for a component under the least circularity.
+pub(crate) fn chroma_circularity(
+    rgb: &[u8],
+    w: usize,
+    h: usize,
+    area_px: f64,
+    start: (f64, f64),
+    bbox: [usize; 4],
+) -> Option<f64> {
+    let cov = coverage_centroid_rgb(rgb, w, h, area_px, start)?;
+    Some(coverage_circularity(rgb, w, h, area_px, bbox, &cov))
 }
 
 /// A coverage centroid: the centre, and the chromas it weighed between.

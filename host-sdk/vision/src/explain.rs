@@ -10,7 +10,7 @@
 //! checks it). Specks under a quarter of the least area are not listed.
 
 use super::colour::{components, measure_pixels, MeasuredHsv, Saturated};
-use super::detect::{ColorModel, DetectorConfig};
+use super::detect::{chroma_circularity, CentroidMode, ColorModel, DetectorConfig};
 use super::frame::{Frame, FrameError};
 use super::plot::{load_font, FONT_FAMILY};
 use plotters::prelude::*;
@@ -165,6 +165,20 @@ pub fn explain(frame: &Frame, config: &DetectorConfig) -> Vec<Candidate> {
             continue;
         }
         let area = c.area_px();
+        // The detector's rule: a component under the least circularity is measured again on
+        // its chroma coverage (coverage centroids only).
+        let mut circ = c.circularity;
+        if circ < config.min_circularity
+            && config.centroid == CentroidMode::Coverage
+            && (config.min_area_px..=config.max_area_px).contains(&area)
+        {
+            let b = c.bbox_px.map(|v| v as usize);
+            let centre = (c.centre_px[0], c.centre_px[1]);
+            let (wu, hu) = (w as usize, h as usize);
+            if let Some(k) = chroma_circularity(rgb, wu, hu, f64::from(area), centre, b) {
+                circ = circ.max(k);
+            }
+        }
         let (verdict, reason) = if area < config.min_area_px {
             (
                 Verdict::TooSmall,
@@ -175,13 +189,10 @@ pub fn explain(frame: &Frame, config: &DetectorConfig) -> Vec<Candidate> {
                 Verdict::TooLarge,
                 format!("area {area} px > {} px", config.max_area_px),
             )
-        } else if c.circularity < config.min_circularity {
+        } else if circ < config.min_circularity {
             (
                 Verdict::NotRound,
-                format!(
-                    "circularity {:.2} < {:.2}",
-                    c.circularity, config.min_circularity
-                ),
+                format!("circularity {:.2} < {:.2}", circ, config.min_circularity),
             )
         } else if c.touches_border(w, h) {
             (
@@ -196,11 +207,11 @@ pub fn explain(frame: &Frame, config: &DetectorConfig) -> Vec<Candidate> {
             v_px: c.centre_px[1],
             bbox_px: c.bbox_px,
             area_px: area,
-            circularity: c.circularity,
+            circularity: circ,
             label: match verdict {
                 Verdict::TooSmall => format!("small {area} px"),
                 Verdict::TooLarge => format!("large {area} px"),
-                Verdict::NotRound => format!("circ {:.2}", c.circularity),
+                Verdict::NotRound => format!("circ {circ:.2}"),
                 _ => String::new(),
             },
             verdict,
@@ -389,6 +400,9 @@ mod tests {
         }
     }
 
+    /// How much of the marker's colour the cut quadrant keeps.
+    const PALE: f64 = 0.2;
+
     #[test]
     fn explain_agrees_with_detect() {
         let (w, h) = (160usize, 120usize);
@@ -403,9 +417,42 @@ mod tests {
                 rgb[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&pink);
             }
         }
+        // A marker whose left half the threshold lost (a pale blend of its colour
+        // and the floor's, as a compressed frame's chroma leaves it): not round as
+        // thresholded, round on its chroma coverage, so kept by both.
+        let (cx, cy) = (60.0, 30.0);
+        disc(&mut rgb, w, cx, cy, 3.6, pink);
+        for y in 26..35usize {
+            for x in 56..65usize {
+                let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+                if dx.hypot(dy) <= 3.6 && dx < -0.5 {
+                    let blend = |p: u8| (90.0 + PALE * (f64::from(p) - 90.0)).round() as u8;
+                    let c = [blend(pink[0]), blend(pink[1]), blend(pink[2])];
+                    rgb[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&c);
+                }
+            }
+        }
         let frame = Frame::from_rgb(w as u32, h as u32, rgb).unwrap();
         let cfg = DetectorConfig::default();
         let cands = explain(&frame, &cfg);
+        let cut = cands
+            .iter()
+            .find(|c| (c.u_px - cx).abs() < 3.0 && (c.v_px - cy).abs() < 3.0)
+            .expect("the cut marker is a candidate");
+        assert!(cut.verdict.kept(), "{cut:?}");
+        // As thresholded (what a binary centroid's detector judges), it is not round.
+        let binary = DetectorConfig {
+            centroid: CentroidMode::Binary,
+            ..cfg
+        };
+        let as_thresholded = explain(&frame, &binary);
+        let raw = as_thresholded
+            .iter()
+            .find(|c| c.bbox_px == cut.bbox_px)
+            .unwrap();
+        assert_eq!(raw.verdict, Verdict::NotRound, "{raw:?}");
+        let mut d = Detector::new(binary);
+        assert!(d.detect(&frame).iter().all(|b| b.bbox_px != cut.bbox_px));
         let mut d = Detector::new(cfg);
         let blobs = d.detect(&frame).to_vec();
         let kept: Vec<_> = cands.iter().filter(|c| c.verdict.kept()).collect();
