@@ -2,7 +2,8 @@
 """Sub-pixel centre estimators on the frames of tests/clients/cv_webcam_render.py, against the
 renderer's true projected centres (px): the detector's chroma coverage centroid (a numpy copy
 of host-sdk/vision/src/detect.rs `coverage_centroid`) and the luma and model-fit refinements
-evaluated for JPEG q85 4:2:0 (docs/vision.md, "Webcam formats"). Frames are decoded by OpenCV
+evaluated for JPEG q85 4:2:0, and a numpy copy of the model of the file's chroma coding
+(docs/vision.md, "Webcam formats"). Frames are decoded by OpenCV
 (libjpeg, fancy upsampling). Each estimator starts from the chroma coverage centroid of a start
 0.86 px off the true centre (as a threshold centroid is), with the marker's area 33 px.
 
@@ -142,6 +143,86 @@ def luma_edge(Y, start, area, rays=32, step=0.125):
     return c, abs(med)
 
 
+ZIGZAG = np.array([0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48,
+                   41, 34, 27, 20, 13, 6, 7, 14, 21, 28, 35, 42, 49, 56, 57, 50, 43, 36, 29, 22,
+                   15, 23, 30, 37, 44, 51, 58, 59, 52, 45, 38, 31, 39, 46, 53, 60, 61, 54, 47, 55,
+                   62, 63])
+# The current frame's chroma quantization table (natural order), set by main for each JPEG.
+QTABLE = None
+
+
+def chroma_qtable(path):
+    """The quantization table of a JPEG's second component (Cb), natural order, from its DQT
+    and SOF segments (8-bit tables)."""
+    b = open(path, "rb").read()
+    i, tables, cb = 2, {}, None
+    while i + 4 <= len(b) and b[i] == 0xFF and b[i + 1] != 0xDA:
+        m, n = b[i + 1], b[i + 2] * 256 + b[i + 3]
+        seg = b[i + 4 : i + 2 + n]
+        if m == 0xDB:
+            j = 0
+            while j < len(seg):
+                t = np.zeros(64)
+                t[ZIGZAG] = np.frombuffer(seg[j + 1 : j + 65], np.uint8)
+                tables[seg[j] & 15] = t.reshape(8, 8)
+                j += 65
+        elif 0xC0 <= m <= 0xCF and m not in (0xC4, 0xC8, 0xCC):
+            cb = seg[6 + 3 + 2]
+        i += 2 + n
+    return tables[cb]
+
+
+def code_420(plane, q):
+    """A chroma plane (window on the 16 px block grid) coded as a 4:2:0 JPEG codes it: 2x2 mean,
+    8x8 DCT rounded to the steps q, inverse DCT, libjpeg's fancy upsampling."""
+    from scipy.fft import dctn, idctn
+    h, w = plane.shape
+    s = plane.reshape(h // 2, 2, w // 2, 2).mean((1, 3))
+    out = np.empty_like(s)
+    for by in range(0, s.shape[0], 8):
+        for bx in range(0, s.shape[1], 8):
+            c = dctn(s[by : by + 8, bx : bx + 8], norm="ortho")
+            out[by : by + 8, bx : bx + 8] = idctn(np.round(c / q) * q, norm="ortho")
+    return fancy_up(fancy_up(out, 0), 1)
+
+
+def coding_model(C, Y, s, a):
+    """A numpy copy of jpeg_model.rs `JpegChromaModel::corrected`: a disc of the marker's area
+    and measured chroma coded as the file coded it; the centre whose coded centroid is the
+    measured one (3 passes, the last averaged over contrasts 0.8-1.2), from the chroma coverage
+    centroid `s`."""
+    r0 = np.sqrt(a / np.pi)
+    yy, xx = np.mgrid[0 : C.shape[0], 0 : C.shape[1]]
+    d = np.hypot(xx - s[0], yy - s[1])
+    r_in, r_w = np.clip(r0 - 1.5, 0.75, 1.5), r0 + 1
+    fg, bg = C[d < r_in].mean(0), C[(d > r_w + 0.5) & (d <= r_w + 4)].mean(0)
+    reach = r0 + 6
+    x0, y0 = np.floor((s[0] - reach) / 16) * 16, np.floor((s[1] - reach) / 16) * 16
+    w = int(np.ceil((s[0] + reach) / 16) * 16 - x0)
+    h = int(np.ceil((s[1] + reach) / 16) * 16 - y0)
+    wy, wx = np.mgrid[0:h, 0:w]
+    origin = np.array([x0, y0])
+
+    def coded(pos, amp, start):
+        cov = np.clip(r0 + 0.5 - np.hypot(wx - pos[0], wy - pos[1]), 0, 1)
+        sim = np.stack([code_420(bg[k] + amp[k] * cov, QTABLE) for k in range(2)], -1)
+        return coverage_centroid(sim, start, a, iters=8)
+
+    amp = fg - bg
+    c = np.asarray(s, float) - origin
+    m = coded(c, amp, c)
+    dd = np.hypot(wx - m[0], wy - m[1])
+    sim = np.stack([code_420(bg[k] + amp[k] * np.clip(r0 + 0.5 - np.hypot(wx - c[0], wy - c[1]), 0, 1), QTABLE) for k in range(2)], -1)
+    got = sim[dd < r_in].mean(0) - bg
+    amp = amp * np.clip((fg - bg) @ (fg - bg) / max(got @ (fg - bg), 1e-9), 0.5, 2.0)
+    shift, est = m - c, c.copy()
+    for p in range(3):
+        scales = [0.8, 0.9, 1.0, 1.1, 1.2] if p == 2 else [1.0]
+        shift = np.mean([coded(est, k * amp, est + shift) - est for k in scales], 0)
+        est = c - shift
+    return est + origin
+
+
 def blend(C, Y, s, a, half_levels=15.0):
     """detect.rs `luma_edge_blend`: the luma edge centre weighted c² / (c² + 15²)."""
     e, con = luma_edge(Y, s, a)
@@ -160,7 +241,9 @@ METHODS = {
     "chroma disc fit, 4:2:0 model": lambda C, Y, s, a: disc_fit(C, Y, s, a, half=8, use_l=False),
     "chroma + luma disc fit": lambda C, Y, s, a: disc_fit(C, Y, s, a),
     "luma edge, 32 rays": lambda C, Y, s, a: luma_edge(Y, s, a)[0],
-    "chroma centroid + luma edge, blended (ADIS, 4:2:0)": blend,
+    "chroma centroid + luma edge, blended (before the coding model)": blend,
+    "chroma centroid, coding model": coding_model,
+    "coding model + luma edge, blended (ADIS, 4:2:0)": lambda C, Y, s, a: blend(C, Y, coding_model(C, Y, s, a), a),
 }
 
 ENCODINGS = {
@@ -199,6 +282,8 @@ def main():
         for fmt, suffix in [("PNG", ".png"), ("JPEG q85 4:2:0", "_q85.jpg")]:
             errs = {m: [] for m in METHODS}
             for t in truth["frames"]:
+                global QTABLE
+                QTABLE = chroma_qtable(f"{d}/{t['frame']}_q85.jpg")
                 rgb = cv2.imread(f"{d}/{t['frame']}{suffix}")[..., ::-1]
                 C, Y = cbcr(rgb), luma(rgb)
                 yy, xx = np.mgrid[0 : rgb.shape[0], 0 : rgb.shape[1]]

@@ -25,6 +25,12 @@
 //!   the marker's radius plus one pixel is weighted by its BT.601 (Cb, Cr) projected from the
 //!   local floor's (a ring outside) to the marker interior's, and the disc is re-centred on the
 //!   estimate; a ragged threshold no longer tilts the weighting.
+//! * **A 4:2:0 JPEG's coding is modelled**: for a frame decoded from a 4:2:0 JPEG whose chroma
+//!   quantization tables are known ([`Frame::jpeg_chroma_quant`]), each coverage centroid is
+//!   corrected for the pull the file's own chroma coding gives it (a disc of the marker coded as
+//!   the encoder coded it: see `jpeg_model`); the mean floor error drops from 1.05 to 0.92 mm
+//!   over 750 markers, and the threshold's lost part of a marker no longer drops it (a
+//!   component under the least circularity is measured again on its chroma coverage).
 //! * **A 4:2:0 frame's centres are refined on luma**: for a frame decoded from 4:2:0 chroma
 //!   ([`Frame::chroma_subsampling`] `(2, 2)`: MJPEG), [`Detector::detect`] blends the coverage
 //!   centroid with the centre of the marker's luma edge (full resolution, finely quantized),
