@@ -522,11 +522,11 @@ impl Detector {
             (CentroidMode::Coverage, Some(full)) => {
                 let start = grid_to_px((mx, my));
                 let (fw, fh) = (full.width_px() as usize, full.height_px() as usize);
-                self.coverage_centroid(full.rgb(), fw, fh, area_px as f64, start)
+                coverage_centroid_rgb(full.rgb(), fw, fh, area_px as f64, start)
                     .map_or(start, |c| c.centre)
             }
             (CentroidMode::Coverage, None) => {
-                match self.coverage_centroid(rgb, w, h, area_px as f64, (mx, my)) {
+                match coverage_centroid_rgb(rgb, w, h, area_px as f64, (mx, my)) {
                     None => (mx, my),
                     Some(cov) => {
                         let centre = match &mut self.jpeg_chroma {
@@ -657,18 +657,6 @@ impl Detector {
             return None;
         }
         Some((a10 / (3.0 * a00), a01 / (3.0 * a00)))
-    }
-
-    /// Coverage-weighted centroid of the marker near `start` in `rgb` ([`coverage_centroid_rgb`]).
-    fn coverage_centroid(
-        &self,
-        rgb: &[u8],
-        w: usize,
-        h: usize,
-        area_px: f64,
-        start: (f64, f64),
-    ) -> Option<Coverage> {
-        coverage_centroid_rgb(rgb, w, h, area_px, start)
     }
 }
 

@@ -441,6 +441,41 @@ fn check_decoded_size(w: u32, h: u32) -> Result<(), FrameError> {
 /// two chroma components differ, or luma is not the most sampled component. Never panics; each
 /// step moves forward, so it ends.
 pub fn jpeg_chroma_subsampling(bytes: &[u8]) -> Option<(u8, u8)> {
+    let mut out = None;
+    walk_jpeg_header(bytes, |marker, seg| {
+        if !is_start_of_frame(marker) {
+            return true;
+        }
+        out = (|| {
+            // Precision, height, width, component count, then (id, HV, table) per component.
+            if *seg.get(5)? != 3 {
+                return None;
+            }
+            let hv = |k: usize| seg.get(7 + 3 * k).map(|b| (b >> 4, b & 15));
+            let ((h0, v0), (h1, v1), (h2, v2)) = (hv(0)?, hv(1)?, hv(2)?);
+            if (h1, v1) != (h2, v2) || h1 == 0 || v1 == 0 || h0 < h1 || v0 < v1 {
+                return None;
+            }
+            if h0 % h1 != 0 || v0 % v1 != 0 {
+                return None;
+            }
+            Some((h0 / h1, v0 / v1))
+        })();
+        false
+    })?;
+    out
+}
+
+/// Whether `marker` starts a frame header (SOF0-SOF15 but DHT, JPG and DAC).
+fn is_start_of_frame(marker: u8) -> bool {
+    matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC)
+}
+
+/// Walks the marker segments of a JPEG's header from its SOI to its first scan, giving each
+/// segment's marker and payload to `visit` until it returns `false`. `None` when the bytes do
+/// not start with SOI, a segment is cut short or has no length, an SOI or EOI comes before the
+/// scan, or the bytes end first. Never panics; each step moves forward, so it ends.
+fn walk_jpeg_header(bytes: &[u8], mut visit: impl FnMut(u8, &[u8]) -> bool) -> Option<()> {
     if bytes.get(..2)? != [0xFF, 0xD8] {
         return None;
     }
@@ -458,7 +493,8 @@ pub fn jpeg_chroma_subsampling(bytes: &[u8]) -> Option<(u8, u8)> {
                 continue;
             }
             0x01 | 0xD0..=0xD7 => continue,
-            0xD8..=0xDA => return None,
+            0xD8 | 0xD9 => return None,
+            0xDA => return Some(()),
             _ => {}
         }
         let len = usize::from(u16::from_be_bytes([*bytes.get(i)?, *bytes.get(i + 1)?]));
@@ -466,20 +502,8 @@ pub fn jpeg_chroma_subsampling(bytes: &[u8]) -> Option<(u8, u8)> {
             return None;
         }
         let seg = bytes.get(i + 2..i + len)?;
-        if matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC) {
-            // Precision, height, width, component count, then (id, HV, table) per component.
-            if *seg.get(5)? != 3 {
-                return None;
-            }
-            let hv = |k: usize| seg.get(7 + 3 * k).map(|b| (b >> 4, b & 15));
-            let ((h0, v0), (h1, v1), (h2, v2)) = (hv(0)?, hv(1)?, hv(2)?);
-            if (h1, v1) != (h2, v2) || h1 == 0 || v1 == 0 || h0 < h1 || v0 < v1 {
-                return None;
-            }
-            if h0 % h1 != 0 || v0 % v1 != 0 {
-                return None;
-            }
-            return Some((h0 / h1, v0 / v1));
+        if !visit(marker, seg) {
+            return Some(());
         }
         i += len;
     }
@@ -488,8 +512,8 @@ pub fn jpeg_chroma_subsampling(bytes: &[u8]) -> Option<(u8, u8)> {
 /// The quantization tables of a JPEG's Cb and Cr components (the second and third of its
 /// frame header), in natural order: read from the DQT segments before the first scan, 8- or
 /// 16-bit steps. `None` when the header is not that of a three-component JPEG, a component
-/// names a table that was not defined, or a step is 0. Never panics; each step moves forward,
-/// so it ends.
+/// names a table that was not defined, a step is 0, or the header is cut before its scan.
+/// Never panics.
 pub fn jpeg_chroma_quant_tables(bytes: &[u8]) -> Option<JpegChromaQuant> {
     /// The zig-zag order: the natural index of the k-th coefficient stored.
     const ZIGZAG: [u8; 64] = [
@@ -497,64 +521,48 @@ pub fn jpeg_chroma_quant_tables(bytes: &[u8]) -> Option<JpegChromaQuant> {
         20, 13, 6, 7, 14, 21, 28, 35, 42, 49, 56, 57, 50, 43, 36, 29, 22, 15, 23, 30, 37, 44, 51,
         58, 59, 52, 45, 38, 31, 39, 46, 53, 60, 61, 54, 47, 55, 62, 63,
     ];
-    if bytes.get(..2)? != [0xFF, 0xD8] {
-        return None;
+    /// The tables of one DQT segment into `tables`; `None` if it is malformed.
+    fn read_dqt(seg: &[u8], tables: &mut [Option<[u16; 64]>; 4]) -> Option<()> {
+        let mut j = 0;
+        while j < seg.len() {
+            let (pq, tq) = (seg[j] >> 4, usize::from(seg[j] & 15));
+            j += 1;
+            let wide = match pq {
+                0 => false,
+                1 => true,
+                _ => return None,
+            };
+            let n = if wide { 128 } else { 64 };
+            let raw = seg.get(j..j + n)?;
+            let mut t = [0u16; 64];
+            for (k, &nat) in ZIGZAG.iter().enumerate() {
+                t[usize::from(nat)] = if wide {
+                    u16::from_be_bytes([raw[2 * k], raw[2 * k + 1]])
+                } else {
+                    u16::from(raw[k])
+                };
+            }
+            *tables.get_mut(tq)? = Some(t);
+            j += n;
+        }
+        Some(())
     }
     let mut tables: [Option<[u16; 64]>; 4] = [None; 4];
     let mut components: Option<[u8; 2]> = None;
-    let mut i = 2usize;
-    loop {
-        if *bytes.get(i)? != 0xFF {
-            return None;
-        }
-        let marker = *bytes.get(i + 1)?;
-        i += 2;
-        match marker {
-            0xFF => {
-                i -= 1;
-                continue;
-            }
-            0x01 | 0xD0..=0xD7 => continue,
-            0xD8 | 0xD9 => return None,
-            // The first scan: the tables in force are the ones defined so far.
-            0xDA => break,
-            _ => {}
-        }
-        let len = usize::from(u16::from_be_bytes([*bytes.get(i)?, *bytes.get(i + 1)?]));
-        if len < 2 {
-            return None;
-        }
-        let seg = bytes.get(i + 2..i + len)?;
+    let mut malformed = false;
+    walk_jpeg_header(bytes, |marker, seg| {
         if marker == 0xDB {
-            let mut j = 0;
-            while j < seg.len() {
-                let (pq, tq) = (seg[j] >> 4, usize::from(seg[j] & 15));
-                j += 1;
-                let wide = match pq {
-                    0 => false,
-                    1 => true,
-                    _ => return None,
-                };
-                let n = if wide { 128 } else { 64 };
-                let raw = seg.get(j..j + n)?;
-                let mut t = [0u16; 64];
-                for (k, &nat) in ZIGZAG.iter().enumerate() {
-                    t[usize::from(nat)] = if wide {
-                        u16::from_be_bytes([raw[2 * k], raw[2 * k + 1]])
-                    } else {
-                        u16::from(raw[k])
-                    };
-                }
-                *tables.get_mut(tq)? = Some(t);
-                j += n;
+            malformed = read_dqt(seg, &mut tables).is_none();
+        } else if is_start_of_frame(marker) {
+            match (seg.get(5), seg.get(6 + 3 + 2), seg.get(6 + 6 + 2)) {
+                (Some(&3), Some(&cb), Some(&cr)) => components = Some([cb, cr]),
+                _ => malformed = true,
             }
-        } else if matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC) {
-            if *seg.get(5)? != 3 {
-                return None;
-            }
-            components = Some([*seg.get(6 + 3 + 2)?, *seg.get(6 + 6 + 2)?]);
         }
-        i += len;
+        !malformed
+    })?;
+    if malformed {
+        return None;
     }
     let [cb, cr] = components?;
     let table = |tq: u8| {
