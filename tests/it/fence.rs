@@ -215,7 +215,13 @@ fn process_survives_a_panicking_controller(k: u8, command: &[&str]) {
     // Hovering, not falling, for 3 s.
     std::thread::sleep(Duration::from_secs(3));
     let z = lab.latest()["position_world_m"][2].as_f64().unwrap();
-    assert!(z > 0.6, "{}: z = {z}", lab.label);
+    assert!(
+        z > 0.6,
+        "{}: z = {z}: {}\n{}",
+        lab.label,
+        lab.latest(),
+        lab.diagnostics()
+    );
     assert_eq!(lab.latest()["control_state"], "HOVERING");
     // Set-points outside, on the console and on the link: refused with the reason.
     let out =

@@ -59,6 +59,8 @@ pub fn console_session(mut s: std::net::TcpStream, key: &LinkKey, lines: &str) -
     String::from_utf8_lossy(&out).into_owned()
 }
 const CAM_H: f32 = 3.0;
+/// Lines of the simulator's log a lab keeps.
+const SIM_LOG_LINES: usize = 200;
 const CAM_XY: [f32; 2] = [0.5, -0.5];
 
 /// A link between the firmware and the drone: every datagram, each way, is lost with
@@ -127,6 +129,9 @@ pub struct Lab {
     dir: std::path::PathBuf,
     /// What the firmware writes on stderr.
     fw_log: Option<Lines>,
+    /// The simulator's log (its events: a com watchdog landing, a malformed command), the last
+    /// [`SIM_LOG_LINES`].
+    sim_log: Arc<Mutex<VecDeque<String>>>,
 }
 
 impl Lab {
@@ -252,6 +257,8 @@ impl Lab {
         // The simulator, in this process.
         let (sim_stop, stop_rx) = tokio::sync::watch::channel(false);
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let sim_log = Arc::new(Mutex::new(VecDeque::new()));
+        let sim_log_w = sim_log.clone();
         std::thread::spawn(move || {
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
@@ -260,7 +267,13 @@ impl Lab {
             rt.block_on(async move {
                 let bound = net::bind(net::Endpoint::standard(sim_ip, 0)).await.unwrap();
                 ready_tx.send(()).unwrap();
-                let log: Arc<dyn Fn(String) + Send + Sync> = Arc::new(|_| {});
+                let log: Arc<dyn Fn(String) + Send + Sync> = Arc::new(move |line| {
+                    let mut l = sim_log_w.lock().unwrap();
+                    if l.len() == SIM_LOG_LINES {
+                        l.pop_front();
+                    }
+                    l.push_back(line);
+                });
                 let _ = net::run(
                     SimDrone::new(sim_params),
                     bound,
@@ -533,6 +546,7 @@ impl Lab {
             telemetry,
             dir,
             fw_log: Some(fw_log),
+            sim_log,
         };
         // The firmware's banner comes once it has bound its fix, command and console sockets
         // (and a qemu-arm one takes a while to get there).
@@ -670,7 +684,17 @@ impl Lab {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        // What the firmware thought: its last telemetry, its console's status, its log.
+        panic!(
+            "{}: not {state} after {secs} s: {}\n{}",
+            self.label,
+            self.latest(),
+            self.diagnostics()
+        );
+    }
+
+    /// What the firmware and the simulator thought, for a failed assertion: the firmware's
+    /// last telemetry, its console's status and the end of its log, and the simulator's log.
+    pub fn diagnostics(&self) -> String {
         let tele = {
             let all = self.telemetry.lock().unwrap();
             all.last().map(|t| {
@@ -696,11 +720,11 @@ impl Lab {
             .into_iter()
             .rev()
             .collect();
-        panic!(
-            "{}: not {state} after {secs} s: {}\nfirmware telemetry: {tele:?}\nconsole status:\n{status}\nfirmware log (end):\n{log_tail}",
-            self.label,
-            self.latest()
-        );
+        let sim: Vec<String> = self.sim_log.lock().unwrap().iter().cloned().collect();
+        format!(
+            "firmware telemetry: {tele:?}\nconsole status:\n{status}\nfirmware log (end):\n{log_tail}\nsimulator log (end):\n{}",
+            sim.join("\n")
+        )
     }
 
     pub fn wait_for_failsafe(&self, f: link::Failsafe, secs: f64) {
