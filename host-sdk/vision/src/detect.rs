@@ -669,21 +669,31 @@ fn coverage_centroid_rgb(
     area_px: f64,
     start: (f64, f64),
 ) -> Option<Coverage> {
-    // A pixel's chroma (BT.601 Cb, Cr without offset): linear in RGB, free of brightness, so
-    // a pixel that is part marker and part floor lies between their chromas in proportion.
-    let cbcr = |x: usize, y: usize| {
-        let i = 3 * (y * w + x);
-        let (r, g, b) = (
-            f64::from(rgb[i]),
-            f64::from(rgb[i + 1]),
-            f64::from(rgb[i + 2]),
-        );
-        (
-            -0.168_736 * r - 0.331_264 * g + 0.5 * b,
-            0.5 * r - 0.418_688 * g - 0.081_312 * b,
-        )
-    };
-    coverage_centroid_of(cbcr, w, h, area_px, start, COVERAGE_PASSES)
+    coverage_centroid_of(
+        |x, y| cbcr_at(rgb, w, x, y),
+        w,
+        h,
+        area_px,
+        start,
+        COVERAGE_PASSES,
+    )
+}
+
+/// Pixel (x, y)'s chroma in packed RGB `rgb` `w` wide (BT.601 Cb, Cr without offset): linear in
+/// RGB, free of brightness, so a pixel that is part marker and part floor lies between their
+/// chromas in proportion.
+#[inline]
+fn cbcr_at(rgb: &[u8], w: usize, x: usize, y: usize) -> (f64, f64) {
+    let i = 3 * (y * w + x);
+    let (r, g, b) = (
+        f64::from(rgb[i]),
+        f64::from(rgb[i + 1]),
+        f64::from(rgb[i + 2]),
+    );
+    (
+        -0.168_736 * r - 0.331_264 * g + 0.5 * b,
+        0.5 * r - 0.418_688 * g - 0.081_312 * b,
+    )
 }
 
 /// The circularity of the chroma coverage of a component's box (inclusive, x0, y0, x1,
@@ -710,16 +720,7 @@ fn coverage_circularity(
     let (mut k, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
     for y in y0.saturating_sub(2)..=(y1 + 2).min(h - 1) {
         for x in x0.saturating_sub(2)..=(x1 + 2).min(w - 1) {
-            let i = 3 * (y * w + x);
-            let (r, g, b) = (
-                f64::from(rgb[i]),
-                f64::from(rgb[i + 1]),
-                f64::from(rgb[i + 2]),
-            );
-            let c = (
-                -0.168_736 * r - 0.331_264 * g + 0.5 * b,
-                0.5 * r - 0.418_688 * g - 0.081_312 * b,
-            );
+            let c = cbcr_at(rgb, w, x, y);
             let wt =
                 (((c.0 - cov.bg.0) * dir.0 + (c.1 - cov.bg.1) * dir.1) / span2).clamp(0.0, 1.0);
             let (fx, fy) = (x as f64, y as f64);
