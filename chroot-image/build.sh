@@ -71,10 +71,17 @@ have() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok ins
 for p in rustc-web cargo-web rust-web-src gcc-arm-linux-gnueabihf gcc-arm-linux-gnueabi qemu-user file e2fsprogs fdisk python3; do
   have "$p" || need+=("$p")
 done
-have "musl-dev:$arch" || need+=("musl-dev:$arch")
+# musl for each ARM ABI built: --also-soft-float builds the armel binary too, in this run.
+archs=("$arch")
+if ((also_sf)) && [[ $arch != armel ]]; then archs+=(armel); fi
+for a in "${archs[@]}"; do
+  have "musl-dev:$a" || need+=("musl-dev:$a")
+done
 if ((${#need[@]})); then
   echo "build.sh: installing ${need[*]}"
-  dpkg --print-foreign-architectures | grep -qx "$arch" || $SUDO dpkg --add-architecture "$arch"
+  for a in "${archs[@]}"; do
+    dpkg --print-foreign-architectures | grep -qx "$a" || $SUDO dpkg --add-architecture "$a"
+  done
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need[@]}" >/dev/null
 fi
