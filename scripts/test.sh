@@ -64,6 +64,9 @@ jobs=${ADIS_TEST_JOBS:-1}
 [[ $jobs =~ ^[1-9][0-9]*$ ]] || { echo "ADIS_TEST_JOBS must be a positive number, not '$jobs'" >&2; exit 2; }
 step "tests: every test executable, $jobs at a time (scripts/run_tests.py), and the doc tests"
 log=$(mktemp)
+# The tests' temporary files (their own folders, the binaries' and the tools' files) go under one
+# folder of this run: removed after a passing run, kept after a failed one for a look.
+tests_tmp=$(mktemp -d "${TMPDIR:-/tmp}/adis-tests.XXXXXX")
 trap 'rm -f "$log"; rm -rf "$lab_dir" "$arm_log" "$build_json"' EXIT  # the ARM build has ended
 set +e
 # The software-in-the-loop tests fly in real time and mostly wait: let them overlap within an
@@ -72,7 +75,7 @@ set +e
 # build are ended after the run.
 exec 3> >(tee "$log")
 tee_pid=$!
-python3 scripts/run_tests.py "$build_json" --jobs "$jobs" --durations scripts/test-durations.txt \
+TMPDIR=$tests_tmp python3 scripts/run_tests.py "$build_json" --jobs "$jobs" --durations scripts/test-durations.txt \
   --record target/test-durations.txt -- --test-threads 8 >&3 2>&3
 rc=$?
 exec 3>&-
@@ -86,9 +89,10 @@ set -e
 passed=$(grep -Eo 'test result: [a-zA-Z]+\. [0-9]+ passed' "$log" | grep -Eo '[0-9]+ passed' | awk '{s+=$1} END {print s+0}')
 failed=$(grep -Eo '[0-9]+ failed;' "$log" | awk '{s+=$1} END {print s+0}')
 if [[ $rc -ne 0 ]]; then
-  echo "tests: $passed passed, $failed failed"
+  echo "tests: $passed passed, $failed failed (their temporary files are kept in $tests_tmp)"
   exit "$rc"
 fi
+rm -rf "$tests_tmp"
 
 step "navdata without std (host), and for a bare-metal target with core only"
 cargo build -p navdata --no-default-features --locked
