@@ -308,6 +308,80 @@ fn a_camera_node_records_the_frames_and_capture_times_it_replays() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// A camera whose frames come as JPEGs (a webcam's MJPEG; here JPEG files written by the image
+/// crate's encoder at quality 85) is recorded as those JPEGs, byte for byte: the replay decodes
+/// the same pixels and chroma coding as the live camera did, where a PNG of the decoded pixels
+/// would lose the subsampling and quantization tables the detector models.
+#[test]
+fn a_camera_node_records_jpeg_frames_as_they_came() {
+    let d = dir("record-jpeg");
+    render(&d, "sim-cam1.toml", "png", 4, 20.0, 0.5);
+    let src = d.join("src");
+    std::fs::create_dir_all(&src).unwrap();
+    let mut jpegs = Vec::new();
+    for (k, p) in image_paths(&d.join("png")).unwrap().iter().enumerate() {
+        let img = image::open(p).unwrap().to_rgb8();
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85)
+            .encode_image(&img)
+            .unwrap();
+        std::fs::write(src.join(format!("frame_{k:08}.jpg")), &jpeg).unwrap();
+        jpegs.push(jpeg);
+    }
+    std::fs::copy(
+        d.join("png").join(TIMESTAMPS_FILE),
+        src.join(TIMESTAMPS_FILE),
+    )
+    .unwrap();
+    let node = d.join("node.toml");
+    let port = UdpSocket::bind("127.0.72.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    std::fs::write(
+        &node,
+        format!(
+            "[node]\ncamera_id = 1\nkey_file = \"lab.key\"\nserver = \"127.0.72.1:{port}\"\n[camera]\nsource = \"files\"\ncamera = \"sim-cam1.toml\"\nfiles = \"src\"\n[[colour]]\nname = \"pink\"\n"
+        ),
+    )
+    .unwrap();
+    let rec = d.join("rec");
+    let out = run(
+        &[
+            "camera",
+            "--config",
+            node.to_str().unwrap(),
+            "--record",
+            rec.to_str().unwrap(),
+            "--replay-speed",
+            "max",
+            "--json",
+            "--status-every",
+            "0",
+        ],
+        Duration::from_secs(120),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let got = image_paths(&rec).unwrap();
+    let names: Vec<String> = got
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names.len() == 4 && names.iter().all(|n| n.ends_with(".jpg")),
+        "{names:?}"
+    );
+    for (p, jpeg) in got.iter().zip(&jpegs) {
+        assert!(std::fs::read(p).unwrap() == *jpeg, "{}", p.display());
+    }
+    let t_src = times(&src);
+    let want: Vec<Duration> = t_src.iter().map(|t| *t - t_src[0]).collect();
+    assert_eq!(times(&rec), want);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// The `/fixes` of a flight log, as JSON text, one per message (the log times, which are the
 /// wall clock's, left out).
 fn logged_fixes(path: &Path) -> Vec<String> {

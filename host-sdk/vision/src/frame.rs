@@ -27,6 +27,9 @@ pub struct Frame {
     subsampling: Option<(u8, u8)>,
     /// A JPEG's quantization tables of Cb and Cr (natural order), from its header.
     chroma_quant: Option<Box<JpegChromaQuant>>,
+    /// The JPEG the pixels were decoded from, whole, while they are unchanged: what a recording
+    /// writes instead of re-encoding them ([`Frame::source_jpeg`]).
+    source_jpeg: Option<std::sync::Arc<[u8]>>,
 }
 
 /// The quantization tables a JPEG's two chroma components were coded with, in natural (row
@@ -226,6 +229,7 @@ impl Frame {
             chroma: None,
             subsampling: None,
             chroma_quant: None,
+            source_jpeg: None,
         })
     }
 
@@ -270,6 +274,16 @@ impl Frame {
         self.chroma_quant.as_deref()
     }
 
+    /// The JPEG file or MJPEG frame these pixels were decoded from, byte for byte, if they were
+    /// decoded from one ([`mjpeg_to_frame`], [`decode_image`]) and not changed since
+    /// ([`Frame::rgb_mut`] drops it). A recording writes it as it is (`frame_NNNNNNNN.jpg`):
+    /// the replay then decodes the same pixels with the same chroma subsampling and
+    /// quantization tables as the live camera did, where a PNG of the decoded pixels would lose
+    /// them (and costs an encoding).
+    pub fn source_jpeg(&self) -> Option<&[u8]> {
+        self.source_jpeg.as_deref()
+    }
+
     /// The colour at the camera's chroma resolution, for frames decoded from subsampled
     /// formats.
     pub fn chroma_grid(&self) -> Option<&ChromaGrid> {
@@ -301,12 +315,13 @@ impl Frame {
         &self.rgb
     }
 
-    /// Mutable packed RGB bytes (the length cannot change). Drops the chroma grid, which would
-    /// no longer describe the pixels.
+    /// Mutable packed RGB bytes (the length cannot change). Drops the chroma grid and the
+    /// source JPEG, which would no longer describe the pixels.
     pub fn rgb_mut(&mut self) -> &mut [u8] {
         self.chroma = None;
         self.subsampling = None;
         self.chroma_quant = None;
+        self.source_jpeg = None;
         &mut self.rgb
     }
 
@@ -404,6 +419,7 @@ fn mjpeg_decode(bytes: &[u8], with_grid: bool) -> Result<Frame, FrameError> {
     let mut frame = Frame::from_rgb(w, h, rgb)?;
     frame.subsampling = subsampling;
     frame.chroma_quant = jpeg_chroma_quant_tables(bytes).map(Box::new);
+    frame.source_jpeg = Some(std::sync::Arc::from(bytes));
     if !with_grid {
         return Ok(frame);
     }

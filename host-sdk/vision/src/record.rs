@@ -1,7 +1,11 @@
-//! Recording cameras for later replay: each camera's frames as PNG files
-//! (`frame_NNNNNNNN.png`, the source's frame index) in its own folder, and a `timestamps.txt`
-//! beside them with each frame's capture time in seconds, so that the folder replays as a
-//! `files` source unchanged (docs/localization.md).
+//! Recording cameras for later replay: each camera's frames as image files named by the
+//! source's frame index in its own folder, and a `timestamps.txt` beside them with each frame's
+//! capture time in seconds, so that the folder replays as a `files` source unchanged
+//! (docs/localization.md). A frame decoded from a JPEG (a webcam's MJPEG, a `files` source of
+//! JPEGs) is written as that JPEG, byte for byte (`frame_NNNNNNNN.jpg`): its replay decodes the
+//! same pixels, chroma subsampling and quantization tables, so the detector measures exactly
+//! what it measured live. Other frames (YUYV, PNG files, renders) are written as PNG
+//! (`frame_NNNNNNNN.png`), lossless.
 //!
 //! The times are in the recording's domain: the earliest frame of all the recording's cameras
 //! is 0 s, and every camera counts from that same origin, so cameras recorded together replay
@@ -79,6 +83,23 @@ struct Counts {
 /// One written frame: its camera, stamp and capture instant.
 type Written = (usize, CaptureStamp, Instant);
 
+/// Writes frame `index` into `dir`: the JPEG it was decoded from as it is
+/// (`frame_NNNNNNNN.jpg`, [`Frame::source_jpeg`]), else its pixels as a PNG
+/// (`frame_NNNNNNNN.png`).
+fn write_frame(dir: &Path, index: u64, frame: &Frame) -> Result<(), String> {
+    let (path, bytes) = match frame.source_jpeg() {
+        Some(jpeg) => (
+            dir.join(format!("frame_{index:08}.jpg")),
+            std::borrow::Cow::Borrowed(jpeg),
+        ),
+        None => (
+            dir.join(format!("frame_{index:08}.png")),
+            std::borrow::Cow::Owned(frame.to_png().map_err(|e| e.to_string())?),
+        ),
+    };
+    std::fs::write(&path, bytes).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// A running recording of one or more cameras.
 pub struct FrameRecorder {
     dirs: Vec<PathBuf>,
@@ -153,15 +174,7 @@ impl FrameRecorder {
                     let Some(dir) = wdirs.get(job.camera) else {
                         continue;
                     };
-                    let path = dir.join(format!("frame_{:08}.png", job.frame_index));
-                    let r = job
-                        .frame
-                        .to_png()
-                        .map_err(|e| e.to_string())
-                        .and_then(|png| {
-                            std::fs::write(&path, png)
-                                .map_err(|e| format!("{}: {e}", path.display()))
-                        });
+                    let r = write_frame(dir, job.frame_index, &job.frame);
                     match r {
                         Ok(()) => {
                             if let Some(c) = wcounts.written.get(job.camera) {
@@ -342,6 +355,55 @@ fn recording_seconds(written: &[Written], cameras: usize) -> Vec<Vec<Duration>> 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::frame::{decode_image, FrameSource, ImageFiles};
+
+    /// A frame decoded from a JPEG is recorded as that JPEG, byte for byte, and replays with the
+    /// same pixels and quantization tables; a frame whose pixels changed since is a PNG of them.
+    #[test]
+    fn a_jpeg_frame_is_recorded_as_its_own_jpeg() {
+        let dir = std::env::temp_dir().join(format!("adis-record-jpeg-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (w, h) = (64u32, 48u32);
+        let rgb: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                let (x, y) = ((i % w) as u8, (i / w) as u8);
+                [
+                    x.wrapping_mul(4),
+                    y.wrapping_mul(5),
+                    200u8.wrapping_sub(x ^ y),
+                ]
+            })
+            .collect();
+        // Coded by the image crate's encoder (a file as any tool writes it).
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85)
+            .encode(&rgb, w, h, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        let live = Arc::new(decode_image(&jpeg).unwrap());
+        assert_eq!(live.source_jpeg(), Some(&jpeg[..]));
+        let mut edited = (*live).clone();
+        edited.rgb_mut()[0] ^= 0xff;
+        assert!(edited.source_jpeg().is_none());
+        let mut rec = FrameRecorder::start_live(vec![dir.clone()], 4).unwrap();
+        let t = |ms| CaptureStamp::Simulated(Duration::from_millis(ms));
+        let now = Instant::now();
+        assert!(rec.offer(0, 7, t(0), now, live.clone()));
+        assert!(rec.offer(0, 8, t(33), now, Arc::new(edited.clone())));
+        let status = rec.finish().unwrap();
+        assert_eq!((status.written, status.errors), (vec![2], 0));
+        assert_eq!(std::fs::read(dir.join("frame_00000007.jpg")).unwrap(), jpeg);
+        assert!(!dir.join("frame_00000007.png").exists());
+        // The folder replays as a `files` source: the JPEG as live, the PNG as edited.
+        let mut files = ImageFiles::sequence(&dir).unwrap();
+        let first = files.next_frame().unwrap().unwrap();
+        assert_eq!(first.rgb(), live.rgb());
+        assert_eq!(first.jpeg_chroma_quant(), live.jpeg_chroma_quant());
+        assert_eq!(first.chroma_subsampling(), live.chroma_subsampling());
+        let second = files.next_frame().unwrap().unwrap();
+        assert_eq!(second.rgb(), edited.rgb());
+        assert!(files.next_frame().unwrap().is_none());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn times_share_one_origin_across_cameras() {
