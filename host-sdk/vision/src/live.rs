@@ -929,12 +929,17 @@ pub fn open_source(cam: &LiveCamera) -> Result<Box<dyn FrameSource>, SourceError
 
 #[cfg(feature = "v4l")]
 fn open_device(path: &str, calibration: &Camera) -> Result<Box<dyn FrameSource>, SourceError> {
+    let capture = calibration.capture.unwrap_or_default();
+    let rate_hz = capture.rate().map_err(|e| SourceError::Device {
+        device: path.to_string(),
+        reason: format!("camera file: {e}"),
+    })?;
     let src = super::v4l::V4lSource::open_with(
         path,
         calibration.lens.width_px,
         calibration.lens.height_px,
-        30.0,
-        &calibration.capture.unwrap_or_default(),
+        rate_hz,
+        &capture,
     )?;
     Ok(Box::new(src))
 }

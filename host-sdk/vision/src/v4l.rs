@@ -24,7 +24,7 @@ use linuxvideo::controls::Cid;
 use linuxvideo::format::FrameSizes;
 use linuxvideo::format::{PixFormat, PixelFormat as FourCC};
 use linuxvideo::stream::ReadStream;
-use linuxvideo::{BufType, Device};
+use linuxvideo::{BufType, Device, Fract};
 use rustix::event::{poll, PollFd, PollFlags, Timespec};
 use rustix::io::Errno;
 use std::time::Duration;
@@ -69,8 +69,10 @@ impl std::fmt::Debug for V4lSource {
 }
 
 impl V4lSource {
-    /// Opens `device_path` (e.g. `/dev/video0`) and asks for `width_px` x `height_px` in MJPEG,
-    /// falling back to YUYV. The driver may pick another size; [`FrameSource::describe`] tells.
+    /// Opens `device_path` (e.g. `/dev/video0`) for `width_px` x `height_px` with the default
+    /// capture settings ([`V4lSource::open_with`] at [`super::webcam::DEFAULT_RATE_HZ`], the
+    /// camera's automatic controls). The driver may pick another size; [`FrameSource::describe`]
+    /// tells.
     pub fn open(
         device_path: &str,
         width_px: u32,
@@ -80,7 +82,7 @@ impl V4lSource {
             device_path,
             width_px,
             height_px,
-            30.0,
+            super::webcam::DEFAULT_RATE_HZ,
             &CaptureSettings::default(),
         )
     }
@@ -101,6 +103,9 @@ impl V4lSource {
             reason,
         };
         let exposure = capture.exposure();
+        if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= super::webcam::MAX_RATE_HZ) {
+            return Err(err(format!("{rate_hz} frames per second is no frame rate")));
+        }
         if !std::path::Path::new(device_path).exists() {
             return Err(err("no such device".into()));
         }
@@ -190,6 +195,17 @@ impl V4lSource {
             format!("{why}; the driver refused it, so {format:?}")
         };
         let (width_px, height_px) = (capture.format().width(), capture.format().height());
+        // The frame rate: the driver takes the nearest interval it has for this format and
+        // size, or keeps its own where it cannot set one; its answer goes in the description.
+        let asked = Fract::new(1_000, (rate_hz * 1000.0).round().max(1.0) as u32);
+        let why = match capture.set_frame_interval(asked) {
+            Ok(got) if got.numerator() > 0 => format!(
+                "{why}; {rate_hz} fps asked, the driver runs {:.2} fps",
+                f64::from(got.denominator()) / f64::from(got.numerator())
+            ),
+            Ok(_) => why,
+            Err(e) => format!("{why}; {rate_hz} fps asked, the driver sets no frame rate ({e})"),
+        };
         let stream = capture
             .into_stream()
             .map_err(|e| err(format!("cannot start streaming: {e}")))?;

@@ -115,8 +115,8 @@ pub fn choose_format(
     }
 }
 
-/// The camera file's optional `[capture]` section: fixed exposure, gain and white balance for a
-/// V4L2 webcam (unset: the camera's automatic control stays on).
+/// The camera file's optional `[capture]` section: the frame rate asked of a V4L2 webcam, and
+/// fixed exposure, gain and white balance (unset: the camera's automatic control stays on).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CaptureSettings {
@@ -131,7 +131,18 @@ pub struct CaptureSettings {
     /// `white_balance_automatic` off).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub white_balance_k: Option<i32>,
+    /// Frames per second asked of the webcam ([`DEFAULT_RATE_HZ`] if unset): the format is
+    /// chosen for it ([`choose_format`]: YUYV where the camera offers the size at this rate,
+    /// MJPEG otherwise) and the frame interval set to it (V4L2 `VIDIOC_S_PARM`; the driver's
+    /// answer is in the source's description).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_hz: Option<f64>,
 }
+
+/// The frame rate asked of a webcam whose camera file does not say, frames per second.
+pub const DEFAULT_RATE_HZ: f64 = 30.0;
+/// The highest `capture.rate_hz` accepted, frames per second.
+pub const MAX_RATE_HZ: f64 = 1000.0;
 
 /// A V4L2 control ADIS sets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -243,6 +254,8 @@ impl CaptureSettings {
     /// The controls to write, in order (automatic modes off before their manual value), in the
     /// controls' own units.
     pub fn control_writes(&self) -> Result<Vec<(Control, i32)>, ControlError> {
+        // Checked here too: a camera file with a rate that is none is refused as it is read.
+        self.rate()?;
         let mut w = Vec::new();
         if let Some(ms) = self.exposure_ms {
             if !(ms.is_finite() && ms > 0.0 && ms <= 10_000.0) {
@@ -279,6 +292,21 @@ impl CaptureSettings {
             w.push((Control::WhiteBalanceTemperature, k));
         }
         Ok(w)
+    }
+
+    /// The frame rate to ask of the webcam, frames per second: `rate_hz`, else
+    /// [`DEFAULT_RATE_HZ`]; an error for a rate that is not above 0 and at most
+    /// [`MAX_RATE_HZ`].
+    pub fn rate(&self) -> Result<f64, ControlError> {
+        match self.rate_hz {
+            None => Ok(DEFAULT_RATE_HZ),
+            Some(r) if r.is_finite() && r > 0.0 && r <= MAX_RATE_HZ => Ok(r),
+            Some(r) => Err(ControlError::BadValue {
+                key: "capture.rate_hz",
+                value: r.to_string(),
+                reason: "must be above 0 and at most 1000 frames per second",
+            }),
+        }
     }
 
     /// The exposure time these settings fix, if any (what [`mid_exposure`] needs).
@@ -468,6 +496,7 @@ mod tests {
             exposure_ms: Some(2.5),
             gain: Some(40),
             white_balance_k: Some(4000),
+            rate_hz: None,
         };
         let w = s.control_writes().unwrap();
         assert_eq!(
@@ -536,8 +565,26 @@ mod tests {
             exposure_ms: Some(5.0),
             gain: Some(0),
             white_balance_k: None,
+            rate_hz: None,
         };
         check_controls(&ok.control_writes().unwrap(), &offered).unwrap();
+    }
+
+    #[test]
+    fn the_capture_rate_defaults_to_30_and_refuses_what_is_no_rate() {
+        assert_eq!(CaptureSettings::default().rate().unwrap(), DEFAULT_RATE_HZ);
+        let at = |r: f64| CaptureSettings {
+            rate_hz: Some(r),
+            ..CaptureSettings::default()
+        };
+        assert_eq!(at(15.0).rate().unwrap(), 15.0);
+        assert_eq!(at(7.5).rate().unwrap(), 7.5);
+        for bad in [0.0, -30.0, f64::NAN, f64::INFINITY, 1001.0] {
+            let e = at(bad).rate().unwrap_err();
+            assert!(e.to_string().starts_with("capture.rate_hz = "), "{e}");
+            // Refused with the other settings as the camera file is read.
+            assert!(at(bad).control_writes().is_err(), "{bad}");
+        }
     }
 
     #[test]

@@ -121,18 +121,38 @@ pub struct InputArgs {
     /// Frames to take from --device.
     #[arg(long, default_value_t = 10)]
     frames: u32,
-    /// Capture width asked of --device, px.
-    #[arg(long, default_value_t = 640)]
-    width: u32,
-    /// Capture height asked of --device, px.
-    #[arg(long, default_value_t = 480)]
-    height: u32,
+    /// Capture width asked of --device, px [default: the camera file's, else 640].
+    #[arg(long)]
+    width: Option<u32>,
+    /// Capture height asked of --device, px [default: the camera file's, else 480].
+    #[arg(long)]
+    height: Option<u32>,
+}
+
+/// What a webcam is asked for: its size and `[capture]` settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceRequest {
+    /// Width, px.
+    pub width_px: u32,
+    /// Height, px.
+    pub height_px: u32,
+    /// Frame rate, exposure, gain, white balance.
+    pub capture: adis_vision::webcam::CaptureSettings,
 }
 
 impl InputArgs {
+    /// The frames of a command without a camera file (`adis calibrate`, `adis colour`): a
+    /// webcam at --width x --height (640x480) and its automatic controls, or the files.
     pub fn open(&self) -> Result<(Box<dyn FrameSource>, Option<u32>)> {
+        self.open_for(None)
+    }
+
+    /// The frames, a webcam opened as `camera`'s file says when there is one: at its
+    /// calibrated size (unless --width/--height say otherwise) with its `[capture]` settings
+    /// (frame rate, fixed exposure, gain, white balance), as `adis localize` opens it.
+    pub fn open_for(&self, camera: Option<&Camera>) -> Result<(Box<dyn FrameSource>, Option<u32>)> {
         if let Some(dev) = &self.device {
-            return open_device(dev, self.width, self.height).map(|s| (s, Some(self.frames)));
+            return open_device(dev, &self.device_request(camera)).map(|s| (s, Some(self.frames)));
         }
         if self.images.is_empty() {
             bail!("give image files (or a directory of them), or --device /dev/videoN");
@@ -153,15 +173,39 @@ impl InputArgs {
     }
 }
 
+impl InputArgs {
+    /// What --device is asked for, from the options and `camera`'s file.
+    pub fn device_request(&self, camera: Option<&Camera>) -> DeviceRequest {
+        DeviceRequest {
+            width_px: self
+                .width
+                .or(camera.map(|c| c.lens.width_px))
+                .unwrap_or(640),
+            height_px: self
+                .height
+                .or(camera.map(|c| c.lens.height_px))
+                .unwrap_or(480),
+            capture: camera.and_then(|c| c.capture).unwrap_or_default(),
+        }
+    }
+}
+
 #[cfg(feature = "v4l")]
-pub fn open_device(dev: &str, w: u32, h: u32) -> Result<Box<dyn FrameSource>> {
-    let s = adis_vision::v4l::V4lSource::open(dev, w, h)?;
+pub fn open_device(dev: &str, req: &DeviceRequest) -> Result<Box<dyn FrameSource>> {
+    let rate_hz = req.capture.rate().context("camera file")?;
+    let s = adis_vision::v4l::V4lSource::open_with(
+        dev,
+        req.width_px,
+        req.height_px,
+        rate_hz,
+        &req.capture,
+    )?;
     eprintln!("capturing from {}", s.describe());
     Ok(Box::new(s))
 }
 
 #[cfg(not(feature = "v4l"))]
-pub fn open_device(dev: &str, _w: u32, _h: u32) -> Result<Box<dyn FrameSource>> {
+pub fn open_device(dev: &str, _req: &DeviceRequest) -> Result<Box<dyn FrameSource>> {
     bail!("{dev}: this build has no V4L2 support (build with --features v4l)")
 }
 
@@ -185,7 +229,7 @@ pub fn locate(
         .into_iter()
         .map(|(h, c)| (h, Detector::new(c)))
         .collect();
-    let (mut source, limit) = input.open()?;
+    let (mut source, limit) = input.open_for(Some(&cam))?;
     let mut failed = false;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
@@ -293,5 +337,52 @@ pub fn source_name(source: &dyn FrameSource, input: &InputArgs, index: u32) -> S
         None => source
             .next_name()
             .unwrap_or_else(|| format!("frame {index}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input(width: Option<u32>, height: Option<u32>) -> InputArgs {
+        InputArgs {
+            images: Vec::new(),
+            device: Some("/dev/video0".into()),
+            frames: 10,
+            width,
+            height,
+        }
+    }
+
+    /// A webcam opened for `adis locate` is asked for what its camera file says: the size it
+    /// was calibrated at and its `[capture]` settings, as `adis localize` opens it.
+    #[test]
+    fn a_device_is_opened_as_its_camera_file_says() {
+        let text = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../labs/sim-cam1.toml"),
+        )
+        .unwrap()
+        .replace(
+            "[image]\nwidth_px = 640\nheight_px = 480",
+            "[image]\nwidth_px = 1280\nheight_px = 720",
+        ) + "\n[capture]\nrate_hz = 15.0\nexposure_ms = 4.0\ngain = 20\n";
+        let cam = Camera::from_toml(&text).unwrap();
+        let req = input(None, None).device_request(Some(&cam));
+        assert_eq!((req.width_px, req.height_px), (1280, 720));
+        assert_eq!(req.capture.rate().unwrap(), 15.0);
+        assert_eq!(req.capture.exposure_ms, Some(4.0));
+        assert_eq!(req.capture.gain, Some(20));
+        // The options win over the file's size; without a camera file, 640x480 and the
+        // camera's automatic controls at 30 fps.
+        let req = input(Some(800), Some(600)).device_request(Some(&cam));
+        assert_eq!((req.width_px, req.height_px), (800, 600));
+        let req = input(None, None).device_request(None);
+        assert_eq!((req.width_px, req.height_px), (640, 480));
+        assert_eq!(req.capture, adis_vision::webcam::CaptureSettings::default());
+        assert_eq!(req.capture.rate().unwrap(), 30.0);
+        // A camera file with a rate that is none is refused as it is read.
+        let bad = text.replace("rate_hz = 15.0", "rate_hz = 0.0");
+        let e = Camera::from_toml(&bad).unwrap_err().to_string();
+        assert!(e.contains("capture.rate_hz = 0"), "{e}");
     }
 }
