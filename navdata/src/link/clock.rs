@@ -12,12 +12,15 @@
 //!   one-way delays are, the true offset is within delay / 2 of the sample's (plus the drift
 //!   over the round trip).
 //!
-//! [`ClockFilter`] keeps the last [`SAMPLES`] samples and, as NTP's clock filter does, takes
-//! the best: the one whose error bound is smallest now, its delay / 2 plus a drift allowance
-//! growing with its age ([`MAX_DRIFT_PPM`]). It also estimates the clocks' relative drift
-//! (frequency) from the best samples of a longer window ([`LONG_SAMPLES`] blocks of
-//! [`SAMPLES`]), with a bound of its own; once that bound is below the allowance, the
-//! estimate is moved along the drift and its error grows with the smaller bound.
+//! [`ClockFilter`] keeps the last [`SAMPLES`] samples and the best of each earlier block of
+//! [`SAMPLES`] (the last [`LONG_SAMPLES`] blocks) and, as NTP's clock filter does, takes the
+//! best: the one whose error bound is smallest now, its delay / 2 plus a drift allowance
+//! growing with its age ([`MAX_DRIFT_PPM`]). A spell of slow exchanges (a loaded machine, a
+//! congested link) then does not throw away a good older sample while it is still the better
+//! bound: 200 ppm of 10 s is 2 ms. It also estimates the clocks' relative drift (frequency)
+//! from the blocks' best samples, with a bound of its own; once that bound is below the
+//! allowance, the estimate is moved along the drift and its error grows with the smaller
+//! bound.
 //!
 //! The bounds hold for any asymmetry of the delays and any relative drift up to
 //! [`MAX_DRIFT_PPM`] (the property test `navdata/tests/it/clock_props.rs`). No allocation,
@@ -351,6 +354,16 @@ impl ClockFilter {
         best.filter(|&(d, bound)| bound < drift_allowance() && abs(d) <= drift_allowance())
     }
 
+    /// Every sample the estimate may come from: the recent ones, the best of the current
+    /// block and of the earlier blocks.
+    fn candidates(&self) -> impl Iterator<Item = &Point> {
+        self.recent
+            .iter()
+            .chain(self.long.iter())
+            .chain(core::iter::once(&self.block_best))
+            .flatten()
+    }
+
     /// The offset (µs) and its error bound (µs) at node time `t_us`, unrounded.
     fn predict(&self, t_us: f64) -> Option<(f64, f64)> {
         let mut best: Option<(f64, f64)> = None;
@@ -359,7 +372,7 @@ impl ClockFilter {
                 best = Some((off, err));
             }
         };
-        for p in self.recent.iter().flatten() {
+        for p in self.candidates() {
             let age = abs(t_us - p.mid_us);
             consider(p.offset_us, p.error_us + drift_allowance() * age);
             if let Some((d, bound)) = self.drift {
@@ -373,7 +386,7 @@ impl ClockFilter {
     }
 
     fn best_point(&self, t_us: f64) -> Option<Point> {
-        self.recent.iter().flatten().copied().min_by(|a, b| {
+        self.candidates().copied().min_by(|a, b| {
             let ea = a.error_us + drift_allowance() * abs(t_us - a.mid_us);
             let eb = b.error_us + drift_allowance() * abs(t_us - b.mid_us);
             ea.total_cmp(&eb)
@@ -455,6 +468,36 @@ mod tests {
         assert_eq!(e.delay_us, 400);
         // 200 µs of delay / 2 plus 200 ppm of 2 s of age.
         assert!(e.error_us > 200 + 395 && e.error_us < 200 + 420, "{e:?}");
+    }
+
+    /// A spell of slow exchanges (100 ms round trips for 12 s, as a loaded machine gave once)
+    /// after good ones (25 ms): the estimate keeps the good sample's bound, aged, instead of
+    /// taking the slow ones' 50 ms once the good ones left the last 8.
+    #[test]
+    fn a_spell_of_slow_exchanges_keeps_the_good_bound() {
+        let mut f = ClockFilter::new();
+        let mut t = 0;
+        for k in 0..8u64 {
+            t = 250_000 * (k + 1);
+            f.add(1, sample(t, 20_000, 10, 5_000, 4_800_000)).unwrap();
+        }
+        for k in 0..12u64 {
+            t = 2_000_000 + 1_000_000 * (k + 1);
+            f.add(1, sample(t, 50_000, 10, 50_000, 4_800_000)).unwrap();
+        }
+        let e = f.estimate(t).unwrap();
+        // 12.5 ms of delay / 2 plus 200 ppm of 12 s: about 15 ms, not 50.
+        assert!(e.error_us < 16_000, "{e:?}");
+        assert_eq!(e.delay_us, 25_000);
+        assert!(
+            (e.offset_us - 4_800_000).unsigned_abs() <= e.error_us,
+            "{e:?}"
+        );
+        // Aged past a fresh slow one's bound (250 s later: 12.5 ms + 50 ms of allowance), it
+        // gives way.
+        let t = t + 250_000_000;
+        f.add(1, sample(t, 50_000, 10, 50_000, 4_800_000)).unwrap();
+        assert_eq!(f.estimate(t).unwrap().delay_us, 100_000);
     }
 
     #[test]
