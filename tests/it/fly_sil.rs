@@ -576,8 +576,11 @@ fn two_adis_fly_processes_one_drone_each() {
             .collect();
         let e = lab::rms(&s, setpoints[k]);
         eprintln!("two adis fly processes: drone {} RMS {e:.3} m", k + 1);
+        // A count of ground-truth samples enough for an RMS over the 8 s, not a rate: the
+        // simulator sends one per 10 ms of simulated time and skips those a stall made it miss
+        // (471 of 800 reached this thread once, with two busy loops and a load average of 14).
         assert!(
-            s.len() > 600 && e < 0.10,
+            s.len() >= 200 && e < 0.10,
             "drone {}: RMS {e} over {}",
             k + 1,
             s.len()
