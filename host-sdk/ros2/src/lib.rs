@@ -104,20 +104,36 @@ pub const STREAM_QOS: Qos = Qos::BestEffortLast1;
 /// How many recent fixes [`StampClock`] keeps.
 pub const STAMP_WINDOW: usize = 64;
 
-/// Maps the localization server's clock (`timestamp_us`: µs since the server started) onto
-/// UNIX time: the smallest (arrival − capture) of the recent fixes is taken as the clocks'
-/// offset (the fastest fix's network and server delay is counted as zero, as the firmware's
-/// `FixClock` does); a fix's stamp is its capture time plus that offset.
+/// A sender's clock that goes back by more than this has restarted (a localization server or
+/// a drone's firmware started again): its offset is measured anew, ns. Smaller steps back are
+/// the order of the messages (fixes of one output come from frames of different capture
+/// times).
+pub const CLOCK_RESTART_NS: i128 = 1_000_000_000;
+
+/// Maps a sender's clock onto UNIX time: the localization server's (a fix's `timestamp_us`,
+/// µs since the server started) or a drone's (a telemetry message's `time_us`, the
+/// firmware's clock). The smallest (arrival − sender time) of the recent messages is taken as
+/// the clocks' offset (the fastest message's network and processing delay is counted as zero,
+/// as the firmware's `FixClock` does); a message's stamp is its sender time plus that offset.
+/// A sender time more than [`CLOCK_RESTART_NS`] before the last one starts the offset anew.
 #[derive(Debug, Clone, Default)]
 pub struct StampClock {
     offsets_ns: VecDeque<i128>,
+    last_ns: Option<i128>,
 }
 
 impl StampClock {
-    /// A fix captured at `timestamp_us` (server time) arrived at `arrival_unix_ns`: its
-    /// capture time in UNIX ns.
+    /// A message of sender time `timestamp_us` arrived at `arrival_unix_ns`: its sender time
+    /// in UNIX ns.
     pub fn stamp(&mut self, timestamp_us: u64, arrival_unix_ns: u64) -> u64 {
         let t_ns = timestamp_us as i128 * 1000;
+        if self
+            .last_ns
+            .is_some_and(|last| t_ns + CLOCK_RESTART_NS < last)
+        {
+            self.offsets_ns.clear();
+        }
+        self.last_ns = Some(t_ns);
         if self.offsets_ns.len() == STAMP_WINDOW {
             self.offsets_ns.pop_front();
         }
@@ -147,6 +163,8 @@ pub struct BridgeCore {
     volume: FlightVolume,
     altitude: BTreeMap<u16, (f64, u64)>,
     clock: StampClock,
+    /// Each lab drone's clock (its telemetry's `time_us`) onto UNIX time.
+    drone_clocks: BTreeMap<u16, StampClock>,
 }
 
 /// What a fix or a telemetry message becomes.
@@ -257,6 +275,7 @@ impl BridgeCore {
             volume,
             altitude: BTreeMap::new(),
             clock: StampClock::default(),
+            drone_clocks: BTreeMap::new(),
         }
     }
 
@@ -319,16 +338,27 @@ impl BridgeCore {
         )
     }
 
-    /// A drone's telemetry, arrived at `now_unix_ns` (its stamp: the drone's clock is not
-    /// mapped): odometry and tf (when its position is known), battery and state.
+    /// A drone's telemetry, arrived at `now_unix_ns`: odometry and tf (when its position is
+    /// known), battery and state, stamped with the drone's time of the state (`time_us`, the
+    /// firmware's clock, mapped onto UNIX time by a [`StampClock`] per drone of the lab; a
+    /// drone that is not in the lab: the arrival).
     pub fn on_telemetry(&mut self, t: &Telemetry, now_unix_ns: u64) -> Vec<Out> {
         let id = t.drone_id;
         let mut out = Vec::with_capacity(4);
         if t.altitude_m.is_finite() {
             self.altitude.insert(id, (t.altitude_m as f64, now_unix_ns));
         }
+        // Bounded: one clock per drone of the lab.
+        let stamp = if self.drones.contains(&id) {
+            self.drone_clocks
+                .entry(id)
+                .or_default()
+                .stamp(t.time_us, now_unix_ns)
+        } else {
+            now_unix_ns
+        };
         let header = Header {
-            stamp: Time::from_unix_ns(now_unix_ns),
+            stamp: Time::from_unix_ns(stamp),
             frame_id: WORLD_FRAME.into(),
         };
         let p = t.position_world_m.map(|v| v as f64);
@@ -488,6 +518,63 @@ mod tests {
         assert_eq!(c.stamp(1_000, 10_000_000), 10_000_000);
         // 2 ms slower: stamped at the first fix's offset.
         assert_eq!(c.stamp(2_000, 13_000_000), 11_000_000);
+        // A little out of order (another frame's fix): the same offset.
+        assert_eq!(c.stamp(1_500, 12_000_000), 10_500_000);
+    }
+
+    #[test]
+    fn a_restarted_sender_is_mapped_anew() {
+        let mut c = StampClock::default();
+        // A server up for 100 s, its fixes 1 ms on the way.
+        let s = 1_000_000_000_000u64; // UNIX ns of its start
+        assert_eq!(
+            c.stamp(100_000_000, s + 100_001_000_000),
+            s + 100_001_000_000
+        );
+        // It restarts 10 s later: its clock is at 0.5 s. Stamped from its new offset, not
+        // 100 s in the past by the old one.
+        let restart = s + 110_000_000_000;
+        let got = c.stamp(500_000, restart + 500_000_000 + 2_000_000);
+        assert_eq!(got, restart + 502_000_000);
+    }
+
+    #[test]
+    fn telemetry_is_stamped_with_the_drones_time() {
+        let mut c = core();
+        let t = |time_us| Telemetry {
+            drone_id: 1,
+            time_us,
+            position_world_m: [0.0, 0.0, 1.0],
+            ..Telemetry::default()
+        };
+        let odom_stamp = |out: Vec<Out>| {
+            out.into_iter()
+                .find_map(|o| match o {
+                    Out::Odom(_, m) => Some(m.header.stamp),
+                    _ => None,
+                })
+                .unwrap()
+        };
+        let base = 5_000_000_000u64;
+        // The drone's state at 2.0 s arrives 1 ms later; the next, at 2.1 s, 40 ms later
+        // (Wi-Fi): stamped at 2.1 s on the first one's offset, not at its arrival.
+        assert_eq!(
+            odom_stamp(c.on_telemetry(&t(2_000_000), base + 1_000_000)),
+            Time::from_unix_ns(base + 1_000_000)
+        );
+        assert_eq!(
+            odom_stamp(c.on_telemetry(&t(2_100_000), base + 140_000_000)),
+            Time::from_unix_ns(base + 101_000_000)
+        );
+        // A drone that is not in the lab: its arrival.
+        let stranger = Telemetry {
+            drone_id: 77,
+            ..t(9)
+        };
+        assert_eq!(
+            odom_stamp(c.on_telemetry(&stranger, base + 7)),
+            Time::from_unix_ns(base + 7)
+        );
     }
 
     #[test]
