@@ -224,10 +224,9 @@ fn a_recorded_lab_replays_every_frame_as_fast_as_possible_and_ends_with_it() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-#[test]
-fn a_camera_node_records_the_frames_and_capture_times_it_replays() {
-    let d = dir("record");
-    render(&d, "sim-cam1.toml", "src", 8, 20.0, 0.5);
+/// `adis camera` replaying `d/src` as fast as it can and recording it into `d/rec`: its
+/// configuration file, the recording's folder and its output.
+fn node_records(d: &Path) -> (PathBuf, PathBuf, Output) {
     let node = d.join("node.toml");
     // Nothing listens at the server's address: the node counts its send errors and goes on.
     let port = UdpSocket::bind("127.0.72.1:0")
@@ -258,6 +257,14 @@ fn a_camera_node_records_the_frames_and_capture_times_it_replays() {
         ],
         Duration::from_secs(120),
     );
+    (node, rec, out)
+}
+
+#[test]
+fn a_camera_node_records_the_frames_and_capture_times_it_replays() {
+    let d = dir("record");
+    render(&d, "sim-cam1.toml", "src", 8, 20.0, 0.5);
+    let (node, rec, out) = node_records(&d);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -333,35 +340,7 @@ fn a_camera_node_records_jpeg_frames_as_they_came() {
         src.join(TIMESTAMPS_FILE),
     )
     .unwrap();
-    let node = d.join("node.toml");
-    let port = UdpSocket::bind("127.0.72.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    std::fs::write(
-        &node,
-        format!(
-            "[node]\ncamera_id = 1\nkey_file = \"lab.key\"\nserver = \"127.0.72.1:{port}\"\n[camera]\nsource = \"files\"\ncamera = \"sim-cam1.toml\"\nfiles = \"src\"\n[[colour]]\nname = \"pink\"\n"
-        ),
-    )
-    .unwrap();
-    let rec = d.join("rec");
-    let out = run(
-        &[
-            "camera",
-            "--config",
-            node.to_str().unwrap(),
-            "--record",
-            rec.to_str().unwrap(),
-            "--replay-speed",
-            "max",
-            "--json",
-            "--status-every",
-            "0",
-        ],
-        Duration::from_secs(120),
-    );
+    let (_, rec, out) = node_records(&d);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     let got = image_paths(&rec).unwrap();
