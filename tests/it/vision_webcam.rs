@@ -2,11 +2,10 @@
 //! projectPoints with lens distortion, 5 cm pink discs on a textured floor under uneven light,
 //! sensor noise), encoded as a webcam sends them: JPEG q85 4:2:0 (OpenCV's imwrite, libjpeg) and
 //! YUYV 4:2:2. ADIS decodes and detects them and maps the centroids to the floor with the true
-//! camera: every marker found, floor error max <= 3 mm and mean <= 1 mm on YUYV (JPEG, seeds 1
-//! and 2: every marker found and mean <= 1 mm, with the model of the file's chroma coding and
-//! the luma edge blend of 4:2:0 frames; max held to 3.3 mm, short of 3 mm on seed 1); the
-//! blurred frames (a marker moving 1 m/s through a 15 ms exposure, the mean of 32 OpenCV
-//! renders) put the centroid within 5 mm of the marker's mid-exposure position.
+//! camera: every marker found, floor error max <= 3 mm and mean <= 1 mm on YUYV and on JPEG
+//! (seeds 1 and 2; with the model of the file's chroma coding and the luma edge blend of 4:2:0
+//! frames); the blurred frames (a marker moving 1 m/s through a 15 ms exposure, the mean of 32
+//! OpenCV renders) put the centroid within 5 mm of the marker's mid-exposure position.
 use adis_tests::common;
 
 use adis_vision::frame::{
@@ -184,14 +183,14 @@ fn formats_meet_the_floor_goals(py: &Path, seed: &str) {
                 "seed {seed} {format:>12} on {how:>20}: {}/{} found, floor error max {:.2} mm, mean {:.2} mm",
                 s.found, s.markers, s.max_mm, s.mean_mm
             );
-            // The goals: every marker found, max 3 mm, mean 1 mm. JPEG q85 4:2:0 meets the
-            // mean and the count with the model of its chroma coding and the luma edge blend;
-            // its max is held to what it reaches (seed 1 3.01 mm, seed 2 2.76 mm; 3.69 and 2.86
-            // mm before the model, which found 149 of seed 2's 150).
+            // The goals: every marker found, max 3 mm, mean 1 mm. JPEG q85 4:2:0 meets them
+            // with the model of its chroma coding (its disc sized by the measured coverage) and
+            // the luma edge blend (weighed down where it disagrees with the chroma): seed 1
+            // 2.98 mm, seed 2 2.46 mm (3.01 and 2.76 mm before the sizing and the agreement
+            // weight; 3.69 and 2.86 mm before the model, which found 149 of seed 2's 150).
             let goal_mm = match format {
                 "png" => (1.5, 0.5),
-                "yuyv" => (3.0, 1.0),
-                _ => (3.3, 1.0),
+                _ => (3.0, 1.0),
             };
             if full_res && (s.found != s.markers || s.max_mm > goal_mm.0 || s.mean_mm > goal_mm.1) {
                 failed.push(format!(

@@ -766,6 +766,9 @@ pub(crate) struct Coverage {
     pub fg: (f64, f64),
     /// The floor's mean (Cb, Cr): a ring from the radius + 1.5 px to the radius + 5 px.
     pub bg: (f64, f64),
+    /// The sum of the weights of the last pass: the marker's area (px²) as its chroma
+    /// coverage says, within the window.
+    pub sum_w: f64,
 }
 
 /// Re-centring passes of the coverage centroid, at most; it stops once a pass moves the centre
@@ -879,7 +882,12 @@ pub(crate) fn coverage_centroid_of(
         let next = (su / sw, sv / sw);
         let moved = (next.0 - centre.0).hypot(next.1 - centre.1);
         centre = next;
-        out = Some(Coverage { centre, fg, bg });
+        out = Some(Coverage {
+            centre,
+            fg,
+            bg,
+            sum_w: sw,
+        });
         if moved < COVERAGE_SETTLED_PX {
             break;
         }
@@ -893,10 +901,14 @@ const EDGE_RAYS: usize = 32;
 const EDGE_SAMPLES: usize = 33;
 /// The luma contrast (levels) at which the luma edge centre gets half the weight.
 const EDGE_HALF_WEIGHT_LEVELS: f64 = 15.0;
+/// The distance between the luma edge centre and the chroma centroid (px) at which the luma
+/// edge's weight is halved again: about twice the two estimates' typical disagreement on
+/// JPEG q85 4:2:0 frames (each is within 0.1-0.2 px of the truth on most markers).
+const EDGE_AGREEMENT_PX: f64 = 0.5;
 
 /// A 4:2:0 frame's coverage centroid `chroma` blended with the centre of the marker's luma edge
-/// ([`luma_edge_centre`]), weighed by the luma contrast c: `c² / (c² + 15²)` to the luma
-/// centre. Chroma that a JPEG keeps at a quarter of the samples, coarsely quantized, moves a
+/// ([`luma_edge_centre`]), weighed by the luma contrast c and the distance d (px) between the
+/// two: `c² / (c² + 15²) / (1 + (d / 0.5)²)` to the luma centre. Chroma that a JPEG keeps at a quarter of the samples, coarsely quantized, moves a
 /// small marker's chroma centroid by up to 0.4 px; its luma edge is at full resolution but
 /// disturbed by the floor's texture and weak where the marker's brightness is close to the
 /// floor's: the two errors are independent, and the blend is better than either on the
@@ -906,7 +918,11 @@ fn luma_edge_blend(rgb: &[u8], w: usize, h: usize, area_px: f64, chroma: (f64, f
         return chroma;
     };
     let c2 = contrast * contrast;
-    let k = c2 / (c2 + EDGE_HALF_WEIGHT_LEVELS * EDGE_HALF_WEIGHT_LEVELS);
+    let by_contrast = c2 / (c2 + EDGE_HALF_WEIGHT_LEVELS * EDGE_HALF_WEIGHT_LEVELS);
+    // Two estimates further apart than their errors explain: one of them is disturbed (the
+    // luma edge by the floor's texture, more often), and the blend keeps closer to the chroma.
+    let apart = (edge.0 - chroma.0).hypot(edge.1 - chroma.1) / EDGE_AGREEMENT_PX;
+    let k = by_contrast / (1.0 + apart * apart);
     (
         chroma.0 + k * (edge.0 - chroma.0),
         chroma.1 + k * (edge.1 - chroma.1),
@@ -1200,9 +1216,10 @@ mod tests {
                 (contrast - (marker - floor).abs()).abs() < 1.0,
                 "{contrast}"
             );
-            // A strong contrast puts the blend near the edge's centre.
+            // The blend's weight: the contrast's, halved again at 0.5 px between the two.
             let b = luma_edge_blend(&rgb, w, h, area, (c.0 + 0.3, c.1 - 0.25));
-            let k = contrast * contrast / (contrast * contrast + 225.0);
+            let apart = (got.0 - c.0 - 0.3).hypot(got.1 - c.1 + 0.25) / 0.5;
+            let k = contrast * contrast / (contrast * contrast + 225.0) / (1.0 + apart * apart);
             assert!((b.0 - (c.0 + 0.3 + k * (got.0 - c.0 - 0.3))).abs() < 1e-9);
         }
         // No contrast, or too close to the border: no luma centre, the chroma one stands.
@@ -1214,6 +1231,27 @@ mod tests {
         );
         let rgb = grey_disc(w, h, (5.0, 15.0), r, 140.0, 118.0);
         assert_eq!(luma_edge_centre(&rgb, w, h, area, (5.0, 15.0)), None);
+    }
+
+    #[test]
+    fn a_luma_edge_far_from_the_chroma_centroid_moves_it_little() {
+        // A luma edge that agrees with the chroma centroid (0.1 px) moves it most of the way
+        // at a strong contrast; one a pixel away (a floor's texture under the edge, as on the
+        // worst markers of the JPEG frames) moves it by under a fifth of the way.
+        let (w, h) = (40, 30);
+        let r = 3.25;
+        let area = std::f64::consts::PI * r * r;
+        let c = (20.3, 14.6);
+        let rgb = grey_disc(w, h, c, r, 158.0, 118.0);
+        for (off, least, most) in [(0.1, 0.7, 1.0), (1.0, 0.0, 0.2)] {
+            let chroma = (c.0 + off, c.1);
+            let b = luma_edge_blend(&rgb, w, h, area, chroma);
+            let share = (chroma.0 - b.0) / off;
+            assert!(
+                (least..=most).contains(&share),
+                "{off} px apart: moved {share} of the way"
+            );
+        }
     }
 
     proptest::proptest! {

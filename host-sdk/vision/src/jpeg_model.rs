@@ -37,6 +37,12 @@ const SETTLED_PASSES: usize = 3;
 /// centre's phase on the 2x2 sample grid by up to half as fast as the centre, so each pass keeps
 /// at most half of the last one's error: three leave 1/8 of a shift of at most 0.1 px.
 const FIXED_POINT_PASSES: usize = 3;
+/// Passes that set the model disc's contrast and radius to the measured coverage's, before the
+/// fixed point.
+const SIZE_PASSES: usize = 3;
+/// The model disc's radius stays within these times the threshold area's.
+const MIN_RADIUS_SCALE: f64 = 0.7;
+const MAX_RADIUS_SCALE: f64 = 1.3;
 
 /// The coding of one JPEG's chroma (its two quantization tables) and the scratch to model it.
 #[derive(Debug, Clone)]
@@ -131,22 +137,35 @@ impl JpegChromaModel {
         // The disc's contrast before coding: the one whose coded interior has the measured
         // contrast (the coding flattens a small disc's peak), to first order.
         let measured_amp = amp;
-        self.render_cover(win, local(c), r0);
-        let sim = self.code_and_measure(win, bg, amp, area_px, local(c), COVERAGE_PASSES)?;
-        let got = (sim.fg.0 - sim.bg.0, sim.fg.1 - sim.bg.1);
-        let along = got.0 * measured_amp.0 + got.1 * measured_amp.1;
-        if !(along.is_finite() && along > 0.0) {
-            return None;
+        // The disc's radius: the one whose coded coverage has the measured coverage's sum (the
+        // threshold's area, which the window keeps, is up to a fifth off on a JPEG's chroma).
+        let mut r_disc = r0;
+        let mut sim = None;
+        for _ in 0..SIZE_PASSES {
+            self.render_cover(win, local(c), r_disc);
+            let s = self.code_and_measure(win, bg, amp, area_px, local(c), COVERAGE_PASSES)?;
+            let got = (s.fg.0 - s.bg.0, s.fg.1 - s.bg.1);
+            let along = got.0 * measured_amp.0 + got.1 * measured_amp.1;
+            if !(along.is_finite() && along > 0.0) {
+                return None;
+            }
+            let k = (m2 / along).clamp(0.5, 2.0);
+            amp = (amp.0 * k, amp.1 * k);
+            let ratio = measured.sum_w / s.sum_w;
+            if ratio.is_finite() && ratio > 0.0 {
+                r_disc =
+                    (r_disc * ratio.sqrt()).clamp(MIN_RADIUS_SCALE * r0, MAX_RADIUS_SCALE * r0);
+            }
+            sim = Some(s);
         }
-        let k = (m2 / along).clamp(0.5, 2.0);
-        amp = (amp.0 * k, amp.1 * k);
+        let sim = sim?;
         // The shift of the last pass: where each pass's coded centroids start, so that they
         // settle in a pass or two.
         let mut shift = (sim.centre.0 - local(c).0, sim.centre.1 - local(c).1);
         let mut est = c;
         for pass in 0..FIXED_POINT_PASSES {
             let pos = local(est);
-            self.render_cover(win, pos, r0);
+            self.render_cover(win, pos, r_disc);
             let start = (pos.0 + shift.0, pos.1 + shift.1);
             let mut sum = (0.0, 0.0);
             // The passes before the last find the neighbourhood at the measured contrast; the
@@ -407,6 +426,51 @@ mod tests {
     }
 
     #[test]
+    fn the_model_disc_takes_the_coverage_size_not_the_thresholds() {
+        // A JPEG's chroma makes a marker's threshold area up to a fifth larger than the disc:
+        // here the disc is 33 px² and the detector measures it (and corrects it) as if it were
+        // 40 px². The model's disc takes the measured coverage's size, and the correction is
+        // as good as with the true area (to the 0.01 px the rounding of the steps makes the
+        // fixed point jump by). Measured on 16 positions with libjpeg's q85 tables: mean
+        // 0.063 px with a disc of the threshold's area (0.045 px with the true area) before;
+        // now 0.047 px sized by the coverage (0.055 px with the true area).
+        let mut model = JpegChromaModel::new_420(&q85_tables());
+        let (true_area, threshold_area) = (33.0, 40.0);
+        let (mut sized, mut exact, mut n) = (0.0, 0.0, 0.0);
+        for i in 0..16 {
+            let truth = (96.0 + 1.13 * f64::from(i), 48.0 + 0.77 * f64::from(i));
+            let err = |p: (f64, f64)| (p.0 - truth.0).hypot(p.1 - truth.1);
+            let r = (true_area / std::f64::consts::PI).sqrt();
+            let win = |c: f64| ((c - r - 8.0) / 16.0).floor() * 16.0;
+            let (x0, y0) = (win(truth.0), win(truth.1));
+            let w = Window { w: 48, h: 48 };
+            let local = (truth.0 - x0, truth.1 - y0);
+            model.render_cover(w, local, r);
+            let c = model
+                .code_and_measure(
+                    w,
+                    (-10.0, 5.0),
+                    (40.0, 60.0),
+                    threshold_area,
+                    local,
+                    COVERAGE_PASSES,
+                )
+                .unwrap();
+            let measured = Coverage {
+                centre: (c.centre.0 + x0, c.centre.1 + y0),
+                ..c
+            };
+            sized += err(model.corrected(threshold_area, &measured));
+            let at_true = coded(&mut model, truth, true_area);
+            exact += err(model.corrected(true_area, &at_true));
+            n += 1.0;
+        }
+        let (sized, exact) = (sized / n, exact / n);
+        eprintln!("sized by the coverage {sized:.4} px, true area {exact:.4} px");
+        assert!(sized < exact + 0.01, "{sized} px against {exact} px");
+    }
+
+    #[test]
     fn the_coding_moves_a_centroid_and_the_correction_brings_it_back() {
         // Even fine steps move the centroid by up to 0.06 px (the 2x2 sampling's phase); coarse
         // ones (libjpeg's q85 table: 5 to 30; all 20, coarser than a webcam's) by more, with
@@ -414,7 +478,7 @@ mod tests {
         // 0.02 px with fine steps (their rounding alone moves the centroid by 0.01 px), closer
         // than the coded centroid with coarse ones (the correction averages over contrasts).
         let area = 33.0;
-        // Measured: step 1 0.050 -> 0.005 px, q85 0.113 -> 0.046 px, 20 0.177 -> 0.116 px.
+        // Measured: step 1 0.050 -> 0.005 px, q85 0.113 -> 0.055 px, 20 0.177 -> 0.118 px.
         for (step, tables, tol, ratio) in [
             ("1", flat_tables(1), 0.02, 0.5),
             ("q85", q85_tables(), f64::INFINITY, 0.5),
@@ -453,18 +517,21 @@ mod tests {
             centre: (50.0, 50.0),
             fg: (1.0, 1.0),
             bg: (1.0, 1.0),
+            sum_w: 33.0,
         };
         assert_eq!(m.corrected(33.0, &flat), (50.0, 50.0));
         let nan = Coverage {
             centre: (f64::NAN, 50.0),
             fg: (50.0, 1.0),
             bg: (1.0, 1.0),
+            sum_w: 33.0,
         };
         assert!(m.corrected(33.0, &nan).0.is_nan());
         let huge = Coverage {
             centre: (50.0, 50.0),
             fg: (50.0, 1.0),
             bg: (1.0, 1.0),
+            sum_w: 33.0,
         };
         assert_eq!(m.corrected(5000.0, &huge), (50.0, 50.0));
         assert_eq!(m.corrected(f64::NAN, &huge), (50.0, 50.0));
