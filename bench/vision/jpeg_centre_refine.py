@@ -3,7 +3,8 @@
 renderer's true projected centres (px): the detector's chroma coverage centroid (a numpy copy
 of host-sdk/vision/src/detect.rs `coverage_centroid`) and the luma and model-fit refinements
 evaluated for JPEG q85 4:2:0, and a numpy copy of the model of the file's chroma coding
-(docs/vision.md, "Webcam formats"). Frames are decoded by OpenCV
+(docs/vision.md, "Webcam formats"; given the true area, so without the Rust model's sizing of
+its disc by the measured coverage). Frames are decoded by OpenCV
 (libjpeg, fancy upsampling). Each estimator starts from the chroma coverage centroid of a start
 0.86 px off the true centre (as a threshold centroid is), with the marker's area 33 px.
 
@@ -223,10 +224,14 @@ def coding_model(C, Y, s, a):
     return est + origin
 
 
-def blend(C, Y, s, a, half_levels=15.0):
-    """detect.rs `luma_edge_blend`: the luma edge centre weighted c² / (c² + 15²)."""
+def blend(C, Y, s, a, half_levels=15.0, agreement_px=None):
+    """detect.rs `luma_edge_blend`: the luma edge centre weighted c² / (c² + 15²), and with
+    `agreement_px` (ADIS: 0.5) divided by 1 + (d / agreement_px)² for the distance d between the
+    two estimates."""
     e, con = luma_edge(Y, s, a)
     k = con**2 / (con**2 + half_levels**2)
+    if agreement_px is not None:
+        k /= 1 + (np.hypot(*(e - s)) / agreement_px) ** 2
     return s + k * (e - s)
 
 
@@ -243,7 +248,10 @@ METHODS = {
     "luma edge, 32 rays": lambda C, Y, s, a: luma_edge(Y, s, a)[0],
     "chroma centroid + luma edge, blended (before the coding model)": blend,
     "chroma centroid, coding model": coding_model,
-    "coding model + luma edge, blended (ADIS, 4:2:0)": lambda C, Y, s, a: blend(C, Y, coding_model(C, Y, s, a), a),
+    "coding model + luma edge, blended (before the agreement weight)": lambda C, Y, s, a: blend(C, Y, coding_model(C, Y, s, a), a),
+    "coding model + luma edge, blended, agreement weight (ADIS, 4:2:0)": lambda C, Y, s, a: blend(
+        C, Y, coding_model(C, Y, s, a), a, agreement_px=0.5
+    ),
 }
 
 ENCODINGS = {
