@@ -49,6 +49,18 @@ network={{
 """
 
 
+# The WEP key's file in the chroot: iwconfig's key argument (s:ASCII or HEX), mode 0600.
+WEP_KEY_PATH = "/etc/adis/wep.key"
+
+
+def wep_key_file(net):
+    """The content of WEP_KEY_PATH for a WEP network (iwconfig's `key` argument), or None."""
+    wep = net.get("wep_key", "")
+    if not wep:
+        return None
+    return (("s:" + wep) if len(wep) in (5, 13) else wep) + "\n"
+
+
 def network_boot(net, drone):
     """The boot script's lines that join the lab network (BusyBox sh on the drone): open, WEP
     (iwconfig's key) or WPA2/WPA-PSK (wpa_supplicant from the chroot, then a bounded wait)."""
@@ -61,9 +73,12 @@ wmiconfig -i ath0 --setkeepalive 1
 """
     if wpa_psk(net) is None:
         key = ""
+        said = ""
         if wep:
-            key = "key " + q(("s:" + wep) if len(wep) in (5, 13) else wep) + " "
-        return f"""# Managed mode on the lab network ({'WEP' if wep else 'open'}), reserved address, keep-alive (the chip freezes without it).
+            # The key stays in its own 0600 file (wep_key_file), not in this world-readable script.
+            key = f'key "$(cat $MNT{WEP_KEY_PATH})" '
+            said = f"\n# The WEP key is read from the stick's {WEP_KEY_PATH} (mode 0600)."
+        return f"""# Managed mode on the lab network ({'WEP' if wep else 'open'}), reserved address, keep-alive (the chip freezes without it).{said}
 # The stock firmware serves DHCP on its own network (udhcpd on ath0): never on the lab's.
 killall udhcpd
 ifconfig ath0 down
@@ -417,6 +432,12 @@ listen = "0.0.0.0:2323"
         with os.fdopen(fd, "w") as f:
             f.write(wpa_conf)
         os.chmod(f"{root}/etc/adis/wpa_supplicant.conf", 0o600)
+    wep_conf = wep_key_file(net)
+    if wep_conf:  # 0600 from the start, as the PSK
+        fd = os.open(f"{root}{WEP_KEY_PATH}", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(wep_conf)
+        os.chmod(f"{root}{WEP_KEY_PATH}", 0o600)
     open(f"{root}/etc/passwd", "w").write("root:x:0:0:root:/:/bin/sh\n")
     open(f"{root}/etc/group", "w").write("root:x:0:\n")
     open(f"{root}/etc/hosts", "w").write(f"127.0.0.1 localhost\n{net['host']} adis-host\n")

@@ -3,7 +3,8 @@
 //! `qemu-arm -r 2.6.32` and parses the configuration mkroot.py writes), the PSK mkroot.py derives
 //! (against the real wpa_passphrase and IEEE 802.11i's test vectors), the validation of the lab
 //! file's `[network]` keys, and the boot script's WPA2 path in a fake drone (BusyBox sh with
-//! recording stubs): wpa_supplicant started from the chroot, a bounded wait for the handshake.
+//! recording stubs): wpa_supplicant started from the chroot, a bounded wait for the handshake;
+//! and its WEP path: the key read from its own 0600 file.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
 use std::os::unix::fs::PermissionsExt;
@@ -436,38 +437,68 @@ fn lab_file_network_keys_are_validated() {
         );
         assert!(!root.join("boot/adis-boot.sh").exists(), "{network}");
     }
-    let good: Vec<(String, Option<&str>)> = vec![
-        ("ssid = \"lab\"\npassphrase = \"12345678\"".into(), None),
+    // WEP: the boot script reads the key from its own 0600 file; the key is not in the script.
+    let wep_line = "iwconfig ath0 mode managed key \"$(cat $MNT/etc/adis/wep.key)\" essid lab";
+    let good: Vec<(String, Option<&str>, Option<&str>)> = vec![
+        (
+            "ssid = \"lab\"\npassphrase = \"12345678\"".into(),
+            None,
+            None,
+        ),
         (
             format!("ssid = \"lab\"\npassphrase = \"{}\"", "c".repeat(63)),
             None,
+            None,
         ),
-        (format!("ssid = \"lab\"\npsk_hex = \"{h64}\""), None),
+        (format!("ssid = \"lab\"\npsk_hex = \"{h64}\""), None, None),
         (
             "ssid = \"lab\"\nwep_key = \"abcde\"".into(),
-            Some("iwconfig ath0 mode managed key s:abcde essid lab"),
+            Some(wep_line),
+            Some("s:abcde"),
         ),
         (
             "ssid = \"lab\"\nwep_key = \"0123456789abc\"".into(),
-            Some("iwconfig ath0 mode managed key s:0123456789abc essid lab"),
+            Some(wep_line),
+            Some("s:0123456789abc"),
         ),
         (
             "ssid = \"lab\"\nwep_key = \"0123456789\"".into(),
-            Some("iwconfig ath0 mode managed key 0123456789 essid lab"),
+            Some(wep_line),
+            Some("0123456789"),
         ),
         (
             format!("ssid = \"lab\"\nwep_key = \"{}\"", "d".repeat(26)),
-            Some("iwconfig ath0 mode managed key dddddddddddddddddddddddddd essid lab"),
+            Some(wep_line),
+            Some("dddddddddddddddddddddddddd"),
         ),
         (
             "ssid = \"my lab\"\npassphrase = \"\"".into(),
             Some("iwconfig ath0 mode managed essid 'my lab'"),
+            None,
         ),
     ];
-    for (network, iwconfig) in &good {
+    for (network, iwconfig, wep_key) in &good {
         let root = mkroot_ok(&dir, network);
         let conf = root.join("etc/adis/wpa_supplicant.conf");
         let boot = std::fs::read_to_string(root.join("boot/adis-boot.sh")).unwrap();
+        let wep_file = root.join("etc/adis/wep.key");
+        match wep_key {
+            None => assert!(!wep_file.exists(), "{network}: no WEP, no wep.key"),
+            Some(key) => {
+                assert_eq!(
+                    std::fs::read_to_string(&wep_file).unwrap(),
+                    format!("{key}\n"),
+                    "{network}"
+                );
+                let mode = std::fs::metadata(&wep_file).unwrap().permissions().mode() & 0o777;
+                assert_eq!(mode, 0o600, "{network}: wep.key mode {mode:o}");
+                let bare = key.trim_start_matches("s:");
+                assert!(
+                    !boot.contains(bare),
+                    "{network}: the key is in the boot script"
+                );
+            }
+        }
         match iwconfig {
             None => {
                 assert!(conf.is_file(), "{network}");
@@ -483,20 +514,12 @@ fn lab_file_network_keys_are_validated() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The boot script of a WPA2 lab file in a fake drone: BusyBox sh, stubs recording mount,
-/// ifconfig, iwconfig, route, wmiconfig, pidof and chroot. The chroot stub answers wpa_cli's
-/// `status` with wpa_state=COMPLETED from the ADIS_TEST_ASSOC_AFTER-th call on (SCANNING before).
-#[test]
-fn boot_script_starts_wpa_supplicant_and_waits_a_bounded_time() {
-    if !tools(&["python3"]) {
-        return;
-    }
-    let Some(busybox) = which("busybox") else {
-        skip("busybox missing");
-        return;
-    };
-    let dir = tmp("boot");
-    let root = mkroot_ok(&dir, "ssid = \"adis lab\"\npassphrase = \"password\"");
+/// A fake drone's commands in dir/stubs, for the boot script under BusyBox sh: stubs that record
+/// each call (`NAME ARGS` in $ADIS_CALLS) for mount, ifconfig, iwconfig, route, wmiconfig,
+/// killall, pidof (program.elf runs, nothing else) and chroot (wpa_supplicant exits
+/// $ADIS_TEST_WPA_RC; wpa_cli's `status` is COMPLETED from the $ADIS_TEST_ASSOC_AFTER-th call),
+/// and BusyBox's own applets for the rest.
+fn fake_drone_stubs(dir: &Path, busybox: &str) -> PathBuf {
     let stubs = dir.join("stubs");
     std::fs::create_dir_all(&stubs).unwrap();
     let stub = |name: &str, body: &str| {
@@ -530,8 +553,26 @@ esac
 "#,
     );
     for applet in ["mkdir", "grep", "sleep", "cat", "[", "mv"] {
-        let _ = std::os::unix::fs::symlink(&busybox, stubs.join(applet));
+        let _ = std::os::unix::fs::symlink(busybox, stubs.join(applet));
     }
+    stubs
+}
+
+/// The boot script of a WPA2 lab file in a fake drone: BusyBox sh, stubs recording mount,
+/// ifconfig, iwconfig, route, wmiconfig, pidof and chroot. The chroot stub answers wpa_cli's
+/// `status` with wpa_state=COMPLETED from the ADIS_TEST_ASSOC_AFTER-th call on (SCANNING before).
+#[test]
+fn boot_script_starts_wpa_supplicant_and_waits_a_bounded_time() {
+    if !tools(&["python3"]) {
+        return;
+    }
+    let Some(busybox) = which("busybox") else {
+        skip("busybox missing");
+        return;
+    };
+    let dir = tmp("boot");
+    let root = mkroot_ok(&dir, "ssid = \"adis lab\"\npassphrase = \"password\"");
+    let stubs = fake_drone_stubs(&dir, &busybox);
     let mnt = dir.join("mnt").display().to_string();
     std::fs::create_dir_all(dir.join("mnt/tmp")).unwrap();
     let run = |assoc_after: u32, wpa_rc: u32| -> (Vec<String>, String, Duration) {
@@ -632,5 +673,60 @@ esac
     let (calls, log, _) = run(1000, 1);
     assert_eq!(calls, expected(5));
     assert!(log.contains("adis: wpa_supplicant did not start"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The boot script of a WEP lab file in a fake drone (the stubs above, the image's root as the
+/// mounted stick): iwconfig gets the key read from /etc/adis/wep.key.
+#[test]
+fn boot_script_joins_a_wep_network_with_the_key_from_its_file() {
+    if !tools(&["python3"]) {
+        return;
+    }
+    let Some(busybox) = which("busybox") else {
+        skip("busybox missing");
+        return;
+    };
+    let dir = tmp("boot-wep");
+    let root = mkroot_ok(&dir, "ssid = \"lab\"\nwep_key = \"a'b c\"");
+    let stubs = fake_drone_stubs(&dir, &busybox);
+    let mnt = root.display().to_string();
+    std::fs::write(
+        dir.join("mounts"),
+        format!("/dev/sda1 {mnt} ext2 rw 0 0\nproc {mnt}/proc proc rw 0 0\n"),
+    )
+    .unwrap();
+    std::fs::write(dir.join("sda1"), "").unwrap();
+    let t0 = Instant::now();
+    let out = Command::new(&busybox)
+        .arg("sh")
+        .arg(root.join("boot/adis-boot.sh"))
+        .env_clear()
+        .env("PATH", &stubs)
+        .env("ADIS_STICK", dir.join("sda1"))
+        .env("ADIS_MNT", &mnt)
+        .env("ADIS_MOUNTS", dir.join("mounts"))
+        .env("ADIS_LOG", dir.join("boot.log"))
+        .env("ADIS_FW_LOG", dir.join("fw.log"))
+        .env("ADIS_CALLS", dir.join("calls"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let calls = || std::fs::read_to_string(dir.join("calls")).unwrap_or_default();
+    while !calls().contains("/bin/adis-fw") && t0.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let calls = calls();
+    // The key's quote and space reach iwconfig as they are, in one argument.
+    assert!(
+        calls
+            .lines()
+            .any(|l| l == "iwconfig ath0 mode managed key s:a'b c essid lab"),
+        "{calls}"
+    );
+    assert!(
+        calls.contains(&format!("chroot {mnt} /bin/adis-fw")),
+        "{calls}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
