@@ -481,6 +481,10 @@ pub struct ConsoleLimits {
     pub auth_timeout_us: Micros,
     /// Time without a line from the client before it is closed, µs.
     pub idle_timeout_us: Micros,
+    /// Time a command waits for the flight core's answer, µs: past it the session says the
+    /// core did not answer and nothing was done, and the core, when it gets to the command,
+    /// does not run it.
+    pub answer_timeout_us: Micros,
 }
 
 impl Default for ConsoleLimits {
@@ -489,6 +493,7 @@ impl Default for ConsoleLimits {
             max_clients: 4,
             auth_timeout_us: 10_000_000,
             idle_timeout_us: 300_000_000,
+            answer_timeout_us: 5_000_000,
         }
     }
 }
@@ -1087,6 +1092,7 @@ mod tests {
             max_clients: 4,
             auth_timeout_us: 10_000_000,
             idle_timeout_us: 300_000_000,
+            ..ConsoleLimits::default()
         };
         let mut th = Throttle::default();
         let mut s = Session::new(key(), 7, NONCE, limits, 1_000);

@@ -206,6 +206,8 @@ pub struct ConsoleSection {
     pub auth_timeout_ms: u64,
     /// Time without a line before a logged-in client is closed, ms.
     pub idle_timeout_ms: u64,
+    /// Time a command waits for the flight core's answer, ms (then: not done, and never run).
+    pub answer_timeout_ms: u64,
 }
 
 /// The default console address: every interface, port 2323.
@@ -219,6 +221,7 @@ impl Default for ConsoleSection {
             max_clients: l.max_clients,
             auth_timeout_ms: l.auth_timeout_us / 1000,
             idle_timeout_ms: l.idle_timeout_us / 1000,
+            answer_timeout_ms: l.answer_timeout_us / 1000,
         }
     }
 }
@@ -481,6 +484,7 @@ fn validate(f: FileConfig, base: &Path) -> Result<Config> {
         max_clients: c.max_clients,
         auth_timeout_us: ms(c.auth_timeout_ms, "console.auth_timeout_ms")?,
         idle_timeout_us: ms(c.idle_timeout_ms, "console.idle_timeout_ms")?,
+        answer_timeout_us: ms(c.answer_timeout_ms, "console.answer_timeout_ms")?,
     };
     let limits = Limits {
         euler_angle_max_rad: positive(f.limits.euler_angle_max_rad, "limits.euler_angle_max_rad")?,
@@ -600,7 +604,7 @@ mod tests {
         assert_eq!(c.console_limits, crate::console::ConsoleLimits::default());
         let text = cfg("", "").replace(
             "[link]",
-            "[console]\nlisten = \"127.0.0.1:2400\"\nmax_clients = 2\nauth_timeout_ms = 300\nidle_timeout_ms = 600\n[link]",
+            "[console]\nlisten = \"127.0.0.1:2400\"\nmax_clients = 2\nauth_timeout_ms = 300\nidle_timeout_ms = 600\nanswer_timeout_ms = 900\n[link]",
         );
         let c = parse(&text, &d).unwrap();
         assert_eq!(c.console_listen, "127.0.0.1:2400".parse().unwrap());
@@ -609,7 +613,8 @@ mod tests {
             crate::console::ConsoleLimits {
                 max_clients: 2,
                 auth_timeout_us: 300_000,
-                idle_timeout_us: 600_000
+                idle_timeout_us: 600_000,
+                answer_timeout_us: 900_000,
             }
         );
         assert_eq!(c.core.flight_volume, FlightVolume::default());
@@ -669,6 +674,7 @@ mod tests {
             ("[console]\nmax_clients = 0", "console.max_clients must be 1-64, got 0"),
             ("[console]\nidle_timeout_ms = 0", "console.idle_timeout_ms must be 1 to 86400000 ms, got 0"),
             ("[console]\nauth_timeout_ms = 18446744073709552", "console.auth_timeout_ms must be 1 to 86400000 ms"),
+            ("[console]\nanswer_timeout_ms = 0", "console.answer_timeout_ms must be 1 to 86400000 ms"),
             ("[limits]\nvz_max_m_s = -1", "limits.vz_max_m_s must be a positive number, got -1"),
             ("marker_height_m = nan", "marker_height_m must be a finite number, got NaN"),
             ("[failsafe]\nfix_hover_ms = 3000", "failsafe must have 0 < fix_hover_ms < fix_land_ms, got fix_hover_ms = 3000, fix_land_ms = 2000"),

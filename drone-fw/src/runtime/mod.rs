@@ -44,7 +44,7 @@ use navdata::Navdata;
 use std::collections::HashMap;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -220,8 +220,45 @@ enum Event {
     Navdata(Vec<u8>),
     Fix(Vec<u8>, SocketAddr),
     Command(Vec<u8>, SocketAddr),
-    Console(String, Sender<String>),
+    Console(String, Sender<String>, Arc<ConsoleClaim>),
     Subscribe(Sender<String>),
+}
+
+/// A console command on its way to the flight core: the core takes it, or the session gives up
+/// waiting for it, whichever comes first and once. A session that has told its user "nothing was
+/// done" has given it up, and the core, however late it gets to the command, does not run it;
+/// a command the core took is answered, however late.
+#[derive(Debug, Default)]
+struct ConsoleClaim(AtomicU8);
+
+impl ConsoleClaim {
+    const PENDING: u8 = 0;
+    const TAKEN: u8 = 1;
+    const GIVEN_UP: u8 = 2;
+
+    /// The core's side: true if it is to run the command.
+    fn take(&self) -> bool {
+        self.0
+            .compare_exchange(
+                Self::PENDING,
+                Self::TAKEN,
+                Ordering::AcqRel,
+                Ordering::Acquire,
+            )
+            .is_ok()
+    }
+
+    /// The session's side: true if the command will never run.
+    fn give_up(&self) -> bool {
+        self.0
+            .compare_exchange(
+                Self::PENDING,
+                Self::GIVEN_UP,
+                Ordering::AcqRel,
+                Ordering::Acquire,
+            )
+            .is_ok()
+    }
 }
 
 /// Sees every link message a drone's loop accepted or sent: the position fixes it took (once
@@ -770,11 +807,14 @@ fn main_loop(
                         }
                     }
                 }
-                Event::Console(line, reply) => {
-                    let link_stats = link.stats();
-                    let (text, is_emergency) = console_command(core, now(), &line, &link_stats);
-                    urgent = is_emergency;
-                    let _ = reply.send(text);
+                Event::Console(line, reply, claim) => {
+                    // A command its session gave up on was never done, and is not.
+                    if claim.take() {
+                        let link_stats = link.stats();
+                        let (text, is_emergency) = console_command(core, now(), &line, &link_stats);
+                        urgent = is_emergency;
+                        let _ = reply.send(text);
+                    }
                 }
                 Event::Subscribe(s) => subscribers.push(s),
             },
@@ -1158,11 +1198,25 @@ fn console_session(
                         continue;
                     };
                     let (rtx, rrx) = mpsc::channel();
-                    if tx.send(Event::Console(line.clone(), rtx)).is_err() {
+                    let claim = Arc::new(ConsoleClaim::default());
+                    if tx
+                        .send(Event::Console(line.clone(), rtx, claim.clone()))
+                        .is_err()
+                    {
                         break 'session;
                     }
-                    rrx.recv_timeout(Duration::from_secs(2))
-                        .unwrap_or_else(|_| "error: the flight core did not answer".into())
+                    let wait = Duration::from_micros(ctx.limits.answer_timeout_us);
+                    match rrx.recv_timeout(wait) {
+                        Ok(text) => text,
+                        Err(_) if claim.give_up() => format!(
+                            "error: the flight core did not answer within {:.1} s: nothing was done",
+                            wait.as_secs_f64()
+                        ),
+                        // Taken as the wait ended: its answer is on its way.
+                        Err(_) => rrx
+                            .recv()
+                            .unwrap_or_else(|_| "error: the flight core stopped".into()),
+                    }
                 }
             };
             let mut text = reply.replace('\n', "\r\n");
@@ -1211,6 +1265,79 @@ mod tests {
             "drone_id = 7\nmarker_ids = [7]\n{extra_top}\n[link]\nkey_file = \"lab.key\"\n{link_extra}\n[console]\nlisten = \"127.0.0.1:0\"\n"
         );
         config::parse(&text, d).unwrap()
+    }
+
+    /// Reads from a console connection until `want` is in what it said.
+    fn read_until(s: &mut TcpStream, out: &mut String, want: &str) {
+        let mut buf = [0u8; 1024];
+        while !out.contains(want) {
+            match s.read(&mut buf) {
+                Ok(n) if n > 0 => out.push_str(&String::from_utf8_lossy(&buf[..n])),
+                r => panic!("the console closed or stalled ({r:?}) before {want:?}: {out:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_console_command_the_core_was_too_late_for_is_never_done() {
+        // A session whose flight core does not answer within the answer timeout (a stalled or
+        // overloaded loop) tells its user nothing was done, and the core, when it gets to the
+        // command, does not run it. A command the core takes in time is answered as ever.
+        let lab = navdata::link::LinkKey::from_hex(&"ab".repeat(32)).unwrap();
+        let ctx = ConsoleContext {
+            key: ConsoleKey::new(&lab),
+            drone_id: 7,
+            banner: "test".into(),
+            limits: console::ConsoleLimits {
+                answer_timeout_us: 100_000,
+                ..console::ConsoleLimits::default()
+            },
+            throttle: Mutex::new(Throttle::default()),
+            start: Instant::now(),
+            slots: Mutex::new(Slots::default()),
+        };
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (tx, rx) = mpsc::channel::<Event>();
+        let server = std::thread::spawn(move || {
+            let (conn, _) = listener.accept().unwrap();
+            console_session(&conn, &tx, &ctx, &Stop::new(), 0);
+        });
+        let mut c = TcpStream::connect(addr).unwrap();
+        c.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        let mut said = String::new();
+        read_until(&mut c, &mut said, console::LOGIN_PROMPT);
+        let (id, nonce) = console::parse_challenge(&said).unwrap();
+        let answer = ConsoleKey::new(&lab).answer(id, &nonce);
+        c.write_all(format!("auth {}\r\ntakeoff\r\n", console::to_hex(&answer)).as_bytes())
+            .unwrap();
+        // Nobody takes the command: after 0.1 s the session gives up.
+        read_until(&mut c, &mut said, "nothing was done");
+        assert!(
+            said.contains("error: the flight core did not answer within 0.1 s: nothing was done"),
+            "{said}"
+        );
+        // The core gets to it late: it is not to run it.
+        match rx.recv_timeout(Duration::from_secs(10)).unwrap() {
+            Event::Console(line, _, claim) => {
+                assert_eq!(line, "takeoff");
+                assert!(!claim.take(), "a command given up on would still run");
+            }
+            _ => panic!("not a console command"),
+        }
+        // Taken in time: answered.
+        c.write_all(b"status\r\n").unwrap();
+        match rx.recv_timeout(Duration::from_secs(10)).unwrap() {
+            Event::Console(line, reply, claim) => {
+                assert_eq!(line, "status");
+                assert!(claim.take());
+                reply.send("all well".into()).unwrap();
+            }
+            _ => panic!("not a console command"),
+        }
+        read_until(&mut c, &mut said, "all well");
+        c.write_all(b"quit\r\n").unwrap();
+        server.join().unwrap();
     }
 
     #[test]
