@@ -35,10 +35,12 @@ fn firmware(name: &str, sim: &str, fw: &str) -> (std::path::PathBuf, Kill) {
         format!("drone_id = 1\nmarker_ids = [1]\ncontroller = \"hover\"\n[drone]\naddress = \"{sim}\"\n[link]\nkey_file = \"lab.key\"\nfixes_listen = \"{fw}:5570\"\ncommands_listen = \"{fw}:5572\"\n[console]\nlisten = \"{fw}:2323\"\n"),
     )
     .unwrap();
+    // Its log stays in the directory (a failed run keeps the tests' temporary files).
+    let log = std::fs::File::create(dir.join("fw.log")).unwrap();
     let child = Command::new(common::adis_fw_bin())
         .arg("--config")
         .arg(dir.join("fw.toml"))
-        .stderr(Stdio::null())
+        .stderr(log)
         .spawn()
         .unwrap();
     let addr = format!("{fw}:2323").parse().unwrap();

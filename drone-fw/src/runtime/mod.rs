@@ -1208,14 +1208,18 @@ fn console_session(
                     let wait = Duration::from_micros(ctx.limits.answer_timeout_us);
                     match rrx.recv_timeout(wait) {
                         Ok(text) => text,
-                        Err(_) if claim.give_up() => format!(
+                        // The loop ended (the firmware is stopping): the command went with it.
+                        Err(RecvTimeoutError::Disconnected) => {
+                            "error: the flight core has stopped: nothing was done".into()
+                        }
+                        Err(RecvTimeoutError::Timeout) if claim.give_up() => format!(
                             "error: the flight core did not answer within {:.1} s: nothing was done",
                             wait.as_secs_f64()
                         ),
                         // Taken as the wait ended: its answer is on its way.
-                        Err(_) => rrx
-                            .recv()
-                            .unwrap_or_else(|_| "error: the flight core stopped".into()),
+                        Err(RecvTimeoutError::Timeout) => rrx.recv().unwrap_or_else(|_| {
+                            "error: the flight core stopped while it ran the command".into()
+                        }),
                     }
                 }
             };
