@@ -503,41 +503,10 @@ fn boot_hook_issues_the_expected_commands_in_order() {
         return;
     };
     let dir = std::env::temp_dir().join(format!("adis-boot-{}", std::process::id()));
-    let stubs = dir.join("stubs");
-    std::fs::create_dir_all(&stubs).unwrap();
+    std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("adis-boot.sh"), cat(&img, "/boot/adis-boot.sh")).unwrap();
-    for stub in [
-        "mount",
-        "ifconfig",
-        "iwconfig",
-        "route",
-        "wmiconfig",
-        "chroot",
-        "killall",
-    ] {
-        let p = stubs.join(stub);
-        std::fs::write(
-            &p,
-            format!("#!{busybox} sh\necho \"{stub} $*\" >> \"$ADIS_CALLS\"\n"),
-        )
-        .unwrap();
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
-    }
-    // pidof: adis-fw is not running yet, program.elf (the stock flight software) is.
-    let pidof = stubs.join("pidof");
-    std::fs::write(
-        &pidof,
-        format!("#!{busybox} sh\necho \"pidof $*\" >> \"$ADIS_CALLS\"\n[ \"$1\" = program.elf ]\n"),
-    )
-    .unwrap();
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&pidof, std::fs::Permissions::from_mode(0o755)).unwrap();
-    }
-    for applet in ["mkdir", "grep", "sleep", "cat", "["] {
-        let _ = std::os::unix::fs::symlink(&busybox, stubs.join(applet));
-    }
+    // The fake drone: program.elf (the stock flight software) runs, adis-fw not yet.
+    let stubs = crate::fake_drone::stubs(&dir, &busybox);
     // The stick's two device nodes, from the real image: the disk and its partition 1.
     let part1 = dir.join("sda1");
     extract(&img.disk, img.part.offset(), img.part.size * 512, &part1);
@@ -551,18 +520,10 @@ fn boot_hook_issues_the_expected_commands_in_order() {
         std::fs::write(dir.join("mounts"), mounts).unwrap();
         let _ = std::fs::remove_file(dir.join("calls"));
         let _ = std::fs::remove_file(dir.join("boot.log"));
-        let out = Command::new(&busybox)
-            .arg("sh")
-            .arg(dir.join("adis-boot.sh"))
-            .env_clear()
-            .env("PATH", &stubs)
+        let out = crate::fake_drone::boot(&busybox, &dir.join("adis-boot.sh"), &dir, &stubs)
             .env("ADIS_DISK", disk)
             .env("ADIS_PART", part)
             .env("ADIS_MNT", dir.join("mnt"))
-            .env("ADIS_MOUNTS", dir.join("mounts"))
-            .env("ADIS_LOG", dir.join("boot.log"))
-            .env("ADIS_FW_LOG", dir.join("fw.log"))
-            .env("ADIS_CALLS", dir.join("calls"))
             .output()
             .unwrap();
         let log = std::fs::read_to_string(dir.join("boot.log")).unwrap_or_default();

@@ -7,6 +7,7 @@
 //! and its WEP path: the key read from its own 0600 file.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::indexing_slicing)]
 
+use crate::fake_drone;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -514,50 +515,6 @@ fn lab_file_network_keys_are_validated() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A fake drone's commands in dir/stubs, for the boot script under BusyBox sh: stubs that record
-/// each call (`NAME ARGS` in $ADIS_CALLS) for mount, ifconfig, iwconfig, route, wmiconfig,
-/// killall, pidof (program.elf runs, nothing else) and chroot (wpa_supplicant exits
-/// $ADIS_TEST_WPA_RC; wpa_cli's `status` is COMPLETED from the $ADIS_TEST_ASSOC_AFTER-th call),
-/// and BusyBox's own applets for the rest.
-fn fake_drone_stubs(dir: &Path, busybox: &str) -> PathBuf {
-    let stubs = dir.join("stubs");
-    std::fs::create_dir_all(&stubs).unwrap();
-    let stub = |name: &str, body: &str| {
-        let p = stubs.join(name);
-        std::fs::write(
-            &p,
-            format!("#!{busybox} sh\necho \"{name} $*\" >> \"$ADIS_CALLS\"\n{body}"),
-        )
-        .unwrap();
-        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
-    };
-    for s in [
-        "mount",
-        "ifconfig",
-        "iwconfig",
-        "route",
-        "wmiconfig",
-        "killall",
-    ] {
-        stub(s, "");
-    }
-    stub("pidof", "[ \"$1\" = program.elf ]\n");
-    stub(
-        "chroot",
-        r#"case "$2" in
-/bin/wpa_supplicant) exit ${ADIS_TEST_WPA_RC:-0} ;;
-/bin/wpa_cli)
-  n=$(cat "$ADIS_CALLS.n" 2>/dev/null || echo 0); n=$((n+1)); echo $n > "$ADIS_CALLS.n"
-  if [ $n -ge $ADIS_TEST_ASSOC_AFTER ]; then echo wpa_state=COMPLETED; else echo wpa_state=SCANNING; fi ;;
-esac
-"#,
-    );
-    for applet in ["mkdir", "grep", "sleep", "cat", "[", "mv"] {
-        let _ = std::os::unix::fs::symlink(busybox, stubs.join(applet));
-    }
-    stubs
-}
-
 /// The boot script of a WPA2 lab file in a fake drone: BusyBox sh, stubs recording mount,
 /// ifconfig, iwconfig, route, wmiconfig, pidof and chroot. The chroot stub answers wpa_cli's
 /// `status` with wpa_state=COMPLETED from the ADIS_TEST_ASSOC_AFTER-th call on (SCANNING before).
@@ -572,7 +529,7 @@ fn boot_script_starts_wpa_supplicant_and_waits_a_bounded_time() {
     };
     let dir = tmp("boot");
     let root = mkroot_ok(&dir, "ssid = \"adis lab\"\npassphrase = \"password\"");
-    let stubs = fake_drone_stubs(&dir, &busybox);
+    let stubs = fake_drone::stubs(&dir, &busybox);
     let mnt = dir.join("mnt").display().to_string();
     std::fs::create_dir_all(dir.join("mnt/tmp")).unwrap();
     let run = |assoc_after: u32, wpa_rc: u32| -> (Vec<String>, String, Duration) {
@@ -586,17 +543,9 @@ fn boot_script_starts_wpa_supplicant_and_waits_a_bounded_time() {
             let _ = std::fs::remove_file(dir.join(f));
         }
         let t0 = Instant::now();
-        let out = Command::new(&busybox)
-            .arg("sh")
-            .arg(root.join("boot/adis-boot.sh"))
-            .env_clear()
-            .env("PATH", &stubs)
+        let out = fake_drone::boot(&busybox, &root.join("boot/adis-boot.sh"), &dir, &stubs)
             .env("ADIS_STICK", dir.join("sda1"))
             .env("ADIS_MNT", &mnt)
-            .env("ADIS_MOUNTS", dir.join("mounts"))
-            .env("ADIS_LOG", dir.join("boot.log"))
-            .env("ADIS_FW_LOG", dir.join("fw.log"))
-            .env("ADIS_CALLS", dir.join("calls"))
             .env("ADIS_WPA_TRIES", "5")
             .env("ADIS_WPA_POLL", "0.02")
             .env("ADIS_TEST_ASSOC_AFTER", assoc_after.to_string())
@@ -689,7 +638,7 @@ fn boot_script_joins_a_wep_network_with_the_key_from_its_file() {
     };
     let dir = tmp("boot-wep");
     let root = mkroot_ok(&dir, "ssid = \"lab\"\nwep_key = \"a'b c\"");
-    let stubs = fake_drone_stubs(&dir, &busybox);
+    let stubs = fake_drone::stubs(&dir, &busybox);
     let mnt = root.display().to_string();
     std::fs::write(
         dir.join("mounts"),
@@ -698,17 +647,9 @@ fn boot_script_joins_a_wep_network_with_the_key_from_its_file() {
     .unwrap();
     std::fs::write(dir.join("sda1"), "").unwrap();
     let t0 = Instant::now();
-    let out = Command::new(&busybox)
-        .arg("sh")
-        .arg(root.join("boot/adis-boot.sh"))
-        .env_clear()
-        .env("PATH", &stubs)
+    let out = fake_drone::boot(&busybox, &root.join("boot/adis-boot.sh"), &dir, &stubs)
         .env("ADIS_STICK", dir.join("sda1"))
         .env("ADIS_MNT", &mnt)
-        .env("ADIS_MOUNTS", dir.join("mounts"))
-        .env("ADIS_LOG", dir.join("boot.log"))
-        .env("ADIS_FW_LOG", dir.join("fw.log"))
-        .env("ADIS_CALLS", dir.join("calls"))
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", text(&out));

@@ -410,6 +410,17 @@ mod tests {
 
     /// The model's coded centroid of a disc at `truth`, as the detector would measure it.
     fn coded(model: &mut JpegChromaModel, truth: (f64, f64), area: f64) -> Coverage {
+        coded_as(model, truth, area, area)
+    }
+
+    /// Same, for a disc of `area` that the detector measures as one of `measured_area` (its
+    /// window's).
+    fn coded_as(
+        model: &mut JpegChromaModel,
+        truth: (f64, f64),
+        area: f64,
+        measured_area: f64,
+    ) -> Coverage {
         let r = (area / std::f64::consts::PI).sqrt();
         let win = |c: f64| ((c - r - 8.0) / 16.0).floor() * 16.0;
         let (x0, y0) = (win(truth.0), win(truth.1));
@@ -417,7 +428,14 @@ mod tests {
         let local = (truth.0 - x0, truth.1 - y0);
         model.render_cover(w, local, r);
         let c = model
-            .code_and_measure(w, (-10.0, 5.0), (40.0, 60.0), area, local, COVERAGE_PASSES)
+            .code_and_measure(
+                w,
+                (-10.0, 5.0),
+                (40.0, 60.0),
+                measured_area,
+                local,
+                COVERAGE_PASSES,
+            )
             .unwrap();
         Coverage {
             centre: (c.centre.0 + x0, c.centre.1 + y0),
@@ -440,26 +458,7 @@ mod tests {
         for i in 0..16 {
             let truth = (96.0 + 1.13 * f64::from(i), 48.0 + 0.77 * f64::from(i));
             let err = |p: (f64, f64)| (p.0 - truth.0).hypot(p.1 - truth.1);
-            let r = (true_area / std::f64::consts::PI).sqrt();
-            let win = |c: f64| ((c - r - 8.0) / 16.0).floor() * 16.0;
-            let (x0, y0) = (win(truth.0), win(truth.1));
-            let w = Window { w: 48, h: 48 };
-            let local = (truth.0 - x0, truth.1 - y0);
-            model.render_cover(w, local, r);
-            let c = model
-                .code_and_measure(
-                    w,
-                    (-10.0, 5.0),
-                    (40.0, 60.0),
-                    threshold_area,
-                    local,
-                    COVERAGE_PASSES,
-                )
-                .unwrap();
-            let measured = Coverage {
-                centre: (c.centre.0 + x0, c.centre.1 + y0),
-                ..c
-            };
+            let measured = coded_as(&mut model, truth, true_area, threshold_area);
             sized += err(model.corrected(threshold_area, &measured));
             let at_true = coded(&mut model, truth, true_area);
             exact += err(model.corrected(true_area, &at_true));
