@@ -11,11 +11,17 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-struct Kill(Child);
+/// adis-fw, killed at the end of its test; a failed test prints its log (CI keeps no files).
+struct Kill(Child, std::path::PathBuf);
 impl Drop for Kill {
     fn drop(&mut self) {
+        let exited = self.0.try_wait().ok().flatten();
         let _ = self.0.kill();
         let _ = self.0.wait();
+        if std::thread::panicking() {
+            let log = std::fs::read_to_string(&self.1).unwrap_or_default();
+            eprintln!("adis-fw (exited on its own: {exited:?}), its log:\n{log}");
+        }
     }
 }
 
@@ -45,7 +51,8 @@ fn firmware(name: &str, sim: &str, fw: &str) -> (std::path::PathBuf, Kill) {
         .unwrap();
     let addr = format!("{fw}:2323").parse().unwrap();
     drop(common::wait_for_tcp(addr));
-    (dir, Kill(child))
+    let log = dir.join("fw.log");
+    (dir, Kill(child, log))
 }
 
 /// `adis console ARGS` with `stdin`; (exit code, stdout + stderr).
